@@ -1,0 +1,204 @@
+"""Reference paths: a lane change on a twin four-lane road, the ISO 3888-1 double lane change.
+
+A path is a dense polyline in the world's x-y plane (x forward along the road, y to the left),
+with arc length ``s`` [m], heading [rad] and curvature [1/m] at every sample. Curvature is
+positive for a left turn. Projecting a pose onto the path gives the paper's path-frame errors
+ψ_L (heading relative to the path) and y_L (lateral offset of the preview point, positive left).
+
+The lane change of the paper (Fig. 5 / Fig. 10) is drawn here as a raised-cosine shift of one
+lane width between two lanes of one carriageway: straight ``x_start`` metres, then the shift over
+``length`` metres, then straight. Its curvature is continuous at both ends of the shift except
+for a step to ±(W/2)(π/L)², which a real lane-change plan also has.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+LANE_WIDTH = 3.75  # [m] a Chinese expressway lane, the paper's test site
+LANES_PER_CARRIAGEWAY = 4
+MEDIAN_WIDTH = 2.0  # [m] between the two carriageways
+
+
+@dataclass(frozen=True)
+class PathProjection:
+    """A point's projection onto a path.
+
+    Attributes:
+        index: sample index of the closest path point.
+        s: arc length of the projection [m].
+        offset: signed lateral offset of the point from the path, positive left [m].
+        heading: path heading at the projection [rad].
+        curvature: path curvature at the projection [1/m].
+    """
+
+    index: int
+    s: float
+    offset: float
+    heading: float
+    curvature: float
+
+
+class ReferencePath:
+    """A dense reference polyline with heading and curvature.
+
+    Args:
+        x: (N,) sample x [m], strictly increasing arc length along the samples.
+        y: (N,) sample y [m].
+        name: label for reports.
+    """
+
+    def __init__(self, x: np.ndarray, y: np.ndarray, name: str = "path") -> None:
+        x = np.asarray(x, dtype=float)
+        y = np.asarray(y, dtype=float)
+        if x.shape != y.shape or x.ndim != 1 or len(x) < 3:
+            raise ValueError("x, y: must be 1-D arrays of equal length >= 3")
+        dx, dy = np.gradient(x), np.gradient(y)
+        ddx, ddy = np.gradient(dx), np.gradient(dy)
+        seg = np.hypot(np.diff(x), np.diff(y))
+        if np.any(seg <= 0):
+            raise ValueError("x, y: consecutive samples must be distinct")
+        self.name = name
+        self.x = x
+        self.y = y
+        self.s = np.concatenate([[0.0], np.cumsum(seg)])
+        self.heading = np.unwrap(np.arctan2(dy, dx))
+        self.curvature = (dx * ddy - dy * ddx) / np.power(dx * dx + dy * dy, 1.5)
+        self._ds = float(np.mean(seg))
+
+    @property
+    def length(self) -> float:
+        """Total arc length [m]."""
+        return float(self.s[-1])
+
+    def curvature_at(self, s: np.ndarray | float) -> np.ndarray:
+        """Curvature [1/m] at arc length(s) ``s`` (held at the ends)."""
+        return np.interp(s, self.s, self.curvature)
+
+    def pose_at(self, s: float, offset: float = 0.0) -> tuple[float, float, float]:
+        """World (x, y, heading) of the point ``offset`` metres left of the path at ``s``."""
+        heading = float(np.interp(s, self.s, self.heading))
+        px = float(np.interp(s, self.s, self.x)) - offset * np.sin(heading)
+        py = float(np.interp(s, self.s, self.y)) + offset * np.cos(heading)
+        return px, py, heading
+
+    def project(self, px: float, py: float, hint: int | None = None) -> PathProjection:
+        """Project a world point onto the path.
+
+        Args:
+            px, py: the point [m].
+            hint: sample index to search around (the previous projection); the whole path is
+                searched when None.
+        """
+        if hint is None:
+            lo, hi = 0, len(self.x)
+        else:
+            # A window of ±10 m around the hint is plenty for one control period.
+            w = int(10.0 / self._ds) + 2
+            lo, hi = max(hint - w, 0), min(hint + w, len(self.x))
+        d2 = (self.x[lo:hi] - px) ** 2 + (self.y[lo:hi] - py) ** 2
+        i = lo + int(np.argmin(d2))
+        # Refine along the local tangent so that s and the offset are continuous in the point.
+        h = self.heading[i]
+        cos_h, sin_h = np.cos(h), np.sin(h)
+        ex, ey = px - self.x[i], py - self.y[i]
+        along = ex * cos_h + ey * sin_h
+        offset = -ex * sin_h + ey * cos_h
+        s = float(np.clip(self.s[i] + along, 0.0, self.s[-1]))
+        return PathProjection(
+            index=i,
+            s=s,
+            offset=float(offset),
+            heading=float(np.interp(s, self.s, self.heading)),
+            curvature=float(np.interp(s, self.s, self.curvature)),
+        )
+
+    def lane_markings(self) -> dict[str, np.ndarray]:
+        """Polylines (M, 2) of the twin four-lane road's markings, for drawing.
+
+        The path starts in the second lane from the left edge of the right-hand carriageway.
+        """
+        x0 = np.linspace(self.x[0] - 20.0, self.x[-1] + 20.0, 200)
+        y_ref0 = float(self.y[0])
+        # Lane centre of the start lane at y_ref0; markings at half-lane offsets.
+        lines: dict[str, np.ndarray] = {}
+        first_edge = y_ref0 + 1.5 * LANE_WIDTH
+        for carriageway, base in (("right", first_edge), ("left", first_edge + MEDIAN_WIDTH)):
+            for j in range(LANES_PER_CARRIAGEWAY + 1):
+                if carriageway == "right":
+                    yj = base - j * LANE_WIDTH
+                else:
+                    yj = base + j * LANE_WIDTH
+                kind = "edge" if j in (0, LANES_PER_CARRIAGEWAY) else "lane"
+                lines[f"{carriageway}/{kind}_{j}"] = np.column_stack([x0, np.full_like(x0, yj)])
+        return lines
+
+
+def lane_change(
+    length: float = 30.0,
+    shift: float = LANE_WIDTH,
+    x_start: float = 25.0,
+    total: float = 200.0,
+    ds: float = 0.05,
+) -> ReferencePath:
+    """The paper's single lane change: straight, a raised-cosine shift, straight.
+
+    Args:
+        length: longitudinal length of the shift [m].
+        shift: lateral shift, one lane width to the left by default [m].
+        x_start: straight run before the shift [m].
+        total: total path length along x [m]; long enough for the run.
+        ds: sample spacing [m].
+    """
+    if not (length > 0 and total > x_start + length and ds > 0):
+        raise ValueError("lane_change: need length > 0, total > x_start + length, ds > 0")
+    x = np.arange(0.0, total + ds, ds)
+    xi = np.clip((x - x_start) / length, 0.0, 1.0)
+    y = 0.5 * shift * (1.0 - np.cos(np.pi * xi))
+    return ReferencePath(x, y, name="lane-change")
+
+
+def iso_double_lane_change(total: float = 250.0, ds: float = 0.05) -> ReferencePath:
+    """The ISO 3888-1 double lane change as a smooth centre line.
+
+    Sections (ISO 3888-1:2018): entry lane 15 m, lateral offset section 30 m, side lane 25 m,
+    offset back 25 m, exit lane 15 m; the side lane is offset by 1 m + the vehicle width
+    (3.5 m is used, the lane centre of a 1.85 m wide vehicle set at 1.2·w + 0.25 m = 2.47 m
+    lane and the offset at its centre). Transitions are raised cosines.
+
+    Args:
+        total: total path length along x [m].
+        ds: sample spacing [m].
+    """
+    x_entry = 40.0  # straight run-up before the entry lane's end
+    offset = 3.5
+    segments = [(x_entry, 0.0), (30.0, offset), (25.0, offset), (25.0, 0.0)]
+    x = np.arange(0.0, total + ds, ds)
+    y = np.zeros_like(x)
+    x0 = 0.0
+    y0 = 0.0
+    for seg_len, y1 in segments:
+        xi = np.clip((x - x0) / seg_len, 0.0, 1.0)
+        mask = x >= x0
+        y[mask] = (y0 + 0.5 * (y1 - y0) * (1.0 - np.cos(np.pi * xi)))[mask]
+        x0 += seg_len
+        y0 = y1
+    return ReferencePath(x, y, name="iso-dlc")
+
+
+def straight(total: float = 200.0, ds: float = 0.05) -> ReferencePath:
+    """A straight path along +x."""
+    x = np.arange(0.0, total + ds, ds)
+    return ReferencePath(x, np.zeros_like(x), name="straight")
+
+
+PATHS = {"lane-change": lane_change, "iso-dlc": iso_double_lane_change, "straight": straight}
+
+
+def make_path(name: str, **kwargs: float) -> ReferencePath:
+    """Build a shipped reference path by name (``lane-change``, ``iso-dlc``, ``straight``)."""
+    if name not in PATHS:
+        raise ValueError(f"path: unknown path {name!r}; allowed: {', '.join(PATHS)}")
+    return PATHS[name](**kwargs)
