@@ -141,9 +141,7 @@ class LateralModel:
             state_names=names,
         )
 
-    def simulate(
-        self, x0: np.ndarray, u: np.ndarray, rho: np.ndarray | None = None
-    ) -> np.ndarray:
+    def simulate(self, x0: np.ndarray, u: np.ndarray, rho: np.ndarray | None = None) -> np.ndarray:
         """Open-loop response: states (len(u) + 1, n) from x0 under inputs u and curvature rho."""
         n_steps = len(u)
         rho = np.zeros(n_steps) if rho is None else rho
