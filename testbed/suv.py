@@ -1,0 +1,310 @@
+"""The MuJoCo SUV, shaped from a vehicle parameter set through ``mujoco.MjSpec``.
+
+``assets/suv/suv.xml`` is one model with nominal dimensions; :func:`build_model` loads the scene
+that includes it and rewrites what a parameter set decides: total mass, yaw inertia about the CG,
+CG position (l_f, l_r, height), track widths, wheel radius and width, spin inertia, suspension
+rates, steering range and the tyre contact mode. The whole vehicle's CG is put at the chassis
+frame's origin, so the free joint's position is the CG's.
+
+Mass layout: each corner carries ``wheel_mass`` of unsprung mass, 30 % on the knuckle (hub
+carrier, brake) and 70 % on the spinning wheel; the chassis carries the rest. The chassis's own
+inertia is solved for so that the compiled vehicle's yaw inertia about its CG equals ``I_z``;
+its roll and pitch inertias are fixed fractions (0.3, 0.9) of its yaw inertia, typical of a
+passenger car and within the triangle inequality.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import mujoco
+import numpy as np
+
+from testbed.params import ASSETS, VehicleParams
+from testbed.road import ReferencePath
+
+SUV_DIR = ASSETS / "suv"
+SCENE_XML = SUV_DIR / "scene.xml"
+CORNERS = ("fl", "fr", "rl", "rr")
+GRAVITY = 9.81  # [m/s^2], MuJoCo's default |g|
+
+TyreMode = Literal["magic-formula", "native"]
+
+_KNUCKLE_SHARE = 0.3
+_ROLL_FRACTION = 0.3
+_PITCH_FRACTION = 0.9
+# The steering servo turns the knuckle to the actuator's angle; it is made much faster than the
+# steering actuator model (20-50 ms) so that the model, not the servo, sets the dynamics.
+_STEER_SERVO_HZ = 30.0
+_STEER_SERVO_ZETA = 1.0
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Where the mass of the vehicle sits, derived from a parameter set.
+
+    Attributes:
+        corner_pos: (4, 3) wheel centres relative to the CG at static ride height [m],
+            order fl, fr, rl, rr.
+        chassis_mass: sprung mass [kg].
+        chassis_com: (3,) chassis CG relative to the vehicle CG [m].
+        chassis_inertia: (3,) principal inertia of the chassis about its own CG [kg m^2].
+        knuckle_mass: one knuckle [kg].
+        wheel_mass: one spinning wheel [kg].
+        wheel_inertia: (3,) principal inertia of one wheel, spin about y [kg m^2].
+        knuckle_inertia: (3,) principal inertia of one knuckle [kg m^2].
+        sprung_corner_load: (4,) static load of each suspension spring [N].
+        wheel_load: (4,) static normal load of each tyre [N].
+    """
+
+    corner_pos: np.ndarray
+    chassis_mass: float
+    chassis_com: np.ndarray
+    chassis_inertia: np.ndarray
+    knuckle_mass: float
+    wheel_mass: float
+    wheel_inertia: np.ndarray
+    knuckle_inertia: np.ndarray
+    sprung_corner_load: np.ndarray
+    wheel_load: np.ndarray
+
+
+def layout(vehicle: VehicleParams) -> Layout:
+    """Distribute a parameter set's mass over chassis, knuckles and wheels.
+
+    Raises:
+        ValueError: naming the key when the set cannot be realised (unsprung mass heavier than
+            the car, a yaw inertia smaller than the wheels alone give, a CG below the axles).
+    """
+    lat, body = vehicle.lateral, vehicle.body
+    m_corner = body.wheel_mass
+    m_chassis = lat.m - 4 * m_corner
+    if m_chassis <= 0.2 * lat.m:
+        raise ValueError(
+            f"body.wheel_mass: four wheels of {m_corner} kg leave too little sprung mass "
+            f"for m = {lat.m} kg"
+        )
+    if body.cg_height <= body.wheel_radius * 4 * m_corner / lat.m:
+        raise ValueError(f"body.cg_height: {body.cg_height} m is too low for the wheel radius")
+    r, w = body.wheel_radius, body.wheel_width
+    z_w = r - body.cg_height
+    corner_pos = np.array(
+        [
+            [lat.l_f, body.track_front / 2, z_w],
+            [lat.l_f, -body.track_front / 2, z_w],
+            [-lat.l_r, body.track_rear / 2, z_w],
+            [-lat.l_r, -body.track_rear / 2, z_w],
+        ]
+    )
+    # The chassis CG balances the unsprung masses so that the vehicle CG is at the origin.
+    chassis_com = -m_corner * corner_pos.sum(axis=0) / m_chassis
+    m_k, m_w = _KNUCKLE_SHARE * m_corner, (1 - _KNUCKLE_SHARE) * m_corner
+    i_spin = body.wheel_inertia
+    i_wheel_diam = 0.5 * i_spin + m_w * w**2 / 12
+    wheel_inertia = np.array([i_wheel_diam, i_spin, i_wheel_diam])
+    i_k = 0.4 * m_k * (0.4 * r) ** 2
+    knuckle_inertia = np.full(3, i_k)
+    unsprung_yaw = np.sum(m_corner * (corner_pos[:, 0] ** 2 + corner_pos[:, 1] ** 2))
+    unsprung_yaw += 4 * (i_wheel_diam + i_k)
+    i_zz = lat.I_z - unsprung_yaw - m_chassis * (chassis_com[0] ** 2 + chassis_com[1] ** 2)
+    if i_zz <= 0.05 * lat.I_z:
+        raise ValueError(
+            f"lateral.I_z: {lat.I_z} kg m^2 is smaller than the wheels alone contribute "
+            f"({unsprung_yaw:.0f} kg m^2)"
+        )
+    chassis_inertia = np.array([_ROLL_FRACTION * i_zz, _PITCH_FRACTION * i_zz, i_zz])
+    wb = lat.wheelbase
+    front_sprung = m_chassis * (lat.l_r + chassis_com[0]) / wb
+    rear_sprung = m_chassis - front_sprung
+    sprung = GRAVITY * np.array([front_sprung, front_sprung, rear_sprung, rear_sprung]) / 2
+    front_total = lat.m * lat.l_r / wb
+    wheel_load = (
+        GRAVITY * np.array([front_total, front_total, lat.m - front_total, lat.m - front_total]) / 2
+    )
+    return Layout(
+        corner_pos=corner_pos,
+        chassis_mass=m_chassis,
+        chassis_com=chassis_com,
+        chassis_inertia=chassis_inertia,
+        knuckle_mass=m_k,
+        wheel_mass=m_w,
+        wheel_inertia=wheel_inertia,
+        knuckle_inertia=knuckle_inertia,
+        sprung_corner_load=sprung,
+        wheel_load=wheel_load,
+    )
+
+
+def _load_spec(scene: Path) -> mujoco.MjSpec:
+    try:
+        return mujoco.MjSpec.from_file(str(scene))
+    except Exception as exc:  # MuJoCo raises ValueError or its own error types
+        raise ValueError(f"{scene}: MJCF failed to load: {exc}") from None
+
+
+def shape_spec(
+    spec: mujoco.MjSpec,
+    vehicle: VehicleParams,
+    tyre_mode: TyreMode = "magic-formula",
+    physics_step: float = 0.002,
+    path: ReferencePath | None = None,
+) -> None:
+    """Rewrite an SUV spec in place for a parameter set.
+
+    Args:
+        spec: a spec holding the bodies, joints, geoms and actuators of ``suv.xml``.
+        vehicle: the parameter set.
+        tyre_mode: ``magic-formula`` (frictionless contacts; the plant applies tyre forces) or
+            ``native`` (MuJoCo's own friction, condim 3, with the set's μ).
+        physics_step: MuJoCo time step [s].
+        path: redraw the scene's lane markings (if present) along this path.
+    """
+    if tyre_mode not in ("magic-formula", "native"):
+        raise ValueError(f"tyre_mode: must be 'magic-formula' or 'native', got {tyre_mode!r}")
+    body = vehicle.body
+    lay = layout(vehicle)
+    spec.option.timestep = physics_step
+
+    chassis = _need(spec.body("chassis"), "body", "chassis")
+    chassis.pos = [0.0, 0.0, body.cg_height]
+    chassis.explicitinertial = True
+    chassis.mass = lay.chassis_mass
+    chassis.ipos = lay.chassis_com
+    chassis.iquat = [1.0, 0.0, 0.0, 0.0]
+    chassis.inertia = lay.chassis_inertia
+    for name, size, pos in (
+        ("body_lower", [body.length / 2, body.width / 2, 0.3 * body.height / 2], None),
+        ("body_upper", [0.33 * body.length, 0.95 * body.width / 2, 0.25 * body.height / 2], None),
+    ):
+        geom = spec.geom(name)
+        geom.size = size
+        if pos is None:
+            centre_x = (vehicle.lateral.l_f - vehicle.lateral.l_r) / 2
+            bottom = body.wheel_radius - body.cg_height
+            if name == "body_lower":
+                geom.pos = [centre_x, 0.0, bottom + 0.15 * body.height + 0.1]
+            else:
+                geom.pos = [centre_x - 0.1 * body.length, 0.0, bottom + 0.7 * body.height]
+
+    omega = 2 * np.pi * body.suspension_frequency
+    steer_inertia = lay.knuckle_inertia[2] + lay.wheel_inertia[2]
+    w_servo = 2 * np.pi * _STEER_SERVO_HZ
+    kp = steer_inertia * w_servo**2
+    kv = 2 * _STEER_SERVO_ZETA * steer_inertia * w_servo
+    steer_range = 1.3 * body.steer_max
+    for i, c in enumerate(CORNERS):
+        knuckle = _need(spec.body(f"knuckle_{c}"), "body", f"knuckle_{c}")
+        knuckle.pos = lay.corner_pos[i]
+        knuckle.explicitinertial = True
+        knuckle.mass = lay.knuckle_mass
+        knuckle.inertia = lay.knuckle_inertia
+        wheel = _need(spec.body(f"wheel_{c}"), "body", f"wheel_{c}")
+        wheel.explicitinertial = True
+        wheel.mass = lay.wheel_mass
+        wheel.inertia = lay.wheel_inertia
+
+        sprung_mass = lay.sprung_corner_load[i] / GRAVITY
+        k = sprung_mass * omega**2
+        susp = _need(spec.joint(f"suspension_{c}"), "joint", f"suspension_{c}")
+        susp.stiffness = [k, 0.0, 0.0]
+        susp.damping = [2 * body.suspension_damping_ratio * np.sqrt(k * sprung_mass), 0.0, 0.0]
+        # Preload: the spring carries its static load at zero joint position.
+        susp.springref = -lay.sprung_corner_load[i] / k
+        susp.range = [-body.suspension_travel, body.suspension_travel]
+
+        tyre = _need(spec.geom(f"tyre_{c}"), "geom", f"tyre_{c}")
+        tyre.size = [body.wheel_radius, body.wheel_width / 2, body.wheel_radius]
+        if tyre_mode == "native":
+            tyre.condim = 3
+            tyre.friction = [body.mu, 0.005, 0.0001]
+        else:
+            tyre.condim = 1
+        _need(spec.geom(f"wheel_{c}_visual"), "geom", f"wheel_{c}_visual").size = [
+            body.wheel_radius,
+            body.wheel_width / 2,
+            0.0,
+        ]
+        _need(spec.site(f"touch_{c}"), "site", f"touch_{c}").size = [
+            1.1 * body.wheel_radius,
+            0.0,
+            0.0,
+        ]
+
+        if c in ("fl", "fr"):
+            _need(spec.joint(f"steer_{c}"), "joint", f"steer_{c}").range = [
+                -steer_range,
+                steer_range,
+            ]
+            act = _need(spec.actuator(f"steer_{c}"), "actuator", f"steer_{c}")
+            act.ctrlrange = [-steer_range, steer_range]
+            # A position servo: force = kp (ctrl - q) - kv q̇.
+            act.gainprm[0] = kp
+            act.biasprm[:3] = [0.0, -kp, -kv]
+
+    road = _find_geom(spec, "road")
+    if road is not None:
+        road.condim = 3 if tyre_mode == "native" else 1
+        road.friction = [body.mu, 0.005, 0.0001]
+    if path is not None:
+        _draw_markings(spec, path)
+
+
+def _need(element: object, kind: str, name: str) -> object:
+    if element is None:
+        raise KeyError(f"no {kind} named {name!r}")
+    return element
+
+
+def _find_geom(spec: mujoco.MjSpec, name: str) -> mujoco.MjsGeom | None:
+    return next((g for g in spec.geoms if g.name == name), None)
+
+
+def _draw_markings(spec: mujoco.MjSpec, path: ReferencePath) -> None:
+    for key, line in path.lane_markings().items():
+        geom = _find_geom(spec, key.replace("/", "_"))
+        if geom is None:
+            continue
+        x0, x1 = float(line[0, 0]), float(line[-1, 0])
+        geom.pos = [(x0 + x1) / 2, float(line[0, 1]), geom.pos[2]]
+        geom.size = [(x1 - x0) / 2, geom.size[1], geom.size[2]]
+
+
+def compile_spec(spec: mujoco.MjSpec, source: str | Path) -> mujoco.MjModel:
+    """Compile a spec; a failure is a ValueError naming ``source`` and MuJoCo's message."""
+    try:
+        return spec.compile()
+    except Exception as exc:  # MuJoCo raises ValueError or its own error types
+        raise ValueError(f"{source}: MJCF failed to compile: {exc}") from None
+
+
+def build_model(
+    vehicle: VehicleParams,
+    scene: str | Path = SCENE_XML,
+    tyre_mode: TyreMode = "magic-formula",
+    physics_step: float = 0.002,
+    path: ReferencePath | None = None,
+) -> mujoco.MjModel:
+    """Compile the SUV scene for a parameter set.
+
+    Args:
+        vehicle: the parameter set.
+        scene: MJCF scene that includes (or is) the SUV model.
+        tyre_mode: ``magic-formula`` or ``native``.
+        physics_step: MuJoCo time step [s].
+        path: redraw the lane markings along this path.
+
+    Raises:
+        ValueError: the parameter set cannot be realised (naming the key), or the MJCF fails to
+            load or compile (naming the file and MuJoCo's message).
+    """
+    if not (np.isfinite(physics_step) and physics_step > 0):
+        raise ValueError(f"physics_step: must be a finite step > 0 s, got {physics_step!r}")
+    scene = Path(scene)
+    spec = _load_spec(scene)
+    try:
+        shape_spec(spec, vehicle, tyre_mode, physics_step, path)
+    except KeyError as exc:
+        raise ValueError(f"{scene}: not an SUV model: {exc}") from None
+    return compile_spec(spec, scene)
