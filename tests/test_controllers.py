@@ -1,0 +1,120 @@
+import numpy as np
+import pytest
+
+from controllers import DelayBounds, LinearModelData, make_controller
+from controllers.lqr import LQRController, dlqr_gain
+from controllers.mpc import MPCConfig, MPCController
+from controllers.predictor_observer import PredictorObserver
+from testbed.lateral_model import LateralModel
+from testbed.params import load_gains, load_vehicle
+
+
+@pytest.fixture(scope="module")
+def sim():
+    model = LinearModelData.of(LateralModel.from_params(load_vehicle("hatchback").lateral))
+    return model, load_gains("paper-sim")
+
+
+def test_s_inverse_law_keeps_the_eigenvalues_of_a_plus_bk(sim):
+    model, g = sim
+    c = PredictorObserver(model, g.K, g.L, DelayBounds(4, 7), DelayBounds(3, 5))
+    a_f = model.A + np.outer(c.F, c.KS)
+    a_bk = model.A + np.outer(model.B, g.K[0])
+    np.testing.assert_allclose(
+        np.sort_complex(np.linalg.eigvals(a_f)), np.sort_complex(np.linalg.eigvals(a_bk)), atol=1e-9
+    )
+    assert np.max(np.abs(np.linalg.eigvals(a_bk))) < 1
+
+
+def test_literal_law_is_the_unstable_pitfall_of_the_notes(sim):
+    model, g = sim
+    c = PredictorObserver(model, g.K, g.L, DelayBounds(4, 7), DelayBounds(3, 5), law="literal")
+    rho = np.max(np.abs(np.linalg.eigvals(model.A + np.outer(c.F, c.KS))))
+    assert rho == pytest.approx(9.58, abs=0.01)
+
+
+def test_dlqr_gain_solves_the_riccati_equation(sim):
+    model, _ = sim
+    k = dlqr_gain(model, np.array([0.0, 0.0, 1.0, 1.0]), 10.0)
+    assert np.max(np.abs(np.linalg.eigvals(model.A + np.outer(model.B, k)))) < 1
+    # A gain from a larger input weight is gentler.
+    k_soft = dlqr_gain(model, np.array([0.0, 0.0, 1.0, 1.0]), 1000.0)
+    assert np.linalg.norm(k_soft) < np.linalg.norm(k)
+
+
+def test_mpc_respects_the_input_bound_and_steers_back(sim):
+    model, _ = sim
+    mpc = MPCController(model)
+    mpc.reset(10)
+    u_far = mpc.step(0, np.array([0.0, 0.0, 0.0, 20.0]), 0)  # 20 m left of the path
+    assert u_far == pytest.approx(-0.2, abs=1e-4)
+    mpc.reset(10)
+    u_near = mpc.step(0, np.array([0.0, 0.0, 0.0, 0.1]), 0)
+    assert -0.2 < u_near < 0.0
+
+
+def test_controllers_output_zero_until_the_first_packet(sim):
+    model, g = sim
+    for name in ("lqr", "mpc", "mpc-delay-aware", "proposed"):
+        c = make_controller(name, model, g.K_lqr, g.K, g.L, DelayBounds(4, 7), DelayBounds(3, 5))
+        c.reset(5)
+        assert c.step(0, np.zeros(4), -1) == 0.0
+        assert c.output_delay == -1
+
+
+def test_gonzalez_refuses_to_run_without_its_oracle(sim):
+    model, g = sim
+    c = make_controller("gonzalez", model, g.K_lqr, g.K, g.L, DelayBounds(4, 7), DelayBounds(3, 5))
+    c.reset(5)
+    with pytest.raises(RuntimeError, match="attach_oracle"):
+        c.step(0, np.zeros(4), 0)
+
+
+def test_stale_packet_beyond_h2_is_not_used_for_correction(sim):
+    model, g = sim
+    c = PredictorObserver(model, g.K, g.L, DelayBounds(4, 7), DelayBounds(3, 3))
+    c.reset(40)
+    y = np.array([0.0, 0.0, 0.0, 1.0])
+    for k in range(4, 12):
+        c.step(k, y, 4 if k < 10 else 2)  # at k >= 10 the held packet is 8 steps old
+    z_before = c._z.copy()
+    u = c.step(12, y * 100.0, 3)  # d = 9 > h2: a wild stale measurement must change nothing
+    np.testing.assert_allclose(c._z, model.A @ z_before + c.F * u + c._g[12])
+    assert c.output_delay == 9
+
+
+@pytest.mark.parametrize(
+    ("build", "match"),
+    [
+        (lambda m, g: LQRController(np.zeros(3)).__class__(np.zeros((2, 2))), "K: must have shape"),
+        (
+            lambda m, g: PredictorObserver(
+                m, g.K[:, :3], g.L, DelayBounds(4, 7), DelayBounds(3, 5)
+            ),
+            r"K: must have shape \(1, 4\)",
+        ),
+        (
+            lambda m, g: PredictorObserver(m, g.K, g.L[:3], DelayBounds(4, 7), DelayBounds(3, 5)),
+            r"L: must be a finite \(4, 4\) matrix",
+        ),
+        (lambda m, g: DelayBounds(5, 3), "need h1 <= h2"),
+        (lambda m, g: DelayBounds(-1, 3), "delay bound must be >= 0"),
+        (lambda m, g: MPCConfig(prediction_horizon=0), "prediction_horizon: must be an integer"),
+        (lambda m, g: MPCConfig(control_horizon=20), "control_horizon: must be an integer in"),
+        (lambda m, g: MPCConfig(u_max=float("nan")), "u_max: must be > 0"),
+        (
+            lambda m, g: LinearModelData(np.eye(2) * np.nan, np.ones(2), np.ones(2)),
+            "A: every entry",
+        ),
+        (
+            lambda m, g: make_controller(
+                "pid", m, g.K_lqr, g.K, g.L, DelayBounds(1, 1), DelayBounds(1, 1)
+            ),
+            "controller: unknown name 'pid'; allowed: lqr, mpc",
+        ),
+    ],
+)
+def test_bad_controller_input_names_the_field(sim, build, match):
+    model, g = sim
+    with pytest.raises(ValueError, match=match):
+        build(model, g)

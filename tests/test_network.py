@@ -1,0 +1,123 @@
+import numpy as np
+import pytest
+from scipy.stats import chisquare
+
+from testbed.network import Channel, ChannelConfig, DelayModel
+
+
+def _run(config: ChannelConfig, n: int, seed: int = 0) -> tuple[Channel, np.ndarray]:
+    ch = Channel(config, n, np.random.default_rng(seed))
+    held = np.empty(n, dtype=np.int64)
+    for k in range(n):
+        ch.send(k, float(k))
+        held[k] = ch.deliver(k)
+    return ch, held
+
+
+@pytest.mark.parametrize("rule", ["freshest", "delay-line"])
+@pytest.mark.parametrize(("low", "high"), [(0, 0), (4, 7), (3, 5), (1, 9)])
+def test_no_effective_delay_outside_the_bounds_without_loss(rule, low, high):
+    ch, held = _run(ChannelConfig(DelayModel.uniform(low, high), rule=rule), 3000)
+    k = np.arange(3000)
+    arrived = held >= 0
+    eff = k[arrived] - held[arrived]
+    assert eff.min() >= low and eff.max() <= high
+    # Everything has arrived once the largest delay has passed.
+    assert arrived[high:].all()
+    # The payload held is the one sent with that stamp.
+    np.testing.assert_array_equal(ch.payload[held[arrived], 0], held[arrived])
+
+
+def test_freshest_rule_never_goes_back_in_time_and_drops_stale_packets():
+    ch, held = _run(ChannelConfig(DelayModel.uniform(0, 6)), 2000)
+    assert np.all(np.diff(held) >= 0)
+    log = ch.log()
+    # Some packets were overtaken by newer ones: they arrived but were never used.
+    stale = log[~log.used & ~log.lost & (log.arrival_step < 2000)]
+    assert len(stale) > 100
+    for stamp, arrival in zip(stale.send_step, stale.arrival_step, strict=True):
+        assert held[arrival] > stamp
+
+
+def test_delay_line_reads_exactly_the_drawn_delay():
+    ch, held = _run(ChannelConfig(DelayModel.uniform(4, 7), rule="delay-line"), 2000)
+    k = np.arange(7, 2000)
+    np.testing.assert_array_equal(k - held[k], ch.delay[k])
+    assert np.any(np.diff(held) < 0)  # reads can go back in time, as in the paper's model
+
+
+@pytest.mark.parametrize("rule", ["freshest", "delay-line"])
+def test_drawn_delays_are_uniform(rule):
+    ch, _ = _run(ChannelConfig(DelayModel.uniform(4, 7), rule=rule), 20000, seed=7)
+    counts = np.bincount(ch.delay - 4, minlength=4)
+    assert counts.sum() == 20000 and len(counts) == 4
+    assert chisquare(counts).pvalue > 0.01
+    # and not uniform over a wrong support: the chi-square test can fail
+    assert chisquare(np.bincount(ch.delay - 4, minlength=5)).pvalue < 1e-6
+
+
+def test_sum_model_is_inherent_plus_added():
+    model = DelayModel.sum_of(DelayModel.uniform(2, 6), DelayModel.constant(2))
+    assert model.bounds == (4, 8)
+    draws = model.draw(np.random.default_rng(1), 10000)
+    assert draws.min() == 4 and draws.max() == 8
+    assert set(np.unique(draws)) == {4, 5, 6, 7, 8}
+
+
+@pytest.mark.parametrize("rule", ["freshest", "delay-line"])
+def test_with_loss_the_delay_exceeds_h2_exactly_when_packets_went_missing(rule):
+    h1, h2, n = 4, 7, 5000
+    ch, held = _run(ChannelConfig(DelayModel.uniform(h1, h2), loss=0.3, rule=rule), n, seed=3)
+    log = ch.log()
+    assert log.lost.mean() == pytest.approx(0.3, abs=0.03)
+    k = np.arange(h2, n)
+    eff = k - held[k]
+    over = eff > h2
+    assert over.any()
+    lost = log.lost.to_numpy()
+    if rule == "freshest":
+        # Over the bound exactly when none of the packets stamped k-h2 … k has arrived:
+        # then at least packet k-h2, which would have arrived by k, went missing.
+        for kk, is_over in zip(k, over, strict=True):
+            stamps = np.arange(kk - h2, kk + 1)
+            arrived_any = np.any(~lost[stamps] & (ch.arrival[stamps] <= kk))
+            assert is_over == (not arrived_any)
+            if is_over:
+                assert lost[kk - h2]
+    else:
+        # A read of a lost packet repeats the previous read: over the bound only then.
+        read = k - ch.delay[k]
+        assert np.all(lost[read[over]])
+    # Without loss, never over the bound.
+    ch0, held0 = _run(ChannelConfig(DelayModel.uniform(h1, h2), rule=rule), n, seed=3)
+    assert np.all(k - held0[k] <= h2)
+
+
+def test_same_seed_same_channel():
+    a, ha = _run(ChannelConfig(DelayModel.uniform(0, 9), loss=0.1), 500, seed=11)
+    b, hb = _run(ChannelConfig(DelayModel.uniform(0, 9), loss=0.1), 500, seed=11)
+    np.testing.assert_array_equal(ha, hb)
+    assert a.log().equals(b.log())
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"kind": "uniform", "low": 5, "high": 3}, r"need low <= high \(h1 <= h2\)"),
+        ({"kind": "uniform", "low": -1, "high": 3}, "low: must be >= 0 steps"),
+        ({"kind": "uniform", "low": 1.5, "high": 3}, "low: must be an integer"),
+        ({"kind": "gamma", "low": 1, "high": 3}, "kind: unknown delay model 'gamma'"),
+    ],
+)
+def test_bad_delay_models_name_the_field(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        DelayModel(**kwargs)
+
+
+def test_bad_channel_settings_name_the_field():
+    with pytest.raises(ValueError, match=r"loss: must be a probability in \[0, 1\)"):
+        ChannelConfig(DelayModel.constant(1), loss=1.0)
+    with pytest.raises(ValueError, match="loss: must be a probability"):
+        ChannelConfig(DelayModel.constant(1), loss=float("nan"))
+    with pytest.raises(ValueError, match="rule: must be 'freshest' or 'delay-line'"):
+        ChannelConfig(DelayModel.constant(1), rule="fifo")
