@@ -12,7 +12,10 @@ curvature of the planned path enters the prediction over the horizon (preview).
 
 The problem is built once in cvxpy, DPP-parametrised in the initial state and the curvature
 preview, and solved with OSQP warm-started from the previous solution: a step only writes
-the parameters' values.
+the parameters' values (``backend="cvxpy"``). cvxpy re-stuffs its sparse matrices on every
+solve (≈ 1 ms here), so the default backend (``backend="osqp"``) hands the same QP, condensed
+once to ½ uᵀ H u + (M_x x0 + M_ρ ρ)ᵀ u with |u| ≤ u_max, to a persistent OSQP solver and only
+updates its linear term each step (≈ 0.05 ms); the tests check that both backends agree.
 
 The delay-aware variant is the baseline a practitioner would pick (Autoware's lateral MPC
 predicts its initial state over the known delay): the delayed measurement is propagated over
@@ -23,9 +26,12 @@ after it was sent), and the MPC starts from that predicted state.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import cvxpy as cp
 import numpy as np
+import osqp
+from scipy import sparse
 
 from controllers.base import Controller, DelayBounds, LinearModelData
 
@@ -88,19 +94,25 @@ class MPCController(Controller):
     Args:
         model: the nominal discrete model.
         config: the design parameters.
-        solver: a cvxpy QP solver name (OSQP by default).
+        backend: ``osqp`` (the condensed QP in a persistent OSQP solver) or ``cvxpy`` (the
+            DPP-parametrised cvxpy problem solved with OSQP through cvxpy).
     """
 
     name = "mpc"
 
     def __init__(
-        self, model: LinearModelData, config: MPCConfig | None = None, solver: str = "OSQP"
+        self,
+        model: LinearModelData,
+        config: MPCConfig | None = None,
+        backend: Literal["osqp", "cvxpy"] = "osqp",
     ) -> None:
         n = model.n
         super().__init__(n)
+        if backend not in ("osqp", "cvxpy"):
+            raise ValueError(f"backend: must be 'osqp' or 'cvxpy', got {backend!r}")
         self.model = model
         self.config = (config or MPCConfig()).for_states(n)
-        self.solver = solver
+        self.backend = backend
         self._build()
 
     def _build(self) -> None:
@@ -135,6 +147,25 @@ class MPCController(Controller):
         if not self._problem.is_dpp():
             raise RuntimeError("mpc: problem is not DPP")
         self._n_p = n_p
+        # The same QP condensed: cost = uᵀ (GᵀW²G + w_u² TᵀT) u + 2 (W²G)ᵀ (Φ x0 + Γ_ρ ρ) u + c.
+        g = gamma @ blocking
+        w2 = np.diag(w**2)
+        hess = 2.0 * (g.T @ w2 @ g + cfg.input_weight**2 * blocking.T @ blocking)
+        self._q_x = 2.0 * g.T @ w2 @ phi
+        self._q_rho = 2.0 * g.T @ w2 @ gamma_rho
+        self._osqp = osqp.OSQP()
+        self._osqp.setup(
+            P=sparse.csc_matrix(np.triu(hess)),
+            q=np.zeros(n_c),
+            A=sparse.identity(n_c, format="csc"),
+            l=np.full(n_c, -cfg.u_max),
+            u=np.full(n_c, cfg.u_max),
+            verbose=False,
+            warm_starting=True,
+            polishing=False,
+            eps_abs=1e-7,
+            eps_rel=1e-7,
+        )
 
     def reset(self, n_steps: int, curvature: np.ndarray | None = None) -> None:
         """Prepare a run; the curvature preview is padded with its last value."""
@@ -145,14 +176,20 @@ class MPCController(Controller):
 
     def solve(self, x0: np.ndarray, start: int) -> float:
         """First input of the optimal plan from state ``x0`` with preview from step ``start``."""
-        self._x0.value = x0
         start = min(start, len(self._rho_pad) - self._n_p)
-        self._rho.value = self._rho_pad[start : start + self._n_p]
-        try:
-            self._problem.solve(solver=self.solver, warm_start=True)
-        except cp.error.SolverError:
-            return self._last_u
-        u = self._u.value
+        rho = self._rho_pad[start : start + self._n_p]
+        if self.backend == "osqp":
+            self._osqp.update(q=self._q_x @ x0 + self._q_rho @ rho)
+            result = self._osqp.solve(raise_error=False)
+            u = result.x if result.info.status_val in (1, 2) else None
+        else:
+            self._x0.value = x0
+            self._rho.value = rho
+            try:
+                self._problem.solve(solver=cp.OSQP, warm_start=True)
+            except cp.error.SolverError:
+                return self._last_u
+            u = self._u.value
         if u is None or not np.isfinite(u[0]):
             return self._last_u  # a failed solve holds the previous command
         return float(np.clip(u[0], -self.config.u_max, self.config.u_max))
@@ -182,9 +219,9 @@ class DelayAwareMPC(MPCController):
         model: the nominal discrete model.
         input_bounds: [h1^I, h2^I]; the prediction assumes the mid-range delay h̄.
         config: the design parameters.
-        max_output_delay: largest d^O to precompute for (staler packets are propagated with
-            the largest precomputed horizon's matrices repeatedly applied).
-        solver: a cvxpy QP solver name.
+        max_output_delay: largest d^O to precompute for (a staler packet is propagated as if
+            it were this old).
+        backend: as for :class:`MPCController`.
     """
 
     name = "mpc-delay-aware"
@@ -195,9 +232,9 @@ class DelayAwareMPC(MPCController):
         input_bounds: DelayBounds,
         config: MPCConfig | None = None,
         max_output_delay: int = 20,
-        solver: str = "OSQP",
+        backend: Literal["osqp", "cvxpy"] = "osqp",
     ) -> None:
-        super().__init__(model, config, solver)
+        super().__init__(model, config, backend)
         self.h_bar = input_bounds.mean
         a, b, p = model.A, model.B, model.P
         self._d_max = max_output_delay

@@ -88,7 +88,8 @@ class ReferencePath:
         """Project a world point onto the path.
 
         Args:
-            px, py: the point [m].
+            px: the point's x [m].
+            py: the point's y [m].
             hint: sample index to search around (the previous projection); the whole path is
                 searched when None.
         """

@@ -118,3 +118,20 @@ def test_bad_controller_input_names_the_field(sim, build, match):
     model, g = sim
     with pytest.raises(ValueError, match=match):
         build(model, g)
+
+
+def test_condensed_osqp_backend_agrees_with_the_cvxpy_problem(sim):
+    model, _ = sim
+    fast, reference = MPCController(model), MPCController(model, backend="cvxpy")
+    n = 120
+    rho = np.random.default_rng(1).normal(0.0, 0.02, n)
+    fast.reset(n, rho)
+    reference.reset(n, rho)
+    rng = np.random.default_rng(0)
+    saturated = 0
+    for k in range(n):
+        y = rng.normal(0.0, [0.05, 0.05, 0.1, 1.5])
+        u_fast, u_ref = fast.step(k, y, k - 3), reference.step(k, y, k - 3)
+        assert u_fast == pytest.approx(u_ref, abs=1e-5)
+        saturated += abs(u_ref) > 0.2 - 1e-6
+    assert saturated > 5  # the comparison covers the constrained case too

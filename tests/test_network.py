@@ -89,7 +89,7 @@ def test_with_loss_the_delay_exceeds_h2_exactly_when_packets_went_missing(rule):
         read = k - ch.delay[k]
         assert np.all(lost[read[over]])
     # Without loss, never over the bound.
-    ch0, held0 = _run(ChannelConfig(DelayModel.uniform(h1, h2), rule=rule), n, seed=3)
+    _, held0 = _run(ChannelConfig(DelayModel.uniform(h1, h2), rule=rule), n, seed=3)
     assert np.all(k - held0[k] <= h2)
 
 

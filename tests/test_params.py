@@ -64,9 +64,9 @@ def test_unknown_and_missing_vehicle_keys_are_named():
 
 
 def test_missing_file_and_unknown_set_are_reported(tmp_path):
-    with pytest.raises(ValueError, match="file not found"):
+    with pytest.raises(ValueError, match=r"nope\.toml: file not found"):
         load_vehicle(tmp_path / "nope.toml")
-    with pytest.raises(ValueError, match="shipped sets are .*cs55.*hatchback"):
+    with pytest.raises(ValueError, match=r"shipped sets are .*cs55.*hatchback"):
         load_vehicle("limousine")
 
 
@@ -79,5 +79,5 @@ def test_gain_of_the_wrong_shape_names_the_field():
         GainSet(3, [0.0, np.nan, 0.0], np.zeros(3), np.eye(3))
     with pytest.raises(ValueError, match="n_states: must be 3 or 4"):
         GainSet(5, np.zeros(5), np.zeros(5), np.eye(5))
-    with pytest.raises(ValueError, match="g.toml: gain: unknown key"):
+    with pytest.raises(ValueError, match=r"g\.toml: gain: unknown key"):
         gains_from_dict({"n_states": 3, "K_lqr": [0, 0, 0], "K": [0, 0, 0], "gain": 1}, "g.toml")
