@@ -1,0 +1,283 @@
+r"""``testbed certify``: check Theorem 1 + Lemma 1 for a scenario's (or explicit) gains and bounds.
+
+Examples::
+
+    testbed certify paper-sim
+    testbed certify --vehicle hatchback --gains paper-sim --speed 5 --states 4 \\
+        --output-delay 4 7 --input-delay 3 5 --uncertainty 0.1
+
+The model uncertainty is a ± band on both cornering stiffnesses together (``--uncertainty 0.1`` is
+±10 %): (ΔA, ΔB) = δ·band·(c_f ∂/∂c_f + c_r ∂/∂c_r)(A, B), |δ| ≤ 1, widened to a full block
+(:meth:`controllers.stability.Uncertainty.from_directions`). The derivatives are central
+differences of the discretised model.
+
+Writes ``certificate.json`` (verdict, β, margin, reason, μ_i per d^O) to ``--out DIR``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from controllers.stability import Certificate, DelayBounds, Uncertainty, certify
+from testbed.lateral_model import LateralModel
+from testbed.params import GainSet, LateralParams, load_gains, load_vehicle
+
+RUNS_DIR = Path(__file__).resolve().parents[2] / "runs"
+
+
+@dataclass(frozen=True)
+class Problem:
+    """Everything a certificate or a design needs.
+
+    Attributes:
+        name: label for output directories.
+        lateral: the controller's nominal lateral parameters.
+        speed: [m/s].
+        n_states: 3 or 4.
+        dt: control period [s].
+        gains: the gain set (K, L used).
+        bounds: delay bounds [steps].
+        band: relative band on the cornering stiffnesses (0 for none).
+        law: ``predicted`` (u = K S⁻¹ Ẑ) or ``literal``.
+    """
+
+    name: str
+    lateral: LateralParams
+    speed: float
+    n_states: int
+    dt: float
+    gains: GainSet
+    bounds: DelayBounds
+    band: float
+    law: str = "predicted"
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.band) and 0 <= self.band < 1):
+            raise ValueError(f"uncertainty: relative band must be in [0, 1), got {self.band}")
+        if self.gains.n_states != self.n_states:
+            raise ValueError(
+                f"gains: set {self.gains.name!r} has n_states = {self.gains.n_states}, "
+                f"the model has {self.n_states}"
+            )
+        if self.law not in ("predicted", "literal"):
+            raise ValueError(f"law: got {self.law!r}; allowed: predicted, literal")
+
+    @property
+    def model(self) -> LateralModel:
+        """The controller's discrete model."""
+        return LateralModel.from_params(self.lateral, self.dt, self.speed, self.n_states)
+
+    def uncertainty(self) -> Uncertainty:
+        """The stiffness-band uncertainty (γ = band)."""
+        m = self.model
+        if self.band == 0:
+            return Uncertainty.none(m.n_states, 1)
+        dA, dB = stiffness_directions(self.lateral, self.dt, self.speed, self.n_states)
+        return Uncertainty.from_directions(dA, dB, self.band)
+
+    def plants(self, n_seeds: int, seed: int = 0) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Linear plants with one stiffness scale per seed, uniform in [1 - band, 1 + band]."""
+        rng = np.random.default_rng(seed)
+        out = []
+        for s in rng.uniform(1 - self.band, 1 + self.band, size=n_seeds):
+            p = dataclasses.replace(
+                self.lateral, c_f=self.lateral.c_f * s, c_r=self.lateral.c_r * s
+            )
+            mm = LateralModel.from_params(p, self.dt, self.speed, self.n_states)
+            out.append((np.array(mm.A), np.array(mm.B)))
+        return out
+
+
+def stiffness_directions(
+    p: LateralParams, dt: float, v: float, n_states: int, rel: float = 1e-4
+) -> tuple[np.ndarray, np.ndarray]:
+    """(c_f ∂/∂c_f + c_r ∂/∂c_r) of the discrete (A, B): the change per unit relative stiffness.
+
+    Returns:
+        dA (n, n) and dB (n,), by central differences with relative step ``rel``.
+    """
+
+    def ab(scale: float) -> tuple[np.ndarray, np.ndarray]:
+        q = dataclasses.replace(p, c_f=p.c_f * scale, c_r=p.c_r * scale)
+        m = LateralModel.from_params(q, dt, v, n_states)
+        return np.array(m.A), np.array(m.B)
+
+    (a1, b1), (a0, b0) = ab(1 + rel), ab(1 - rel)
+    return (a1 - a0) / (2 * rel), (b1 - b0) / (2 * rel)
+
+
+def add_problem_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options shared by ``certify`` and ``design``."""
+    parser.add_argument("scenario", nargs="?", help="shipped scenario name or TOML path")
+    parser.add_argument("--vehicle", default=None, help="vehicle set (hatchback, cs55 or path)")
+    parser.add_argument("--gains", default=None, help="gain set (paper-sim, paper-field or path)")
+    parser.add_argument("--speed", type=float, default=None, help="speed [m/s]")
+    parser.add_argument("--states", type=int, default=None, choices=(3, 4), help="model states")
+    parser.add_argument("--dt", type=float, default=None, help="control period [s] (0.05)")
+    parser.add_argument("--output-delay", type=int, nargs=2, metavar=("H1", "H2"), default=None)
+    parser.add_argument("--input-delay", type=int, nargs=2, metavar=("H1", "H2"), default=None)
+    parser.add_argument(
+        "--uncertainty", type=float, default=0.0, help="relative band on c_f, c_r (0.1 = ±10 %%)"
+    )
+    parser.add_argument("--law", choices=("predicted", "literal"), default=None)
+    parser.add_argument("--multipliers", choices=("identity", "diagonal"), default="identity")
+    parser.add_argument("--out", type=Path, default=None, help="output directory")
+
+
+def problem_from_args(args: argparse.Namespace) -> Problem:
+    """Resolve a scenario and/or explicit options to a :class:`Problem` (explicit options win)."""
+    lateral, speed, n_states, dt, gains, bo, bi, law = (
+        None,
+        None,
+        None,
+        0.05,
+        None,
+        None,
+        None,
+        None,
+    )
+    name = "explicit"
+    if args.scenario:
+        from testbed.scenario import load_scenario
+
+        sc = load_scenario(args.scenario)
+        name = sc.name
+        lateral, speed, n_states, dt, gains = (
+            sc.controller_vehicle.lateral,
+            sc.speed,
+            sc.n_states,
+            sc.dt,
+            sc.gains,
+        )
+        bo = (sc.output_bounds.low, sc.output_bounds.high)
+        bi = (sc.input_bounds.low, sc.input_bounds.high)
+        law = "predicted" if sc.law == "s-inverse" else "literal"
+    if args.vehicle:
+        lateral = load_vehicle(args.vehicle).lateral
+    if lateral is None:
+        raise ValueError("vehicle: give a SCENARIO or --vehicle (hatchback, cs55 or a TOML path)")
+    if args.gains:
+        gains = load_gains(args.gains)
+    if gains is None:
+        raise ValueError("gains: give a SCENARIO or --gains (paper-sim, paper-field or a path)")
+    speed = args.speed if args.speed is not None else (speed if speed is not None else lateral.v)
+    if not (np.isfinite(speed) and speed > 0):
+        raise ValueError(f"speed: must be > 0 m/s, got {speed}")
+    n_states = args.states or n_states or gains.n_states
+    dt = args.dt if args.dt is not None else dt
+    if not (np.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt: must be > 0 s, got {dt}")
+    bo = tuple(args.output_delay) if args.output_delay else bo
+    bi = tuple(args.input_delay) if args.input_delay else bi
+    if bo is None or bi is None:
+        raise ValueError(
+            "output-delay, input-delay: give a SCENARIO or both --output-delay H1 H2 "
+            "and --input-delay H1 H2"
+        )
+    try:
+        bounds = DelayBounds(bo[0], bo[1], bi[0], bi[1])
+    except ValueError as exc:
+        flag = "output-delay" if "out" in str(exc).split(":")[0] else "input-delay"
+        raise ValueError(f"--{flag}: {exc}") from None
+    law = args.law or law or "predicted"
+    return Problem(
+        name,
+        lateral,
+        float(speed),
+        int(n_states),
+        float(dt),
+        gains,
+        bounds,
+        float(args.uncertainty),
+        law,
+    )
+
+
+def run_certificate(
+    prob: Problem,
+    multipliers: str = "identity",
+    K: np.ndarray | None = None,
+    L: np.ndarray | None = None,
+) -> Certificate:
+    """Certificate of a problem (its gains unless K, L are given)."""
+    m = prob.model
+    return certify(
+        m.A,
+        m.B,
+        prob.gains.K if K is None else K,
+        prob.gains.L if L is None else L,
+        prob.bounds,
+        prob.uncertainty(),
+        law=prob.law,
+        multipliers=multipliers,
+    )
+
+
+def certificate_dict(prob: Problem, cert: Certificate, multipliers: str) -> dict:
+    """JSON-ready record of a certificate."""
+    b = prob.bounds
+    return {
+        "problem": {
+            "name": prob.name,
+            "speed": prob.speed,
+            "n_states": prob.n_states,
+            "dt": prob.dt,
+            "gains": prob.gains.name,
+            "output_delay": [b.h1_out, b.h2_out],
+            "input_delay": [b.h1_in, b.h2_in],
+            "uncertainty_band": prob.band,
+            "law": prob.law,
+            "multipliers": multipliers,
+        },
+        "certified": cert.certified,
+        "beta": None if not cert.certified else cert.beta,
+        "margin": cert.margin,
+        "reason": cert.reason,
+        "max_eig": None if not np.isfinite(cert.max_eig) else cert.max_eig,
+        "spectral_radius": cert.spectral_radius,
+        "channels": {str(k): list(v) for k, v in cert.channels.items()},
+        "mu": {str(k): v for k, v in cert.mu.items()},
+        "n_solves": cert.n_solves,
+        "seconds": cert.seconds,
+    }
+
+
+def out_dir(args: argparse.Namespace, prob: Problem, what: str) -> Path:
+    """``--out`` or a new directory under runs/."""
+    if args.out is not None:
+        d = Path(args.out)
+    else:
+        d = RUNS_DIR / f"{time.strftime('%Y%m%d-%H%M%S')}-{what}-{prob.name}"
+    d.mkdir(parents=True, exist_ok=True)
+    return d
+
+
+def _main(args: argparse.Namespace) -> int:
+    prob = problem_from_args(args)
+    cert = run_certificate(prob, args.multipliers)
+    d = out_dir(args, prob, "certify")
+    (d / "certificate.json").write_text(
+        json.dumps(certificate_dict(prob, cert, args.multipliers), indent=2)
+    )
+    print(cert.summary())
+    print(f"wrote {d / 'certificate.json'} ({cert.seconds:.2f} s, {cert.n_solves} LMI solves)")
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``certify`` sub-command."""
+    p = subparsers.add_parser(
+        "certify",
+        help="check Theorem 1 + Lemma 1 for a scenario's gains",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    add_problem_arguments(p)
+    p.set_defaults(func=_main)

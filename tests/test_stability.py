@@ -1,0 +1,271 @@
+import numpy as np
+import pytest
+
+from controllers.stability import (
+    DelayBounds,
+    Uncertainty,
+    certify,
+    interconnection,
+    lemma1_matrix,
+    predictor_scaling,
+    predictor_scaling_inv,
+    recheck,
+)
+from testbed.cli import main
+from testbed.delay_map import simulate
+from testbed.lateral_model import LateralModel
+from testbed.params import load_gains, load_vehicle
+
+
+@pytest.fixture(scope="module")
+def sim4():
+    m = LateralModel.from_params(load_vehicle("hatchback").lateral, 0.05, 5.0, 4)
+    return m, load_gains("paper-sim")
+
+
+@pytest.fixture(scope="module")
+def field3():
+    m = LateralModel.from_params(load_vehicle("cs55").lateral, 0.05, 3.5, 3)
+    return m, load_gains("paper-field")
+
+
+def _rho(M):
+    return float(np.abs(np.linalg.eigvals(M)).max())
+
+
+def test_mu_closed_forms(sim4):
+    m, g = sim4
+    ic = interconnection(m.A, m.B, g.K, g.L, DelayBounds(4, 7, 3, 5), Uncertainty.none(4), 6)
+    assert ic.mu["mu1"] == pytest.approx((3 + 5 - 2) / 2)  # ½Σ_j (h_j − 1), taps >= 0
+    assert ic.mu["mu7"] == 5.0  # d − 1
+
+
+def test_s_inverse_is_accurate(field3):
+    m, _ = field3
+    S, Si = predictor_scaling(m.A, 4, 8), predictor_scaling_inv(m.A, 4, 8)
+    assert np.linalg.cond(S) > 1e9  # why S⁻¹ is not taken by inversion
+    assert np.allclose(Si @ S, np.eye(3), atol=1e-4)
+
+
+def test_known_answer_nominal_blocks(sim4):
+    # γ = γ̃ = 0 and h1^I = h2^I: only the diagonal blocks A + BK and A − L remain.
+    m, g = sim4
+    c = certify(m.A, m.B, g.K, g.L, DelayBounds(4, 7, 3, 3), None, beta_tol=1e-4)
+    rho = max(_rho(m.A + m.B[:, None] @ g.K), _rho(m.A - g.L))
+    assert c.certified
+    assert rho - 1e-6 <= c.beta <= rho + 2e-3
+    assert c.max_eig < 0
+
+
+def test_known_answer_unstable_observer(sim4):
+    m, g = sim4
+    c = certify(m.A, m.B, g.K, -g.L, DelayBounds(4, 7, 3, 3), None)  # A + L is unstable
+    assert not c.certified
+    assert "spectral radius" in c.reason
+
+
+def test_literal_law_is_not_certified(sim4):
+    m, g = sim4
+    c = certify(m.A, m.B, g.K, g.L, DelayBounds(4, 7, 3, 3), None, law="literal")
+    assert not c.certified
+    assert c.spectral_radius > 1  # the pitfall of the notes: |eig| ≈ 9.6
+
+
+def test_growing_range_never_helps(sim4):
+    m, g = sim4
+    prev_ok, prev_beta = True, 0.0
+    for h2o in (4, 5, 7):  # nested output ranges, fixed input range (same law)
+        c = certify(m.A, m.B, g.K, g.L, DelayBounds(4, h2o, 3, 4), None)
+        assert not (c.certified and not prev_ok)
+        if c.certified:
+            assert c.beta >= prev_beta - 1e-3
+            prev_beta = c.beta
+        prev_ok = c.certified
+    verdicts = [
+        certify(m.A, m.B, g.K, g.L, DelayBounds(4, 7, 3, h2i), None).certified
+        for h2i in (3, 4, 5, 6)
+    ]
+    assert verdicts == sorted(verdicts, reverse=True)  # once lost, never regained
+
+
+def test_theorem1_reproduces_the_loop(sim4):
+    """Ā, B̄ with the true signals reproduce the simulated predictor-observer exactly (γ = 0)."""
+    m, g = sim4
+    A, B, n = m.A, m.B[:, None], 4
+    b = DelayBounds(4, 6, 3, 5)
+    h = (b.h1_in, b.h2_in)
+    S, Si = predictor_scaling(A, *h), predictor_scaling_inv(A, *h)
+    Kt = g.K @ Si
+    Ai = np.linalg.inv(A)
+    rng = np.random.default_rng(0)
+    T, H = 80, 20
+    x = np.zeros((T + 1, n))
+    x[: H + 1] = [0, 0, 0, 1.0]
+    u = np.zeros(T + 1)
+    zh = np.zeros((T + 1, n))
+    Z = np.zeros((T + 1, n))
+    ep = np.zeros((T + 1, n))
+    wd = np.zeros(T + 1)
+    dO = rng.integers(b.h1_out, b.h2_out + 1, T + 1)
+    dI = rng.integers(*h, size=T + 1)
+    dI = np.clip(dI + rng.integers(0, 2, T + 1), *h)
+
+    def phi(k, hj):
+        return 0.5 * sum(
+            np.linalg.matrix_power(Ai, i + 1) @ B[:, 0] * u[k - hj + i] for i in range(hj)
+        )
+
+    for k in range(H, T):
+        d = dO[k]
+        omb = 0.5 * sum(
+            np.linalg.matrix_power(A, d - i - 1) @ B[:, 0] * u[k - d + i - hj]
+            for hj in h
+            for i in range(d)
+        )
+        zbar = np.linalg.matrix_power(A, d) @ x[k - d] + omb + phi(k, h[0]) + phi(k, h[1])
+        Z[k] = x[k] + phi(k, h[0]) + phi(k, h[1])
+        ep[k] = Z[k] - zbar
+        u[k] = (Kt @ zh[k])[0]
+        zh[k + 1] = A @ zh[k] + (S @ B)[:, 0] * u[k] + g.L @ (zbar - zh[k])
+        wd[k] = (u[k - dI[k]] - 0.5 * (u[k - h[0]] + u[k - h[1]])) / (0.5 * b.tau)
+        x[k + 1] = A @ x[k] + B[:, 0] * u[k - dI[k]]
+    for k in range(H + 10, T - 1):
+        ic = interconnection(A, m.B, g.K, g.L, b, Uncertainty.none(4), int(dO[k]))
+        names = [c.name for c in ic.channels]
+        assert names == ["d", "d_tilde"]  # x(k-1), u(k-1) and the other channels drop out (R10)
+        mu8 = ic.mu["mu8"]
+        e = Z[k] - zh[k]
+        X = np.concatenate([Si @ Z[k], [u[k - 1]], e])  # x(k-1) is dropped (R10)
+        W = np.concatenate([[wd[k]], ep[k] / mu8])
+        X1 = ic.A_bar @ X + ic.B_bar @ W
+        e1 = Z[k + 1] - zh[k + 1]
+        # Z(k+1) needs u(k+1)-free terms only: compare ζ(k+1) = S⁻¹ Z(k+1).
+        Z1 = x[k + 1] + phi(k + 1, h[0]) + phi(k + 1, h[1])
+        assert np.allclose(X1, np.concatenate([Si @ Z1, [u[k]], e1]), atol=1e-8)
+        # R3: ep = (τ/2) Σ_i A^{d-i-1} B w_d(k-d+i), and |ep| stays within μ8 of the w_d history.
+        d = int(dO[k])
+        ref = (
+            0.5
+            * b.tau
+            * sum(np.linalg.matrix_power(A, d - i - 1) @ B[:, 0] * wd[k - d + i] for i in range(d))
+        )
+        assert np.allclose(ep[k], ref, atol=1e-9)
+        # the output row of both channels is v(k) = u(k) − u(k−1)
+        Y = ic.C_bar @ X
+        assert np.allclose(Y, u[k] - u[k - 1], atol=1e-9)
+
+
+def test_recheck_rejects_a_wrong_P(sim4):
+    m, g = sim4
+    b = DelayBounds(4, 5, 3, 3)
+    c = certify(m.A, m.B, g.K, g.L, b, None)
+    ics = [interconnection(m.A, m.B, g.K, g.L, b, Uncertainty.none(4), d) for d in b.output_delays]
+    assert recheck(ics, c.P, c.beta, None) < 0
+    assert recheck(ics, np.eye(c.P.shape[0]), c.beta, None) > 0
+    M = lemma1_matrix(ics[0], c.P, c.beta)
+    assert np.allclose(M, M.T)
+
+
+def test_paper_table2_verdict(sim4):
+    """Table 2 gains, paper-sim bounds: measured NOT certified (see docs/certificate.md)."""
+    m, g = sim4
+    c = certify(m.A, m.B, g.K, g.L, DelayBounds(4, 7, 3, 5), None)
+    assert not c.certified
+    assert "d_tilde" in c.reason.split("alone infeasible:")[1]
+    assert c.spectral_radius < 1  # the nominal loop itself is stable
+
+
+def test_paper_table6_verdict(field3):
+    m, g = field3
+    c = certify(m.A, m.B, g.K, g.L, DelayBounds(6, 7, 4, 8), None)
+    assert not c.certified
+    assert c.spectral_radius < 1
+    c_const = certify(m.A, m.B, g.K, g.L, DelayBounds(6, 7, 4, 5), None)
+    assert c_const.certified  # a narrower input range is certified
+
+
+def test_soundness_tiny_grid(sim4):
+    m, g = sim4
+    plants = [(np.array(m.A), np.array(m.B))] * 4
+    for h2o, h2i in [(2, 1), (5, 4), (7, 5), (8, 6)]:
+        b = DelayBounds(1, h2o, 1 if h2i >= 1 else 0, h2i)
+        c = certify(m.A, m.B, g.K, g.L, b, None)
+        s = simulate(m.A, m.B, g.K, g.L, b, plants, n_steps=400, seed=1)
+        if c.certified:
+            assert s.diverged_fraction == 0.0
+    # and the simulator does see divergence where it happens (the literal law)
+    s = simulate(m.A, m.B, g.K, g.L, DelayBounds(4, 7, 3, 5), plants, n_steps=300, law="literal")
+    assert s.diverged_fraction == 1.0
+
+
+def test_bad_input_errors(sim4):
+    m, g = sim4
+    with pytest.raises(ValueError, match="h2_out"):
+        DelayBounds(7, 4, 3, 5)
+    with pytest.raises(ValueError, match="h2_in"):
+        DelayBounds(4, 7, 5, 3)
+    with pytest.raises(ValueError, match="A: singular"):
+        certify(np.diag([1.0, 0.0, 1.0, 1.0]), m.B, g.K, g.L, DelayBounds(1, 1, 1, 1))
+    with pytest.raises(ValueError, match="K: must have shape"):
+        certify(m.A, m.B, np.ones((1, 3)), g.L, DelayBounds(1, 1, 1, 1))
+    with pytest.raises(ValueError, match="L: must have shape"):
+        certify(m.A, m.B, g.K, np.eye(3), DelayBounds(1, 1, 1, 1))
+
+
+@pytest.mark.parametrize(
+    ("argv", "field"),
+    [
+        (["--output-delay", "7", "4", "--input-delay", "3", "5"], "output-delay"),
+        (["--output-delay", "4", "7", "--input-delay", "5", "3"], "input-delay"),
+        (
+            [
+                "--output-delay",
+                "4",
+                "7",
+                "--input-delay",
+                "3",
+                "5",
+                "--gains",
+                "paper-field",
+                "--states",
+                "4",
+            ],
+            "gains",
+        ),
+    ],
+)
+def test_cli_bad_input_exit_2(argv, field, capsys, tmp_path):
+    base = ["certify", "--vehicle", "hatchback", "--out", str(tmp_path)]
+    if "--gains" not in argv:
+        base += ["--gains", "paper-sim"]
+    assert main(base + argv) == 2
+    assert field in capsys.readouterr().err
+
+
+def test_cli_certify_writes_json(tmp_path, capsys):
+    rc = main(
+        [
+            "certify",
+            "--vehicle",
+            "hatchback",
+            "--gains",
+            "paper-sim",
+            "--speed",
+            "5",
+            "--states",
+            "4",
+            "--output-delay",
+            "4",
+            "7",
+            "--input-delay",
+            "3",
+            "3",
+            "--out",
+            str(tmp_path),
+        ]
+    )
+    assert rc == 0
+    import json
+
+    data = json.loads((tmp_path / "certificate.json").read_text())
+    assert data["certified"] is True and 0 < data["beta"] < 1
