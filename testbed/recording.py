@@ -187,16 +187,7 @@ def blueprint_layout(runlog: RunLog) -> dict[str, list[str]]:
         is left out when none of its series has a finite sample.
     """
     logged = set(_scalar_series(runlog))
-    layout: dict[str, list[str]] = {
-        "World": [
-            "world/road/edges",
-            "world/road/lanes",
-            "world/reference",
-            "world/trajectory",
-            "world/vehicle",
-            "world/vehicle/body",
-        ]
-    }
+    layout: dict[str, list[str]] = {"World": _world_entities(runlog)}
     for s in STATE_NAMES_4:
         for prefix, title in (("states", "Actuator time"), ("controller", "Controller time")):
             kinds = ("actual", "measured", "predicted")
@@ -213,6 +204,24 @@ def blueprint_layout(runlog: RunLog) -> dict[str, list[str]]:
         if paths:
             layout[title] = paths
     return layout
+
+
+def _pose(runlog: RunLog) -> tuple[np.ndarray, np.ndarray]:
+    """World CG positions (n, 2) [m] and yaw (n,) [rad]."""
+    df = runlog.frame
+    return df[["pos_x", "pos_y"]].to_numpy(dtype=float), df["yaw"].to_numpy(dtype=float)
+
+
+def _world_entities(runlog: RunLog) -> list[str]:
+    """The world entities a run logs: the trajectory needs two poses, the vehicle one."""
+    xy, yaw = _pose(runlog)
+    finite = np.all(np.isfinite(xy), axis=1)
+    entities = ["world/road/edges", "world/road/lanes", "world/reference", "world/vehicle/body"]
+    if np.count_nonzero(finite) >= 2:
+        entities.append("world/trajectory")
+    if np.any(finite & np.isfinite(yaw)):
+        entities.append("world/vehicle")
+    return entities
 
 
 def _check(runlog: RunLog) -> None:
@@ -234,7 +243,6 @@ def _log_world(
     body: BodyParams,
     times: np.ndarray,
 ) -> None:
-    df = runlog.frame
     markings = path.lane_markings()
     edges = [v for k, v in sorted(markings.items()) if "/edge_" in k]
     lanes = [v for k, v in sorted(markings.items()) if "/lane_" in k]
@@ -265,7 +273,7 @@ def _log_world(
             ),
         ),
     ]
-    xy = df[["pos_x", "pos_y"]].to_numpy(dtype=float)
+    xy, yaw = _pose(runlog)
     finite = np.all(np.isfinite(xy), axis=1)
     if np.count_nonzero(finite) >= 2:
         static.append(
@@ -276,7 +284,6 @@ def _log_world(
         )
     for entity, archetype in static:
         rec.log(entity, archetype, static=True)
-    yaw = df["yaw"].to_numpy(dtype=float)
     ok = finite & np.isfinite(yaw)
     half = yaw[ok] / 2
     quat = np.column_stack([np.zeros_like(half), np.zeros_like(half), np.sin(half), np.cos(half)])

@@ -1,0 +1,263 @@
+"""Rerun recordings: written from a real closed-loop run, read back from the .rrd file."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pytest
+from rerun.chunk import RrdReader
+
+from controllers.base import DelayBounds, LinearModelData
+from controllers.factory import make_controller
+from testbed.lateral_model import STATE_NAMES_4, LateralModel
+from testbed.loop import RunLog, run_closed_loop
+from testbed.network import ChannelConfig, DelayModel
+from testbed.params import load_gains, load_vehicle
+from testbed.plant import InitialCondition, LinearPlant, SensorNoise
+from testbed.recording import (
+    blueprint_layout,
+    read_blueprint_contents,
+    read_recording_summary,
+    recording_id,
+    spawn_viewer,
+    write_recording,
+)
+from testbed.road import lane_change
+
+N_STEPS = 100
+PATH = lane_change()
+
+
+def _run(
+    n_states: int = 4,
+    n_steps: int = N_STEPS,
+    seed: int = 3,
+    divergence_limit: float = 5.0,
+    controller: str = "proposed",
+    gain_scale: float = 1.0,
+    delay: tuple[tuple[int, int], tuple[int, int]] = ((4, 7), (3, 5)),
+) -> RunLog:
+    vehicle = load_vehicle("hatchback" if n_states == 4 else "cs55")
+    gains = load_gains("paper-sim" if n_states == 4 else "paper-field")
+    model = LateralModel.from_params(vehicle.lateral, n_states=n_states)
+    plant = LinearPlant(model, PATH, SensorNoise(), InitialCondition(1.0), vehicle.lateral.l_s)
+    ctrl = make_controller(
+        controller,
+        LinearModelData.of(model),
+        gains.K_lqr * gain_scale,
+        gains.K,
+        gains.L,
+        DelayBounds(4, 7),
+        DelayBounds(3, 5),
+    )
+    return run_closed_loop(
+        plant,
+        ctrl,
+        ChannelConfig(DelayModel.uniform(*delay[0])),
+        ChannelConfig(DelayModel.uniform(*delay[1])),
+        n_steps,
+        seed=seed,
+        divergence_limit=divergence_limit,
+        meta={"scenario": "test-lane-change"},
+    )
+
+
+@pytest.fixture(scope="module")
+def run4() -> RunLog:
+    return _run()
+
+
+@pytest.fixture(scope="module")
+def rrd4(run4: RunLog, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("rec") / "recording.rrd"
+    return write_recording(run4, PATH, out, load_vehicle("hatchback"))
+
+
+def _temporal(file: Path, entity: str) -> dict[str, np.ndarray]:
+    """The timelines and the first data column of an entity's temporal chunks."""
+    parts: dict[str, list[np.ndarray]] = {}
+    for chunk in RrdReader(file).stream().to_chunks():
+        if chunk.entity_path != entity or chunk.is_static:
+            continue
+        batch = chunk.to_record_batch()
+        for field, column in zip(batch.schema, batch.columns, strict=True):
+            kind = (field.metadata or {}).get(b"rerun:kind")
+            if kind == b"index":
+                values = column.cast(pa.int64()) if field.name == "sim_time" else column
+                parts.setdefault(field.name, []).append(values.to_numpy())
+            elif kind == b"data":
+                # One instance per row: (n, 1, ...) → (n, ...).
+                flat = np.asarray(column.to_pylist(), dtype=float)[:, 0]
+                parts.setdefault(field.name.split(":")[-1], []).append(flat)
+    out = {k: np.concatenate(v) for k, v in parts.items()}
+    order = np.argsort(out["step"], kind="stable")
+    return {k: v[order] for k, v in out.items()}
+
+
+def _n_measured(df: pd.DataFrame) -> int:
+    stamp = df.cmd_stamp.to_numpy()
+    ok = stamp >= 0
+    return int(np.count_nonzero(df.meas_stamp.to_numpy()[stamp[ok]] >= 0))
+
+
+def _n_predicted(df: pd.DataFrame, state: str) -> int:
+    return int(((df.cmd_applied_step >= 0) & df[f"pred_{state}"].notna()).sum())
+
+
+def _content(file: Path) -> list[tuple[str, bool, pa.Table]]:
+    """The recording's chunks without Rerun's time-based row and chunk ids."""
+    items = []
+    for chunk in RrdReader(file).stream().to_chunks():
+        batch = chunk.to_record_batch()
+        keep = [i for i, f in enumerate(batch.schema) if "RowId" not in f.name]
+        table = pa.Table.from_batches([batch]).select(keep).replace_schema_metadata(None)
+        items.append((chunk.entity_path, chunk.is_static, table))
+    return sorted(items, key=lambda item: (item[0], item[1]))
+
+
+def test_every_entity_the_blueprint_shows_is_in_the_file(run4: RunLog, rrd4: Path) -> None:
+    summary = read_recording_summary(rrd4)
+    shown = read_blueprint_contents(rrd4)
+    layout = blueprint_layout(run4)
+    expected = {p for paths in layout.values() for p in paths}
+    # The blueprint written into the file is the layout, and everything it shows was logged.
+    assert set(shown) == expected
+    missing = [p for p in shown if f"/{p}" not in summary]
+    assert not missing
+    assert {"World", "Delays", "Steering"} <= set(layout)
+    # One view per state on each time line, with actual, measured and predicted overlaid.
+    for s in STATE_NAMES_4:
+        kinds = ("actual", "measured", "predicted")
+        assert [f"states/{s}/{k}" for k in kinds] in layout.values()
+        assert [f"states/{s}/actual", *(f"controller/{s}/{k}" for k in kinds[1:])] in (
+            layout.values()
+        )
+
+
+def test_row_counts_follow_the_run(run4: RunLog, rrd4: Path) -> None:
+    df = run4.frame
+    n = len(df)
+    assert n == N_STEPS
+    summary = read_recording_summary(rrd4)
+    for name in ("world/vehicle", "steering/u_cmd", "steering/u_applied", "steering/steer"):
+        assert summary[f"/{name}"] == n
+    for s in STATE_NAMES_4:
+        assert summary[f"/states/{s}/actual"] == n
+        # Actuator time: only steps whose command was computed from a measurement, and only
+        # predictions whose command reached the actuator.
+        assert summary[f"/states/{s}/measured"] == _n_measured(df)
+        assert summary[f"/states/{s}/predicted"] == _n_predicted(df, s)
+        assert summary[f"/controller/{s}/measured"] == int(np.count_nonzero(df.meas_stamp >= 0))
+        assert summary[f"/controller/{s}/predicted"] == int(df[f"pred_{s}"].notna().sum())
+    assert summary["/delays/d_O"] == int(np.count_nonzero(df.d_O >= 0))
+    assert summary["/delays/d_I"] == int(np.count_nonzero(df.d_I >= 0))
+    for static in ("world/reference", "world/road/edges", "world/road/lanes", "world/trajectory"):
+        assert summary[f"/{static}"] == 1
+
+
+def test_states_are_aligned_on_the_actuator_time_line(run4: RunLog, rrd4: Path) -> None:
+    df = run4.frame
+    pred = _temporal(rrd4, "/states/y_L/predicted")
+    # The prediction made at step k is drawn at the step its command reached the actuator.
+    made = np.flatnonzero((df.cmd_applied_step.to_numpy() >= 0) & df.pred_y_L.notna().to_numpy())
+    applied_at = df.cmd_applied_step.to_numpy()[made]
+    np.testing.assert_array_equal(pred["step"], np.sort(applied_at))
+    np.testing.assert_array_equal(
+        pred["scalars"], df.pred_y_L.to_numpy()[made][np.argsort(applied_at)]
+    )
+    # The measurement drawn at step j is the one behind the command applied at j.
+    meas = _temporal(rrd4, "/states/psi_L/measured")
+    j = meas["step"]
+    assert len(j) == _n_measured(df) > 0
+    stamps = df.cmd_stamp.to_numpy()[j]
+    np.testing.assert_array_equal(meas["scalars"], df.meas_psi_L.to_numpy()[stamps])
+    # On that time line the delayed measurement lags: its stamp is d_I + d_O steps back.
+    assert np.all(j - stamps >= 3)
+    # sim_time is the step's time in nanoseconds.
+    np.testing.assert_allclose(meas["sim_time"] * 1e-9, df.time.to_numpy()[j], atol=1e-9)
+
+
+def test_vehicle_box_has_the_body_dimensions_and_follows_the_pose(run4: RunLog, rrd4: Path) -> None:
+    body = load_vehicle("hatchback").body
+    chunk = next(
+        c for c in RrdReader(rrd4).stream().to_chunks() if c.entity_path == "/world/vehicle/body"
+    )
+    batch = chunk.to_record_batch()
+    half = np.asarray(batch.column("Boxes3D:half_sizes").to_pylist()[0][0])
+    np.testing.assert_allclose(half, [body.length / 2, body.width / 2, body.height / 2])
+    pose = _temporal(rrd4, "/world/vehicle")
+    np.testing.assert_allclose(
+        pose["translation"][:, :2], run4.frame[["pos_x", "pos_y"]], rtol=1e-6
+    )
+    yaw = 2 * np.arctan2(pose["quaternion"][:, 2], pose["quaternion"][:, 3])
+    np.testing.assert_allclose(np.unwrap(yaw), np.unwrap(run4.frame.yaw), atol=1e-6)
+
+
+def test_same_runlog_gives_the_same_content(run4: RunLog, rrd4: Path, tmp_path: Path) -> None:
+    again = write_recording(run4, PATH, tmp_path / "again.rrd", load_vehicle("hatchback"))
+    first, second = _content(rrd4), _content(again)
+    assert [(e, s) for e, s, _ in first] == [(e, s) for e, s, _ in second]
+    for (entity, _, a), (_, _, b) in zip(first, second, strict=True):
+        assert a.equals(b), entity
+    assert read_blueprint_contents(rrd4) == read_blueprint_contents(again)
+    ids = {RrdReader(f).recordings()[0].recording_id for f in (rrd4, again)}
+    assert ids == {recording_id(run4)}
+    # Another seed is another recording.
+    assert recording_id(_run(seed=4, n_steps=5)) != recording_id(run4)
+
+
+def test_three_state_run_leaves_out_beta_predictions(tmp_path: Path) -> None:
+    run = _run(n_states=3)
+    assert run.frame.pred_beta.isna().all()
+    out = write_recording(run, PATH, tmp_path / "three.rrd", load_vehicle("cs55"))
+    summary = read_recording_summary(out)
+    assert "/states/beta/predicted" not in summary
+    assert "/controller/beta/predicted" not in summary
+    assert summary["/states/y_L/predicted"] == _n_predicted(run.frame, "y_L") > 0
+    shown = read_blueprint_contents(out)
+    assert "states/beta/predicted" not in shown
+    assert all(f"/{p}" in summary for p in shown)
+
+
+def test_diverged_runs_record_what_there_is(tmp_path: Path) -> None:
+    # The initial 1 m offset is already beyond a 0.9 m limit: a one-step run.
+    one = _run(divergence_limit=0.9)
+    assert one.diverged and len(one.frame) == 1
+    out = write_recording(one, PATH, tmp_path / "one.rrd")
+    summary = read_recording_summary(out)
+    assert summary["/world/vehicle"] == 1
+    assert summary["/states/y_L/actual"] == 1
+    assert "/states/y_L/predicted" not in summary  # no command reached the actuator
+    assert "/world/trajectory" not in summary  # a single point is no line
+    assert all(f"/{p}" in summary for p in read_blueprint_contents(out))
+    # An LQR with three times its gain against 8-step delays each way oscillates out of the
+    # lane and is stopped part-way.
+    bad = _run(controller="lqr", gain_scale=3.0, delay=((8, 8), (8, 8)), n_steps=200)
+    assert bad.diverged and 1 < len(bad.frame) < 200
+    out = write_recording(bad, PATH, tmp_path / "bad.rrd")
+    assert read_recording_summary(out)["/states/y_L/actual"] == len(bad.frame)
+
+
+def test_bad_input_is_a_value_error_and_leaves_no_file(run4: RunLog, tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="does not exist"):
+        write_recording(run4, PATH, tmp_path / "nope" / "r.rrd")
+    broken = RunLog(run4.frame.drop(columns=["cmd_applied_step"]), run4.meta)
+    with pytest.raises(ValueError, match="cmd_applied_step"):
+        write_recording(broken, PATH, tmp_path / "r.rrd")
+    assert list(tmp_path.iterdir()) == []
+    with pytest.raises(ValueError, match="no such recording"):
+        read_recording_summary(tmp_path / "missing.rrd")
+
+
+def test_spawn_viewer_without_display_says_why(
+    rrd4: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    assert spawn_viewer(rrd4) is False
+    assert "no display" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="no such recording"):
+        spawn_viewer(rrd4.with_name("missing.rrd"))
