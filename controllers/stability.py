@@ -855,3 +855,125 @@ def certify(
         max_eig=worst,
         prob=prob,
     )
+
+
+@dataclass(frozen=True)
+class Design:
+    """Result of the CCL gain design.
+
+    Attributes:
+        K: (m, n) gain of u = K S⁻¹ Ẑ.
+        L: (n, n) observer gain.
+        certificate: the analysis certificate of (K, L) (re-solved, not the design LMI).
+        iterations: CCL iterations run.
+        history: trace(X_k P + P_k X) - 2N per iteration (0 ⇔ X = P⁻¹).
+    """
+
+    K: np.ndarray
+    L: np.ndarray
+    certificate: Certificate
+    iterations: int
+    history: tuple[float, ...]
+
+
+def design_ccl(
+    A: np.ndarray,
+    B: np.ndarray,
+    bounds: DelayBounds,
+    unc: Uncertainty | None = None,
+    *,
+    beta: float = 0.999,
+    K0: np.ndarray | None = None,
+    L0: np.ndarray | None = None,
+    max_iter: int = 30,
+    gain_bound: float = 50.0,
+) -> Design:
+    """Gains K, L satisfying Lemma 1 (identity multipliers) by cone complementarity linearisation.
+
+    The LMI of Lemma 1 after the congruence diag(I, I, P⁻¹, I),
+
+        [-β²P 0 Āᵀ C̄ᵀ; 0 -I B̄ᵀ D̄ᵀ; Ā B̄ -X 0; C̄ D̄ 0 -I] ≺ 0,  [P I; I X] ⪰ 0,
+
+    is linear in (P, X, K, L) since Ā, B̄, C̄ are affine in K (through K and K S⁻¹) and L. CCL
+    iterates min trace(X_k P + P_k X) over it; each iterate's gains are certified by
+    :func:`certify` and the first certified one is returned.
+
+    Args:
+        A: (n, n) invertible state matrix.
+        B: (n,) or (n, m) input matrix.
+        bounds: delay bounds [steps].
+        unc: model uncertainty, None for none.
+        beta: decay rate imposed in the design LMI.
+        K0: (m, n) gain that fixes which channels exist (default: a small stabilising guess).
+        L0: (n, n) observer gain for the same purpose.
+        max_iter: CCL iterations.
+        gain_bound: bound on the entries of K and L (keeps the iteration away from huge gains).
+
+    Raises:
+        ValueError: for bad input, or when the design LMI itself is infeasible.
+    """
+    A, B = _check_model(A, B)
+    n, m = B.shape
+    unc = Uncertainty.none(n, m) if unc is None else unc
+    K0 = -0.1 * np.ones((m, n)) if K0 is None else _matrix(K0, "K0", (m, n))
+    L0 = 0.5 * np.eye(n) if L0 is None else _matrix(L0, "L0", (n, n))
+    Kv = cp.Variable((m, n))
+    Lv = cp.Variable((n, n))
+    cons = [cp.abs(Kv) <= gain_bound, cp.abs(Lv) <= gain_bound]
+    structure = []
+    for d in bounds.output_delays:
+        t = _terms(A, B, bounds, unc, d)
+        A_num, Bc, Cr, Dd, lay = _blocks(t, unc, bounds.tau, K0, K0 @ t.Sinv, L0)
+        states, keep = _prune(A_num, Bc, Cr, Dd, [c for c, _, _ in lay])
+        A_rows, Bc, Cr, Dd, lay = _blocks(t, unc, bounds.tau, Kv, Kv @ t.Sinv, Lv)
+        structure.append((A_rows, Bc, Cr, Dd, states, keep))
+    N = sum((n, n, m, n)[s] for s in structure[0][4])
+    P = cp.Variable((N, N), symmetric=True)
+    X = cp.Variable((N, N), symmetric=True)
+    cons += [cp.bmat([[P, np.eye(N)], [np.eye(N), X]]) >> 0]
+    for A_rows, Bc, Cr, Dd, states, keep in structure:
+        Ab = cp.bmat([[A_rows[r][s] for s in states] for r in states])
+        Bb = cp.bmat([[Bc[c][r] for c in keep] for r in states])
+        Cb = cp.bmat([[Cr[c][s] for s in states] for c in keep])
+        Db = np.block([[Dd[(r, c)] for c in keep] for r in keep])
+        nw, ny = Db.shape[1], Db.shape[0]
+        Mx = cp.bmat(
+            [
+                [-(beta**2) * P, np.zeros((N, nw)), Ab.T, Cb.T],
+                [np.zeros((nw, N)), -np.eye(nw), Bb.T, Db.T],
+                [Ab, Bb, -X, np.zeros((N, ny))],
+                [Cb, Db, np.zeros((ny, N)), -np.eye(ny)],
+            ]
+        )
+        cons.append(0.5 * (Mx + Mx.T) << -1e-7 * np.eye(Mx.shape[0]))
+    Pk = cp.Parameter((N, N), symmetric=True)
+    Xk = cp.Parameter((N, N), symmetric=True)
+    prob = cp.Problem(cp.Minimize(cp.trace(Xk @ P + Pk @ X)), cons)
+    start = cp.Problem(cp.Minimize(cp.trace(P + X)), cons)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        start.solve(solver=cp.CLARABEL)
+    if start.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
+        raise ValueError(f"bounds: the design LMI is infeasible at beta = {beta} ({start.status})")
+    history: list[float] = []
+    last = None
+    for it in range(1, max_iter + 1):
+        Pk.value, Xk.value = _sym(P.value), _sym(X.value)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)
+            prob.solve(solver=cp.CLARABEL)
+        if prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
+            break
+        history.append(float(prob.value) - 2 * N)
+        K, L = np.array(Kv.value), np.array(Lv.value)
+        cert = certify(A, B, K, L, bounds, unc)
+        last = Design(K, L, cert, it, tuple(history))
+        if cert.certified:
+            return last
+    if last is None:
+        raise ValueError("bounds: the CCL iteration failed on its first step")
+    return last
+
+
+def _sym(M: np.ndarray) -> np.ndarray:
+    return 0.5 * (M + M.T)

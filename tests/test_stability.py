@@ -269,3 +269,35 @@ def test_cli_certify_writes_json(tmp_path, capsys):
 
     data = json.loads((tmp_path / "certificate.json").read_text())
     assert data["certified"] is True and 0 < data["beta"] < 1
+
+
+def test_design_is_certified_and_stable_in_simulation(sim4, tmp_path):
+    m, g = sim4
+    out = tmp_path / "design"
+    rc = main(
+        [
+            "design",
+            "--vehicle",
+            "hatchback",
+            "--gains",
+            "paper-sim",
+            "--speed",
+            "5",
+            "--output-delay",
+            "1",
+            "3",
+            "--input-delay",
+            "1",
+            "2",
+            "--out",
+            str(out),
+        ]
+    )
+    assert rc == 0
+    gains = load_gains(out / "gains.toml")
+    c = certify(m.A, m.B, gains.K, gains.L, DelayBounds(1, 3, 1, 2), None)
+    assert c.certified
+    plants = [(np.array(m.A), np.array(m.B))] * 4
+    s = simulate(m.A, m.B, gains.K, gains.L, DelayBounds(1, 3, 1, 2), plants, n_steps=1500, seed=2)
+    assert s.diverged_fraction == 0.0
+    assert s.final_norm.max() < 0.5

@@ -1,0 +1,101 @@
+"""``testbed design``: synthesise K and L by cone complementarity linearisation (CCL).
+
+Examples::
+
+    testbed design paper-sim --out runs/design-sim
+    testbed design --vehicle hatchback --gains paper-sim --output-delay 4 7 --input-delay 3 5
+
+The gains of ``--gains`` (or the scenario's) fix the channel structure and serve as K_lqr of the
+written set; the new K (law u = K S⁻¹ Ẑ) and L are certified by the analysis of
+``testbed certify`` before they are written. Writes ``gains.toml`` (the format of
+``assets/gains/*.toml``) and ``certificate.json`` to ``--out DIR``; exit code 1 when no
+certified gains were found.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+
+from controllers.stability import design_ccl
+from testbed.commands.certify import (
+    add_problem_arguments,
+    certificate_dict,
+    out_dir,
+    problem_from_args,
+)
+
+
+def _fmt_row(row: np.ndarray) -> str:
+    return "[" + ", ".join(f"{v:.6g}" for v in row) + "]"
+
+
+def gains_toml(
+    name: str, description: str, n: int, K_lqr: np.ndarray, K: np.ndarray, L: np.ndarray
+) -> str:
+    """A gain-set TOML document (keys name, description, n_states, K_lqr, K, L)."""
+    lines = [
+        f'name = "{name}"',
+        f'description = "{description}"',
+        f"n_states = {n}",
+        f"K_lqr = {_fmt_row(np.ravel(K_lqr))}",
+        f"K = {_fmt_row(np.ravel(K))}",
+        "L = [",
+        *[f"  {_fmt_row(r)}," for r in L],
+        "]",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def _main(args: argparse.Namespace) -> int:
+    prob = problem_from_args(args)
+    if args.multipliers != "identity":
+        raise ValueError("multipliers: the design uses Lemma 1 as printed; allowed: identity")
+    m = prob.model
+    des = design_ccl(
+        m.A,
+        m.B,
+        prob.bounds,
+        prob.uncertainty(),
+        beta=args.beta,
+        K0=prob.gains.K,
+        L0=prob.gains.L,
+        max_iter=args.iterations,
+    )
+    d = out_dir(args, prob, "design")
+    cert = des.certificate
+    (d / "certificate.json").write_text(
+        json.dumps(
+            certificate_dict(prob, cert, "identity") | {"ccl_history": list(des.history)}, indent=2
+        )
+    )
+    b = prob.bounds
+    text = gains_toml(
+        f"design-{prob.name}",
+        f"CCL design for d^O in [{b.h1_out}, {b.h2_out}], d^I in [{b.h1_in}, {b.h2_in}], "
+        f"stiffness band {prob.band}; {'certified' if cert.certified else 'NOT certified'}",
+        prob.n_states,
+        prob.gains.K_lqr,
+        des.K,
+        des.L,
+    )
+    (d / "gains.toml").write_text(text)
+    print(f"CCL: {des.iterations} iterations; {cert.summary()}")
+    print(f"wrote {d / 'gains.toml'}")
+    return 0 if cert.certified else 1
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``design`` sub-command."""
+    p = subparsers.add_parser(
+        "design",
+        help="synthesise gains by cone complementarity",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    add_problem_arguments(p)
+    p.add_argument("--beta", type=float, default=0.999, help="decay rate imposed in the design")
+    p.add_argument("--iterations", type=int, default=30, help="largest number of CCL iterations")
+    p.set_defaults(func=_main)
