@@ -201,8 +201,12 @@ def _advance(
     qfrc: np.ndarray,
     ctrl: np.ndarray,
     sensordata: np.ndarray,
-) -> None:
-    """Run ``len(commands)`` physics steps; see the module docstring. Arrays are MuJoCo's own."""
+) -> int:
+    """Run ``len(commands)`` physics steps; see the module docstring. Arrays are MuJoCo's own.
+
+    Returns:
+        0, or 1 + the index of the first step after which the velocities were not finite.
+    """
     v_x = np.empty(4)
     v_y = np.empty(4)
     omega = np.empty(4)
@@ -212,6 +216,7 @@ def _advance(
     rate_step = par[_P_RATE] * h
     wb, half_t = par[_P_WB], par[_P_HALF_TRACK]
     ch = idx[_I_CHASSIS]
+    bad = 0
     for n in range(commands.shape[0]):
         # Steering actuator and Ackermann geometry.
         u = min(max(commands[n], -par[_P_MAX]), par[_P_MAX])
@@ -284,6 +289,37 @@ def _advance(
 
         for i in range(4):
             fz[i] = sensordata[idx[_I_TOUCH + i]]
+        if bad == 0 and not math.isfinite(np.sum(qvel)):
+            bad = n + 1
+    return bad
+
+
+@numba.njit(cache=True)
+def _project(
+    px: float,
+    py: float,
+    hint: int,
+    window: int,
+    x: np.ndarray,
+    y: np.ndarray,
+    s: np.ndarray,
+    heading: np.ndarray,
+) -> tuple[int, float, float, float]:
+    """:meth:`ReferencePath.project` in machine code: (index, s [m], offset [m], heading [rad]).
+
+    Searches ``window`` samples either side of ``hint`` (the whole path when ``hint`` < 0).
+    """
+    n = x.shape[0]
+    lo, hi = (0, n) if hint < 0 else (max(hint - window, 0), min(hint + window, n))
+    best, i = np.inf, lo
+    for j in range(lo, hi):
+        d2 = (x[j] - px) ** 2 + (y[j] - py) ** 2
+        if d2 < best:
+            best, i = d2, j
+    c, sn = math.cos(heading[i]), math.sin(heading[i])
+    ex, ey = px - x[i], py - y[i]
+    station = min(max(s[i] + ex * c + ey * sn, 0.0), s[n - 1])
+    return i, station, -ex * sn + ey * c, np.interp(station, s, heading)
 
 
 def _yaw(q: np.ndarray) -> float:
@@ -362,8 +398,26 @@ class MujocoPlant:
         self.data = mujoco.MjData(self.model)
         self.layout = suv.layout(vehicle)
         self._entry = _mujoco_entry_points()
+        d = self.data
+        # The arrays live in MjData's fixed buffer: one set of views serves every step.
+        self._m_addr, self._d_addr = self.model._address, d._address
+        self._views = (
+            d.qvel,
+            d.xpos,
+            d.xmat,
+            d.cvel,
+            d.subtree_com,
+            d.xfrc_applied,
+            d.qfrc_applied,
+            d.ctrl,
+            d.sensordata,
+        )
         self._setup_kernel_arrays(tyre_overrides or {})
         self._std = np.asarray(self.noise.std)
+        path_arrays = (path.x, path.y, path.s, path.heading)
+        self._path_arrays = tuple(np.ascontiguousarray(a, dtype=float) for a in path_arrays)
+        # The same ±10 m search window as ReferencePath.project.
+        self._window = int(10.0 / float(np.mean(np.diff(path.s)))) + 2
         self._rng = np.random.default_rng(0)
         self._dead = round(self.steering.dead_time / physics_step)
         self._settle()
@@ -447,19 +501,18 @@ class MujocoPlant:
         self._pending = np.zeros(self._dead)
         self._k = 0
         self._warning: str | None = None
-        self._warn_counts = np.zeros(len(self.data.warning), dtype=np.int64)
+        self._warn_counts = self.data.warning.number.copy()
         self._cache: np.ndarray | None = None
         self._station = 0.0
-        self._hint: int | None = None
-        self._hint_preview: int | None = None
+        self._hint = -1
+        self._hint_preview = -1
 
-    def _run(self, commands: np.ndarray) -> None:
-        d = self.data
-        _advance(
+    def _run(self, commands: np.ndarray) -> int:
+        return _advance(
             self._entry[0],
             self._entry[1],
-            self.model._address,
-            d._address,
+            self._m_addr,
+            self._d_addr,
             commands,
             self.timing.physics_step,
             self._idx,
@@ -470,15 +523,7 @@ class MujocoPlant:
             self._fz,
             self._tyre_p,
             self._damping,
-            d.qvel,
-            d.xpos,
-            d.xmat,
-            d.cvel,
-            d.subtree_com,
-            d.xfrc_applied,
-            d.qfrc_applied,
-            d.ctrl,
-            d.sensordata,
+            *self._views,
         )
 
     # --- the Plant interface ----------------------------------------------------------------
@@ -516,24 +561,23 @@ class MujocoPlant:
             commands, self._pending = queue[:n], queue[n:]
         else:
             commands = np.full(n, command)
-        self._run(commands)
+        bad = self._run(commands)
         self._k += 1
         self._cache = None
-        self._check(steering)
+        if self._warning is None:
+            self._check(steering, bad)
 
-    def _check(self, steering: float) -> None:
-        if self._warning is not None:
-            return
-        d = self.data
-        counts = np.array([w.number for w in d.warning], dtype=np.int64)
+    def _check(self, steering: float, bad: int) -> None:
+        counts = self.data.warning.number
+        t = self._k * self.dt
         if np.any(counts > self._warn_counts):
             kind = mujoco.mjtWarning(int(np.argmax(counts > self._warn_counts))).name
-            self._warning = f"MuJoCo warning {kind} at t = {self._k * self.dt:.3f} s"
-        elif not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
-            self._warning = f"non-finite state at t = {self._k * self.dt:.3f} s"
+            self._warning = f"MuJoCo warning {kind} in the period ending at t = {t:.3f} s"
+        elif bad:
+            t_bad = t - self.dt + bad * self.timing.physics_step
+            self._warning = f"non-finite velocities at t = {t_bad:.3f} s"
         elif not math.isfinite(steering):
-            self._warning = f"non-finite steering command at t = {self._k * self.dt:.3f} s"
-        self._warn_counts = counts
+            self._warning = f"non-finite steering command at t = {t:.3f} s"
 
     def _compute(self) -> np.ndarray:
         d = self.data
@@ -550,13 +594,12 @@ class MujocoPlant:
         r = row[0] * d.qvel[3] + row[1] * d.qvel[4] + row[2] * d.qvel[5]
         if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(yaw)):
             return np.full(4, np.nan)
-        proj = self.path.project(x, y, self._hint)
-        self._hint = proj.index
+        arrays = self._path_arrays
+        i, station, _, path_heading = _project(x, y, self._hint, self._window, *arrays)
         ls = self.vehicle.lateral.l_s
-        preview = self.path.project(x + ls * c, y + ls * s, self._hint_preview)
-        self._hint_preview = preview.index
-        self._station = proj.s
-        return np.array([beta, r, _wrap(yaw - proj.heading), preview.offset])
+        j, _, y_l, _ = _project(x + ls * c, y + ls * s, self._hint_preview, self._window, *arrays)
+        self._hint, self._hint_preview, self._station = i, j, station
+        return np.array([beta, r, _wrap(yaw - path_heading), y_l])
 
     def state(self) -> np.ndarray:
         """True [β, r, ψ_L, y_L] (4,) [rad, rad/s, rad, m]."""
@@ -604,6 +647,11 @@ class MujocoPlant:
     def wheel_loads(self) -> np.ndarray:
         """Normal loads (4,) of the tyres fl, fr, rl, rr at the last step [N]."""
         return self._fz.copy()
+
+    @property
+    def low_speed_damping(self) -> np.ndarray:
+        """Low-speed damping (4, 2) of the tyres, longitudinal and lateral [N s/m]."""
+        return self._damping.copy()
 
     def tyre_slips(self) -> tuple[np.ndarray, np.ndarray]:
         """Transient slips (κ' (4,) [-], α' (4,) [rad]) of the tyres fl, fr, rl, rr."""

@@ -135,6 +135,8 @@ def combined_forces(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Steady-state Magic Formula forces with combined slip and load sensitivity.
 
+    The resultant is limited to μ(F_z) F_z (friction circle).
+
     Args:
         alpha: (n,) slip angles [rad].
         kappa: (n,) longitudinal slips [-].
@@ -171,8 +173,13 @@ def combined_forces(
         # Combined slip: each force is weighted down by the other direction's slip.
         gx = math.cos(math.atan(rbx1 * math.cos(math.atan(rbx2 * k)) * a))
         gy = math.cos(math.atan(rby1 * math.cos(math.atan(rby2 * a)) * k))
-        fx[i] = gx * fx0
-        fy[i] = gy * fy0
+        fx_i, fy_i = gx * fx0, gy * fy0
+        # The weighting functions alone can let the resultant exceed the grip available at
+        # moderate combined slip; the friction circle caps it.
+        total = math.sqrt(fx_i * fx_i + fy_i * fy_i)
+        scale = d / total if total > d else 1.0
+        fx[i] = scale * fx_i
+        fy[i] = scale * fy_i
     return fx, fy
 
 
@@ -281,6 +288,8 @@ def spin_mode_radius(
     inertia: float,
     sigma: float | None,
     dt: float,
+    damping: float = 0.0,
+    v_low: float = 1.0,
 ) -> float:
     """Spectral radius of one wheel's linearised spin/slip update at step ``dt``.
 
@@ -295,14 +304,20 @@ def spin_mode_radius(
         inertia: spin inertia [kg m^2].
         sigma: longitudinal relaxation length [m], or None.
         dt: step [s].
+        damping: low-speed damping of the longitudinal slip velocity [N s/m].
+        v_low: speed up to which the damping is blended in [m/s].
     """
-    c = slip_stiffness * radius / inertia
+    k, r = slip_stiffness, radius
     if sigma is None:
-        # ω' = ω − dt c κ, κ = (ω R − v)/v: one state.
-        return abs(1.0 - dt * c * radius / speed)
-    # State (κ', ω): κ'⁺ = (κ' + dt R ω / σ) / (1 + dt v / σ), ω⁺ = ω − dt c κ'⁺.
+        # ω⁺ = ω − dt R F / I with F = K (ω R − v) / v: one state.
+        return abs(1.0 - dt * k * r * r / (inertia * speed))
+    # State (κ', ω): κ'⁺ = g (κ' + dt R ω / σ), F = K κ'⁺ + w c R ω, ω⁺ = ω − dt R F / I.
     g = 1.0 / (1.0 + dt * speed / sigma)
+    wc = low_speed_weight(speed, v_low) * damping
     a = np.array(
-        [[g, g * dt * radius / sigma], [-dt * c * g, 1.0 - dt * c * g * dt * radius / sigma]]
+        [
+            [g, g * dt * r / sigma],
+            [-dt * r * k * g / inertia, 1.0 - dt * r * (k * g * dt * r / sigma + wc * r) / inertia],
+        ]
     )
     return float(np.max(np.abs(np.linalg.eigvals(a))))
