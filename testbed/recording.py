@@ -39,6 +39,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import time
 import uuid
 from collections.abc import Iterable
 from pathlib import Path
@@ -49,6 +50,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 from rerun.chunk import RrdReader
 
+from testbed.benchmark import BenchRow
 from testbed.lateral_model import STATE_NAMES_4
 from testbed.loop import RunLog
 from testbed.params import BodyParams, VehicleParams
@@ -358,9 +360,8 @@ def write_recording(
         " · ".join(str(meta[k]) for k in ("scenario", "controller") if meta.get(k) is not None)
         + f" · seed {meta.get('seed', 0)}"
     )
-    fd, tmp_name = tempfile.mkstemp(suffix=".rrd.tmp", dir=out_file.parent)
-    os.close(fd)
-    tmp = Path(tmp_name)
+    # Rerun creates the file itself (with the usual permissions); the name is private to us.
+    tmp = out_file.with_name(f".{out_file.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
     try:
         # No properties: they carry the wall-clock start time, which would differ per file.
         rec = rr.RecordingStream(
@@ -483,3 +484,31 @@ def spawn_viewer(file: Path | str) -> bool:
         print(f"spawn: could not start {viewer}: {err}", file=sys.stderr)
         return False
     return True
+
+
+def bench_write(runlog: RunLog, path: ReferencePath, repeat: int = 7) -> list[BenchRow]:
+    """Benchmark rows for ``testbed bench``: time and size of one run's recording.
+
+    Args:
+        runlog: the run to record (400 steps for the figure the goal is set for).
+        path: its reference path.
+        repeat: number of writes; the median is reported.
+
+    Returns:
+        Write time [ms] (goal: well under a second for 400 steps) and file size [KiB].
+    """
+    times = []
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "recording.rrd"
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            write_recording(runlog, path, out)
+            times.append(time.perf_counter() - t0)
+        size = out.stat().st_size
+    ms = 1e3 * float(np.median(times))
+    n = len(runlog.frame)
+    how = f"median of {repeat} write_recording calls, {n}-step run"
+    return [
+        BenchRow(f"recording write ({n} steps)", ms, "ms", "<= 250 ms", ms <= 250.0, how),
+        BenchRow(f"recording size ({n} steps)", size / 1024, "KiB", "", None, how),
+    ]

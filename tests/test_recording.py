@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +20,7 @@ from testbed.network import ChannelConfig, DelayModel
 from testbed.params import load_gains, load_vehicle
 from testbed.plant import InitialCondition, LinearPlant, SensorNoise
 from testbed.recording import (
+    bench_write,
     blueprint_layout,
     read_blueprint_contents,
     read_recording_summary,
@@ -205,6 +208,12 @@ def test_same_runlog_gives_the_same_content(run4: RunLog, rrd4: Path, tmp_path: 
     assert read_blueprint_contents(rrd4) == read_blueprint_contents(again)
     ids = {RrdReader(f).recordings()[0].recording_id for f in (rrd4, again)}
     assert ids == {recording_id(run4)}
+    # Rerun's own comparison (it ignores row ids) agrees.
+    rerun = Path(sys.executable).with_name("rerun")
+    done = subprocess.run(
+        [str(rerun), "rrd", "compare", str(rrd4), str(again)], capture_output=True, timeout=60
+    )
+    assert done.returncode == 0, done.stderr.decode()[-500:]
     # Another seed is another recording.
     assert recording_id(_run(seed=4, n_steps=5)) != recording_id(run4)
 
@@ -261,3 +270,9 @@ def test_spawn_viewer_without_display_says_why(
     assert "no display" in capsys.readouterr().err
     with pytest.raises(ValueError, match="no such recording"):
         spawn_viewer(rrd4.with_name("missing.rrd"))
+
+
+def test_bench_rows_report_time_and_size(run4: RunLog) -> None:
+    time_row, size_row = bench_write(run4, PATH, repeat=1)
+    assert time_row.unit == "ms" and time_row.value > 0 and time_row.ok is not None
+    assert size_row.unit == "KiB" and size_row.value > 10
