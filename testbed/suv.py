@@ -174,19 +174,15 @@ def shape_spec(
     chassis.ipos = lay.chassis_com
     chassis.iquat = [1.0, 0.0, 0.0, 0.0]
     chassis.inertia = lay.chassis_inertia
-    for name, size, pos in (
-        ("body_lower", [body.length / 2, body.width / 2, 0.3 * body.height / 2], None),
-        ("body_upper", [0.33 * body.length, 0.95 * body.width / 2, 0.25 * body.height / 2], None),
-    ):
-        geom = spec.geom(name)
-        geom.size = size
-        if pos is None:
-            centre_x = (vehicle.lateral.l_f - vehicle.lateral.l_r) / 2
-            bottom = body.wheel_radius - body.cg_height
-            if name == "body_lower":
-                geom.pos = [centre_x, 0.0, bottom + 0.15 * body.height + 0.1]
-            else:
-                geom.pos = [centre_x - 0.1 * body.length, 0.0, bottom + 0.7 * body.height]
+    # Visual body: a lower box over the wheelbase and a glasshouse, sized by the set.
+    centre_x = (vehicle.lateral.l_f - vehicle.lateral.l_r) / 2
+    floor = body.wheel_radius - body.cg_height
+    lower = _need(spec.geom("body_lower"), "geom", "body_lower")
+    lower.size = [body.length / 2, body.width / 2, 0.15 * body.height]
+    lower.pos = [centre_x, 0.0, floor + 0.15 * body.height + 0.1]
+    upper = _need(spec.geom("body_upper"), "geom", "body_upper")
+    upper.size = [0.33 * body.length, 0.475 * body.width, 0.125 * body.height]
+    upper.pos = [centre_x - 0.1 * body.length, 0.0, floor + 0.7 * body.height]
 
     omega = 2 * np.pi * body.suspension_frequency
     steer_inertia = lay.knuckle_inertia[2] + lay.wheel_inertia[2]

@@ -7,18 +7,15 @@ from pathlib import Path
 import pytest
 
 from testbed.params import VehicleParams, load_vehicle
+from testbed.suv import SUV_DIR
 
-# A scene that parses but cannot compile: the actuator drives a joint that does not exist.
+# The SUV with one more actuator, which drives a joint that does not exist: it parses, and
+# fails to compile.
 BROKEN_MJCF = """
 <mujoco model="broken">
-  <worldbody>
-    <body name="chassis">
-      <freejoint/>
-      <geom type="box" size="1 0.5 0.3"/>
-    </body>
-  </worldbody>
+  <include file="{suv}"/>
   <actuator>
-    <position name="steer_fl" joint="no_such_joint"/>
+    <motor name="extra" joint="no_such_joint"/>
   </actuator>
 </mujoco>
 """
@@ -46,7 +43,7 @@ def cs55() -> VehicleParams:
 @pytest.fixture
 def broken_scene(tmp_path: Path) -> Path:
     path = tmp_path / "broken_scene.xml"
-    path.write_text(BROKEN_MJCF)
+    path.write_text(BROKEN_MJCF.format(suv=SUV_DIR / "suv.xml"))
     return path
 
 
