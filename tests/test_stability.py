@@ -272,7 +272,7 @@ def test_cli_certify_writes_json(tmp_path, capsys):
 
 
 def test_design_is_certified_and_stable_in_simulation(sim4, tmp_path):
-    m, g = sim4
+    m, _ = sim4
     out = tmp_path / "design"
     rc = main(
         [

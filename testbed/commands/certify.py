@@ -259,8 +259,45 @@ def out_dir(args: argparse.Namespace, prob: Problem, what: str) -> Path:
     return d
 
 
+def _map(args: argparse.Namespace, prob: Problem) -> int:
+    from testbed.delay_map import timed_map, write_map
+
+    b = prob.bounds
+    n_o, n_i = args.map
+    if n_o < 1 or n_i < 1:
+        raise ValueError(f"map: grid sizes must be >= 1, got {n_o} {n_i}")
+    m = prob.model
+    cells, secs = timed_map(
+        A=m.A,
+        B=m.B,
+        K=prob.gains.K,
+        L=prob.gains.L,
+        h1_out=b.h1_out,
+        h1_in=b.h1_in,
+        h2_out_values=list(range(b.h1_out, b.h1_out + n_o)),
+        h2_in_values=list(range(b.h1_in, b.h1_in + n_i)),
+        unc=prob.uncertainty(),
+        plants=prob.plants(args.seeds),
+        n_steps=args.steps,
+        multipliers=args.multipliers,
+    )
+    d = out_dir(args, prob, "delay-map")
+    title = f"{prob.gains.name}: h1^O={b.h1_out}, h1^I={b.h1_in}, band {prob.band}"
+    csv_path, png_path = write_map(cells, d, title)
+    unsound = [c for c in cells if c.certified and c.diverged_fraction > 0]
+    print(
+        f"{sum(c.certified for c in cells)}/{len(cells)} cells certified, "
+        f"{sum(c.diverged_fraction > 0 for c in cells)} with a diverged seed, "
+        f"{len(unsound)} certified-but-diverged; {secs:.1f} s"
+    )
+    print(f"wrote {csv_path} and {png_path}")
+    return 1 if unsound else 0
+
+
 def _main(args: argparse.Namespace) -> int:
     prob = problem_from_args(args)
+    if args.map:
+        return _map(args, prob)
     cert = run_certificate(prob, args.multipliers)
     d = out_dir(args, prob, "certify")
     (d / "certificate.json").write_text(
@@ -280,4 +317,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     add_problem_arguments(p)
+    p.add_argument(
+        "--map",
+        type=int,
+        nargs=2,
+        metavar=("N_OUT", "N_IN"),
+        default=None,
+        help="delay-range map: h2^O = h1^O … h1^O+N_OUT-1, h2^I likewise",
+    )
+    p.add_argument("--seeds", type=int, default=20, help="Monte-Carlo seeds per map cell")
+    p.add_argument("--steps", type=int, default=600, help="control steps per simulated run")
     p.set_defaults(func=_main)
