@@ -21,7 +21,10 @@ Entities (paths without the leading ``/`` that Rerun adds):
   ``steering/steer`` [rad].
 
 A series with no finite value (β of a 3-state controller's prediction, say) is not logged,
-and the default blueprint shows only what was logged.
+and the default blueprint shows only what was logged (:func:`blueprint_layout`). Reading back:
+:func:`read_recording_summary` (rows per entity) and :func:`read_blueprint_contents` (what the
+file's blueprint shows); :func:`spawn_viewer` opens a file; :func:`bench_write` gives the
+``testbed bench`` rows.
 
 Determinism: the recording id and name derive from the run's metadata, no recording
 properties with wall-clock start times are sent, and the blueprint's view and container ids
@@ -166,7 +169,7 @@ def _blueprint(layout: dict[str, list[str]]) -> rrb.Blueprint:
             )
     actuator = [v for t, v in views.items() if t.startswith("Actuator time")]
     controller = [v for t, v in views.items() if t.startswith("Controller time")]
-    signals = [v for t, v in views.items() if t in ("Delays", "Steering")]
+    signals = [v for t, v in views.items() if t.startswith(("Delays", "Steering"))]
     tabs = []
     if actuator:
         tabs.append(_with_id(rrb.Grid(*actuator, *signals, name="Actuator time"), "tab:actuator"))
@@ -185,8 +188,8 @@ def blueprint_layout(runlog: RunLog) -> dict[str, list[str]]:
         runlog: the run.
 
     Returns:
-        ``World`` and one view per state on each time line, ``Delays`` and ``Steering``; a view
-        is left out when none of its series has a finite sample.
+        ``World``, one view per state on each time line, ``Delays [steps]`` and
+        ``Steering [rad]``; a view is left out when none of its series has a finite sample.
     """
     logged = set(_scalar_series(runlog))
     layout: dict[str, list[str]] = {"World": _world_entities(runlog)}
@@ -200,8 +203,10 @@ def blueprint_layout(runlog: RunLog) -> dict[str, list[str]]:
             paths = [p for p in paths if p in logged]
             if paths:
                 layout[f"{title}: {STATE_LABELS[s]}"] = paths
-    for title, names in (("Delays", ("d_O", "d_I")), ("Steering", ("u_cmd", "u_applied", "steer"))):
-        prefix = "delays" if title == "Delays" else "steering"
+    for title, prefix, names in (
+        ("Delays [steps]", "delays", ("d_O", "d_I")),
+        ("Steering [rad]", "steering", ("u_cmd", "u_applied", "steer")),
+    ):
         paths = [f"{prefix}/{n}" for n in names if f"{prefix}/{n}" in logged]
         if paths:
             layout[title] = paths

@@ -130,7 +130,7 @@ def test_every_entity_the_blueprint_shows_is_in_the_file(run4: RunLog, rrd4: Pat
     assert set(shown) == expected
     missing = [p for p in shown if f"/{p}" not in summary]
     assert not missing
-    assert {"World", "Delays", "Steering"} <= set(layout)
+    assert {"World", "Delays [steps]", "Steering [rad]"} <= set(layout)
     # One view per state on each time line, with actual, measured and predicted overlaid.
     for s in STATE_NAMES_4:
         kinds = ("actual", "measured", "predicted")
