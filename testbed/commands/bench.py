@@ -16,6 +16,7 @@ TOPICS = (
     ("controllers", "testbed.bench_controllers"),
     ("plant", "testbed.bench_plant"),
     ("stability", "testbed.bench_stability"),
+    ("recording", "testbed.bench_recording"),
     ("sweep", "testbed.bench_sweep"),
 )
 
