@@ -10,12 +10,16 @@ from testbed.lateral_model import LateralModel
 from testbed.params import load_gains, load_vehicle
 
 
-def rows(include_map: bool = False) -> list[BenchRow]:
-    """Time of one certificate for the paper-sim bounds and, optionally, of the 10×10 map.
+def rows(quick: bool = False, include_map: bool | None = None) -> list[BenchRow]:
+    """Time of one certificate for the paper-sim bounds and of the 10×10 map.
 
     Args:
-        include_map: also time the 10 × 10 delay-range map (about 40 s on 2 cores).
+        quick: leave out the map unless ``include_map`` says otherwise.
+        include_map: time the 10 × 10 delay-range map (about 40 s on 2 cores); default
+            ``not quick``.
     """
+    if include_map is None:
+        include_map = not quick
     model = LateralModel.from_params(load_vehicle("hatchback").lateral, 0.05, 5.0, 4)
     g = load_gains("paper-sim")
     b = DelayBounds(4, 7, 3, 5)
