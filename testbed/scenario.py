@@ -246,9 +246,12 @@ class ControllerConfig:
             raise ValueError(f"mpc.{exc}") from None
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Scenario:
     """One experiment, validated.
+
+    Two scenarios are equal when their resolved forms (:meth:`to_dict`) are; that also makes a
+    scenario hashable, though it holds gain matrices.
 
     Attributes:
         name: short name, used in run directory names.
@@ -332,6 +335,21 @@ class Scenario:
                     or DelayBounds(*self.network.downlink.delay.bounds),
                 ),
             )
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Scenario):
+            return NotImplemented
+        return self.to_dict() == other.to_dict()
+
+    def __hash__(self) -> int:
+        return hash(self.to_toml())
+
+    def __getstate__(self) -> dict[str, Any]:
+        # The cached path is rebuilt on demand: sweeps ship scenarios to workers small.
+        return {k: v for k, v in self.__dict__.items() if k != "path"}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
 
     # -- the names other modules rely on -----------------------------------------------------
 
