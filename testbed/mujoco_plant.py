@@ -31,7 +31,7 @@ from testbed import suv
 from testbed.params import BodyParams, VehicleParams
 from testbed.plant import InitialCondition, SensorNoise
 from testbed.road import ReferencePath
-from testbed.tyre import N_PARAMS, TyreParams, param_array, tyre_step
+from testbed.tyre import N_PARAMS, TyreParams, param_array, wheel_step
 
 TyreMode = Literal["magic-formula", "native"]
 
@@ -207,11 +207,6 @@ def _advance(
     Returns:
         0, or 1 + the index of the first step after which the velocities were not finite.
     """
-    v_x = np.empty(4)
-    v_y = np.empty(4)
-    omega = np.empty(4)
-    ex = np.empty((4, 3))
-    ey = np.empty((4, 3))
     lag = 1.0 - math.exp(-h / par[_P_TAU]) if par[_P_TAU] > 0.0 else 1.0
     rate_step = par[_P_RATE] * h
     wb, half_t = par[_P_WB], par[_P_HALF_TRACK]
@@ -246,6 +241,7 @@ def _advance(
 
         if idx[_I_TYRES] != 0:
             root_com = subtree_com[ch]
+            radius = par[_P_RADIUS]
             for i in range(4):
                 b, k = idx[_I_WHEEL + i], idx[_I_KNUCKLE + i]
                 # Wheel heading in the road plane (flat road, normal +z).
@@ -253,8 +249,6 @@ def _advance(
                 hn = math.sqrt(hx * hx + hy * hy)
                 hx /= hn
                 hy /= hn
-                ex[i, 0], ex[i, 1], ex[i, 2] = hx, hy, 0.0
-                ey[i, 0], ey[i, 1], ey[i, 2] = -hy, hx, 0.0
                 # Velocity of the wheel centre, then of the contact point moving with the knuckle.
                 rx = xpos[b, 0] - root_com[0]
                 ry = xpos[b, 1] - root_com[1]
@@ -262,21 +256,16 @@ def _advance(
                 wx, wy, wz = cvel[b, 0], cvel[b, 1], cvel[b, 2]
                 vcx = cvel[b, 3] + wy * rz - wz * ry
                 vcy = cvel[b, 4] + wz * rx - wx * rz
-                kx, ky = cvel[k, 0], cvel[k, 1]
                 dz = -xpos[b, 2]  # contact point directly below the centre, on the road
-                vpx = vcx + ky * dz
-                vpy = vcy - kx * dz
-                v_x[i] = vpx * hx + vpy * hy
-                v_y[i] = -vpx * hy + vpy * hx
-                omega[i] = qvel[idx[_I_SPIN + i]]
-            fx, fy = tyre_step(
-                kappa_t, alpha_t, v_x, v_y, omega, par[_P_RADIUS], fz, tyre_p, damping, h
-            )
-            for i in range(4):
-                b = idx[_I_WHEEL + i]
-                f0 = fx[i] * ex[i, 0] + fy[i] * ey[i, 0]
-                f1 = fx[i] * ex[i, 1] + fy[i] * ey[i, 1]
-                dz = -xpos[b, 2]
+                vpx = vcx + cvel[k, 1] * dz
+                vpy = vcy - cvel[k, 0] * dz
+                kappa_t[i], alpha_t[i], fx, fy = wheel_step(
+                    kappa_t[i], alpha_t[i], vpx * hx + vpy * hy, -vpx * hy + vpy * hx,
+                    qvel[idx[_I_SPIN + i]], radius, fz[i], tyre_p[i], damping[i, 0],
+                    damping[i, 1], h,
+                )  # fmt: skip
+                f0 = fx * hx - fy * hy
+                f1 = fx * hy + fy * hx
                 xfrc[b, 0] = f0
                 xfrc[b, 1] = f1
                 xfrc[b, 2] = 0.0

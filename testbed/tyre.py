@@ -130,12 +130,47 @@ _FZ_MIN = 1.0  # [N] below this the wheel is airborne and makes no force
 
 
 @numba.njit(cache=True)
+def wheel_forces(a: float, k: float, z: float, p: np.ndarray) -> tuple[float, float]:
+    """One wheel's steady-state forces (F_x, F_y) [N]: see :func:`combined_forces`.
+
+    Args:
+        a: slip angle [rad].
+        k: longitudinal slip [-].
+        z: normal load [N].
+        p: (N_PARAMS,) parameter row.
+    """
+    if not z > _FZ_MIN:
+        return 0.0, 0.0
+    fz0, ky1, ky2, mu0, dy2 = p[0], p[1], p[2], p[3], p[4]
+    cy, ey, kx1, cx, ex = p[5], p[6], p[7], p[8], p[9]
+    rbx1, rbx2, rby1, rby2 = p[10], p[11], p[12], p[13]
+    mu = max(mu0 * (1.0 + dy2 * (z - fz0) / fz0), 0.05 * mu0)
+    d = mu * z
+    # Pure lateral slip.
+    ky = ky1 * fz0 * math.sin(2.0 * math.atan(z / (ky2 * fz0)))
+    bay = ky / (cy * d) * a
+    fy0 = d * math.sin(cy * math.atan(bay - ey * (bay - math.atan(bay))))
+    # Pure longitudinal slip.
+    bkx = kx1 * z / (cx * d) * k
+    fx0 = d * math.sin(cx * math.atan(bkx - ex * (bkx - math.atan(bkx))))
+    # Combined slip: each force is weighted down by the other direction's slip.
+    fx = math.cos(math.atan(rbx1 * math.cos(math.atan(rbx2 * k)) * a)) * fx0
+    fy = math.cos(math.atan(rby1 * math.cos(math.atan(rby2 * a)) * k)) * fy0
+    # The weighting functions alone can let the resultant exceed the grip available at
+    # moderate combined slip; the friction circle caps it.
+    total = math.sqrt(fx * fx + fy * fy)
+    if total > d:
+        return fx * d / total, fy * d / total
+    return fx, fy
+
+
+@numba.njit(cache=True)
 def combined_forces(
     alpha: np.ndarray, kappa: np.ndarray, fz: np.ndarray, p: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """Steady-state Magic Formula forces with combined slip and load sensitivity.
 
-    The resultant is limited to μ(F_z) F_z (friction circle).
+    The resultant is limited to μ(F_z) F_z (friction circle); an unloaded wheel makes no force.
 
     Args:
         alpha: (n,) slip angles [rad].
@@ -150,36 +185,7 @@ def combined_forces(
     fx = np.zeros(n)
     fy = np.zeros(n)
     for i in range(n):
-        z = fz[i]
-        if not z > _FZ_MIN:
-            continue
-        fz0, ky1, ky2, mu0, dy2 = p[i, 0], p[i, 1], p[i, 2], p[i, 3], p[i, 4]
-        cy, ey, kx1, cx, ex = p[i, 5], p[i, 6], p[i, 7], p[i, 8], p[i, 9]
-        rbx1, rbx2, rby1, rby2 = p[i, 10], p[i, 11], p[i, 12], p[i, 13]
-        a, k = alpha[i], kappa[i]
-        mu = mu0 * (1.0 + dy2 * (z - fz0) / fz0)
-        if mu < 0.05 * mu0:
-            mu = 0.05 * mu0
-        d = mu * z
-        # Pure lateral slip.
-        ky = ky1 * fz0 * math.sin(2.0 * math.atan(z / (ky2 * fz0)))
-        by = ky / (cy * d)
-        bay = by * a
-        fy0 = d * math.sin(cy * math.atan(bay - ey * (bay - math.atan(bay))))
-        # Pure longitudinal slip.
-        bx = kx1 * z / (cx * d)
-        bkx = bx * k
-        fx0 = d * math.sin(cx * math.atan(bkx - ex * (bkx - math.atan(bkx))))
-        # Combined slip: each force is weighted down by the other direction's slip.
-        gx = math.cos(math.atan(rbx1 * math.cos(math.atan(rbx2 * k)) * a))
-        gy = math.cos(math.atan(rby1 * math.cos(math.atan(rby2 * a)) * k))
-        fx_i, fy_i = gx * fx0, gy * fy0
-        # The weighting functions alone can let the resultant exceed the grip available at
-        # moderate combined slip; the friction circle caps it.
-        total = math.sqrt(fx_i * fx_i + fy_i * fy_i)
-        scale = d / total if total > d else 1.0
-        fx[i] = scale * fx_i
-        fy[i] = scale * fy_i
+        fx[i], fy[i] = wheel_forces(alpha[i], kappa[i], fz[i], p[i])
     return fx, fy
 
 
@@ -211,7 +217,48 @@ def transient_slip_step(
         dt: step [s].
     """
     for i in range(slip.shape[0]):
-        slip[i] = (slip[i] - dt * v_s[i] / sigma[i]) / (1.0 + dt * abs(v_x[i]) / sigma[i])
+        slip[i] = relax(slip[i], v_s[i], v_x[i], sigma[i], dt)
+
+
+@numba.njit(cache=True)
+def relax(slip: float, v_s: float, v_x: float, sigma: float, dt: float) -> float:
+    """One wheel's transient-slip step (see :func:`transient_slip_step`)."""
+    return (slip - dt * v_s / sigma) / (1.0 + dt * abs(v_x) / sigma)
+
+
+@numba.njit(cache=True)
+def wheel_step(
+    kappa_t: float,
+    alpha_t: float,
+    v_x: float,
+    v_y: float,
+    omega: float,
+    radius: float,
+    fz: float,
+    p: np.ndarray,
+    damp_x: float,
+    damp_y: float,
+    dt: float,
+) -> tuple[float, float, float, float]:
+    """One wheel's physics step: see :func:`tyre_step`.
+
+    Returns:
+        (κ', α', F_x, F_y): the advanced transient slips and the forces [N].
+    """
+    v_sx = v_x - omega * radius
+    kappa_t = relax(kappa_t, v_sx, v_x, p[15], dt)
+    alpha_t = relax(alpha_t, v_y, v_x, p[14], dt)
+    kappa, alpha = kappa_t, alpha_t
+    w = low_speed_weight(v_x, p[16])
+    if w > 0.0:
+        # The damping force expressed as an extra slip at the nominal stiffnesses.
+        fz0 = p[0]
+        ky0 = p[1] * fz0 * math.sin(2.0 * math.atan(1.0 / p[2]))
+        kx0 = p[7] * fz0
+        kappa -= w * damp_x * v_sx / kx0
+        alpha -= w * damp_y * v_y / ky0
+    fx, fy = wheel_forces(alpha, kappa, fz, p)
+    return kappa_t, alpha_t, fx, fy
 
 
 @numba.njit(cache=True)
@@ -229,6 +276,9 @@ def tyre_step(
 ) -> tuple[np.ndarray, np.ndarray]:
     """One physics step of the tyres: transient slips, low-speed damping, forces.
 
+    The transient slips advance as in :func:`transient_slip_step`; below ``v_low`` a damping
+    force on the slip velocities is blended in (as an extra slip, so it saturates with the rest).
+
     Args:
         kappa_t: (n,) transient longitudinal slips κ' [-], advanced in place.
         alpha_t: (n,) transient slip angles α' [rad], advanced in place.
@@ -245,21 +295,14 @@ def tyre_step(
         (fx, fy): (n,) forces in the wheel frame [N].
     """
     n = v_x.shape[0]
-    v_sx = v_x - omega * radius
-    transient_slip_step(kappa_t, v_sx, v_x, p[:, 15], dt)
-    transient_slip_step(alpha_t, v_y, v_x, p[:, 14], dt)
-    kappa = kappa_t.copy()
-    alpha = alpha_t.copy()
+    fx = np.zeros(n)
+    fy = np.zeros(n)
     for i in range(n):
-        w = low_speed_weight(v_x[i], p[i, 16])
-        if w > 0.0:
-            # The damping force expressed as an extra slip at the nominal stiffnesses.
-            fz0 = p[i, 0]
-            ky0 = p[i, 1] * fz0 * math.sin(2.0 * math.atan(1.0 / p[i, 2]))
-            kx0 = p[i, 7] * fz0
-            kappa[i] -= w * damping[i, 0] * v_sx[i] / kx0
-            alpha[i] -= w * damping[i, 1] * v_y[i] / ky0
-    return combined_forces(alpha, kappa, fz, p)
+        kappa_t[i], alpha_t[i], fx[i], fy[i] = wheel_step(
+            kappa_t[i], alpha_t[i], v_x[i], v_y[i], omega[i], radius, fz[i], p[i],
+            damping[i, 0], damping[i, 1], dt,
+        )  # fmt: skip
+    return fx, fy
 
 
 def steady_slip(
