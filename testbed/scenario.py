@@ -519,12 +519,18 @@ class Scenario:
             changes["controllers"] = tuple(controllers)
         if noise is not None:
             changes["noise"] = noise
+        where = f"{self.source or self.name}: override of"
         if plant_kind is not None:
             try:
                 changes["plant_config"] = dataclasses.replace(self.plant_config, kind=plant_kind)
             except ValueError as exc:
-                raise ValueError(f"plant.{exc}") from None
-        return dataclasses.replace(self, **changes) if changes else self
+                raise ValueError(f"{where} plant.{exc}") from None
+        if not changes:
+            return self
+        try:
+            return dataclasses.replace(self, **changes)
+        except ValueError as exc:
+            raise ValueError(f"{where} {exc}") from None
 
     # -- resolved form -------------------------------------------------------------------------
 
