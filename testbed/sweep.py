@@ -224,20 +224,34 @@ class Progress:
             self.stream.flush()
 
 
+def _mp_context() -> multiprocessing.context.BaseContext:
+    """Fresh interpreters for the workers, never a fork of this (possibly threaded) process.
+
+    Where available a fork server is used: it imports the experiment machinery once and forks
+    clean workers from itself, so a pool starts in milliseconds instead of re-importing MuJoCo,
+    cvxpy and numba in every worker; elsewhere plain spawn.
+    """
+    if "forkserver" in multiprocessing.get_all_start_methods():
+        ctx = multiprocessing.get_context("forkserver")
+        ctx.set_forkserver_preload(["testbed.experiment", "testbed.sweep"])
+        return ctx
+    return multiprocessing.get_context("spawn")
+
+
 def _execute_local(
     jobs: Sequence[Job],
     workers: int,
     on_row: Callable[[int, dict[str, Any]], None],
     fn: Callable[[Job], dict[str, Any]] = run_job,
 ) -> None:
-    """Run jobs in spawned local processes, calling ``on_row(index, row)`` as each finishes.
+    """Run jobs in fresh local processes, calling ``on_row(index, row)`` as each finishes.
 
     At most two jobs per worker are in flight, so nothing grows with the sweep's length. When a
     worker process dies the pool is rebuilt; the jobs that were in flight with it go back in the
     queue, marked suspect, and a suspect runs alone, so a job that kills its process is the only
     one recorded as failed for it.
     """
-    ctx = multiprocessing.get_context("spawn")
+    ctx = _mp_context()
     queue: deque[tuple[int, bool]] = deque((i, False) for i in range(len(jobs)))
     while queue:
         broken = False
@@ -281,7 +295,7 @@ def _execute_dask(
     """Run jobs on the Dask cluster at ``scheduler``, calling ``on_row`` as each finishes."""
     from distributed import Client, as_completed
 
-    with Client(scheduler, set_as_default=False) as client:
+    with Client(scheduler) as client:
         n_workers = max(len(client.scheduler_info().get("workers", {})), 1)
         limit = 2 * n_workers
         pending = iter(range(len(jobs)))

@@ -1,0 +1,216 @@
+"""Sweeps: the sweep directory, failed runs, resume, Dask, the progress line, reports."""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+from pathlib import Path
+
+import matplotlib.image as mpimg
+import numpy as np
+import pandas as pd
+import pytest
+
+from testbed import report, sweep
+from testbed.road import lane_change
+from testbed.scenario import load_scenario
+
+DURATION = 2.0  # [s] 40 control steps: enough for the metrics, quick on the linear plant
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    return load_scenario("linear-sim").with_overrides(duration=DURATION)
+
+
+@pytest.fixture(scope="module")
+def swept(tiny, tmp_path_factory):
+    out = tmp_path_factory.mktemp("sweep") / "s"
+    summary = sweep.run_sweep([tiny], ["lqr", "proposed"], 2, out, workers=2, progress=False)
+    return out, summary
+
+
+def _png_shape(path: Path) -> tuple[int, ...]:
+    return mpimg.imread(path).shape
+
+
+def test_sweep_writes_summary_figures_and_run_directories(swept):
+    out, summary = swept
+    assert list(summary[["controller", "seed"]].itertuples(index=False, name=None)) == [
+        ("lqr", 0),
+        ("lqr", 1),
+        ("proposed", 0),
+        ("proposed", 1),
+    ]
+    assert (summary["status"] == "ok").all()
+    on_disk = pd.read_csv(out / "summary.csv")
+    assert len(on_disk) == 4
+    for col in sweep.HEADLINE_METRICS:
+        assert col in on_disk.columns
+    for r in on_disk.itertuples(index=False):
+        run_dir = out / "linear-sim" / r.controller / f"seed-{r.seed}"
+        metrics = json.loads((run_dir / "metrics.json").read_text())
+        assert metrics["mean_abs_y_L"] == pytest.approx(r.mean_abs_y_L, rel=1e-12)
+        assert (run_dir / "scenario.toml").is_file() and (run_dir / "timeseries.csv").is_file()
+    for name in ("boxplot.png", "trajectories.png"):
+        h, w, _ = _png_shape(out / name)
+        assert h > 200 and w > 200
+    assert "| linear-sim | proposed | 2 | 0 | 0 |" in (out / "summary.md").read_text()
+    # Nothing half-written is left beside the outputs.
+    assert not [p for p in out.rglob(".*") if p.is_file() or p.is_dir()]
+
+
+def test_sweep_is_deterministic_against_a_single_run(swept, tiny, tmp_path):
+    from testbed.experiment import run_scenario
+
+    _, summary = swept
+    alone = run_scenario(tiny, "proposed", 1, tmp_path / "alone", rerun=False)
+    row = summary[(summary["controller"] == "proposed") & (summary["seed"] == 1)].iloc[0]
+    assert row["mean_abs_y_L"] == alone.metrics["mean_abs_y_L"]
+    assert row["rms_y_L"] == alone.metrics["rms_y_L"]
+
+
+def test_resume_skips_complete_runs_and_reruns_changed_scenarios(swept, tiny):
+    out, first = swept
+    metrics_file = out / "linear-sim" / "lqr" / "seed-0" / "metrics.json"
+    before = metrics_file.stat().st_mtime_ns
+    again = sweep.run_sweep([tiny], ["lqr", "proposed"], 3, out, workers=2, progress=False)
+    assert len(again) == 6
+    assert again["resumed"].sum() == 4
+    assert not again.loc[again["seed"] == 2, "resumed"].any()
+    assert metrics_file.stat().st_mtime_ns == before
+    pd.testing.assert_series_equal(
+        again.loc[again["seed"] < 2, "mean_abs_y_L"].reset_index(drop=True),
+        first["mean_abs_y_L"].reset_index(drop=True),
+    )
+    # A run directory of another configuration (here: a longer duration) is not "complete".
+    longer = tiny.with_overrides(duration=DURATION + 0.5)
+    job = sweep.plan_jobs([longer], ["lqr"], [0], out)[0]
+    assert sweep.completed_row(job) is None
+
+
+def test_a_failing_run_is_recorded_and_the_sweep_goes_on(tiny, tmp_path):
+    out = tmp_path / "s"
+    # A file where seed 1's run directory should go: that run cannot be written.
+    blocker = sweep.run_dir_for(out, "linear-sim", "lqr", 1)
+    blocker.parent.mkdir(parents=True)
+    blocker.write_text("not a directory")
+    summary = sweep.run_sweep([tiny], ["lqr"], 3, out, workers=2, progress=False)
+    by_seed = summary.set_index("seed")
+    assert by_seed.loc[1, "status"] == "error"
+    assert "ValueError" in by_seed.loc[1, "error"] and "not a directory" in by_seed.loc[1, "error"]
+    assert (by_seed.loc[[0, 2], "status"] == "ok").all()
+    assert np.isfinite(by_seed.loc[[0, 2], "mean_abs_y_L"]).all()
+    table = report.summary_table(summary)
+    assert table.loc[0, "failed"] == 1 and table.loc[0, "runs"] == 3
+    assert (out / "boxplot.png").is_file() and (out / "trajectories.png").is_file()
+
+
+def crash_on_seed_1(job: sweep.Job) -> dict:
+    """A worker function that kills its process for one job (as a native crash would)."""
+    if job.seed == 1:
+        os._exit(3)
+    return sweep.run_job(job)
+
+
+def test_a_dying_worker_process_takes_only_its_own_job(tiny, tmp_path):
+    jobs = sweep.plan_jobs([tiny], ["lqr"], 4, tmp_path)
+    rows: dict[int, dict] = {}
+    sweep._execute_local(jobs, 2, rows.__setitem__, fn=crash_on_seed_1)
+    assert sorted(rows) == [0, 1, 2, 3]
+    assert rows[1]["status"] == "error" and "died" in rows[1]["error"]
+    assert all(rows[i]["status"] == "ok" for i in (0, 2, 3))
+
+
+def test_dask_local_cluster_gives_the_same_numbers(swept, tiny, tmp_path):
+    distributed = pytest.importorskip("distributed")
+    _, local = swept
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+    ) as cluster:
+        summary = sweep.run_sweep(
+            [tiny],
+            ["lqr", "proposed"],
+            2,
+            tmp_path / "d",
+            scheduler=cluster.scheduler_address,
+            progress=False,
+        )
+    assert (summary["status"] == "ok").all()
+    assert (tmp_path / "d" / "linear-sim" / "proposed" / "seed-1" / "metrics.json").is_file()
+    np.testing.assert_array_equal(summary["mean_abs_y_L"], local["mean_abs_y_L"])
+
+
+def test_bad_input_raises_before_anything_is_written(tmp_path):
+    out = tmp_path / "never"
+    with pytest.raises(ValueError, match=r"unknown controller 'nope'.*allowed: lqr"):
+        sweep.run_sweep(["linear-sim"], ["nope"], 1, out, progress=False)
+    with pytest.raises(ValueError, match="no-such-scenario"):
+        sweep.run_sweep(["no-such-scenario"], ["lqr"], 1, out, progress=False)
+    with pytest.raises(ValueError, match="seeds"):
+        sweep.run_sweep(["linear-sim"], ["lqr"], 0, out, progress=False)
+    assert not out.exists()
+
+
+def test_progress_line_counts_runs_failures_and_eta():
+    stream = io.StringIO()
+    bar = sweep.Progress(4, stream=stream)
+    bar.update({"status": "ok"})
+    bar.update({"status": "error"})
+    line = bar.line()
+    assert "2/4 runs" in line and "1 failed" in line and "ETA" in line
+    bar.update({"status": "ok", "resumed": True})
+    bar.update({"status": "ok"})
+    assert "4/4 runs" in stream.getvalue().splitlines()[-1]
+
+
+def _synthetic_summary() -> pd.DataFrame:
+    rng = np.random.default_rng(1)
+    rows = []
+    for scenario, controllers in (("a", ("lqr", "proposed")), ("b", ("lqr",))):
+        for c in controllers:
+            for seed in range(5):
+                rows.append(
+                    {
+                        "scenario": scenario,
+                        "controller": c,
+                        "seed": seed,
+                        "status": "ok",
+                        "error": "",
+                        "diverged": c == "lqr" and seed == 0 and scenario == "a",
+                        "mean_abs_y_L": float(seed + (10 if c == "lqr" else 0)),
+                        "mean_abs_psi_L": rng.random(),
+                    }
+                )
+    rows.append({**rows[0], "seed": 9, "status": "error", "error": "boom"})
+    return pd.DataFrame(rows)
+
+
+def test_summary_table_medians_iqr_and_counts():
+    table = report.summary_table(_synthetic_summary())
+    assert list(table["controller"]) == ["lqr", "proposed", "lqr"]
+    first = table.iloc[0]
+    assert (first["runs"], first["failed"], first["diverged"]) == (6, 1, 1)
+    assert first["y_L_median"] == 12.0 and first["y_L_iqr"] == 2.0
+    md = report.table_markdown(table)
+    assert md.count("\n") == len(table) + 2
+    assert "| a | lqr | 6 | 1 | 1 | 12.0000 | 2.0000 |" in md
+
+
+def test_report_figures_from_frames(tmp_path):
+    box = report.plot_boxplot(_synthetic_summary(), tmp_path / "box.png")
+    t = np.arange(0, 10, 0.05)
+    frames = [
+        report.Trace(
+            "a",
+            c,
+            0,
+            pd.DataFrame({"time": t, "pos_x": 5 * t, "pos_y": k * 0.2 * np.sin(t), "y_L": t}),
+        )
+        for k, c in enumerate(("lqr", "proposed"))
+    ]
+    traj = report.plot_trajectories(frames, tmp_path / "traj.png", {"a": lane_change()})
+    assert _png_shape(box)[0] > 200 and _png_shape(traj)[0] > 200
+    with pytest.raises(ValueError, match="missing columns"):
+        report.Trace("a", "lqr", 0, pd.DataFrame({"time": t}))
