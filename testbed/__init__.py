@@ -1,0 +1,1 @@
+"""The testbed: plant side, network emulator and experiment machinery."""

@@ -1,0 +1,1 @@
+"""Sub-commands of the ``testbed`` command, one module each."""
