@@ -22,6 +22,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
+from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
 from testbed.road import ReferencePath
 
@@ -49,6 +50,8 @@ class Trace:
         seed: the run's seed.
         frame: the run's per-step frame; uses ``time`` [s], ``pos_x``, ``pos_y`` [m], ``y_L`` [m].
         diverged: whether the run was flagged diverged (marked in the legend).
+        label: legend text (default: the controller and seed).
+        linestyle: matplotlib line style, to tell apart two runs of one controller.
     """
 
     scenario: str
@@ -56,6 +59,8 @@ class Trace:
     seed: int
     frame: pd.DataFrame
     diverged: bool = False
+    label: str = ""
+    linestyle: str = "-"
 
     def __post_init__(self) -> None:
         missing = {"time", "pos_x", "pos_y", "y_L"} - set(self.frame.columns)
@@ -182,7 +187,8 @@ def boxplot_figure(
         title: figure title.
 
     Returns:
-        The figure; a diverged count is written above a controller's box when non-zero.
+        The figure; a diverged count is written above a controller's box when non-zero. The
+        y axis is shared along a row, logarithmic when the values span more than 10×.
     """
     ok = _ok_runs(summary)
     scenarios = _ordered(summary["scenario"])
@@ -196,8 +202,20 @@ def boxplot_figure(
     fig = plt.figure(figsize=(max(4.0, 1.1 * sum(widths)), 3.0 * len(metrics) + 0.6))
     grid = fig.add_gridspec(len(metrics), len(scenarios), width_ratios=widths)
     for i, metric in enumerate(metrics):
+        # One y scale per metric across scenarios, so that boxes compare across panels; a log
+        # scale when the values span more than a decade.
+        values = pd.to_numeric(ok[metric], errors="coerce").to_numpy(float)
+        values = values[np.isfinite(values) & (values > 0)]
+        log = len(values) > 1 and values.max() / values.min() > 10.0
+        first = None
         for j, scenario in enumerate(scenarios):
-            ax = fig.add_subplot(grid[i, j])
+            ax = fig.add_subplot(grid[i, j], sharey=first)
+            first = first or ax
+            if log:
+                ax.set_yscale("log")
+                ax.yaxis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
+                ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+                ax.yaxis.set_minor_formatter(NullFormatter())
             names = per_scenario[scenario]
             data, n_div = [], []
             for c in names:
@@ -295,10 +313,13 @@ def trajectories_figure(
             ax_xy.set_ylim(y_all.min() - 2.5, y_all.max() + 2.5)
         ax_xy.set_xlim(x_lo - 2, x_hi + 2)
         for k, t in enumerate(mine):
-            label = f"{t.controller} (seed {t.seed})" + (", diverged" if t.diverged else "")
+            label = (t.label or f"{t.controller} (seed {t.seed})") + (
+                ", diverged" if t.diverged else ""
+            )
             c = colour(t.controller, k)
-            ax_xy.plot(t.frame["pos_x"], t.frame["pos_y"], color=c, lw=1.2, label=label)
-            ax_y.plot(t.frame["time"], t.frame["y_L"], color=c, lw=1.2, label=label)
+            style = {"color": c, "lw": 1.2, "ls": t.linestyle, "label": label}
+            ax_xy.plot(t.frame["pos_x"], t.frame["pos_y"], **style)
+            ax_y.plot(t.frame["time"], t.frame["y_L"], **style)
         ax_xy.set_xlabel("x [m]")
         ax_xy.set_ylabel("y [m]")
         ax_xy.set_title(f"{scenario}: driven path", fontsize=9)

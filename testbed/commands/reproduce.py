@@ -16,6 +16,7 @@ The output directory is a sweep directory (``summary.csv``, ``boxplot.png``,
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import platform
 import shutil
@@ -36,6 +37,13 @@ EXPERIMENTS: tuple[tuple[str, str, tuple[str, ...]], ...] = (
     ("field", "paper-field", ("lqr", "proposed")),
 )
 DEFAULT_SEEDS = 10
+# The scenario whose panel the other runs of an experiment are drawn in.
+_MAIN = {"sim": "paper-sim", "field": "paper-field"}
+# How the reference runs are labelled when drawn beside the main scenario's.
+_SHORT = {
+    "paper-sim-near-zero": "near-zero delay",
+    "paper-field-no-added": "no added delay",
+}
 # What "markedly" and "close" mean in the claims below, stated in every claim line.
 MARKED_RATIO = 1.5  # a median at least this many times the reference's is a marked degradation
 CLOSE_FRACTION = 0.25  # medians within this fraction of each other are "close"
@@ -372,9 +380,22 @@ def _write_figures(summary: pd.DataFrame, scenarios: dict, fig_dir: Path) -> dic
         )
         traces = first_seed_traces(part)
         if traces:
+            # One panel per experiment, as Fig. 6: the reference-delay runs dashed beside it.
+            main_name = _MAIN[exp]
+            traces = [
+                t
+                if t.scenario == main_name
+                else dataclasses.replace(
+                    t,
+                    scenario=main_name,
+                    label=f"{t.controller}, {_SHORT[t.scenario]} (seed {t.seed})",
+                    linestyle="--",
+                )
+                for t in traces
+            ]
             traj = fig_dir / f"reproduction-{exp}-trajectories.png"
-            refs = {n: scenarios[n].path for n in names}
-            report.plot_trajectories(traces, traj, refs, title=f"{title}: seed 0 (Fig. 6)")
+            refs = {main_name: scenarios[main_name].path}
+            report.plot_trajectories(traces, traj, refs, title=f"{title}: first seed (Fig. 6)")
             figures[f"{title}: driven paths and y_L(t), first seed (as Fig. 6)."] = (
                 f"figures/{traj.name}"
             )
