@@ -5,7 +5,8 @@ The predictor-observer propagates the discrete model over the delay horizon h2^O
 judged by its multi-step prediction error: from every sample k of the held-out log, start at
 the measured state and propagate :class:`testbed.lateral_model.LateralModel` (the very model the
 controllers build from the parameter set) with the logged steering for h = 1 … H steps, and
-compare with the measurement at k + h.
+compare with the measurement at k + h. The steering held over each step is the logged δ's mean
+over that step.
 
 NRMSE at the horizon, per state, is RMS(x̂(k+H|k) − x(k+H)) / RMS(x(k+H) − x(k)): the error
 relative to the change the prediction must account for, so 1 is no better than holding the
@@ -76,6 +77,20 @@ def resample(log: DriveLog, dt: float) -> dict[str, np.ndarray]:
     }
 
 
+def interval_means(t: np.ndarray, x: np.ndarray, grid: np.ndarray) -> np.ndarray:
+    """Mean of the piecewise-linear x(t) over [grid[k], grid[k+1]] (N_grid,), last one held.
+
+    The discrete model holds its input over a period: the held value that moves the state as
+    the logged, continuously varying δ does is its mean over the period, not its first sample.
+    """
+    integral = np.concatenate([[0.0], np.cumsum(0.5 * (x[1:] + x[:-1]) * np.diff(t))])
+    at = np.interp(grid, t, integral)
+    means = np.empty(len(grid))
+    means[:-1] = np.diff(at) / np.diff(grid)
+    means[-1] = means[-2] if len(grid) > 1 else x[0]
+    return means
+
+
 def measured_states(
     log: DriveLog, lateral: LateralParams, beta_estimate: np.ndarray | None = None
 ) -> tuple[tuple[str, ...], np.ndarray]:
@@ -118,9 +133,9 @@ def multistep_prediction(
     names, x_log = measured_states(log, lateral, beta_estimate)
     grid = np.arange(log.t[0], log.t[-1] + 1e-9 * dt, dt)
     x = np.column_stack([np.interp(grid, log.t, x_log[:, i]) for i in range(x_log.shape[1])])
-    u = np.interp(grid, log.t, log.delta)
+    u = interval_means(log.t, log.delta, grid)
     v = np.interp(grid, log.t, log.v)
-    rho = np.interp(grid, log.t, log.rho) if log.rho is not None else np.zeros(len(grid))
+    rho = interval_means(log.t, log.rho, grid) if log.rho is not None else np.zeros(len(grid))
     n = x.shape[1]
     n_starts = len(grid) - horizon
     if n_starts < 10:
