@@ -136,9 +136,10 @@ def test_mujoco_plant_stiffnesses_within_10_percent_of_the_tyre_model(
     errors = {n: result.fit.value(n) / getattr(veh.lateral, n) - 1 for n in ("c_f", "c_r")}
     limit = 0.10
     if vehicle == "hatchback" and speed == 10.0:
-        # Measured with this manoeuvre: c_f -9.8 %, c_r -11.8 % (docs/identification.md): the hatchback's whole
-        # response is softer than its tyres' nominal stiffness (load transfer and the drive
-        # force on the concave K_y(F_z)); held to what was measured, not to the 10 % target.
+        # Measured with this manoeuvre: c_f -9.8 %, c_r -11.8 % (docs/identification.md):
+        # the hatchback's whole response is softer than its tyres' nominal stiffness (load
+        # transfer and the drive force on the concave K_y(F_z)); held to what was measured,
+        # not to the 10 % target.
         limit = 0.13
     assert all(abs(e) < limit for e in errors.values()), errors
     # What the controllers need: 0.6 s predictions better than holding the measurement.
