@@ -40,6 +40,9 @@ METRIC_LABELS = {
 }
 
 
+FILE_MODE = 0o644  # what open() would give under the usual umask; mkstemp's default is 0o600
+
+
 @dataclass(frozen=True)
 class Trace:
     """One run's trajectory, for :func:`plot_trajectories`.
@@ -163,6 +166,7 @@ def save_figure(fig: Figure, path: str | os.PathLike[str], dpi: int = 120) -> Pa
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(suffix=".png", prefix=f".{path.stem}-", dir=path.parent)
     os.close(fd)
+    os.chmod(tmp, FILE_MODE)
     try:
         # Fixed metadata keeps the files byte-identical across runs of the same data.
         fig.savefig(tmp, dpi=dpi, format="png", metadata={"Software": None})

@@ -45,6 +45,7 @@ from testbed.scenario import Scenario, load_scenario
 
 SUMMARY_KEYS = ("scenario", "controller", "seed", "status", "error", "resumed", "wall_s", "run_dir")
 # Metrics shown first in summary.csv (DESIGN.md §5); any other scalar metric follows.
+_FILE_MODE = 0o644  # what open() gives under the usual umask; mkstemp's default is 0o600
 HEADLINE_METRICS = (
     "mean_abs_y_L",
     "mean_abs_psi_L",
@@ -395,6 +396,7 @@ def plan_jobs(
 def _write_text(path: Path, text: str) -> None:
     """Write a file atomically (a temporary file renamed at the end)."""
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}-", dir=path.parent)
+    os.chmod(tmp, _FILE_MODE)
     try:
         with os.fdopen(fd, "w") as fh:
             fh.write(text)
