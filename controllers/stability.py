@@ -74,6 +74,7 @@ from typing import Literal
 import cvxpy as cp
 import numpy as np
 
+from controllers.base import DelayBounds
 from controllers.hinf import fir_hinf_norm
 
 Law = Literal["predicted", "literal"]
@@ -101,8 +102,11 @@ def _matrix(value: object, name: str, shape: tuple[int | None, int | None]) -> n
 
 
 @dataclass(frozen=True)
-class DelayBounds:
-    """Bounds of the output (uplink) and input (downlink) delays [control steps].
+class DelayRanges:
+    """Both delay ranges of Theorem 1: output (uplink) and input (downlink) [control steps].
+
+    The controllers take each range as a :class:`controllers.base.DelayBounds` (low, high);
+    :attr:`output`, :attr:`input` and :meth:`from_bounds` convert between the two forms.
 
     Attributes:
         h1_out: smallest output delay h1^O >= 0.
@@ -131,6 +135,21 @@ class DelayBounds:
             raise ValueError(
                 f"h2_in: must be >= h1_in = {self.h1_in} (bounds out of order), got {self.h2_in}"
             )
+
+    @classmethod
+    def from_bounds(cls, output: DelayBounds, input_: DelayBounds) -> DelayRanges:
+        """The ranges of a controller's output and input :class:`DelayBounds`."""
+        return cls(output.low, output.high, input_.low, input_.high)
+
+    @property
+    def output(self) -> DelayBounds:
+        """[h1^O, h2^O] as the controllers take it."""
+        return DelayBounds(self.h1_out, self.h2_out)
+
+    @property
+    def input(self) -> DelayBounds:
+        """[h1^I, h2^I] as the controllers take it."""
+        return DelayBounds(self.h1_in, self.h2_in)
 
     @property
     def tau(self) -> int:
@@ -300,7 +319,7 @@ class _Terms:
     mu: dict[str, float]
 
 
-def _terms(A: np.ndarray, B: np.ndarray, bounds: DelayBounds, unc: Uncertainty, d: int) -> _Terms:
+def _terms(A: np.ndarray, B: np.ndarray, bounds: DelayRanges, unc: Uncertainty, d: int) -> _Terms:
     n, m = B.shape
     Ainv = np.linalg.inv(A)
     pw = {k: _mpow(A, Ainv, k) for k in range(-bounds.h2_in - 2, d + bounds.h2_in + 2)}
@@ -481,7 +500,7 @@ def interconnection(
     B: np.ndarray,
     K: np.ndarray,
     L: np.ndarray,
-    bounds: DelayBounds,
+    bounds: DelayRanges,
     unc: Uncertainty,
     d_out: int,
     law: Law = "predicted",
@@ -746,13 +765,14 @@ def certify(
     B: np.ndarray,
     K: np.ndarray,
     L: np.ndarray,
-    bounds: DelayBounds,
+    bounds: DelayRanges,
     unc: Uncertainty | None = None,
     *,
     law: Law = "predicted",
     multipliers: Multipliers = "identity",
     beta_tol: float = 1e-3,
     eps: float = 1e-7,
+    diagnose: bool = True,
 ) -> Certificate:
     """Check Theorem 1 + Lemma 1 for given gains and delay bounds; bisect the decay rate.
 
@@ -768,6 +788,8 @@ def certify(
         multipliers: ``identity`` (the paper's Lemma 1) or ``diagonal`` (one scalar per channel).
         beta_tol: bisection tolerance on β.
         eps: strictness of the LMIs.
+        diagnose: on failure, find the channels that are infeasible alone (one more LMI solve
+            per channel; the design's inner loop turns it off).
 
     Returns:
         The certificate. ``certified`` is True only when a solution at β ≤ 1 - β_tol… is re-checked.
@@ -825,11 +847,15 @@ def certify(
     hi_beta = 1.0
     top = feasible(hi_beta)
     if top is None:
-        alone = _blocking_channels(ics, prob.names, multipliers, eps)
+        alone = _blocking_channels(ics, prob.names, multipliers, eps) if diagnose else None
         why = (
-            f"; alone infeasible: {', '.join(alone)}"
-            if alone
-            else "; each channel alone is feasible"
+            ""
+            if alone is None
+            else (
+                f"; alone infeasible: {', '.join(alone)}"
+                if alone
+                else "; each channel alone is feasible"
+            )
         )
         return result(
             False,
@@ -879,7 +905,7 @@ class Design:
 def design_ccl(
     A: np.ndarray,
     B: np.ndarray,
-    bounds: DelayBounds,
+    bounds: DelayRanges,
     unc: Uncertainty | None = None,
     *,
     beta: float = 0.999,
@@ -933,6 +959,10 @@ def design_ccl(
     cons += [cp.bmat([[P, np.eye(N)], [np.eye(N), X]]) >> 0]
     for A_rows, Bc, Cr, Dd, states, keep in structure:
         Ab = cp.bmat([[A_rows[r][s] for s in states] for r in states])
+        if not keep:  # τ = 0 without uncertainty: no channel, Lemma 1 is plain Lyapunov
+            Mx = cp.bmat([[-(beta**2) * P, Ab.T], [Ab, -X]])
+            cons.append(0.5 * (Mx + Mx.T) << -1e-7 * np.eye(2 * N))
+            continue
         Bb = cp.bmat([[Bc[c][r] for c in keep] for r in states])
         Cb = cp.bmat([[Cr[c][s] for s in states] for c in keep])
         Db = np.block([[Dd[(r, c)] for c in keep] for r in keep])
@@ -966,7 +996,7 @@ def design_ccl(
             break
         history.append(float(prob.value) - 2 * N)
         K, L = np.array(Kv.value), np.array(Lv.value)
-        cert = certify(A, B, K, L, bounds, unc)
+        cert = certify(A, B, K, L, bounds, unc, diagnose=False)
         last = Design(K, L, cert, it, tuple(history))
         if cert.certified:
             return last
@@ -977,3 +1007,83 @@ def design_ccl(
 
 def _sym(M: np.ndarray) -> np.ndarray:
     return 0.5 * (M + M.T)
+
+
+@dataclass(frozen=True)
+class RangeDesign:
+    """Result of :func:`design_largest_range`.
+
+    Attributes:
+        design: the certified design of the largest range found (None when even the start failed).
+        bounds: the delay ranges it is certified for (None likewise).
+        tried: (h2, certified) per candidate, in the order tried.
+    """
+
+    design: Design | None
+    bounds: DelayRanges | None
+    tried: tuple[tuple[int, bool], ...]
+
+
+def design_largest_range(
+    A: np.ndarray,
+    B: np.ndarray,
+    bounds: DelayRanges,
+    unc: Uncertainty | None = None,
+    *,
+    axis: Literal["in", "out"] = "in",
+    h2_max: int,
+    **ccl: object,
+) -> RangeDesign:
+    """Gains certified for the largest h2^I (or h2^O) in [bounds' h2, h2_max], by bisection.
+
+    Every candidate runs :func:`design_ccl` from the same start; a candidate counts only if the
+    analysis certificate of its gains holds. The bisection assumes that a range which CCL cannot
+    certify is not certified by any larger one (nested ranges are harder); it starts from the given
+    bounds, which must themselves be certified for a result.
+
+    Args:
+        A: (n, n) invertible state matrix.
+        B: (n,) or (n, m) input matrix.
+        bounds: the smallest ranges the gains must cover [steps].
+        unc: model uncertainty, None for none.
+        axis: ``in`` to widen h2^I, ``out`` to widen h2^O.
+        h2_max: largest h2 tried [steps].
+        **ccl: passed to :func:`design_ccl` (beta, K0, L0, max_iter, gain_bound).
+
+    Raises:
+        ValueError: for an axis other than in/out, or h2_max below the bounds' h2.
+    """
+    if axis not in ("in", "out"):
+        raise ValueError(f"axis: got {axis!r}; allowed: in, out")
+    lo_h2 = bounds.h2_in if axis == "in" else bounds.h2_out
+    if isinstance(h2_max, bool) or not isinstance(h2_max, int | np.integer) or h2_max < lo_h2:
+        raise ValueError(f"h2_max: must be an integer >= h2_{axis} = {lo_h2}, got {h2_max!r}")
+
+    def widen(h2: int) -> DelayRanges:
+        if axis == "in":
+            return DelayRanges(bounds.h1_out, bounds.h2_out, bounds.h1_in, h2)
+        return DelayRanges(bounds.h1_out, h2, bounds.h1_in, bounds.h2_in)
+
+    tried: list[tuple[int, bool]] = []
+
+    def attempt(h2: int) -> Design | None:
+        try:
+            des = design_ccl(A, B, widen(h2), unc, **ccl)  # type: ignore[arg-type]
+        except ValueError:  # the design LMI itself is infeasible: not certified
+            des = None
+        ok = des is not None and des.certificate.certified
+        tried.append((h2, ok))
+        return des if ok else None
+
+    best = attempt(lo_h2)
+    if best is None:
+        return RangeDesign(None, None, tuple(tried))
+    best_h2, hi = lo_h2, int(h2_max) + 1  # invariant: best_h2 certified, hi not (or untried end)
+    while hi - best_h2 > 1:
+        mid = (best_h2 + hi) // 2
+        got = attempt(mid)
+        if got is None:
+            hi = mid
+        else:
+            best, best_h2 = got, mid
+    return RangeDesign(best, widen(best_h2), tuple(tried))

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import time
 
-from controllers.stability import DelayBounds, certify
+from controllers.stability import DelayRanges, certify
 from testbed.benchmark import BenchRow
 from testbed.lateral_model import LateralModel
 from testbed.params import load_gains, load_vehicle
@@ -22,7 +22,7 @@ def rows(quick: bool = False, include_map: bool | None = None) -> list[BenchRow]
         include_map = not quick
     model = LateralModel.from_params(load_vehicle("hatchback").lateral, 0.05, 5.0, 4)
     g = load_gains("paper-sim")
-    b = DelayBounds(4, 7, 3, 5)
+    b = DelayRanges(4, 7, 3, 5)
     times = []
     for _ in range(3):
         t0 = time.perf_counter()
@@ -39,7 +39,7 @@ def rows(quick: bool = False, include_map: bool | None = None) -> list[BenchRow]
             "controllers.stability.certify, d^O in [4,7], d^I in [3,5], median of 3",
         ),
     ]
-    b2 = DelayBounds(4, 7, 3, 4)
+    b2 = DelayRanges(4, 7, 3, 4)
     t0 = time.perf_counter()
     c = certify(model.A, model.B, g.K, g.L, b2, None)
     t = time.perf_counter() - t0

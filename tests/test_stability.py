@@ -1,8 +1,10 @@
 import numpy as np
 import pytest
 
+from controllers.base import DelayBounds, LinearModelData
+from controllers.lqr import dlqr_gain
 from controllers.stability import (
-    DelayBounds,
+    DelayRanges,
     Uncertainty,
     certify,
     interconnection,
@@ -12,7 +14,7 @@ from controllers.stability import (
     recheck,
 )
 from testbed.cli import main
-from testbed.delay_map import simulate
+from testbed.delay_map import delay_map, simulate, simulate_loop
 from testbed.lateral_model import LateralModel
 from testbed.params import load_gains, load_vehicle
 
@@ -35,7 +37,7 @@ def _rho(M):
 
 def test_mu_closed_forms(sim4):
     m, g = sim4
-    ic = interconnection(m.A, m.B, g.K, g.L, DelayBounds(4, 7, 3, 5), Uncertainty.none(4), 6)
+    ic = interconnection(m.A, m.B, g.K, g.L, DelayRanges(4, 7, 3, 5), Uncertainty.none(4), 6)
     assert ic.mu["mu1"] == pytest.approx((3 + 5 - 2) / 2)  # ½Σ_j (h_j − 1), taps >= 0
     assert ic.mu["mu7"] == 5.0  # d − 1
 
@@ -50,7 +52,7 @@ def test_s_inverse_is_accurate(field3):
 def test_known_answer_nominal_blocks(sim4):
     # γ = γ̃ = 0 and h1^I = h2^I: only the diagonal blocks A + BK and A − L remain.
     m, g = sim4
-    c = certify(m.A, m.B, g.K, g.L, DelayBounds(4, 7, 3, 3), None, beta_tol=1e-4)
+    c = certify(m.A, m.B, g.K, g.L, DelayRanges(4, 7, 3, 3), None, beta_tol=1e-4)
     rho = max(_rho(m.A + m.B[:, None] @ g.K), _rho(m.A - g.L))
     assert c.certified
     assert rho - 1e-6 <= c.beta <= rho + 2e-3
@@ -59,14 +61,14 @@ def test_known_answer_nominal_blocks(sim4):
 
 def test_known_answer_unstable_observer(sim4):
     m, g = sim4
-    c = certify(m.A, m.B, g.K, -g.L, DelayBounds(4, 7, 3, 3), None)  # A + L is unstable
+    c = certify(m.A, m.B, g.K, -g.L, DelayRanges(4, 7, 3, 3), None)  # A + L is unstable
     assert not c.certified
     assert "spectral radius" in c.reason
 
 
 def test_literal_law_is_not_certified(sim4):
     m, g = sim4
-    c = certify(m.A, m.B, g.K, g.L, DelayBounds(4, 7, 3, 3), None, law="literal")
+    c = certify(m.A, m.B, g.K, g.L, DelayRanges(4, 7, 3, 3), None, law="literal")
     assert not c.certified
     assert c.spectral_radius > 1  # the pitfall of the notes: |eig| ≈ 9.6
 
@@ -75,14 +77,14 @@ def test_growing_range_never_helps(sim4):
     m, g = sim4
     prev_ok, prev_beta = True, 0.0
     for h2o in (4, 5, 7):  # nested output ranges, fixed input range (same law)
-        c = certify(m.A, m.B, g.K, g.L, DelayBounds(4, h2o, 3, 4), None)
+        c = certify(m.A, m.B, g.K, g.L, DelayRanges(4, h2o, 3, 4), None)
         assert not (c.certified and not prev_ok)
         if c.certified:
             assert c.beta >= prev_beta - 1e-3
             prev_beta = c.beta
         prev_ok = c.certified
     verdicts = [
-        certify(m.A, m.B, g.K, g.L, DelayBounds(4, 7, 3, h2i), None).certified
+        certify(m.A, m.B, g.K, g.L, DelayRanges(4, 7, 3, h2i), None).certified
         for h2i in (3, 4, 5, 6)
     ]
     assert verdicts == sorted(verdicts, reverse=True)  # once lost, never regained
@@ -92,7 +94,7 @@ def test_theorem1_reproduces_the_loop(sim4):
     """Ā, B̄ with the true signals reproduce the simulated predictor-observer exactly (γ = 0)."""
     m, g = sim4
     A, B, n = m.A, m.B[:, None], 4
-    b = DelayBounds(4, 6, 3, 5)
+    b = DelayRanges(4, 6, 3, 5)
     h = (b.h1_in, b.h2_in)
     S, Si = predictor_scaling(A, *h), predictor_scaling_inv(A, *h)
     Kt = g.K @ Si
@@ -157,7 +159,7 @@ def test_theorem1_reproduces_the_loop(sim4):
 
 def test_recheck_rejects_a_wrong_P(sim4):
     m, g = sim4
-    b = DelayBounds(4, 5, 3, 3)
+    b = DelayRanges(4, 5, 3, 3)
     c = certify(m.A, m.B, g.K, g.L, b, None)
     ics = [interconnection(m.A, m.B, g.K, g.L, b, Uncertainty.none(4), d) for d in b.output_delays]
     assert recheck(ics, c.P, c.beta, None) < 0
@@ -169,7 +171,7 @@ def test_recheck_rejects_a_wrong_P(sim4):
 def test_paper_table2_verdict(sim4):
     """Table 2 gains, paper-sim bounds: measured NOT certified (see docs/certificate.md)."""
     m, g = sim4
-    c = certify(m.A, m.B, g.K, g.L, DelayBounds(4, 7, 3, 5), None)
+    c = certify(m.A, m.B, g.K, g.L, DelayRanges(4, 7, 3, 5), None)
     assert not c.certified
     assert "d_tilde" in c.reason.split("alone infeasible:")[1]
     assert c.spectral_radius < 1  # the nominal loop itself is stable
@@ -177,39 +179,96 @@ def test_paper_table2_verdict(sim4):
 
 def test_paper_table6_verdict(field3):
     m, g = field3
-    c = certify(m.A, m.B, g.K, g.L, DelayBounds(6, 7, 4, 8), None)
+    c = certify(m.A, m.B, g.K, g.L, DelayRanges(6, 7, 4, 8), None)
     assert not c.certified
     assert c.spectral_radius < 1
-    c_const = certify(m.A, m.B, g.K, g.L, DelayBounds(6, 7, 4, 5), None)
+    c_const = certify(m.A, m.B, g.K, g.L, DelayRanges(6, 7, 4, 5), None)
     assert c_const.certified  # a narrower input range is certified
 
 
-def test_soundness_tiny_grid(sim4):
+@pytest.fixture(scope="module")
+def aggressive(sim4):
+    """A dlqr gain with a heavy y_L weight: part of a small delay grid diverges in simulation."""
+    m, _ = sim4
+    return dlqr_gain(LinearModelData.of(m), np.diag([0.0, 0.0, 1.0, 100.0]), 1.0)[None, :]
+
+
+def test_soundness_on_a_grid_that_diverges(sim4, aggressive):
+    m, g = sim4
+    cells = delay_map(
+        A=m.A,
+        B=m.B,
+        K=aggressive,
+        L=g.L,
+        h1_out=4,
+        h1_in=3,
+        h2_out_values=[4, 10, 13],
+        h2_in_values=[3, 4, 9],
+        unc=None,
+        plants=[(np.array(m.A), np.array(m.B))] * 8,
+        n_steps=600,
+    )
+    diverged = [c for c in cells if c.diverged_fraction > 0]
+    certified = [c for c in cells if c.certified]
+    assert len(diverged) >= 3  # (a) the simulation does diverge on this grid
+    assert certified  # (c) and the certificate does certify something
+    assert not [c for c in certified if c.diverged_fraction > 0]  # (b) never both
+    # the same gains, certified with τ = 0, are not certified once the range widens
+    assert all(c.h2_in == 3 for c in certified)
+
+
+@pytest.mark.parametrize(
+    ("h2o", "h2i", "gain", "any_diverged"),
+    [
+        (7, 5, "table2", False),
+        (13, 12, "table2", False),
+        (4, 3, "lqr", False),
+        (10, 9, "lqr", True),
+        (13, 5, "lqr", True),
+        (10, 6, "lqr", None),
+    ],
+)
+def test_fast_simulator_matches_the_loop(sim4, aggressive, h2o, h2i, gain, any_diverged):
+    """Replaying the delays of testbed.loop runs (delay-line) gives the loop's verdicts."""
+    m, g = sim4
+    K = g.K if gain == "table2" else aggressive
+    b = DelayRanges(4, h2o, 3, h2i)
+    drawn = []
+    loop = simulate_loop(m, K, g.L, b, [m] * 4, n_steps=600, seed=3, delays_out=drawn)
+    fast = simulate(m.A, m.B, K, g.L, b, [(m.A, m.B)] * 4, n_steps=600, delays=tuple(drawn))
+    assert np.array_equal(fast.diverged, loop.diverged)
+    if any_diverged is not None:
+        assert loop.diverged.any() == any_diverged
+    ok = ~loop.diverged
+    assert np.allclose(fast.mean_abs_y_L[ok], loop.mean_abs_y_L[ok], rtol=1e-6, atol=1e-9)
+    assert np.allclose(fast.final_norm[ok], loop.final_norm[ok], rtol=1e-5, atol=1e-9)
+
+
+def test_simulator_sees_the_literal_law_diverge(sim4):
     m, g = sim4
     plants = [(np.array(m.A), np.array(m.B))] * 4
-    for h2o, h2i in [(2, 1), (5, 4), (7, 5), (8, 6)]:
-        b = DelayBounds(1, h2o, 1 if h2i >= 1 else 0, h2i)
-        c = certify(m.A, m.B, g.K, g.L, b, None)
-        s = simulate(m.A, m.B, g.K, g.L, b, plants, n_steps=400, seed=1)
-        if c.certified:
-            assert s.diverged_fraction == 0.0
-    # and the simulator does see divergence where it happens (the literal law)
-    s = simulate(m.A, m.B, g.K, g.L, DelayBounds(4, 7, 3, 5), plants, n_steps=300, law="literal")
+    s = simulate(m.A, m.B, g.K, g.L, DelayRanges(4, 7, 3, 5), plants, n_steps=300, law="literal")
     assert s.diverged_fraction == 1.0
+
+
+def test_delay_ranges_bridge_to_controller_bounds():
+    r = DelayRanges.from_bounds(DelayBounds(4, 7), DelayBounds(3, 5))
+    assert r == DelayRanges(4, 7, 3, 5)
+    assert (r.output, r.input) == (DelayBounds(4, 7), DelayBounds(3, 5))
 
 
 def test_bad_input_errors(sim4):
     m, g = sim4
     with pytest.raises(ValueError, match="h2_out"):
-        DelayBounds(7, 4, 3, 5)
+        DelayRanges(7, 4, 3, 5)
     with pytest.raises(ValueError, match="h2_in"):
-        DelayBounds(4, 7, 5, 3)
+        DelayRanges(4, 7, 5, 3)
     with pytest.raises(ValueError, match="A: singular"):
-        certify(np.diag([1.0, 0.0, 1.0, 1.0]), m.B, g.K, g.L, DelayBounds(1, 1, 1, 1))
+        certify(np.diag([1.0, 0.0, 1.0, 1.0]), m.B, g.K, g.L, DelayRanges(1, 1, 1, 1))
     with pytest.raises(ValueError, match="K: must have shape"):
-        certify(m.A, m.B, np.ones((1, 3)), g.L, DelayBounds(1, 1, 1, 1))
+        certify(m.A, m.B, np.ones((1, 3)), g.L, DelayRanges(1, 1, 1, 1))
     with pytest.raises(ValueError, match="L: must have shape"):
-        certify(m.A, m.B, g.K, np.eye(3), DelayBounds(1, 1, 1, 1))
+        certify(m.A, m.B, g.K, np.eye(3), DelayRanges(1, 1, 1, 1))
 
 
 @pytest.mark.parametrize(
@@ -271,33 +330,97 @@ def test_cli_certify_writes_json(tmp_path, capsys):
     assert data["certified"] is True and 0 < data["beta"] < 1
 
 
+def _loop_never_diverges(m, gains, bounds, n_seeds=10):
+    drawn = []
+    res = simulate_loop(m, gains.K, gains.L, bounds, [m] * n_seeds, n_steps=600, delays_out=drawn)
+    return not res.diverged.any() and res.final_norm.max() < 0.5
+
+
 def test_design_is_certified_and_stable_in_simulation(sim4, tmp_path):
     m, _ = sim4
     out = tmp_path / "design"
+    args = ["design", "--vehicle", "hatchback", "--gains", "paper-sim", "--speed", "5"]
+    rc = main([*args, "--output-delay", "1", "3", "--input-delay", "1", "2", "--out", str(out)])
+    assert rc == 0
+    gains = load_gains(out / "gains.toml")
+    b = DelayRanges(1, 3, 1, 2)
+    assert certify(m.A, m.B, gains.K, gains.L, b, None).certified
+    assert _loop_never_diverges(m, gains, b)
+
+
+def test_design_largest_range_is_certified_and_stable(sim4, tmp_path, capsys):
+    m, g = sim4
+    out = tmp_path / "range"
+    args = ["design", "--vehicle", "hatchback", "--gains", "paper-sim", "--speed", "5"]
     rc = main(
         [
-            "design",
-            "--vehicle",
-            "hatchback",
-            "--gains",
-            "paper-sim",
-            "--speed",
-            "5",
+            *args,
             "--output-delay",
             "1",
-            "3",
+            "2",
             "--input-delay",
             "1",
             "2",
+            "--objective",
+            "range",
+            "--h2-max",
+            "8",
+            "--iterations",
+            "10",
             "--out",
             str(out),
         ]
     )
     assert rc == 0
+    import json
+
+    rec = json.loads((out / "certificate.json").read_text())
+    h2 = rec["problem"]["input_delay"][1]
+    tried = {t["h2"]: t["certified"] for t in rec["range_tried"]}
+    assert tried[h2] and h2 > 2  # wider than asked for, and every larger candidate tried failed
+    assert all(not ok for h, ok in tried.items() if h > h2)
     gains = load_gains(out / "gains.toml")
-    c = certify(m.A, m.B, gains.K, gains.L, DelayBounds(1, 3, 1, 2), None)
-    assert c.certified
-    plants = [(np.array(m.A), np.array(m.B))] * 4
-    s = simulate(m.A, m.B, gains.K, gains.L, DelayBounds(1, 3, 1, 2), plants, n_steps=1500, seed=2)
-    assert s.diverged_fraction == 0.0
-    assert s.final_norm.max() < 0.5
+    # certify (the command) agrees with the design on the widened range
+    assert (
+        main(
+            [
+                "certify",
+                "--vehicle",
+                "hatchback",
+                "--speed",
+                "5",
+                "--gains",
+                str(out / "gains.toml"),
+                "--output-delay",
+                "1",
+                "2",
+                "--input-delay",
+                "1",
+                str(h2),
+                "--out",
+                str(tmp_path),
+            ]
+        )
+        == 0
+    )
+    assert "CERTIFIED: decay" in capsys.readouterr().out
+    # stable in the testbed's loop, on the scenario's delays and on the widened range
+    assert _loop_never_diverges(m, gains, DelayRanges(1, 2, 1, 2))
+    assert _loop_never_diverges(m, gains, DelayRanges(1, 2, 1, h2))
+    # the Table 2 gains are not certified on that range: the design earned it
+    assert not certify(m.A, m.B, g.K, g.L, DelayRanges(1, 2, 1, h2), None).certified
+
+
+def test_design_range_bad_input_exit_2(capsys, tmp_path):
+    base = ["design", "--vehicle", "hatchback", "--gains", "paper-sim", "--out", str(tmp_path)]
+    base += ["--output-delay", "1", "2", "--input-delay", "1", "3", "--objective", "range"]
+    assert main(base) == 2
+    assert "h2-max" in capsys.readouterr().err
+    assert main([*base, "--h2-max", "2"]) == 2
+    assert "h2_max" in capsys.readouterr().err
+
+
+def test_certify_lqr_option_bad_count_exit_2(capsys, tmp_path):
+    argv = ["certify", "paper-sim", "--lqr", "0", "1", "--out", str(tmp_path)]
+    assert main(argv) == 2
+    assert "lqr" in capsys.readouterr().err

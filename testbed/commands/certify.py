@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from controllers.stability import Certificate, DelayBounds, Uncertainty, certify
+from controllers.stability import Certificate, DelayRanges, Uncertainty, certify
 from testbed.lateral_model import LateralModel
 from testbed.params import GainSet, LateralParams, load_gains, load_vehicle
 
@@ -54,7 +54,7 @@ class Problem:
     n_states: int
     dt: float
     gains: GainSet
-    bounds: DelayBounds
+    bounds: DelayRanges
     band: float
     law: str = "predicted"
 
@@ -84,13 +84,9 @@ class Problem:
 
     def plants(self, n_seeds: int, seed: int = 0) -> list[tuple[np.ndarray, np.ndarray]]:
         """Linear plants with one stiffness scale per seed, uniform in [1 - band, 1 + band]."""
-        rng = np.random.default_rng(seed)
         out = []
-        for s in rng.uniform(1 - self.band, 1 + self.band, size=n_seeds):
-            p = dataclasses.replace(
-                self.lateral, c_f=self.lateral.c_f * s, c_r=self.lateral.c_r * s
-            )
-            mm = LateralModel.from_params(p, self.dt, self.speed, self.n_states)
+        for s in _scales(self, n_seeds, seed):
+            mm = _plant_model(self, s)
             out.append((np.array(mm.A), np.array(mm.B)))
         return out
 
@@ -182,7 +178,7 @@ def problem_from_args(args: argparse.Namespace) -> Problem:
             "and --input-delay H1 H2"
         )
     try:
-        bounds = DelayBounds(bo[0], bo[1], bi[0], bi[1])
+        bounds = DelayRanges(bo[0], bo[1], bi[0], bi[1])
     except ValueError as exc:
         flag = "output-delay" if "out" in str(exc).split(":")[0] else "input-delay"
         raise ValueError(f"--{flag}: {exc}") from None
@@ -198,6 +194,27 @@ def problem_from_args(args: argparse.Namespace) -> Problem:
         float(args.uncertainty),
         law,
     )
+
+
+def lqr_gain(prob: Problem, weights: list[float]) -> np.ndarray:
+    """The discrete LQR gain (1, n) of the problem's model for ``--lqr Q_1 … Q_n R``.
+
+    Raises:
+        ValueError: naming ``lqr`` when the count is not n + 1 or a weight is invalid.
+    """
+    from controllers.base import LinearModelData
+    from controllers.lqr import dlqr_gain
+
+    n = prob.n_states
+    if len(weights) != n + 1:
+        raise ValueError(
+            f"lqr: give {n + 1} numbers (diagonal Q of the {n} states, then R), got {len(weights)}"
+        )
+    try:
+        k = dlqr_gain(LinearModelData.of(prob.model), np.array(weights[:n]), float(weights[n]))
+    except ValueError as exc:
+        raise ValueError(f"lqr: {exc}") from None
+    return k[None, :]
 
 
 def run_certificate(
@@ -259,18 +276,27 @@ def out_dir(args: argparse.Namespace, prob: Problem, what: str) -> Path:
     return d
 
 
-def _map(args: argparse.Namespace, prob: Problem) -> int:
+def _map(args: argparse.Namespace, prob: Problem, K: np.ndarray) -> int:
     from testbed.delay_map import timed_map, write_map
 
     b = prob.bounds
     n_o, n_i = args.map
     if n_o < 1 or n_i < 1:
         raise ValueError(f"map: grid sizes must be >= 1, got {n_o} {n_i}")
+    if args.seeds < 1 or not 0 <= args.loop_seeds <= args.seeds:
+        raise ValueError(
+            f"seeds, loop-seeds: need seeds >= 1 and 0 <= loop-seeds <= seeds, "
+            f"got {args.seeds}, {args.loop_seeds}"
+        )
     m = prob.model
+    loop = None
+    if args.loop_seeds:
+        # The same stiffness scales as the fast simulator's first loop-seeds plants.
+        loop = (m, [_plant_model(prob, a) for a in _scales(prob, args.seeds)[: args.loop_seeds]])
     cells, secs = timed_map(
         A=m.A,
         B=m.B,
-        K=prob.gains.K,
+        K=K,
         L=prob.gains.L,
         h1_out=b.h1_out,
         h1_in=b.h1_in,
@@ -280,9 +306,12 @@ def _map(args: argparse.Namespace, prob: Problem) -> int:
         plants=prob.plants(args.seeds),
         n_steps=args.steps,
         multipliers=args.multipliers,
+        law=prob.law,
+        loop=loop,
     )
     d = out_dir(args, prob, "delay-map")
-    title = f"{prob.gains.name}: h1^O={b.h1_out}, h1^I={b.h1_in}, band {prob.band}"
+    gains = prob.gains.name if args.lqr is None else f"dlqr Q={args.lqr[:-1]} R={args.lqr[-1]}"
+    title = f"{gains}: h1^O={b.h1_out}, h1^I={b.h1_in}, band {prob.band}"
     csv_path, png_path = write_map(cells, d, title)
     unsound = [c for c in cells if c.certified and c.diverged_fraction > 0]
     print(
@@ -290,15 +319,34 @@ def _map(args: argparse.Namespace, prob: Problem) -> int:
         f"{sum(c.diverged_fraction > 0 for c in cells)} with a diverged seed, "
         f"{len(unsound)} certified-but-diverged; {secs:.1f} s"
     )
+    if loop is not None:
+        same = sum(bool(c.loop_agrees) for c in cells)
+        print(
+            f"testbed.loop ({args.loop_seeds} seeds per cell): "
+            f"{sum(c.loop_diverged_fraction > 0 for c in cells)} cells with a diverged seed; "
+            f"replaying its delays, the fast simulator agrees seed by seed in {same}/{len(cells)}"
+        )
     print(f"wrote {csv_path} and {png_path}")
     return 1 if unsound else 0
 
 
+def _scales(prob: Problem, n_seeds: int, seed: int = 0) -> np.ndarray:
+    return np.random.default_rng(seed).uniform(1 - prob.band, 1 + prob.band, size=n_seeds)
+
+
+def _plant_model(prob: Problem, scale: float) -> LateralModel:
+    p = dataclasses.replace(
+        prob.lateral, c_f=prob.lateral.c_f * scale, c_r=prob.lateral.c_r * scale
+    )
+    return LateralModel.from_params(p, prob.dt, prob.speed, prob.n_states)
+
+
 def _main(args: argparse.Namespace) -> int:
     prob = problem_from_args(args)
+    K = prob.gains.K if args.lqr is None else lqr_gain(prob, args.lqr)
     if args.map:
-        return _map(args, prob)
-    cert = run_certificate(prob, args.multipliers)
+        return _map(args, prob, K)
+    cert = run_certificate(prob, args.multipliers, K=K)
     d = out_dir(args, prob, "certify")
     (d / "certificate.json").write_text(
         json.dumps(certificate_dict(prob, cert, args.multipliers), indent=2)
@@ -327,4 +375,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--seeds", type=int, default=20, help="Monte-Carlo seeds per map cell")
     p.add_argument("--steps", type=int, default=600, help="control steps per simulated run")
+    p.add_argument(
+        "--loop-seeds",
+        type=int,
+        default=0,
+        help="also run each map cell through testbed.loop (delay-line channels) for this many "
+        "seeds (column loop_diverged_fraction)",
+    )
+    p.add_argument(
+        "--lqr",
+        type=float,
+        nargs="+",
+        metavar="W",
+        default=None,
+        help="replace K by the discrete LQR gain of diag(Q_1 … Q_n) and R (n + 1 numbers), "
+        "e.g. --lqr 0 0 1 100 1 for a heavy y_L weight",
+    )
     p.set_defaults(func=_main)

@@ -4,6 +4,12 @@ Examples::
 
     testbed design paper-sim --out runs/design-sim
     testbed design --vehicle hatchback --gains paper-sim --output-delay 4 7 --input-delay 3 5
+    testbed design paper-sim --objective range --axis in --h2-max 16
+
+``--objective decay`` (the default) designs for the given bounds. ``--objective range`` widens
+h2^I (``--axis in``) or h2^O (``--axis out``) from the given bounds up to ``--h2-max`` by
+bisection, with a CCL design at each candidate, and writes the gains of the largest range whose
+certificate holds; ``certificate.json`` then lists every candidate tried.
 
 The gains of ``--gains`` (or the scenario's) fix the channel structure and serve as K_lqr of the
 written set; the new K (law u = K S⁻¹ Ẑ) and L are certified by the analysis of
@@ -16,10 +22,11 @@ from __future__ import annotations
 
 import argparse
 import json
+from dataclasses import replace
 
 import numpy as np
 
-from controllers.stability import design_ccl
+from controllers.stability import design_ccl, design_largest_range
 from testbed.commands.certify import (
     add_problem_arguments,
     certificate_dict,
@@ -54,24 +61,35 @@ def _main(args: argparse.Namespace) -> int:
     if args.multipliers != "identity":
         raise ValueError("multipliers: the design uses Lemma 1 as printed; allowed: identity")
     m = prob.model
-    des = design_ccl(
-        m.A,
-        m.B,
-        prob.bounds,
-        prob.uncertainty(),
-        beta=args.beta,
-        K0=prob.gains.K,
-        L0=prob.gains.L,
-        max_iter=args.iterations,
-    )
+    ccl = {"beta": args.beta, "K0": prob.gains.K, "L0": prob.gains.L, "max_iter": args.iterations}
+    extra: dict = {}
+    if args.objective == "range":
+        if args.h2_max is None:
+            raise ValueError("h2-max: --objective range needs --h2-max H (largest h2 tried)")
+        rd = design_largest_range(
+            m.A, m.B, prob.bounds, prob.uncertainty(), axis=args.axis, h2_max=args.h2_max, **ccl
+        )
+        extra = {"range_tried": [{"h2": h, "certified": ok} for h, ok in rd.tried]}
+        if rd.design is None:
+            print(f"no certified design even for the given bounds; tried {rd.tried}")
+            d = out_dir(args, prob, "design")
+            (d / "range.json").write_text(json.dumps(extra, indent=2))
+            print(f"wrote {d / 'range.json'}")
+            return 1
+        des, b = rd.design, rd.bounds
+        print(
+            f"largest certified h2^{'I' if args.axis == 'in' else 'O'}: "
+            f"{b.h2_in if args.axis == 'in' else b.h2_out} (tried {rd.tried})"
+        )
+    else:
+        des = design_ccl(m.A, m.B, prob.bounds, prob.uncertainty(), **ccl)
+        b = prob.bounds
     d = out_dir(args, prob, "design")
     cert = des.certificate
+    rec = certificate_dict(replace(prob, bounds=b), cert, "identity")
     (d / "certificate.json").write_text(
-        json.dumps(
-            certificate_dict(prob, cert, "identity") | {"ccl_history": list(des.history)}, indent=2
-        )
+        json.dumps(rec | {"ccl_history": list(des.history)} | extra, indent=2)
     )
-    b = prob.bounds
     text = gains_toml(
         f"design-{prob.name}",
         f"CCL design for d^O in [{b.h1_out}, {b.h2_out}], d^I in [{b.h1_in}, {b.h2_in}], "
@@ -98,4 +116,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_problem_arguments(p)
     p.add_argument("--beta", type=float, default=0.999, help="decay rate imposed in the design")
     p.add_argument("--iterations", type=int, default=30, help="largest number of CCL iterations")
+    p.add_argument(
+        "--objective",
+        choices=("decay", "range"),
+        default="decay",
+        help="decay: gains for the given bounds; range: the largest certified delay range",
+    )
+    p.add_argument(
+        "--axis", choices=("in", "out"), default="in", help="range: widen h2^I (in) or h2^O (out)"
+    )
+    p.add_argument("--h2-max", type=int, default=None, help="range: largest h2 tried [steps]")
     p.set_defaults(func=_main)
