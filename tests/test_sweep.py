@@ -214,3 +214,19 @@ def test_report_figures_from_frames(tmp_path):
     assert _png_shape(box)[0] > 200 and _png_shape(traj)[0] > 200
     with pytest.raises(ValueError, match="missing columns"):
         report.Trace("a", "lqr", 0, pd.DataFrame({"time": t}))
+
+
+def test_sweep_command_exit_codes(tmp_path, capsys):
+    from testbed.cli import main
+
+    out = tmp_path / "cli"
+    argv = ["sweep", "linear-sim", "--controllers", "lqr,gonzalez", "--seeds", "1"]
+    argv += ["--duration", "1", "--out", str(out), "--no-progress"]
+    assert main(argv) == 0
+    printed = capsys.readouterr().out
+    assert "gonzalez" in printed and f"sweep directory: {out}" in printed
+    assert len(pd.read_csv(out / "summary.csv")) == 2
+    bad = tmp_path / "bad"
+    assert main(["sweep", "linear-sim", "--controllers", "lqr,pid", "--out", str(bad)]) == 2
+    assert "unknown controller 'pid'" in capsys.readouterr().err
+    assert not bad.exists()
