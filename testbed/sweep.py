@@ -148,11 +148,17 @@ def _same_scenario(run_dir: Path, scenario: Scenario) -> bool:
 
 
 def completed_row(job: Job) -> dict[str, Any] | None:
-    """The summary row of a job whose run directory is complete, else None."""
+    """The summary row of a job whose run directory is complete, else None.
+
+    Complete: ``metrics.json`` is there, the stored resolved scenario is the job's (seed aside),
+    and ``recording.rrd`` too when the job asks for one.
+    """
     run_dir = Path(job.run_dir)
     metrics_path = run_dir / "metrics.json"
     if not metrics_path.is_file() or not _same_scenario(run_dir, job.scenario):
         return None
+    if job.rerun and not (run_dir / "recording.rrd").is_file():
+        return None  # asked for a recording this time
     try:
         metrics = json.loads(metrics_path.read_text())
     except (OSError, json.JSONDecodeError):

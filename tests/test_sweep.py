@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
 import os
@@ -88,6 +89,10 @@ def test_resume_skips_complete_runs_and_reruns_changed_scenarios(swept, tiny):
     longer = tiny.with_overrides(duration=DURATION + 0.5)
     job = sweep.plan_jobs([longer], ["lqr"], [0], out)[0]
     assert sweep.completed_row(job) is None
+    # Asking for a recording that the earlier sweep did not write runs it again.
+    same = sweep.plan_jobs([tiny], ["lqr"], [0], out, rerun=True)[0]
+    assert sweep.completed_row(same) is None
+    assert sweep.completed_row(dataclasses.replace(same, rerun=False)) is not None
 
 
 def test_a_failing_run_is_recorded_and_the_sweep_goes_on(tiny, tmp_path):
