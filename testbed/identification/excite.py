@@ -6,8 +6,13 @@ scenario speed by a steering command made of steps, a chirp and a pseudo-random 
 is a different signal (a doublet and a PRBS of another seed and another switching time), so the
 validation does not reward a model that only fits one input's spectrum.
 
-The logged steering is the road-wheel angle after the plant's actuator (what a real car's
-steering-angle sensor reports), the speed is the CG's forward speed, β, r, ψ and y come from the
+The logged steering is the road-wheel angle the tyres see: the mean of the two front knuckles'
+angles (what a road-wheel angle sensor reports). It lags the plant's actuator output
+(:attr:`MujocoPlant.steering_applied`) by the 30 Hz knuckle servo, an equivalent dead time of
+≈ 10 ms; a model fitted to the actuator output with that lag left out is biased soft (the
+hatchback's c_f, c_r by −10 to −12 %, docs/identification.md). The mean of the two Ackermann
+angles is the bicycle angle to third order in δ, and it is what the linear model's axle force
+K (δ_fl + δ_fr) / 2 needs. The speed is the CG's forward speed, β, r, ψ and y come from the
 plant's noisy sensor (``y`` is the CG's offset, y_L − l_s sin ψ_L on a straight road).
 """
 
@@ -133,6 +138,15 @@ def validation_signal(exc: Excitation, amplitude: float, dt: float) -> np.ndarra
     return amplitude * np.concatenate([doublet, pr])[:n]
 
 
+def _steer_qpos(plant: object) -> np.ndarray:
+    """Addresses (2,) in qpos of the front knuckles' steering hinges of a MujocoPlant."""
+    import mujoco
+
+    m = plant.model  # type: ignore[attr-defined]
+    ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"steer_{c}") for c in ("fl", "fr")]
+    return np.array([m.jnt_qposadr[i] for i in ids])
+
+
 def mujoco_logs(
     vehicle: VehicleParams,
     speed: float,
@@ -193,13 +207,14 @@ def mujoco_logs(
         )
         plant.reset(exc.seed if label == "estimation" else exc.seed + 1)
         ls = vehicle.lateral.l_s
+        steer_qpos = _steer_qpos(plant)
         rows = np.empty((len(commands), 6))
         for k, u in enumerate(commands):
             # The sample at t_k is taken before the command of period k is applied.
             meas = plant.measure()
             rows[k] = (
                 plant.forward_speed(),
-                plant.steering_applied,
+                float(np.mean(plant.data.qpos[steer_qpos])),
                 meas[0],
                 meas[1],
                 meas[2],
