@@ -49,7 +49,8 @@ def rows(quick: bool = False) -> list[BenchRow]:
     from testbed.experiment import run_scenario
     from testbed.scenario import load_scenario
 
-    duration = 10.0 if quick else 20.0
+    duration = 20.0 if quick else 60.0
+    repeats = 1 if quick else 3
     scenario = load_scenario("linear-sim").with_overrides(duration=duration)
     cores = os.cpu_count() or 1
     out: list[BenchRow] = []
@@ -57,14 +58,20 @@ def rows(quick: bool = False) -> list[BenchRow]:
         root = Path(tmp)
         # Start the worker machinery once, so neither timed sweep pays for it.
         _timed_sweep(scenario.with_overrides(duration=1.0), 1, cores, root, "warm")
-        serial = _timed_sweep(scenario, 10, 1, root, "serial")
-        parallel = _timed_sweep(scenario, 10, cores, root, "parallel")
+        # Best of a few, interleaved: other load on the machine only ever slows a sweep down.
+        serial = parallel = float("inf")
+        for i in range(repeats):
+            serial = min(serial, _timed_sweep(scenario, 10, 1, root, f"serial-{i}"))
+            parallel = min(parallel, _timed_sweep(scenario, 10, cores, root, f"parallel-{i}"))
         t0 = time.perf_counter()
         for c in CONTROLLERS:
             for seed in range(10):
                 run_scenario(scenario, c, seed, root / "loop" / c / str(seed), rerun=False)
         loop = time.perf_counter() - t0
-        how = f"testbed.sweep.run_sweep(linear-sim {duration:g} s, {len(CONTROLLERS)}x10 runs)"
+        how = (
+            f"testbed.sweep.run_sweep(linear-sim {duration:g} s, {len(CONTROLLERS)}x10 runs), "
+            f"best of {repeats}"
+        )
         ratio = serial / parallel
         out.append(
             BenchRow(

@@ -31,9 +31,10 @@ import tempfile
 import time
 import tomllib
 from collections import deque
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
@@ -231,6 +232,33 @@ class Progress:
             self.stream.flush()
 
 
+# Thread pools of the numerical libraries, one thread each in a worker: with one worker per core,
+# OpenBLAS's own threads only compete with the other workers (measured on 2 cores: a 2-worker
+# sweep ran no faster than 1 worker until these were set). A value the user set is kept.
+_WORKER_THREAD_ENV = (
+    "OMP_NUM_THREADS",
+    "OPENBLAS_NUM_THREADS",
+    "MKL_NUM_THREADS",
+    "VECLIB_MAXIMUM_THREADS",
+)
+
+
+@contextmanager
+def _single_threaded_children() -> Iterator[None]:
+    """Within the block, processes started from here see one-thread numerical libraries."""
+    saved = {k: os.environ.get(k) for k in _WORKER_THREAD_ENV}
+    for k in _WORKER_THREAD_ENV:
+        os.environ.setdefault(k, "1")
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
 def _mp_context() -> multiprocessing.context.BaseContext:
     """Fresh interpreters for the workers, never a fork of this (possibly threaded) process.
 
@@ -258,6 +286,17 @@ def _execute_local(
     queue, marked suspect, and a suspect runs alone, so a job that kills its process is the only
     one recorded as failed for it.
     """
+    with _single_threaded_children():
+        _run_pools(jobs, workers, on_row, fn)
+
+
+def _run_pools(
+    jobs: Sequence[Job],
+    workers: int,
+    on_row: Callable[[int, dict[str, Any]], None],
+    fn: Callable[[Job], dict[str, Any]],
+) -> None:
+    """The body of :func:`_execute_local`: pools rebuilt until every job has a row."""
     ctx = _mp_context()
     queue: deque[tuple[int, bool]] = deque((i, False) for i in range(len(jobs)))
     while queue:
