@@ -56,6 +56,13 @@ def rows(quick: bool = False) -> list[BenchRow]:
     out: list[BenchRow] = []
     with tempfile.TemporaryDirectory(prefix="bench-sweep-") as tmp:
         root = Path(tmp)
+        # The plain loop first, in a process that has not started any pool yet.
+        run_scenario(scenario, "mpc", 0, root / "loop-warm", rerun=False)
+        t0 = time.perf_counter()
+        for c in CONTROLLERS:
+            for seed in range(10):
+                run_scenario(scenario, c, seed, root / "loop" / c / str(seed), rerun=False)
+        loop = time.perf_counter() - t0
         # Start the worker machinery once, so neither timed sweep pays for it.
         _timed_sweep(scenario.with_overrides(duration=1.0), 1, cores, root, "warm")
         # Best of a few, interleaved: other load on the machine only ever slows a sweep down.
@@ -63,11 +70,6 @@ def rows(quick: bool = False) -> list[BenchRow]:
         for i in range(repeats):
             serial = min(serial, _timed_sweep(scenario, 10, 1, root, f"serial-{i}"))
             parallel = min(parallel, _timed_sweep(scenario, 10, cores, root, f"parallel-{i}"))
-        t0 = time.perf_counter()
-        for c in CONTROLLERS:
-            for seed in range(10):
-                run_scenario(scenario, c, seed, root / "loop" / c / str(seed), rerun=False)
-        loop = time.perf_counter() - t0
         how = (
             f"testbed.sweep.run_sweep(linear-sim {duration:g} s, {len(CONTROLLERS)}x10 runs), "
             f"best of {repeats}"
