@@ -98,6 +98,11 @@ class BodyParams:
         suspension_frequency: body heave natural frequency per corner [Hz].
         suspension_damping_ratio: damping ratio of each corner's damper [-].
         suspension_travel: bump/rebound travel each way [m].
+        roll_gradient: body roll angle per lateral acceleration in steady cornering, of the
+            whole car [deg/g]; anti-roll bars make up what the springs alone do not give
+            (assets/suv/README.md).
+        roll_stiffness_front_share: front axle's share of the total roll stiffness [-], in
+            (0, 1); more front share, more understeer at the limit.
         mu: tyre-road friction coefficient [-].
         steer_max: largest road-wheel steering angle [rad].
         steer_rate_max: steering actuator rate limit at the road wheel [rad/s].
@@ -118,6 +123,8 @@ class BodyParams:
     suspension_frequency: float = 1.4
     suspension_damping_ratio: float = 0.35
     suspension_travel: float = 0.09
+    roll_gradient: float = 5.0
+    roll_stiffness_front_share: float = 0.6
     mu: float = 0.9
     steer_max: float = 0.6
     steer_rate_max: float = 1.0
@@ -134,6 +141,14 @@ class BodyParams:
         if self.suspension_damping_ratio >= 5:
             raise ValueError(
                 f"suspension_damping_ratio: must be in (0, 5), got {self.suspension_damping_ratio}"
+            )
+        # Road cars roll 3-10 deg/g; past 30 the small-angle roll derivation does not hold.
+        if self.roll_gradient > 30:
+            raise ValueError(f"roll_gradient: must be in (0, 30] deg/g, got {self.roll_gradient}")
+        if self.roll_stiffness_front_share >= 1:
+            raise ValueError(
+                "roll_stiffness_front_share: must be in (0, 1), "
+                f"got {self.roll_stiffness_front_share}"
             )
 
 

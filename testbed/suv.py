@@ -3,14 +3,19 @@
 ``assets/suv/suv.xml`` is one model with nominal dimensions; :func:`build_model` loads the scene
 that includes it and rewrites what a parameter set decides: total mass, yaw inertia about the CG,
 CG position (l_f, l_r, height), track widths, wheel radius and width, spin inertia, suspension
-rates, steering range and the tyre contact mode. The whole vehicle's CG is put at the chassis
-frame's origin, so the free joint's position is the CG's.
+rates, anti-roll bar rates, steering range and the tyre contact mode. The whole vehicle's CG
+is put at the chassis frame's origin, so the free joint's position is the CG's.
 
 Mass layout: each corner carries ``wheel_mass`` of unsprung mass, 30 % on the knuckle (hub
 carrier, brake) and 70 % on the spinning wheel; the chassis carries the rest. The chassis's own
 inertia is solved for so that the compiled vehicle's yaw inertia about its CG equals ``I_z``;
 its roll and pitch inertias are fixed fractions (0.3, 0.9) of its yaw inertia, typical of a
 passenger car and within the triangle inequality.
+
+Roll: the springs are set by the heave frequency; an anti-roll bar per axle (a fixed tendon,
+length q_left − q_right) adds the roll stiffness that the set's ``roll_gradient`` asks for beyond
+the springs', split between the axles by ``roll_stiffness_front_share`` (:func:`roll_stiffness`;
+the derivation is in ``assets/suv/README.md``).
 """
 
 from __future__ import annotations
@@ -35,9 +40,13 @@ TyreMode = Literal["magic-formula", "native"]
 _KNUCKLE_SHARE = 0.3
 _ROLL_FRACTION = 0.3
 _PITCH_FRACTION = 0.9
-# The steering servo turns the knuckle to the actuator's angle; it is made much faster than the
-# steering actuator model (20-50 ms) so that the model, not the servo, sets the dynamics.
-_STEER_SERVO_HZ = 30.0
+# The steering servo turns the knuckles to the actuator model's angle; the actuator model alone
+# is the documented steering dynamics, so the servo is as stiff as the physics step allows:
+# natural frequency ω = 2 / h, critically damped. Its damping is implicit (implicitfast), which
+# keeps semi-implicit Euler stable up to ω h = 2 + 2√2, and at ω h = 2 the knuckles reach each
+# step's target in that step (measured lag < 0.1 ms at 1, 2 and 5 ms steps; a 30 Hz servo lagged
+# ≈ 9 ms, docs/identification.md).
+_STEER_SERVO_OMEGA_STEP = 2.0
 _STEER_SERVO_ZETA = 1.0
 
 
@@ -137,6 +146,78 @@ def layout(vehicle: VehicleParams) -> Layout:
     )
 
 
+@dataclass(frozen=True)
+class RollStiffness:
+    """Roll stiffness of the SUV about its roll axis (the ground: slide-joint suspension).
+
+    Attributes:
+        total: roll stiffness the set's roll gradient needs, springs and bars [N m/rad].
+        springs: (2,) roll stiffness of the front and rear springs, k t² / 2 [N m/rad].
+        bars: (2,) roll stiffness of the front and rear anti-roll bars [N m/rad].
+        bar_rates: (2,) stiffness of the front and rear bar tendons, bars / t² [N/m].
+        spring_rates: (4,) suspension spring rates fl, fr, rl, rr [N/m].
+    """
+
+    total: float
+    springs: np.ndarray
+    bars: np.ndarray
+    bar_rates: np.ndarray
+    spring_rates: np.ndarray
+
+
+def spring_rates(vehicle: VehicleParams, lay: Layout | None = None) -> np.ndarray:
+    """Suspension spring rates (4,) fl, fr, rl, rr [N/m], from the set's heave frequency.
+
+    Each corner's rate puts its sprung mass (the chassis's static load on it) at
+    ``suspension_frequency``.
+    """
+    lay = lay if lay is not None else layout(vehicle)
+    omega = 2 * np.pi * vehicle.body.suspension_frequency
+    return lay.sprung_corner_load / GRAVITY * omega**2
+
+
+def roll_stiffness(vehicle: VehicleParams, lay: Layout | None = None) -> RollStiffness:
+    """The anti-roll bar rates that give the set's roll gradient (derivation: the SUV README).
+
+    The knuckles slide along the chassis z axis, so the roll axis is at the ground and the
+    lateral inertial force of every mass, sprung and unsprung, rolls the chassis: in steady
+    cornering K φ = m h a_y + m g h φ, so K = m g h (1 + 1 / G) for a gradient G [rad per g].
+
+    Raises:
+        ValueError: naming ``body.roll_gradient`` when the springs alone roll less than asked, or
+            ``body.roll_stiffness_front_share`` when an axle's springs give more than its share.
+    """
+    body, lat = vehicle.body, vehicle.lateral
+    k = spring_rates(vehicle, lay)
+    tracks = np.array([body.track_front, body.track_rear])
+    springs = np.array([k[0] + k[1], k[2] + k[3]]) * (tracks / 2) ** 2
+    mgh = lat.m * GRAVITY * body.cg_height
+    gradient = np.radians(body.roll_gradient)
+    total = mgh * (1 + 1 / gradient)
+    if total <= springs.sum():
+        softest = np.degrees(mgh / (springs.sum() - mgh))
+        raise ValueError(
+            f"body.roll_gradient: {body.roll_gradient} deg/g needs a car softer in roll than "
+            f"its springs alone (suspension_frequency {body.suspension_frequency} Hz); anti-roll "
+            f"bars only stiffen, so it must be < {softest:.2f} deg/g"
+        )
+    share = body.roll_stiffness_front_share
+    bars = np.array([share, 1 - share]) * total - springs
+    if np.any(bars < 0):
+        low, high = springs[0] / total, 1 - springs[1] / total
+        raise ValueError(
+            f"body.roll_stiffness_front_share: {share} leaves an axle stiffer in roll from its "
+            f"springs alone than its share; allowed for this set: [{low:.3f}, {high:.3f}]"
+        )
+    return RollStiffness(
+        total=float(total),
+        springs=springs,
+        bars=bars,
+        bar_rates=bars / tracks**2,
+        spring_rates=k,
+    )
+
+
 def _load_spec(scene: Path) -> mujoco.MjSpec:
     try:
         return mujoco.MjSpec.from_file(str(scene))
@@ -184,9 +265,13 @@ def shape_spec(
     upper.size = [0.33 * body.length, 0.475 * body.width, 0.125 * body.height]
     upper.pos = [centre_x - 0.1 * body.length, 0.0, floor + 0.7 * body.height]
 
-    omega = 2 * np.pi * body.suspension_frequency
+    roll = roll_stiffness(vehicle, lay)
+    for name, rate in zip(("antiroll_front", "antiroll_rear"), roll.bar_rates, strict=True):
+        bar = _need(spec.tendon(name), "tendon", name)
+        bar.stiffness = [float(rate), 0.0, 0.0]
+        bar.springlength = [0.0, 0.0]
     steer_inertia = lay.knuckle_inertia[2] + lay.wheel_inertia[2]
-    w_servo = 2 * np.pi * _STEER_SERVO_HZ
+    w_servo = _STEER_SERVO_OMEGA_STEP / physics_step
     kp = steer_inertia * w_servo**2
     kv = 2 * _STEER_SERVO_ZETA * steer_inertia * w_servo
     steer_range = 1.3 * body.steer_max
@@ -202,7 +287,7 @@ def shape_spec(
         wheel.inertia = lay.wheel_inertia
 
         sprung_mass = lay.sprung_corner_load[i] / GRAVITY
-        k = sprung_mass * omega**2
+        k = roll.spring_rates[i]
         susp = _need(spec.joint(f"suspension_{c}"), "joint", f"suspension_{c}")
         susp.stiffness = [k, 0.0, 0.0]
         susp.damping = [2 * body.suspension_damping_ratio * np.sqrt(k * sprung_mass), 0.0, 0.0]

@@ -135,9 +135,9 @@ def _mujoco_identify(vehicle, speed: float):
 
 
 def _without_roll(vehicle):
-    # A 5 Hz, 0.8-damped suspension: the sprung mass hardly rolls at 0.1 g.
-    body = replace(vehicle.body, suspension_frequency=5.0, suspension_damping_ratio=0.8)
-    return replace(vehicle, body=body)
+    # Anti-roll bars twenty times stiffer in roll than a real SUV's (0.25 deg/g: the roll mode
+    # far above the excitation band); the springs, heave and pitch are unchanged.
+    return replace(vehicle, body=replace(vehicle.body, roll_gradient=0.25))
 
 
 @pytest.mark.parametrize(
@@ -161,12 +161,13 @@ def test_mujoco_plant_stiffnesses_within_10_percent_of_the_tyre_model(
 
 
 def test_cs55_body_roll_biases_the_fit_stiff() -> None:
-    # Not the issue's 10 %: the CS55's sprung mass rolls (1.4 Hz suspension, CG 0.65 m high),
-    # which moves all four contact patches sideways against the CG. On a strongly understeering
-    # car (l_r c_r >> l_f c_f) that lateral slip makes a yaw moment the single-track model has
-    # no state for, and the r-only fit absorbs it in c_f, c_r (docs/identification.md). The
-    # nearly neutral hatchback (l_r c_r ≈ l_f c_f) does not see it. Held here as measured, so
-    # that a model with roll, when it comes, shows up as this test failing.
+    # Not the issue's 10 %: the CS55's sprung mass rolls (5 deg/g with its anti-roll bars, a
+    # 1.4 Hz roll mode inside the excitation band, CG 0.65 m high), which moves all four contact
+    # patches sideways against the CG. On a strongly understeering car (l_r c_r >> l_f c_f) that
+    # lateral slip makes a yaw moment the single-track model has no state for, and the r-only
+    # fit absorbs it in c_f, c_r (docs/identification.md). The nearly neutral hatchback
+    # (l_r c_r ≈ l_f c_f) does not see it. Held here as measured, so that a model with roll,
+    # when it comes, shows up as this test failing.
     veh = load_vehicle("cs55")
     result, errors = _mujoco_identify(veh, 10.0)
     assert errors["c_f"] > 0.10 and errors["c_r"] > 0.15, errors

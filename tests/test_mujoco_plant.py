@@ -1,4 +1,5 @@
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -81,6 +82,33 @@ def test_lateral_acceleration_saturates_near_mu_g_in_both_tyre_modes(name, reque
     assert small["magic-formula"] == pytest.approx(linear, rel=0.05)
 
 
+def _roll(quat: np.ndarray) -> float:
+    w, x, y, z = quat
+    return math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+
+
+@pytest.mark.parametrize(("name", "gradient"), [("hatchback", None), ("cs55", None), ("cs55", 3.5)])
+def test_steady_cornering_at_0_3g_rolls_by_the_configured_roll_gradient(name, gradient, request):
+    vehicle = request.getfixturevalue(name)
+    if gradient is not None:
+        vehicle = replace(vehicle, body=replace(vehicle.body, roll_gradient=gradient))
+    lat, speed = vehicle.lateral, 12.0
+    # The steering of a 0.3 g steady turn on the linear model: a_y = v² δ / (L + K_us v²).
+    k_us = lat.m * (lat.l_r * lat.c_r - lat.l_f * lat.c_f) / (lat.wheelbase * lat.c_f * lat.c_r)
+    delta = 0.3 * G * (lat.wheelbase + k_us * speed**2) / speed**2
+    plant = _plant(vehicle, speed)
+    rows = []
+    for _ in range(round(4.0 / plant.dt)):
+        plant.step(delta)
+        rows.append((plant.forward_speed() * plant.state()[1], _roll(plant.data.qpos[3:7])))
+    assert plant.warning is None
+    a_y, roll = np.mean(rows[-20:], axis=0)
+    assert 0.25 * G < a_y < 0.35 * G
+    # The body rolls out of the turn (left turn, right side down: positive roll about x).
+    measured = math.degrees(roll) / (a_y / G)
+    assert measured == pytest.approx(vehicle.body.roll_gradient, rel=0.15)
+
+
 @pytest.mark.parametrize("name", ["hatchback", "cs55"])
 def test_car_at_rest_with_zero_command_stays_put(name, request):
     vehicle = request.getfixturevalue(name)
@@ -132,10 +160,16 @@ def test_initial_condition_and_measurement_noise(cs55):
 def test_steering_actuator_rate_limit_lag_and_dead_time(cs55):
     steering = SteeringActuator(rate_limit=0.5, time_constant=0.05, dead_time=0.1, max_angle=0.5)
     plant = _plant(cs55, 3.5, steering=steering)
-    applied = []
+    wb, half_track = cs55.lateral.wheelbase, cs55.body.track_front / 2
+    applied, knuckles, targets = [], [], []
     for _ in range(20):
         plant.step(0.2)
         applied.append(plant.steering_applied)
+        knuckles.append([plant.data.joint(f"steer_{c}").qpos[0] for c in ("fl", "fr")])
+        t = math.tan(applied[-1])
+        targets.append(
+            [math.atan(wb * t / (wb - half_track * t)), math.atan(wb * t / (wb + half_track * t))]
+        )
     applied = np.array(applied)
     # Nothing moves during the 0.1 s dead time (two control periods).
     assert applied[0] == 0.0 and applied[1] == 0.0
@@ -143,6 +177,9 @@ def test_steering_actuator_rate_limit_lag_and_dead_time(cs55):
     assert np.all(np.diff(applied) <= 0.5 * plant.dt + 1e-12)
     assert 0.0 < applied[2] < 0.5 * plant.dt
     assert applied[-1] == pytest.approx(0.2, abs=0.01)
+    # The knuckles are at the Ackermann angles of the actuator's output, lagging it by less
+    # than one 2 ms physics step even on the rate-limited ramp.
+    np.testing.assert_allclose(knuckles, np.array(targets), atol=0.5 * 0.002)
     # The knuckles follow through the Ackermann geometry: the inner (left) wheel steers more.
     left = plant.data.joint("steer_fl").qpos[0]
     right = plant.data.joint("steer_fr").qpos[0]

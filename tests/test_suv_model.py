@@ -117,6 +117,12 @@ def _as_dict(vehicle) -> dict:
         ("lateral", "I_z", 10.0),
         ("body", "wheel_mass", 400.0),
         ("body", "wheel_radius", 0.0),
+        ("body", "roll_gradient", 0.0),
+        # Softer than the CS55's springs alone (9.6 deg/g): no anti-roll bar can give it.
+        ("body", "roll_gradient", 12.0),
+        ("body", "roll_stiffness_front_share", 1.0),
+        # The front springs alone give 32 % of the roll stiffness of 5 deg/g.
+        ("body", "roll_stiffness_front_share", 0.2),
     ],
 )
 def test_bad_parameter_set_names_the_key(cs55, table, key, value):

@@ -108,6 +108,20 @@
     </body>
   </worldbody>
 
+  <tendon>
+    <!-- Anti-roll bars: one fixed tendon per axle, length = q_left - q_right (zero in heave), so
+         that its stiffness resists only roll. testbed/suv.py sets the rates from the parameter
+         set's roll gradient (README.md). -->
+    <fixed name="antiroll_front" stiffness="23000" springlength="0 0">
+      <joint joint="suspension_fl" coef="1"/>
+      <joint joint="suspension_fr" coef="-1"/>
+    </fixed>
+    <fixed name="antiroll_rear" stiffness="12000" springlength="0 0">
+      <joint joint="suspension_rl" coef="1"/>
+      <joint joint="suspension_rr" coef="-1"/>
+    </fixed>
+  </tendon>
+
   <actuator>
     <position name="steer_fl" joint="steer_fl" class="steer"/>
     <position name="steer_fr" joint="steer_fr" class="steer"/>
