@@ -7,12 +7,13 @@ is a different signal (a doublet and a PRBS of another seed and another switchin
 validation does not reward a model that only fits one input's spectrum.
 
 The logged steering is the road-wheel angle the tyres see: the mean of the two front knuckles'
-angles (what a road-wheel angle sensor reports). It lags the plant's actuator output
-(:attr:`MujocoPlant.steering_applied`) by the 30 Hz knuckle servo, an equivalent dead time of
-≈ 10 ms; a model fitted to the actuator output with that lag left out is biased soft (the
-hatchback's c_f, c_r by −10 to −12 %, docs/identification.md). The mean of the two Ackermann
-angles is the bicycle angle to third order in δ, and it is what the linear model's axle force
-K (δ_fl + δ_fr) / 2 needs. The speed is the CG's forward speed, β, r, ψ and y come from the
+angles (what a road-wheel angle sensor reports). The plant's knuckle servo has no lag of its
+own (assets/suv/README.md), so this is the actuator output
+(:attr:`MujocoPlant.steering_applied`) to O(δ³); logging the knuckles keeps a real car's
+convention and made the earlier 30 Hz servo's ≈ 10 ms lag visible (a model fitted to the
+actuator output with that lag left out was biased soft by −10 to −12 %). The mean of the two
+Ackermann angles is the bicycle angle to third order in δ, and it is what the linear model's
+axle force K (δ_fl + δ_fr) / 2 needs. The speed is the CG's forward speed, β, r, ψ and y come from the
 plant's noisy sensor (``y`` is the CG's offset, y_L − l_s sin ψ_L on a straight road).
 """
 
