@@ -13,8 +13,8 @@ own (assets/suv/README.md), so this is the actuator output
 convention and made the earlier 30 Hz servo's ≈ 10 ms lag visible (a model fitted to the
 actuator output with that lag left out was biased soft by −10 to −12 %). The mean of the two
 Ackermann angles is the bicycle angle to third order in δ, and it is what the linear model's
-axle force K (δ_fl + δ_fr) / 2 needs. The speed is the CG's forward speed, β, r, ψ and y come from the
-plant's noisy sensor (``y`` is the CG's offset, y_L − l_s sin ψ_L on a straight road).
+axle force K (δ_fl + δ_fr) / 2 needs. The speed is the CG's forward speed, β, r, ψ and y come
+from the plant's noisy sensor (``y`` is the CG's offset, y_L − l_s sin ψ_L on a straight road).
 """
 
 from __future__ import annotations
