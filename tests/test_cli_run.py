@@ -287,5 +287,5 @@ def test_spawn_without_display_is_a_message(tmp_path, capsys, monkeypatch):
         main(["run", "linear-sim", "-c", "lqr", "--duration", "1", "--spawn", "--out", str(out)])
         == 0
     )
-    assert "no display" in capsys.readouterr().out
+    assert "no display" in capsys.readouterr().err
     assert os.path.exists(out / "recording.rrd")

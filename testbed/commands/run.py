@@ -10,9 +10,6 @@ Examples::
 from __future__ import annotations
 
 import argparse
-import os
-import shutil
-import subprocess
 import sys
 from pathlib import Path
 from typing import Any
@@ -84,26 +81,6 @@ def format_metrics(metrics: dict[str, Any]) -> str:
     return "\n".join(f"{k.ljust(width)}  {v.rjust(vwidth)} {u}".rstrip() for k, v, u in rows)
 
 
-def has_display() -> bool:
-    """Whether a viewer window can open here."""
-    if sys.platform in ("darwin", "win32"):
-        return True
-    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
-
-
-def spawn_viewer(rrd: Path) -> str:
-    """Open the Rerun viewer on ``rrd`` in the background; returns what happened."""
-    if not rrd.is_file():
-        return f"--spawn: no recording at {rrd}"
-    if not has_display():
-        return f"--spawn: no display here; open it elsewhere with: rerun {rrd}"
-    exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
-    if not Path(exe).exists() and shutil.which(exe) is None:
-        return f"--spawn: the rerun viewer is not installed; open it with: rerun {rrd}"
-    subprocess.Popen([exe, str(rrd)], start_new_session=True)
-    return f"--spawn: opened the Rerun viewer on {rrd}"
-
-
 def run(args: argparse.Namespace) -> int:
     """Run the scenario; 0 when the run completed (diverged or not), 1 when it failed."""
     from testbed.experiment import run_scenario
@@ -126,8 +103,11 @@ def run(args: argparse.Namespace) -> int:
         print(f"recording: {m['recording']}", file=sys.stderr)
     print(f"wrote {result.out_dir}")
     if args.spawn:
-        if args.no_rerun:
-            print("--spawn: nothing to open with --no-rerun")
-        else:
-            print(spawn_viewer(result.out_dir / "recording.rrd"))
+        from testbed.recording import spawn_viewer
+
+        rrd = result.out_dir / "recording.rrd"
+        if args.no_rerun or not rrd.is_file():
+            print("--spawn: no recording to open (--no-rerun, or it was not written)")
+        elif spawn_viewer(rrd):
+            print(f"--spawn: opened the Rerun viewer on {rrd}")
     return 1 if m.get("status") == "error" else 0
