@@ -26,6 +26,7 @@ import csv
 import os
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -306,6 +307,7 @@ def delay_map(
     seed: int = 0,
     law: str = "predicted",
     loop: tuple[LateralModel, list[LateralModel]] | None = None,
+    progress: Callable[[int, int], None] | None = None,
 ) -> list[MapCell]:
     """Certificate and simulation over a grid of (h2^O, h2^I); see the module docstring.
 
@@ -325,8 +327,10 @@ def delay_map(
         seed: delay seed of the fast simulator and first run seed of the loop.
         law: ``predicted`` (u = K S⁻¹ Ẑ) or ``literal``, for certificate and simulations.
         loop: (controller model, plant models) to also run :func:`simulate_loop` in every cell.
+        progress: called with (cells done, cells in all) after each cell.
     """
     cells = []
+    n_cells = len(h2_out_values) * len(h2_in_values)
     for h2o in h2_out_values:
         for h2i in h2_in_values:
             b = DelayRanges(h1_out, h2o, h1_in, h2i)
@@ -354,6 +358,8 @@ def delay_map(
                     agrees,
                 )
             )
+            if progress is not None:
+                progress(len(cells), n_cells)
     return cells
 
 

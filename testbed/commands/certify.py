@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -276,6 +277,12 @@ def out_dir(args: argparse.Namespace, prob: Problem, what: str) -> Path:
     return d
 
 
+def _map_progress(done: int, total: int) -> None:
+    """One stderr line per tenth of the map (and at the end)."""
+    if done == total or done % max(total // 10, 1) == 0:
+        print(f"  delay map: {done}/{total} cells", file=sys.stderr, flush=True)
+
+
 def _map(args: argparse.Namespace, prob: Problem, K: np.ndarray) -> int:
     from testbed.delay_map import timed_map, write_map
 
@@ -308,6 +315,7 @@ def _map(args: argparse.Namespace, prob: Problem, K: np.ndarray) -> int:
         multipliers=args.multipliers,
         law=prob.law,
         loop=loop,
+        progress=_map_progress,
     )
     d = out_dir(args, prob, "delay-map")
     gains = prob.gains.name if args.lqr is None else f"dlqr Q={args.lqr[:-1]} R={args.lqr[-1]}"
