@@ -68,6 +68,7 @@ from __future__ import annotations
 
 import time
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -1032,6 +1033,7 @@ def design_largest_range(
     *,
     axis: Literal["in", "out"] = "in",
     h2_max: int,
+    progress: Callable[[int, bool], None] | None = None,
     **ccl: object,
 ) -> RangeDesign:
     """Gains certified for the largest h2^I (or h2^O) in [bounds' h2, h2_max], by bisection.
@@ -1048,6 +1050,7 @@ def design_largest_range(
         unc: model uncertainty, None for none.
         axis: ``in`` to widen h2^I, ``out`` to widen h2^O.
         h2_max: largest h2 tried [steps].
+        progress: called with (h2, certified) after each candidate.
         **ccl: passed to :func:`design_ccl` (beta, K0, L0, max_iter, gain_bound).
 
     Raises:
@@ -1073,6 +1076,8 @@ def design_largest_range(
             des = None
         ok = des is not None and des.certificate.certified
         tried.append((h2, ok))
+        if progress is not None:
+            progress(h2, ok)
         return des if ok else None
 
     best = attempt(lo_h2)

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from dataclasses import replace
 
 import numpy as np
@@ -66,8 +67,20 @@ def _main(args: argparse.Namespace) -> int:
     if args.objective == "range":
         if args.h2_max is None:
             raise ValueError("h2-max: --objective range needs --h2-max H (largest h2 tried)")
+
+        def report(h2: int, ok: bool) -> None:
+            verdict = "certified" if ok else "not certified"
+            print(f"  h2^{'I' if args.axis == 'in' else 'O'} = {h2}: {verdict}", file=sys.stderr)
+
         rd = design_largest_range(
-            m.A, m.B, prob.bounds, prob.uncertainty(), axis=args.axis, h2_max=args.h2_max, **ccl
+            m.A,
+            m.B,
+            prob.bounds,
+            prob.uncertainty(),
+            axis=args.axis,
+            h2_max=args.h2_max,
+            progress=report,
+            **ccl,
         )
         extra = {"range_tried": [{"h2": h, "certified": ok} for h, ok in rd.tried]}
         if rd.design is None:
