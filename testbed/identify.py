@@ -10,8 +10,12 @@ Two sources:
   held-out part is ``--validation FILE`` or the last ``--holdout`` fraction of the log.
 
 The fit (:mod:`testbed.identification.fit`) estimates c_f, c_r (and on request I_z, a steering
-lag, a dead time, a steering offset, a tyre relaxation length) by least squares on the linear
-model's simulated response, with 95 % intervals from the Jacobian. The validation
+lag, a dead time, a steering offset, a tyre relaxation length, the roll stiffness, damping and
+inertia) by least squares on the linear model's simulated response, with 95 % intervals from
+the Jacobian. The fitted model (``--model``) is the paper's single-track model or the 3-DOF
+single-track model with body roll, its roll parameters from the base set's ``[body]`` (default
+for the MuJoCo source, whose SUV rolls); the identified set carries only the paper's model's
+parameters either way, so the controllers stay on the paper's model. The validation
 (:mod:`testbed.identification.validate`) is the multi-step prediction error over the delay
 horizon. Output directory (``--out``, default a new one in ``runs/``): ``identified.toml`` (a
 parameter set a scenario can name as ``[controller] model``), ``identification.json``,
@@ -28,7 +32,7 @@ import shutil
 import sys
 import tempfile
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -44,7 +48,7 @@ from testbed.identification.data import (
 )
 from testbed.identification.excite import Excitation, mujoco_logs
 from testbed.identification.fit import FREE_PARAMETERS, OUTPUTS, FitOptions, FitResult, fit
-from testbed.identification.model import HOLDS, ModelParams, simulate
+from testbed.identification.model import HOLDS, ModelParams, RollParams, simulate
 from testbed.identification.report import (
     estimates_table,
     parameter_set_toml,
@@ -62,6 +66,24 @@ from testbed.params import VehicleParams, load_vehicle
 from testbed.plant import SensorNoise
 
 RUNS_DIR = Path("runs")
+MODELS = ("single-track", "roll")
+
+
+def model_params(base: VehicleParams, model: str, relaxation: float = 0.0) -> ModelParams:
+    """The fitted model's starting point: the set's lateral values, and its roll for ``roll``.
+
+    Raises:
+        ValueError: for an unknown model, or a ``[body]`` whose roll cannot be derived.
+    """
+    if model not in MODELS:
+        raise ValueError(f"--model: got {model!r}; allowed: {', '.join(MODELS)}")
+    roll = None
+    if model == "roll":
+        try:
+            roll = RollParams.from_vehicle(base)
+        except ValueError as exc:
+            raise ValueError(f"--model roll: {base.name}: {exc}") from None
+    return ModelParams(base.lateral, relaxation=relaxation, roll=roll)
 
 
 @dataclass(frozen=True)
@@ -158,6 +180,7 @@ def identify(
     control_period: float = CONTROL_PERIOD,
     name: str | None = None,
     meta: dict[str, Any] | None = None,
+    model: str = "single-track",
 ) -> Identification:
     """Fit on one log, validate on another.
 
@@ -172,13 +195,15 @@ def identify(
         control_period: the controllers' T_c [s].
         name: name of the identified set; ``<base>-identified`` when None.
         meta: description of the source, stored with the result.
+        model: the fitted model, ``single-track`` (the paper's) or ``roll`` (with body roll, its
+            parameters from ``base.body``); the identified set is the paper's model either way.
 
     Returns:
         The identified set with its fit and validation.
     """
     if hold not in HOLDS:
         raise ValueError(f"hold: must be one of {', '.join(HOLDS)}, got {hold!r}")
-    base_model = ModelParams(base.lateral, relaxation=relaxation)
+    base_model = model_params(base, model, relaxation)
     options = replace(options or FitOptions(), hold=hold)
     result = fit(estimation, base_model, options)
     speed = float(np.mean(estimation.v))
@@ -219,7 +244,13 @@ def identify(
         validation=validation,
         prediction=prediction,
         sim_nrmse={k: _nrmse(s, validation) for k, s in sims.items()},
-        meta=dict(meta or {}) | {"relaxation": relaxation, "hold": hold},
+        meta=dict(meta or {})
+        | {
+            "relaxation": relaxation,
+            "hold": hold,
+            "model": model,
+            "roll": asdict(base_model.roll) if base_model.roll is not None else None,
+        },
     )
 
 
@@ -247,7 +278,11 @@ def write_outputs(result: Identification, out: Path, plots: bool = True) -> Path
                     result.validation.r[0],
                 ]
             )
-            base_model = ModelParams(result.base.lateral, relaxation=result.fit.params.relaxation)
+            base_model = model_params(
+                result.base,
+                result.meta.get("model", "single-track"),
+                result.fit.params.relaxation,
+            )
             sims = {
                 "estimation": _sim_channels(result.fit.params, result.estimation, result.fit.x0),
                 "held-out": _sim_channels(result.fit.params, result.validation, x0),
@@ -286,11 +321,22 @@ def report_text(result: Identification) -> str:
         f"({f.n_samples} samples, {result.estimation.duration:.1f} s, "
         f"mean speed {np.mean(result.estimation.v):.3g} m/s); "
         f"fitted outputs: {', '.join(f.outputs)}; "
-        f"tyre relaxation length in the model {result.fit.params.relaxation:g} m",
+        f"tyre relaxation length in the model {result.fit.params.relaxation:g} m; "
+        f"model {_model_label(result.fit.params)}",
         estimates_table(f, result.reference()),
         quality_table(f, result.prediction, result.sim_nrmse),
     ]
     return "\n".join(lines)
+
+
+def _model_label(params: ModelParams) -> str:
+    roll = params.roll
+    if roll is None:
+        return "single-track"
+    return (
+        f"roll (h {roll.height:g} m, I_g {roll.inertia:.4g} kg m^2, K_phi {roll.stiffness:.4g} "
+        f"N m/rad, C_phi {roll.damping:.4g} N m s/rad)"
+    )
 
 
 def _parse_list(text: str, allowed: tuple[str, ...], flag: str) -> tuple[str, ...]:
@@ -380,6 +426,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         type=float,
         help="tyre relaxation length in the model [m]; default: MuJoCo the plant's, log 0",
     )
+    p.add_argument(
+        "--model",
+        choices=MODELS,
+        help=(
+            "fitted model: the paper's single-track model, or with body roll about a roll axis "
+            "at the ground (roll stiffness, damping, inertia and CG height from the set's "
+            "[body]); default: MuJoCo roll, log single-track"
+        ),
+    )
     p.add_argument("--hold", default="foh", choices=HOLDS, help="δ between log samples")
     p.add_argument("--horizon", type=int, default=DEFAULT_HORIZON, help="prediction [steps]")
     p.add_argument("--control-period", type=float, default=CONTROL_PERIOD, help="T_c [s]")
@@ -403,6 +458,7 @@ def run(args: argparse.Namespace) -> int:
         else:
             est, val = _split(log, args.holdout)
         relaxation = args.relaxation if args.relaxation is not None else 0.0
+        model = args.model or "single-track"
         meta: dict[str, Any] = {"source": "log", "log": str(args.log)}
         label = args.log.stem
     else:
@@ -411,6 +467,9 @@ def run(args: argparse.Namespace) -> int:
         speed = args.speed if args.speed is not None else base.lateral.v
         if not args.duration_scale > 0:
             raise ValueError(f"--duration-scale: must be > 0, got {args.duration_scale}")
+        # The SUV rolls (roll mode ≈ 1.4 Hz on the CS55, inside the excitation band).
+        model = args.model or "roll"
+        model_params(base, model)  # a set whose roll cannot be derived fails before driving
         exc = Excitation(amplitude=args.amplitude, seed=args.seed).scaled(args.duration_scale)
         est, val, meta = mujoco_logs(
             base, speed, exc, noise=_parse_noise(args.noise), tyre_mode=args.tyre_mode
@@ -432,6 +491,7 @@ def run(args: argparse.Namespace) -> int:
         control_period=args.control_period,
         name=args.name,
         meta=meta,
+        model=model,
     )
     out = args.out or RUNS_DIR / f"{time.strftime('%Y%m%d-%H%M%S')}-identify-{base.name}-{label}"
     write_outputs(result, out, plots=not args.no_plots)

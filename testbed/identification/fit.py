@@ -23,9 +23,22 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from testbed.identification.data import DriveLog
-from testbed.identification.model import HOLDS, MIN_LAG, ModelParams, simulate
+from testbed.identification.model import HOLDS, MIN_LAG, ROLL_KEYS, ModelParams, simulate
 
-FREE_PARAMETERS = ("c_f", "c_r", "I_z", "lag", "dead_time", "delta_offset", "relaxation")
+FREE_PARAMETERS = (
+    "c_f",
+    "c_r",
+    "I_z",
+    "lag",
+    "dead_time",
+    "delta_offset",
+    "relaxation",
+    "roll_stiffness",
+    "roll_damping",
+    "roll_inertia",
+)
+# Scaled like c_f: estimates between 0.02x and 50x the base value.
+_RATIO_BOUNDED = ("c_f", "c_r", "I_z", *sorted(ROLL_KEYS))
 UNITS = {
     "c_f": "N/rad",
     "c_r": "N/rad",
@@ -34,6 +47,9 @@ UNITS = {
     "dead_time": "s",
     "delta_offset": "rad",
     "relaxation": "m",
+    "roll_stiffness": "N m/rad",
+    "roll_damping": "N m s/rad",
+    "roll_inertia": "kg m^2",
 }
 OUTPUTS = ("beta", "r", "ay")
 Z95 = 1.959963984540054  # two-sided 95 % quantile of the standard normal
@@ -139,7 +155,14 @@ def _measured(log: DriveLog, outputs: tuple[str, ...]) -> dict[str, np.ndarray]:
 
 def _scales(base: ModelParams) -> dict[str, float]:
     lat = base.lateral
-    return {
+    roll = {}
+    if base.roll is not None:
+        roll = {
+            "roll_stiffness": base.roll.stiffness,
+            "roll_damping": max(base.roll.damping, 1.0),
+            "roll_inertia": base.roll.inertia,
+        }
+    return roll | {
         "c_f": lat.c_f,
         "c_r": lat.c_r,
         "I_z": lat.I_z,
@@ -152,7 +175,7 @@ def _scales(base: ModelParams) -> dict[str, float]:
 
 def _bounds(name: str, scale: float, log: DriveLog) -> tuple[float, float]:
     """Bounds in scaled units (value / scale)."""
-    if name in ("c_f", "c_r", "I_z"):
+    if name in _RATIO_BOUNDED:
         return 0.02, 50.0
     if name == "lag":
         return MIN_LAG / scale, 1.0 / scale
@@ -166,6 +189,9 @@ def _bounds(name: str, scale: float, log: DriveLog) -> tuple[float, float]:
 def _start(name: str, base: ModelParams) -> float:
     if name in ("c_f", "c_r", "I_z"):
         return getattr(base.lateral, name)
+    if name in ROLL_KEYS:
+        assert base.roll is not None
+        return max(getattr(base.roll, name.removeprefix("roll_")), 1.0)
     if name == "lag":
         return base.lag if base.lag >= MIN_LAG else 0.05
     if name == "dead_time":
@@ -187,9 +213,15 @@ def fit(log: DriveLog, base: ModelParams, options: FitOptions | None = None) -> 
         The estimates with their intervals and the fit quality.
 
     Raises:
-        ValueError: when a requested output channel is not in the log.
+        ValueError: when a requested output channel is not in the log, or a roll parameter is
+            free in a model without roll.
     """
     options = options or FitOptions()
+    if base.roll is None and ROLL_KEYS & set(options.free):
+        raise ValueError(
+            f"fit: {', '.join(sorted(ROLL_KEYS & set(options.free)))}: only with the roll model "
+            "(--model roll)"
+        )
     available = tuple(o for o in OUTPUTS if getattr(log, o) is not None)
     outputs = options.outputs if options.outputs is not None else available
     for name in outputs:

@@ -13,6 +13,23 @@ Optionally the steering reaches the tyres through an actuator: a dead time θ (�
 linearly interpolated between samples) then a first-order lag τ, and a constant offset (a
 steering-angle sensor's zero error). The continuous model is :func:`testbed.lateral_model.
 continuous_matrices`, evaluated at each distinct speed of the log.
+
+Optionally (``ModelParams.roll``) the body rolls: the classical 3-DOF yaw / side-slip / roll
+single-track model (Segel's), with the roll axis at the ground (the roll centres of a
+sliding-pillar suspension, assets/suv/README.md) and the whole car's mass m at the CG height h
+above it. States [β_g, r, φ, p = φ̇]: β_g is the side-slip of the point on the roll axis below
+the CG, which is where the tyres' contact patches are, so the slip angles are α_f = δ − β_g −
+l_f r / v and α_r = −β_g + l_r r / v; the CG moves sideways against the roll, v β = v β_g − h p
+(φ > 0 rolls the body to the right, outward in a left turn). With F = F_f + F_r:
+
+    m (v (β̇_g + r) − h ṗ) = F
+    I_z ṙ = l_f F_f − l_r F_r
+    I_g ṗ − m h v (β̇_g + r) = (m g h − K_φ) φ − C_φ p
+
+I_g the roll inertia about the roll axis, K_φ, C_φ the suspension's roll stiffness and damping.
+The roll reaches the tyres only through that sideways motion of the CG against the contact
+patches: the knuckles slide and steer along the body's z axis, so there is no first-order roll
+steer, and the tyre model has no camber thrust. The measured β is the CG's, a_y = F / m.
 """
 
 from __future__ import annotations
@@ -25,8 +42,7 @@ import numpy as np
 from scipy.linalg import expm
 
 from testbed.identification.data import DriveLog
-from testbed.lateral_model import continuous_matrices
-from testbed.params import LateralParams
+from testbed.params import LateralParams, VehicleParams
 
 # Speeds are grouped on a logarithmic grid of this relative spacing, so that one matrix
 # exponential serves every sample at (nearly) the same speed; 0.1 % is far below what the
@@ -34,8 +50,75 @@ from testbed.params import LateralParams
 SPEED_QUANTUM = 1e-3
 # Below this lag the actuator is a direct feed-through (a state with τ → 0 is stiff and useless).
 MIN_LAG = 1e-3  # [s]
+GRAVITY = 9.81  # [m/s^2]
+ROLL_KEYS = frozenset({"roll_stiffness", "roll_damping", "roll_inertia"})
 Hold = Literal["foh", "zoh"]
 HOLDS = ("foh", "zoh")
+
+
+@dataclass(frozen=True)
+class RollParams:
+    """The body's roll about a roll axis at the ground (the 3-DOF model's extra parameters).
+
+    Attributes:
+        height: CG height above the roll axis [m].
+        inertia: roll inertia of the rolling masses about the roll axis [kg m^2].
+        stiffness: suspension roll stiffness K_φ, springs and anti-roll bars [N m/rad].
+        damping: suspension roll damping C_φ [N m s/rad].
+    """
+
+    height: float
+    inertia: float
+    stiffness: float
+    damping: float
+
+    def __post_init__(self) -> None:
+        for name in ("height", "inertia", "stiffness"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"roll.{name}: must be a finite number > 0, got {value!r}")
+        if not (np.isfinite(self.damping) and self.damping >= 0):
+            raise ValueError(f"roll.damping: must be a finite number >= 0, got {self.damping!r}")
+
+    @classmethod
+    def from_vehicle(cls, vehicle: VehicleParams) -> RollParams:
+        """The roll of a parameter set's ``[body]``, derived as the MuJoCo SUV realises it.
+
+        K_φ = m g h (1 + 1 / G) from the roll gradient G (springs and bars,
+        :func:`testbed.suv.roll_stiffness`); C_φ = Σ c_i (t / 2)² from each corner's damper
+        c_i = 2 ζ √(k_i m_i) (heave frequency and damping ratio); I_g from the mass layout
+        (:func:`testbed.suv.layout`): the chassis rolls rigidly, the unsprung masses turn with it
+        but stay on the road, so each adds its own roll inertia and m_u r_w² only.
+
+        Raises:
+            ValueError: naming the ``[body]`` key when the set cannot be realised.
+        """
+        from testbed.suv import layout, roll_stiffness
+
+        body = vehicle.body
+        lay = layout(vehicle)
+        roll = roll_stiffness(vehicle, lay)
+        half = np.array([body.track_front, body.track_front, body.track_rear, body.track_rear]) / 2
+        dampers = (
+            2
+            * body.suspension_damping_ratio
+            * np.sqrt(roll.spring_rates * lay.sprung_corner_load / GRAVITY)
+        )
+        h = body.cg_height
+        h_chassis = h + lay.chassis_com[2]
+        radius = body.wheel_radius
+        unsprung = lay.knuckle_mass + lay.wheel_mass
+        inertia = (
+            lay.chassis_inertia[0]
+            + lay.chassis_mass * (h_chassis**2 + lay.chassis_com[1] ** 2)
+            + 4 * (lay.knuckle_inertia[0] + lay.wheel_inertia[0] + unsprung * radius**2)
+        )
+        return cls(
+            height=h,
+            inertia=float(inertia),
+            stiffness=float(roll.total),
+            damping=float(np.sum(dampers * half**2)),
+        )
 
 
 @dataclass(frozen=True)
@@ -49,6 +132,7 @@ class ModelParams:
         delta_offset: added to the logged δ [rad] (a sensor zero error).
         relaxation: tyre relaxation length σ [m] (both axles); 0 for the paper's model, where
             the axle force follows the slip angle at once.
+        roll: the body's roll (the 3-DOF model), or None for the paper's single-track model.
     """
 
     lateral: LateralParams
@@ -56,6 +140,7 @@ class ModelParams:
     dead_time: float = 0.0
     delta_offset: float = 0.0
     relaxation: float = 0.0
+    roll: RollParams | None = None
 
     def __post_init__(self) -> None:
         for name in ("lag", "dead_time", "delta_offset", "relaxation"):
@@ -70,11 +155,28 @@ class ModelParams:
             raise ValueError(f"relaxation: must be >= 0 m, got {self.relaxation!r}")
 
     def with_values(self, **values: float) -> ModelParams:
-        """A copy with some of c_f, c_r, I_z, lag, dead_time, delta_offset, relaxation replaced."""
+        """A copy with some parameters replaced.
+
+        Names: c_f, c_r, I_z, lag, dead_time, delta_offset, relaxation, and the roll's
+        ``roll_stiffness``, ``roll_damping``, ``roll_inertia``.
+
+        Raises:
+            ValueError: when a roll parameter is given to a model without roll.
+        """
         lateral_keys = {"c_f", "c_r", "I_z", "m", "l_f", "l_r", "l_s"}
         lat = {k: float(v) for k, v in values.items() if k in lateral_keys}
-        own = {k: float(v) for k, v in values.items() if k not in lateral_keys}
-        return replace(self, lateral=replace(self.lateral, **lat), **own)
+        rolls = {k.removeprefix("roll_"): float(v) for k, v in values.items() if k in ROLL_KEYS}
+        own = {
+            k: float(v) for k, v in values.items() if k not in lateral_keys and k not in ROLL_KEYS
+        }
+        roll = self.roll
+        if rolls:
+            if roll is None:
+                raise ValueError(
+                    f"{', '.join(sorted(ROLL_KEYS & set(values)))}: only with the roll model"
+                )
+            roll = replace(roll, **rolls)
+        return replace(self, lateral=replace(self.lateral, **lat), roll=roll, **own)
 
 
 @dataclass(frozen=True)
@@ -82,14 +184,16 @@ class Response:
     """The simulated response on the log's samples.
 
     Attributes:
-        states: (N, n) [β, r] or [β, r, ψ_L, y_L] [rad, rad/s, rad, m].
-        ay: (N,) lateral acceleration v (β̇ + r) [m/s^2].
+        states: (N, n) [β, r] or [β, r, ψ_L, y_L] [rad, rad/s, rad, m]; β and y of the CG.
+        ay: (N,) lateral acceleration of the CG in the road plane, (F_f + F_r) / m [m/s^2].
         delta_eff: (N,) steering angle at the tyres after offset, dead time and lag [rad].
+        roll: (N, 2) [φ, φ̇] [rad, rad/s] with the roll model, else None.
     """
 
     states: np.ndarray
     ay: np.ndarray
     delta_eff: np.ndarray
+    roll: np.ndarray | None = None
 
 
 @numba.njit(cache=True)
@@ -110,59 +214,94 @@ def _recurrence(
             x[k + 1, i] = acc
 
 
-def _continuous(
-    params: ModelParams, v: float, n_states: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
-    """Continuous system at speed v: A (nx, nx), [B_u B_ρ] (nx, 2), a_y row (nx,), a_y feed-through.
+def _continuous(params: ModelParams, v: float, n_states: int) -> tuple[np.ndarray, ...]:
+    """Continuous system at speed v: A (nx, nx), [B_u B_ρ] (nx, 2), outputs C (3, nx), D (3,).
 
-    The state is the model's n_states, then δ_e (with a lag), then the transient slip angles
-    α'_f, α'_r (with a relaxation length σ: σ α̇' + v α' = v α, so the axle forces c α' follow
-    the kinematic slip α with the time constant σ / v).
+    The state is the model's n_states ([β, r] or [β, r, ψ_L, y_L]), then [φ, p] (with roll;
+    β is then β_g, the roll axis's side-slip), then δ_e (with a lag), then the transient slip
+    angles α'_f, α'_r (with a relaxation length σ: σ α̇' + v α' = v α, so the axle forces c α'
+    follow the kinematic slip α with the time constant σ / v). Outputs [β of the CG, r, a_y]
+    = C x + D δ. Built as M ẋ = F x + G w, w = [δ, ρ], so the roll's inertial coupling is the
+    mass matrix M.
     """
-    a, b, pr = continuous_matrices(params.lateral, v, 4)
     lat = params.lateral
+    roll = params.roll
+    m, iz, lf, lr = lat.m, lat.I_z, lat.l_f, lat.l_r
     use_lag = params.lag >= MIN_LAG
     use_relax = params.relaxation > 0
     ns = n_states
-    i_lag = ns
-    i_af = ns + (1 if use_lag else 0)
+    i_phi = ns
+    i_lag = i_phi + (2 if roll is not None else 0)
+    i_af = i_lag + (1 if use_lag else 0)
     nx = i_af + (2 if use_relax else 0)
-    am = np.zeros((nx, nx))
-    bw = np.zeros((nx, 2))
-    am[:ns, :ns] = a[:ns, :ns]
-    bw[:ns, 1] = pr[:ns]
-    c_ay = np.zeros(nx)
+    mass = np.eye(nx)
+    f = np.zeros((nx, nx))
+    g = np.zeros((nx, 2))
     # Steering at the tyres: the lag state, or the input itself.
-    steer_col = np.zeros(nx)
-    steer_u = 1.0
+    steer = np.zeros(nx)
+    steer_u = 0.0
     if use_lag:
-        steer_col[i_lag] = 1.0
-        steer_u = 0.0
-        am[i_lag, i_lag] = -1.0 / params.lag
-        bw[i_lag, 0] = 1.0 / params.lag
+        steer[i_lag] = 1.0
+        f[i_lag, i_lag] = -1.0 / params.lag
+        g[i_lag, 0] = 1.0 / params.lag
+    else:
+        steer_u = 1.0
+    # Kinematic slip angles α_f = δ − β − l_f r / v, α_r = −β + l_r r / v (β: at the contacts).
+    alpha_f = steer.copy()
+    alpha_f[0] -= 1.0
+    alpha_f[1] -= lf / v
+    alpha_r = np.zeros(nx)
+    alpha_r[0], alpha_r[1] = -1.0, lr / v
+    # Axle forces F = c α (or c α'): rows over x and the steering input.
     if use_relax:
-        m, iz, lf, lr = lat.m, lat.I_z, lat.l_f, lat.l_r
         k = v / params.relaxation
-        # Forces from the transient slips replace the kinematic-slip rows of β and r.
-        am[0, :2] = [0.0, -1.0]
-        am[0, i_af] = lat.c_f / (m * v)
-        am[0, i_af + 1] = lat.c_r / (m * v)
-        am[1, :2] = 0.0
-        am[1, i_af] = lf * lat.c_f / iz
-        am[1, i_af + 1] = -lr * lat.c_r / iz
-        # α_f = δ − β − l_f r / v, α_r = −β + l_r r / v.
-        am[i_af, 0], am[i_af, 1], am[i_af, i_af] = -k, -k * lf / v, -k
-        am[i_af] += k * steer_col
-        bw[i_af, 0] += k * steer_u
-        am[i_af + 1, 0], am[i_af + 1, 1], am[i_af + 1, i_af + 1] = -k, k * lr / v, -k
-        c_ay[i_af], c_ay[i_af + 1] = lat.c_f / m, lat.c_r / m
-        return am, bw, c_ay, 0.0
-    am[:ns] += np.outer(b[:ns], steer_col)
-    bw[:ns, 0] += b[:ns] * steer_u
-    # a_y = v (β̇ + r).
-    c_ay[:nx] = v * am[0]
-    c_ay[1] += v
-    return am, bw, c_ay, v * bw[0, 0]
+        for i, a_row, a_u in ((i_af, alpha_f, steer_u), (i_af + 1, alpha_r, 0.0)):
+            f[i] += k * a_row
+            f[i, i] -= k
+            g[i, 0] += k * a_u
+        force_f = np.zeros(nx)
+        force_f[i_af] = lat.c_f
+        force_r = np.zeros(nx)
+        force_r[i_af + 1] = lat.c_r
+        force_f_u = 0.0
+    else:
+        force_f, force_r, force_f_u = lat.c_f * alpha_f, lat.c_r * alpha_r, lat.c_f * steer_u
+    # Side slip: m v (β̇ + r) − m h ṗ = F.
+    f[0] = (force_f + force_r) / (m * v)
+    f[0, 1] -= 1.0
+    g[0, 0] = force_f_u / (m * v)
+    # Yaw: I_z ṙ = l_f F_f − l_r F_r.
+    f[1] = (lf * force_f - lr * force_r) / iz
+    g[1, 0] = lf * force_f_u / iz
+    h = roll.height if roll is not None else 0.0
+    if roll is not None:
+        i_p = i_phi + 1
+        mass[0, i_p] = -h / v
+        f[i_phi, i_p] = 1.0
+        # Roll: I_g ṗ − m h v (β̇ + r) = (m g h − K) φ − C p.
+        mass[i_p, i_p] = roll.inertia
+        mass[i_p, 0] = -m * h * v
+        f[i_p, 1] = m * h * v
+        f[i_p, i_phi] = m * GRAVITY * h - roll.stiffness
+        f[i_p, i_p] = -roll.damping
+    if ns == 4:
+        # ψ̇_L = r − v ρ; ẏ_L = v β_CG + l_s r + v ψ_L − v l_s ρ, β_CG = β − h p / v.
+        f[2, 1] = 1.0
+        g[2, 1] = -v
+        f[3, 0], f[3, 1], f[3, 2] = v, lat.l_s, v
+        g[3, 1] = -v * lat.l_s
+        if roll is not None:
+            f[3, i_phi + 1] = -h
+    minv = np.linalg.inv(mass)
+    am, bw = minv @ f, minv @ g
+    c = np.zeros((3, nx))
+    c[0, 0] = 1.0
+    if roll is not None:
+        c[0, i_phi + 1] = -h / v
+    c[1, 1] = 1.0
+    c[2] = (force_f + force_r) / m
+    d = np.array([0.0, 0.0, force_f_u / m])
+    return am, bw, c, d
 
 
 def quantized_speeds(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -210,7 +349,6 @@ def simulate(
     u = steering_input(params, t, log.delta)
     rho = log.rho if log.rho is not None else np.zeros(n_samples)
     use_lag = params.lag >= MIN_LAG
-    use_relax = params.relaxation > 0
 
     # One continuous system per distinct speed; the step of sample k uses v[k].
     speeds, sidx = quantized_speeds(v)
@@ -239,13 +377,16 @@ def simulate(
     x = np.zeros((n_samples, nx))
     if x0 is not None:
         x[0, :n_states] = x0
+    i_lag = n_states + (2 if params.roll is not None else 0)
     if use_lag:
-        x[0, n_states] = u[0]
+        x[0, i_lag] = u[0]
     inputs = np.column_stack([u, rho])
     _recurrence(x, ad, bd, b2, inputs, pidx.astype(np.int64))
-    c_ay = np.stack([systems[i][2] for i in range(len(speeds))])[sidx]
-    d_ay = np.array([systems[i][3] for i in range(len(speeds))])[sidx]
-    ay = np.einsum("ij,ij->i", c_ay, x) + d_ay * u
-    delta_eff = x[:, n_states] if use_lag else u
-    del use_relax
-    return Response(states=x[:, :n_states].copy(), ay=ay, delta_eff=np.asarray(delta_eff).copy())
+    c_out = np.stack([systems[i][2] for i in range(len(speeds))])[sidx]
+    d_out = np.stack([systems[i][3] for i in range(len(speeds))])[sidx]
+    out = np.einsum("ioj,ij->io", c_out, x) + d_out * u[:, None]
+    states = x[:, :n_states].copy()
+    states[:, 0] = out[:, 0]
+    delta_eff = x[:, i_lag] if use_lag else u
+    roll = x[:, n_states : n_states + 2].copy() if params.roll is not None else None
+    return Response(states=states, ay=out[:, 2], delta_eff=np.asarray(delta_eff).copy(), roll=roll)
