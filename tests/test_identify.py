@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import subprocess
 import sys
@@ -16,10 +17,10 @@ from testbed.cli import main as cli_main
 from testbed.identification.data import DriveLog, load_log, write_log
 from testbed.identification.excite import Excitation, mujoco_logs
 from testbed.identification.fit import FitOptions, fit
-from testbed.identification.model import ModelParams
+from testbed.identification.model import ModelParams, RollParams, _continuous, simulate
 from testbed.identification.validate import multistep_prediction
 from testbed.identify import identify, write_outputs
-from testbed.lateral_model import LateralModel
+from testbed.lateral_model import LateralModel, continuous_matrices
 from testbed.params import load_vehicle
 from testbed.plant import DEFAULT_NOISE_STD
 from testbed.tyre import TyreParams
@@ -125,65 +126,114 @@ def test_prediction_error_is_small_with_the_true_model_and_larger_with_a_wrong_o
     assert np.all(bad.nrmse[1:] > 3 * good.nrmse[1:])
 
 
-def _mujoco_identify(vehicle, speed: float):
-    est, val, _ = mujoco_logs(vehicle, speed, Excitation(seed=1).scaled(0.45))
+@functools.cache
+def _mujoco_logs(vehicle: str, speed: float) -> tuple[DriveLog, DriveLog]:
+    # One drive per vehicle and speed, shared by the tests that fit it (14 s simulated each).
+    est, val, _ = mujoco_logs(load_vehicle(vehicle), speed, Excitation(seed=1).scaled(0.45))
+    return est, val
+
+
+def _mujoco_identify(vehicle: str, speed: float, model: str = "roll"):
+    veh = load_vehicle(vehicle)
+    est, val = _mujoco_logs(vehicle, speed)
     result = identify(
-        est, val, vehicle, FitOptions(outputs=("r",)), relaxation=TyreParams.sigma_alpha
+        est,
+        val,
+        veh,
+        FitOptions(outputs=("r",)),
+        relaxation=TyreParams.sigma_alpha,
+        model=model,
     )
-    errors = {n: result.fit.value(n) / getattr(vehicle.lateral, n) - 1 for n in ("c_f", "c_r")}
+    errors = {n: result.fit.value(n) / getattr(veh.lateral, n) - 1 for n in ("c_f", "c_r")}
     return result, errors
 
 
-def _without_roll(vehicle):
-    # Anti-roll bars twenty times stiffer in roll than a real SUV's (0.25 deg/g: the roll mode
-    # far above the excitation band); the springs, heave and pitch are unchanged.
-    return replace(vehicle, body=replace(vehicle.body, roll_gradient=0.25))
-
-
-@pytest.mark.parametrize(
-    ("vehicle", "roll"),
-    [("hatchback", True), ("cs55", False)],
-    ids=["hatchback", "cs55-without-roll"],
-)
+@pytest.mark.parametrize("vehicle", ["hatchback", "cs55"])
 @pytest.mark.parametrize("speed", [10.0, 15.0])
 def test_mujoco_plant_stiffnesses_within_10_percent_of_the_tyre_model(
-    vehicle: str, roll: bool, speed: float
+    vehicle: str, speed: float
 ) -> None:
-    veh = load_vehicle(vehicle)
-    result, errors = _mujoco_identify(veh if roll else _without_roll(veh), speed)
+    result, errors = _mujoco_identify(vehicle, speed)
     assert all(abs(e) < 0.10 for e in errors.values()), errors
-    # The linear model with the plant's relaxation length explains the yaw rate to the noise:
-    # the residual is nearly white (it was +0.8 when the knuckle servo's lag was left out).
+    # The model with the body's roll and the plant's relaxation length explains the yaw rate
+    # to the noise: the residual is nearly white (+0.8 on the CS55 without the roll).
     assert abs(result.fit.whiteness["r"]) < 0.3, result.fit.whiteness
     # What the controllers need: 0.6 s predictions better than holding the measurement.
     pred = result.prediction["identified"]
     assert np.all(pred.nrmse[1:] < 0.3), pred.nrmse
+    # The set written is the controllers' model: the paper's lateral parameters only.
+    assert set(result.fit.names) == {"c_f", "c_r"}
+    assert result.vehicle.body == load_vehicle(vehicle).body
 
 
-def test_cs55_body_roll_biases_the_fit_stiff() -> None:
-    # Not the issue's 10 %: the CS55's sprung mass rolls (5 deg/g with its anti-roll bars, a
-    # 1.4 Hz roll mode inside the excitation band, CG 0.65 m high), which moves all four contact
-    # patches sideways against the CG. On a strongly understeering car (l_r c_r >> l_f c_f) that
-    # lateral slip makes a yaw moment the single-track model has no state for, and the r-only
-    # fit absorbs it in c_f, c_r (docs/identification.md). The nearly neutral hatchback
-    # (l_r c_r ≈ l_f c_f) does not see it. Held here as measured, so that a model with roll,
-    # when it comes, shows up as this test failing.
-    veh = load_vehicle("cs55")
-    result, errors = _mujoco_identify(veh, 10.0)
+def test_single_track_fit_absorbs_the_cs55_roll_into_stiffer_axles() -> None:
+    # The same CS55 log fitted without the roll (--model single-track): its 1.4 Hz roll mode,
+    # inside the excitation band, moves the contact patches sideways against the CG, a yaw
+    # moment ∝ (l_r c_r − l_f c_f) the single-track model has no state for; the fit takes it
+    # into c_f, c_r, and the residual shows the missing dynamics.
+    single, errors = _mujoco_identify("cs55", 10.0, model="single-track")
     assert errors["c_f"] > 0.10 and errors["c_r"] > 0.15, errors
-    assert result.fit.whiteness["r"] > 0.5, result.fit.whiteness
-    pred = result.prediction["identified"]
-    assert np.all(pred.nrmse[1:] < 0.3), pred.nrmse
+    assert single.fit.whiteness["r"] > 0.5, single.fit.whiteness
+    roll, roll_errors = _mujoco_identify("cs55", 10.0)
+    assert max(abs(e) for e in roll_errors.values()) < 0.5 * min(errors.values())
+    assert roll.fit.nrmse["r"] < 0.6 * single.fit.nrmse["r"], (roll.fit.nrmse, single.fit.nrmse)
+
+
+def test_roll_model_rolls_as_the_set_says_and_reduces_to_the_paper_model() -> None:
+    veh = load_vehicle("cs55")
+    # Without roll (and relaxation, lag) the fitted model is the controllers' model exactly.
+    a, b, pr = continuous_matrices(veh.lateral, 10.0, 4)
+    am, bw, _, _ = _continuous(ModelParams(veh.lateral), 10.0, 4)
+    np.testing.assert_allclose(am, a, atol=1e-12)
+    np.testing.assert_allclose(bw, np.column_stack([b, pr]), atol=1e-12)
+    # With roll: a steady turn rolls the body by the set's roll gradient, outward (φ > 0 in a
+    # left turn), and the roll mode is the lightly damped ≈ 1.4 Hz mode of the docs.
+    roll = RollParams.from_vehicle(veh)
+    t = np.arange(0.0, 8.0, 0.02)
+    log = DriveLog(
+        t=t,
+        v=np.full(t.size, 10.0),
+        delta=np.where(t > 0, 0.02, 0.0),
+        r=np.zeros(t.size),
+        source="steady turn",
+    )
+    resp = simulate(ModelParams(veh.lateral, roll=roll), log)
+    phi, ay = resp.roll[-1, 0], resp.ay[-1]
+    assert phi > 0 and ay > 0
+    assert abs(np.degrees(phi) / (ay / 9.81) / veh.body.roll_gradient - 1) < 1e-3
+    am, _, _, _ = _continuous(ModelParams(veh.lateral, roll=roll), 10.0, 2)
+    freq = np.abs(np.linalg.eigvals(am).imag) / (2 * np.pi)
+    assert np.any((freq > 1.2) & (freq < 1.6)), freq
+
+
+def test_recovers_roll_stiffness_and_stiffnesses_from_a_roll_model_log() -> None:
+    veh = load_vehicle("cs55")
+    roll = RollParams.from_vehicle(veh)
+    truth = ModelParams(veh.lateral, roll=replace(roll, stiffness=0.8 * roll.stiffness))
+    plain = synthetic_log("cs55", 10.0, seed=5, duration=20.0, noise=False)
+    resp = simulate(truth, plain)
+    rng = np.random.default_rng(5)
+    noisy = replace(
+        plain,
+        beta=resp.states[:, 0] + DEFAULT_NOISE_STD[0] * rng.standard_normal(plain.n),
+        r=resp.states[:, 1] + DEFAULT_NOISE_STD[1] * rng.standard_normal(plain.n),
+    )
+    start = ModelParams(replace(veh.lateral, c_f=0.8 * veh.lateral.c_f), roll=roll)
+    res = fit(noisy, start, FitOptions(free=("c_f", "c_r", "roll_stiffness")))
+    assert abs(res.value("c_f") / veh.lateral.c_f - 1) < 0.02
+    assert abs(res.value("c_r") / veh.lateral.c_r - 1) < 0.02
+    assert abs(res.value("roll_stiffness") / truth.roll.stiffness - 1) < 0.05
+    # A roll parameter without the roll model is refused by name.
+    with pytest.raises(ValueError, match="roll_stiffness: only with the roll model"):
+        fit(noisy, ModelParams(veh.lateral), FitOptions(free=("c_f", "roll_stiffness")))
 
 
 def test_low_speed_reports_intervals_and_the_prediction_error() -> None:
-    veh = load_vehicle("cs55")
-    est, val, _ = mujoco_logs(veh, 3.5, Excitation(seed=1).scaled(0.45))
-    low = identify(est, val, veh, FitOptions(outputs=("r",)), relaxation=TyreParams.sigma_alpha)
+    low, _ = _mujoco_identify("cs55", 3.5)
     # The intervals as they are: finite and positive.
     assert np.all(np.isfinite(low.fit.std)) and np.all(low.fit.std > 0)
     # Nearly kinematic at 3.5 m/s: the 0.6 s prediction, what the controllers need, is good and
-    # hardly depends on the stiffnesses (identified vs the base set, c_f differing by > 10 %).
+    # hardly depends on the stiffnesses (identified vs the base set).
     ident, base = low.prediction["identified"].nrmse, low.prediction["base"].nrmse
     assert np.all(ident[1:] < 0.3), ident
     assert np.all(np.abs(ident - base) < 0.02), (ident, base)
