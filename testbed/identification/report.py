@@ -68,7 +68,8 @@ def parameter_set_toml(
 def estimates_table(fit: FitResult, reference: dict[str, float] | None = None) -> str:
     """A plain-text table: parameter, estimate, std, 95 % interval, start, reference."""
     lo, hi = fit.ci95
-    head = f"{'parameter':<13}{'estimate':>13}{'std':>11}{'95 % interval':>29}{'start':>13}"
+    width = max(13, *(len(f"{n} [{UNITS[n]}]") + 1 for n in fit.names))
+    head = f"{'parameter':<{width}}{'estimate':>13}{'std':>11}{'95 % interval':>29}{'start':>13}"
     if reference:
         head += f"{'reference':>13}{'error':>9}"
     rows = [head, "-" * len(head)]
@@ -77,7 +78,7 @@ def estimates_table(fit: FitResult, reference: dict[str, float] | None = None) -
             f"[{lo[i]:.5g}, {hi[i]:.5g}]" if math.isfinite(fit.std[i]) else "not identifiable"
         )
         row = (
-            f"{name + ' [' + UNITS[name] + ']':<13}{fit.estimate[i]:>13.6g}{fit.std[i]:>11.3g}"
+            f"{name + ' [' + UNITS[name] + ']':<{width}}{fit.estimate[i]:>13.6g}{fit.std[i]:>11.3g}"
             f"{interval:>29}{fit.initial[i]:>13.6g}"
         )
         if reference:
