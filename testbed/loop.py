@@ -152,10 +152,13 @@ def run_closed_loop(
             diverged, stop_reason, last = True, plant.warning, k + 1
             break
 
+    # The first step at which each command was applied (a delay-line read can return to an
+    # older command later: only its first application counts).
     cmd_applied_step = np.full(n_steps, -1, dtype=np.int64)
     stamps = ints[:last, 2]
-    change = np.flatnonzero((stamps >= 0) & np.concatenate([[True], stamps[1:] != stamps[:-1]]))
-    cmd_applied_step[stamps[change]] = change
+    applied = np.flatnonzero(stamps >= 0)
+    first_stamps, first_index = np.unique(stamps[applied], return_index=True)
+    cmd_applied_step[first_stamps] = applied[first_index]
     columns: dict[str, np.ndarray] = {
         "step": np.arange(last),
         "time": np.arange(last) * dt,

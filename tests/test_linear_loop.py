@@ -169,3 +169,17 @@ def test_divergence_stops_the_run_and_is_flagged():
     assert len(log.frame) < 400
     assert "y_L" in log.meta["stop_reason"]
     assert abs(log.frame.y_L.iloc[-1]) > 5.0
+
+
+@pytest.mark.parametrize("rule", ["freshest", "delay-line"])
+def test_cmd_applied_step_is_the_first_step_each_command_reached_the_actuator(rule):
+    log = _run("proposed", rule=rule, downlink=DelayModel.uniform(0, 6))
+    f = log.frame
+    first = {}
+    for step, stamp in zip(f.step, f.cmd_stamp, strict=True):
+        if stamp >= 0 and stamp not in first:
+            first[stamp] = step
+    expected = np.array([first.get(k, -1) for k in range(len(f))])
+    np.testing.assert_array_equal(f.cmd_applied_step.to_numpy(), expected)
+    if rule == "delay-line":
+        assert np.any(np.diff(f.cmd_stamp[f.cmd_stamp >= 0]) < 0)  # reads did go back in time
