@@ -36,7 +36,6 @@ from testbed.metrics import compute_metrics
 from testbed.scenario import Scenario, load_scenario
 
 RUNS_DIR = Path("runs")
-RUN_FILES = ("scenario.toml", "timeseries.csv", "metrics.json")
 
 
 @dataclass(frozen=True)
@@ -59,16 +58,19 @@ class RunResult:
         return self.metrics.get("status") == "ok"
 
 
+def unused_path(path: Path) -> Path:
+    """``path``, or ``path-2``, ``path-3``, … whichever does not exist yet."""
+    candidate, n = path, 1
+    while candidate.exists():
+        n += 1
+        candidate = path.with_name(f"{path.name}-{n}")
+    return candidate
+
+
 def default_run_dir(scenario: Scenario, controller_name: str, seed: int) -> Path:
     """``runs/<YYYYmmdd-HHMMSS>-<scenario>-<controller>-s<seed>`` (relative to the cwd)."""
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
-    return RUNS_DIR / f"{stamp}-{scenario.name}-{controller_name}-s{seed}"
-
-
-def is_complete_run_dir(path: Path, rerun: bool = False) -> bool:
-    """Whether ``path`` holds a complete run (every file of DESIGN.md §5 present)."""
-    names = (*RUN_FILES, "recording.rrd") if rerun else RUN_FILES
-    return all((Path(path) / n).is_file() for n in names)
+    return unused_path(RUNS_DIR / f"{stamp}-{scenario.name}-{controller_name}-s{seed}")
 
 
 def _empty_log(scenario: Scenario, controller_name: str, seed: int) -> RunLog:

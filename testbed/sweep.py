@@ -45,8 +45,8 @@ from controllers.factory import CONTROLLER_NAMES
 from testbed.scenario import Scenario, load_scenario
 
 SUMMARY_KEYS = ("scenario", "controller", "seed", "status", "error", "resumed", "wall_s", "run_dir")
-# Metrics shown first in summary.csv (DESIGN.md §5); any other scalar metric follows.
 _FILE_MODE = 0o644  # what open() gives under the usual umask; mkstemp's default is 0o600
+# Metrics shown first in summary.csv (DESIGN.md §5); any other scalar metric follows.
 HEADLINE_METRICS = (
     "mean_abs_y_L",
     "mean_abs_psi_L",
@@ -457,10 +457,15 @@ def _summary_frame(rows: Sequence[dict[str, Any]]) -> pd.DataFrame:
         if key not in df.columns:
             df[key] = pd.Series(dtype=object)
     df["error"] = df["error"].fillna("").astype(str)
-    metric_cols = [c for c in HEADLINE_METRICS if c in df.columns]
+    # A run that failed before it produced metrics has none: its metric columns are empty, and
+    # it counts as diverged, like a run that raised inside the experiment.
+    for key in HEADLINE_METRICS:
+        if key not in df.columns:
+            df[key] = float("nan")
+    metric_cols = list(HEADLINE_METRICS)
     rest = [c for c in df.columns if c not in SUMMARY_KEYS and c not in metric_cols]
-    if "diverged" in df.columns:
-        df["diverged"] = df["diverged"].astype("boolean").fillna(False).astype(bool)
+    failed = df["status"].eq("error")
+    df["diverged"] = df["diverged"].astype("boolean").fillna(failed).astype(bool)
     # Identity columns and the run's identity inside metrics.json are the same; keep one copy.
     rest = [c for c in rest if c not in ("wall_time_s",)]
     return df[[*SUMMARY_KEYS[:5], *metric_cols, *rest, *SUMMARY_KEYS[5:]]]

@@ -112,6 +112,20 @@ def test_a_failing_run_is_recorded_and_the_sweep_goes_on(tiny, tmp_path):
     assert (out / "boxplot.png").is_file() and (out / "trajectories.png").is_file()
 
 
+def test_a_sweep_in_which_every_run_fails_still_reports(tiny, tmp_path):
+    out = tmp_path / "all-fail"
+    for seed in (0, 1):
+        blocker = sweep.run_dir_for(out, "linear-sim", "lqr", seed)
+        blocker.parent.mkdir(parents=True, exist_ok=True)
+        blocker.write_text("not a directory")
+    summary = sweep.run_sweep([tiny], ["lqr"], 2, out, workers=1, progress=False)
+    assert (summary["status"] == "error").all()
+    assert summary["diverged"].all()  # a failed run never counts as a good one
+    assert summary["mean_abs_y_L"].isna().all()
+    assert (out / "summary.csv").is_file() and (out / "summary.md").is_file()
+    assert (out / "boxplot.png").is_file()
+
+
 def crash_on_seed_1(job: sweep.Job) -> dict:
     """A worker function that kills its process for one job (as a native crash would)."""
     if job.seed == 1:

@@ -43,19 +43,31 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="ADDRESS",
         help="Dask scheduler address (tcp://host:8786); its workers must see --out",
     )
-    p.add_argument(
-        "--rerun", action="store_true", help="write a Rerun recording (recording.rrd) per run"
+    rec = p.add_mutually_exclusive_group()
+    rec.add_argument(
+        "--rerun",
+        choices=("all", "first"),
+        default="all",
+        help="Rerun recordings (recording.rrd): every run (default) or the first seed of each "
+        "scenario and controller",
     )
+    rec.add_argument("--no-rerun", action="store_true", help="write no Rerun recordings")
     p.add_argument("--duration", type=float, default=None, help="override the runs' duration [s]")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     p.set_defaults(func=run)
 
 
 def default_out(kind: str, names: list[str]) -> Path:
-    """A new directory under ``runs/`` named by time and what runs in it."""
+    """A new directory under ``runs/`` named by time and what runs in it.
+
+    Two sweeps started within the same second get distinct directories (``-2``, ``-3``, …), so
+    that the second never resumes the first by accident.
+    """
+    from testbed.experiment import unused_path
+
     stamp = time.strftime("%Y%m%d-%H%M%S")
     label = "+".join(Path(n).stem for n in names)[:80]
-    return Path("runs") / f"{stamp}-{kind}-{label}"
+    return unused_path(Path("runs") / f"{stamp}-{kind}-{label}")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -76,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
         out,
         workers=args.workers,
         scheduler=args.scheduler,
-        rerun=args.rerun,
+        rerun=False if args.no_rerun else {"all": True, "first": "first"}[args.rerun],
         progress=not args.no_progress,
     )
     print(report.table_text(report.summary_table(summary)))
