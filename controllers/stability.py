@@ -903,6 +903,10 @@ class Design:
     history: tuple[float, ...]
 
 
+class DesignInfeasible(RuntimeError):
+    """No gains came out of the design: its LMI is infeasible, or the solver failed."""
+
+
 def design_ccl(
     A: np.ndarray,
     B: np.ndarray,
@@ -937,8 +941,16 @@ def design_ccl(
         gain_bound: bound on the entries of K and L (keeps the iteration away from huge gains).
 
     Raises:
-        ValueError: for bad input, or when the design LMI itself is infeasible.
+        ValueError: for bad input (names the argument and what is allowed).
+        DesignInfeasible: when the design LMI itself is infeasible, or the solver fails on the
+            first CCL step.
     """
+    if isinstance(max_iter, bool) or not isinstance(max_iter, int | np.integer) or max_iter < 1:
+        raise ValueError(f"max_iter: must be an integer >= 1, got {max_iter!r}")
+    if not (np.isfinite(beta) and 0 < beta <= 1):
+        raise ValueError(f"beta: must be a decay rate in (0, 1], got {beta!r}")
+    if not (np.isfinite(gain_bound) and gain_bound > 0):
+        raise ValueError(f"gain_bound: must be > 0, got {gain_bound!r}")
     A, B = _check_model(A, B)
     n, m = B.shape
     unc = Uncertainty.none(n, m) if unc is None else unc
@@ -985,7 +997,7 @@ def design_ccl(
         warnings.simplefilter("ignore", UserWarning)
         start.solve(solver=cp.CLARABEL)
     if start.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
-        raise ValueError(f"bounds: the design LMI is infeasible at beta = {beta} ({start.status})")
+        raise DesignInfeasible(f"the design LMI is infeasible at beta = {beta} ({start.status})")
     history: list[float] = []
     last = None
     for it in range(1, max_iter + 1):
@@ -1002,7 +1014,7 @@ def design_ccl(
         if cert.certified:
             return last
     if last is None:
-        raise ValueError("bounds: the CCL iteration failed on its first step")
+        raise DesignInfeasible("the CCL iteration's solver failed on its first step")
     return last
 
 
@@ -1072,7 +1084,7 @@ def design_largest_range(
     def attempt(h2: int) -> Design | None:
         try:
             des = design_ccl(A, B, widen(h2), unc, **ccl)  # type: ignore[arg-type]
-        except ValueError:  # the design LMI itself is infeasible: not certified
+        except DesignInfeasible:  # the design LMI itself is infeasible: not certified
             des = None
         ok = des is not None and des.certificate.certified
         tried.append((h2, ok))

@@ -446,7 +446,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the command; returns the exit code."""
-    base = load_vehicle(args.vehicle)
+    try:
+        base = load_vehicle(args.vehicle)
+    except ValueError as exc:
+        raise ValueError(f"--vehicle: {exc}") from None
     free = _parse_list(args.fit, FREE_PARAMETERS, "--fit")
     outputs = _parse_list(args.outputs, OUTPUTS, "--outputs") if args.outputs else None
     if not (math.isfinite(args.control_period) and args.control_period > 0):

@@ -335,6 +335,15 @@ class Scenario:
                     or DelayBounds(*self.network.downlink.delay.bounds),
                 ),
             )
+        # A packet older than h2^O told to the predictor-observers is never used: if the uplink
+        # cannot deliver a younger one, they would never start and the run would be u = 0.
+        h1_up = self.network.uplink.delay.low
+        told = self.controller.output_bounds
+        if told is not None and h1_up > told.high:
+            raise ValueError(
+                f"controller.output_bounds: h2^O = {told.high} is below the uplink's smallest "
+                f"delay {h1_up}, so no packet would ever be usable; allowed: h2^O >= {h1_up}"
+            )
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Scenario):
@@ -710,7 +719,10 @@ def _ref_file(value: str, base: Path | None) -> str | Path:
 
 def _vehicle(value: Any, where: str, base: Path | None) -> VehicleParams:
     if isinstance(value, str):
-        return load_vehicle(_ref_file(value, base))
+        try:
+            return load_vehicle(_ref_file(value, base))
+        except ValueError as exc:
+            raise ValueError(f"{where}: {exc}") from None
     if isinstance(value, dict):
         return vehicle_from_dict(value, where)
     raise ValueError(
@@ -720,7 +732,10 @@ def _vehicle(value: Any, where: str, base: Path | None) -> VehicleParams:
 
 def _gains(value: Any, where: str, base: Path | None) -> GainSet:
     if isinstance(value, str):
-        return load_gains(_ref_file(value, base))
+        try:
+            return load_gains(_ref_file(value, base))
+        except ValueError as exc:
+            raise ValueError(f"{where}: {exc}") from None
     if isinstance(value, dict):
         return gains_from_dict(value, where)
     raise ValueError(

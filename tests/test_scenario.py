@@ -158,6 +158,12 @@ BAD = [
         (("network", "uplink", "delay"), _DELETE),
         ["network.uplink.delay", "missing"],
     ),
+    (
+        "told h2^O below every delay",
+        (("controller", "output_bounds"), [1, 2]),
+        ["controller.output_bounds", "no packet would ever be usable", "h2^O >= 4"],
+    ),
+    ("unknown gain set", (("controller", "gains"), "paper-x"), ["controller.gains", "paper-sim"]),
 ]
 
 
@@ -210,7 +216,7 @@ def test_bad_vehicle_reference_names_it(tmp_path):
         load_scenario(f)
     doc["plant"]["vehicle"] = "limousine"
     f = _write(tmp_path, doc)
-    with pytest.raises(ValueError, match=r"limousine.*shipped sets are cs55, hatchback"):
+    with pytest.raises(ValueError, match=r"plant.vehicle: limousine.*shipped sets are cs55, hatch"):
         load_scenario(f)
 
 

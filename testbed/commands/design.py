@@ -27,7 +27,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from controllers.stability import design_ccl, design_largest_range
+from controllers.stability import DesignInfeasible, design_ccl, design_largest_range
 from testbed.commands.certify import (
     add_problem_arguments,
     certificate_dict,
@@ -58,6 +58,10 @@ def gains_toml(
 
 
 def _main(args: argparse.Namespace) -> int:
+    if args.iterations < 1:
+        raise ValueError(f"--iterations: must be >= 1, got {args.iterations}")
+    if not (0 < args.beta <= 1):
+        raise ValueError(f"--beta: must be a decay rate in (0, 1], got {args.beta}")
     prob = problem_from_args(args)
     if args.multipliers != "identity":
         raise ValueError("multipliers: the design uses Lemma 1 as printed; allowed: identity")
@@ -95,7 +99,11 @@ def _main(args: argparse.Namespace) -> int:
             f"{b.h2_in if args.axis == 'in' else b.h2_out} (tried {rd.tried})"
         )
     else:
-        des = design_ccl(m.A, m.B, prob.bounds, prob.uncertainty(), **ccl)
+        try:
+            des = design_ccl(m.A, m.B, prob.bounds, prob.uncertainty(), **ccl)
+        except DesignInfeasible as exc:
+            print(f"no design: {exc}", file=sys.stderr)
+            return 1
         b = prob.bounds
     d = out_dir(args, prob, "design")
     cert = des.certificate
