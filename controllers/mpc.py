@@ -15,7 +15,8 @@ preview, and solved with OSQP warm-started from the previous solution: a step on
 the parameters' values (``backend="cvxpy"``). cvxpy re-stuffs its sparse matrices on every
 solve (≈ 1 ms here), so the default backend (``backend="osqp"``) hands the same QP, condensed
 once to ½ uᵀ H u + (M_x x0 + M_ρ ρ)ᵀ u with |u| ≤ u_max, to a persistent OSQP solver and only
-updates its linear term each step (≈ 0.05 ms); the tests check that both backends agree.
+updates its linear term each step (≈ 25 µs, `testbed bench`); the tests check that both backends
+agree, and that the condensed plan minimises the cost of a plain forward simulation.
 
 The delay-aware variant is the baseline a practitioner would pick (Autoware's lateral MPC
 predicts its initial state over the known delay): the delayed measurement is propagated over
@@ -171,7 +172,6 @@ class MPCController(Controller):
         """Prepare a run; the curvature preview is padded with its last value."""
         super().reset(n_steps, curvature)
         self._rho_pad = np.concatenate([self._curvature, np.full(self._n_p, self._curvature[-1])])
-        self._u_log = np.zeros(n_steps)
         self._last_u = 0.0
 
     def solve(self, x0: np.ndarray, start: int) -> float:
@@ -207,7 +207,6 @@ class MPCController(Controller):
         self.output_delay = d
         x0, start = self.initial_state(k, y, d)
         u = self.solve(x0, max(start, 0))
-        self._u_log[k] = u
         self._last_u = u
         return u
 

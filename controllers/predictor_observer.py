@@ -62,7 +62,6 @@ class PredictorObserver(Controller):
     """
 
     name = "proposed"
-    uses_applied_inputs = False
 
     def __init__(
         self,
@@ -132,7 +131,7 @@ class PredictorObserver(Controller):
             w_r = psi.copy()
             for q in range(1, d + 1):  # x(k) from x(k-d): curvature over the last d steps
                 w_r[:, d_max - q] += a_pow[q - 1] @ p
-            if self.uses_applied_inputs:
+            if self.needs_oracle:
                 for m in range(1, d + 1):  # Ω: the inputs actually applied at k-m
                     self._w_a[d, :, u_col(m)] = a_pow[m - 1] @ b
             else:
@@ -177,7 +176,7 @@ class PredictorObserver(Controller):
         u_win = self._u_pad[k : k + self._m]
         r_win = self._rho_pad[k : k + self._r_len]
         z = self._a_d[d] @ y + self._w_u[d] @ u_win + self._w_r[d] @ r_win
-        if self.uses_applied_inputs:
+        if self.needs_oracle:
             z += self._w_a[d] @ self._ua_pad[k : k + self._m]
         return z
 
@@ -186,7 +185,7 @@ class PredictorObserver(Controller):
         d = k - stamp if stamp >= 0 else -1
         self.output_delay = d
         m = self._m
-        if self.uses_applied_inputs and k >= 1:
+        if self.needs_oracle and k >= 1:
             self._ua_pad[m + k - 1] = self._oracle[k - 1]  # type: ignore[index]
         usable = 0 <= d <= self.output_bounds.high
         if usable and not self._initialised:
@@ -206,7 +205,7 @@ class PredictorObserver(Controller):
                 + self._lw_u[d] @ self._u_pad[k : k + m]
                 + self._lw_r[d] @ self._rho_pad[k : k + self._r_len]
             )
-            if self.uses_applied_inputs:
+            if self.needs_oracle:
                 z_next += self._lw_a[d] @ self._ua_pad[k : k + m]
         else:
             z_next = self.model.A @ z
@@ -225,7 +224,6 @@ class GonzalezController(PredictorObserver):
 
     name = "gonzalez"
     needs_oracle = True
-    uses_applied_inputs = True
 
     def attach_oracle(self, applied_inputs: np.ndarray) -> None:
         """The array of applied inputs by step; entry k-1 must be set before step k."""

@@ -793,7 +793,10 @@ def certify(
             per channel; the design's inner loop turns it off).
 
     Returns:
-        The certificate. ``certified`` is True only when a solution at β ≤ 1 - β_tol… is re-checked.
+        The certificate. ``certified`` is True only when the LMI is feasible at β = 1 (with the
+        strictness ``eps``) and the returned P passes the numerical re-check; ``beta`` is then
+        the smallest decay rate found by bisection (to ``beta_tol``), each accepted step
+        re-checked too.
     """
     t0 = time.perf_counter()
     if B is None and hasattr(A, "A") and hasattr(A, "B"):

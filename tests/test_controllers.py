@@ -135,3 +135,33 @@ def test_condensed_osqp_backend_agrees_with_the_cvxpy_problem(sim):
         assert u_fast == pytest.approx(u_ref, abs=1e-5)
         saturated += abs(u_ref) > 0.2 - 1e-6
     assert saturated > 5  # the comparison covers the constrained case too
+
+
+def test_mpc_plan_minimises_the_cost_of_a_plain_forward_simulation(sim):
+    from scipy.optimize import minimize
+
+    model, _ = sim
+    cfg = MPCConfig()
+    w = np.asarray(cfg.output_weights)
+
+    def cost(plan, x0, rho):
+        x, total = x0.copy(), 0.0
+        for i in range(cfg.prediction_horizon):
+            u = plan[min(i, cfg.control_horizon - 1)]
+            x = model.A @ x + model.B * u + model.P * rho[i]
+            total += np.sum((w * x) ** 2) + (cfg.input_weight * u) ** 2
+        return total
+
+    rng = np.random.default_rng(4)
+    mpc = MPCController(model, cfg)
+    for trial in range(8):
+        x0 = rng.normal(0.0, [0.05, 0.05, 0.1, 2.0 if trial % 2 else 0.3])
+        rho = rng.normal(0.0, 0.02, cfg.prediction_horizon)
+        mpc.reset(cfg.prediction_horizon, rho)  # the planned curvature is the preview
+        u_mpc = mpc.solve(x0, 0)
+        best = minimize(
+            cost, np.zeros(cfg.control_horizon), args=(x0, rho), method="L-BFGS-B",
+            bounds=[(-cfg.u_max, cfg.u_max)] * cfg.control_horizon,
+            options={"ftol": 1e-15, "gtol": 1e-12},
+        )  # fmt: skip
+        assert u_mpc == pytest.approx(best.x[0], abs=1e-5)
