@@ -257,6 +257,8 @@ def identify(
 def write_outputs(result: Identification, out: Path, plots: bool = True) -> Path:
     """Write the result into ``out`` (created whole: a temp dir renamed at the end)."""
     out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out}: exists and is not a directory; allowed: a new directory")
     if out.exists() and any(out.iterdir()):
         raise ValueError(f"--out {out}: directory exists and is not empty")
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -462,6 +464,10 @@ def run(args: argparse.Namespace) -> int:
             est, val = _split(log, args.holdout)
         relaxation = args.relaxation if args.relaxation is not None else 0.0
         model = args.model or "single-track"
+        if args.speed is not None:
+            raise ValueError(
+                "--speed: applies to the MuJoCo source only; a log carries its own speed (column v)"
+            )
         meta: dict[str, Any] = {"source": "log", "log": str(args.log)}
         label = args.log.stem
     else:
@@ -496,7 +502,11 @@ def run(args: argparse.Namespace) -> int:
         meta=meta,
         model=model,
     )
-    out = args.out or RUNS_DIR / f"{time.strftime('%Y%m%d-%H%M%S')}-identify-{base.name}-{label}"
+    from testbed.experiment import unused_path
+
+    out = args.out or unused_path(
+        RUNS_DIR / f"{time.strftime('%Y%m%d-%H%M%S')}-identify-{base.name}-{label}"
+    )
     write_outputs(result, out, plots=not args.no_plots)
     print(report_text(result))
     print(f"wrote {out}/identified.toml")

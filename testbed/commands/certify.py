@@ -30,7 +30,7 @@ from controllers.stability import Certificate, DelayRanges, Uncertainty, certify
 from testbed.lateral_model import LateralModel
 from testbed.params import GainSet, LateralParams, load_gains, load_vehicle
 
-RUNS_DIR = Path(__file__).resolve().parents[2] / "runs"
+RUNS_DIR = Path("runs")  # relative to where the command runs, like every other command
 
 
 @dataclass(frozen=True)
@@ -123,7 +123,13 @@ def add_problem_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--uncertainty", type=float, default=0.0, help="relative band on c_f, c_r (0.1 = ±10 %%)"
     )
-    parser.add_argument("--law", choices=("predicted", "literal"), default=None)
+    parser.add_argument(
+        "--law",
+        choices=("s-inverse", "predicted", "literal"),
+        default=None,
+        help="control law: s-inverse (u = K S^-1 Z, the default; 'predicted' is the same) or "
+        "literal (u = K Z, the paper's printed law)",
+    )
     parser.add_argument("--multipliers", choices=("identity", "diagonal"), default="identity")
     parser.add_argument("--out", type=Path, default=None, help="output directory")
 
@@ -184,6 +190,7 @@ def problem_from_args(args: argparse.Namespace) -> Problem:
         flag = "output-delay" if "out" in str(exc).split(":")[0] else "input-delay"
         raise ValueError(f"--{flag}: {exc}") from None
     law = args.law or law or "predicted"
+    law = "predicted" if law == "s-inverse" else law
     return Problem(
         name,
         lateral,
@@ -268,11 +275,15 @@ def certificate_dict(prob: Problem, cert: Certificate, multipliers: str) -> dict
 
 
 def out_dir(args: argparse.Namespace, prob: Problem, what: str) -> Path:
-    """``--out`` or a new directory under runs/."""
+    """``--out`` or a new directory under runs/ (never one that exists already)."""
+    from testbed.experiment import unused_path
+
     if args.out is not None:
         d = Path(args.out)
+        if d.exists() and not d.is_dir():
+            raise ValueError(f"--out {d}: exists and is not a directory; allowed: a directory")
     else:
-        d = RUNS_DIR / f"{time.strftime('%Y%m%d-%H%M%S')}-{what}-{prob.name}"
+        d = unused_path(RUNS_DIR / f"{time.strftime('%Y%m%d-%H%M%S')}-{what}-{prob.name}")
     d.mkdir(parents=True, exist_ok=True)
     return d
 

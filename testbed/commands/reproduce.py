@@ -83,7 +83,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         "ordering holds. An existing --out directory is resumed.",
     )
     p.add_argument(
-        "--out", type=Path, default=None, help="output directory (default: runs/<time>-reproduce)"
+        "--out",
+        type=Path,
+        default=None,
+        help="output directory (default: runs/<time>-reproduce-paper)",
     )
     p.add_argument(
         "--seeds", type=int, default=DEFAULT_SEEDS, help="seeds 0..N-1 per controller (10)"
