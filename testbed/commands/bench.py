@@ -27,7 +27,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "bench",
         help="performance figures as a table",
         description="Measure the testbed's performance figures (ratios and medians measured in "
-        "one run on this machine) and print them as a table.",
+        "one run on this machine) and print them as a table. The 'ok' column says which goals "
+        "were met; the exit code is 0 either way (timings depend on the machine's load).",
     )
     p.add_argument(
         "--only",

@@ -12,6 +12,10 @@ The model uncertainty is a ± band on both cornering stiffnesses together (``--u
 differences of the discretised model.
 
 Writes ``certificate.json`` (verdict, β, margin, reason, μ_i per d^O) to ``--out DIR``.
+
+Exit codes: 0 when the question was answered, certified or not (the verdict is printed and in
+``certificate.json``); 1 when a map finds a certified cell that diverged in simulation; 2 for
+bad input.
 """
 
 from __future__ import annotations
