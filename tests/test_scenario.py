@@ -30,7 +30,7 @@ def test_every_issue_scenario_is_shipped():
     assert EXPECTED <= set(shipped_scenarios())
 
 
-@pytest.mark.parametrize("name", sorted(EXPECTED))
+@pytest.mark.parametrize("name", sorted(shipped_scenarios()))
 def test_shipped_scenario_round_trips_through_its_resolved_toml(name, tmp_path):
     s = load_scenario(name)
     f = tmp_path / "resolved.toml"
