@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import re
 import sys
 
 # (command, module, one-line help). The module's register() adds the full parser.
@@ -29,6 +30,13 @@ COMMANDS: tuple[tuple[str, str, str], ...] = (
 
 class UsageError(ValueError):
     """Bad input: reported with exit code 2."""
+
+
+def plain_help(doc: str | None) -> str:
+    """A module docstring as terminal help: reStructuredText roles and literals made plain."""
+    text = re.sub(r":\w+:`~?([^`]+)`", r"\1", doc or "")
+    text = text.replace("``", "`").replace("::\n", ":\n")
+    return text.replace("\\\\\n", "\\\n")
 
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:

@@ -408,7 +408,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default="default",
         help="MuJoCo sensor noise: default | none | 4 comma-separated 1σ [rad, rad/s, rad, m]",
     )
-    p.add_argument("--tyre-mode", default="magic-formula", choices=("magic-formula", "native"))
+    p.add_argument(
+        "--tyre-mode",
+        default="magic-formula",
+        choices=("magic-formula", "native"),
+        help="MuJoCo: tyre forces from the Magic Formula (default) or MuJoCo's own friction",
+    )
     p.add_argument("--amplitude", type=float, help="MuJoCo: steering amplitude [rad]")
     p.add_argument(
         "--duration-scale", type=float, default=1.0, help="MuJoCo: scale the manoeuvre durations"

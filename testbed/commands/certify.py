@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from controllers.stability import Certificate, DelayRanges, Uncertainty, certify
+from testbed.cli import plain_help
 from testbed.lateral_model import LateralModel
 from testbed.params import GainSet, LateralParams, load_gains, load_vehicle
 
@@ -122,8 +123,22 @@ def add_problem_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--speed", type=float, default=None, help="speed [m/s]")
     parser.add_argument("--states", type=int, default=None, choices=(3, 4), help="model states")
     parser.add_argument("--dt", type=float, default=None, help="control period [s] (0.05)")
-    parser.add_argument("--output-delay", type=int, nargs=2, metavar=("H1", "H2"), default=None)
-    parser.add_argument("--input-delay", type=int, nargs=2, metavar=("H1", "H2"), default=None)
+    parser.add_argument(
+        "--output-delay",
+        type=int,
+        nargs=2,
+        metavar=("H1", "H2"),
+        default=None,
+        help="output (sensor -> cloud) delay bounds h1^O h2^O [steps]; default the scenario's",
+    )
+    parser.add_argument(
+        "--input-delay",
+        type=int,
+        nargs=2,
+        metavar=("H1", "H2"),
+        default=None,
+        help="input (cloud -> actuator) delay bounds h1^I h2^I [steps]; default the scenario's",
+    )
     parser.add_argument(
         "--uncertainty", type=float, default=0.0, help="relative band on c_f, c_r (0.1 = ±10 %%)"
     )
@@ -134,7 +149,13 @@ def add_problem_arguments(parser: argparse.ArgumentParser) -> None:
         help="control law: s-inverse (u = K S^-1 Z, the default; 'predicted' is the same) or "
         "literal (u = K Z, the paper's printed law)",
     )
-    parser.add_argument("--multipliers", choices=("identity", "diagonal"), default="identity")
+    parser.add_argument(
+        "--multipliers",
+        choices=("identity", "diagonal"),
+        default="identity",
+        help="identity: Lemma 1 as printed (default); diagonal: one scale per uncertainty "
+        "channel, less conservative (analysis only)",
+    )
     parser.add_argument("--out", type=Path, default=None, help="output directory")
 
 
@@ -384,7 +405,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "certify",
         help="check Theorem 1 + Lemma 1 for a scenario's gains",
-        description=__doc__,
+        description=plain_help(__doc__),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     add_problem_arguments(p)

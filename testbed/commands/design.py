@@ -28,6 +28,7 @@ from dataclasses import replace
 import numpy as np
 
 from controllers.stability import DesignInfeasible, design_ccl, design_largest_range
+from testbed.cli import plain_help
 from testbed.commands.certify import (
     add_problem_arguments,
     certificate_dict,
@@ -131,7 +132,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "design",
         help="synthesise gains by cone complementarity",
-        description=__doc__,
+        description=plain_help(__doc__),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     add_problem_arguments(p)
