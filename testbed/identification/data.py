@@ -99,7 +99,7 @@ class DriveLog:
                 i = int(np.argmax(bad))
                 raise ValueError(
                     f"{where}: column {f.name!r}: {int(bad.sum())} non-finite value(s) "
-                    f"(NaN or inf), first at row {i}; allowed: finite numbers"
+                    f"(NaN or inf), first at data row {i + 1}; allowed: finite numbers"
                 )
             arr = arr.copy()
             arr.setflags(write=False)
@@ -108,14 +108,14 @@ class DriveLog:
         if np.any(dt <= 0):
             i = int(np.argmax(dt <= 0))
             raise ValueError(
-                f"{where}: column 't': time not strictly increasing at row {i + 1} "
+                f"{where}: column 't': time not strictly increasing at data row {i + 2} "
                 f"(t = {self.t[i]} then {self.t[i + 1]})"
             )
         if np.any(self.v <= 0):
             i = int(np.argmax(self.v <= 0))
             raise ValueError(
                 f"{where}: column 'v': speed must be > 0 m/s (the linear model divides by it); "
-                f"row {i} has {self.v[i]}"
+                f"data row {i + 1} has {self.v[i]}"
             )
         if len(self.t) < MIN_SAMPLES or self.duration < MIN_DURATION:
             raise ValueError(
@@ -193,6 +193,13 @@ def load_log(path: str | Path) -> DriveLog:
     for col in REQUIRED_COLUMNS + OPTIONAL_COLUMNS:
         if col in frame.columns:
             values = pd.to_numeric(frame[col], errors="coerce").to_numpy(dtype=float)
+            text = np.isnan(values) & frame[col].notna().to_numpy()
+            if text.any():
+                i = int(np.argmax(text))
+                raise ValueError(
+                    f"{path}: column {col!r}: not a number: {frame[col].iloc[i]!r} at data row "
+                    f"{i + 1} (1 = the first row after the header); allowed: numbers"
+                )
             kw[col] = values
     return DriveLog(**kw, source=str(path))
 
