@@ -154,6 +154,21 @@ def _mujoco_entry_points() -> tuple[int, int]:
     return step1, step2
 
 
+# MuJoCo's last warning text. Numerical trouble is reported through each plant's `warning` (and
+# so in a run's metrics); a sweep must not litter the working directory with MuJoCo's log file
+# (MUJOCO_LOG.TXT). A handler the user set is left alone.
+_MUJOCO_MESSAGE: list[str] = []
+
+
+def _keep_mujoco_warning(message: str) -> None:
+    """Keep MuJoCo's warning text instead of writing it to MUJOCO_LOG.TXT."""
+    _MUJOCO_MESSAGE[:] = [message]
+
+
+if mujoco.get_mju_user_warning() is None:
+    mujoco.set_mju_user_warning(_keep_mujoco_warning)
+
+
 # Layout of the kernel's integer index array.
 _I_WHEEL, _I_KNUCKLE, _I_SPIN, _I_TOUCH = 0, 4, 8, 12
 _I_CTRL_FL, _I_CTRL_FR, _I_CHASSIS, _I_TYRES, _N_INT = 16, 17, 18, 19, 20
@@ -562,6 +577,8 @@ class MujocoPlant:
         if np.any(counts > self._warn_counts):
             kind = mujoco.mjtWarning(int(np.argmax(counts > self._warn_counts))).name
             self._warning = f"MuJoCo warning {kind} in the period ending at t = {t:.3f} s"
+            if _MUJOCO_MESSAGE:
+                self._warning += f": {_MUJOCO_MESSAGE.pop()}"
         elif bad:
             t_bad = t - self.dt + bad * self.timing.physics_step
             self._warning = f"non-finite velocities at t = {t_bad:.3f} s"

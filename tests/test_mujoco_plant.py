@@ -230,3 +230,12 @@ def test_configuration_is_validated(cs55):
         SpeedHold(kp=-1.0)
     assert Timing(0.05, 0.001).substeps == 50
     assert SteeringActuator.from_body(cs55.body).rate_limit == cs55.body.steer_rate_max
+
+
+def test_mujoco_warnings_go_to_the_plant_not_to_a_log_file(cs55, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    plant = _plant(cs55, 3.5)
+    plant.data.qvel[0] = np.nan
+    plant.step(0.0)
+    assert "Nan, Inf or huge value in QVEL" in plant.warning
+    assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
