@@ -502,7 +502,9 @@ class MujocoPlant:
         self._kappa = np.zeros(4)
         self._alpha = np.zeros(4)
         self._fz = fz
-        self._pending = np.zeros(self._dead)
+        # Commands of the physics steps ahead: the first `dead` entries are those already sent.
+        self._queue = np.zeros(self._dead + self.timing.substeps)
+        self._commands = np.zeros(self.timing.substeps)
         self._k = 0
         self._warning: str | None = None
         self._warn_counts = self.data.warning.number.copy()
@@ -560,11 +562,13 @@ class MujocoPlant:
         """Advance one control period with ``steering`` [rad] commanded at the actuator."""
         n = self.timing.substeps
         command = float(steering) if math.isfinite(steering) else 0.0
-        if self._dead:
-            queue = np.concatenate([self._pending, np.full(n, command)])
-            commands, self._pending = queue[:n], queue[n:]
+        commands, queue, dead = self._commands, self._queue, self._dead
+        if dead:
+            queue[dead:] = command
+            commands[:] = queue[:n]
+            queue[:dead] = queue[n:]  # numpy copies overlapping slices correctly
         else:
-            commands = np.full(n, command)
+            commands.fill(command)
         bad = self._run(commands)
         self._k += 1
         self._cache = None
