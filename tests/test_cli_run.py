@@ -13,11 +13,11 @@ import tomli_w
 from rerun.chunk import RrdReader
 
 from testbed.cli import main
-from testbed.experiment import run_scenario
-from testbed.loop import RunLog
-from testbed.metrics import TIMING_KEYS
-from testbed.plant import LinearPlant
-from testbed.scenario import Scenario, load_scenario, shipped_scenarios
+from testbed.config.scenario import Scenario, load_scenario, shipped_scenarios
+from testbed.plant.linear import LinearPlant
+from testbed.sim.experiment import run_scenario
+from testbed.sim.loop import RunLog
+from testbed.sim.metrics import TIMING_KEYS
 
 METRIC_KEYS = {
     "mean_abs_y_L",

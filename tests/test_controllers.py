@@ -5,8 +5,8 @@ from controllers import DelayBounds, LinearModelData, make_controller
 from controllers.lqr import LQRController, dlqr_gain
 from controllers.mpc import MPCConfig, MPCController
 from controllers.predictor_observer import PredictorObserver
-from testbed.lateral_model import LateralModel
-from testbed.params import load_gains, load_vehicle
+from testbed.config.params import load_gains, load_vehicle
+from testbed.plant.lateral_model import LateralModel
 
 
 @pytest.fixture(scope="module")

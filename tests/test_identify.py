@@ -13,17 +13,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from testbed.analysis.identification.data import DriveLog, load_log, write_log
+from testbed.analysis.identification.excite import Excitation, mujoco_logs
+from testbed.analysis.identification.fit import FitOptions, fit
+from testbed.analysis.identification.model import ModelParams, RollParams, _continuous, simulate
+from testbed.analysis.identification.validate import multistep_prediction
 from testbed.cli import main as cli_main
-from testbed.identification.data import DriveLog, load_log, write_log
-from testbed.identification.excite import Excitation, mujoco_logs
-from testbed.identification.fit import FitOptions, fit
-from testbed.identification.model import ModelParams, RollParams, _continuous, simulate
-from testbed.identification.validate import multistep_prediction
-from testbed.identify import identify, write_outputs
-from testbed.lateral_model import LateralModel, continuous_matrices
-from testbed.params import load_vehicle
-from testbed.plant import DEFAULT_NOISE_STD
-from testbed.tyre import TyreParams
+from testbed.cli.identify import identify, write_outputs
+from testbed.config.params import load_vehicle
+from testbed.plant.base import DEFAULT_NOISE_STD
+from testbed.plant.lateral_model import LateralModel, continuous_matrices
+from testbed.plant.tyre import TyreParams
 
 
 def synthetic_log(
@@ -254,7 +254,7 @@ def test_outputs_a_parameter_set_a_scenario_can_use(tmp_path: Path) -> None:
     data = json.loads((out / "identification.json").read_text())
     assert set(data["estimates"]) == {"c_f", "c_r"}
     # The set drives a scenario's controllers.
-    from testbed.scenario import load_scenario
+    from testbed.config.scenario import load_scenario
 
     scen_file = tmp_path / "scen.toml"
     scen_file.write_text(
@@ -308,7 +308,7 @@ def test_cli_on_a_parquet_log(tmp_path: Path) -> None:
     assert load_log(path).n == 750
     out = tmp_path / "out"
     proc = subprocess.run(
-        [sys.executable, "-m", "testbed.identify", "--log", str(path), "--out", str(out)],
+        [sys.executable, "-m", "testbed.cli.identify", "--log", str(path), "--out", str(out)],
         capture_output=True,
         text=True,
         check=False,

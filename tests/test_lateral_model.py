@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 from scipy.signal import cont2discrete
 
-from testbed.lateral_model import LateralModel, continuous_matrices
-from testbed.params import load_gains, load_vehicle
+from testbed.config.params import load_gains, load_vehicle
+from testbed.plant.lateral_model import LateralModel, continuous_matrices
 
 
 def test_zoh_matches_scipy_cont2discrete():

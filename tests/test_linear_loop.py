@@ -4,12 +4,13 @@ import numpy as np
 import pytest
 
 from controllers import DelayBounds, LinearModelData, make_controller
-from testbed.lateral_model import STATE_NAMES_4, LateralModel
-from testbed.loop import run_closed_loop
-from testbed.network import ChannelConfig, DelayModel
-from testbed.params import load_gains, load_vehicle
-from testbed.plant import InitialCondition, LinearPlant, SensorNoise
-from testbed.road import lane_change, straight
+from testbed.config.params import load_gains, load_vehicle
+from testbed.network.channel import ChannelConfig, DelayModel
+from testbed.plant.base import InitialCondition, SensorNoise
+from testbed.plant.lateral_model import STATE_NAMES_4, LateralModel
+from testbed.plant.linear import LinearPlant
+from testbed.plant.road import lane_change, straight
+from testbed.sim.loop import run_closed_loop
 
 TRUE = list(STATE_NAMES_4)
 PRED = [f"pred_{s}" for s in STATE_NAMES_4]

@@ -6,11 +6,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from testbed.experiment import run_scenario
-from testbed.lateral_model import STATE_NAMES_4
-from testbed.loop import RunLog
-from testbed.metrics import TIMING_KEYS, compute_metrics, prediction_errors
-from testbed.scenario import load_scenario
+from testbed.config.scenario import load_scenario
+from testbed.plant.lateral_model import STATE_NAMES_4
+from testbed.sim.experiment import run_scenario
+from testbed.sim.loop import RunLog
+from testbed.sim.metrics import TIMING_KEYS, compute_metrics, prediction_errors
 
 
 def _frame(y, psi, pred_y=None, applied=None, us=None):

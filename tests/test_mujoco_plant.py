@@ -4,10 +4,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from testbed.lateral_model import continuous_matrices
-from testbed.mujoco_plant import MujocoPlant, SpeedHold, SteeringActuator, Timing
-from testbed.plant import InitialCondition, Plant, SensorNoise
-from testbed.road import lane_change, straight
+from testbed.plant.base import InitialCondition, Plant, SensorNoise
+from testbed.plant.lateral_model import continuous_matrices
+from testbed.plant.mujoco.plant import MujocoPlant, SpeedHold, SteeringActuator, Timing
+from testbed.plant.road import lane_change, straight
 
 G = 9.81
 

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from scipy.stats import chisquare
 
-from testbed.network import Channel, ChannelConfig, DelayModel
+from testbed.network.channel import Channel, ChannelConfig, DelayModel
 
 
 def _run(config: ChannelConfig, n: int, seed: int = 0) -> tuple[Channel, np.ndarray]:

@@ -3,7 +3,13 @@ import math
 import numpy as np
 import pytest
 
-from testbed.params import GainSet, gains_from_dict, load_gains, load_vehicle, vehicle_from_dict
+from testbed.config.params import (
+    GainSet,
+    gains_from_dict,
+    load_gains,
+    load_vehicle,
+    vehicle_from_dict,
+)
 
 
 def _hatchback_dict():
@@ -86,7 +92,7 @@ def test_gain_of_the_wrong_shape_names_the_field():
 def test_generated_gain_set_follows_its_recipe():
     from controllers import LinearModelData
     from controllers.lqr import dlqr_gain
-    from testbed.lateral_model import LateralModel
+    from testbed.plant.lateral_model import LateralModel
 
     g = load_gains("iso-dlc-10mps")
     model = LateralModel.from_params(load_vehicle("cs55").lateral, dt=0.05, v=10.0, n_states=3)

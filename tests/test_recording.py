@@ -14,12 +14,13 @@ from rerun.chunk import RrdReader
 
 from controllers.base import DelayBounds, LinearModelData
 from controllers.factory import make_controller
-from testbed.lateral_model import STATE_NAMES_4, LateralModel
-from testbed.loop import RunLog, run_closed_loop
-from testbed.network import ChannelConfig, DelayModel
-from testbed.params import load_gains, load_vehicle
-from testbed.plant import InitialCondition, LinearPlant, SensorNoise
-from testbed.recording import (
+from testbed.config.params import load_gains, load_vehicle
+from testbed.network.channel import ChannelConfig, DelayModel
+from testbed.plant.base import InitialCondition, SensorNoise
+from testbed.plant.lateral_model import STATE_NAMES_4, LateralModel
+from testbed.plant.linear import LinearPlant
+from testbed.plant.road import lane_change
+from testbed.review.recording import (
     bench_write,
     blueprint_layout,
     read_blueprint_contents,
@@ -28,7 +29,7 @@ from testbed.recording import (
     spawn_viewer,
     write_recording,
 )
-from testbed.road import lane_change
+from testbed.sim.loop import RunLog, run_closed_loop
 
 N_STEPS = 100
 PATH = lane_change()

@@ -7,14 +7,14 @@ import pytest
 import tomli_w
 
 from controllers.factory import CONTROLLER_NAMES
-from testbed.lateral_model import LateralModel
-from testbed.plant import LinearPlant
-from testbed.scenario import (
+from testbed.config.scenario import (
     Scenario,
     load_scenario,
     scenario_from_dict,
     shipped_scenarios,
 )
+from testbed.plant.lateral_model import LateralModel
+from testbed.plant.linear import LinearPlant
 
 EXPECTED = {
     "paper-sim",

@@ -13,10 +13,10 @@ from controllers.stability import (
     predictor_scaling_inv,
     recheck,
 )
+from testbed.analysis.delay_map import delay_map, simulate, simulate_loop
 from testbed.cli import main
-from testbed.delay_map import delay_map, simulate, simulate_loop
-from testbed.lateral_model import LateralModel
-from testbed.params import load_gains, load_vehicle
+from testbed.config.params import load_gains, load_vehicle
+from testbed.plant.lateral_model import LateralModel
 
 
 @pytest.fixture(scope="module")
@@ -229,7 +229,7 @@ def test_soundness_on_a_grid_that_diverges(sim4, aggressive):
     ],
 )
 def test_fast_simulator_matches_the_loop(sim4, aggressive, h2o, h2i, gain, any_diverged):
-    """Replaying the delays of testbed.loop runs (delay-line) gives the loop's verdicts."""
+    """Replaying the delays of testbed.sim.loop runs (delay-line) gives the loop's verdicts."""
     m, g = sim4
     K = g.K if gain == "table2" else aggressive
     b = DelayRanges(4, h2o, 3, h2i)

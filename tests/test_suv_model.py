@@ -4,11 +4,11 @@ import mujoco
 import numpy as np
 import pytest
 
-from testbed import suv
-from testbed.mujoco_plant import MujocoPlant
-from testbed.params import ASSETS, vehicle_from_dict
-from testbed.plant import InitialCondition, SensorNoise
-from testbed.road import LANE_WIDTH, lane_change
+from testbed.config.params import ASSETS, vehicle_from_dict
+from testbed.plant import suv
+from testbed.plant.base import InitialCondition, SensorNoise
+from testbed.plant.mujoco.plant import MujocoPlant
+from testbed.plant.road import LANE_WIDTH, lane_change
 
 SCENES = sorted(ASSETS.glob("**/scene.xml"))
 

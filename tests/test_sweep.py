@@ -13,9 +13,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from testbed import report, sweep
-from testbed.road import lane_change
-from testbed.scenario import load_scenario
+from testbed.config.scenario import load_scenario
+from testbed.plant.road import lane_change
+from testbed.review import report
+from testbed.sim import sweep
 
 DURATION = 2.0  # [s] 40 control steps: enough for the metrics, quick on the linear plant
 
@@ -63,7 +64,7 @@ def test_sweep_writes_summary_figures_and_run_directories(swept):
 
 
 def test_sweep_is_deterministic_against_a_single_run(swept, tiny, tmp_path):
-    from testbed.experiment import run_scenario
+    from testbed.sim.experiment import run_scenario
 
     _, summary = swept
     alone = run_scenario(tiny, "proposed", 1, tmp_path / "alone", rerun=False)

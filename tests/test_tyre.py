@@ -1,11 +1,11 @@
 import numpy as np
 import pytest
 
-from testbed.mujoco_plant import MujocoPlant
-from testbed.plant import SensorNoise
-from testbed.road import straight
-from testbed.suv import layout
-from testbed.tyre import (
+from testbed.plant.base import SensorNoise
+from testbed.plant.mujoco.plant import MujocoPlant
+from testbed.plant.road import straight
+from testbed.plant.suv import layout
+from testbed.plant.tyre import (
     TyreParams,
     combined_forces,
     low_speed_weight,

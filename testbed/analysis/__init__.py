@@ -1,0 +1,1 @@
+"""Analysis: identification of the linear model, the certificate's delay map."""

@@ -1,0 +1,450 @@
+"""Delay-range map: the certificate's verdict against Monte-Carlo simulation on the linear plant.
+
+For a grid of largest delays (h2^O, h2^I), with the smallest delays fixed, the map holds
+
+* the verdict of Theorem 1 + Lemma 1 (:func:`controllers.stability.certify`), and
+* the simulated behaviour of the same bounds: the predictor-observer (u = K S⁻¹ Ẑ, the paper's
+  equations with the two-bound average Ω̄) on the linear model, with uniform random integer delays
+  drawn independently every step, as in the paper's simulation, and a constant stiffness scale per
+  seed drawn in the uncertainty band.
+
+The simulation here is a vectorised copy of the paper's equations (all seeds at once), so that a
+10 × 10 map with many seeds runs in seconds; it is the paper's delay model (y(k) = x(k - d_k^O),
+applied input u(k - d_k^I)). :func:`simulate_loop` runs the same bounds through the testbed's own
+closed loop (:func:`testbed.sim.loop.run_closed_loop`, :class:`testbed.plant.LinearPlant`, the
+:class:`controllers.predictor_observer.PredictorObserver` and channels with the ``delay-line``
+rule, which is this delay model); the map can carry its verdict beside the fast one
+(``loop``), which is how the fast simulator is validated. The fast simulator copies the loop's
+start too (nothing is read before k = 0, the command is 0 until a sample within h2^O arrives, the
+observer starts at Ẑ = Z̄ of it) and its stop at |y_L| > 5 m, so that with the same delay sequences
+(``delays``) the two give the same trajectory up to rounding.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from controllers.base import LinearModelData
+from controllers.predictor_observer import PredictorObserver
+from controllers.stability import DelayRanges, Uncertainty, certify, predictor_scaling
+from testbed.plant.lateral_model import LateralModel
+from testbed.sim.loop import DIVERGENCE_LIMIT
+
+
+@dataclass(frozen=True)
+class SimResult:
+    """Monte-Carlo outcome of one set of delay bounds.
+
+    Attributes:
+        diverged: (n_seeds,) True where the run grew (|y_L| beyond the loop's 5 m limit at some
+            step, non-finite, or the state norm over the last quarter exceeds the initial one).
+        mean_abs_y_L: (n_seeds,) mean |y_L| over the run [m].
+        final_norm: (n_seeds,) largest state norm over the last quarter of the run.
+    """
+
+    diverged: np.ndarray
+    mean_abs_y_L: np.ndarray
+    final_norm: np.ndarray
+
+    @property
+    def diverged_fraction(self) -> float:
+        """Share of seeds that diverged."""
+        return float(np.mean(self.diverged))
+
+
+def _history_matrices(
+    A: np.ndarray, B: np.ndarray, bounds: DelayRanges
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """Per d^O: A^d (n_d, n, n) and the map (n_d, n, H) from [u(k-1) … u(k-H)] to Z̄ - A^d y."""
+    n = A.shape[0]
+    Ainv = np.linalg.inv(A)
+    b = B.reshape(n)
+    hist = bounds.h2_out + bounds.h2_in + 1
+    ads, maps = [], []
+    for d in bounds.output_delays:
+        M = np.zeros((n, hist))
+        for hj in (bounds.h1_in, bounds.h2_in):
+            for i in range(hj):  # Φ_k(h_j): u(k - h_j + i)
+                M[:, hj - i - 1] += 0.5 * np.linalg.matrix_power(Ainv, i + 1) @ b
+            for i in range(d):  # Ω̄_k(d): u(k - d + i - h_j)
+                M[:, d - i + hj - 1] += 0.5 * np.linalg.matrix_power(A, d - i - 1) @ b
+        ads.append(np.linalg.matrix_power(A, d))
+        maps.append(M)
+    return np.array(ads), np.array(maps), hist
+
+
+def simulate(
+    A: np.ndarray,
+    B: np.ndarray,
+    K: np.ndarray,
+    L: np.ndarray,
+    bounds: DelayRanges,
+    plants: list[tuple[np.ndarray, np.ndarray]],
+    n_steps: int = 600,
+    x0: np.ndarray | None = None,
+    seed: int = 0,
+    law: str = "predicted",
+    delays: tuple[np.ndarray, np.ndarray] | None = None,
+) -> SimResult:
+    """Run the predictor-observer on linear plants under random bounded delays, all seeds at once.
+
+    Args:
+        A: (n, n) the controller's model.
+        B: (n,) its input vector.
+        K: (1, n) gain of u = K S⁻¹ Ẑ (``law="literal"``: u = K Ẑ).
+        L: (n, n) observer gain.
+        bounds: delay bounds; every step draws d^O, d^I uniformly among the integers in them.
+        plants: one (A_true, B_true) per seed.
+        n_steps: control steps.
+        x0: (n,) initial state; default 1 m lateral offset.
+        seed: random seed of the delays.
+        law: ``predicted`` or ``literal``.
+        delays: (d^O, d^I), each (n_steps, n_seeds) integers within the bounds, to replay given
+            delay sequences (e.g. those of a :func:`simulate_loop` run) instead of drawing them.
+    """
+    n = A.shape[0]
+    rng = np.random.default_rng(seed)
+    n_s = len(plants)
+    At = np.array([p[0] for p in plants])
+    Bt = np.array([np.reshape(p[1], n) for p in plants])
+    S = predictor_scaling(A, bounds.h1_in, bounds.h2_in)
+    Kz = (np.reshape(K, (1, n)) @ (np.linalg.inv(S) if law == "predicted" else np.eye(n))).reshape(
+        n
+    )
+    F = S @ B.reshape(n)
+    ads, maps, hist = _history_matrices(A, B, bounds)
+    x0 = np.eye(n)[-1] if x0 is None else np.asarray(x0, dtype=float)
+    # xs[j] = x(k - j); one row more than h2^O because a held sample can be one step older.
+    depth = bounds.h2_out + 2
+    xs = np.zeros((depth, n_s, n))
+    xs[0] = x0
+    u_hist = np.zeros((n_s, max(hist, bounds.h2_in + 2)))  # u_hist[:, j] = u(k - 1 - j)
+    z_hat = np.zeros((n_s, n))
+    sumy = np.zeros(n_s)
+    final = np.zeros(n_s)
+    tail = n_steps - n_steps // 4
+    if delays is None:
+        d_out = rng.integers(bounds.h1_out, bounds.h2_out + 1, size=(n_steps, n_s))
+        d_in = rng.integers(bounds.h1_in, bounds.h2_in + 1, size=(n_steps, n_s))
+    else:
+        d_out, d_in = (np.asarray(d, dtype=np.int64) for d in delays)
+        for name, d, lo, hi in (
+            ("delays[0]", d_out, bounds.h1_out, bounds.h2_out),
+            ("delays[1]", d_in, bounds.h1_in, bounds.h2_in),
+        ):
+            if d.shape != (n_steps, n_s) or d.min() < lo or d.max() > hi:
+                raise ValueError(
+                    f"{name}: must be ({n_steps}, {n_s}) integers in [{lo}, {hi}], "
+                    f"got shape {d.shape}"
+                )
+    idx = np.arange(n_s)
+    # Receiver state as in testbed.network.channel's delay-line rule: the stamp read last (-1: none
+    # yet); a read before k = 0 keeps the previous one. The controller, as
+    # controllers.predictor_observer, sends 0 until a sample within h2^O arrives, starts its
+    # observer at Ẑ = Z̄ of that sample and runs open loop on samples older than h2^O.
+    held_out = np.full(n_s, -1)
+    held_in = np.full(n_s, -1)
+    started = np.zeros(n_s, dtype=bool)
+    a_minus_l = A - L
+    exceeded = np.zeros(n_s, dtype=bool)
+    with np.errstate(all="ignore"):
+        for k in range(n_steps):
+            # x(k) is final here: the loop's frame row k, its divergence test and its tail.
+            exceeded |= ~(np.abs(xs[0, :, -1]) <= DIVERGENCE_LIMIT)
+            if k >= tail:
+                final = np.maximum(final, np.linalg.norm(xs[0], axis=1))
+            read = k - d_out[k]
+            held_out = np.where(read >= 0, read, held_out)
+            d_eff = np.where(held_out >= 0, k - held_out, depth - 1)
+            usable = (held_out >= 0) & (d_eff <= bounds.h2_out)
+            di = np.clip(d_eff, bounds.h1_out, bounds.h2_out) - bounds.h1_out
+            y = xs[np.clip(d_eff, 0, depth - 1), idx]
+            z_bar = np.einsum("sij,sj->si", ads[di], y) + np.einsum(
+                "sij,sj->si", maps[di], u_hist[:, :hist]
+            )
+            start = usable & ~started
+            z_hat = np.where(start[:, None], z_bar, z_hat)
+            started |= start
+            u = np.where(started, z_hat @ Kz, 0.0)
+            z_corr = z_hat @ a_minus_l.T + z_bar @ L.T
+            z_next = np.where(usable[:, None], z_corr, z_hat @ A.T) + np.outer(u, F)
+            z_hat = np.where(started[:, None], z_next, z_hat)
+            u_all = np.concatenate([u[:, None], u_hist], axis=1)  # u_all[:, j] = u(k - j)
+            read_in = k - d_in[k]
+            held_in = np.where(read_in >= 0, read_in, held_in)
+            u_applied = np.where(
+                held_in >= 0, u_all[idx, np.clip(k - held_in, 0, u_all.shape[1] - 1)], 0.0
+            )
+            x_next = np.einsum("sij,sj->si", At, xs[0]) + Bt * u_applied[:, None]
+            sumy += np.abs(xs[0, :, -1])
+            xs = np.roll(xs, 1, axis=0)
+            xs[0] = x_next
+            u_hist = u_all[:, :-1]
+    x0n = float(np.linalg.norm(x0))
+    diverged = exceeded | ~np.isfinite(final) | (final > x0n)
+    return SimResult(diverged=diverged, mean_abs_y_L=sumy / n_steps, final_norm=final)
+
+
+def _diverged(states: np.ndarray, x0_norm: float, stopped: bool) -> tuple[bool, float]:
+    """The fast simulator's criterion on a (T, n) state history: (diverged, tail max norm)."""
+    tail = states[len(states) - len(states) // 4 :]
+    final = float(np.max(np.linalg.norm(tail, axis=1))) if len(tail) else float("inf")
+    return bool(stopped or not np.isfinite(final) or final > x0_norm), final
+
+
+def simulate_loop(
+    model: LateralModel,
+    K: np.ndarray,
+    L: np.ndarray,
+    bounds: DelayRanges,
+    plants: list[LateralModel],
+    n_steps: int = 600,
+    seed: int = 0,
+    law: str = "predicted",
+    delays_out: list[np.ndarray] | None = None,
+) -> SimResult:
+    """The same experiment as :func:`simulate`, through :func:`testbed.sim.loop.run_closed_loop`.
+
+    Each seed is one run: a noiseless :class:`testbed.plant.linear.LinearPlant` starting 1 m off a
+    straight road, the proposed predictor-observer with the given gains and bounds, and both
+    channels with the ``delay-line`` rule and uniform delays in the bounds (drawn from the run's
+    seed ``seed + i``). A run diverges when the loop stops it (|y_L| > 5 m or a non-finite value)
+    or by :func:`simulate`'s criterion (largest state norm over the last quarter above the
+    initial one).
+
+    Args:
+        model: the controller's nominal model.
+        K: (1, n) gain of u = K S⁻¹ Ẑ (``law="literal"``: u = K Ẑ).
+        L: (n, n) observer gain.
+        bounds: delay ranges [steps].
+        plants: one plant model per seed (same state count as ``model``).
+        n_steps: control steps per run.
+        seed: seed of the first run.
+        law: ``predicted`` or ``literal``.
+        delays_out: if given, receives the drawn delays d^O and d^I, each (n_steps, n_seeds)
+            (the ``delay`` column of the channel logs; a run stopped early repeats its sequence),
+            for replay in :func:`simulate`.
+    """
+    from testbed.network.channel import ChannelConfig, DelayModel
+    from testbed.plant.linear import InitialCondition, LinearPlant, SensorNoise
+    from testbed.plant.road import straight
+    from testbed.sim.loop import run_closed_loop
+
+    ctl_law = "s-inverse" if law == "predicted" else "literal"
+    idx = list(model.state_indices)
+    names = ["beta", "r", "psi_L", "y_L"]
+    cols = [names[i] for i in idx]
+    up = ChannelConfig(DelayModel.uniform(bounds.h1_out, bounds.h2_out), rule="delay-line")
+    down = ChannelConfig(DelayModel.uniform(bounds.h1_in, bounds.h2_in), rule="delay-line")
+    length = model.v * model.dt * n_steps + 50.0
+    div, mean_y, final, d_o, d_i = [], [], [], [], []
+    for i, pm in enumerate(plants):
+        plant = LinearPlant(pm, straight(total=length), SensorNoise((0.0,) * 4), InitialCondition())
+        ctl = PredictorObserver(
+            LinearModelData.of(model), K, L, bounds.output, bounds.input, law=ctl_law
+        )
+        log = run_closed_loop(plant, ctl, up, down, n_steps, seed=seed + i, state_indices=idx)
+        states = log.frame[cols].to_numpy()
+        d, f = _diverged(states, 1.0, log.diverged or len(states) < n_steps)
+        div.append(d)
+        final.append(f)
+        mean_y.append(float(np.mean(np.abs(log.frame["y_L"].to_numpy()))))
+        # A run the loop stopped early has fewer packets: its sequence is repeated to n_steps.
+        d_o.append(np.resize(log.uplink["delay"].to_numpy(), n_steps))
+        d_i.append(np.resize(log.downlink["delay"].to_numpy(), n_steps))
+    if delays_out is not None:
+        delays_out.extend(np.array(d).T for d in (d_o, d_i))
+    return SimResult(np.array(div), np.array(mean_y), np.array(final))
+
+
+@dataclass(frozen=True)
+class MapCell:
+    """One grid point of the delay-range map.
+
+    Attributes:
+        h2_out: largest output delay [steps].
+        h2_in: largest input delay [steps].
+        certified: the certificate's verdict.
+        beta: certified decay rate (NaN when not certified).
+        diverged_fraction: share of diverged seeds in the fast simulator.
+        mean_abs_y_L: median over seeds of the mean |y_L| [m].
+        loop_diverged_fraction: the same share in :func:`simulate_loop` (NaN when not run).
+        loop_agrees: whether the fast simulator, replaying the loop's delay sequences on the same
+            plants, gives every loop seed the same divergence verdict (None when not run).
+    """
+
+    h2_out: int
+    h2_in: int
+    certified: bool
+    beta: float
+    diverged_fraction: float
+    mean_abs_y_L: float
+    loop_diverged_fraction: float = float("nan")
+    loop_agrees: bool | None = None
+
+
+def delay_map(
+    A: np.ndarray,
+    B: np.ndarray,
+    K: np.ndarray,
+    L: np.ndarray,
+    h1_out: int,
+    h1_in: int,
+    h2_out_values: list[int],
+    h2_in_values: list[int],
+    unc: Uncertainty | None,
+    plants: list[tuple[np.ndarray, np.ndarray]],
+    n_steps: int = 600,
+    multipliers: str = "identity",
+    seed: int = 0,
+    law: str = "predicted",
+    loop: tuple[LateralModel, list[LateralModel]] | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> list[MapCell]:
+    """Certificate and simulation over a grid of (h2^O, h2^I); see the module docstring.
+
+    Args:
+        A: (n, n) the controller's model.
+        B: (n,) its input vector.
+        K: (1, n) gain.
+        L: (n, n) observer gain.
+        h1_out: the fixed smallest output delay [steps].
+        h1_in: the fixed smallest input delay [steps].
+        h2_out_values: the grid of largest output delays [steps].
+        h2_in_values: the grid of largest input delays [steps].
+        unc: model uncertainty of the certificate, None for none.
+        plants: (A, B) per Monte-Carlo seed for the fast simulator.
+        n_steps: control steps per run.
+        multipliers: of the certificate (``identity`` or ``diagonal``).
+        seed: delay seed of the fast simulator and first run seed of the loop.
+        law: ``predicted`` (u = K S⁻¹ Ẑ) or ``literal``, for certificate and simulations.
+        loop: (controller model, plant models) to also run :func:`simulate_loop` in every cell.
+        progress: called with (cells done, cells in all) after each cell.
+    """
+    cells = []
+    n_cells = len(h2_out_values) * len(h2_in_values)
+    for h2o in h2_out_values:
+        for h2i in h2_in_values:
+            b = DelayRanges(h1_out, h2o, h1_in, h2i)
+            cert = certify(A, B, K, L, b, unc, law=law, multipliers=multipliers, diagnose=False)
+            sim = simulate(A, B, K, L, b, plants, n_steps=n_steps, seed=seed, law=law)
+            loop_frac, agrees = float("nan"), None
+            if loop is not None:
+                drawn: list[np.ndarray] = []
+                res = simulate_loop(loop[0], K, L, b, loop[1], n_steps, seed, law, drawn)
+                loop_frac = res.diverged_fraction
+                # The loop's own delay draws replayed in the fast simulator, seed by seed.
+                twin = simulate(
+                    A, B, K, L, b, plants[: len(loop[1])], n_steps, law=law, delays=tuple(drawn)
+                )
+                agrees = bool(np.array_equal(twin.diverged, res.diverged))
+            cells.append(
+                MapCell(
+                    h2o,
+                    h2i,
+                    cert.certified,
+                    cert.beta,
+                    sim.diverged_fraction,
+                    float(np.median(sim.mean_abs_y_L)),
+                    loop_frac,
+                    agrees,
+                )
+            )
+            if progress is not None:
+                progress(len(cells), n_cells)
+    return cells
+
+
+def write_map(cells: list[MapCell], out: Path, title: str = "") -> tuple[Path, Path]:
+    """Write ``delay_map.csv`` and ``delay_map.png`` (simulated divergence; C marks certified)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out.mkdir(parents=True, exist_ok=True)
+    csv_path, png_path = out / "delay_map.csv", out / "delay_map.png"
+    # Both files are written under temporary names and renamed at the end: no half-written map.
+    tmp_dir = Path(tempfile.mkdtemp(prefix=".delay_map-", dir=out))
+    tmp_csv, tmp_png = tmp_dir / csv_path.name, tmp_dir / png_path.name
+    with tmp_csv.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(
+            [
+                "h2_out",
+                "h2_in",
+                "certified",
+                "beta",
+                "diverged_fraction",
+                "median_mean_abs_y_L",
+                "loop_diverged_fraction",
+                "loop_agrees",
+            ]
+        )
+        for c in cells:
+            w.writerow(
+                [
+                    c.h2_out,
+                    c.h2_in,
+                    int(c.certified),
+                    f"{c.beta:.6g}",
+                    f"{c.diverged_fraction:.4g}",
+                    f"{c.mean_abs_y_L:.6g}",
+                    "" if np.isnan(c.loop_diverged_fraction) else f"{c.loop_diverged_fraction:.4g}",
+                    "" if c.loop_agrees is None else int(c.loop_agrees),
+                ]
+            )
+    hos = sorted({c.h2_out for c in cells})
+    his = sorted({c.h2_in for c in cells})
+    grid = np.full((len(hos), len(his)), np.nan)
+    cert = np.zeros_like(grid, dtype=bool)
+    for c in cells:
+        i, j = hos.index(c.h2_out), his.index(c.h2_in)
+        grid[i, j], cert[i, j] = c.diverged_fraction, c.certified
+    fig, ax = plt.subplots(figsize=(6.4, 5.0))
+    im = ax.imshow(
+        grid,
+        origin="lower",
+        cmap="RdYlGn_r",
+        vmin=0,
+        vmax=1,
+        aspect="auto",
+        extent=(his[0] - 0.5, his[-1] + 0.5, hos[0] - 0.5, hos[-1] + 0.5),
+    )
+    for i, ho in enumerate(hos):
+        for j, hi in enumerate(his):
+            ax.text(
+                hi,
+                ho,
+                "C" if cert[i, j] else "·",
+                ha="center",
+                va="center",
+                fontsize=10,
+                fontweight="bold" if cert[i, j] else "normal",
+            )
+    fig.colorbar(im, ax=ax, label="simulated share of diverged seeds")
+    ax.set_xlabel("largest input delay h2^I [steps]")
+    ax.set_ylabel("largest output delay h2^O [steps]")
+    ax.set_title(title or "C = certified (Theorem 1 + Lemma 1); colour = simulation")
+    fig.tight_layout()
+    fig.savefig(tmp_png, dpi=120)
+    plt.close(fig)
+    os.replace(tmp_csv, csv_path)
+    os.replace(tmp_png, png_path)
+    tmp_dir.rmdir()
+    return csv_path, png_path
+
+
+def timed_map(**kwargs) -> tuple[list[MapCell], float]:
+    """:func:`delay_map` and its wall time [s]."""
+    t0 = time.perf_counter()
+    cells = delay_map(**kwargs)
+    return cells, time.perf_counter() - t0

@@ -1,0 +1,192 @@
+"""Outputs of an identification: the TOML parameter set, the printed table, the plots."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import fields
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from testbed.analysis.identification.fit import UNITS, FitResult
+from testbed.config.params import LateralParams, VehicleParams
+
+if TYPE_CHECKING:
+    from testbed.analysis.identification.data import DriveLog
+    from testbed.analysis.identification.validate import Prediction
+
+LATERAL_COMMENTS = {
+    "l_f": "CG to front axle [m]",
+    "l_r": "CG to rear axle [m]",
+    "l_s": "preview distance [m]",
+    "m": "total mass [kg]",
+    "I_z": "yaw inertia [kg m^2]",
+    "v": "speed [m/s]",
+    "c_f": "front-axle cornering stiffness [N/rad]",
+    "c_r": "rear-axle cornering stiffness [N/rad]",
+}
+
+
+def _toml_value(value: object) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int | float):
+        return repr(float(value)) if not float(value).is_integer() else f"{float(value):.1f}"
+    text = str(value).replace("\\", "\\\\").replace('"', '\\"').replace("\n", " ")
+    return f'"{text}"'
+
+
+def parameter_set_toml(
+    vehicle: VehicleParams, fit: FitResult, header: list[str] | None = None
+) -> str:
+    """The identified set in the format of ``assets/vehicles/*.toml``.
+
+    Args:
+        vehicle: the identified set (lateral table with the estimates, body copied).
+        fit: the fit, for the interval comments.
+        header: comment lines written at the top (how the set was made).
+    """
+    lines = [f"# {h}" for h in header or []]
+    lines += [f"name = {_toml_value(vehicle.name)}"]
+    lines += [f"description = {_toml_value(vehicle.description)}", "", "[lateral]"]
+    lat = vehicle.lateral
+    lo, hi = fit.ci95
+    for f in fields(LateralParams):
+        value = getattr(lat, f.name)
+        comment = LATERAL_COMMENTS.get(f.name, "")
+        if f.name in fit.names:
+            i = fit.names.index(f.name)
+            comment += f"; identified, 95 % interval [{lo[i]:.6g}, {hi[i]:.6g}]"
+        lines.append(f"{f.name} = {_toml_value(value)}  # {comment}")
+    lines += ["", "[body]"]
+    for f in fields(vehicle.body):
+        lines.append(f"{f.name} = {_toml_value(getattr(vehicle.body, f.name))}")
+    return "\n".join(lines) + "\n"
+
+
+def estimates_table(fit: FitResult, reference: dict[str, float] | None = None) -> str:
+    """A plain-text table: parameter, estimate, std, 95 % interval, start, reference."""
+    lo, hi = fit.ci95
+    width = max(13, *(len(f"{n} [{UNITS[n]}]") + 1 for n in fit.names))
+    head = f"{'parameter':<{width}}{'estimate':>13}{'std':>11}{'95 % interval':>29}{'start':>13}"
+    if reference:
+        head += f"{'reference':>13}{'error':>9}"
+    rows = [head, "-" * len(head)]
+    for i, name in enumerate(fit.names):
+        interval = (
+            f"[{lo[i]:.5g}, {hi[i]:.5g}]" if math.isfinite(fit.std[i]) else "not identifiable"
+        )
+        row = (
+            f"{name + ' [' + UNITS[name] + ']':<{width}}{fit.estimate[i]:>13.6g}{fit.std[i]:>11.3g}"
+            f"{interval:>29}{fit.initial[i]:>13.6g}"
+        )
+        if reference:
+            ref = reference.get(name)
+            if ref is None:
+                row += f"{'':>13}{'':>9}"
+            else:
+                err = (fit.estimate[i] / ref - 1) * 100 if ref else math.nan
+                row += f"{ref:>13.6g}{err:>8.2f}%"
+        rows.append(row)
+    return "\n".join(rows)
+
+
+def quality_table(
+    fit: FitResult,
+    validation: dict[str, Prediction],
+    sim_nrmse: dict[str, dict[str, float]],
+) -> str:
+    """Fit quality: output-error NRMSE per channel, and multi-step prediction per state."""
+    rows = [
+        "output error (open-loop simulation), NRMSE = RMS(residual) / std(measured):",
+        *(
+            f"  {o:<6} estimation {fit.nrmse[o]:.3f}"
+            + "".join(f"   {k} {v.get(o, math.nan):.3f}" for k, v in sim_nrmse.items())
+            + f"   residual lag-1 autocorrelation {fit.whiteness[o]:+.2f}"
+            for o in fit.outputs
+        ),
+        f"  condition number of the scaled normal matrix {fit.condition:.3g}; "
+        f"{fit.nfev} model evaluations; solver: {fit.message}",
+    ]
+    for label, pred in validation.items():
+        rows.append(
+            f"held-out {pred.horizon}-step ({pred.horizon * pred.dt:.2f} s) prediction, "
+            f"{label} parameters, {pred.n_starts} starts:"
+        )
+        for i, s in enumerate(pred.states):
+            rows.append(
+                f"  {s:<6} RMS {pred.rms[-1, i]:.4g}   NRMSE {pred.nrmse[i]:.3f}"
+                f"   (RMS change to predict {pred.increment_rms[i]:.4g})"
+            )
+    return "\n".join(rows)
+
+
+def plot_fit(
+    path: Path,
+    logs: dict[str, DriveLog],
+    sims: dict[str, dict[str, np.ndarray]],
+    title: str,
+) -> Path:
+    """Measured vs model response (β, r, a_y where measured) for each log, as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    channels = [("delta", "δ [rad]"), ("beta", "β [rad]"), ("r", "r [rad/s]"), ("ay", "a_y [m/s²]")]
+    present = [
+        (c, lab) for c, lab in channels if any(getattr(lg, c) is not None for lg in logs.values())
+    ]
+    fig, axes = plt.subplots(
+        len(present), len(logs), figsize=(6 * len(logs), 2.2 * len(present)), squeeze=False
+    )
+    for j, (label, lg) in enumerate(logs.items()):
+        for i, (c, ylabel) in enumerate(present):
+            ax = axes[i, j]
+            meas = getattr(lg, c)
+            if meas is not None:
+                ax.plot(lg.t, meas, color="0.55", lw=0.8, label="measured")
+            if c in sims[label]:
+                ax.plot(lg.t, sims[label][c], color="C0", lw=1.0, label="identified model")
+            if c in sims[label] and f"{c}_base" in sims[label]:
+                ax.plot(lg.t, sims[label][f"{c}_base"], "C3--", lw=0.8, label="base set")
+            ax.set_ylabel(ylabel)
+            ax.grid(alpha=0.3)
+            if i == 0:
+                ax.set_title(label)
+                ax.legend(loc="upper right", fontsize=7)
+        axes[-1, j].set_xlabel("t [s]")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_prediction(path: Path, predictions: dict[str, Prediction], title: str) -> Path:
+    """RMS multi-step prediction error vs horizon, per state, as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    first = next(iter(predictions.values()))
+    units = {"beta": "rad", "r": "rad/s", "psi_L": "rad", "y_L": "m"}
+    fig, axes = plt.subplots(1, len(first.states), figsize=(3.2 * len(first.states), 3.0))
+    axes = np.atleast_1d(axes)
+    for label, pred in predictions.items():
+        h = np.arange(1, pred.horizon + 1) * pred.dt
+        for i in range(len(pred.states)):
+            axes[i].plot(h, pred.rms[:, i], marker=".", label=label)
+    for i, s in enumerate(first.states):
+        axes[i].set_title(s)
+        axes[i].set_xlabel("horizon [s]")
+        axes[i].set_ylabel(f"RMS error [{units[s]}]")
+        axes[i].grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

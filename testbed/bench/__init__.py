@@ -1,0 +1,1 @@
+"""``testbed bench``: the performance figures, one module per area."""

@@ -1,0 +1,106 @@
+"""Benchmarks of the controllers' steps and of a linear-plant run (``testbed bench``)."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from controllers import DelayBounds, LinearModelData, make_controller
+from controllers.mpc import MPCController
+from testbed.bench.core import BenchRow, median_time
+from testbed.config.params import load_gains, load_vehicle
+from testbed.network.channel import ChannelConfig, DelayModel
+from testbed.plant.base import InitialCondition, SensorNoise
+from testbed.plant.lateral_model import LateralModel
+from testbed.plant.linear import LinearPlant
+from testbed.plant.road import lane_change
+from testbed.sim.loop import run_closed_loop
+
+# Goals of the linear-plant issue, in microseconds.
+TARGETS_US = {
+    "proposed": 20.0,
+    "gonzalez": 20.0,
+    "lqr": 5.0,
+    "mpc": 1500.0,
+    "mpc (cvxpy backend)": 1500.0,
+}
+
+
+def _controller_step_time(name: str, repeat: int) -> float:
+    p = load_vehicle("hatchback").lateral
+    g = load_gains("paper-sim")
+    model = LinearModelData.of(LateralModel.from_params(p))
+    n_steps = repeat + 200
+    if name == "mpc (cvxpy backend)":
+        c = MPCController(model, backend="cvxpy")
+    else:
+        c = make_controller(name, model, g.K_lqr, g.K, g.L, DelayBounds(4, 7), DelayBounds(3, 5))
+    c.reset(n_steps, np.linspace(0.0, 0.02, n_steps))
+    if c.needs_oracle:
+        c.attach_oracle(np.linspace(-0.01, 0.01, n_steps))
+    rng = np.random.default_rng(0)
+    ys = rng.normal(0.0, [0.01, 0.01, 0.02, 0.3], size=(n_steps, 4))
+    delays = rng.integers(4, 8, size=n_steps)
+    state = {"k": 10}
+
+    def one_step() -> None:
+        k = state["k"]
+        c.step(k, ys[k], k - delays[k])
+        state["k"] = k + 1
+
+    return median_time(one_step, repeat=repeat, warmup=20)
+
+
+def _linear_run_time(repeat: int = 5) -> float:
+    p = load_vehicle("hatchback").lateral
+    g = load_gains("paper-sim")
+    model = LateralModel.from_params(p)
+    path = lane_change()
+    times = []
+    for seed in range(repeat):
+        plant = LinearPlant(model, path, SensorNoise(), InitialCondition(1.0), p.l_s)
+        c = make_controller(
+            "proposed", LinearModelData.of(model), g.K_lqr, g.K, g.L,
+            DelayBounds(4, 7), DelayBounds(3, 5),
+        )  # fmt: skip
+        t0 = time.perf_counter()
+        run_closed_loop(
+            plant, c, ChannelConfig(DelayModel.uniform(4, 7), rule="delay-line"),
+            ChannelConfig(DelayModel.uniform(3, 5), rule="delay-line"), 400, seed=seed,
+        )  # fmt: skip
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
+def rows(quick: bool = False) -> list[BenchRow]:
+    """Median controller step per controller (paper-sim setting) and a 20 s linear run."""
+    out = []
+    for name in ("proposed", "gonzalez", "lqr", "mpc", "mpc-delay-aware", "mpc (cvxpy backend)"):
+        repeat = 300 if name.startswith("mpc") else 3000
+        if quick:
+            repeat //= 10
+        us = _controller_step_time(name, repeat) * 1e6
+        target = TARGETS_US.get(name)
+        out.append(
+            BenchRow(
+                f"controller step: {name}",
+                us,
+                "us",
+                f"<= {target:g} us" if target else "",
+                (us <= target) if target else None,
+                f"median of {repeat} steps, hatchback Table 2, d^O in [4,7], d^I in [3,5]",
+            )
+        )
+    ms = _linear_run_time(2 if quick else 5) * 1e3
+    out.append(
+        BenchRow(
+            "20 s linear-plant run (proposed)",
+            ms,
+            "ms",
+            "<= 50 ms",
+            ms <= 50.0,
+            "median of 5 runs of run_closed_loop, 400 steps, lane change, sensor noise",
+        )
+    )
+    return out

@@ -1,0 +1,84 @@
+"""Benchmark rows of the stability certificate for ``testbed bench``."""
+
+from __future__ import annotations
+
+import time
+
+from controllers.stability import DelayRanges, certify
+from testbed.bench.core import BenchRow
+from testbed.config.params import load_gains, load_vehicle
+from testbed.plant.lateral_model import LateralModel
+
+
+def rows(quick: bool = False, include_map: bool | None = None) -> list[BenchRow]:
+    """Time of one certificate for the paper-sim bounds and of the 10×10 map.
+
+    Args:
+        quick: leave out the map unless ``include_map`` says otherwise.
+        include_map: time the 10 × 10 delay-range map (about 40 s on 2 cores); default
+            ``not quick``.
+    """
+    if include_map is None:
+        include_map = not quick
+    model = LateralModel.from_params(load_vehicle("hatchback").lateral, 0.05, 5.0, 4)
+    g = load_gains("paper-sim")
+    b = DelayRanges(4, 7, 3, 5)
+    times = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        certify(model.A, model.B, g.K, g.L, b, None)
+        times.append(time.perf_counter() - t0)
+    t = sorted(times)[1]
+    out = [
+        BenchRow(
+            "certificate, paper-sim bounds (Table 2 gains)",
+            t,
+            "s",
+            "< 2 s",
+            t < 2.0,
+            "controllers.stability.certify, d^O in [4,7], d^I in [3,5], median of 3",
+        ),
+    ]
+    b2 = DelayRanges(4, 7, 3, 4)
+    t0 = time.perf_counter()
+    c = certify(model.A, model.B, g.K, g.L, b2, None)
+    t = time.perf_counter() - t0
+    out.append(
+        BenchRow(
+            f"certificate with bisection ({c.n_solves} LMI solves)",
+            t,
+            "s",
+            "< 2 s",
+            t < 2.0,
+            "certify, d^O in [4,7], d^I in [3,4] (certified)",
+        )
+    )
+    if include_map:
+        import numpy as np
+
+        from testbed.analysis.delay_map import timed_map
+
+        _, secs = timed_map(
+            A=model.A,
+            B=model.B,
+            K=g.K,
+            L=g.L,
+            h1_out=4,
+            h1_in=3,
+            h2_out_values=list(range(4, 14)),
+            h2_in_values=list(range(3, 13)),
+            unc=None,
+            plants=[(np.array(model.A), np.array(model.B))] * 20,
+            n_steps=600,
+        )
+        out.append(
+            BenchRow(
+                "delay map 10x10, 20 seeds",
+                secs,
+                "s",
+                "< 120 s",
+                secs < 120,
+                "testbed certify paper-sim --map 10 10",
+            )
+        )
+    return out

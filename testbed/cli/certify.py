@@ -1,0 +1,438 @@
+r"""``testbed certify``: check Theorem 1 + Lemma 1 for a scenario's (or explicit) gains and bounds.
+
+Examples::
+
+    testbed certify paper-sim
+    testbed certify --vehicle hatchback --gains paper-sim --speed 5 --states 4 \\
+        --output-delay 4 7 --input-delay 3 5 --uncertainty 0.1
+
+The model uncertainty is a ± band on both cornering stiffnesses together (``--uncertainty 0.1`` is
+±10 %): (ΔA, ΔB) = δ·band·(c_f ∂/∂c_f + c_r ∂/∂c_r)(A, B), |δ| ≤ 1, widened to a full block
+(:meth:`controllers.stability.Uncertainty.from_directions`). The derivatives are central
+differences of the discretised model.
+
+Writes ``certificate.json`` (verdict, β, margin, reason, μ_i per d^O) to ``--out DIR``.
+
+Exit codes: 0 when the question was answered, certified or not (the verdict is printed and in
+``certificate.json``); 1 when a map finds a certified cell that diverged in simulation; 2 for
+bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from controllers.stability import Certificate, DelayRanges, Uncertainty, certify
+from testbed.cli import plain_help
+from testbed.config.params import GainSet, LateralParams, load_gains, load_vehicle
+from testbed.plant.lateral_model import LateralModel
+
+RUNS_DIR = Path("runs")  # relative to where the command runs, like every other command
+
+
+@dataclass(frozen=True)
+class Problem:
+    """Everything a certificate or a design needs.
+
+    Attributes:
+        name: label for output directories.
+        lateral: the controller's nominal lateral parameters.
+        speed: [m/s].
+        n_states: 3 or 4.
+        dt: control period [s].
+        gains: the gain set (K, L used).
+        bounds: delay bounds [steps].
+        band: relative band on the cornering stiffnesses (0 for none).
+        law: ``predicted`` (u = K S⁻¹ Ẑ) or ``literal``.
+    """
+
+    name: str
+    lateral: LateralParams
+    speed: float
+    n_states: int
+    dt: float
+    gains: GainSet
+    bounds: DelayRanges
+    band: float
+    law: str = "predicted"
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.band) and 0 <= self.band < 1):
+            raise ValueError(f"uncertainty: relative band must be in [0, 1), got {self.band}")
+        if self.gains.n_states != self.n_states:
+            raise ValueError(
+                f"gains: set {self.gains.name!r} has n_states = {self.gains.n_states}, "
+                f"the model has {self.n_states}"
+            )
+        if self.law not in ("predicted", "literal"):
+            raise ValueError(f"law: got {self.law!r}; allowed: predicted, literal")
+
+    @property
+    def model(self) -> LateralModel:
+        """The controller's discrete model."""
+        return LateralModel.from_params(self.lateral, self.dt, self.speed, self.n_states)
+
+    def uncertainty(self) -> Uncertainty:
+        """The stiffness-band uncertainty (γ = band)."""
+        m = self.model
+        if self.band == 0:
+            return Uncertainty.none(m.n_states, 1)
+        dA, dB = stiffness_directions(self.lateral, self.dt, self.speed, self.n_states)
+        return Uncertainty.from_directions(dA, dB, self.band)
+
+    def plants(self, n_seeds: int, seed: int = 0) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Linear plants with one stiffness scale per seed, uniform in [1 - band, 1 + band]."""
+        out = []
+        for s in _scales(self, n_seeds, seed):
+            mm = _plant_model(self, s)
+            out.append((np.array(mm.A), np.array(mm.B)))
+        return out
+
+
+def stiffness_directions(
+    p: LateralParams, dt: float, v: float, n_states: int, rel: float = 1e-4
+) -> tuple[np.ndarray, np.ndarray]:
+    """(c_f ∂/∂c_f + c_r ∂/∂c_r) of the discrete (A, B): the change per unit relative stiffness.
+
+    Returns:
+        dA (n, n) and dB (n,), by central differences with relative step ``rel``.
+    """
+
+    def ab(scale: float) -> tuple[np.ndarray, np.ndarray]:
+        q = dataclasses.replace(p, c_f=p.c_f * scale, c_r=p.c_r * scale)
+        m = LateralModel.from_params(q, dt, v, n_states)
+        return np.array(m.A), np.array(m.B)
+
+    (a1, b1), (a0, b0) = ab(1 + rel), ab(1 - rel)
+    return (a1 - a0) / (2 * rel), (b1 - b0) / (2 * rel)
+
+
+def add_problem_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options shared by ``certify`` and ``design``."""
+    parser.add_argument("scenario", nargs="?", help="shipped scenario name or TOML path")
+    parser.add_argument("--vehicle", default=None, help="vehicle set (hatchback, cs55 or path)")
+    parser.add_argument("--gains", default=None, help="gain set (paper-sim, paper-field or path)")
+    parser.add_argument("--speed", type=float, default=None, help="speed [m/s]")
+    parser.add_argument("--states", type=int, default=None, choices=(3, 4), help="model states")
+    parser.add_argument("--dt", type=float, default=None, help="control period [s] (0.05)")
+    parser.add_argument(
+        "--output-delay",
+        type=int,
+        nargs=2,
+        metavar=("H1", "H2"),
+        default=None,
+        help="output (sensor -> cloud) delay bounds h1^O h2^O [steps]; default the scenario's",
+    )
+    parser.add_argument(
+        "--input-delay",
+        type=int,
+        nargs=2,
+        metavar=("H1", "H2"),
+        default=None,
+        help="input (cloud -> actuator) delay bounds h1^I h2^I [steps]; default the scenario's",
+    )
+    parser.add_argument(
+        "--uncertainty", type=float, default=0.0, help="relative band on c_f, c_r (0.1 = ±10 %%)"
+    )
+    parser.add_argument(
+        "--law",
+        choices=("s-inverse", "predicted", "literal"),
+        default=None,
+        help="control law: s-inverse (u = K S^-1 Z, the default; 'predicted' is the same) or "
+        "literal (u = K Z, the paper's printed law)",
+    )
+    parser.add_argument(
+        "--multipliers",
+        choices=("identity", "diagonal"),
+        default="identity",
+        help="identity: Lemma 1 as printed (default); diagonal: one scale per uncertainty "
+        "channel, less conservative (analysis only)",
+    )
+    parser.add_argument("--out", type=Path, default=None, help="output directory")
+
+
+def problem_from_args(args: argparse.Namespace) -> Problem:
+    """Resolve a scenario and/or explicit options to a :class:`Problem` (explicit options win)."""
+    lateral, speed, n_states, dt, gains, bo, bi, law = (
+        None,
+        None,
+        None,
+        0.05,
+        None,
+        None,
+        None,
+        None,
+    )
+    name = "explicit"
+    if args.scenario:
+        from testbed.config.scenario import load_scenario
+
+        sc = load_scenario(args.scenario)
+        name = sc.name
+        lateral, speed, n_states, dt, gains = (
+            sc.controller_vehicle.lateral,
+            sc.speed,
+            sc.n_states,
+            sc.dt,
+            sc.gains,
+        )
+        bo = (sc.output_bounds.low, sc.output_bounds.high)
+        bi = (sc.input_bounds.low, sc.input_bounds.high)
+        law = "predicted" if sc.law == "s-inverse" else "literal"
+    if args.vehicle:
+        lateral = load_vehicle(args.vehicle).lateral
+    if lateral is None:
+        raise ValueError("vehicle: give a SCENARIO or --vehicle (hatchback, cs55 or a TOML path)")
+    if args.gains:
+        gains = load_gains(args.gains)
+    if gains is None:
+        raise ValueError("gains: give a SCENARIO or --gains (paper-sim, paper-field or a path)")
+    speed = args.speed if args.speed is not None else (speed if speed is not None else lateral.v)
+    if not (np.isfinite(speed) and speed > 0):
+        raise ValueError(f"speed: must be > 0 m/s, got {speed}")
+    n_states = args.states or n_states or gains.n_states
+    dt = args.dt if args.dt is not None else dt
+    if not (np.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt: must be > 0 s, got {dt}")
+    bo = tuple(args.output_delay) if args.output_delay else bo
+    bi = tuple(args.input_delay) if args.input_delay else bi
+    if bo is None or bi is None:
+        raise ValueError(
+            "output-delay, input-delay: give a SCENARIO or both --output-delay H1 H2 "
+            "and --input-delay H1 H2"
+        )
+    try:
+        bounds = DelayRanges(bo[0], bo[1], bi[0], bi[1])
+    except ValueError as exc:
+        flag = "output-delay" if "out" in str(exc).split(":")[0] else "input-delay"
+        raise ValueError(f"--{flag}: {exc}") from None
+    law = args.law or law or "predicted"
+    law = "predicted" if law == "s-inverse" else law
+    return Problem(
+        name,
+        lateral,
+        float(speed),
+        int(n_states),
+        float(dt),
+        gains,
+        bounds,
+        float(args.uncertainty),
+        law,
+    )
+
+
+def lqr_gain(prob: Problem, weights: list[float]) -> np.ndarray:
+    """The discrete LQR gain (1, n) of the problem's model for ``--lqr Q_1 … Q_n R``.
+
+    Raises:
+        ValueError: naming ``lqr`` when the count is not n + 1 or a weight is invalid.
+    """
+    from controllers.base import LinearModelData
+    from controllers.lqr import dlqr_gain
+
+    n = prob.n_states
+    if len(weights) != n + 1:
+        raise ValueError(
+            f"lqr: give {n + 1} numbers (diagonal Q of the {n} states, then R), got {len(weights)}"
+        )
+    try:
+        k = dlqr_gain(LinearModelData.of(prob.model), np.array(weights[:n]), float(weights[n]))
+    except ValueError as exc:
+        raise ValueError(f"lqr: {exc}") from None
+    return k[None, :]
+
+
+def run_certificate(
+    prob: Problem,
+    multipliers: str = "identity",
+    K: np.ndarray | None = None,
+    L: np.ndarray | None = None,
+) -> Certificate:
+    """Certificate of a problem (its gains unless K, L are given)."""
+    m = prob.model
+    return certify(
+        m.A,
+        m.B,
+        prob.gains.K if K is None else K,
+        prob.gains.L if L is None else L,
+        prob.bounds,
+        prob.uncertainty(),
+        law=prob.law,
+        multipliers=multipliers,
+    )
+
+
+def certificate_dict(prob: Problem, cert: Certificate, multipliers: str) -> dict:
+    """JSON-ready record of a certificate."""
+    b = prob.bounds
+    return {
+        "problem": {
+            "name": prob.name,
+            "speed": prob.speed,
+            "n_states": prob.n_states,
+            "dt": prob.dt,
+            "gains": prob.gains.name,
+            "output_delay": [b.h1_out, b.h2_out],
+            "input_delay": [b.h1_in, b.h2_in],
+            "uncertainty_band": prob.band,
+            "law": prob.law,
+            "multipliers": multipliers,
+        },
+        "certified": cert.certified,
+        "beta": None if not cert.certified else cert.beta,
+        "margin": cert.margin,
+        "reason": cert.reason,
+        "max_eig": None if not np.isfinite(cert.max_eig) else cert.max_eig,
+        "spectral_radius": cert.spectral_radius,
+        "channels": {str(k): list(v) for k, v in cert.channels.items()},
+        "mu": {str(k): v for k, v in cert.mu.items()},
+        "n_solves": cert.n_solves,
+        "seconds": cert.seconds,
+    }
+
+
+def out_dir(args: argparse.Namespace, prob: Problem, what: str) -> Path:
+    """``--out`` or a new directory under runs/ (never one that exists already)."""
+    from testbed.sim.experiment import unused_path
+
+    if args.out is not None:
+        d = Path(args.out)
+        if d.exists() and not d.is_dir():
+            raise ValueError(f"--out {d}: exists and is not a directory; allowed: a directory")
+    else:
+        d = unused_path(RUNS_DIR / f"{time.strftime('%Y%m%d-%H%M%S')}-{what}-{prob.name}")
+    d.mkdir(parents=True, exist_ok=True)
+    return d
+
+
+def _map_progress(done: int, total: int) -> None:
+    """One stderr line per tenth of the map (and at the end)."""
+    if done == total or done % max(total // 10, 1) == 0:
+        print(f"  delay map: {done}/{total} cells", file=sys.stderr, flush=True)
+
+
+def _map(args: argparse.Namespace, prob: Problem, K: np.ndarray) -> int:
+    from testbed.analysis.delay_map import timed_map, write_map
+
+    b = prob.bounds
+    n_o, n_i = args.map
+    if n_o < 1 or n_i < 1:
+        raise ValueError(f"map: grid sizes must be >= 1, got {n_o} {n_i}")
+    if args.seeds < 1 or not 0 <= args.loop_seeds <= args.seeds:
+        raise ValueError(
+            f"seeds, loop-seeds: need seeds >= 1 and 0 <= loop-seeds <= seeds, "
+            f"got {args.seeds}, {args.loop_seeds}"
+        )
+    m = prob.model
+    loop = None
+    if args.loop_seeds:
+        # The same stiffness scales as the fast simulator's first loop-seeds plants.
+        loop = (m, [_plant_model(prob, a) for a in _scales(prob, args.seeds)[: args.loop_seeds]])
+    cells, secs = timed_map(
+        A=m.A,
+        B=m.B,
+        K=K,
+        L=prob.gains.L,
+        h1_out=b.h1_out,
+        h1_in=b.h1_in,
+        h2_out_values=list(range(b.h1_out, b.h1_out + n_o)),
+        h2_in_values=list(range(b.h1_in, b.h1_in + n_i)),
+        unc=prob.uncertainty(),
+        plants=prob.plants(args.seeds),
+        n_steps=args.steps,
+        multipliers=args.multipliers,
+        law=prob.law,
+        loop=loop,
+        progress=_map_progress,
+    )
+    d = out_dir(args, prob, "delay-map")
+    gains = prob.gains.name if args.lqr is None else f"dlqr Q={args.lqr[:-1]} R={args.lqr[-1]}"
+    title = f"{gains}: h1^O={b.h1_out}, h1^I={b.h1_in}, band {prob.band}"
+    csv_path, png_path = write_map(cells, d, title)
+    unsound = [c for c in cells if c.certified and c.diverged_fraction > 0]
+    print(
+        f"{sum(c.certified for c in cells)}/{len(cells)} cells certified, "
+        f"{sum(c.diverged_fraction > 0 for c in cells)} with a diverged seed, "
+        f"{len(unsound)} certified-but-diverged; {secs:.1f} s"
+    )
+    if loop is not None:
+        same = sum(bool(c.loop_agrees) for c in cells)
+        print(
+            f"testbed.sim.loop ({args.loop_seeds} seeds per cell): "
+            f"{sum(c.loop_diverged_fraction > 0 for c in cells)} cells with a diverged seed; "
+            f"replaying its delays, the fast simulator agrees seed by seed in {same}/{len(cells)}"
+        )
+    print(f"wrote {csv_path} and {png_path}")
+    return 1 if unsound else 0
+
+
+def _scales(prob: Problem, n_seeds: int, seed: int = 0) -> np.ndarray:
+    return np.random.default_rng(seed).uniform(1 - prob.band, 1 + prob.band, size=n_seeds)
+
+
+def _plant_model(prob: Problem, scale: float) -> LateralModel:
+    p = dataclasses.replace(
+        prob.lateral, c_f=prob.lateral.c_f * scale, c_r=prob.lateral.c_r * scale
+    )
+    return LateralModel.from_params(p, prob.dt, prob.speed, prob.n_states)
+
+
+def _main(args: argparse.Namespace) -> int:
+    prob = problem_from_args(args)
+    K = prob.gains.K if args.lqr is None else lqr_gain(prob, args.lqr)
+    if args.map:
+        return _map(args, prob, K)
+    cert = run_certificate(prob, args.multipliers, K=K)
+    d = out_dir(args, prob, "certify")
+    (d / "certificate.json").write_text(
+        json.dumps(certificate_dict(prob, cert, args.multipliers), indent=2)
+    )
+    print(cert.summary())
+    print(f"wrote {d / 'certificate.json'} ({cert.seconds:.2f} s, {cert.n_solves} LMI solves)")
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``certify`` sub-command."""
+    p = subparsers.add_parser(
+        "certify",
+        help="check Theorem 1 + Lemma 1 for a scenario's gains",
+        description=plain_help(__doc__),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    add_problem_arguments(p)
+    p.add_argument(
+        "--map",
+        type=int,
+        nargs=2,
+        metavar=("N_OUT", "N_IN"),
+        default=None,
+        help="delay-range map: h2^O = h1^O … h1^O+N_OUT-1, h2^I likewise",
+    )
+    p.add_argument("--seeds", type=int, default=20, help="Monte-Carlo seeds per map cell")
+    p.add_argument("--steps", type=int, default=600, help="control steps per simulated run")
+    p.add_argument(
+        "--loop-seeds",
+        type=int,
+        default=0,
+        help="also run each map cell through testbed.sim.loop (delay-line channels) for this many "
+        "seeds (column loop_diverged_fraction)",
+    )
+    p.add_argument(
+        "--lqr",
+        type=float,
+        nargs="+",
+        metavar="W",
+        default=None,
+        help="replace K by the discrete LQR gain of diag(Q_1 … Q_n) and R (n + 1 numbers), "
+        "e.g. --lqr 0 0 1 100 1 for a heavy y_L weight",
+    )
+    p.set_defaults(func=_main)

@@ -1,0 +1,96 @@
+"""``testbed list``: the shipped scenarios, controllers, vehicle sets and gain sets."""
+
+from __future__ import annotations
+
+import argparse
+
+from controllers.factory import CONTROLLER_NAMES
+
+_CONTROLLER_HELP = {
+    "lqr": "LQR on the delayed measurement (Table 2 / 6 gain)",
+    "mpc": "the paper's MPC on the delayed measurement (Table 3)",
+    "mpc-delay-aware": "MPC started from the state predicted over the delays (extra baseline)",
+    "gonzalez": "predictor-observer of Gonzalez 2019, handed the true input delays (oracle)",
+    "proposed": "the paper's predictor-observer, knows only the delay bounds",
+}
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``list`` sub-command."""
+    p = sub.add_parser(
+        "list",
+        help="list shipped scenarios, controllers, parameter sets",
+        description="List the shipped scenarios (plant, vehicle, speed, delays, controllers), "
+        "the controllers, and the vehicle and gain sets.",
+    )
+    p.set_defaults(func=run)
+
+
+def _table(rows: list[tuple[str, ...]]) -> str:
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    lines = []
+    for j, r in enumerate(rows):
+        lines.append("  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip())
+        if j == 0:
+            lines.append("  ".join("-" * w for w in widths))
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Print the lists."""
+    from testbed.config.params import GAINS_DIR, VEHICLES_DIR, load_gains, load_vehicle
+    from testbed.config.scenario import load_scenario, shipped_scenarios
+
+    rows: list[tuple[str, ...]] = [
+        (
+            "scenario",
+            "plant",
+            "vehicle",
+            "speed",
+            "path",
+            "d_O [steps]",
+            "d_I [steps]",
+            "controllers",
+        )
+    ]
+    for name in shipped_scenarios():
+        s = load_scenario(name).summary()
+        rows.append(
+            (
+                name,
+                s["plant"],
+                s["vehicle"],
+                s["speed"],
+                s["path"],
+                s["d_O"],
+                s["d_I"],
+                s["controllers"],
+            )
+        )
+    print("Scenarios (testbed/scenarios/):")
+    print(_table(rows))
+    print()
+    print("Controllers:")
+    print(
+        _table(
+            [("controller", "what"), *((c, _CONTROLLER_HELP.get(c, "")) for c in CONTROLLER_NAMES)]
+        )
+    )
+    print()
+    vrows: list[tuple[str, ...]] = [
+        ("vehicle set", "m [kg]", "l_f+l_r [m]", "v [m/s]", "description")
+    ]
+    for p in sorted(VEHICLES_DIR.glob("*.toml")):
+        v = load_vehicle(p)
+        lat = v.lateral
+        vrows.append((p.stem, f"{lat.m:g}", f"{lat.wheelbase:g}", f"{lat.v:g}", v.description))
+    print("Vehicle sets (assets/vehicles/):")
+    print(_table(vrows))
+    print()
+    grows: list[tuple[str, ...]] = [("gain set", "states", "file")]
+    for p in sorted(GAINS_DIR.glob("*.toml")):
+        g = load_gains(p)
+        grows.append((p.stem, str(g.n_states), str(p.relative_to(GAINS_DIR.parent.parent))))
+    print("Gain sets (assets/gains/):")
+    print(_table(grows))
+    return 0

@@ -1,0 +1,113 @@
+"""``testbed run``: one closed-loop run, headless, written to a run directory.
+
+Examples::
+
+    testbed run paper-sim --controller proposed --seed 3
+    testbed run my-scenario.toml --controller lqr --out runs/try1 --no-rerun
+    testbed run linear-sim --controller mpc --duration 5 --spawn
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+from controllers.factory import CONTROLLER_NAMES
+
+# The metrics the table shows, with their units and formats.
+_SHOWN = (
+    ("mean_abs_y_L", "m", "{:.4f}"),
+    ("mean_abs_psi_L", "rad", "{:.4f}"),
+    ("max_abs_y_L", "m", "{:.4f}"),
+    ("rms_y_L", "m", "{:.4f}"),
+    ("pred_rms_y_L", "m", "{:.4f}"),
+    ("mean_d_O", "steps", "{:.2f}"),
+    ("mean_d_I", "steps", "{:.2f}"),
+    ("controller_step_us_median", "us", "{:.1f}"),
+    ("n_steps", "", "{}"),
+    ("diverged", "", "{}"),
+    ("status", "", "{}"),
+)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``run`` sub-command."""
+    p = sub.add_parser(
+        "run",
+        help="one closed-loop run, headless",
+        description="Run one scenario with one controller and seed; write scenario.toml "
+        "(resolved), timeseries.csv, metrics.json and recording.rrd to a run directory and "
+        "print the metrics.",
+    )
+    p.add_argument("scenario", metavar="SCENARIO", help="shipped scenario name or TOML path")
+    p.add_argument(
+        "--controller",
+        "-c",
+        metavar="NAME",
+        choices=CONTROLLER_NAMES,
+        default=None,
+        help=f"one of {', '.join(CONTROLLER_NAMES)} (default: the scenario's first)",
+    )
+    p.add_argument("--seed", "-s", type=int, default=None, help="seed (default: the scenario's)")
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="run directory (default: runs/<time>-<scenario>-<controller>-s<seed>)",
+    )
+    p.add_argument("--no-rerun", action="store_true", help="do not write recording.rrd")
+    p.add_argument("--spawn", action="store_true", help="open the Rerun viewer on the recording")
+    p.add_argument("--duration", type=float, default=None, help="override the duration [s]")
+    p.add_argument(
+        "--plant", choices=("linear", "mujoco"), default=None, help="override the plant kind"
+    )
+    p.set_defaults(func=run)
+
+
+def format_metrics(metrics: dict[str, Any]) -> str:
+    """The metrics table printed by ``testbed run``."""
+    rows = []
+    for key, unit, fmt in _SHOWN:
+        if key not in metrics:
+            continue
+        value = metrics[key]
+        text = "-" if value is None else fmt.format(value)
+        rows.append((key, text, unit))
+    width = max(len(r[0]) for r in rows)
+    vwidth = max(len(r[1]) for r in rows)
+    return "\n".join(f"{k.ljust(width)}  {v.rjust(vwidth)} {u}".rstrip() for k, v, u in rows)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the scenario; 0 when the run completed (diverged or not), 1 when it failed."""
+    from testbed.config.scenario import load_scenario
+    from testbed.sim.experiment import run_scenario
+
+    scenario = load_scenario(args.scenario)
+    if args.duration is not None or args.plant is not None:
+        scenario = scenario.with_overrides(duration=args.duration, plant_kind=args.plant)
+    controller = args.controller or scenario.controllers[0]
+    seed = scenario.seed if args.seed is None else args.seed
+    result = run_scenario(scenario, controller, seed, args.out, rerun=not args.no_rerun)
+    m = result.metrics
+    print(f"{scenario.name} / {controller} / seed {seed} ({scenario.plant_kind} plant)")
+    print(format_metrics(m))
+    if m.get("stop_reason"):
+        print(f"stopped: {m['stop_reason']}")
+    if m.get("error"):
+        print(f"error: {m['error']}", file=sys.stderr)
+    if m.get("recording", "").startswith(("failed", "skipped: testbed")):
+        print(f"recording: {m['recording']}", file=sys.stderr)
+    print(f"wrote {result.out_dir}")
+    if args.spawn:
+        from testbed.review.recording import spawn_viewer
+
+        rrd = result.out_dir / "recording.rrd"
+        if args.no_rerun or not rrd.is_file():
+            print("--spawn: no recording to open (--no-rerun, or it was not written)")
+        elif spawn_viewer(rrd):
+            print(f"--spawn: opened the Rerun viewer on {rrd}")
+    return 1 if m.get("status") == "error" else 0

@@ -1,1 +1,0 @@
-"""Sub-commands of the ``testbed`` command, one module each."""

@@ -1,0 +1,335 @@
+"""Vehicle parameter sets and controller gain sets, loaded from TOML and validated.
+
+A vehicle parameter set (``assets/vehicles/*.toml``) has two tables:
+
+* ``[lateral]`` — the paper's linear single-track model (Table 1 / Table 4): ``l_f``, ``l_r``,
+  ``l_s`` [m], ``m`` [kg], ``I_z`` [kg m^2], ``v`` [m/s] (the speed the set was identified at),
+  ``c_f``, ``c_r`` [N/rad] (axle cornering stiffnesses).
+* ``[body]`` — what the MuJoCo plant needs beyond that to shape the SUV (see :class:`BodyParams`).
+
+A gain set (``assets/gains/*.toml``) holds the gains of one of the paper's gain tables:
+``K_lqr`` (1, n), ``K`` (1, n) and ``L`` (n, n) for the predictor-observer.
+
+Every value is checked on construction; errors are :class:`ValueError` naming the field (and the
+file, when loaded from one) and what is allowed.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import MISSING, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+# The MJCF and the parameter sets travel inside the package (``testbed/assets``; the
+# repository's top-level ``assets`` is a link to it).
+ASSETS = Path(__file__).resolve().parent.parent / "assets"
+VEHICLES_DIR = ASSETS / "vehicles"
+GAINS_DIR = ASSETS / "gains"
+
+
+def _check_positive(obj: object, names: tuple[str, ...]) -> None:
+    for name in names:
+        value = getattr(obj, name)
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ValueError(f"{name}: must be a number, got {value!r}")
+        if not math.isfinite(value) or value <= 0:
+            raise ValueError(f"{name}: must be a finite number > 0, got {value!r}")
+
+
+def _check_nonnegative(obj: object, names: tuple[str, ...]) -> None:
+    for name in names:
+        value = getattr(obj, name)
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ValueError(f"{name}: must be a number, got {value!r}")
+        if not math.isfinite(value) or value < 0:
+            raise ValueError(f"{name}: must be a finite number >= 0, got {value!r}")
+
+
+@dataclass(frozen=True)
+class LateralParams:
+    """The linear lateral model's parameters (the paper's Table 1 / Table 4).
+
+    Attributes:
+        l_f: CG to front axle [m].
+        l_r: CG to rear axle [m].
+        l_s: preview distance ahead of the CG at which ``y_L`` is measured [m].
+        m: total mass [kg].
+        I_z: yaw moment of inertia about the CG [kg m^2].
+        v: longitudinal speed the set belongs to [m/s].
+        c_f: front-axle cornering stiffness [N/rad] (both wheels together).
+        c_r: rear-axle cornering stiffness [N/rad] (both wheels together).
+    """
+
+    l_f: float
+    l_r: float
+    l_s: float
+    m: float
+    I_z: float
+    v: float
+    c_f: float
+    c_r: float
+
+    def __post_init__(self) -> None:
+        _check_positive(self, ("l_f", "l_r", "m", "I_z", "v", "c_f", "c_r"))
+        _check_nonnegative(self, ("l_s",))
+
+    @property
+    def wheelbase(self) -> float:
+        """Wheelbase l_f + l_r [m]."""
+        return self.l_f + self.l_r
+
+
+@dataclass(frozen=True)
+class BodyParams:
+    """Geometry and running gear of the MuJoCo SUV beyond the linear model.
+
+    Defaults are those of a mid-size SUV; the hatchback set overrides what differs.
+
+    Attributes:
+        cg_height: CG height above the ground at static ride height [m].
+        track_front: front track width [m].
+        track_rear: rear track width [m].
+        wheel_radius: loaded tyre radius [m].
+        wheel_width: tyre section width [m].
+        wheel_mass: one wheel with its hub (unsprung) [kg].
+        wheel_inertia: spin inertia of one wheel [kg m^2].
+        suspension_frequency: body heave natural frequency per corner [Hz].
+        suspension_damping_ratio: damping ratio of each corner's damper [-].
+        suspension_travel: bump/rebound travel each way [m].
+        roll_gradient: body roll angle per lateral acceleration in steady cornering, of the
+            whole car [deg/g]; anti-roll bars make up what the springs alone do not give
+            (assets/suv/README.md).
+        roll_stiffness_front_share: front axle's share of the total roll stiffness [-], in
+            (0, 1); more front share, more understeer at the limit.
+        mu: tyre-road friction coefficient [-].
+        steer_max: largest road-wheel steering angle [rad].
+        steer_rate_max: steering actuator rate limit at the road wheel [rad/s].
+        steer_time_constant: steering actuator first-order lag [s].
+        steer_dead_time: steering actuator dead time [s].
+        length: body length, for the visual box and the recording [m].
+        width: body width [m].
+        height: body height [m].
+    """
+
+    cg_height: float = 0.65
+    track_front: float = 1.58
+    track_rear: float = 1.58
+    wheel_radius: float = 0.35
+    wheel_width: float = 0.225
+    wheel_mass: float = 25.0
+    wheel_inertia: float = 1.2
+    suspension_frequency: float = 1.4
+    suspension_damping_ratio: float = 0.35
+    suspension_travel: float = 0.09
+    roll_gradient: float = 5.0
+    roll_stiffness_front_share: float = 0.6
+    mu: float = 0.9
+    steer_max: float = 0.6
+    steer_rate_max: float = 1.0
+    steer_time_constant: float = 0.05
+    steer_dead_time: float = 0.0
+    length: float = 4.5
+    width: float = 1.85
+    height: float = 1.7
+
+    def __post_init__(self) -> None:
+        names = tuple(f.name for f in fields(self) if f.name != "steer_dead_time")
+        _check_positive(self, names)
+        _check_nonnegative(self, ("steer_dead_time",))
+        if self.suspension_damping_ratio >= 5:
+            raise ValueError(
+                f"suspension_damping_ratio: must be in (0, 5), got {self.suspension_damping_ratio}"
+            )
+        # Road cars roll 3-10 deg/g; past 30 the small-angle roll derivation does not hold.
+        if self.roll_gradient > 30:
+            raise ValueError(f"roll_gradient: must be in (0, 30] deg/g, got {self.roll_gradient}")
+        if self.roll_stiffness_front_share >= 1:
+            raise ValueError(
+                "roll_stiffness_front_share: must be in (0, 1), "
+                f"got {self.roll_stiffness_front_share}"
+            )
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    """A named vehicle parameter set: the linear model's values and the body's."""
+
+    name: str
+    lateral: LateralParams
+    body: BodyParams = field(default_factory=BodyParams)
+    description: str = ""
+
+    def __post_init__(self) -> None:
+        if not self.name:
+            raise ValueError("name: must be a non-empty string")
+        # The wheels must sit inside the body, and the CG between the axles.
+        if self.body.length < self.lateral.wheelbase:
+            raise ValueError(
+                f"body.length: must be >= wheelbase l_f + l_r = {self.lateral.wheelbase} m, "
+                f"got {self.body.length}"
+            )
+
+
+_TOP_KEYS = {"name", "description", "lateral", "body"}
+
+
+def _build(cls: type, table: Any, where: str) -> Any:
+    """Build a dataclass from a TOML table, rejecting unknown and missing keys by name."""
+    if not isinstance(table, dict):
+        raise ValueError(f"{where}: must be a table, got {type(table).__name__}")
+    allowed = {f.name for f in fields(cls)}
+    unknown = sorted(set(table) - allowed)
+    if unknown:
+        raise ValueError(
+            f"{where}.{unknown[0]}: unknown key; allowed keys are {', '.join(sorted(allowed))}"
+        )
+    try:
+        obj = cls(**table)
+    except TypeError as exc:
+        required = [
+            f.name
+            for f in fields(cls)
+            if f.name not in table and f.default is MISSING and f.default_factory is MISSING
+        ]
+        missing = required[0] if required else "?"
+        raise ValueError(f"{where}.{missing}: missing required key ({exc})") from None
+    except ValueError as exc:
+        raise ValueError(f"{where}.{exc}") from None
+    return obj
+
+
+def vehicle_from_dict(data: dict[str, Any], source: str = "<dict>") -> VehicleParams:
+    """Build a :class:`VehicleParams` from a parsed TOML document.
+
+    Args:
+        data: the document: ``name``, optional ``description``, ``[lateral]``, optional
+            ``[body]``.
+        source: where it came from, for error messages.
+
+    Raises:
+        ValueError: naming the source, the key and what is allowed.
+    """
+    unknown = sorted(set(data) - _TOP_KEYS)
+    if unknown:
+        raise ValueError(
+            f"{source}: {unknown[0]}: unknown key; allowed keys are {', '.join(sorted(_TOP_KEYS))}"
+        )
+    if "lateral" not in data:
+        raise ValueError(f"{source}: lateral: missing required table")
+    try:
+        lateral = _build(LateralParams, data["lateral"], "lateral")
+        body = _build(BodyParams, data.get("body", {}), "body")
+        return VehicleParams(
+            name=str(data.get("name", Path(source).stem)),
+            lateral=lateral,
+            body=body,
+            description=str(data.get("description", "")),
+        )
+    except ValueError as exc:
+        raise ValueError(f"{source}: {exc}") from None
+
+
+def _resolve(name_or_path: str | Path, directory: Path) -> Path:
+    path = Path(name_or_path)
+    if path.suffix == ".toml" or path.exists():
+        return path
+    candidate = directory / f"{name_or_path}.toml"
+    if not candidate.exists():
+        known = sorted(p.stem for p in directory.glob("*.toml"))
+        raise ValueError(
+            f"{name_or_path}: no such file or shipped set; shipped sets are {', '.join(known)}"
+        )
+    return candidate
+
+
+def _read_toml(path: Path) -> dict[str, Any]:
+    if not path.exists():
+        raise ValueError(f"{path}: file not found")
+    try:
+        with path.open("rb") as fh:
+            return tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{path}: not valid TOML: {exc}") from None
+
+
+def load_vehicle(name_or_path: str | Path) -> VehicleParams:
+    """Load a vehicle parameter set by shipped name (``hatchback``, ``cs55``) or TOML path."""
+    path = _resolve(name_or_path, VEHICLES_DIR)
+    return vehicle_from_dict(_read_toml(path), str(path))
+
+
+def _as_matrix(value: Any, name: str, shape: tuple[int, int]) -> np.ndarray:
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: must be a numeric matrix of shape {shape}") from None
+    if arr.ndim == 1 and shape[0] == 1:
+        arr = arr[None, :]
+    if arr.shape != shape:
+        raise ValueError(f"{name}: must have shape {shape}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name}: every entry must be finite")
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True)
+class GainSet:
+    """Controller and observer gains for an n-state lateral model (the paper's Tables 2 / 6).
+
+    Attributes:
+        n_states: 4 for [β, r, ψ_L, y_L], 3 for [r, ψ_L, y_L].
+        K_lqr: (1, n) state-feedback gain of the LQR comparison controller, δ = K_lqr x.
+        K: (1, n) state-feedback gain of the predictor-observer, δ = K S⁻¹ Ẑ.
+        L: (n, n) observer gain.
+        name: label for reports.
+    """
+
+    n_states: int
+    K_lqr: np.ndarray
+    K: np.ndarray
+    L: np.ndarray
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        if self.n_states not in (3, 4):
+            raise ValueError(f"n_states: must be 3 or 4, got {self.n_states!r}")
+        n = self.n_states
+        object.__setattr__(self, "K_lqr", _as_matrix(self.K_lqr, "K_lqr", (1, n)))
+        object.__setattr__(self, "K", _as_matrix(self.K, "K", (1, n)))
+        object.__setattr__(self, "L", _as_matrix(self.L, "L", (n, n)))
+
+
+_GAIN_KEYS = {"name", "description", "n_states", "K_lqr", "K", "L"}
+
+
+def gains_from_dict(data: dict[str, Any], source: str = "<dict>") -> GainSet:
+    """Build a :class:`GainSet` from a parsed TOML document (keys n_states, K_lqr, K, L)."""
+    unknown = sorted(set(data) - _GAIN_KEYS)
+    if unknown:
+        raise ValueError(
+            f"{source}: {unknown[0]}: unknown key; allowed keys are {', '.join(sorted(_GAIN_KEYS))}"
+        )
+    for key in ("n_states", "K_lqr", "K", "L"):
+        if key not in data:
+            raise ValueError(f"{source}: {key}: missing required key")
+    try:
+        return GainSet(
+            n_states=data["n_states"],
+            K_lqr=data["K_lqr"],
+            K=data["K"],
+            L=data["L"],
+            name=str(data.get("name", Path(source).stem)),
+        )
+    except ValueError as exc:
+        raise ValueError(f"{source}: {exc}") from None
+
+
+def load_gains(name_or_path: str | Path) -> GainSet:
+    """Load a gain set by shipped name (``paper-sim``, ``paper-field``) or TOML path."""
+    path = _resolve(name_or_path, GAINS_DIR)
+    return gains_from_dict(_read_toml(path), str(path))

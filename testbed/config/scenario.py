@@ -1,0 +1,996 @@
+"""Scenario files (TOML) → a validated, frozen :class:`Scenario`.
+
+A scenario names one experiment: the plant, the road, the sensor noise, the two network
+channels, the controllers and the gains they run with. Shipped scenarios live in
+``testbed/scenarios/``; a user's scenario is any TOML file of the same shape::
+
+    name = "paper-sim"          # [A-Za-z0-9_.-]+, default: the file's stem
+    description = "..."
+    duration = 20.0             # [s] simulated time of one run
+    seed = 0                    # default seed of `testbed run`
+    seeds = 10                  # default number of seeds of sweeps and `testbed reproduce`
+    controllers = ["lqr", "mpc", "gonzalez", "proposed"]
+    divergence_limit = 5.0      # [m] |y_L| beyond which a run stops, flagged diverged
+
+    [plant]
+    kind = "mujoco"             # mujoco | linear
+    vehicle = "hatchback"       # shipped set (assets/vehicles), TOML path, or an inline table
+    speed = 5.0                 # [m/s]
+    tyre = "magic-formula"      # magic-formula | native (MuJoCo plant only)
+    physics_step = 0.002        # [s]; the control period must be a whole multiple of it
+
+    [road]
+    path = "lane-change"        # lane-change | iso-dlc | straight (testbed.plant.road.make_path)
+    initial_offset = 1.0        # [m] CG offset from the path, positive left
+    initial_heading = 0.0       # [rad] heading relative to the path
+    initial_s = 0.0             # [m] arc length of the start
+
+    [noise]
+    std = [0.0035, 0.0017, 0.0017, 0.02]   # 1σ of [β, r, ψ_L, y_L] [rad, rad/s, rad, m]
+
+    [network]
+    control_period = 0.05       # [s] T_c
+
+    [network.uplink]            # sensor → cloud (output delay d^O)
+    delay = { kind = "uniform", low = 4, high = 7 }   # [steps]; constant | uniform | sum
+    loss = 0.0                  # packet loss probability [0, 1)
+    rule = "delay-line"         # freshest | delay-line (testbed.network.channel)
+
+    [network.downlink]          # cloud → actuator (input delay d^I)
+    delay = { kind = "sum", parts = [{ kind = "constant", low = 2 },
+                                     { kind = "uniform", low = 0, high = 4 }] }
+
+    [controller]
+    model = "hatchback"         # nominal vehicle the controllers predict with (name, path, table)
+    n_states = 4                # 4: [β, r, ψ_L, y_L]; 3: [r, ψ_L, y_L]
+    gains = "paper-sim"         # shipped gain set (assets/gains), TOML path, or inline table
+    output_bounds = [4, 7]      # [h1^O, h2^O] the controllers are told; default: the uplink's
+    input_bounds = [3, 5]       # [h1^I, h2^I]; default: the downlink's
+    law = "s-inverse"           # s-inverse | literal (controllers.predictor_observer)
+    u_max = 0.6                 # [rad] saturation of LQR and the predictor-observers (optional)
+
+    [controller.mpc]            # optional: controllers.mpc.MPCConfig fields (Table 3 defaults)
+    output_weights = [0.05, 0.1, 0.1, 0.2]
+    input_weight = 1.0
+    prediction_horizon = 15
+    control_horizon = 3
+    u_max = 0.2
+
+Relative paths inside a scenario file are taken relative to that file. Every key is checked:
+an unknown key, a wrong type or a value out of range is a :class:`ValueError` naming the file,
+the key and what is allowed.
+
+:meth:`Scenario.to_dict` gives the *resolved* scenario, with the vehicle parameter sets and the
+gains written inline, so the ``scenario.toml`` beside a run's output reproduces it on its own.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import re
+import tomllib
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from controllers.base import Controller, DelayBounds, LinearModelData
+from controllers.factory import CONTROLLER_NAMES, make_controller
+from controllers.mpc import MPCConfig
+from testbed.config.params import (
+    GainSet,
+    VehicleParams,
+    gains_from_dict,
+    load_gains,
+    load_vehicle,
+    vehicle_from_dict,
+)
+from testbed.network.channel import ChannelConfig, DelayModel
+from testbed.plant.base import InitialCondition, Plant, SensorNoise
+from testbed.plant.lateral_model import LateralModel
+from testbed.plant.linear import LinearPlant
+from testbed.plant.road import PATHS, ReferencePath, make_path
+
+SCENARIOS_DIR = Path(__file__).resolve().parent / "scenarios"
+
+PlantKind = Literal["mujoco", "linear"]
+TyreMode = Literal["magic-formula", "native"]
+PLANT_KINDS = ("mujoco", "linear")
+TYRE_MODES = ("magic-formula", "native")
+LAWS = ("s-inverse", "literal")
+RULES = ("freshest", "delay-line")
+DELAY_KINDS = ("constant", "uniform", "sum")
+_NAME_RE = re.compile(r"^[A-Za-z0-9_.-]+$")
+# The path is built this much longer than the nominal distance of a run, so a vehicle that runs
+# a little ahead (or looks l_s ahead) still projects onto it.
+_PATH_MARGIN = 60.0  # [m]
+_PATH_MIN_LENGTH = 200.0  # [m]
+
+
+# ---------------------------------------------------------------------------------------------
+# Configuration tables
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """The ``[plant]`` table.
+
+    Attributes:
+        kind: ``mujoco`` (the MuJoCo SUV) or ``linear`` (the paper's 4-state discrete model).
+        vehicle: the plant's vehicle parameter set.
+        speed: longitudinal speed [m/s].
+        tyre: ``magic-formula`` or ``native`` tyre forces (MuJoCo plant only).
+        physics_step: MuJoCo time step [s].
+    """
+
+    kind: PlantKind = "mujoco"
+    vehicle: VehicleParams = field(default_factory=lambda: load_vehicle("hatchback"))
+    speed: float = 5.0
+    tyre: TyreMode = "magic-formula"
+    physics_step: float = 0.002
+
+    def __post_init__(self) -> None:
+        if self.kind not in PLANT_KINDS:
+            raise ValueError(f"kind: got {self.kind!r}; allowed: {', '.join(PLANT_KINDS)}")
+        if self.tyre not in TYRE_MODES:
+            raise ValueError(f"tyre: got {self.tyre!r}; allowed: {', '.join(TYRE_MODES)}")
+        if not isinstance(self.vehicle, VehicleParams):
+            raise ValueError("vehicle: must be a vehicle parameter set")
+        _positive(self.speed, "speed", upper=60.0, unit="m/s")
+        _positive(self.physics_step, "physics_step", upper=0.05, unit="s")
+
+
+@dataclass(frozen=True)
+class RoadConfig:
+    """The ``[road]`` table.
+
+    Attributes:
+        path: name of a shipped reference path (:data:`testbed.plant.road.PATHS`).
+        initial_offset: CG offset from the path at the start, positive left [m].
+        initial_heading: heading relative to the path at the start [rad].
+        initial_s: arc length of the start along the path [m].
+    """
+
+    path: str = "lane-change"
+    initial_offset: float = 1.0
+    initial_heading: float = 0.0
+    initial_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.path not in PATHS:
+            raise ValueError(f"path: got {self.path!r}; allowed: {', '.join(PATHS)}")
+        _finite(self.initial_offset, "initial_offset")
+        if abs(self.initial_offset) > 4.0:
+            raise ValueError(
+                f"initial_offset: must be within ±4 m (one lane either way), "
+                f"got {self.initial_offset}"
+            )
+        _finite(self.initial_heading, "initial_heading")
+        if abs(self.initial_heading) > 0.5:
+            raise ValueError(
+                f"initial_heading: must be within ±0.5 rad, got {self.initial_heading}"
+            )
+        _finite(self.initial_s, "initial_s")
+        if self.initial_s < 0:
+            raise ValueError(f"initial_s: must be >= 0 m, got {self.initial_s}")
+
+
+@dataclass(frozen=True)
+class NetworkConfig:
+    """The ``[network]`` table.
+
+    Attributes:
+        control_period: T_c [s].
+        uplink: sensor → cloud channel (output delay d^O).
+        downlink: cloud → actuator channel (input delay d^I).
+    """
+
+    control_period: float = 0.05
+    uplink: ChannelConfig = field(default_factory=lambda: ChannelConfig(DelayModel.constant(1)))
+    downlink: ChannelConfig = field(default_factory=lambda: ChannelConfig(DelayModel.constant(1)))
+
+    def __post_init__(self) -> None:
+        _positive(self.control_period, "control_period", upper=1.0, unit="s")
+        for name in ("uplink", "downlink"):
+            channel = getattr(self, name)
+            if not isinstance(channel, ChannelConfig):
+                raise ValueError(f"{name}: must be a channel configuration")
+            if channel.delay.high > 200:
+                raise ValueError(
+                    f"{name}.delay: largest delay must be <= 200 steps, got {channel.delay.high}"
+                )
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """The ``[controller]`` table.
+
+    Attributes:
+        model: the nominal vehicle parameter set the controllers' linear model is built from.
+        n_states: 4 ([β, r, ψ_L, y_L]) or 3 ([r, ψ_L, y_L]).
+        gains: the gain set (its ``n_states`` must match).
+        output_bounds: [h1^O, h2^O] the controllers are told, None for the uplink's bounds.
+        input_bounds: [h1^I, h2^I] the controllers are told, None for the downlink's bounds.
+        law: the predictor-observers' control law.
+        u_max: steering saturation of LQR and the predictor-observers [rad], None for none.
+        mpc: MPC design parameters.
+    """
+
+    model: VehicleParams = field(default_factory=lambda: load_vehicle("hatchback"))
+    n_states: int = 4
+    gains: GainSet = field(default_factory=lambda: load_gains("paper-sim"))
+    output_bounds: DelayBounds | None = None
+    input_bounds: DelayBounds | None = None
+    law: str = "s-inverse"
+    u_max: float | None = None
+    mpc: MPCConfig = field(default_factory=MPCConfig)
+
+    def __post_init__(self) -> None:
+        if isinstance(self.n_states, bool) or self.n_states not in (3, 4):
+            raise ValueError(f"n_states: got {self.n_states!r}; allowed: 3, 4")
+        if self.gains.n_states != self.n_states:
+            raise ValueError(
+                f"gains: the gain set {self.gains.name!r} is for {self.gains.n_states} states, "
+                f"the controller model has n_states = {self.n_states}"
+            )
+        if self.law not in LAWS:
+            raise ValueError(f"law: got {self.law!r}; allowed: {', '.join(LAWS)}")
+        if self.u_max is not None:
+            _positive(self.u_max, "u_max", upper=1.5, unit="rad")
+        try:
+            self.mpc.for_states(self.n_states)
+        except ValueError as exc:
+            raise ValueError(f"mpc.{exc}") from None
+
+
+@dataclass(frozen=True, eq=False)
+class Scenario:
+    """One experiment, validated.
+
+    Two scenarios are equal when their resolved forms (:meth:`to_dict`) are; that also makes a
+    scenario hashable, though it holds gain matrices.
+
+    Attributes:
+        name: short name, used in run directory names.
+        description: one paragraph on what it is and where its numbers come from.
+        duration: simulated time of one run [s].
+        seed: default seed of ``testbed run``.
+        seeds: default number of seeds of sweeps and ``testbed reproduce``.
+        controllers: the controllers the scenario compares (names of
+            :data:`controllers.factory.CONTROLLER_NAMES`).
+        plant_config: the ``[plant]`` table.
+        road: the ``[road]`` table.
+        noise: the sensor noise.
+        network: the ``[network]`` table.
+        controller: the ``[controller]`` table.
+        divergence_limit: |y_L| [m] beyond which a run stops, flagged diverged.
+        source: the file the scenario was read from ("" when built in code); for messages.
+    """
+
+    name: str
+    description: str = ""
+    duration: float = 20.0
+    seed: int = 0
+    seeds: int = 10
+    controllers: tuple[str, ...] = ("lqr",)
+    plant_config: PlantConfig = field(default_factory=PlantConfig)
+    road: RoadConfig = field(default_factory=RoadConfig)
+    noise: SensorNoise = field(default_factory=SensorNoise)
+    network: NetworkConfig = field(default_factory=NetworkConfig)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    divergence_limit: float = 5.0
+    source: str = field(default="", compare=False)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not _NAME_RE.match(self.name):
+            raise ValueError(
+                f"name: must be letters, digits, '_', '.', '-' (it names run directories), "
+                f"got {self.name!r}"
+            )
+        if not isinstance(self.description, str):
+            raise ValueError("description: must be a string")
+        _positive(self.duration, "duration", upper=3600.0, unit="s")
+        _integer(self.seed, "seed", low=0)
+        _integer(self.seeds, "seeds", low=1, high=10_000)
+        controllers = tuple(self.controllers)
+        if not controllers:
+            raise ValueError(
+                f"controllers: must name at least one of {', '.join(CONTROLLER_NAMES)}"
+            )
+        for c in controllers:
+            if c not in CONTROLLER_NAMES:
+                raise ValueError(
+                    f"controllers: unknown controller {c!r}; allowed: {', '.join(CONTROLLER_NAMES)}"
+                )
+        if len(set(controllers)) != len(controllers):
+            raise ValueError(f"controllers: each controller at most once, got {list(controllers)}")
+        object.__setattr__(self, "controllers", controllers)
+        _positive(self.divergence_limit, "divergence_limit", upper=100.0, unit="m")
+        dt = self.network.control_period
+        if self.duration < 2 * dt:
+            raise ValueError(
+                f"duration: must cover at least two control periods ({2 * dt} s), "
+                f"got {self.duration}"
+            )
+        ratio = dt / self.plant_config.physics_step
+        if self.plant_config.kind == "mujoco" and abs(ratio - round(ratio)) > 1e-6:
+            raise ValueError(
+                f"plant.physics_step: the control period {dt} s must be a whole multiple of it, "
+                f"got {self.plant_config.physics_step} s"
+            )
+        # The controllers are told bounds; by default the channels' own.
+        ctl = self.controller
+        if ctl.output_bounds is None or ctl.input_bounds is None:
+            object.__setattr__(
+                self,
+                "controller",
+                dataclasses.replace(
+                    ctl,
+                    output_bounds=ctl.output_bounds
+                    or DelayBounds(*self.network.uplink.delay.bounds),
+                    input_bounds=ctl.input_bounds
+                    or DelayBounds(*self.network.downlink.delay.bounds),
+                ),
+            )
+        # A packet older than h2^O told to the predictor-observers is never used: if the uplink
+        # cannot deliver a younger one, they would never start and the run would be u = 0.
+        h1_up = self.network.uplink.delay.low
+        told = self.controller.output_bounds
+        if told is not None and h1_up > told.high:
+            raise ValueError(
+                f"controller.output_bounds: h2^O = {told.high} is below the uplink's smallest "
+                f"delay {h1_up}, so no packet would ever be usable; allowed: h2^O >= {h1_up}"
+            )
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Scenario):
+            return NotImplemented
+        return self.to_dict() == other.to_dict()
+
+    def __hash__(self) -> int:
+        return hash(self.to_toml())
+
+    def __getstate__(self) -> dict[str, Any]:
+        # The cached path is rebuilt on demand: sweeps ship scenarios to workers small.
+        return {k: v for k, v in self.__dict__.items() if k != "path"}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+
+    # -- the names other modules rely on -----------------------------------------------------
+
+    @property
+    def dt(self) -> float:
+        """Control period T_c [s]."""
+        return self.network.control_period
+
+    @property
+    def n_steps(self) -> int:
+        """Number of control steps of one run."""
+        return round(self.duration / self.dt)
+
+    @property
+    def plant_kind(self) -> str:
+        """``mujoco`` or ``linear``."""
+        return self.plant_config.kind
+
+    @property
+    def vehicle(self) -> VehicleParams:
+        """The plant's vehicle parameter set."""
+        return self.plant_config.vehicle
+
+    @property
+    def speed(self) -> float:
+        """Longitudinal speed [m/s]."""
+        return self.plant_config.speed
+
+    @property
+    def tyre(self) -> str:
+        """Tyre mode of the MuJoCo plant."""
+        return self.plant_config.tyre
+
+    @property
+    def physics_step(self) -> float:
+        """MuJoCo time step [s]."""
+        return self.plant_config.physics_step
+
+    @cached_property
+    def path(self) -> ReferencePath:
+        """The reference path, long enough for the run."""
+        needed = self.road.initial_s + self.speed * self.duration + _PATH_MARGIN
+        return make_path(self.road.path, total=max(_PATH_MIN_LENGTH, float(math.ceil(needed))))
+
+    @property
+    def initial(self) -> InitialCondition:
+        """Initial offset, heading and station."""
+        r = self.road
+        return InitialCondition(r.initial_offset, r.initial_heading, r.initial_s)
+
+    @property
+    def uplink(self) -> ChannelConfig:
+        """Sensor → cloud channel."""
+        return self.network.uplink
+
+    @property
+    def downlink(self) -> ChannelConfig:
+        """Cloud → actuator channel."""
+        return self.network.downlink
+
+    @property
+    def controller_vehicle(self) -> VehicleParams:
+        """The nominal vehicle parameter set the controllers predict with."""
+        return self.controller.model
+
+    @property
+    def n_states(self) -> int:
+        """Number of states of the controllers' model."""
+        return self.controller.n_states
+
+    @property
+    def gains(self) -> GainSet:
+        """The controller and observer gains."""
+        return self.controller.gains
+
+    @property
+    def output_bounds(self) -> DelayBounds:
+        """[h1^O, h2^O] as the controllers are told them."""
+        assert self.controller.output_bounds is not None  # set in __post_init__
+        return self.controller.output_bounds
+
+    @property
+    def input_bounds(self) -> DelayBounds:
+        """[h1^I, h2^I] as the controllers are told them."""
+        assert self.controller.input_bounds is not None  # set in __post_init__
+        return self.controller.input_bounds
+
+    @property
+    def law(self) -> str:
+        """The predictor-observers' control law."""
+        return self.controller.law
+
+    @property
+    def mpc(self) -> MPCConfig:
+        """MPC design parameters."""
+        return self.controller.mpc
+
+    # -- builders ------------------------------------------------------------------------------
+
+    def controller_model(self) -> LateralModel:
+        """The controllers' nominal discrete model: controller_vehicle at ``speed``, T_c."""
+        return LateralModel.from_params(
+            self.controller_vehicle.lateral, dt=self.dt, v=self.speed, n_states=self.n_states
+        )
+
+    def build_plant(self) -> Plant:
+        """A fresh plant of the scenario's kind (call ``reset(seed)`` before use)."""
+        if self.plant_kind == "linear":
+            model = LateralModel.from_params(
+                self.vehicle.lateral, dt=self.dt, v=self.speed, n_states=4
+            )
+            return LinearPlant(
+                model=model,
+                path=self.path,
+                noise=self.noise,
+                initial=self.initial,
+                preview_distance=self.vehicle.lateral.l_s,
+            )
+        from testbed.plant.mujoco.plant import MujocoPlant  # imported here: MuJoCo is heavy
+
+        return MujocoPlant(
+            vehicle=self.vehicle,
+            path=self.path,
+            speed=self.speed,
+            noise=self.noise,
+            initial=self.initial,
+            control_period=self.dt,
+            physics_step=self.physics_step,
+            tyre_mode=self.tyre,
+        )
+
+    def build_controller(self, name: str) -> Controller:
+        """A fresh controller by name, with the scenario's model, gains and delay bounds."""
+        g = self.gains
+        return make_controller(
+            name,
+            LinearModelData.of(self.controller_model()),
+            g.K_lqr,
+            g.K,
+            g.L,
+            self.output_bounds,
+            self.input_bounds,
+            mpc=self.mpc,
+            law=self.law,  # type: ignore[arg-type]
+            u_max=self.controller.u_max,
+        )
+
+    def with_overrides(
+        self,
+        *,
+        seed: int | None = None,
+        duration: float | None = None,
+        plant_kind: str | None = None,
+        controllers: tuple[str, ...] | list[str] | None = None,
+        seeds: int | None = None,
+        noise: SensorNoise | None = None,
+    ) -> Scenario:
+        """A copy with some fields changed (validated again)."""
+        changes: dict[str, Any] = {}
+        if seed is not None:
+            changes["seed"] = seed
+        if duration is not None:
+            changes["duration"] = duration
+        if seeds is not None:
+            changes["seeds"] = seeds
+        if controllers is not None:
+            changes["controllers"] = tuple(controllers)
+        if noise is not None:
+            changes["noise"] = noise
+        where = f"{self.source or self.name}: override of"
+        if plant_kind is not None:
+            try:
+                changes["plant_config"] = dataclasses.replace(self.plant_config, kind=plant_kind)
+            except ValueError as exc:
+                raise ValueError(f"{where} plant.{exc}") from None
+        if not changes:
+            return self
+        try:
+            return dataclasses.replace(self, **changes)
+        except ValueError as exc:
+            raise ValueError(f"{where} {exc}") from None
+
+    # -- resolved form -------------------------------------------------------------------------
+
+    def to_dict(self) -> dict[str, Any]:
+        """The resolved scenario as a TOML-ready dict (vehicles and gains inline).
+
+        ``scenario_from_dict(s.to_dict()) == s`` for every valid scenario.
+        """
+        p, r, n, c = self.plant_config, self.road, self.network, self.controller
+        ctl: dict[str, Any] = {
+            "model": _vehicle_dict(c.model),
+            "n_states": c.n_states,
+            "gains": _gains_dict(c.gains),
+            "output_bounds": [self.output_bounds.low, self.output_bounds.high],
+            "input_bounds": [self.input_bounds.low, self.input_bounds.high],
+            "law": c.law,
+            "mpc": {
+                "output_weights": list(c.mpc.output_weights),
+                "input_weight": float(c.mpc.input_weight),
+                "prediction_horizon": c.mpc.prediction_horizon,
+                "control_horizon": c.mpc.control_horizon,
+                "u_max": float(c.mpc.u_max),
+            },
+        }
+        if c.u_max is not None:
+            ctl["u_max"] = float(c.u_max)
+        return {
+            "name": self.name,
+            "description": self.description,
+            "duration": float(self.duration),
+            "seed": int(self.seed),
+            "seeds": int(self.seeds),
+            "controllers": list(self.controllers),
+            "divergence_limit": float(self.divergence_limit),
+            "plant": {
+                "kind": p.kind,
+                "vehicle": _vehicle_dict(p.vehicle),
+                "speed": float(p.speed),
+                "tyre": p.tyre,
+                "physics_step": float(p.physics_step),
+            },
+            "road": {
+                "path": r.path,
+                "initial_offset": float(r.initial_offset),
+                "initial_heading": float(r.initial_heading),
+                "initial_s": float(r.initial_s),
+            },
+            "noise": {"std": [float(s) for s in self.noise.std]},
+            "network": {
+                "control_period": float(n.control_period),
+                "uplink": _channel_dict(n.uplink),
+                "downlink": _channel_dict(n.downlink),
+            },
+            "controller": ctl,
+        }
+
+    def to_toml(self) -> str:
+        """The resolved scenario as TOML text."""
+        import tomli_w
+
+        return tomli_w.dumps(self.to_dict())
+
+    def summary(self) -> dict[str, str]:
+        """One-line fields for listings: plant, vehicle, speed, delays, controllers."""
+        up, down = self.uplink.delay, self.downlink.delay
+        return {
+            "name": self.name,
+            "plant": self.plant_kind + (f"/{self.tyre}" if self.plant_kind == "mujoco" else ""),
+            "vehicle": self.vehicle.name,
+            "speed": f"{self.speed:g} m/s",
+            "d_O": f"[{up.low},{up.high}] {self.uplink.rule}",
+            "d_I": f"[{down.low},{down.high}] {self.downlink.rule}",
+            "path": self.road.path,
+            "controllers": ",".join(self.controllers),
+        }
+
+
+# ---------------------------------------------------------------------------------------------
+# Checks
+# ---------------------------------------------------------------------------------------------
+
+
+def _is_number(value: object) -> bool:
+    return not isinstance(value, bool) and isinstance(value, int | float | np.floating)
+
+
+def _finite(value: object, name: str) -> None:
+    if not _is_number(value) or not math.isfinite(value):  # type: ignore[arg-type]
+        raise ValueError(f"{name}: must be a finite number, got {value!r}")
+
+
+def _positive(value: object, name: str, upper: float, unit: str) -> None:
+    _finite(value, name)
+    if not 0 < value <= upper:  # type: ignore[operator]
+        raise ValueError(f"{name}: must be in (0, {upper:g}] {unit}, got {value!r}")
+
+
+def _integer(value: object, name: str, low: int, high: int | None = None) -> None:
+    if isinstance(value, bool) or not isinstance(value, int | np.integer):
+        raise ValueError(f"{name}: must be an integer, got {value!r}")
+    if value < low or (high is not None and value > high):
+        rng = f">= {low}" if high is None else f"in [{low}, {high}]"
+        raise ValueError(f"{name}: must be {rng}, got {value}")
+
+
+# ---------------------------------------------------------------------------------------------
+# Parsing
+# ---------------------------------------------------------------------------------------------
+
+_TOP = {
+    "name",
+    "description",
+    "duration",
+    "seed",
+    "seeds",
+    "controllers",
+    "divergence_limit",
+    "plant",
+    "road",
+    "noise",
+    "network",
+    "controller",
+}
+_PLANT = {"kind", "vehicle", "speed", "tyre", "physics_step"}
+_ROAD = {"path", "initial_offset", "initial_heading", "initial_s"}
+_NOISE = {"std"}
+_NETWORK = {"control_period", "uplink", "downlink"}
+_CHANNEL = {"delay", "loss", "rule"}
+_DELAY = {"kind", "low", "high", "parts"}
+_CONTROLLER = {
+    "model",
+    "n_states",
+    "gains",
+    "output_bounds",
+    "input_bounds",
+    "law",
+    "u_max",
+    "mpc",
+}
+_MPC = {f.name for f in dataclasses.fields(MPCConfig)}
+
+
+def _table(data: Any, where: str, allowed: set[str]) -> dict[str, Any]:
+    """Check ``data`` is a table with only ``allowed`` keys; returns it."""
+    if not isinstance(data, dict):
+        raise ValueError(f"{where}: must be a table, got {type(data).__name__}")
+    unknown = sorted(set(data) - allowed)
+    if unknown:
+        key = f"{where}.{unknown[0]}" if where else unknown[0]
+        raise ValueError(f"{key}: unknown key; allowed keys are {', '.join(sorted(allowed))}")
+    return data
+
+
+def _typed(data: dict[str, Any], key: str, kind: str, where: str) -> Any:
+    """``data[key]`` checked to be of ``kind`` (str, number, int, list)."""
+    value = data[key]
+    name = f"{where}.{key}" if where else key
+    ok = {
+        "str": isinstance(value, str),
+        "number": _is_number(value),
+        "int": isinstance(value, int) and not isinstance(value, bool),
+        "list": isinstance(value, list),
+    }[kind]
+    if not ok:
+        article = {"str": "a string", "number": "a number", "int": "an integer", "list": "a list"}
+        raise ValueError(f"{name}: must be {article[kind]}, got {value!r}")
+    return value
+
+
+def _ref_file(value: str, base: Path | None) -> str | Path:
+    """A vehicle/gain reference: a path relative to the scenario file, or a shipped name."""
+    p = Path(value)
+    if p.suffix == ".toml" and not p.is_absolute() and base is not None:
+        return base / p
+    return value
+
+
+def _vehicle(value: Any, where: str, base: Path | None) -> VehicleParams:
+    if isinstance(value, str):
+        try:
+            return load_vehicle(_ref_file(value, base))
+        except ValueError as exc:
+            raise ValueError(f"{where}: {exc}") from None
+    if isinstance(value, dict):
+        return vehicle_from_dict(value, where)
+    raise ValueError(
+        f"{where}: must be a vehicle set name, a TOML path or an inline table, got {value!r}"
+    )
+
+
+def _gains(value: Any, where: str, base: Path | None) -> GainSet:
+    if isinstance(value, str):
+        try:
+            return load_gains(_ref_file(value, base))
+        except ValueError as exc:
+            raise ValueError(f"{where}: {exc}") from None
+    if isinstance(value, dict):
+        return gains_from_dict(value, where)
+    raise ValueError(
+        f"{where}: must be a gain set name, a TOML path or an inline table, got {value!r}"
+    )
+
+
+def _delay(value: Any, where: str) -> DelayModel:
+    if isinstance(value, int) and not isinstance(value, bool):
+        try:
+            return DelayModel.constant(value)
+        except ValueError as exc:
+            raise ValueError(f"{where}.{exc}") from None
+    t = _table(value, where, _DELAY)
+    kind = _typed(t, "kind", "str", where) if "kind" in t else "uniform"
+    if kind not in DELAY_KINDS:
+        raise ValueError(f"{where}.kind: got {kind!r}; allowed: {', '.join(DELAY_KINDS)}")
+    if kind == "sum":
+        if "parts" not in t:
+            raise ValueError(f"{where}.parts: a 'sum' delay needs a list of parts")
+        extra = sorted(set(t) & {"low", "high"})
+        if extra:
+            raise ValueError(
+                f"{where}.{extra[0]}: not allowed with kind = 'sum' (the bounds are the parts' "
+                f"sums); allowed keys are kind, parts"
+            )
+        parts = _typed(t, "parts", "list", where)
+        if not parts:
+            raise ValueError(f"{where}.parts: a 'sum' delay needs at least one part")
+        return DelayModel.sum_of(*(_delay(p, f"{where}.parts[{i}]") for i, p in enumerate(parts)))
+    if "parts" in t:
+        raise ValueError(f"{where}.parts: only allowed with kind = 'sum'")
+    if "low" not in t:
+        raise ValueError(f"{where}.low: missing required key (delay in steps)")
+    low = _typed(t, "low", "int", where)
+    high = _typed(t, "high", "int", where) if "high" in t else low
+    if kind == "constant" and high != low:
+        raise ValueError(f"{where}.high: must equal low for kind = 'constant', got {high}")
+    try:
+        return DelayModel(kind, low, high)
+    except ValueError as exc:
+        raise ValueError(f"{where}.{exc}") from None
+
+
+def _channel(value: Any, where: str) -> ChannelConfig:
+    t = _table(value, where, _CHANNEL)
+    if "delay" not in t:
+        raise ValueError(f"{where}.delay: missing required key")
+    kwargs: dict[str, Any] = {"delay": _delay(t["delay"], f"{where}.delay")}
+    if "loss" in t:
+        kwargs["loss"] = _typed(t, "loss", "number", where)
+    if "rule" in t:
+        kwargs["rule"] = _typed(t, "rule", "str", where)
+        if kwargs["rule"] not in RULES:
+            raise ValueError(f"{where}.rule: got {kwargs['rule']!r}; allowed: {', '.join(RULES)}")
+    try:
+        return ChannelConfig(**kwargs)
+    except ValueError as exc:
+        raise ValueError(f"{where}.{exc}") from None
+
+
+def _bounds(value: Any, where: str) -> DelayBounds:
+    if (
+        not isinstance(value, list)
+        or len(value) != 2
+        or not all(isinstance(v, int) and not isinstance(v, bool) for v in value)
+    ):
+        raise ValueError(f"{where}: must be two integers [h1, h2] in steps, got {value!r}")
+    try:
+        return DelayBounds(value[0], value[1])
+    except ValueError as exc:
+        raise ValueError(f"{where}: {exc}") from None
+
+
+def _build(cls: type, kwargs: dict[str, Any], where: str) -> Any:
+    try:
+        return cls(**kwargs)
+    except ValueError as exc:
+        raise ValueError(f"{where}.{exc}" if where else str(exc)) from None
+
+
+def scenario_from_dict(
+    data: dict[str, Any], source: str = "<dict>", base: Path | None = None
+) -> Scenario:
+    """Build a :class:`Scenario` from a parsed TOML document.
+
+    Args:
+        data: the document (see the module docstring for its shape).
+        source: where it came from, for error messages (a file path).
+        base: directory relative paths in the document are taken from.
+
+    Raises:
+        ValueError: ``"<source>: <key>: <problem>; allowed ..."``.
+    """
+    try:
+        return _scenario_from_dict(data, source, base)
+    except ValueError as exc:
+        msg = str(exc)
+        raise ValueError(msg if msg.startswith(source) else f"{source}: {msg}") from None
+
+
+def _scenario_from_dict(data: dict[str, Any], source: str, base: Path | None) -> Scenario:
+    _table(data, "", _TOP)
+    top: dict[str, Any] = {"source": source}
+    top["name"] = _typed(data, "name", "str", "") if "name" in data else Path(source).stem
+    for key, kind in (
+        ("description", "str"),
+        ("duration", "number"),
+        ("seed", "int"),
+        ("seeds", "int"),
+        ("divergence_limit", "number"),
+    ):
+        if key in data:
+            top[key] = _typed(data, key, kind, "")
+    if "controllers" in data:
+        names = _typed(data, "controllers", "list", "")
+        if not all(isinstance(n, str) for n in names):
+            raise ValueError(f"controllers: must be a list of names, got {names!r}")
+        top["controllers"] = tuple(names)
+
+    plant = _table(data.get("plant", {}), "plant", _PLANT)
+    pk: dict[str, Any] = {}
+    for key, kind in (("kind", "str"), ("speed", "number"), ("tyre", "str")):
+        if key in plant:
+            pk[key] = _typed(plant, key, kind, "plant")
+    if "physics_step" in plant:
+        pk["physics_step"] = _typed(plant, "physics_step", "number", "plant")
+    if "vehicle" in plant:
+        pk["vehicle"] = _vehicle(plant["vehicle"], "plant.vehicle", base)
+    top["plant_config"] = _build(PlantConfig, pk, "plant")
+
+    road = _table(data.get("road", {}), "road", _ROAD)
+    rk: dict[str, Any] = {}
+    if "path" in road:
+        rk["path"] = _typed(road, "path", "str", "road")
+    for key in ("initial_offset", "initial_heading", "initial_s"):
+        if key in road:
+            rk[key] = _typed(road, key, "number", "road")
+    top["road"] = _build(RoadConfig, rk, "road")
+
+    noise = _table(data.get("noise", {}), "noise", _NOISE)
+    if "std" in noise:
+        std = _typed(noise, "std", "list", "noise")
+        if len(std) != 4 or not all(_is_number(s) for s in std):
+            raise ValueError(f"noise.std: must be 4 numbers for [beta, r, psi_L, y_L], got {std!r}")
+        try:
+            top["noise"] = SensorNoise(tuple(std))
+        except ValueError as exc:
+            raise ValueError(str(exc)) from None
+
+    net = _table(data.get("network", {}), "network", _NETWORK)
+    nk: dict[str, Any] = {}
+    if "control_period" in net:
+        nk["control_period"] = _typed(net, "control_period", "number", "network")
+    for key in ("uplink", "downlink"):
+        if key in net:
+            nk[key] = _channel(net[key], f"network.{key}")
+    top["network"] = _build(NetworkConfig, nk, "network")
+
+    ctl = _table(data.get("controller", {}), "controller", _CONTROLLER)
+    ck: dict[str, Any] = {}
+    if "model" in ctl:
+        ck["model"] = _vehicle(ctl["model"], "controller.model", base)
+    if "n_states" in ctl:
+        ck["n_states"] = _typed(ctl, "n_states", "int", "controller")
+    if "gains" in ctl:
+        ck["gains"] = _gains(ctl["gains"], "controller.gains", base)
+    for key in ("output_bounds", "input_bounds"):
+        if key in ctl:
+            ck[key] = _bounds(ctl[key], f"controller.{key}")
+    if "law" in ctl:
+        ck["law"] = _typed(ctl, "law", "str", "controller")
+    if "u_max" in ctl:
+        ck["u_max"] = _typed(ctl, "u_max", "number", "controller")
+    if "mpc" in ctl:
+        mpc = _table(ctl["mpc"], "controller.mpc", _MPC)
+        mk = dict(mpc)
+        for key in ("prediction_horizon", "control_horizon"):
+            if key in mk:
+                _typed(mk, key, "int", "controller.mpc")
+        for key in ("input_weight", "u_max"):
+            if key in mk:
+                _typed(mk, key, "number", "controller.mpc")
+        if "output_weights" in mk:
+            w = _typed(mk, "output_weights", "list", "controller.mpc")
+            if not all(_is_number(x) for x in w):
+                raise ValueError(f"controller.mpc.output_weights: must be numbers, got {w!r}")
+            mk["output_weights"] = tuple(w)
+        ck["mpc"] = _build(MPCConfig, mk, "controller.mpc")
+    top["controller"] = _build(ControllerConfig, ck, "controller")
+
+    return Scenario(**top)
+
+
+def shipped_scenarios() -> list[str]:
+    """Names of the shipped scenarios, sorted."""
+    return sorted(p.stem for p in SCENARIOS_DIR.glob("*.toml"))
+
+
+def resolve_scenario_path(name_or_path: str | Path) -> Path:
+    """The file of a shipped scenario name or a path; ValueError naming it if there is none."""
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists() or len(p.parts) > 1:
+        if not p.is_file():
+            raise ValueError(f"{p}: scenario file not found")
+        return p
+    candidate = SCENARIOS_DIR / f"{name_or_path}.toml"
+    if not candidate.is_file():
+        raise ValueError(
+            f"{name_or_path}: no such scenario file or shipped scenario; shipped scenarios are "
+            f"{', '.join(shipped_scenarios())}"
+        )
+    return candidate
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """Load a scenario by shipped name (``paper-sim``, …) or TOML path.
+
+    Raises:
+        ValueError: for a missing file, invalid TOML, or any invalid key (naming the file, the
+            key and what is allowed).
+    """
+    path = resolve_scenario_path(name_or_path)
+    try:
+        with path.open("rb") as fh:
+            data = tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{path}: not valid TOML: {exc}") from None
+    return scenario_from_dict(data, str(path), base=path.resolve().parent)
+
+
+# ---------------------------------------------------------------------------------------------
+# Resolved form helpers
+# ---------------------------------------------------------------------------------------------
+
+
+def _vehicle_dict(v: VehicleParams) -> dict[str, Any]:
+    return {
+        "name": v.name,
+        "description": v.description,
+        "lateral": {k: float(x) for k, x in dataclasses.asdict(v.lateral).items()},
+        "body": {k: float(x) for k, x in dataclasses.asdict(v.body).items()},
+    }
+
+
+def _gains_dict(g: GainSet) -> dict[str, Any]:
+    return {
+        "name": g.name,
+        "n_states": int(g.n_states),
+        "K_lqr": [float(x) for x in g.K_lqr[0]],
+        "K": [float(x) for x in g.K[0]],
+        "L": [[float(x) for x in row] for row in g.L],
+    }
+
+
+def _channel_dict(c: ChannelConfig) -> dict[str, Any]:
+    return {"delay": c.delay.to_dict(), "loss": float(c.loss), "rule": c.rule}

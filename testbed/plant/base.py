@@ -1,0 +1,121 @@
+"""The interface every plant shares, and what a plant's sensors and start are made of.
+
+A plant advances one control period at a time with the steering command the actuator applies,
+and reports its true state and a noisy measurement in the paper's path-frame coordinates
+[β, r, ψ_L, y_L] [rad, rad/s, rad, m], plus its world pose. The closed loop
+(:mod:`testbed.sim.loop`) only talks to this interface, so every controller runs on the linear
+plant (:mod:`testbed.plant.linear`) and on the MuJoCo plant (:mod:`testbed.plant.mujoco`) alike.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from testbed.plant.road import ReferencePath
+
+__all__ = ["DEFAULT_NOISE_STD", "InitialCondition", "Plant", "SensorNoise"]
+
+# Sensor accuracy, 1σ, of a dual-antenna RTK-GNSS/INS as used on test vehicles: position
+# 0.02 m, heading 0.1° (0.0017 rad), yaw rate 0.1°/s (0.0017 rad/s); side-slip from GNSS
+# velocity ≈ 0.2° (0.0035 rad) at low speed.
+DEFAULT_NOISE_STD = (0.0035, 0.0017, 0.0017, 0.02)
+
+
+@dataclass(frozen=True)
+class SensorNoise:
+    """White Gaussian sensor noise, one standard deviation per state.
+
+    Attributes:
+        std: (4,) 1σ of [β, r, ψ_L, y_L] [rad, rad/s, rad, m]; zeros for a noiseless sensor.
+    """
+
+    std: tuple[float, float, float, float] = DEFAULT_NOISE_STD
+
+    def __post_init__(self) -> None:
+        std = tuple(float(s) for s in self.std)
+        if len(std) != 4 or not all(np.isfinite(s) and s >= 0 for s in std):
+            raise ValueError(
+                "noise.std: must be 4 finite numbers >= 0 for [beta, r, psi_L, y_L], "
+                f"got {self.std}"
+            )
+        object.__setattr__(self, "std", std)
+
+    @classmethod
+    def none(cls) -> SensorNoise:
+        """A noiseless sensor."""
+        return cls((0.0, 0.0, 0.0, 0.0))
+
+
+@dataclass(frozen=True)
+class InitialCondition:
+    """Where the vehicle starts relative to the reference path.
+
+    Attributes:
+        offset: lateral offset of the CG from the path, positive left [m].
+        heading: heading relative to the path [rad].
+        s: arc length of the start along the path [m].
+    """
+
+    offset: float = 1.0
+    heading: float = 0.0
+    s: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("offset", "heading", "s"):
+            value = getattr(self, name)
+            if not np.isfinite(value):
+                raise ValueError(f"initial.{name}: must be finite, got {value!r}")
+        if self.s < 0:
+            raise ValueError(f"initial.s: must be >= 0 m, got {self.s}")
+
+
+@runtime_checkable
+class Plant(Protocol):
+    """What the closed loop needs of a plant.
+
+    Attributes:
+        dt: control period T_c [s]; ``step`` advances exactly this much.
+        speed: nominal longitudinal speed [m/s].
+        path: the reference path the measurement is taken against.
+    """
+
+    dt: float
+    speed: float
+    path: ReferencePath
+
+    def reset(self, seed: int) -> None:
+        """Return to the initial condition; reseed the sensor noise."""
+        ...
+
+    def state(self) -> np.ndarray:
+        """True [β, r, ψ_L, y_L] (4,) at the current instant."""
+        ...
+
+    def measure(self) -> np.ndarray:
+        """Noisy [β, r, ψ_L, y_L] (4,) as the sensor samples it now."""
+        ...
+
+    def pose(self) -> tuple[float, float, float]:
+        """World pose (x [m], y [m], yaw [rad]) of the CG."""
+        ...
+
+    def station(self) -> float:
+        """Arc length of the CG's projection on the path [m]."""
+        ...
+
+    def step(self, steering: float) -> None:
+        """Advance one control period with ``steering`` [rad] commanded at the actuator."""
+        ...
+
+    @property
+    def steering_applied(self) -> float:
+        """Road-wheel steering angle after the steering actuator's dynamics [rad]."""
+        ...
+
+    @property
+    def warning(self) -> str | None:
+        """A description of numerical trouble since reset (NaN, solver warnings), else None."""
+        ...

@@ -1,0 +1,102 @@
+"""The linear plant: the paper's discrete model driven by the path's curvature."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from testbed.plant.base import InitialCondition, SensorNoise
+from testbed.plant.lateral_model import LateralModel
+from testbed.plant.road import ReferencePath
+
+__all__ = ["LinearPlant"]
+
+
+@dataclass
+class LinearPlant:
+    """The paper's discrete model as the plant, with the path's curvature as disturbance.
+
+    The curvature input at step k is the path's curvature at the nominal station
+    ``initial.s + speed · k · dt``, the same profile the controllers are given, so with a
+    matching model the controllers' predictions can be exact. With a 3-state model the
+    side-slip β is reported as 0.
+
+    Args:
+        model: the discrete model (3 or 4 states) that plays the plant.
+        path: the reference path.
+        noise: sensor noise.
+        initial: initial offset and heading.
+        preview_distance: l_s [m], to place the CG from y_L in the world pose.
+    """
+
+    model: LateralModel
+    path: ReferencePath
+    noise: SensorNoise = field(default_factory=SensorNoise)
+    initial: InitialCondition = field(default_factory=InitialCondition)
+    preview_distance: float = 0.0
+
+    def __post_init__(self) -> None:
+        self.dt = self.model.dt
+        self.speed = self.model.v
+        self._idx = np.array(self.model.state_indices)
+        self._std = np.asarray(self.noise.std)
+        self._x = np.zeros(self.model.n_states)
+        self._full = np.zeros(4)
+        self._k = 0
+        self._u = 0.0
+        self._rng = np.random.default_rng(0)
+        self._warning: str | None = None
+        self.reset(0)
+
+    def reset(self, seed: int) -> None:
+        """Return to the initial condition; reseed the sensor noise with ``seed``."""
+        self._rng = np.random.default_rng(seed)
+        self._k = 0
+        self._u = 0.0
+        self._warning = None
+        full = np.zeros(4)
+        full[2] = self.initial.heading
+        # The preview point sits l_s ahead: its offset grows with the heading error.
+        full[3] = self.initial.offset + self.preview_distance * np.sin(self.initial.heading)
+        self._x = full[self._idx].copy()
+
+    def state(self) -> np.ndarray:
+        """True [β, r, ψ_L, y_L] (4,)."""
+        self._full[self._idx] = self._x
+        return self._full.copy()
+
+    def measure(self) -> np.ndarray:
+        """Noisy [β, r, ψ_L, y_L] (4,)."""
+        return self.state() + self._std * self._rng.standard_normal(4)
+
+    def station(self) -> float:
+        """Nominal arc length [m]: the linear model has no longitudinal dynamics."""
+        return self.initial.s + self.speed * self._k * self.dt
+
+    def pose(self) -> tuple[float, float, float]:
+        """World pose of the CG, placed from the path-frame state."""
+        x = self.state()
+        s = self.station()
+        lateral = x[3] - self.preview_distance * np.sin(x[2])
+        px, py, heading = self.path.pose_at(s, lateral)
+        return px, py, heading + x[2]
+
+    def step(self, steering: float) -> None:
+        """Advance one control period; steering is applied as it is (no actuator lag)."""
+        rho = float(self.path.curvature_at(self.station()))
+        self._u = float(steering)
+        self._x = self.model.A @ self._x + self.model.B * self._u + self.model.P * rho
+        self._k += 1
+        if self._warning is None and not np.all(np.isfinite(self._x)):
+            self._warning = f"non-finite state at step {self._k}"
+
+    @property
+    def steering_applied(self) -> float:
+        """Steering applied over the last period [rad]."""
+        return self._u
+
+    @property
+    def warning(self) -> str | None:
+        """Numerical trouble since reset, else None."""
+        return self._warning

@@ -1,0 +1,1 @@
+"""Review: Rerun recordings, figures, tables, the reproduction report."""

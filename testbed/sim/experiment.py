@@ -1,0 +1,249 @@
+"""One experiment run: scenario + controller + seed → RunLog, metrics and a run directory.
+
+A run directory (DESIGN.md §5) holds:
+
+* ``scenario.toml`` — the resolved scenario (vehicles and gains inline), with this run's seed;
+* ``timeseries.csv`` — the RunLog frame, one row per control step;
+* ``metrics.json`` — :func:`testbed.sim.metrics.compute_metrics` plus the run's identity
+  (``scenario``, ``controller``, ``seed``, ``plant``), ``status`` (``ok``, ``diverged`` or
+  ``error``), ``error`` (the exception, if any), ``recording`` (written / skipped / failed) and
+  ``wall_time_s``;
+* ``recording.rrd`` — the Rerun recording, unless ``rerun=False``.
+
+The directory is written under a temporary name beside its target and renamed at the end, so a
+run directory is complete or absent. A plant or solver failure during the run is caught and
+recorded (``status = "error"``, ``diverged`` True); bad input (an invalid scenario or controller
+name) raises :class:`ValueError`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+import traceback
+from dataclasses import dataclass
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from controllers.factory import CONTROLLER_NAMES
+from testbed.config.scenario import Scenario, load_scenario
+from testbed.sim.loop import RunLog, run_closed_loop
+from testbed.sim.metrics import compute_metrics
+
+RUNS_DIR = Path("runs")
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """The outcome of one run.
+
+    Attributes:
+        runlog: the run's log (an empty frame when the run failed before its first step).
+        metrics: the metrics as written to ``metrics.json``.
+        out_dir: the run directory, None when nothing was written.
+    """
+
+    runlog: RunLog
+    metrics: dict[str, Any]
+    out_dir: Path | None
+
+    @property
+    def ok(self) -> bool:
+        """Whether the run completed without divergence or error."""
+        return self.metrics.get("status") == "ok"
+
+
+def unused_path(path: Path) -> Path:
+    """``path``, or ``path-2``, ``path-3``, … whichever does not exist yet."""
+    candidate, n = path, 1
+    while candidate.exists():
+        n += 1
+        candidate = path.with_name(f"{path.name}-{n}")
+    return candidate
+
+
+def default_run_dir(scenario: Scenario, controller_name: str, seed: int) -> Path:
+    """``runs/<YYYYmmdd-HHMMSS>-<scenario>-<controller>-s<seed>`` (relative to the cwd)."""
+    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+    return unused_path(RUNS_DIR / f"{stamp}-{scenario.name}-{controller_name}-s{seed}")
+
+
+def _empty_log(scenario: Scenario, controller_name: str, seed: int) -> RunLog:
+    cols = ["step", "time", "beta", "r", "psi_L", "y_L", "d_O", "d_I", "controller_us"]
+    meta = {
+        "scenario": scenario.name,
+        "controller": controller_name,
+        "seed": int(seed),
+        "n_steps_planned": scenario.n_steps,
+        "n_steps": 0,
+        "diverged": True,
+    }
+    return RunLog(pd.DataFrame({c: [] for c in cols}), meta)
+
+
+def simulate(scenario: Scenario, controller_name: str, seed: int) -> tuple[RunLog, str | None]:
+    """Run the closed loop; returns the log and the error text (None when it ran).
+
+    Raises:
+        ValueError: for an unknown controller or a configuration the builders reject.
+    """
+    if controller_name not in CONTROLLER_NAMES:
+        raise ValueError(
+            f"controller: unknown name {controller_name!r}; allowed: {', '.join(CONTROLLER_NAMES)}"
+        )
+    controller = scenario.build_controller(controller_name)
+    try:
+        plant = scenario.build_plant()
+    except ValueError:
+        raise
+    except Exception as exc:  # a MuJoCo compile failure must not end a sweep
+        return _empty_log(scenario, controller_name, seed), _describe(exc)
+    meta = {"scenario": scenario.name, "plant": scenario.plant_kind}
+    try:
+        log = run_closed_loop(
+            plant,
+            controller,
+            scenario.uplink,
+            scenario.downlink,
+            scenario.n_steps,
+            seed=seed,
+            divergence_limit=scenario.divergence_limit,
+            state_indices=scenario.controller_model().state_indices,
+            meta=meta,
+        )
+    except Exception as exc:  # plant or solver failure: recorded, never fatal to a sweep
+        return _empty_log(scenario, controller_name, seed), _describe(exc)
+    return log, None
+
+
+def _describe(exc: BaseException) -> str:
+    tb = traceback.extract_tb(exc.__traceback__)
+    where = f" at {Path(tb[-1].filename).name}:{tb[-1].lineno}" if tb else ""
+    return f"{type(exc).__name__}: {exc}{where}"
+
+
+def run_scenario(
+    scenario: Scenario | str | Path,
+    controller_name: str,
+    seed: int | None = None,
+    out_dir: Path | str | None = None,
+    rerun: bool = True,
+    write: bool = True,
+) -> RunResult:
+    """Run one scenario with one controller and seed, and write its run directory.
+
+    Args:
+        scenario: a :class:`Scenario`, or a shipped scenario name / TOML path.
+        controller_name: one of :data:`controllers.factory.CONTROLLER_NAMES`.
+        seed: the run's seed; the scenario's ``seed`` when None.
+        out_dir: the run directory; :func:`default_run_dir` when None. An existing directory
+            is replaced only if it holds a previous run (its ``metrics.json``) or is empty.
+        rerun: also write ``recording.rrd``.
+        write: False to write nothing (the result's ``out_dir`` is then None).
+
+    Returns:
+        The run's log, metrics and directory.
+
+    Raises:
+        ValueError: bad input (scenario, controller name, an ``out_dir`` that is a file or a
+            non-empty directory that is not a run directory).
+    """
+    if not isinstance(scenario, Scenario):
+        scenario = load_scenario(scenario)
+    seed = scenario.seed if seed is None else seed
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"seed: must be an integer >= 0, got {seed!r}")
+    if scenario.seed != seed:
+        scenario = scenario.with_overrides(seed=seed)
+    target: Path | None = None
+    if write:
+        target = (
+            Path(out_dir)
+            if out_dir is not None
+            else default_run_dir(scenario, controller_name, seed)
+        )
+        _check_target(target)
+
+    t0 = time.perf_counter()
+    log, error = simulate(scenario, controller_name, seed)
+    metrics: dict[str, Any] = {
+        "scenario": scenario.name,
+        "controller": controller_name,
+        "seed": int(seed),
+        "plant": scenario.plant_kind,
+    }
+    metrics.update(compute_metrics(log))
+    if error is not None:
+        metrics["diverged"] = True
+        metrics["status"] = "error"
+        metrics["stop_reason"] = metrics["stop_reason"] or "error"
+    else:
+        metrics["status"] = "diverged" if metrics["diverged"] else "ok"
+    metrics["error"] = error or ""
+    if target is None:
+        metrics["recording"] = "not written"
+        metrics["wall_time_s"] = time.perf_counter() - t0
+        return RunResult(log, metrics, None)
+
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = target.parent / f".{target.name}.tmp-{os.getpid()}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir()
+    try:
+        (tmp / "scenario.toml").write_text(scenario.to_toml())
+        log.frame.to_csv(tmp / "timeseries.csv", index=False)
+        metrics["recording"] = _write_recording(scenario, log, tmp, rerun)
+        metrics["wall_time_s"] = time.perf_counter() - t0
+        with (tmp / "metrics.json").open("w") as fh:
+            json.dump(metrics, fh, indent=2, sort_keys=False)
+            fh.write("\n")
+        _replace(tmp, target)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return RunResult(log, metrics, target)
+
+
+def _check_target(target: Path) -> None:
+    if target.exists():
+        if not target.is_dir():
+            raise ValueError(f"--out {target}: exists and is not a directory")
+        if any(target.iterdir()) and not (target / "metrics.json").is_file():
+            raise ValueError(
+                f"--out {target}: a non-empty directory that is not a run directory; "
+                "choose a new or empty directory, or a previous run's"
+            )
+
+
+def _replace(tmp: Path, target: Path) -> None:
+    """Move the finished directory into place, replacing a previous run's."""
+    if target.exists():
+        old = target.parent / f".{target.name}.old-{os.getpid()}"
+        target.rename(old)
+        tmp.rename(target)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        tmp.rename(target)
+
+
+def _write_recording(scenario: Scenario, log: RunLog, out: Path, rerun: bool) -> str:
+    """Write ``recording.rrd``; returns what happened, for metrics.json."""
+    if not rerun:
+        return "skipped: --no-rerun"
+    if len(log.frame) == 0:
+        return "skipped: the run produced no steps"
+    try:
+        from testbed.review.recording import write_recording
+    except ImportError as exc:
+        return f"skipped: testbed.review.recording unavailable ({exc})"
+    try:
+        write_recording(log, scenario.path, out / "recording.rrd", scenario.vehicle)
+    except Exception as exc:  # a recording failure is reported, the run's numbers are kept
+        return f"failed: {_describe(exc)}"
+    return "written"

@@ -1,0 +1,197 @@
+"""The closed loop: the one place where plant, channels and controller meet.
+
+One control cycle k (DESIGN.md §2):
+
+1. the sensor samples the plant at t_k, adds noise, stamps the packet with k → uplink;
+2. the uplink delivers what arrives at k; the controller holds the freshest packet;
+3. the controller computes u(k) from it (d_k^O = k − stamp is known) and stamps it with k;
+4. the downlink delivers what arrives at k; the actuator applies the freshest command it holds
+   (zero-order hold, 0 before the first), so d_k^I = k − stamp(applied);
+5. the plant integrates one control period with the applied command.
+
+The loop knows nothing of which controller it runs. A run stops early when the lateral offset
+exceeds the divergence limit or a state turns non-finite; that is recorded, never raised.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from controllers.base import Controller
+from testbed.network.channel import Channel, ChannelConfig
+from testbed.plant.base import Plant
+from testbed.plant.lateral_model import STATE_NAMES_4
+
+DIVERGENCE_LIMIT = 5.0  # [m] |y_L| beyond this is a lost vehicle, not a tracking error
+
+
+@dataclass(frozen=True)
+class RunLog:
+    """The record of one closed-loop run.
+
+    Attributes:
+        frame: one row per control step; columns ``step``, ``time`` [s], the true state
+            ``beta, r, psi_L, y_L``, the measurement the controller used ``meas_*`` with its
+            stamp ``meas_stamp`` and delay ``d_O`` [steps], the controller's prediction for
+            the actuation instant ``pred_*``, the command ``u_cmd`` [rad], the applied command
+            ``u_applied`` [rad] with its stamp ``cmd_stamp`` and delay ``d_I`` [steps], the
+            step ``cmd_applied_step`` at which this step's command first reached the actuator
+            (-1 if never), the road-wheel angle after the actuator ``steer`` [rad], the planned
+            ``curvature`` [1/m], the world pose ``pos_x, pos_y`` [m], ``yaw`` [rad], and
+            ``controller_us``, the wall time of the controller's step [µs].
+        meta: scenario, controller, seed, diverged, divergence step, plant warning, …
+        uplink: the uplink's packet log (see :meth:`testbed.network.channel.Channel.log`).
+        downlink: the downlink's packet log.
+    """
+
+    frame: pd.DataFrame
+    meta: dict[str, Any] = field(default_factory=dict)
+    uplink: pd.DataFrame | None = None
+    downlink: pd.DataFrame | None = None
+
+    def to_pandas(self) -> pd.DataFrame:
+        """The per-step frame, with ``meta`` in ``attrs``."""
+        df = self.frame.copy()
+        df.attrs.update(self.meta)
+        return df
+
+    @property
+    def diverged(self) -> bool:
+        """Whether the run stopped on divergence or a numerical failure."""
+        return bool(self.meta.get("diverged", False))
+
+
+def run_closed_loop(
+    plant: Plant,
+    controller: Controller,
+    uplink: ChannelConfig,
+    downlink: ChannelConfig,
+    n_steps: int,
+    seed: int = 0,
+    divergence_limit: float = DIVERGENCE_LIMIT,
+    state_indices: tuple[int, ...] | None = None,
+    meta: dict[str, Any] | None = None,
+) -> RunLog:
+    """Run the closed loop for ``n_steps`` control steps.
+
+    Args:
+        plant: the plant (linear or MuJoCo).
+        controller: any controller; one that ``needs_oracle`` is handed the applied inputs.
+        uplink: sensor → cloud channel (output delay).
+        downlink: cloud → actuator channel (input delay).
+        n_steps: number of control steps.
+        seed: the run's seed; sensor noise and both channels draw from streams spawned from it.
+        divergence_limit: |y_L| [m] beyond which the run stops and is flagged diverged.
+        state_indices: which of [β, r, ψ_L, y_L] the controller sees (default: the last
+            ``controller.n_states``).
+        meta: extra metadata to keep with the log.
+
+    Returns:
+        The run's :class:`RunLog`.
+    """
+    if n_steps <= 0:
+        raise ValueError(f"n_steps: must be > 0, got {n_steps}")
+    noise_ss, up_ss, down_ss = np.random.SeedSequence(seed).spawn(3)
+    plant.reset(int(noise_ss.generate_state(1)[0]))
+    up = Channel(uplink, n_steps, np.random.default_rng(up_ss), payload_size=4)
+    down = Channel(downlink, n_steps, np.random.default_rng(down_ss), payload_size=1)
+    idx = np.array(
+        state_indices if state_indices is not None else range(4 - controller.n_states, 4)
+    )
+    dt = plant.dt
+    stations = plant.station() + plant.speed * dt * np.arange(n_steps)
+    curvature = np.asarray(plant.path.curvature_at(stations), dtype=float)
+    controller.reset(n_steps, curvature)
+    applied_inputs = np.zeros(n_steps)
+    if controller.needs_oracle:
+        controller.attach_oracle(applied_inputs)
+
+    true = np.full((n_steps, 4), np.nan)
+    meas = np.full((n_steps, 4), np.nan)
+    pred = np.full((n_steps, 4), np.nan)
+    pose = np.full((n_steps, 3), np.nan)
+    ints = np.full((n_steps, 4), -1, dtype=np.int64)  # meas_stamp, d_O, cmd_stamp, d_I
+    floats = np.full((n_steps, 4), np.nan)  # u_cmd, u_applied, steer, controller_us
+    clock = time.perf_counter
+    diverged = False
+    stop_reason = ""
+    last = n_steps
+    for k in range(n_steps):
+        x = plant.state()
+        true[k] = x
+        pose[k] = plant.pose()
+        up.send(k, plant.measure())
+        stamp = up.deliver(k)
+        y = up.payload[stamp, idx] if stamp >= 0 else np.zeros(len(idx))
+        t0 = clock()
+        u = controller.step(k, y, stamp)
+        floats[k, 3] = (clock() - t0) * 1e6
+        pred[k, idx] = controller.prediction
+        down.send(k, u)
+        cmd = down.deliver(k)
+        u_applied = float(down.payload[cmd, 0]) if cmd >= 0 else 0.0
+        applied_inputs[k] = u_applied
+        plant.step(u_applied)
+        if stamp >= 0:
+            meas[k] = up.payload[stamp]
+        ints[k] = (stamp, k - stamp if stamp >= 0 else -1, cmd, k - cmd if cmd >= 0 else -1)
+        floats[k, :3] = (u, u_applied, plant.steering_applied)
+        if not (np.all(np.isfinite(x)) and np.isfinite(u)):
+            diverged, stop_reason, last = True, f"non-finite value at step {k}", k + 1
+            break
+        if abs(x[3]) > divergence_limit:
+            diverged, last = True, k + 1
+            stop_reason = f"|y_L| > {divergence_limit} m at step {k}"
+            break
+        if plant.warning is not None and "non-finite" in plant.warning:
+            diverged, stop_reason, last = True, plant.warning, k + 1
+            break
+
+    # The first step at which each command was applied (a delay-line read can return to an
+    # older command later: only its first application counts).
+    cmd_applied_step = np.full(n_steps, -1, dtype=np.int64)
+    stamps = ints[:last, 2]
+    applied = np.flatnonzero(stamps >= 0)
+    first_stamps, first_index = np.unique(stamps[applied], return_index=True)
+    cmd_applied_step[first_stamps] = applied[first_index]
+    columns: dict[str, np.ndarray] = {
+        "step": np.arange(last),
+        "time": np.arange(last) * dt,
+    }
+    for j, name in enumerate(STATE_NAMES_4):
+        columns[name] = true[:last, j]
+    for j, name in enumerate(STATE_NAMES_4):
+        columns[f"meas_{name}"] = meas[:last, j]
+    columns["meas_stamp"] = ints[:last, 0]
+    columns["d_O"] = ints[:last, 1]
+    for j, name in enumerate(STATE_NAMES_4):
+        columns[f"pred_{name}"] = pred[:last, j]
+    columns["u_cmd"] = floats[:last, 0]
+    columns["u_applied"] = floats[:last, 1]
+    columns["cmd_stamp"] = ints[:last, 2]
+    columns["d_I"] = ints[:last, 3]
+    columns["cmd_applied_step"] = cmd_applied_step[:last]
+    columns["steer"] = floats[:last, 2]
+    columns["curvature"] = curvature[:last]
+    columns["pos_x"] = pose[:last, 0]
+    columns["pos_y"] = pose[:last, 1]
+    columns["yaw"] = pose[:last, 2]
+    columns["controller_us"] = floats[:last, 3]
+    info = {
+        "controller": controller.name,
+        "seed": int(seed),
+        "dt": float(dt),
+        "n_steps_planned": int(n_steps),
+        "n_steps": int(last),
+        "diverged": diverged,
+        "stop_reason": stop_reason,
+        "plant_warning": plant.warning or "",
+        "state_indices": [int(i) for i in idx],
+    }
+    info.update(meta or {})
+    return RunLog(pd.DataFrame(columns), info, up.log(), down.log())

@@ -1,0 +1,126 @@
+"""Metrics of one run, computed from its :class:`testbed.sim.loop.RunLog`.
+
+Tracking metrics are taken over every step the run lasted (a run that stopped early on
+divergence is flagged ``diverged``; its means cover the steps before the stop):
+
+* ``mean_abs_y_L`` [m], ``mean_abs_psi_L`` [rad] — the paper's Fig. 12 figures;
+* ``max_abs_y_L`` [m], ``rms_y_L`` [m];
+* ``diverged``, ``stop_reason``, ``plant_warning``, ``n_steps`` (steps run),
+  ``n_steps_planned``;
+* ``controller_step_us_median`` [µs] — the controller's wall time per step (machine-dependent,
+  the one metric that is not deterministic);
+* the delays seen: ``mean_d_O``, ``max_d_O``, ``mean_d_I``, ``max_d_I`` [steps];
+* the steering effort: ``mean_abs_u_cmd`` [rad], ``max_abs_steer`` [rad];
+* where the controller predicts (``pred_*`` finite), the error of its prediction of the state at
+  the actuation instant: the prediction made at step k is for the true state at step
+  ``cmd_applied_step[k]``, when that command reached the actuator. ``pred_rms_<state>`` per
+  state and ``pred_n`` (number of predictions compared); None where the controller makes no
+  prediction (LQR, MPC).
+
+Values are plain Python numbers (JSON-ready); undefined ones are None, never NaN.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from testbed.plant.lateral_model import STATE_NAMES_4
+from testbed.sim.loop import RunLog
+
+# Keys whose values depend on the machine, not on the scenario and seed.
+TIMING_KEYS = frozenset({"controller_step_us_median", "controller_step_us_p99", "wall_time_s"})
+
+
+def _num(x: float | np.floating | None) -> float | None:
+    """A finite float, or None."""
+    if x is None:
+        return None
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def prediction_errors(frame: Any) -> dict[str, np.ndarray]:
+    """Prediction errors at the actuation instant, per state.
+
+    Args:
+        frame: a RunLog frame (columns ``pred_*``, the true states, ``cmd_applied_step``).
+
+    Returns:
+        For each state with at least one finite prediction whose command reached the actuator:
+        the errors pred − true (m,) [rad, rad/s, rad, m], in step order.
+    """
+    applied = frame["cmd_applied_step"].to_numpy()
+    n = len(frame)
+    ok = (applied >= 0) & (applied < n)
+    out: dict[str, np.ndarray] = {}
+    for name in STATE_NAMES_4:
+        pred = frame[f"pred_{name}"].to_numpy(dtype=float)
+        true = frame[name].to_numpy(dtype=float)
+        rows = np.flatnonzero(ok & np.isfinite(pred))
+        if rows.size == 0:
+            continue
+        err = pred[rows] - true[applied[rows]]
+        err = err[np.isfinite(err)]
+        if err.size:
+            out[name] = err
+    return out
+
+
+def compute_metrics(runlog: RunLog) -> dict[str, Any]:
+    """The metrics of one run (see the module docstring for the keys and units).
+
+    Args:
+        runlog: the run's log; an empty frame (a run that failed before its first step) gives
+            None for every tracking metric and ``diverged`` True.
+    """
+    f = runlog.frame
+    meta = runlog.meta
+    n = len(f)
+    m: dict[str, Any] = {
+        "n_steps": int(n),
+        "n_steps_planned": int(meta.get("n_steps_planned", n)),
+        "diverged": bool(meta.get("diverged", False)) or n == 0,
+        "stop_reason": str(meta.get("stop_reason", "")),
+        "plant_warning": str(meta.get("plant_warning", "") or ""),
+    }
+    if n == 0:
+        for key in (
+            "mean_abs_y_L",
+            "mean_abs_psi_L",
+            "max_abs_y_L",
+            "rms_y_L",
+            "controller_step_us_median",
+            "controller_step_us_p99",
+        ):
+            m[key] = None
+        m["pred_n"] = 0
+        return m
+    y = f["y_L"].to_numpy(dtype=float)
+    psi = f["psi_L"].to_numpy(dtype=float)
+    with np.errstate(all="ignore"):
+        m["mean_abs_y_L"] = _num(np.nanmean(np.abs(y))) if np.any(np.isfinite(y)) else None
+        m["mean_abs_psi_L"] = _num(np.nanmean(np.abs(psi))) if np.any(np.isfinite(psi)) else None
+        m["max_abs_y_L"] = _num(np.nanmax(np.abs(y))) if np.any(np.isfinite(y)) else None
+        m["rms_y_L"] = _num(np.sqrt(np.nanmean(y**2))) if np.any(np.isfinite(y)) else None
+    us = f["controller_us"].to_numpy(dtype=float)
+    us = us[np.isfinite(us)]
+    m["controller_step_us_median"] = _num(np.median(us)) if us.size else None
+    m["controller_step_us_p99"] = _num(np.percentile(us, 99)) if us.size else None
+    for col in ("d_O", "d_I"):
+        d = f[col].to_numpy()
+        d = d[d >= 0]
+        m[f"mean_{col}"] = _num(d.mean()) if d.size else None
+        m[f"max_{col}"] = int(d.max()) if d.size else None
+    u = f["u_cmd"].to_numpy(dtype=float)
+    steer = f["steer"].to_numpy(dtype=float)
+    m["mean_abs_u_cmd"] = _num(np.nanmean(np.abs(u))) if np.any(np.isfinite(u)) else None
+    m["max_abs_steer"] = _num(np.nanmax(np.abs(steer))) if np.any(np.isfinite(steer)) else None
+    errors = prediction_errors(f)
+    m["pred_n"] = int(max((e.size for e in errors.values()), default=0))
+    for name in STATE_NAMES_4:
+        e = errors.get(name)
+        m[f"pred_rms_{name}"] = _num(np.sqrt(np.mean(e**2))) if e is not None else None
+    return m

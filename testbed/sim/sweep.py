@@ -1,0 +1,628 @@
+"""Many runs: scenarios × controllers × seeds, in local processes or on a Dask cluster.
+
+A sweep directory (DESIGN.md §5) holds::
+
+    summary.csv          one row per run: scenario, controller, seed, status, error, metrics
+    summary.md           the summary table (median, IQR, diverged count per scenario × controller)
+    boxplot.png          mean |y_L| and mean |ψ_L| per controller, per scenario (paper Fig. 12)
+    trajectories.png     driven paths and y_L(t), one seed per controller (paper Fig. 6)
+    <scenario>/<controller>/seed-<n>/    the run directories (scenario.toml, timeseries, ...)
+
+Each run is one job, executed by :func:`run_job` in a worker process; the worker writes its own
+run directory, and only the run's small metrics dict travels back, so the parent's memory stays
+flat however long the sweep. A run that raises is recorded with its error and the sweep goes on;
+a worker process that dies takes only its own job with it (the jobs that were in flight beside
+it are run again, the suspect alone). A run directory that already holds ``metrics.json`` for
+the same resolved scenario is not run again: its metrics are read back, so an interrupted sweep
+resumes where it stopped.
+
+With ``scheduler`` set to a Dask scheduler's address, the jobs go to that cluster instead; its
+workers must see ``out_dir`` (a shared file system) and have this package installed.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import multiprocessing
+import os
+import sys
+import tempfile
+import time
+import tomllib
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any
+
+import pandas as pd
+
+from controllers.factory import CONTROLLER_NAMES
+from testbed.config.scenario import Scenario, load_scenario
+
+SUMMARY_KEYS = ("scenario", "controller", "seed", "status", "error", "resumed", "wall_s", "run_dir")
+_FILE_MODE = 0o644  # what open() gives under the usual umask; mkstemp's default is 0o600
+# Metrics shown first in summary.csv (DESIGN.md §5); any other scalar metric follows.
+HEADLINE_METRICS = (
+    "mean_abs_y_L",
+    "mean_abs_psi_L",
+    "max_abs_y_L",
+    "rms_y_L",
+    "diverged",
+    "controller_step_us_median",
+)
+
+
+@dataclass(frozen=True)
+class Job:
+    """One run of a sweep.
+
+    Attributes:
+        scenario: the validated scenario (pickled to the worker as is, overrides included).
+        controller: controller name.
+        seed: the run's seed.
+        run_dir: the run's output directory.
+        rerun: whether to write the run's Rerun recording.
+    """
+
+    scenario: Scenario
+    controller: str
+    seed: int
+    run_dir: str
+    rerun: bool = False
+
+
+def run_dir_for(out_dir: str | os.PathLike[str], scenario: str, controller: str, seed: int) -> Path:
+    """The run directory of one run inside a sweep directory."""
+    return Path(out_dir) / scenario / controller / f"seed-{seed}"
+
+
+def _scalar_metrics(metrics: Mapping[str, Any]) -> dict[str, Any]:
+    """The metrics that fit a CSV cell (numbers, flags, short text)."""
+    out: dict[str, Any] = {}
+    for k, v in metrics.items():
+        if isinstance(v, bool | int | float | str) or v is None:
+            out[k] = v
+        elif hasattr(v, "item") and getattr(v, "ndim", 1) == 0:
+            out[k] = v.item()
+    return out
+
+
+def _row(
+    job: Job, metrics: Mapping[str, Any], error: str = "", wall: float = 0.0, resumed: bool = False
+) -> dict[str, Any]:
+    """A summary row: the job's identity, the run's status and error, its scalar metrics."""
+    row = {
+        "scenario": job.scenario.name,
+        "controller": job.controller,
+        "seed": job.seed,
+        **_scalar_metrics(metrics),
+    }
+    # The run's own status (ok | diverged | error) wins; an exception is an error too.
+    row["status"] = "error" if error else str(metrics.get("status", "ok"))
+    row["error"] = error or str(metrics.get("error") or "")
+    row["resumed"] = resumed
+    row["wall_s"] = round(float(metrics.get("wall_time_s", wall) or wall), 4)
+    row["run_dir"] = job.run_dir
+    return row
+
+
+def run_job(job: Job) -> dict[str, Any]:
+    """Run one job and return its summary row; never raises.
+
+    Module-level and argument-only so that it pickles to spawned processes and Dask workers.
+
+    Returns:
+        ``scenario``, ``controller``, ``seed``, the run's scalar metrics, ``status`` (``ok``,
+        ``diverged``, or ``error`` for a run that failed), ``error`` ("" or
+        ``Type: message``), ``resumed`` (False), ``wall_s`` [s] and ``run_dir``.
+    """
+    t0 = time.perf_counter()
+    try:
+        from testbed.sim.experiment import run_scenario
+
+        result = run_scenario(job.scenario, job.controller, job.seed, job.run_dir, rerun=job.rerun)
+        return _row(job, result.metrics, wall=time.perf_counter() - t0)
+    except Exception as exc:  # a failed run is data, not a reason to stop the sweep
+        msg = f"{type(exc).__name__}: {exc}".replace("\n", " ")
+        return _row(job, {}, msg, time.perf_counter() - t0)
+
+
+def _same_scenario(run_dir: Path, scenario: Scenario) -> bool:
+    """Whether the run directory's resolved scenario is this one (seed aside)."""
+    path = run_dir / "scenario.toml"
+    try:
+        with path.open("rb") as fh:
+            stored = tomllib.load(fh)
+    except (OSError, tomllib.TOMLDecodeError):
+        return False
+    mine = tomllib.loads(scenario.to_toml())
+    # The seed and controller list may be resolved per run; the run dir's path names them.
+    for d in (stored, mine):
+        d.pop("seed", None)
+        d.pop("controllers", None)
+    return stored == mine
+
+
+def completed_row(job: Job) -> dict[str, Any] | None:
+    """The summary row of a job whose run directory is complete, else None.
+
+    Complete: ``metrics.json`` is there, the stored resolved scenario is the job's (seed aside),
+    and ``recording.rrd`` too when the job asks for one.
+    """
+    run_dir = Path(job.run_dir)
+    metrics_path = run_dir / "metrics.json"
+    if not metrics_path.is_file() or not _same_scenario(run_dir, job.scenario):
+        return None
+    if job.rerun and not (run_dir / "recording.rrd").is_file():
+        return None  # asked for a recording this time
+    try:
+        metrics = json.loads(metrics_path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    return _row(job, metrics, resumed=True)
+
+
+class Progress:
+    """A one-line progress bar on stderr: done/total, failures, elapsed time, ETA.
+
+    On a terminal the line is redrawn in place; elsewhere (logs, CI) a line is printed at
+    every tenth of the sweep, so logs stay short.
+    """
+
+    def __init__(self, total: int, enabled: bool = True, stream: IO[str] | None = None) -> None:
+        self.total = total
+        self.enabled = enabled and total > 0
+        self.stream = stream or sys.stderr
+        self.done = 0
+        self.failed = 0
+        self.resumed = 0
+        self.t0 = time.monotonic()
+        self._tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self._last_decile = -1
+
+    @staticmethod
+    def _clock(seconds: float) -> str:
+        if not math.isfinite(seconds):
+            return "--:--"
+        m, s = divmod(round(seconds), 60)
+        h, m = divmod(m, 60)
+        return f"{h}:{m:02d}:{s:02d}" if h else f"{m}:{s:02d}"
+
+    def line(self) -> str:
+        """The current progress line."""
+        elapsed = time.monotonic() - self.t0
+        ran = self.done - self.resumed
+        left = self.total - self.done
+        eta = elapsed / ran * left if ran else (0.0 if not left else math.inf)
+        width = 24
+        filled = int(width * self.done / self.total) if self.total else width
+        bar = "#" * filled + "." * (width - filled)
+        extra = f", {self.resumed} resumed" if self.resumed else ""
+        return (
+            f"sweep [{bar}] {self.done}/{self.total} runs, {self.failed} failed{extra}, "
+            f"elapsed {self._clock(elapsed)}, ETA {self._clock(eta)}"
+        )
+
+    def update(self, row: Mapping[str, Any]) -> None:
+        """Count one finished run and redraw."""
+        self.done += 1
+        self.failed += row.get("status") == "error"
+        self.resumed += bool(row.get("resumed"))
+        if not self.enabled:
+            return
+        if self._tty:
+            self.stream.write("\r" + self.line())
+        else:
+            decile = 10 * self.done // self.total
+            if decile == self._last_decile:
+                return
+            self._last_decile = decile
+            self.stream.write(self.line() + "\n")
+        self.stream.flush()
+
+    def close(self) -> None:
+        """End the line."""
+        if self.enabled and self._tty:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+# Thread pools of the numerical libraries, one thread each in a worker: with one worker per core,
+# OpenBLAS's own threads only compete with the other workers (measured on 2 cores: a 2-worker
+# sweep ran no faster than 1 worker until these were set). A value the user set is kept.
+_WORKER_THREAD_ENV = (
+    "OMP_NUM_THREADS",
+    "OPENBLAS_NUM_THREADS",
+    "MKL_NUM_THREADS",
+    "VECLIB_MAXIMUM_THREADS",
+)
+
+
+@contextmanager
+def _single_threaded_children() -> Iterator[None]:
+    """Within the block, processes started from here see one-thread numerical libraries."""
+    saved = {k: os.environ.get(k) for k in _WORKER_THREAD_ENV}
+    for k in _WORKER_THREAD_ENV:
+        os.environ.setdefault(k, "1")
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def _mp_context() -> multiprocessing.context.BaseContext:
+    """Fresh interpreters for the workers, never a fork of this (possibly threaded) process.
+
+    Where available a fork server is used: it imports the experiment machinery once and forks
+    clean workers from itself, so a pool starts in milliseconds instead of re-importing MuJoCo,
+    cvxpy and numba in every worker; elsewhere plain spawn.
+    """
+    if "forkserver" in multiprocessing.get_all_start_methods():
+        ctx = multiprocessing.get_context("forkserver")
+        ctx.set_forkserver_preload(["testbed.sim.experiment", "testbed.sim.sweep"])
+        return ctx
+    return multiprocessing.get_context("spawn")
+
+
+def _execute_local(
+    jobs: Sequence[Job],
+    workers: int,
+    on_row: Callable[[int, dict[str, Any]], None],
+    fn: Callable[[Job], dict[str, Any]] = run_job,
+) -> None:
+    """Run jobs in fresh local processes, calling ``on_row(index, row)`` as each finishes.
+
+    At most two jobs per worker are in flight, so nothing grows with the sweep's length. When a
+    worker process dies the pool is rebuilt; the jobs that were in flight with it go back in the
+    queue, marked suspect, and a suspect runs alone, so a job that kills its process is the only
+    one recorded as failed for it.
+    """
+    with _single_threaded_children():
+        _run_pools(jobs, workers, on_row, fn)
+
+
+def _run_pools(
+    jobs: Sequence[Job],
+    workers: int,
+    on_row: Callable[[int, dict[str, Any]], None],
+    fn: Callable[[Job], dict[str, Any]],
+) -> None:
+    """The body of :func:`_execute_local`: pools rebuilt until every job has a row."""
+    ctx = _mp_context()
+    queue: deque[tuple[int, bool]] = deque((i, False) for i in range(len(jobs)))
+    while queue:
+        broken = False
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            in_flight: dict[Future, tuple[int, bool]] = {}
+            while queue or in_flight:
+                # A suspect runs alone: wait until the pool is idle, then submit only it.
+                while queue and len(in_flight) < 2 * workers:
+                    i, suspect = queue[0]
+                    if (suspect and in_flight) or any(s for _, s in in_flight.values()):
+                        break
+                    queue.popleft()
+                    in_flight[pool.submit(fn, jobs[i])] = (i, suspect)
+                done, _ = wait(in_flight, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    i, suspect = in_flight.pop(fut)
+                    try:
+                        on_row(i, fut.result())
+                    except BrokenProcessPool:
+                        broken = True
+                        if suspect:
+                            row = _row(jobs[i], {}, "worker process died")
+                            on_row(i, row)
+                        else:
+                            queue.appendleft((i, True))
+                if broken:
+                    for fut, (i, _) in in_flight.items():
+                        fut.cancel()
+                        queue.appendleft((i, True))
+                    break
+        if not broken:
+            return
+
+
+def _execute_dask(
+    jobs: Sequence[Job],
+    scheduler: str,
+    on_row: Callable[[int, dict[str, Any]], None],
+    fn: Callable[[Job], dict[str, Any]] = run_job,
+) -> None:
+    """Run jobs on the Dask cluster at ``scheduler``, calling ``on_row`` as each finishes."""
+    from distributed import Client, as_completed
+
+    with Client(scheduler) as client:
+        n_workers = max(len(client.scheduler_info().get("workers", {})), 1)
+        limit = 2 * n_workers
+        pending = iter(range(len(jobs)))
+        index: dict[str, int] = {}
+
+        def submit(i: int):
+            fut = client.submit(fn, jobs[i], pure=False)
+            index[fut.key] = i
+            return fut
+
+        first = [submit(i) for i, _ in zip(pending, range(limit), strict=False)]
+        seq = as_completed(first)
+        for fut in seq:
+            i = index.pop(fut.key)
+            try:
+                row = fut.result()
+            except Exception as exc:  # a lost worker (KilledWorker) or a transport error
+                row = _row(jobs[i], {}, f"{type(exc).__name__}: {exc}")
+            fut.release()
+            on_row(i, row)
+            nxt = next(pending, None)
+            if nxt is not None:
+                seq.add(submit(nxt))
+
+
+def plan_jobs(
+    scenarios: Sequence[str | os.PathLike[str] | Scenario],
+    controllers: Sequence[str] | Mapping[str, Sequence[str]] | None,
+    seeds: int | Iterable[int] | None,
+    out_dir: str | os.PathLike[str],
+    rerun: bool | str = False,
+) -> list[Job]:
+    """The sweep's jobs, in order: scenario, controller, seed.
+
+    Args:
+        scenarios: shipped names, TOML paths or :class:`Scenario` objects.
+        controllers: names for every scenario; a mapping scenario name → names; or None for
+            each scenario's own ``controllers``.
+        seeds: N for seeds 0..N-1; an iterable of seeds; None for each scenario's ``seeds``.
+        out_dir: the sweep directory.
+        rerun: write Rerun recordings: True for every run, False for none, ``"first"`` for the
+            first seed of each scenario × controller.
+
+    Raises:
+        ValueError: unknown scenario or controller, bad seeds, or two scenarios of one name.
+    """
+    if rerun not in (True, False, "first"):
+        raise ValueError(f"rerun: got {rerun!r}; allowed: True, False, 'first'")
+    loaded = [s if isinstance(s, Scenario) else load_scenario(s) for s in scenarios]
+    if not loaded:
+        raise ValueError("scenarios: name at least one scenario")
+    names = [s.name for s in loaded]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise ValueError(f"scenarios: two scenarios named {dup[0]!r} would share run directories")
+    if isinstance(controllers, Mapping):
+        unknown = sorted(set(controllers) - set(names))
+        if unknown:
+            raise ValueError(f"controllers: no scenario named {unknown[0]!r} in the sweep")
+    jobs = []
+    for sc in loaded:
+        if controllers is None:
+            names_c = list(sc.controllers)
+        elif isinstance(controllers, Mapping):
+            names_c = list(controllers.get(sc.name, sc.controllers))
+        else:
+            names_c = list(controllers)
+        if not names_c:
+            raise ValueError(f"controllers: none given for scenario {sc.name!r}")
+        for c in names_c:
+            if c not in CONTROLLER_NAMES:
+                raise ValueError(
+                    f"controllers: unknown controller {c!r}; allowed: {', '.join(CONTROLLER_NAMES)}"
+                )
+        if seeds is None:
+            seed_list = list(range(sc.seeds))
+        elif isinstance(seeds, int) and not isinstance(seeds, bool):
+            if seeds < 1:
+                raise ValueError(f"seeds: must be >= 1, got {seeds}")
+            seed_list = list(range(seeds))
+        else:
+            seed_list = [int(s) for s in seeds]
+            if (
+                not seed_list
+                or any(s < 0 for s in seed_list)
+                or len(set(seed_list)) < len(seed_list)
+            ):
+                raise ValueError(f"seeds: must be distinct integers >= 0, got {seed_list}")
+        for c in dict.fromkeys(names_c):
+            for k, seed in enumerate(seed_list):
+                record = rerun is True or (rerun == "first" and k == 0)
+                run_dir = run_dir_for(out_dir, sc.name, c, seed)
+                jobs.append(Job(sc, c, seed, str(run_dir), record))
+    return jobs
+
+
+def _write_text(path: Path, text: str) -> None:
+    """Write a file atomically (a temporary file renamed at the end)."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}-", dir=path.parent)
+    os.chmod(tmp, _FILE_MODE)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def _summary_frame(rows: Sequence[dict[str, Any]]) -> pd.DataFrame:
+    df = pd.DataFrame(list(rows))
+    for key in SUMMARY_KEYS:
+        if key not in df.columns:
+            df[key] = pd.Series(dtype=object)
+    df["error"] = df["error"].fillna("").astype(str)
+    # A run that failed before it produced metrics has none: its metric columns are empty, and
+    # it counts as diverged, like a run that raised inside the experiment.
+    for key in HEADLINE_METRICS:
+        if key not in df.columns:
+            df[key] = float("nan")
+    metric_cols = list(HEADLINE_METRICS)
+    rest = [c for c in df.columns if c not in SUMMARY_KEYS and c not in metric_cols]
+    failed = df["status"].eq("error")
+    df["diverged"] = df["diverged"].astype("boolean").fillna(failed).astype(bool)
+    # Identity columns and the run's identity inside metrics.json are the same; keep one copy.
+    rest = [c for c in rest if c not in ("wall_time_s",)]
+    return df[[*SUMMARY_KEYS[:5], *metric_cols, *rest, *SUMMARY_KEYS[5:]]]
+
+
+def read_timeseries(run_dir: str | os.PathLike[str], columns: Sequence[str]) -> pd.DataFrame:
+    """The listed columns of a run directory's per-step table (CSV or Parquet)."""
+    run_dir = Path(run_dir)
+    if (run_dir / "timeseries.parquet").is_file():
+        return pd.read_parquet(run_dir / "timeseries.parquet", columns=list(columns))
+    return pd.read_csv(run_dir / "timeseries.csv", usecols=list(columns))
+
+
+def write_reports(
+    summary: pd.DataFrame,
+    out_dir: str | os.PathLike[str],
+    scenarios: Mapping[str, Scenario] | None = None,
+    title: str | None = None,
+) -> dict[str, Path]:
+    """Write the summary table, box plot and trajectory plot of a sweep into ``out_dir``.
+
+    Args:
+        summary: the sweep's summary frame.
+        out_dir: the sweep directory.
+        scenarios: scenarios by name, for the reference paths (none drawn for a missing one).
+        title: figure title.
+
+    Returns:
+        The written files by kind: ``summary_md``, ``boxplot``, ``trajectories`` (the last
+        only when some run finished).
+    """
+    from testbed.review import report
+
+    out = Path(out_dir)
+    written: dict[str, Path] = {}
+    table = report.summary_table(summary)
+    _write_text(out / "summary.md", report.table_markdown(table))
+    written["summary_md"] = out / "summary.md"
+    written["boxplot"] = report.plot_boxplot(summary, out / "boxplot.png", title=title)
+    traces = first_seed_traces(summary)
+    if traces:
+        refs = {name: sc.path for name, sc in (scenarios or {}).items()}
+        written["trajectories"] = report.plot_trajectories(
+            traces, out / "trajectories.png", refs, title=title
+        )
+    return written
+
+
+def first_seed_traces(summary: pd.DataFrame) -> list:
+    """The trajectories of the first finished seed of every scenario × controller."""
+    from testbed.review.report import Trace
+
+    ok = summary[summary["error"] == ""]
+    traces = []
+    for (scenario, controller), sel in ok.groupby(["scenario", "controller"], sort=False):
+        row = sel.sort_values("seed").iloc[0]
+        try:
+            frame = read_timeseries(row["run_dir"], ["time", "pos_x", "pos_y", "y_L"])
+        except (OSError, ValueError, KeyError):
+            continue
+        traces.append(
+            Trace(str(scenario), str(controller), int(row["seed"]), frame, bool(row["diverged"]))
+        )
+    return traces
+
+
+def run_sweep(
+    scenarios: Sequence[str | os.PathLike[str] | Scenario],
+    controllers: Sequence[str] | Mapping[str, Sequence[str]] | None,
+    seeds: int | Iterable[int] | None,
+    out_dir: str | os.PathLike[str],
+    workers: int | None = None,
+    scheduler: str | None = None,
+    rerun: bool | str = False,
+    progress: bool = True,
+    reports: bool = True,
+    title: str | None = None,
+    callback: Callable[[dict[str, Any]], None] | None = None,
+) -> pd.DataFrame:
+    """Run every scenario × controller × seed and write the sweep directory.
+
+    Args:
+        scenarios: shipped names, TOML paths or :class:`Scenario` objects (overrides kept).
+        controllers: names for every scenario; a mapping scenario name → names; or None for
+            each scenario's own ``controllers``.
+        seeds: N for seeds 0..N-1; an iterable of seeds; None for each scenario's ``seeds``.
+        out_dir: the sweep directory (created; an existing one is resumed).
+        workers: local worker processes (default: all cores). Ignored with ``scheduler``.
+        scheduler: a Dask scheduler address (``tcp://host:8786``); None runs locally.
+        rerun: Rerun recordings: True for every run, False for none, ``"first"`` for the first
+            seed of each scenario × controller.
+        progress: draw the progress bar on stderr.
+        reports: write ``summary.md``, ``boxplot.png`` and ``trajectories.png``.
+        title: title of the figures.
+        callback: called with each finished run's summary row, in the parent process.
+
+    Returns:
+        The summary frame: one row per run, in plan order, as written to ``summary.csv``.
+
+    Raises:
+        ValueError: bad input (unknown scenario or controller, bad seeds or workers); nothing
+            is written then.
+    """
+    jobs = plan_jobs(scenarios, controllers, seeds, out_dir, rerun)
+    if workers is None:
+        workers = os.cpu_count() or 1
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers: must be an integer >= 1, got {workers!r}")
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"{out}: --out must be a directory, it is a file")
+    out.mkdir(parents=True, exist_ok=True)
+
+    bar = Progress(len(jobs), enabled=progress)
+    rows: list[dict[str, Any] | None] = [None] * len(jobs)
+
+    def on_row(i: int, row: dict[str, Any]) -> None:
+        rows[i] = row
+        bar.update(row)
+        if callback is not None:
+            callback(row)
+
+    todo = []
+    for i, job in enumerate(jobs):
+        row = completed_row(job)
+        if row is None:
+            todo.append(i)
+        else:
+            on_row(i, row)
+    pending = [jobs[i] for i in todo]
+
+    def on_pending(j: int, row: dict[str, Any]) -> None:
+        on_row(todo[j], row)
+
+    try:
+        if pending and scheduler:
+            _execute_dask(pending, scheduler, on_pending)
+        elif pending:
+            _execute_local(pending, min(workers, len(pending)), on_pending)
+    finally:
+        bar.close()
+    summary = _summary_frame([r for r in rows if r is not None])
+    _write_text(out / "summary.csv", summary.to_csv(index=False))
+    if reports:
+        by_name = {j.scenario.name: j.scenario for j in jobs}
+        write_reports(summary, out, by_name, title=title)
+    return summary
+
+
+__all__ = [
+    "Job",
+    "Progress",
+    "completed_row",
+    "plan_jobs",
+    "read_timeseries",
+    "run_dir_for",
+    "run_job",
+    "run_sweep",
+    "write_reports",
+]
