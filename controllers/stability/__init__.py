@@ -1,0 +1,41 @@
+"""Stability certificate of the predictor-observer loop (Theorem 1 + Lemma 1) and CCL gain design."""
+
+from controllers.stability.theorem1 import (
+    Certificate,
+    Channel,
+    DelayRanges,
+    Design,
+    DesignInfeasible,
+    Interconnection,
+    RangeDesign,
+    Uncertainty,
+    certify,
+    design_ccl,
+    design_largest_range,
+    interconnection,
+    lemma1_matrix,
+    predictor_scaling,
+    predictor_scaling_inv,
+    recheck,
+    restrict,
+)
+
+__all__ = [
+    "Certificate",
+    "Channel",
+    "DelayRanges",
+    "Design",
+    "DesignInfeasible",
+    "Interconnection",
+    "RangeDesign",
+    "Uncertainty",
+    "certify",
+    "design_ccl",
+    "design_largest_range",
+    "interconnection",
+    "lemma1_matrix",
+    "predictor_scaling",
+    "predictor_scaling_inv",
+    "recheck",
+    "restrict",
+]
