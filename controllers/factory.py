@@ -7,7 +7,12 @@ import numpy as np
 from controllers.base import Controller, DelayBounds, LinearModelData
 from controllers.lqr import LQRController
 from controllers.mpc import DelayAwareMPC, MPCConfig, MPCController
-from controllers.predictor_observer import ControlLaw, GonzalezController, PredictorObserver
+from controllers.predictor_observer import (
+    ControlLaw,
+    Formulation,
+    GonzalezController,
+    PredictorObserver,
+)
 
 CONTROLLER_NAMES = ("lqr", "mpc", "mpc-delay-aware", "gonzalez", "proposed")
 
@@ -23,6 +28,7 @@ def make_controller(
     mpc: MPCConfig | None = None,
     law: ControlLaw = "s-inverse",
     u_max: float | None = None,
+    formulation: Formulation = "paper",
 ) -> Controller:
     """A controller by name.
 
@@ -37,6 +43,7 @@ def make_controller(
         mpc: MPC design parameters (Table 3 by default).
         law: the predictor-observers' control law.
         u_max: steering saturation of LQR and the predictor-observers [rad] (None: none).
+        formulation: the predictor-observers' arithmetic, ``paper`` or ``state``.
 
     Raises:
         ValueError: for an unknown name (listing the allowed ones) or bad gains.
@@ -48,7 +55,7 @@ def make_controller(
     if name == "mpc-delay-aware":
         return DelayAwareMPC(model, input_bounds, mpc, max_output_delay=max(output_bounds.high, 1))
     if name == "proposed":
-        return PredictorObserver(model, K, L, output_bounds, input_bounds, law=law, u_max=u_max)
+        return PredictorObserver(model, K, L, output_bounds, input_bounds, law, u_max, formulation)
     if name == "gonzalez":
-        return GonzalezController(model, K, L, output_bounds, input_bounds, law=law, u_max=u_max)
+        return GonzalezController(model, K, L, output_bounds, input_bounds, law, u_max, formulation)
     raise ValueError(f"controller: unknown name {name!r}; allowed: {', '.join(CONTROLLER_NAMES)}")

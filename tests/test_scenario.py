@@ -164,6 +164,11 @@ BAD = [
         ["controller.output_bounds", "no packet would ever be usable", "h2^O >= 4"],
     ),
     ("unknown gain set", (("controller", "gains"), "paper-x"), ["controller.gains", "paper-sim"]),
+    (
+        "unknown formulation",
+        (("controller", "formulation"), "exact"),
+        ["controller.formulation", "'exact'", "allowed: paper, state"],
+    ),
 ]
 
 
@@ -176,6 +181,18 @@ def test_bad_scenario_names_file_key_and_allowed(tmp_path, what, edit, expect):
     assert msg.startswith(str(f)), msg
     for text in expect:
         assert text in msg, (text, msg)
+
+
+def test_paper_formulation_where_s_is_singular_in_float64_is_refused_by_name(tmp_path):
+    doc = _edit(_doc("paper-field"), ("controller", "input_bounds"), [30, 30])
+    f = _write(tmp_path, doc)
+    with pytest.raises(ValueError) as info:
+        load_scenario(f)
+    msg = str(info.value)
+    assert msg.startswith(f"{f}: controller.formulation: 'paper' cannot be used"), msg
+    assert "[30, 30]" in msg and "use formulation 'state'" in msg
+    doc["controller"]["formulation"] = "state"
+    assert load_scenario(_write(tmp_path, doc)).controller.formulation == "state"
 
 
 def test_missing_file_and_unknown_name(tmp_path):

@@ -27,7 +27,13 @@ TARGETS_US = {
 }
 
 
-def _controller_step_time(name: str, repeat: int) -> float:
+def _controller_step_time(
+    name: str,
+    repeat: int,
+    output_bounds: tuple[int, int] = (4, 7),
+    input_bounds: tuple[int, int] = (3, 5),
+    formulation: str = "paper",
+) -> float:
     p = load_vehicle("hatchback").lateral
     g = load_gains("paper-sim")
     model = LinearModelData.of(LateralModel.from_params(p))
@@ -35,14 +41,17 @@ def _controller_step_time(name: str, repeat: int) -> float:
     if name == "mpc (cvxpy backend)":
         c = MPCController(model, backend="cvxpy")
     else:
-        c = make_controller(name, model, g.K_lqr, g.K, g.L, DelayBounds(4, 7), DelayBounds(3, 5))
+        c = make_controller(
+            name, model, g.K_lqr, g.K, g.L, DelayBounds(*output_bounds),
+            DelayBounds(*input_bounds), formulation=formulation,  # type: ignore[arg-type]
+        )  # fmt: skip
     c.reset(n_steps, np.linspace(0.0, 0.02, n_steps))
     if c.needs_oracle:
         c.attach_oracle(np.linspace(-0.01, 0.01, n_steps))
     rng = np.random.default_rng(0)
     ys = rng.normal(0.0, [0.01, 0.01, 0.02, 0.3], size=(n_steps, 4))
-    delays = rng.integers(4, 8, size=n_steps)
-    state = {"k": 10}
+    delays = rng.integers(output_bounds[0], output_bounds[1] + 1, size=n_steps)
+    state = {"k": output_bounds[1] + 3}
 
     def one_step() -> None:
         k = state["k"]
@@ -90,6 +99,19 @@ def rows(quick: bool = False) -> list[BenchRow]:
                 f"<= {target:g} us" if target else "",
                 (us <= target) if target else None,
                 f"median of {repeat} steps, hatchback Table 2, d^O in [4,7], d^I in [3,5]",
+            )
+        )
+    for name in ("proposed", "gonzalez"):  # long delays: the formulation without A^{-h}
+        repeat = 300 if quick else 3000
+        us = _controller_step_time(name, repeat, (30, 40), (30, 40), "state") * 1e6
+        out.append(
+            BenchRow(
+                f"controller step: {name} (state formulation, h2 = 40)",
+                us,
+                "us",
+                "<= 20 us",
+                us <= 20.0,
+                f"median of {repeat} steps, hatchback Table 2, d^O in [30,40], d^I in [30,40]",
             )
         )
     ms = _linear_run_time(2 if quick else 5) * 1e3

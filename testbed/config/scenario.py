@@ -101,6 +101,7 @@ TyreMode = Literal["magic-formula", "native"]
 PLANT_KINDS = ("mujoco", "linear")
 TYRE_MODES = ("magic-formula", "native")
 LAWS = ("s-inverse", "literal")
+FORMULATIONS = ("paper", "state")
 RULES = ("freshest", "delay-line")
 DELAY_KINDS = ("constant", "uniform", "sum")
 _NAME_RE = re.compile(r"^[A-Za-z0-9_.-]+$")
@@ -216,6 +217,9 @@ class ControllerConfig:
         output_bounds: [h1^O, h2^O] the controllers are told, None for the uplink's bounds.
         input_bounds: [h1^I, h2^I] the controllers are told, None for the downlink's bounds.
         law: the predictor-observers' control law.
+        formulation: the predictor-observers' arithmetic: ``paper`` (the paper's coordinates
+            Z with A^{-h}, the default) or ``state`` (the same commands computed without
+            A^{-h}; needed for long delays, see docs/predictor-observer-numerics.md).
         u_max: steering saturation of LQR and the predictor-observers [rad], None for none.
         mpc: MPC design parameters.
     """
@@ -226,6 +230,7 @@ class ControllerConfig:
     output_bounds: DelayBounds | None = None
     input_bounds: DelayBounds | None = None
     law: str = "s-inverse"
+    formulation: str = "paper"
     u_max: float | None = None
     mpc: MPCConfig = field(default_factory=MPCConfig)
 
@@ -239,6 +244,10 @@ class ControllerConfig:
             )
         if self.law not in LAWS:
             raise ValueError(f"law: got {self.law!r}; allowed: {', '.join(LAWS)}")
+        if self.formulation not in FORMULATIONS:
+            raise ValueError(
+                f"formulation: got {self.formulation!r}; allowed: {', '.join(FORMULATIONS)}"
+            )
         if self.u_max is not None:
             _positive(self.u_max, "u_max", upper=1.5, unit="rad")
         try:
@@ -345,6 +354,14 @@ class Scenario:
                 f"controller.output_bounds: h2^O = {told.high} is below the uplink's smallest "
                 f"delay {h1_up}, so no packet would ever be usable; allowed: h2^O >= {h1_up}"
             )
+        # The paper's formulation needs S = (A^-h1 + A^-h2)/2 invertible in float64.
+        if self.controller.formulation == "paper" and {"proposed", "gonzalez"} & set(
+            self.controllers
+        ):
+            try:
+                self.build_controller("proposed")
+            except ValueError as exc:
+                raise ValueError(f"controller.{exc}") from None
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Scenario):
@@ -505,6 +522,7 @@ class Scenario:
             mpc=self.mpc,
             law=self.law,  # type: ignore[arg-type]
             u_max=self.controller.u_max,
+            formulation=self.controller.formulation,  # type: ignore[arg-type]
         )
 
     def with_overrides(
@@ -557,6 +575,7 @@ class Scenario:
             "output_bounds": [self.output_bounds.low, self.output_bounds.high],
             "input_bounds": [self.input_bounds.low, self.input_bounds.high],
             "law": c.law,
+            "formulation": c.formulation,
             "mpc": {
                 "output_weights": list(c.mpc.output_weights),
                 "input_weight": float(c.mpc.input_weight),
@@ -677,6 +696,7 @@ _CONTROLLER = {
     "output_bounds",
     "input_bounds",
     "law",
+    "formulation",
     "u_max",
     "mpc",
 }
@@ -909,6 +929,8 @@ def _scenario_from_dict(data: dict[str, Any], source: str, base: Path | None) ->
             ck[key] = _bounds(ctl[key], f"controller.{key}")
     if "law" in ctl:
         ck["law"] = _typed(ctl, "law", "str", "controller")
+    if "formulation" in ctl:
+        ck["formulation"] = _typed(ctl, "formulation", "str", "controller")
     if "u_max" in ctl:
         ck["u_max"] = _typed(ctl, "u_max", "number", "controller")
     if "mpc" in ctl:
