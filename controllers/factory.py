@@ -1,4 +1,4 @@
-"""Build a controller by its name (the names of DESIGN.md §5)."""
+"""Build a controller by its name (the names of docs/architecture.md §7)."""
 
 from __future__ import annotations
 

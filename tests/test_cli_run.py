@@ -13,7 +13,7 @@ import tomli_w
 from rerun.chunk import RrdReader
 
 from testbed.cli import main
-from testbed.config.scenario import Scenario, load_scenario, shipped_scenarios
+from testbed.config import Scenario, load_scenario, shipped_scenarios
 from testbed.plant.linear import LinearPlant
 from testbed.sim.experiment import run_scenario
 from testbed.sim.loop import RunLog

@@ -254,7 +254,7 @@ def test_outputs_a_parameter_set_a_scenario_can_use(tmp_path: Path) -> None:
     data = json.loads((out / "identification.json").read_text())
     assert set(data["estimates"]) == {"c_f", "c_r"}
     # The set drives a scenario's controllers.
-    from testbed.config.scenario import load_scenario
+    from testbed.config import load_scenario
 
     scen_file = tmp_path / "scen.toml"
     scen_file.write_text(

@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from testbed.config.scenario import load_scenario
+from testbed.config import load_scenario
 from testbed.plant.lateral_model import STATE_NAMES_4
 from testbed.sim.experiment import run_scenario
 from testbed.sim.loop import RunLog

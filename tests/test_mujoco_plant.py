@@ -6,7 +6,7 @@ import pytest
 
 from testbed.plant.base import InitialCondition, Plant, SensorNoise
 from testbed.plant.lateral_model import continuous_matrices
-from testbed.plant.mujoco.plant import MujocoPlant, SpeedHold, SteeringActuator, Timing
+from testbed.plant.mujoco import MujocoPlant, SpeedHold, SteeringActuator, Timing
 from testbed.plant.road import lane_change, straight
 
 G = 9.81

@@ -7,7 +7,7 @@ import pytest
 import tomli_w
 
 from controllers.factory import CONTROLLER_NAMES
-from testbed.config.scenario import (
+from testbed.config import (
     Scenario,
     load_scenario,
     scenario_from_dict,

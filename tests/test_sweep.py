@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from testbed.config.scenario import load_scenario
+from testbed.config import load_scenario
 from testbed.plant.road import lane_change
 from testbed.review import report
 from testbed.sim import sweep

@@ -46,7 +46,7 @@ def _timed_sweep(scenario, seeds: int, workers: int, root: Path, tag: str) -> fl
 
 def rows(quick: bool = False) -> list[BenchRow]:
     """The sweep figures (``quick``: shorter runs, a 100-run memory sweep)."""
-    from testbed.config.scenario import load_scenario
+    from testbed.config import load_scenario
     from testbed.sim.experiment import run_scenario
 
     duration = 20.0 if quick else 60.0

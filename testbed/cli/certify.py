@@ -173,7 +173,7 @@ def problem_from_args(args: argparse.Namespace) -> Problem:
     )
     name = "explicit"
     if args.scenario:
-        from testbed.config.scenario import load_scenario
+        from testbed.config import load_scenario
 
         sc = load_scenario(args.scenario)
         name = sc.name

@@ -38,8 +38,8 @@ def _table(rows: list[tuple[str, ...]]) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Print the lists."""
+    from testbed.config import load_scenario, shipped_scenarios
     from testbed.config.params import GAINS_DIR, VEHICLES_DIR, load_gains, load_vehicle
-    from testbed.config.scenario import load_scenario, shipped_scenarios
 
     rows: list[tuple[str, ...]] = [
         (
@@ -67,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
                 s["controllers"],
             )
         )
-    print("Scenarios (testbed/scenarios/):")
+    print("Scenarios (testbed/config/scenarios/):")
     print(_table(rows))
     print()
     print("Controllers:")

@@ -472,7 +472,7 @@ def reproduce(
     Returns:
         The :class:`Reproduction`.
     """
-    from testbed.config.scenario import load_scenario
+    from testbed.config import load_scenario
     from testbed.sim.sweep import _write_text, run_sweep
 
     if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:

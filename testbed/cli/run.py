@@ -83,7 +83,7 @@ def format_metrics(metrics: dict[str, Any]) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Run the scenario; 0 when the run completed (diverged or not), 1 when it failed."""
-    from testbed.config.scenario import load_scenario
+    from testbed.config import load_scenario
     from testbed.sim.experiment import run_scenario
 
     scenario = load_scenario(args.scenario)

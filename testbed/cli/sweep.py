@@ -72,7 +72,7 @@ def default_out(kind: str, names: list[str]) -> Path:
 
 def run(args: argparse.Namespace) -> int:
     """Run the sweep; exit code 1 when any run failed, 0 otherwise."""
-    from testbed.config.scenario import load_scenario
+    from testbed.config import load_scenario
     from testbed.review import report
     from testbed.sim.sweep import run_sweep
 

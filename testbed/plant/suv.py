@@ -22,20 +22,19 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
 
 import mujoco
 import numpy as np
 
 from testbed.config.params import ASSETS, VehicleParams
 from testbed.plant.road import ReferencePath
+from testbed.plant.tyre import TyreMode
 
 SUV_DIR = ASSETS / "suv"
 SCENE_XML = SUV_DIR / "scene.xml"
 CORNERS = ("fl", "fr", "rl", "rr")
 GRAVITY = 9.81  # [m/s^2], MuJoCo's default |g|
 
-TyreMode = Literal["magic-formula", "native"]
 
 _KNUCKLE_SHARE = 0.3
 _ROLL_FRACTION = 0.3

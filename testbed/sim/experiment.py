@@ -1,6 +1,6 @@
 """One experiment run: scenario + controller + seed → RunLog, metrics and a run directory.
 
-A run directory (DESIGN.md §5) holds:
+A run directory (docs/architecture.md §7) holds:
 
 * ``scenario.toml`` — the resolved scenario (vehicles and gains inline), with this run's seed;
 * ``timeseries.csv`` — the RunLog frame, one row per control step;
@@ -31,7 +31,7 @@ from typing import Any
 import pandas as pd
 
 from controllers.factory import CONTROLLER_NAMES
-from testbed.config.scenario import Scenario, load_scenario
+from testbed.config import Scenario, load_scenario
 from testbed.sim.loop import RunLog, run_closed_loop
 from testbed.sim.metrics import compute_metrics
 

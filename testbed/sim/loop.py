@@ -1,6 +1,6 @@
 """The closed loop: the one place where plant, channels and controller meet.
 
-One control cycle k (DESIGN.md §2):
+One control cycle k (docs/architecture.md §2):
 
 1. the sensor samples the plant at t_k, adds noise, stamps the packet with k → uplink;
 2. the uplink delivers what arrives at k; the controller holds the freshest packet;

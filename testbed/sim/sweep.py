@@ -1,6 +1,6 @@
 """Many runs: scenarios × controllers × seeds, in local processes or on a Dask cluster.
 
-A sweep directory (DESIGN.md §5) holds::
+A sweep directory (docs/architecture.md §7) holds::
 
     summary.csv          one row per run: scenario, controller, seed, status, error, metrics
     summary.md           the summary table (median, IQR, diverged count per scenario × controller)
@@ -42,11 +42,11 @@ from typing import IO, Any
 import pandas as pd
 
 from controllers.factory import CONTROLLER_NAMES
-from testbed.config.scenario import Scenario, load_scenario
+from testbed.config import Scenario, load_scenario
 
 SUMMARY_KEYS = ("scenario", "controller", "seed", "status", "error", "resumed", "wall_s", "run_dir")
 _FILE_MODE = 0o644  # what open() gives under the usual umask; mkstemp's default is 0o600
-# Metrics shown first in summary.csv (DESIGN.md §5); any other scalar metric follows.
+# Metrics shown first in summary.csv (docs/architecture.md §7); any other scalar metric follows.
 HEADLINE_METRICS = (
     "mean_abs_y_L",
     "mean_abs_psi_L",

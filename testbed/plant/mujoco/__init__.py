@@ -1,5 +1,6 @@
 """The MuJoCo plant: the SUV with Magic Formula tyres, its actuator and sensors."""
 
-from testbed.plant.mujoco.plant import MujocoPlant, SpeedHold, SteeringActuator
+from testbed.plant.mujoco.actuators import SpeedHold, SteeringActuator, Timing
+from testbed.plant.mujoco.plant import MujocoPlant
 
-__all__ = ["MujocoPlant", "SpeedHold", "SteeringActuator"]
+__all__ = ["MujocoPlant", "SpeedHold", "SteeringActuator", "Timing"]

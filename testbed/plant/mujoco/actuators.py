@@ -1,0 +1,98 @@
+"""What the MuJoCo plant is made of besides the SUV: steering actuator, speed hold, timing."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from testbed.config.params import BodyParams
+
+__all__ = ["SpeedHold", "SteeringActuator", "Timing"]
+
+
+@dataclass(frozen=True)
+class SteeringActuator:
+    """An electric power steering seen from the road wheels.
+
+    Command → dead time → rate limit → first-order lag (all three time-invariant, so the order of
+    the dead time among them does not matter).
+
+    Attributes:
+        rate_limit: largest road-wheel steering rate [rad/s].
+        time_constant: first-order lag [s]; 0 for none.
+        dead_time: pure delay [s]; rounded to whole physics steps.
+        max_angle: largest road-wheel angle of the bicycle model [rad].
+    """
+
+    rate_limit: float = 1.0
+    time_constant: float = 0.05
+    dead_time: float = 0.0
+    max_angle: float = 0.6
+
+    def __post_init__(self) -> None:
+        for name in ("rate_limit", "max_angle"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"steering.{name}: must be a finite number > 0, got {value!r}")
+        for name in ("time_constant", "dead_time"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"steering.{name}: must be a finite number >= 0, got {value!r}")
+
+    @classmethod
+    def from_body(cls, body: BodyParams) -> SteeringActuator:
+        """The actuator documented in a parameter set's body table."""
+        return cls(
+            body.steer_rate_max, body.steer_time_constant, body.steer_dead_time, body.steer_max
+        )
+
+
+@dataclass(frozen=True)
+class SpeedHold:
+    """PI drive-torque controller holding the longitudinal speed; torque split to four wheels.
+
+    The force demand is m (k_p e + k_i ∫e) with e the speed error, limited to μ m g.
+
+    Attributes:
+        kp: proportional gain [1/s].
+        ki: integral gain [1/s^2].
+    """
+
+    kp: float = 2.0
+    ki: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("kp", "ki"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"speed_hold.{name}: must be a finite number >= 0, got {value!r}")
+
+
+@dataclass(frozen=True)
+class Timing:
+    """Physics step and control period, the second an integer multiple of the first.
+
+    Attributes:
+        control_period: T_c [s].
+        physics_step: MuJoCo time step [s].
+    """
+
+    control_period: float = 0.05
+    physics_step: float = 0.002
+
+    def __post_init__(self) -> None:
+        for name in ("control_period", "physics_step"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name}: must be a finite number > 0 s, got {value!r}")
+        ratio = self.control_period / self.physics_step
+        if abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1:
+            raise ValueError(
+                f"control_period: {self.control_period} s must be an integer multiple of "
+                f"physics_step {self.physics_step} s"
+            )
+
+    @property
+    def substeps(self) -> int:
+        """Physics steps per control period."""
+        return round(self.control_period / self.physics_step)
