@@ -16,6 +16,7 @@ import pytest
 from testbed.config import load_scenario
 from testbed.plant.road import lane_change
 from testbed.review import report
+from testbed.review.sweep_report import write_reports
 from testbed.sim import sweep
 
 DURATION = 2.0  # [s] 40 control steps: enough for the metrics, quick on the linear plant
@@ -30,6 +31,7 @@ def tiny():
 def swept(tiny, tmp_path_factory):
     out = tmp_path_factory.mktemp("sweep") / "s"
     summary = sweep.run_sweep([tiny], ["lqr", "proposed"], 2, out, workers=2, progress=False)
+    write_reports(summary, out, {tiny.name: tiny})
     return out, summary
 
 
@@ -103,6 +105,7 @@ def test_a_failing_run_is_recorded_and_the_sweep_goes_on(tiny, tmp_path):
     blocker.parent.mkdir(parents=True)
     blocker.write_text("not a directory")
     summary = sweep.run_sweep([tiny], ["lqr"], 3, out, workers=2, progress=False)
+    write_reports(summary, out, {tiny.name: tiny})
     by_seed = summary.set_index("seed")
     assert by_seed.loc[1, "status"] == "error"
     assert "ValueError" in by_seed.loc[1, "error"] and "not a directory" in by_seed.loc[1, "error"]
@@ -120,6 +123,7 @@ def test_a_sweep_in_which_every_run_fails_still_reports(tiny, tmp_path):
         blocker.parent.mkdir(parents=True, exist_ok=True)
         blocker.write_text("not a directory")
     summary = sweep.run_sweep([tiny], ["lqr"], 2, out, workers=1, progress=False)
+    write_reports(summary, out, {tiny.name: tiny})
     assert (summary["status"] == "error").all()
     assert summary["diverged"].all()  # a failed run never counts as a good one
     assert summary["mean_abs_y_L"].isna().all()

@@ -35,9 +35,7 @@ def _timed_sweep(scenario, seeds: int, workers: int, root: Path, tag: str) -> fl
     from testbed.sim.sweep import run_sweep
 
     t0 = time.perf_counter()
-    summary = run_sweep(
-        [scenario], list(CONTROLLERS), seeds, root / tag, workers, progress=False, reports=False
-    )
+    summary = run_sweep([scenario], list(CONTROLLERS), seeds, root / tag, workers, progress=False)
     wall = time.perf_counter() - t0
     if (summary["status"] == "error").any():
         raise RuntimeError(f"bench sweep {tag}: a run failed: {summary['error'].iloc[0]}")
@@ -109,7 +107,6 @@ def rows(quick: bool = False) -> list[BenchRow]:
             root / "memory",
             cores,
             progress=False,
-            reports=False,
             callback=sample,
         )
         growth = samples[-1] - samples[19]

@@ -74,6 +74,7 @@ def run(args: argparse.Namespace) -> int:
     """Run the sweep; exit code 1 when any run failed, 0 otherwise."""
     from testbed.config import load_scenario
     from testbed.review import report
+    from testbed.review.sweep_report import write_reports
     from testbed.sim.sweep import run_sweep
 
     scenarios = [load_scenario(s) for s in args.scenarios]
@@ -91,6 +92,7 @@ def run(args: argparse.Namespace) -> int:
         rerun=False if args.no_rerun else {"all": True, "first": "first"}[args.rerun],
         progress=not args.no_progress,
     )
+    write_reports(summary, out, {s.name: s for s in scenarios})
     print(report.table_text(report.summary_table(summary)))
     failed = summary[summary["status"] == "error"]
     for r in failed.itertuples(index=False):

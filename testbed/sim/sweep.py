@@ -438,7 +438,7 @@ def plan_jobs(
     return jobs
 
 
-def _write_text(path: Path, text: str) -> None:
+def atomic_write_text(path: Path, text: str) -> None:
     """Write a file atomically (a temporary file renamed at the end)."""
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}-", dir=path.parent)
     os.chmod(tmp, _FILE_MODE)
@@ -479,59 +479,6 @@ def read_timeseries(run_dir: str | os.PathLike[str], columns: Sequence[str]) -> 
     return pd.read_csv(run_dir / "timeseries.csv", usecols=list(columns))
 
 
-def write_reports(
-    summary: pd.DataFrame,
-    out_dir: str | os.PathLike[str],
-    scenarios: Mapping[str, Scenario] | None = None,
-    title: str | None = None,
-) -> dict[str, Path]:
-    """Write the summary table, box plot and trajectory plot of a sweep into ``out_dir``.
-
-    Args:
-        summary: the sweep's summary frame.
-        out_dir: the sweep directory.
-        scenarios: scenarios by name, for the reference paths (none drawn for a missing one).
-        title: figure title.
-
-    Returns:
-        The written files by kind: ``summary_md``, ``boxplot``, ``trajectories`` (the last
-        only when some run finished).
-    """
-    from testbed.review import report
-
-    out = Path(out_dir)
-    written: dict[str, Path] = {}
-    table = report.summary_table(summary)
-    _write_text(out / "summary.md", report.table_markdown(table))
-    written["summary_md"] = out / "summary.md"
-    written["boxplot"] = report.plot_boxplot(summary, out / "boxplot.png", title=title)
-    traces = first_seed_traces(summary)
-    if traces:
-        refs = {name: sc.path for name, sc in (scenarios or {}).items()}
-        written["trajectories"] = report.plot_trajectories(
-            traces, out / "trajectories.png", refs, title=title
-        )
-    return written
-
-
-def first_seed_traces(summary: pd.DataFrame) -> list:
-    """The trajectories of the first finished seed of every scenario × controller."""
-    from testbed.review.report import Trace
-
-    ok = summary[summary["error"] == ""]
-    traces = []
-    for (scenario, controller), sel in ok.groupby(["scenario", "controller"], sort=False):
-        row = sel.sort_values("seed").iloc[0]
-        try:
-            frame = read_timeseries(row["run_dir"], ["time", "pos_x", "pos_y", "y_L"])
-        except (OSError, ValueError, KeyError):
-            continue
-        traces.append(
-            Trace(str(scenario), str(controller), int(row["seed"]), frame, bool(row["diverged"]))
-        )
-    return traces
-
-
 def run_sweep(
     scenarios: Sequence[str | os.PathLike[str] | Scenario],
     controllers: Sequence[str] | Mapping[str, Sequence[str]] | None,
@@ -541,8 +488,6 @@ def run_sweep(
     scheduler: str | None = None,
     rerun: bool | str = False,
     progress: bool = True,
-    reports: bool = True,
-    title: str | None = None,
     callback: Callable[[dict[str, Any]], None] | None = None,
 ) -> pd.DataFrame:
     """Run every scenario × controller × seed and write the sweep directory.
@@ -558,8 +503,6 @@ def run_sweep(
         rerun: Rerun recordings: True for every run, False for none, ``"first"`` for the first
             seed of each scenario × controller.
         progress: draw the progress bar on stderr.
-        reports: write ``summary.md``, ``boxplot.png`` and ``trajectories.png``.
-        title: title of the figures.
         callback: called with each finished run's summary row, in the parent process.
 
     Returns:
@@ -608,21 +551,18 @@ def run_sweep(
     finally:
         bar.close()
     summary = _summary_frame([r for r in rows if r is not None])
-    _write_text(out / "summary.csv", summary.to_csv(index=False))
-    if reports:
-        by_name = {j.scenario.name: j.scenario for j in jobs}
-        write_reports(summary, out, by_name, title=title)
+    atomic_write_text(out / "summary.csv", summary.to_csv(index=False))
     return summary
 
 
 __all__ = [
     "Job",
     "Progress",
+    "atomic_write_text",
     "completed_row",
     "plan_jobs",
     "read_timeseries",
     "run_dir_for",
     "run_job",
     "run_sweep",
-    "write_reports",
 ]
