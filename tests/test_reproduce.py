@@ -7,8 +7,8 @@ import re
 import pandas as pd
 import pytest
 
+from testbed.analysis.reproduction import EXPERIMENTS, evaluate_claims
 from testbed.cli import main
-from testbed.review.reproduction import EXPERIMENTS, evaluate_claims
 
 CLAIM_KEYS = ("sim-degrade", "sim-track", "sim-equivalent", "field-lqr-delay", "field-proposed")
 

@@ -2,6 +2,12 @@
 
 from __future__ import annotations
 
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
 from controllers import DelayBounds, LinearModelData, make_controller
 from testbed.bench.core import BenchRow
 from testbed.config.params import load_gains, load_vehicle
@@ -9,9 +15,9 @@ from testbed.network.channel import ChannelConfig, DelayModel
 from testbed.plant.base import InitialCondition, SensorNoise
 from testbed.plant.lateral_model import LateralModel
 from testbed.plant.linear import LinearPlant
-from testbed.plant.road import lane_change
-from testbed.review.recording import bench_write
-from testbed.sim.loop import run_closed_loop
+from testbed.plant.road import ReferencePath, lane_change
+from testbed.review.recording import write_recording
+from testbed.sim.loop import RunLog, run_closed_loop
 
 
 def rows(quick: bool = False) -> list[BenchRow]:
@@ -29,3 +35,31 @@ def rows(quick: bool = False) -> list[BenchRow]:
         ChannelConfig(DelayModel.uniform(3, 5), rule="delay-line"), 400, seed=0,
     )  # fmt: skip
     return bench_write(log, path, repeat=3 if quick else 7)
+
+
+def bench_write(runlog: RunLog, path: ReferencePath, repeat: int = 7) -> list[BenchRow]:
+    """Benchmark rows for ``testbed bench``: time and size of one run's recording.
+
+    Args:
+        runlog: the run to record (400 steps for the figure the goal is set for).
+        path: its reference path.
+        repeat: number of writes; the median is reported.
+
+    Returns:
+        Write time [ms] (goal: well under a second for 400 steps) and file size [KiB].
+    """
+    times = []
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "recording.rrd"
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            write_recording(runlog, path, out)
+            times.append(time.perf_counter() - t0)
+        size = out.stat().st_size
+    ms = 1e3 * float(np.median(times))
+    n = len(runlog.frame)
+    how = f"median of {repeat} write_recording calls, {n}-step run"
+    return [
+        BenchRow(f"recording write ({n} steps)", ms, "ms", "<= 250 ms", ms <= 250.0, how),
+        BenchRow(f"recording size ({n} steps)", size / 1024, "KiB", "", None, how),
+    ]

@@ -1,6 +1,6 @@
 """``testbed reproduce``: the paper's two experiments on the MuJoCo plant, and its claims checked.
 
-The experiments, the claims and the report are :mod:`testbed.review.reproduction`; this module
+The experiments, the claims and the report are :mod:`testbed.analysis.reproduction`; this module
 is the command line.
 """
 
@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from testbed.review.reproduction import DEFAULT_SEEDS, reproduce
+from testbed.analysis.reproduction import DEFAULT_SEEDS, reproduce
 
 
 def register(sub: argparse._SubParsersAction) -> None:

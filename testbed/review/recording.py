@@ -23,8 +23,7 @@ Entities (paths without the leading ``/`` that Rerun adds):
 A series with no finite value (β of a 3-state controller's prediction, say) is not logged,
 and the default blueprint shows only what was logged (:func:`blueprint_layout`). Reading back:
 :func:`read_recording_summary` (rows per entity) and :func:`read_blueprint_contents` (what the
-file's blueprint shows); :func:`spawn_viewer` opens a file; :func:`bench_write` gives the
-``testbed bench`` rows.
+file's blueprint shows); :func:`spawn_viewer` opens a file.
 
 Determinism: the recording id and name derive from the run's metadata, no recording
 properties with wall-clock start times are sent, and the blueprint's view and container ids
@@ -41,8 +40,6 @@ import os
 import shutil
 import subprocess
 import sys
-import tempfile
-import time
 import uuid
 from collections.abc import Iterable
 from pathlib import Path
@@ -53,7 +50,6 @@ import rerun as rr
 import rerun.blueprint as rrb
 from rerun.chunk import RrdReader
 
-from testbed.bench.core import BenchRow
 from testbed.config.params import BodyParams, VehicleParams
 from testbed.plant.lateral_model import STATE_NAMES_4
 from testbed.plant.road import ReferencePath
@@ -489,31 +485,3 @@ def spawn_viewer(file: Path | str) -> bool:
         print(f"spawn: could not start {viewer}: {err}", file=sys.stderr)
         return False
     return True
-
-
-def bench_write(runlog: RunLog, path: ReferencePath, repeat: int = 7) -> list[BenchRow]:
-    """Benchmark rows for ``testbed bench``: time and size of one run's recording.
-
-    Args:
-        runlog: the run to record (400 steps for the figure the goal is set for).
-        path: its reference path.
-        repeat: number of writes; the median is reported.
-
-    Returns:
-        Write time [ms] (goal: well under a second for 400 steps) and file size [KiB].
-    """
-    times = []
-    with tempfile.TemporaryDirectory() as tmp:
-        out = Path(tmp) / "recording.rrd"
-        for _ in range(repeat):
-            t0 = time.perf_counter()
-            write_recording(runlog, path, out)
-            times.append(time.perf_counter() - t0)
-        size = out.stat().st_size
-    ms = 1e3 * float(np.median(times))
-    n = len(runlog.frame)
-    how = f"median of {repeat} write_recording calls, {n}-step run"
-    return [
-        BenchRow(f"recording write ({n} steps)", ms, "ms", "<= 250 ms", ms <= 250.0, how),
-        BenchRow(f"recording size ({n} steps)", size / 1024, "KiB", "", None, how),
-    ]

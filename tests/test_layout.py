@@ -1,0 +1,150 @@
+"""The package's shape: stages import only the stages below them (docs/architecture.md §3).
+
+Two checks: a static one over every module's import statements (also those inside functions),
+and one in fresh interpreters of what importing a module actually loads.
+"""
+
+from __future__ import annotations
+
+import ast
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+# What each stage may import besides itself, third-party packages and ``testbed.errors``.
+# ``config.params`` is the parameter sets, below the plant; ``config`` the scenario, above it.
+ALLOWED: dict[str, set[str]] = {
+    "controllers": set(),
+    "testbed": set(),
+    "errors": set(),
+    "config.params": set(),
+    "plant": {"config.params"},
+    "network": set(),
+    "config": {"config.params", "plant", "network", "controllers"},
+    "sim": {"config", "config.params", "plant", "network", "controllers"},
+    "review": {"config", "config.params", "plant", "network", "sim", "controllers"},
+    "analysis": {"config", "config.params", "plant", "network", "sim", "review", "controllers"},
+    "bench": {
+        "config",
+        "config.params",
+        "plant",
+        "network",
+        "sim",
+        "review",
+        "analysis",
+        "controllers",
+    },
+}
+ALLOWED["cli"] = ALLOWED["bench"] | {"bench"}
+# The one import against the flow: a run directory holds the run's recording, so the experiment
+# writes it (imported only when a recording is asked for).
+EXCEPTIONS = {("testbed/sim/experiment.py", "testbed.review.recording")}
+
+
+def stage(module: str) -> str | None:
+    """The stage a dotted module name belongs to; None outside the project."""
+    parts = module.split(".")
+    if parts[0] == "controllers":
+        return "controllers"
+    if parts[0] != "testbed":
+        return None
+    if len(parts) == 1:
+        return "testbed"
+    if parts[1] == "config":
+        return "config.params" if parts[2:3] == ["params"] else "config"
+    return parts[1]
+
+
+def project_imports(file: Path) -> list[str]:
+    """Every absolute import of a project module in ``file``, wherever it stands."""
+    found = []
+    for node in ast.walk(ast.parse(file.read_text(), str(file))):
+        if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            found.append(node.module)
+            found += [f"{node.module}.{a.name}" for a in node.names]
+        elif isinstance(node, ast.Import):
+            found += [a.name for a in node.names]
+    return [m for m in found if stage(m) is not None]
+
+
+def sources() -> list[Path]:
+    return sorted((ROOT / "testbed").rglob("*.py")) + sorted((ROOT / "controllers").rglob("*.py"))
+
+
+def violations(root: Path = ROOT) -> list[str]:
+    """``file: import`` for every import that crosses the stages the wrong way."""
+    bad = []
+    for file in sorted(root.glob("testbed/**/*.py")) + sorted(root.glob("controllers/**/*.py")):
+        rel = file.relative_to(root).as_posix()
+        module = rel.removesuffix(".py").removesuffix("/__init__").replace("/", ".")
+        own = stage(module)
+        for target in project_imports(file):
+            other = stage(target)
+            if target.startswith("testbed.errors") and own != "controllers":
+                continue
+            excepted = any(rel == f and f"{target}.".startswith(f"{m}.") for f, m in EXCEPTIONS)
+            if other == own or excepted:
+                continue
+            # ``from testbed.config import load_vehicle`` names the package, not the schema.
+            if other not in ALLOWED[own] and not (
+                target.startswith("testbed.config.") and stage(target) == "config.params"
+            ):
+                bad.append(f"{rel}: imports {target} ({own} may not import {other})")
+    return sorted(set(bad))
+
+
+def test_every_import_follows_the_stages():
+    assert violations() == []
+
+
+def test_the_check_fails_on_a_controller_that_imports_the_testbed(tmp_path):
+    for d in ("testbed", "controllers"):
+        (tmp_path / d).mkdir()
+    (tmp_path / "controllers" / "mine.py").write_text("from testbed.plant import LinearPlant\n")
+    (tmp_path / "testbed" / "__init__.py").write_text("")
+    assert violations(tmp_path) == [
+        "controllers/mine.py: imports testbed.plant (controllers may not import plant)",
+        "controllers/mine.py: imports testbed.plant.LinearPlant (controllers may not import plant)",
+    ]
+
+
+def test_nothing_imports_the_command_line_or_the_benchmarks():
+    for file in sources():
+        rel = file.relative_to(ROOT).as_posix()
+        for target in project_imports(file):
+            if stage(target) == "cli":
+                assert rel.startswith("testbed/cli/"), f"{rel} imports {target}"
+            if stage(target) == "bench":
+                assert rel.startswith(("testbed/cli/", "testbed/bench/")), f"{rel}: {target}"
+
+
+def _loaded_by(module: str) -> list[str]:
+    """The modules a fresh interpreter holds after importing ``module``."""
+    code = f"import json, sys; import {module}; print(json.dumps(sorted(sys.modules)))"
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True
+    )
+    return json.loads(out.stdout)
+
+
+def test_controllers_load_no_testbed_module_and_no_mujoco():
+    loaded = _loaded_by("controllers, controllers.stability, controllers.factory")
+    assert [m for m in loaded if m == "testbed" or m.startswith(("testbed.", "mujoco"))] == []
+
+
+@pytest.mark.parametrize("module", ["testbed.sim.sweep", "testbed.sim.experiment"])
+def test_the_simulation_draws_no_figures(module):
+    loaded = _loaded_by(module)
+    assert [m for m in loaded if m.startswith("matplotlib")] == []
+    assert [m for m in loaded if m.startswith(("testbed.review", "testbed.bench"))] == []
+
+
+def test_the_recording_holds_no_benchmark_code():
+    loaded = _loaded_by("testbed.review.recording")
+    assert [m for m in loaded if m.startswith(("testbed.bench", "testbed.cli"))] == []
+    assert "bench" not in (ROOT / "testbed/review/recording.py").read_text().lower()
