@@ -14,6 +14,7 @@ from rerun.chunk import RrdReader
 
 from controllers.base import DelayBounds, LinearModelData
 from controllers.factory import make_controller
+from testbed.bench.recording import bench_write
 from testbed.config.params import load_gains, load_vehicle
 from testbed.network.channel import ChannelConfig, DelayModel
 from testbed.plant.base import InitialCondition, SensorNoise
@@ -21,7 +22,6 @@ from testbed.plant.lateral_model import STATE_NAMES_4, LateralModel
 from testbed.plant.linear import LinearPlant
 from testbed.plant.road import lane_change
 from testbed.review.recording import (
-    bench_write,
     blueprint_layout,
     read_blueprint_contents,
     read_recording_summary,
