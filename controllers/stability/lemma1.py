@@ -24,11 +24,11 @@ from typing import Literal
 import cvxpy as cp
 import numpy as np
 
+from controllers.predictor_observer import ControlLaw
 from controllers.stability.ranges import DelayRanges, Uncertainty, _check_model
 from controllers.stability.theorem1 import (
     _CHANNELS,
     Interconnection,
-    Law,
     interconnection,
     restrict,
 )
@@ -218,7 +218,7 @@ def certify(
     bounds: DelayRanges,
     unc: Uncertainty | None = None,
     *,
-    law: Law = "predicted",
+    law: ControlLaw = "s-inverse",
     multipliers: Multipliers = "identity",
     beta_tol: float = 1e-3,
     eps: float = 1e-7,
@@ -234,7 +234,7 @@ def certify(
         L: (n, n) observer gain.
         bounds: delay bounds [steps].
         unc: model uncertainty; None for none.
-        law: ``predicted`` (default) or ``literal``.
+        law: ``s-inverse`` (default) or ``literal``.
         multipliers: ``identity`` (the paper's Lemma 1) or ``diagonal`` (one scalar per channel).
         beta_tol: bisection tolerance on β.
         eps: strictness of the LMIs.

@@ -59,11 +59,11 @@ paper's model; docs/certificate.md compares it with simulation.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
 
 import numpy as np
 
 from controllers.hinf import fir_hinf_norm
+from controllers.predictor_observer import ControlLaw
 from controllers.stability.ranges import DelayRanges, Uncertainty, _check_model, _matrix
 
 __all__ = [
@@ -74,8 +74,6 @@ __all__ = [
     "predictor_scaling_inv",
     "restrict",
 ]
-
-Law = Literal["predicted", "literal"]
 
 
 @dataclass(frozen=True)
@@ -339,7 +337,7 @@ def interconnection(
     bounds: DelayRanges,
     unc: Uncertainty,
     d_out: int,
-    law: Law = "predicted",
+    law: ControlLaw = "s-inverse",
 ) -> Interconnection:
     """Assemble Theorem 1's Ā, B̄, C̄, D̄ for one output delay.
 
@@ -351,7 +349,7 @@ def interconnection(
         bounds: the delay bounds.
         unc: the model uncertainty.
         d_out: the output delay d^O [steps].
-        law: ``predicted`` for u = K S⁻¹ Ẑ (default), ``literal`` for the paper's u = K Ẑ.
+        law: ``s-inverse`` for u = K S⁻¹ Ẑ (default), ``literal`` for the paper's u = K Ẑ.
 
     Returns:
         The interconnection with the non-trivial channels only (R10).
@@ -366,7 +364,7 @@ def interconnection(
             f"got {unc.E.shape}, {unc.H_B.shape}"
         )
     t = _terms(A, B, bounds, unc, d_out)
-    Kx, Kt = (K, K @ t.Sinv) if law == "predicted" else (K @ t.S, K)
+    Kx, Kt = (K, K @ t.Sinv) if law == "s-inverse" else (K @ t.S, K)
     A_rows, B_cols, C_rows, D, lay = _blocks(t, unc, bounds.tau, Kx, Kt, L)
     states, keep = _prune(A_rows, B_cols, C_rows, D, [c for c, _, _ in lay])
     return _assemble_numeric(d_out, A_rows, B_cols, C_rows, D, lay, states, keep, t.mu)

@@ -91,7 +91,7 @@ def simulate(
     n_steps: int = 600,
     x0: np.ndarray | None = None,
     seed: int = 0,
-    law: str = "predicted",
+    law: str = "s-inverse",
     delays: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> SimResult:
     """Run the predictor-observer on linear plants under random bounded delays, all seeds at once.
@@ -106,7 +106,7 @@ def simulate(
         n_steps: control steps.
         x0: (n,) initial state; default 1 m lateral offset.
         seed: random seed of the delays.
-        law: ``predicted`` or ``literal``.
+        law: ``s-inverse`` (u = K S⁻¹ Ẑ) or ``literal``.
         delays: (d^O, d^I), each (n_steps, n_seeds) integers within the bounds, to replay given
             delay sequences (e.g. those of a :func:`simulate_loop` run) instead of drawing them.
     """
@@ -116,7 +116,7 @@ def simulate(
     At = np.array([p[0] for p in plants])
     Bt = np.array([np.reshape(p[1], n) for p in plants])
     S = predictor_scaling(A, bounds.h1_in, bounds.h2_in)
-    Kz = (np.reshape(K, (1, n)) @ (np.linalg.inv(S) if law == "predicted" else np.eye(n))).reshape(
+    Kz = (np.reshape(K, (1, n)) @ (np.linalg.inv(S) if law == "s-inverse" else np.eye(n))).reshape(
         n
     )
     F = S @ B.reshape(n)
@@ -208,7 +208,7 @@ def simulate_loop(
     plants: list[LateralModel],
     n_steps: int = 600,
     seed: int = 0,
-    law: str = "predicted",
+    law: str = "s-inverse",
     delays_out: list[np.ndarray] | None = None,
 ) -> SimResult:
     """The same experiment as :func:`simulate`, through :func:`testbed.sim.loop.run_closed_loop`.
@@ -228,7 +228,7 @@ def simulate_loop(
         plants: one plant model per seed (same state count as ``model``).
         n_steps: control steps per run.
         seed: seed of the first run.
-        law: ``predicted`` or ``literal``.
+        law: ``s-inverse`` (u = K S⁻¹ Ẑ) or ``literal``.
         delays_out: if given, receives the drawn delays d^O and d^I, each (n_steps, n_seeds)
             (the ``delay`` column of the channel logs; a run stopped early repeats its sequence),
             for replay in :func:`simulate`.
@@ -238,7 +238,7 @@ def simulate_loop(
     from testbed.plant.road import straight
     from testbed.sim.loop import run_closed_loop
 
-    ctl_law = "s-inverse" if law == "predicted" else "literal"
+    ctl_law = law
     idx = list(model.state_indices)
     names = ["beta", "r", "psi_L", "y_L"]
     cols = [names[i] for i in idx]
@@ -305,7 +305,7 @@ def delay_map(
     n_steps: int = 600,
     multipliers: str = "identity",
     seed: int = 0,
-    law: str = "predicted",
+    law: str = "s-inverse",
     loop: tuple[LateralModel, list[LateralModel]] | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> list[MapCell]:
@@ -325,7 +325,7 @@ def delay_map(
         n_steps: control steps per run.
         multipliers: of the certificate (``identity`` or ``diagonal``).
         seed: delay seed of the fast simulator and first run seed of the loop.
-        law: ``predicted`` (u = K S⁻¹ Ẑ) or ``literal``, for certificate and simulations.
+        law: ``s-inverse`` (u = K S⁻¹ Ẑ) or ``literal``, for certificate and simulations.
         loop: (controller model, plant models) to also run :func:`simulate_loop` in every cell.
         progress: called with (cells done, cells in all) after each cell.
     """

@@ -33,6 +33,7 @@ import numpy as np
 from controllers.stability import Certificate, DelayRanges, Uncertainty, certify
 from testbed.cli import plain_help
 from testbed.config.params import GainSet, LateralParams, load_gains, load_vehicle
+from testbed.config.schema import LAWS
 from testbed.plant.lateral_model import LateralModel
 
 RUNS_DIR = Path("runs")  # relative to where the command runs, like every other command
@@ -51,7 +52,7 @@ class Problem:
         gains: the gain set (K, L used).
         bounds: delay bounds [steps].
         band: relative band on the cornering stiffnesses (0 for none).
-        law: ``predicted`` (u = K S⁻¹ Ẑ) or ``literal``.
+        law: ``s-inverse`` (u = K S⁻¹ Ẑ) or ``literal``.
     """
 
     name: str
@@ -62,7 +63,7 @@ class Problem:
     gains: GainSet
     bounds: DelayRanges
     band: float
-    law: str = "predicted"
+    law: str = "s-inverse"
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.band) and 0 <= self.band < 1):
@@ -72,8 +73,8 @@ class Problem:
                 f"gains: set {self.gains.name!r} has n_states = {self.gains.n_states}, "
                 f"the model has {self.n_states}"
             )
-        if self.law not in ("predicted", "literal"):
-            raise ValueError(f"law: got {self.law!r}; allowed: predicted, literal")
+        if self.law not in LAWS:
+            raise ValueError(f"law: got {self.law!r}; allowed: {', '.join(LAWS)}")
 
     @property
     def model(self) -> LateralModel:
@@ -144,9 +145,9 @@ def add_problem_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--law",
-        choices=("s-inverse", "predicted", "literal"),
+        choices=LAWS,
         default=None,
-        help="control law: s-inverse (u = K S^-1 Z, the default; 'predicted' is the same) or "
+        help="control law: s-inverse (u = K S^-1 Z, the default) or "
         "literal (u = K Z, the paper's printed law)",
     )
     parser.add_argument(
@@ -186,7 +187,7 @@ def problem_from_args(args: argparse.Namespace) -> Problem:
         )
         bo = (sc.output_bounds.low, sc.output_bounds.high)
         bi = (sc.input_bounds.low, sc.input_bounds.high)
-        law = "predicted" if sc.law == "s-inverse" else "literal"
+        law = sc.law
     if args.vehicle:
         lateral = load_vehicle(args.vehicle).lateral
     if lateral is None:
@@ -214,8 +215,7 @@ def problem_from_args(args: argparse.Namespace) -> Problem:
     except ValueError as exc:
         flag = "output-delay" if "out" in str(exc).split(":")[0] else "input-delay"
         raise ValueError(f"--{flag}: {exc}") from None
-    law = args.law or law or "predicted"
-    law = "predicted" if law == "s-inverse" else law
+    law = args.law or law or "s-inverse"
     return Problem(
         name,
         lateral,
