@@ -89,13 +89,14 @@ def test_gain_of_the_wrong_shape_names_the_field():
         gains_from_dict({"n_states": 3, "K_lqr": [0, 0, 0], "K": [0, 0, 0], "gain": 1}, "g.toml")
 
 
-def test_generated_gain_set_follows_its_recipe():
+@pytest.mark.parametrize(("name", "speed"), [("iso-dlc-10mps", 10.0), ("long-delay-cs55", 3.5)])
+def test_generated_gain_set_follows_its_recipe(name, speed):
     from controllers import LinearModelData
     from controllers.lqr import dlqr_gain
     from testbed.plant.lateral_model import LateralModel
 
-    g = load_gains("iso-dlc-10mps")
-    model = LateralModel.from_params(load_vehicle("cs55").lateral, dt=0.05, v=10.0, n_states=3)
+    g = load_gains(name)
+    model = LateralModel.from_params(load_vehicle("cs55").lateral, dt=0.05, v=speed, n_states=3)
     k = dlqr_gain(LinearModelData.of(model), np.array([0.0, 1.0, 0.1]), 30.0)
     np.testing.assert_allclose(g.K[0], k, rtol=1e-5)
     np.testing.assert_allclose(g.L, model.A - 0.7 * np.eye(3), atol=1e-6)

@@ -225,3 +225,19 @@ def test_the_documented_linear_system_is_what_a_step_computes(name, formulation)
         xi = nxt
         u_pad[m + k] = u
     np.testing.assert_allclose(c._z, xi, rtol=1e-9, atol=1e-12)
+
+
+def test_long_delay_scenario_tracks_on_the_mujoco_plant_in_the_state_formulation():
+    sc = load_scenario("long-delay")
+    assert sc.plant_kind == "mujoco" and sc.vehicle.name == "cs55"
+    assert sc.controller.formulation == "state"
+    assert sc.uplink.delay.bounds == (10, 16) and sc.downlink.delay.bounds == (10, 20)
+    log, error = simulate(sc, "proposed", seed=0)
+    assert error is None and not log.diverged
+    y = np.abs(log.frame.y_L.to_numpy())
+    assert np.mean(y) < 0.3 and np.max(y[-100:]) < 0.1  # tracks, and settles on the lane
+    paper = dataclasses.replace(sc.controller, formulation="paper")
+    with np.errstate(all="ignore"):  # its observer overflows: the run stops as diverged
+        short = dataclasses.replace(sc, controller=paper).with_overrides(duration=12.0)
+        log, _ = simulate(short, "proposed", seed=0)
+    assert log.diverged  # the paper's arithmetic at these delays
