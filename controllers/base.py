@@ -20,6 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+__all__ = ["Controller", "DelayBounds", "LinearModelData", "gain_row"]
+
 
 @dataclass(frozen=True)
 class DelayBounds:

@@ -14,6 +14,8 @@ from controllers.predictor_observer import (
     PredictorObserver,
 )
 
+__all__ = ["CONTROLLER_NAMES", "make_controller"]
+
 CONTROLLER_NAMES = ("lqr", "mpc", "mpc-delay-aware", "gonzalez", "proposed")
 
 

@@ -15,6 +15,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import minimize_scalar
 
+__all__ = ["fir_hinf_norm", "fir_response"]
+
 
 def _as_taps(taps: np.ndarray) -> np.ndarray:
     arr = np.asarray(taps, dtype=float)

@@ -11,6 +11,8 @@ from scipy.linalg import solve_discrete_are
 
 from controllers.base import Controller, LinearModelData, gain_row
 
+__all__ = ["LQRController", "dlqr_gain"]
+
 
 def dlqr_gain(model: LinearModelData, q: np.ndarray, r: float) -> np.ndarray:
     """The discrete LQR gain K (n,) for u = K x (note the sign: u = −K_std x).

@@ -36,6 +36,8 @@ from scipy import sparse
 
 from controllers.base import Controller, DelayBounds, LinearModelData
 
+__all__ = ["DelayAwareMPC", "MPCConfig", "MPCController"]
+
 
 @dataclass(frozen=True)
 class MPCConfig:

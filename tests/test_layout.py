@@ -148,3 +148,30 @@ def test_the_recording_holds_no_benchmark_code():
     loaded = _loaded_by("testbed.review.recording")
     assert [m for m in loaded if m.startswith(("testbed.bench", "testbed.cli"))] == []
     assert "bench" not in (ROOT / "testbed/review/recording.py").read_text().lower()
+
+
+def test_every_module_says_what_it_exports():
+    """Each module's ``__all__`` exists and names only what the module defines or re-exports."""
+    code = (
+        "import importlib, json, sys\n"
+        "bad = []\n"
+        "for name in sys.argv[1:]:\n"
+        "    mod = importlib.import_module(name)\n"
+        "    names = getattr(mod, '__all__', None)\n"
+        "    if names is None:\n"
+        "        bad.append(name + ': no __all__')\n"
+        "    else:\n"
+        "        bad += [f'{name}.{n}: missing' for n in names if not hasattr(mod, n)]\n"
+        "print(json.dumps(bad))\n"
+    )
+    modules = []
+    for file in sources():
+        rel = file.relative_to(ROOT).with_suffix("")
+        if rel.name != "__main__":
+            modules.append(".".join(rel.parts).removesuffix(".__init__"))
+    modules = [m for m in modules if m not in ("testbed", "testbed.cli")]
+    out = subprocess.run(
+        [sys.executable, "-c", code, *modules], cwd=ROOT, capture_output=True, text=True
+    )
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout) == []

@@ -38,6 +38,16 @@ from controllers.stability import DelayRanges, Uncertainty, certify, predictor_s
 from testbed.plant.lateral_model import LateralModel
 from testbed.sim.loop import DIVERGENCE_LIMIT
 
+__all__ = [
+    "MapCell",
+    "SimResult",
+    "delay_map",
+    "simulate",
+    "simulate_loop",
+    "timed_map",
+    "write_map",
+]
+
 
 @dataclass(frozen=True)
 class SimResult:

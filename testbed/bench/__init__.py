@@ -1,1 +1,3 @@
 """``testbed bench``: the performance figures, one module per area."""
+
+__all__: list[str] = []

@@ -17,6 +17,8 @@ from testbed.plant.linear import LinearPlant
 from testbed.plant.road import lane_change
 from testbed.sim.loop import run_closed_loop
 
+__all__ = ["TARGETS_US", "rows"]
+
 # Goals of the linear-plant issue, in microseconds.
 TARGETS_US = {
     "proposed": 20.0,

@@ -8,6 +8,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+__all__ = ["BenchRow", "median_time"]
+
 
 @dataclass(frozen=True)
 class BenchRow:

@@ -21,6 +21,8 @@ from testbed.plant.base import InitialCondition, SensorNoise
 from testbed.plant.mujoco.plant import MujocoPlant
 from testbed.plant.road import lane_change
 
+__all__ = ["RATIO_TARGET", "RUN_SECONDS", "main", "rows"]
+
 RUN_SECONDS = 20.0
 RATIO_TARGET = 1.5
 

@@ -19,6 +19,8 @@ from testbed.plant.road import ReferencePath, lane_change
 from testbed.review.recording import write_recording
 from testbed.sim.loop import RunLog, run_closed_loop
 
+__all__ = ["bench_write", "rows"]
+
 
 def rows(quick: bool = False) -> list[BenchRow]:
     """Write time and size of the recording of a 400-step linear-plant run."""

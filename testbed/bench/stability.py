@@ -9,6 +9,8 @@ from testbed.bench.core import BenchRow
 from testbed.config.params import load_gains, load_vehicle
 from testbed.plant.lateral_model import LateralModel
 
+__all__ = ["rows"]
+
 
 def rows(quick: bool = False, include_map: bool | None = None) -> list[BenchRow]:
     """Time of one certificate for the paper-sim bounds and of the 10×10 map.

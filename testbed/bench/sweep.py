@@ -17,6 +17,8 @@ from pathlib import Path
 
 from testbed.bench.core import BenchRow
 
+__all__ = ["CONTROLLERS", "SPEEDUP_TARGET", "rows"]
+
 CONTROLLERS = ("lqr", "mpc", "gonzalez", "proposed")
 SPEEDUP_TARGET = 1.8
 

@@ -11,6 +11,8 @@ from pathlib import Path
 
 from testbed.bench.core import BenchRow
 
+__all__ = ["register", "run"]
+
 # (topic, module): each module exposes rows(quick: bool) -> list[BenchRow].
 TOPICS = (
     ("controllers", "testbed.bench.controllers"),

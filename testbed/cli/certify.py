@@ -36,6 +36,8 @@ from testbed.config.params import GainSet, LateralParams, load_gains, load_vehic
 from testbed.config.schema import LAWS
 from testbed.plant.lateral_model import LateralModel
 
+__all__ = ["register"]
+
 RUNS_DIR = Path("runs")  # relative to where the command runs, like every other command
 
 

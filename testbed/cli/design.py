@@ -36,6 +36,8 @@ from testbed.cli.certify import (
     problem_from_args,
 )
 
+__all__ = ["register"]
+
 
 def _fmt_row(row: np.ndarray) -> str:
     return "[" + ", ".join(f"{v:.6g}" for v in row) + "]"

@@ -67,6 +67,8 @@ from testbed.analysis.identification.validate import (
 from testbed.config.params import VehicleParams, load_vehicle
 from testbed.plant.base import SensorNoise
 
+__all__ = ["main", "register", "run"]
+
 RUNS_DIR = Path("runs")
 MODELS = ("single-track", "roll")
 

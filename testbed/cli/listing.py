@@ -6,6 +6,8 @@ import argparse
 
 from controllers.factory import CONTROLLER_NAMES
 
+__all__ = ["register", "run"]
+
 _CONTROLLER_HELP = {
     "lqr": "LQR on the delayed measurement (Table 2 / 6 gain)",
     "mpc": "the paper's MPC on the delayed measurement (Table 3)",

@@ -11,6 +11,8 @@ from pathlib import Path
 
 from testbed.analysis.reproduction import DEFAULT_SEEDS, reproduce
 
+__all__ = ["register", "run"]
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``reproduce`` sub-command."""

@@ -16,6 +16,8 @@ from typing import Any
 
 from controllers.factory import CONTROLLER_NAMES
 
+__all__ = ["register", "run"]
+
 # The metrics the table shows, with their units and formats.
 _SHOWN = (
     ("mean_abs_y_L", "m", "{:.4f}"),

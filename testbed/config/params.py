@@ -24,6 +24,20 @@ from typing import Any
 
 import numpy as np
 
+__all__ = [
+    "ASSETS",
+    "GAINS_DIR",
+    "VEHICLES_DIR",
+    "BodyParams",
+    "GainSet",
+    "LateralParams",
+    "VehicleParams",
+    "gains_from_dict",
+    "load_gains",
+    "load_vehicle",
+    "vehicle_from_dict",
+]
+
 # The MJCF and the parameter sets travel inside the package (``testbed/assets``; the
 # repository's top-level ``assets`` is a link to it).
 ASSETS = Path(__file__).resolve().parent.parent / "assets"

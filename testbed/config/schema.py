@@ -93,6 +93,21 @@ from testbed.plant.linear import LinearPlant
 from testbed.plant.road import PATHS, ReferencePath, make_path
 from testbed.plant.tyre import TYRE_MODES, TyreMode
 
+__all__ = [
+    "DELAY_KINDS",
+    "FORMULATIONS",
+    "LAWS",
+    "PLANT_KINDS",
+    "RULES",
+    "ControllerConfig",
+    "NetworkConfig",
+    "PlantConfig",
+    "PlantKind",
+    "RoadConfig",
+    "Scenario",
+    "is_number",
+]
+
 PlantKind = Literal["mujoco", "linear"]
 PLANT_KINDS = ("mujoco", "linear")
 LAWS = ("s-inverse", "literal")

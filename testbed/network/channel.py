@@ -30,6 +30,8 @@ from typing import Any, Literal
 import numpy as np
 import pandas as pd
 
+__all__ = ["Channel", "ChannelConfig", "DelayKind", "DelayModel", "ReceiverRule"]
+
 DelayKind = Literal["constant", "uniform", "sum"]
 ReceiverRule = Literal["freshest", "delay-line"]
 

@@ -19,6 +19,15 @@ from scipy.linalg import expm
 
 from testbed.config.params import LateralParams
 
+__all__ = [
+    "STATE_NAMES_3",
+    "STATE_NAMES_4",
+    "LateralModel",
+    "StateCount",
+    "continuous_matrices",
+    "zoh",
+]
+
 STATE_NAMES_4 = ("beta", "r", "psi_L", "y_L")
 STATE_NAMES_3 = ("r", "psi_L", "y_L")
 StateCount = Literal[3, 4]

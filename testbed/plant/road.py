@@ -17,6 +17,19 @@ from dataclasses import dataclass
 
 import numpy as np
 
+__all__ = [
+    "LANES_PER_CARRIAGEWAY",
+    "LANE_WIDTH",
+    "MEDIAN_WIDTH",
+    "PATHS",
+    "PathProjection",
+    "ReferencePath",
+    "iso_double_lane_change",
+    "lane_change",
+    "make_path",
+    "straight",
+]
+
 LANE_WIDTH = 3.75  # [m] a Chinese expressway lane, the paper's test site
 LANES_PER_CARRIAGEWAY = 4
 MEDIAN_WIDTH = 2.0  # [m] between the two carriageways

@@ -30,6 +30,21 @@ from testbed.config.params import ASSETS, VehicleParams
 from testbed.plant.road import ReferencePath
 from testbed.plant.tyre import TyreMode
 
+__all__ = [
+    "CORNERS",
+    "GRAVITY",
+    "SCENE_XML",
+    "SUV_DIR",
+    "Layout",
+    "RollStiffness",
+    "build_model",
+    "compile_spec",
+    "layout",
+    "roll_stiffness",
+    "shape_spec",
+    "spring_rates",
+]
+
 SUV_DIR = ASSETS / "suv"
 SCENE_XML = SUV_DIR / "scene.xml"
 CORNERS = ("fl", "fr", "rl", "rr")

@@ -35,6 +35,23 @@ from typing import Literal, get_args
 import numba
 import numpy as np
 
+__all__ = [
+    "N_PARAMS",
+    "TYRE_MODES",
+    "TyreMode",
+    "TyreParams",
+    "combined_forces",
+    "low_speed_weight",
+    "param_array",
+    "relax",
+    "spin_mode_radius",
+    "steady_slip",
+    "transient_slip_step",
+    "tyre_step",
+    "wheel_forces",
+    "wheel_step",
+]
+
 # How the tangential tyre forces are made: the Magic Formula of this module, or MuJoCo's own
 # contact friction (kept for comparison: its force does not depend on slip angle).
 TyreMode = Literal["magic-formula", "native"]

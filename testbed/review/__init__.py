@@ -1,1 +1,3 @@
 """Review: Rerun recordings, figures, tables, the reproduction report."""
+
+__all__: list[str] = []

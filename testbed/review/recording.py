@@ -55,6 +55,18 @@ from testbed.plant.lateral_model import STATE_NAMES_4
 from testbed.plant.road import ReferencePath
 from testbed.sim.loop import RunLog
 
+__all__ = [
+    "REQUIRED_COLUMNS",
+    "SERIES_COLORS",
+    "STATE_LABELS",
+    "blueprint_layout",
+    "read_blueprint_contents",
+    "read_recording_summary",
+    "recording_id",
+    "spawn_viewer",
+    "write_recording",
+]
+
 STATE_LABELS = {"beta": "β [rad]", "r": "r [rad/s]", "psi_L": "ψ_L [rad]", "y_L": "y_L [m]"}
 SERIES_COLORS = {
     "actual": (40, 40, 40),

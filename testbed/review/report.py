@@ -26,6 +26,22 @@ from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
 from testbed.plant.road import ReferencePath
 
+__all__ = [
+    "CONTROLLER_COLOURS",
+    "FILE_MODE",
+    "METRIC_LABELS",
+    "Trace",
+    "boxplot_figure",
+    "colour",
+    "plot_boxplot",
+    "plot_trajectories",
+    "save_figure",
+    "summary_table",
+    "table_markdown",
+    "table_text",
+    "trajectories_figure",
+]
+
 # One colour per controller in every figure, so that the box plot and trajectories read together.
 CONTROLLER_COLOURS = {
     "lqr": "tab:blue",

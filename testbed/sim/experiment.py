@@ -35,6 +35,8 @@ from testbed.config import Scenario, load_scenario
 from testbed.sim.loop import RunLog, run_closed_loop
 from testbed.sim.metrics import compute_metrics
 
+__all__ = ["RUNS_DIR", "RunResult", "default_run_dir", "run_scenario", "simulate", "unused_path"]
+
 RUNS_DIR = Path("runs")
 
 

@@ -27,6 +27,8 @@ from testbed.network.channel import Channel, ChannelConfig
 from testbed.plant.base import Plant
 from testbed.plant.lateral_model import STATE_NAMES_4
 
+__all__ = ["DIVERGENCE_LIMIT", "RunLog", "run_closed_loop"]
+
 DIVERGENCE_LIMIT = 5.0  # [m] |y_L| beyond this is a lost vehicle, not a tracking error
 
 

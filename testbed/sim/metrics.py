@@ -30,6 +30,8 @@ import numpy as np
 from testbed.plant.lateral_model import STATE_NAMES_4
 from testbed.sim.loop import RunLog
 
+__all__ = ["TIMING_KEYS", "compute_metrics", "prediction_errors"]
+
 # Keys whose values depend on the machine, not on the scenario and seed.
 TIMING_KEYS = frozenset({"controller_step_us_median", "controller_step_us_p99", "wall_time_s"})
 

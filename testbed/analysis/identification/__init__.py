@@ -11,3 +11,5 @@ Modules:
 * :mod:`.excite` — excitation signals and logs from the MuJoCo plant;
 * :mod:`.report` — the TOML parameter set, the table and the plots.
 """
+
+__all__: list[str] = []

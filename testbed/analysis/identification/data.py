@@ -28,6 +28,17 @@ from pathlib import Path
 
 import numpy as np
 
+__all__ = [
+    "MIN_DURATION",
+    "MIN_SAMPLES",
+    "OPTIONAL_COLUMNS",
+    "REQUIRED_COLUMNS",
+    "UNITS",
+    "DriveLog",
+    "load_log",
+    "write_log",
+]
+
 REQUIRED_COLUMNS = ("t", "v", "delta", "r")
 OPTIONAL_COLUMNS = ("beta", "psi", "y", "ay", "rho")
 UNITS = {

@@ -27,6 +27,18 @@ from testbed.analysis.identification.data import DriveLog
 from testbed.config.params import VehicleParams
 from testbed.plant.base import SensorNoise
 
+__all__ = [
+    "MAX_AMPLITUDE",
+    "MIN_AMPLITUDE",
+    "TARGET_AY",
+    "Excitation",
+    "estimation_signal",
+    "mujoco_logs",
+    "prbs",
+    "steering_amplitude",
+    "validation_signal",
+]
+
 # Target lateral acceleration of the excitation: 1 m/s^2 (0.1 g) keeps the axle slip angles
 # near m a_y / (c_f + c_r) ≈ 0.3° on both vehicles, deep in the tyres' linear range.
 TARGET_AY = 1.0  # [m/s^2]

@@ -25,6 +25,8 @@ from scipy.optimize import least_squares
 from testbed.analysis.identification.data import DriveLog
 from testbed.analysis.identification.model import HOLDS, MIN_LAG, ROLL_KEYS, ModelParams, simulate
 
+__all__ = ["FREE_PARAMETERS", "OUTPUTS", "UNITS", "Z95", "FitOptions", "FitResult", "fit"]
+
 FREE_PARAMETERS = (
     "c_f",
     "c_r",

@@ -44,6 +44,21 @@ from scipy.linalg import expm
 from testbed.analysis.identification.data import DriveLog
 from testbed.config.params import LateralParams, VehicleParams
 
+__all__ = [
+    "GRAVITY",
+    "HOLDS",
+    "MIN_LAG",
+    "ROLL_KEYS",
+    "SPEED_QUANTUM",
+    "Hold",
+    "ModelParams",
+    "Response",
+    "RollParams",
+    "quantized_speeds",
+    "simulate",
+    "steering_input",
+]
+
 # Speeds are grouped on a logarithmic grid of this relative spacing, so that one matrix
 # exponential serves every sample at (nearly) the same speed; 0.1 % is far below what the
 # stiffnesses can be identified to.

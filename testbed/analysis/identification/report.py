@@ -12,6 +12,15 @@ import numpy as np
 from testbed.analysis.identification.fit import UNITS, FitResult
 from testbed.config.params import LateralParams, VehicleParams
 
+__all__ = [
+    "LATERAL_COMMENTS",
+    "estimates_table",
+    "parameter_set_toml",
+    "plot_fit",
+    "plot_prediction",
+    "quality_table",
+]
+
 if TYPE_CHECKING:
     from testbed.analysis.identification.data import DriveLog
     from testbed.analysis.identification.validate import Prediction

@@ -27,6 +27,17 @@ from testbed.analysis.identification.data import DriveLog
 from testbed.config.params import LateralParams
 from testbed.plant.lateral_model import STATE_NAMES_4, LateralModel
 
+__all__ = [
+    "CONTROL_PERIOD",
+    "DEFAULT_HORIZON",
+    "SPEED_BIN",
+    "Prediction",
+    "interval_means",
+    "measured_states",
+    "multistep_prediction",
+    "resample",
+]
+
 CONTROL_PERIOD = 0.05  # [s] the paper's T_c
 DEFAULT_HORIZON = 12  # [steps] h2^O + h2^I = 7 + 5 of the paper's simulation
 # The model is rebuilt per 0.1 m/s of speed: the controllers hold one model per speed.
