@@ -66,6 +66,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--plant", choices=("linear", "mujoco"), default=None, help="override the plant kind"
     )
+    p.add_argument(
+        "--transport",
+        choices=("sim", "udp"),
+        default="sim",
+        help="sim: one process in simulated time (default); udp: the vehicle and the cloud as "
+        "two processes on loopback UDP, paced to the wall clock (docs/realtime.md)",
+    )
+    from testbed.cli.vehicle import add_realtime_options
+
+    add_realtime_options(p.add_argument_group("with --transport udp"))
     p.set_defaults(func=run)
 
 
@@ -93,6 +103,8 @@ def run(args: argparse.Namespace) -> int:
         scenario = scenario.with_overrides(duration=args.duration, plant_kind=args.plant)
     controller = args.controller or scenario.controllers[0]
     seed = scenario.seed if args.seed is None else args.seed
+    if args.transport == "udp":
+        return _run_udp(args, scenario, controller, seed)
     result = run_scenario(scenario, controller, seed, args.out, rerun=not args.no_rerun)
     m = result.metrics
     print(f"{scenario.name} / {controller} / seed {seed} ({scenario.plant_kind} plant)")
@@ -113,3 +125,21 @@ def run(args: argparse.Namespace) -> int:
         elif spawn_viewer(rrd):
             print(f"--spawn: opened the Rerun viewer on {rrd}")
     return 1 if m.get("status") == "error" else 0
+
+
+def _run_udp(args: argparse.Namespace, scenario: Any, controller: str, seed: int) -> int:
+    from testbed.cli.vehicle import print_realtime_summary, realtime_config
+    from testbed.errors import BadInput
+    from testbed.sim.realtime_run import run_udp
+
+    if isinstance(seed, bool) or seed < 0:
+        raise BadInput(f"--seed: must be an integer >= 0, got {seed}")
+    if args.spawn:
+        raise BadInput("--spawn: not available with --transport udp; open the recording after")
+    result = run_udp(
+        scenario, controller, seed, args.out, realtime_config(args), rerun=not args.no_rerun
+    )
+    print_realtime_summary(result.metrics, result.out_dir, scenario.name, seed)
+    if result.metrics.get("cloud_error"):
+        print(f"cloud: {result.metrics['cloud_error']}", file=sys.stderr)
+    return 1 if result.metrics["status"] in ("failed", "error") else 0

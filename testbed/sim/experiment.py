@@ -169,7 +169,7 @@ def run_scenario(
             if out_dir is not None
             else default_run_dir(scenario, controller_name, seed)
         )
-        _check_target(target)
+        check_run_target(target)
 
     t0 = time.perf_counter()
     log, error = simulate(scenario, controller_name, seed)
@@ -192,6 +192,30 @@ def run_scenario(
         metrics["wall_time_s"] = time.perf_counter() - t0
         return RunResult(log, metrics, None)
 
+    write_run_directory(scenario, log, metrics, target, rerun, t0)
+    return RunResult(log, metrics, target)
+
+
+def write_run_directory(
+    scenario: Scenario,
+    log: RunLog,
+    metrics: dict[str, Any],
+    target: Path,
+    rerun: bool,
+    t0: float,
+    extra: dict[str, pd.DataFrame] | None = None,
+) -> None:
+    """Write a run directory: complete under its name, or absent.
+
+    Args:
+        scenario: the resolved scenario (``scenario.toml``).
+        log: the run's log (``timeseries.csv``, ``recording.rrd``).
+        metrics: written to ``metrics.json``, completed with ``recording`` and ``wall_time_s``.
+        target: the run directory (replaced if it holds a previous run).
+        rerun: also write ``recording.rrd``.
+        t0: ``time.perf_counter()`` at the start of the run, for ``wall_time_s``.
+        extra: more tables, written as ``<name>.csv``.
+    """
     target.parent.mkdir(parents=True, exist_ok=True)
     tmp = target.parent / f".{target.name}.tmp-{os.getpid()}"
     if tmp.exists():
@@ -200,6 +224,8 @@ def run_scenario(
     try:
         (tmp / "scenario.toml").write_text(scenario.to_toml())
         log.frame.to_csv(tmp / "timeseries.csv", index=False)
+        for name, table in (extra or {}).items():
+            table.to_csv(tmp / f"{name}.csv", index=False)
         metrics["recording"] = _write_recording(scenario, log, tmp, rerun)
         metrics["wall_time_s"] = time.perf_counter() - t0
         with (tmp / "metrics.json").open("w") as fh:
@@ -209,10 +235,10 @@ def run_scenario(
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    return RunResult(log, metrics, target)
 
 
-def _check_target(target: Path) -> None:
+def check_run_target(target: Path) -> None:
+    """Refuse an ``--out`` that is a file or a non-empty directory other than a run's."""
     if target.exists():
         if not target.is_dir():
             raise ValueError(f"--out {target}: exists and is not a directory")

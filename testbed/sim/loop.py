@@ -27,7 +27,7 @@ from testbed.network.channel import Channel, ChannelConfig
 from testbed.plant.base import Plant
 from testbed.plant.lateral_model import STATE_NAMES_4
 
-__all__ = ["DIVERGENCE_LIMIT", "RunLog", "run_closed_loop"]
+__all__ = ["DIVERGENCE_LIMIT", "RunLog", "assemble_frame", "run_closed_loop"]
 
 DIVERGENCE_LIMIT = 5.0  # [m] |y_L| beyond this is a lost vehicle, not a tracking error
 
@@ -154,9 +154,49 @@ def run_closed_loop(
             diverged, stop_reason, last = True, plant.warning, k + 1
             break
 
+    frame = assemble_frame(true, meas, pred, pose, ints, floats, curvature, dt, last)
+    info = {
+        "controller": controller.name,
+        "seed": int(seed),
+        "dt": float(dt),
+        "n_steps_planned": int(n_steps),
+        "n_steps": int(last),
+        "diverged": diverged,
+        "stop_reason": stop_reason,
+        "plant_warning": plant.warning or "",
+        "state_indices": [int(i) for i in idx],
+    }
+    info.update(meta or {})
+    return RunLog(frame, info, up.log(), down.log())
+
+
+def assemble_frame(
+    true: np.ndarray,
+    meas: np.ndarray,
+    pred: np.ndarray,
+    pose: np.ndarray,
+    ints: np.ndarray,
+    floats: np.ndarray,
+    curvature: np.ndarray,
+    dt: float,
+    last: int,
+) -> pd.DataFrame:
+    """The RunLog frame from the loop's per-step arrays (the first ``last`` rows).
+
+    Args:
+        true: (n, 4) true state [β, r, ψ_L, y_L].
+        meas: (n, 4) the measurement the controller used.
+        pred: (n, 4) the controller's prediction for the actuation instant.
+        pose: (n, 3) world pose x [m], y [m], yaw [rad].
+        ints: (n, 4) meas_stamp, d_O, cmd_stamp, d_I [steps] (-1: none).
+        floats: (n, 4) u_cmd [rad], u_applied [rad], steer [rad], controller_us [µs].
+        curvature: (n,) the planned curvature [1/m].
+        dt: control period [s].
+        last: number of steps run.
+    """
     # The first step at which each command was applied (a delay-line read can return to an
     # older command later: only its first application counts).
-    cmd_applied_step = np.full(n_steps, -1, dtype=np.int64)
+    cmd_applied_step = np.full(len(true), -1, dtype=np.int64)
     stamps = ints[:last, 2]
     applied = np.flatnonzero(stamps >= 0)
     first_stamps, first_index = np.unique(stamps[applied], return_index=True)
@@ -184,16 +224,4 @@ def run_closed_loop(
     columns["pos_y"] = pose[:last, 1]
     columns["yaw"] = pose[:last, 2]
     columns["controller_us"] = floats[:last, 3]
-    info = {
-        "controller": controller.name,
-        "seed": int(seed),
-        "dt": float(dt),
-        "n_steps_planned": int(n_steps),
-        "n_steps": int(last),
-        "diverged": diverged,
-        "stop_reason": stop_reason,
-        "plant_warning": plant.warning or "",
-        "state_indices": [int(i) for i in idx],
-    }
-    info.update(meta or {})
-    return RunLog(pd.DataFrame(columns), info, up.log(), down.log())
+    return pd.DataFrame(columns)

@@ -1,0 +1,85 @@
+"""``testbed cloud``: a controller of the testbed serving a vehicle over UDP.
+
+Connects to a vehicle (``testbed vehicle``), answers every measurement with a command
+(docs/protocol.md) and leaves when the vehicle says the run is over. Examples::
+
+    testbed cloud paper-sim --controller proposed --connect 127.0.0.1:47600
+    testbed cloud paper-sim -c mpc --connect 127.0.0.1:47600 --log runs/commands.csv
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from controllers.factory import CONTROLLER_NAMES
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``cloud`` sub-command."""
+    from testbed.cli import plain_help
+
+    p = sub.add_parser(
+        "cloud",
+        help="a controller serving a vehicle over UDP",
+        description=plain_help(__doc__),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("scenario", metavar="SCENARIO", help="shipped scenario name or TOML path")
+    p.add_argument(
+        "--controller",
+        "-c",
+        metavar="NAME",
+        default=None,
+        help=f"one of {', '.join(CONTROLLER_NAMES)} (default: the scenario's first)",
+    )
+    p.add_argument("--connect", required=True, metavar="HOST:PORT", help="the vehicle's address")
+    p.add_argument(
+        "--connect-timeout",
+        type=float,
+        default=60.0,
+        metavar="S",
+        help="how long to look for the vehicle [s] (default 60)",
+    )
+    p.add_argument(
+        "--log", type=Path, default=None, metavar="FILE", help="write the commands sent (CSV)"
+    )
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Serve one run; 0 when the vehicle ended it, 1 otherwise."""
+    import signal
+
+    from testbed.config import load_scenario
+    from testbed.errors import BadInput
+    from testbed.network.udp.endpoint import parse_address
+    from testbed.sim.cloud import run_cloud
+
+    address = parse_address(args.connect, "--connect")
+    scenario = load_scenario(args.scenario)
+    name = args.controller or scenario.controllers[0]
+    if name not in CONTROLLER_NAMES:
+        raise BadInput(
+            f"--controller: unknown name {name!r}; allowed: {', '.join(CONTROLLER_NAMES)}"
+        )
+    stopped: list[int] = []
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, lambda signum, _f: stopped.append(signum))
+    result = run_cloud(scenario, name, address, args.connect_timeout, stop=lambda: bool(stopped))
+    if args.log is not None:
+        args.log.parent.mkdir(parents=True, exist_ok=True)
+        with args.log.open("w") as fh:
+            fh.write("step,steer\n")
+            for k, u in sorted(result.commands.items()):
+                fh.write(f"{k},{u!r}\n")
+    ignored = ", ".join(f"{k} {v}" for k, v in sorted(result.ignored.items())) or "none"
+    print(f"{name}: {len(result.commands)} commands sent to {args.connect}; ignored: {ignored}")
+    if args.log is not None:
+        print(f"wrote {args.log}")
+    if not result.ended:
+        reason = "interrupted" if stopped else result.reason
+        print(f"testbed cloud: stopped before the vehicle ended the run: {reason}", file=sys.stderr)
+        return 1
+    return 0

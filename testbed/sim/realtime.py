@@ -1,0 +1,342 @@
+"""The vehicle in real time, talking to a cloud controller in another process over UDP.
+
+The plant, the emulated channels and the actuator, paced to the wall clock
+(``docs/realtime.md``).
+
+One control cycle k, starting at the wall-clock tick t_k = t_0 + k T_c / S (S = speedup):
+
+1. the sensor samples the plant, the emulated uplink (the scenario's, with the run's seed)
+   delivers the freshest sample, and the vehicle sends it as MEASUREMENT k;
+2. the vehicle waits for COMMAND k up to budget · T_c / S after sending the measurement,
+   receiving (and checking) every datagram that arrives; a command that misses its own
+   cycle is taken at the cycle it arrives in;
+3. the freshest command the vehicle holds enters the emulated downlink at k; the actuator
+   applies what that delivers (zero-order hold, 0 before the first);
+4. the watchdog: after ``watchdog_periods`` cycles without a valid command the link is lost:
+   the steering demand, held until then, returns to straight at ``fallback_rate``; after
+   ``give_up_periods`` more without one the run ends, marked failed;
+5. the plant integrates one control period; the vehicle sleeps until t_{k+1}.
+
+When every command makes its own cycle, the cloud's controller sees exactly what it sees in
+the simulated loop (:mod:`testbed.sim.loop`), the same emulated delays and the same sensor
+noise, so the run repeats the simulated one; each miss adds one step to that command's delay.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from testbed.config import Scenario
+from testbed.network.channel import Channel
+from testbed.network.udp import protocol as P
+from testbed.network.udp.endpoint import REJECT_REASONS, VehicleEndpoint
+from testbed.sim.loop import RunLog, assemble_frame
+
+__all__ = ["RealtimeConfig", "RealtimeRun", "run_vehicle"]
+
+
+@dataclass(frozen=True)
+class RealtimeConfig:
+    """How the vehicle keeps time and what it does without commands.
+
+    Attributes:
+        speedup: S, how many times faster than real time (1: real time).
+        budget: the fraction of a period the vehicle waits for its cycle's command, (0, 0.9].
+        watchdog_periods: cycles without a valid command after which the link is lost.
+        fallback_rate: the rate at which the steering demand returns to straight once the
+            link is lost [rad/s of simulated time].
+        give_up_periods: cycles of lost link after which the run ends (marked failed).
+        connect_timeout: how long the vehicle waits for the cloud's HELLO and READY [s].
+    """
+
+    speedup: float = 1.0
+    budget: float = 0.5
+    watchdog_periods: int = 10
+    fallback_rate: float = 0.1
+    give_up_periods: int = 40
+    connect_timeout: float = 60.0
+
+    def __post_init__(self) -> None:
+        from testbed.errors import BadInput
+
+        if not (np.isfinite(self.speedup) and 0.01 <= self.speedup <= 1000):
+            raise BadInput(f"--speedup: must be in [0.01, 1000], got {self.speedup}")
+        if not (0.0 < self.budget <= 0.9):
+            raise BadInput(f"--budget: must be in (0, 0.9] of a period, got {self.budget}")
+        for name in ("watchdog_periods", "give_up_periods"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise BadInput(f"--{name.replace('_', '-')}: must be an integer >= 1, got {value}")
+        if not (np.isfinite(self.fallback_rate) and self.fallback_rate > 0):
+            raise BadInput(f"--fallback-rate: must be > 0 rad/s, got {self.fallback_rate}")
+        if not self.connect_timeout > 0:
+            raise BadInput(f"--connect-timeout: must be > 0 s, got {self.connect_timeout}")
+
+
+@dataclass(frozen=True)
+class RealtimeRun:
+    """What the vehicle measured.
+
+    Attributes:
+        runlog: the run's log, in the same shape as the simulated loop's.
+        transport: one row per step: ``step``, ``late_ms`` (the tick's start after its
+            schedule), the measurement's ``sent_ns``, the command's ``recv_ns`` (vehicle
+            clock), ``cloud_recv_ns``, ``cloud_send_ns`` (cloud clock), ``up_ms``, ``down_ms``,
+            ``rtt_ms``, ``cloud_ms``, ``lag_steps`` (the cycles the command k arrived after
+            its own, -1 never).
+        metrics: the transport's metrics (see :func:`transport_metrics`).
+        status: ``ok``, or ``failed`` (loss of link, interrupted, no cloud).
+    """
+
+    runlog: RunLog
+    transport: pd.DataFrame
+    metrics: dict[str, Any]
+    status: str
+
+
+def run_vehicle(
+    scenario: Scenario,
+    seed: int,
+    endpoint: VehicleEndpoint,
+    config: RealtimeConfig,
+    stop: Callable[[], str] = lambda: "",
+    plant: Any = None,
+) -> RealtimeRun:
+    """Run the vehicle side of one real-time run.
+
+    Args:
+        scenario: the scenario (plant, emulated channels, duration).
+        seed: the run's seed (sensor noise and emulated channels, as in the simulated loop).
+        endpoint: the bound socket.
+        config: pacing and watchdog.
+        stop: polled every cycle; a non-empty text (e.g. ``"interrupted (SIGTERM)"``) ends the
+            run, marked failed, with that reason.
+        plant: a plant already built from the scenario (built here when None).
+    """
+    n = scenario.n_steps
+    dt = scenario.dt
+    plant = plant if plant is not None else scenario.build_plant()
+    noise_ss, up_ss, down_ss = np.random.SeedSequence(seed).spawn(3)
+    plant.reset(int(noise_ss.generate_state(1)[0]))
+    up = Channel(scenario.uplink, n, np.random.default_rng(up_ss), payload_size=4)
+    down = Channel(scenario.downlink, n, np.random.default_rng(down_ss), payload_size=2)
+    station0 = plant.station()
+    curvature = np.asarray(plant.path.curvature_at(station0 + plant.speed * dt * np.arange(n)))
+    preview = np.concatenate([curvature, np.full(P.PREVIEW_LEN, curvature[-1])])
+    welcome = P.Welcome(n, P.PREVIEW_LEN, dt, float(plant.speed), float(station0), config.speedup)
+    period_ns = round(dt / config.speedup * 1e9)
+    budget_ns = int(period_ns * config.budget)
+
+    true = np.full((n, 4), np.nan)
+    meas = np.full((n, 4), np.nan)
+    pose = np.full((n, 3), np.nan)
+    ints = np.full((n, 4), -1, dtype=np.int64)
+    floats = np.full((n, 4), np.nan)
+    late_ns = np.zeros(n, dtype=np.int64)
+    sent_ns = np.zeros(n, dtype=np.int64)
+    info: dict[str, Any] = {"stop_reason": "", "diverged": False}
+    status = "ok"
+    last = 0
+    if not endpoint.handshake(welcome, config.connect_timeout, lambda: bool(stop())):
+        reason = stop() or f"no cloud controller within {config.connect_timeout:g} s"
+        info["stop_reason"], status = reason, "failed"
+        ledger = endpoint.ledger
+    else:
+        ledger = endpoint.ledger
+        clock = time.monotonic_ns
+        t0 = clock() + period_ns  # one period of lead-in after READY
+        lost_at, losses, in_loss = -1, 0, False
+        ramp = config.fallback_rate * dt  # [rad] per cycle
+        u_applied = 0.0
+        for k in range(n):
+            tick = t0 + k * period_ns
+            endpoint.poll(tick * 1e-9)
+            while clock() < tick:  # select() may return a few µs early
+                pass
+            late_ns[k] = clock() - tick
+            reason = stop()
+            if reason:
+                info["stop_reason"], status = reason, "failed"
+                break
+            x = plant.state()
+            true[k] = x
+            pose[k] = plant.pose()
+            up.send(k, plant.measure())
+            stamp = up.deliver(k)
+            y = up.payload[stamp] if stamp >= 0 else np.zeros(4)
+            endpoint.step = k
+            sent_ns[k] = clock()
+            endpoint.send(
+                P.encode_measurement(
+                    endpoint.session, k, int(sent_ns[k]), stamp, y, float(plant.speed),
+                    float("nan"), float(plant.station()), preview[k : k + P.PREVIEW_LEN],
+                )
+            )  # fmt: skip
+            endpoint.poll((sent_ns[k] + budget_ns) * 1e-9, want=k)
+            f = ledger.freshest
+            down.send(k, (ledger.steer[f], f) if f >= 0 else (0.0, -1))
+            endpoint.cycle = k + 1  # what arrives from now on enters the downlink next cycle
+            held = down.deliver(k)
+            cmd = int(down.payload[held, 1]) if held >= 0 else -1
+            silent = k - ledger.last_rx_cycle if ledger.last_rx_cycle >= 0 else k + 1
+            if silent > config.watchdog_periods:
+                if not in_loss:
+                    in_loss, losses = True, losses + 1
+                    lost_at = k if lost_at < 0 else lost_at
+                # The demand held so far returns to straight at the fallback rate.
+                u_applied, cmd = float(np.sign(u_applied) * max(abs(u_applied) - ramp, 0.0)), -1
+                if silent > config.watchdog_periods + config.give_up_periods:
+                    info["stop_reason"] = (
+                        f"loss of link: no valid command since step {ledger.last_rx_cycle}"
+                    )
+                    status = "failed"
+                    break
+            else:
+                in_loss = False
+                u_applied = float(down.payload[held, 0]) if cmd >= 0 else 0.0
+            plant.step(u_applied)
+            if stamp >= 0:
+                meas[k] = up.payload[stamp]
+            ints[k] = (stamp, k - stamp if stamp >= 0 else -1, cmd, k - cmd if cmd >= 0 else -1)
+            floats[k, 1:3] = (u_applied, plant.steering_applied)
+            last = k + 1
+            if not np.all(np.isfinite(x)):
+                info.update(diverged=True, stop_reason=f"non-finite value at step {k}")
+                break
+            if abs(x[3]) > scenario.divergence_limit:
+                limit = scenario.divergence_limit
+                info.update(diverged=True, stop_reason=f"|y_L| > {limit} m at step {k}")
+                break
+            if plant.warning is not None and "non-finite" in plant.warning:
+                info.update(diverged=True, stop_reason=plant.warning)
+                break
+        # Commands still in flight for the last steps are taken before the end is announced.
+        endpoint.poll(time.monotonic() + 2 * period_ns * 1e-9)
+        for _ in range(3):
+            endpoint.send(P.encode_end(endpoint.session, last, 0 if status == "ok" else 1))
+        info.update(link_lost=lost_at >= 0, link_lost_step=lost_at, link_losses=losses)
+        if lost_at >= 0:
+            status = "failed"
+            info["stop_reason"] = info["stop_reason"] or f"loss of link at step {lost_at}"
+
+    pred = np.full((n, 4), np.nan)
+    if ledger is not None:
+        floats[:, 0] = ledger.steer
+        floats[:, 3] = ledger.controller_us
+        pred[:] = ledger.prediction
+    frame = assemble_frame(true, meas, pred, pose, ints, floats, curvature, dt, last)
+    meta = {
+        "scenario": scenario.name,
+        "plant": scenario.plant_kind,
+        "controller": endpoint.client_name or "unknown",
+        "seed": int(seed),
+        "dt": float(dt),
+        "n_steps_planned": int(n),
+        "n_steps": int(last),
+        "diverged": bool(info["diverged"]),
+        "stop_reason": info["stop_reason"],
+        "plant_warning": plant.warning or "",
+        "state_indices": list(scenario.controller_model().state_indices),
+    }
+    transport = _transport_frame(last, late_ns, sent_ns, ledger)
+    metrics = transport_metrics(transport, endpoint, config, info)
+    return RealtimeRun(RunLog(frame, meta, up.log(), down.log()), transport, metrics, status)
+
+
+def _transport_frame(last: int, late_ns: np.ndarray, sent_ns: np.ndarray, ledger) -> pd.DataFrame:
+    rows = slice(0, last)
+    recv = ledger.recv_ns[rows] if ledger is not None else np.zeros(last, dtype=np.int64)
+    got = recv > 0
+    c_recv = ledger.cloud_recv_ns[rows] if ledger is not None else np.zeros(last, np.int64)
+    c_send = ledger.cloud_send_ns[rows] if ledger is not None else np.zeros(last, np.int64)
+    timed = got & (c_recv > 0) & (c_send > 0)
+    sent = sent_ns[rows]
+
+    def ms(a: np.ndarray, ok: np.ndarray) -> np.ndarray:
+        return np.where(ok, a * 1e-6, np.nan)
+
+    lag = (
+        np.where(got, ledger.recv_cycle[rows] - np.arange(last), -1)
+        if ledger is not None
+        else np.full(last, -1)
+    )
+    return pd.DataFrame(
+        {
+            "step": np.arange(last),
+            "late_ms": late_ns[rows] * 1e-6,
+            "sent_ns": sent,
+            "recv_ns": recv,
+            "cloud_recv_ns": c_recv,
+            "cloud_send_ns": c_send,
+            "up_ms": ms(c_recv - sent, timed),
+            "down_ms": ms(recv - c_send, timed),
+            "rtt_ms": ms(recv - sent, got),
+            "cloud_ms": ms(c_send - c_recv, timed),
+            "lag_steps": lag,
+        }
+    )
+
+
+def _stats(values: np.ndarray, prefix: str) -> dict[str, float | None]:
+    v = values[np.isfinite(values)]
+    if v.size == 0:
+        return {f"{prefix}_median": None, f"{prefix}_p99": None, f"{prefix}_max": None}
+    return {
+        f"{prefix}_median": float(np.median(v)),
+        f"{prefix}_p99": float(np.percentile(v, 99)),
+        f"{prefix}_max": float(v.max()),
+    }
+
+
+def transport_metrics(
+    transport: pd.DataFrame,
+    endpoint: VehicleEndpoint,
+    config: RealtimeConfig,
+    info: dict[str, Any],
+) -> dict[str, Any]:
+    """The transport's figures for ``metrics.json``.
+
+    Keys: ``transport`` ("udp"), ``speedup``, ``budget``; wall-clock one-way delays
+    ``udp_up_ms_*`` and ``udp_down_ms_*`` (median, p99, max) with their jitter
+    ``udp_*_jitter_ms`` (mean absolute difference of successive delays, RFC 3550's idea),
+    ``udp_rtt_ms_*`` (measurement sent → command back), ``udp_cloud_ms_median`` (time the
+    cloud held a measurement), ``udp_net_rtt_ms_median`` (the round trip less the cloud's
+    time: what the network adds); ``pacing_late_ms_*`` (tick start after schedule),
+    ``commands_missed_cycle`` (arrived after their own cycle), ``commands_never`` (never
+    arrived), ``commands_stale``; ``rejected_<reason>`` for every reason and
+    ``rejected_total``; ``link_lost``, ``link_lost_step``, ``link_losses``.
+    """
+    m: dict[str, Any] = {
+        "transport": "udp",
+        "speedup": float(config.speedup),
+        "budget": float(config.budget),
+        "watchdog_periods": config.watchdog_periods,
+    }
+    for col, key in (("up_ms", "udp_up_ms"), ("down_ms", "udp_down_ms")):
+        v = transport[col].to_numpy(dtype=float)
+        m.update(_stats(v, key))
+        d = np.abs(np.diff(v[np.isfinite(v)]))
+        m[f"{key.removesuffix('_ms')}_jitter_ms"] = float(d.mean()) if d.size else None
+    m.update(_stats(transport["rtt_ms"].to_numpy(dtype=float), "udp_rtt_ms"))
+    cloud = transport["cloud_ms"].to_numpy(dtype=float)
+    m["udp_cloud_ms_median"] = float(np.nanmedian(cloud)) if np.any(np.isfinite(cloud)) else None
+    net = transport["rtt_ms"].to_numpy(dtype=float) - cloud
+    m["udp_net_rtt_ms_median"] = float(np.nanmedian(net)) if np.any(np.isfinite(net)) else None
+    m.update(_stats(transport["late_ms"].to_numpy(dtype=float), "pacing_late_ms"))
+    lag = transport["lag_steps"].to_numpy()
+    m["commands_missed_cycle"] = int(np.sum(lag > 0))
+    m["commands_never"] = int(np.sum(lag < 0))
+    m["commands_stale"] = int(endpoint.ledger.stale) if endpoint.ledger is not None else 0
+    for reason in REJECT_REASONS:
+        m[f"rejected_{reason}"] = int(endpoint.rejected[reason])
+    m["rejected_total"] = endpoint.rejected_total
+    m["link_lost"] = bool(info.get("link_lost", False))
+    m["link_lost_step"] = int(info.get("link_lost_step", -1))
+    m["link_losses"] = int(info.get("link_losses", 0))
+    return m
