@@ -9,6 +9,8 @@ Connects to a vehicle (``testbed vehicle``), answers every measurement with a co
 
 from __future__ import annotations
 
+__all__ = ["register", "run"]
+
 import argparse
 import sys
 from pathlib import Path

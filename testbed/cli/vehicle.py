@@ -11,6 +11,15 @@ writes a run directory like ``testbed run``'s plus transport.csv. Examples::
 
 from __future__ import annotations
 
+__all__ = [
+    "DEFAULT_LISTEN",
+    "add_realtime_options",
+    "print_realtime_summary",
+    "realtime_config",
+    "register",
+    "run",
+]
+
 import argparse
 import sys
 from pathlib import Path
