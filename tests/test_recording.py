@@ -24,11 +24,14 @@ from testbed.plant.road import lane_change
 from testbed.review.recording import (
     blueprint_layout,
     read_blueprint_contents,
+    read_blueprint_views,
     read_recording_summary,
+    read_series_colors,
     recording_id,
     spawn_viewer,
     write_recording,
 )
+from testbed.review.style import VIEWER_BACKGROUND, contrast_ratio
 from testbed.sim.loop import RunLog, run_closed_loop
 
 N_STEPS = 100
@@ -131,12 +134,14 @@ def test_every_entity_the_blueprint_shows_is_in_the_file(run4: RunLog, rrd4: Pat
     assert set(shown) == expected
     missing = [p for p in shown if f"/{p}" not in summary]
     assert not missing
-    assert {"World", "Delays [steps]", "Steering [rad]"} <= set(layout)
-    # One view per state on each time line, with actual, measured and predicted overlaid.
+    assert {"World", "Run", "Delays [steps]", "Steering [rad]"} <= set(layout)
+    assert "Events" not in layout  # nothing happened in this run
+    # One view per state on each time line, with actual, delayed and predicted overlaid.
     for s in STATE_NAMES_4:
-        kinds = ("actual", "measured", "predicted")
-        assert [f"states/{s}/{k}" for k in kinds] in layout.values()
-        assert [f"states/{s}/actual", *(f"controller/{s}/{k}" for k in kinds[1:])] in (
+        kinds = ("actual", "delayed", "predicted")
+        ref = [f"states/{s}/reference"] if s in ("y_L", "psi_L") else []
+        assert ref + [f"states/{s}/{k}" for k in kinds] in layout.values()
+        assert [*ref, f"states/{s}/actual", *(f"controller/{s}/{k}" for k in kinds[1:])] in (
             layout.values()
         )
 
@@ -152,9 +157,9 @@ def test_row_counts_follow_the_run(run4: RunLog, rrd4: Path) -> None:
         assert summary[f"/states/{s}/actual"] == n
         # Actuator time: only steps whose command was computed from a measurement, and only
         # predictions whose command reached the actuator.
-        assert summary[f"/states/{s}/measured"] == _n_measured(df)
+        assert summary[f"/states/{s}/delayed"] == _n_measured(df)
         assert summary[f"/states/{s}/predicted"] == _n_predicted(df, s)
-        assert summary[f"/controller/{s}/measured"] == int(np.count_nonzero(df.meas_stamp >= 0))
+        assert summary[f"/controller/{s}/delayed"] == int(np.count_nonzero(df.meas_stamp >= 0))
         assert summary[f"/controller/{s}/predicted"] == int(df[f"pred_{s}"].notna().sum())
     assert summary["/delays/d_O"] == int(np.count_nonzero(df.d_O >= 0))
     assert summary["/delays/d_I"] == int(np.count_nonzero(df.d_I >= 0))
@@ -173,7 +178,7 @@ def test_states_are_aligned_on_the_actuator_time_line(run4: RunLog, rrd4: Path) 
         pred["scalars"], df.pred_y_L.to_numpy()[made][np.argsort(applied_at)]
     )
     # The measurement drawn at step j is the one behind the command applied at j.
-    meas = _temporal(rrd4, "/states/psi_L/measured")
+    meas = _temporal(rrd4, "/states/psi_L/delayed")
     j = meas["step"]
     assert len(j) == _n_measured(df) > 0
     stamps = df.cmd_stamp.to_numpy()[j]
@@ -277,3 +282,100 @@ def test_bench_rows_report_time_and_size(run4: RunLog) -> None:
     time_row, size_row = bench_write(run4, PATH, repeat=1)
     assert time_row.unit == "ms" and time_row.value > 0 and time_row.ok is not None
     assert size_row.unit == "KiB" and size_row.value > 10
+
+
+def _text_log(file: Path) -> list[tuple[int, str, str]]:
+    rows = []
+    for chunk in RrdReader(file).stream().to_chunks():
+        if chunk.entity_path != "/events" or chunk.is_static:
+            continue
+        batch = chunk.to_record_batch()
+        steps = batch.column("step").to_pylist()
+        texts = batch.column("TextLog:text").to_pylist()
+        levels = batch.column("TextLog:level").to_pylist()
+        rows += [(s, lv[0], t[0]) for s, t, lv in zip(steps, texts, levels, strict=True)]
+    return sorted(rows)
+
+
+def _panel(file: Path) -> str:
+    chunk = next(c for c in RrdReader(file).stream().to_chunks() if c.entity_path == "/run/info")
+    return chunk.to_record_batch().column("TextDocument:text").to_pylist()[0][0]
+
+
+def test_blueprint_links_time_hides_legends_and_collapses_panels(rrd4: Path) -> None:
+    views = read_blueprint_views(rrd4)
+    panels = views.pop("panels")
+    assert panels == dict.fromkeys(
+        ("blueprint_panel", "selection_panel", "time_panel"), "collapsed"
+    )
+    kinds = {name: v["kind"] for name, v in views.items()}
+    assert kinds["World"] == "3D" and kinds["Run"] == "TextDocument"
+    plots = {n: v for n, v in views.items() if v["kind"] == "TimeSeries"}
+    assert "Actuator time: y_L [m]" in plots and len(plots) >= 8
+    for name, view in plots.items():
+        assert view["time_link"] == "LinkToGlobal", name
+        assert view["legend_visible"] is False, name
+
+
+def test_no_two_series_in_a_view_share_a_colour_and_all_stand_out(rrd4: Path) -> None:
+    colors = read_series_colors(rrd4)
+    views = read_blueprint_views(rrd4)
+    views.pop("panels")
+    checked = 0
+    for name, view in views.items():
+        if view["kind"] != "TimeSeries":
+            continue
+        shown = [colors[p] for p in view["contents"]]
+        assert len(set(shown)) == len(shown), f"{name}: {shown}"
+        for rgb in shown:
+            assert contrast_ratio(rgb, VIEWER_BACKGROUND) >= 3.0, (name, rgb)
+        checked += 1
+    assert checked >= 8
+    # One colour per meaning, on every view and time line.
+    for kind in ("actual", "delayed", "predicted", "reference"):
+        same = {rgb for p, rgb in colors.items() if p.endswith(f"/{kind}")}
+        assert len(same) == 1, kind
+    # Delays are points (one per step), not a line jumping between values.
+    styles = {
+        c.entity_path: c.to_record_batch().schema.names
+        for c in RrdReader(rrd4).stream().to_chunks()
+        if c.is_static and c.entity_path.startswith("/delays/")
+    }
+    assert styles and all("SeriesPoints:markers" in names for names in styles.values())
+
+
+def test_divergence_is_an_event_at_its_step_and_in_the_panel(tmp_path: Path) -> None:
+    bad = _run(controller="lqr", gain_scale=3.0, delay=((8, 8), (8, 8)), n_steps=200)
+    assert bad.diverged
+    out = write_recording(bad, PATH, tmp_path / "bad.rrd")
+    last = len(bad.frame) - 1
+    events = _text_log(out)
+    assert events == [(last, "ERROR", f"diverged: {bad.meta['stop_reason']}; the run stops here")]
+    marker = _temporal(out, "/states/y_L/events")
+    np.testing.assert_array_equal(marker["step"], [last])
+    np.testing.assert_allclose(marker["scalars"], [bad.frame.y_L.iloc[-1]])
+    views = read_blueprint_views(out)
+    assert views["Events"]["kind"] == "TextLog" and views["Events"]["contents"] == ["events"]
+    assert "states/y_L/events" in views["Actuator time: y_L [m]"]["contents"]
+    assert f"ERROR at step {last}" in _panel(out)
+
+
+def test_plant_warning_is_an_event_at_the_step_it_names(run4: RunLog, tmp_path: Path) -> None:
+    meta = {**run4.meta, "plant_warning": "MuJoCo warning 3 in the period ending at t = 1.234 s"}
+    out = write_recording(RunLog(run4.frame, meta), PATH, tmp_path / "warn.rrd")
+    step = int(1.234 // run4.meta["dt"])
+    assert _text_log(out) == [(step, "WARN", f"plant warning: {meta['plant_warning']}")]
+
+
+def test_run_panel_names_scenario_gains_bounds_and_metrics(tmp_path: Path) -> None:
+    from testbed.config import load_scenario
+    from testbed.sim.experiment import run_scenario
+
+    s = load_scenario("linear-sim").with_overrides(duration=1.0)
+    result = run_scenario(s, "proposed", 0, tmp_path / "run")
+    text = _panel(result.out_dir / "recording.rrd")
+    ob, ib = s.output_bounds, s.input_bounds
+    assert f"h^O ∈ [{ob.low}, {ob.high}]" in text and f"h^I ∈ [{ib.low}, {ib.high}]" in text
+    assert f"{s.gains.K[0, 0]:.4g}" in text and "K_lqr" in text
+    assert f"mean |y_L|: {result.metrics['mean_abs_y_L']:.4f} m" in text
+    assert "linear-sim · proposed · seed 0" in text and "Colour key" in text

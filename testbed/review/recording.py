@@ -11,14 +11,23 @@ Entities (paths without the leading ``/`` that Rerun adds):
   path (static, the whole run);
 * ``world/vehicle`` — the chassis pose (``Transform3D`` per step from ``pos_x, pos_y, yaw``)
   and ``world/vehicle/body``, a static box of the vehicle's body dimensions;
-* ``states/<s>/{actual,measured,predicted}`` for ``s`` in β, r, ψ_L, y_L — on the actuator's
+* ``states/<s>/{actual,delayed,predicted}`` for ``s`` in β, r, ψ_L, y_L — on the actuator's
   time line as the paper's Fig. 7: at step ``j`` the true state, the delayed measurement the
   command applied at ``j`` was computed from (the ``meas_*`` row of ``cmd_stamp[j]``), and the
   prediction made for this instant (the ``pred_*`` row ``k`` with ``cmd_applied_step[k] == j``);
-* ``controller/<s>/{measured,predicted}`` — the same on the controller's time line (row ``k``
+  ``states/{y_L,psi_L}/reference`` (zero: both are errors to the path);
+* ``controller/<s>/{delayed,predicted}`` — the same on the controller's time line (row ``k``
   as the controller saw and predicted it at step ``k``);
-* ``delays/d_O``, ``delays/d_I`` [steps]; ``steering/u_cmd``, ``steering/u_applied``,
-  ``steering/steer`` [rad].
+* ``delays/d_O``, ``delays/d_I`` [steps] (points); ``steering/u_cmd``, ``steering/u_applied``,
+  ``steering/steer`` [rad];
+* ``run/info`` — the run panel (Markdown: scenario, controller, network, told delay bounds,
+  gains, metrics, colour key; :mod:`testbed.review.panel`); ``events`` — a text log with the
+  divergence, any plant warning and a failure at their steps, and ``states/y_L/events``, a
+  marker on the y_L plot at the same steps.
+
+Colours are one per meaning (:mod:`testbed.review.style`). The default blueprint
+(:func:`blueprint_layout`) has the side panels collapsed, every time axis linked, legends
+hidden (the run panel explains the colours once) and a large y_L plot.
 
 A series with no finite value (β of a 3-state controller's prediction, say) is not logged,
 and the default blueprint shows only what was logged (:func:`blueprint_layout`). Reading back:
@@ -53,6 +62,8 @@ from rerun.chunk import RrdReader
 from testbed.config.params import BodyParams, VehicleParams
 from testbed.plant.lateral_model import STATE_NAMES_4
 from testbed.plant.road import ReferencePath
+from testbed.review.panel import Event, run_events, run_panel_markdown
+from testbed.review.style import COLORS
 from testbed.sim.loop import RunLog
 
 __all__ = [
@@ -68,16 +79,20 @@ __all__ = [
 ]
 
 STATE_LABELS = {"beta": "β [rad]", "r": "r [rad/s]", "psi_L": "ψ_L [rad]", "y_L": "y_L [m]"}
-SERIES_COLORS = {
-    "actual": (40, 40, 40),
-    "measured": (230, 120, 20),
-    "predicted": (30, 110, 220),
-    "d_O": (200, 60, 60),
-    "d_I": (60, 140, 60),
-    "u_cmd": (30, 110, 220),
-    "u_applied": (230, 120, 20),
-    "steer": (40, 40, 40),
+# Entity leaf → (colour meaning, legend label).
+SERIES_STYLE: dict[str, tuple[str, str]] = {
+    "actual": ("actual", "actual"),
+    "delayed": ("delayed", "delayed measurement"),
+    "predicted": ("predicted", "predicted"),
+    "reference": ("reference", "reference"),
+    "events": ("event", "event"),
+    "d_O": ("d_O", "d^O (uplink)"),
+    "d_I": ("d_I", "d^I (downlink)"),
+    "u_cmd": ("command", "u command"),
+    "u_applied": ("delayed", "u applied (delayed)"),
+    "steer": ("actual", "road-wheel angle"),
 }
+SERIES_COLORS = {leaf: COLORS[meaning] for leaf, (meaning, _) in SERIES_STYLE.items()}
 REQUIRED_COLUMNS = (
     "step",
     "time",
@@ -125,7 +140,9 @@ def _series(step: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarra
     return step[keep][order], values[keep][order]
 
 
-def _scalar_series(runlog: RunLog) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+def _scalar_series(
+    runlog: RunLog, metrics: dict[str, Any] | None = None
+) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Every scalar entity → (steps (n,), values (n,)), only those with a finite sample."""
     df = runlog.frame
     n = len(df)
@@ -135,15 +152,25 @@ def _scalar_series(runlog: RunLog) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     used = (cmd_stamp >= 0) & (cmd_stamp < n)
     reached = (applied_at >= 0) & (applied_at < n)
     out: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    ends = np.array([0, n - 1], dtype=np.int64)
     for s in STATE_NAMES_4:
         actual = df[s].to_numpy(dtype=float)
         meas = df[f"meas_{s}"].to_numpy(dtype=float)
         pred = df[f"pred_{s}"].to_numpy(dtype=float)
         out[f"states/{s}/actual"] = _series(step, actual)
-        out[f"states/{s}/measured"] = _series(step[used], meas[cmd_stamp[used]])
+        out[f"states/{s}/delayed"] = _series(step[used], meas[cmd_stamp[used]])
         out[f"states/{s}/predicted"] = _series(applied_at[reached], pred[reached])
-        out[f"controller/{s}/measured"] = _series(step, meas)
+        out[f"controller/{s}/delayed"] = _series(step, meas)
         out[f"controller/{s}/predicted"] = _series(step, pred)
+        if s in ("y_L", "psi_L"):
+            # Offset and heading are errors to the path: the reference is zero.
+            out[f"states/{s}/reference"] = (np.unique(ends), np.zeros(len(np.unique(ends))))
+    events = run_events(runlog.meta, n, metrics)
+    if events:
+        y = df["y_L"].to_numpy(dtype=float)
+        ev = np.array(sorted({e.step for e in events}), dtype=np.int64)
+        values = np.where(np.isfinite(y[ev]), y[ev], 0.0)
+        out["states/y_L/events"] = (ev, values)
     for name in ("d_O", "d_I"):
         d = df[name].to_numpy(dtype=float)
         out[f"delays/{name}"] = _series(step, np.where(d >= 0, d, np.nan))
@@ -163,57 +190,117 @@ def _with_id(part: Any, name: str) -> Any:
     return part
 
 
-def _blueprint(layout: dict[str, list[str]]) -> rrb.Blueprint:
-    """The default blueprint: the world on the left, the time series on the right."""
+# The legend is hidden: the colours are one per meaning and the run panel explains them once
+# (a legend drawn inside a plot covers its data).
+_NO_LEGEND = rrb.PlotLegend(visible=False)
+RUN_PANEL = "Run"
+EVENTS_VIEW = "Events"
+WORLD_VIEW = "World"
+MAIN_PLOT = f"Actuator time: {STATE_LABELS['y_L']}"
+
+
+def _time_series_view(title: str, contents: list[str], n_steps: int) -> Any:
+    # Every plot spans the whole run on the step time line and zooms with the others.
+    axis = rrb.TimeAxis(
+        link=rrb.components.LinkAxis.LinkToGlobal,
+        view_range=rrb.TimeRange(
+            start=rrb.TimeRangeBoundary.absolute(seq=0),
+            end=rrb.TimeRangeBoundary.absolute(seq=max(n_steps - 1, 1)),
+        ),
+    )
+    return _with_id(
+        rrb.TimeSeriesView(
+            name=title, origin="/", contents=contents, axis_x=axis, plot_legend=_NO_LEGEND
+        ),
+        title,
+    )
+
+
+def _world_view(contents: list[str]) -> Any:
+    return _with_id(
+        rrb.Spatial3DView(name=WORLD_VIEW, origin="world", contents=contents), WORLD_VIEW
+    )
+
+
+def _blueprint(layout: dict[str, list[str]], n_steps: int) -> rrb.Blueprint:
+    """The default blueprint.
+
+    Left: the world (large), the run panel and the events under it. Right, in tabs: the
+    actuator's time line with a large y_L plot above the other states, the delays and the
+    steering; the controller's time line; side panels collapsed, time axes linked.
+    """
     views: dict[str, Any] = {}
     for title, contents in layout.items():
-        if title == "World":
+        if title == WORLD_VIEW:
+            views[title] = _world_view(contents)
+        elif title == RUN_PANEL:
             views[title] = _with_id(
-                rrb.Spatial3DView(name=title, origin="world", contents=contents), title
+                rrb.TextDocumentView(name=title, origin="/", contents=contents), title
+            )
+        elif title == EVENTS_VIEW:
+            views[title] = _with_id(
+                rrb.TextLogView(name=title, origin="/", contents=contents), title
             )
         else:
-            views[title] = _with_id(
-                rrb.TimeSeriesView(name=title, origin="/", contents=contents), title
-            )
-    actuator = [v for t, v in views.items() if t.startswith("Actuator time")]
+            views[title] = _time_series_view(title, contents, n_steps)
+    left_parts = [views[WORLD_VIEW]] + [views[t] for t in (RUN_PANEL, EVENTS_VIEW) if t in views]
+    left_shares = [5, 4, 1][: len(left_parts)]
+    left = _with_id(rrb.Vertical(*left_parts, row_shares=left_shares), "left")
+    actuator = [v for t, v in views.items() if t.startswith("Actuator time") and t != MAIN_PLOT]
     controller = [v for t, v in views.items() if t.startswith("Controller time")]
     signals = [v for t, v in views.items() if t.startswith(("Delays", "Steering"))]
     tabs = []
-    if actuator:
-        tabs.append(_with_id(rrb.Grid(*actuator, *signals, name="Actuator time"), "tab:actuator"))
+    small = actuator + signals
+    if MAIN_PLOT in views or small:
+        parts: list[Any] = [views[MAIN_PLOT]] if MAIN_PLOT in views else []
+        if small:
+            parts.append(_with_id(rrb.Grid(*small, grid_columns=2), "grid:actuator"))
+        tab = rrb.Vertical(*parts, row_shares=[2, 3][: len(parts)], name="Actuator time")
+        tabs.append(_with_id(tab, "tab:actuator"))
     if controller:
         tabs.append(_with_id(rrb.Grid(*controller, name="Controller time"), "tab:controller"))
     right = _with_id(rrb.Tabs(*tabs), "tabs") if tabs else None
-    parts = [views["World"]] + ([right] if right is not None else [])
+    parts = [left] + ([right] if right is not None else [])
     root = _with_id(rrb.Horizontal(*parts, column_shares=[2, 3][: len(parts)]), "root")
-    return rrb.Blueprint(root, collapse_panels=False)
+    return rrb.Blueprint(
+        root,
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        # Opened, the run is shown whole: the cursor at its end, on the step time line.
+        rrb.TimePanel(state="collapsed", timeline="step", play_state="following"),
+    )
 
 
-def blueprint_layout(runlog: RunLog) -> dict[str, list[str]]:
+def blueprint_layout(runlog: RunLog, metrics: dict[str, Any] | None = None) -> dict[str, list[str]]:
     """What the default blueprint shows: view title → entity paths (without leading ``/``).
 
     Args:
         runlog: the run.
+        metrics: the run's metrics (a failure recorded there is an event).
 
     Returns:
-        ``World``, one view per state on each time line, ``Delays [steps]`` and
-        ``Steering [rad]``; a view is left out when none of its series has a finite sample.
+        ``World``, ``Run`` (the run panel), ``Events`` (when the run has any), one view per
+        state on each time line, ``Delays [steps]`` and ``Steering [rad]``; a view is left out
+        when none of its series has a finite sample.
     """
-    logged = set(_scalar_series(runlog))
-    layout: dict[str, list[str]] = {"World": _world_entities(runlog)}
-    for s in STATE_NAMES_4:
+    logged = set(_scalar_series(runlog, metrics))
+    layout: dict[str, list[str]] = {WORLD_VIEW: _world_entities(runlog), RUN_PANEL: ["run/info"]}
+    if run_events(runlog.meta, len(runlog.frame), metrics):
+        layout[EVENTS_VIEW] = ["events"]
+    for s in ("y_L", "psi_L", "r", "beta"):
         for prefix, title in (("states", "Actuator time"), ("controller", "Controller time")):
-            kinds = ("actual", "measured", "predicted")
+            kinds = ("reference", "actual", "delayed", "predicted", "events")
             paths = [f"{prefix}/{s}/{k}" for k in kinds]
             if prefix == "controller":
-                # The true state belongs on both time lines: it is the same series.
-                paths[0] = f"states/{s}/actual"
+                # The true state and the reference belong on both time lines.
+                paths[:2] = [f"states/{s}/reference", f"states/{s}/actual"]
+                paths = paths[:4]
             paths = [p for p in paths if p in logged]
             if paths:
                 layout[f"{title}: {STATE_LABELS[s]}"] = paths
     for title, prefix, names in (
         ("Delays [steps]", "delays", ("d_O", "d_I")),
-        ("Steering [rad]", "steering", ("u_cmd", "u_applied", "steer")),
+        ("Steering [rad]", "steering", ("steer", "u_applied", "u_cmd")),
     ):
         paths = [f"{prefix}/{n}" for n in names if f"{prefix}/{n}" in logged]
         if paths:
@@ -274,7 +361,7 @@ def _log_world(
             "world/reference",
             rr.LineStrips3D(
                 _polylines([np.column_stack([path.x, path.y])], z=0.02),
-                colors=(30, 110, 220),
+                colors=COLORS["reference"],
                 radii=0.06,
             ),
         ),
@@ -324,15 +411,50 @@ def _log_series(
 ) -> None:
     for entity, (steps, values) in series.items():
         kind = entity.rsplit("/", 1)[-1]
-        label = kind if not entity.startswith("controller/") else f"{kind} (at step k)"
-        rec.log(
-            entity,
-            rr.SeriesLines(colors=SERIES_COLORS.get(kind, (120, 120, 120)), names=label),
-            static=True,
-        )
+        meaning, label = SERIES_STYLE.get(kind, ("actual", kind))
+        if entity.startswith("controller/"):
+            label = f"{label} (at step k)"
+        color = COLORS[meaning]
+        if kind in ("d_O", "d_I"):
+            # A delay is an integer per step: points, not a line jumping between values; two
+            # marker shapes so that equal delays stay visible.
+            marker, size = ("circle", 2.0) if kind == "d_O" else ("plus", 4.0)
+            style: Any = rr.SeriesPoints(
+                colors=color, names=label, markers=marker, marker_sizes=size
+            )
+        elif kind == "events":
+            style = rr.SeriesPoints(colors=color, names=label, markers="cross", marker_sizes=8.0)
+        elif kind == "reference":
+            style = rr.SeriesLines(colors=color, names=label, widths=1.0)
+        else:
+            width = 2.0 if kind == "actual" or kind == "steer" else 1.5
+            style = rr.SeriesLines(colors=color, names=label, widths=width)
+        rec.log(entity, style, static=True)
         rec.send_columns(
             entity, indexes=_index(steps, times), columns=rr.Scalars.columns(scalars=values)
         )
+
+
+def _log_text(
+    rec: rr.RecordingStream,
+    runlog: RunLog,
+    times: np.ndarray,
+    metrics: dict[str, Any] | None,
+    scenario: Any,
+) -> list[Event]:
+    events = run_events(runlog.meta, len(runlog.frame), metrics)
+    text = run_panel_markdown(runlog.meta, metrics, scenario, events)
+    rec.log("run/info", rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN), static=True)
+    if events:
+        steps = np.array([e.step for e in events], dtype=np.int64)
+        rec.send_columns(
+            "events",
+            indexes=_index(steps, times),
+            columns=rr.TextLog.columns(
+                text=[e.text for e in events], level=[e.level for e in events]
+            ),
+        )
+    return events
 
 
 def write_recording(
@@ -341,6 +463,8 @@ def write_recording(
     out_file: Path,
     vehicle: VehicleParams | None = None,
     application_id: str = "testbed",
+    metrics: dict[str, Any] | None = None,
+    scenario: Any = None,
 ) -> Path:
     """Write a run's Rerun recording, with its default blueprint.
 
@@ -353,6 +477,9 @@ def write_recording(
         out_file: the ``.rrd`` to write; its directory must exist.
         vehicle: for the body box's dimensions (a mid-size SUV's when None).
         application_id: Rerun application id; recordings with one id share a blueprint.
+        metrics: the run's metrics, shown in the run panel (the metadata's when None).
+        scenario: the run's :class:`testbed.config.Scenario`, for the run panel's set-up
+            (network, told delay bounds, gains).
 
     Returns:
         ``out_file``.
@@ -366,8 +493,8 @@ def write_recording(
         raise ValueError(f"{out_file}: directory {out_file.parent} does not exist")
     body = vehicle.body if vehicle is not None else BodyParams()
     times = runlog.frame["time"].to_numpy(dtype=float)
-    series = _scalar_series(runlog)
-    layout = blueprint_layout(runlog)
+    series = _scalar_series(runlog, metrics)
+    layout = blueprint_layout(runlog, metrics)
     meta = runlog.meta
     name = (
         " · ".join(str(meta[k]) for k in ("scenario", "controller") if meta.get(k) is not None)
@@ -380,10 +507,11 @@ def write_recording(
         rec = rr.RecordingStream(
             application_id, recording_id=recording_id(runlog, application_id), send_properties=False
         )
-        rec.save(tmp, default_blueprint=_blueprint(layout))
+        rec.save(tmp, default_blueprint=_blueprint(layout, len(runlog.frame)))
         rec.send_recording_name(name)
         _log_world(rec, runlog, path, body, times)
         _log_series(rec, series, times)
+        _log_text(rec, runlog, times, metrics, scenario)
         rec.flush()
         rec.disconnect()
         os.replace(tmp, out_file)
@@ -453,6 +581,87 @@ def read_blueprint_contents(file: Path | str) -> list[str]:
                 for row in column.to_pylist():
                     exprs.update(row or [])
     return sorted(exprs)
+
+
+def read_blueprint_views(file: Path | str) -> dict[str, dict[str, Any]]:
+    """The views of the file's blueprint, as the viewer will lay them out.
+
+    Args:
+        file: an ``.rrd`` file with a blueprint store.
+
+    Returns:
+        View name → ``kind`` (Rerun's view class: ``TimeSeries``, ``3D``, ``TextDocument``,
+        ``TextLog``), ``contents`` (entity paths), ``legend_visible`` (None when not set),
+        ``time_link`` (``LinkToGlobal`` or ``Independent``, None when not set), ``eye``
+        (the 3D eye's tracked entity, None when not set); and under the key ``"panels"``, the
+        state of the blueprint, selection and time panels (``collapsed``, ``expanded``, …).
+
+    Raises:
+        ValueError: when the file does not exist or holds no blueprint.
+    """
+    file = Path(file)
+    if not file.is_file():
+        raise ValueError(f"{file}: no such recording file")
+    reader = RrdReader(file)
+    blueprints = reader.blueprints()
+    if not blueprints:
+        raise ValueError(f"{file}: holds no blueprint store")
+    props: dict[str, dict[str, Any]] = {}
+    for chunk in reader.stream(store=blueprints[0]).to_chunks():
+        batch = chunk.to_record_batch()
+        row = props.setdefault(chunk.entity_path, {})
+        for field, column in zip(batch.schema, batch.columns, strict=True):
+            if ":" in field.name:
+                values = column.to_pylist()
+                if values and values[-1] is not None:
+                    row[field.name] = values[-1]
+    links = {1: "Independent", 2: "LinkToGlobal"}
+    panel_states = {1: "hidden", 2: "collapsed", 3: "expanded"}
+    views: dict[str, dict[str, Any]] = {}
+    for entity, row in props.items():
+        if "ViewBlueprint:display_name" not in row:
+            continue
+        sub = {k: v for e, r in props.items() if e.startswith(entity + "/") for k, v in r.items()}
+        legend = sub.get("PlotLegend:visible")
+        link = sub.get("TimeAxis:link")
+        eye = sub.get("EyeControls3D:tracking_entity")
+        views[row["ViewBlueprint:display_name"][0]] = {
+            "kind": row["ViewBlueprint:class_identifier"][0],
+            "contents": list(sub.get("ViewContents:query", [])),
+            "legend_visible": None if legend is None else bool(legend[0]),
+            "time_link": None if link is None else links.get(link[0], str(link[0])),
+            "eye": None if eye is None else eye[0],
+        }
+    panels = {}
+    for name in ("blueprint_panel", "selection_panel", "time_panel"):
+        row = props.get(f"/{name}", {})
+        state = row.get("PanelBlueprint:state") or row.get("TimePanelBlueprint:state")
+        panels[name] = None if state is None else panel_states.get(state[0], str(state[0]))
+    views["panels"] = panels
+    return views
+
+
+def read_series_colors(file: Path | str) -> dict[str, tuple[int, int, int]]:
+    """The colour (r, g, b) each time series of a recording is drawn in.
+
+    Args:
+        file: an ``.rrd`` file.
+
+    Returns:
+        Entity path without the leading ``/`` → colour, for every entity with a
+        ``SeriesLines`` or ``SeriesPoints`` style.
+    """
+    out: dict[str, tuple[int, int, int]] = {}
+    for chunk in RrdReader(Path(file)).stream().to_chunks():
+        if not chunk.is_static:
+            continue
+        batch = chunk.to_record_batch()
+        for name in ("SeriesLines:colors", "SeriesPoints:colors"):
+            if name in batch.schema.names:
+                packed = int(batch.column(name).to_pylist()[-1][0])
+                rgb = ((packed >> 24) & 255, (packed >> 16) & 255, (packed >> 8) & 255)
+                out[chunk.entity_path.lstrip("/")] = rgb
+    return out
 
 
 def spawn_viewer(file: Path | str) -> bool:

@@ -226,7 +226,7 @@ def write_run_directory(
         log.frame.to_csv(tmp / "timeseries.csv", index=False)
         for name, table in (extra or {}).items():
             table.to_csv(tmp / f"{name}.csv", index=False)
-        metrics["recording"] = _write_recording(scenario, log, tmp, rerun)
+        metrics["recording"] = _write_recording(scenario, log, tmp, rerun, metrics)
         metrics["wall_time_s"] = time.perf_counter() - t0
         with (tmp / "metrics.json").open("w") as fh:
             json.dump(metrics, fh, indent=2, sort_keys=False)
@@ -260,7 +260,9 @@ def _replace(tmp: Path, target: Path) -> None:
         tmp.rename(target)
 
 
-def _write_recording(scenario: Scenario, log: RunLog, out: Path, rerun: bool) -> str:
+def _write_recording(
+    scenario: Scenario, log: RunLog, out: Path, rerun: bool, metrics: dict[str, Any]
+) -> str:
     """Write ``recording.rrd``; returns what happened, for metrics.json."""
     if not rerun:
         return "skipped: --no-rerun"
@@ -271,7 +273,14 @@ def _write_recording(scenario: Scenario, log: RunLog, out: Path, rerun: bool) ->
     except ImportError as exc:
         return f"skipped: testbed.review.recording unavailable ({exc})"
     try:
-        write_recording(log, scenario.path, out / "recording.rrd", scenario.vehicle)
+        write_recording(
+            log,
+            scenario.path,
+            out / "recording.rrd",
+            scenario.vehicle,
+            metrics=metrics,
+            scenario=scenario,
+        )
     except Exception as exc:  # a recording failure is reported, the run's numbers are kept
         return f"failed: {_describe(exc)}"
     return "written"

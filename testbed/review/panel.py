@@ -1,0 +1,194 @@
+"""What a recording says in words: the run panel (Markdown) and the run's events.
+
+The run panel names the scenario, plant, controller and seed, the delays the network drew from
+and the bounds the controller was told, the gains, the run's metrics and the colour key. The
+events are the moments a reviewer must not miss: the step a run diverged at (with its reason),
+any plant warning (MuJoCo's, or non-finite values) at the step it was raised, and a failure.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from testbed.review.style import COLOR_NAMES
+
+__all__ = ["Event", "run_events", "run_panel_markdown"]
+
+_TIME_RE = re.compile(r"t = ([0-9.eE+-]+) s")
+
+# (metric key, label, unit, format) shown in the panel, when present.
+_METRICS = (
+    ("status", "status", "", "{}"),
+    ("stop_reason", "stopped", "", "{}"),
+    ("n_steps", "steps run", "", "{}"),
+    ("mean_abs_y_L", "mean |y_L|", "m", "{:.4f}"),
+    ("max_abs_y_L", "max |y_L|", "m", "{:.4f}"),
+    ("rms_y_L", "rms y_L", "m", "{:.4f}"),
+    ("mean_abs_psi_L", "mean |ψ_L|", "rad", "{:.4f}"),
+    ("pred_rms_y_L", "prediction rms error of y_L", "m", "{:.4f}"),
+    ("mean_d_O", "mean d^O", "steps", "{:.2f}"),
+    ("max_d_O", "max d^O", "steps", "{}"),
+    ("mean_d_I", "mean d^I", "steps", "{:.2f}"),
+    ("max_d_I", "max d^I", "steps", "{}"),
+    ("max_abs_steer", "max |δ|", "rad", "{:.4f}"),
+    ("plant_warning", "plant warning", "", "{}"),
+    ("error", "error", "", "{}"),
+)
+
+
+@dataclass(frozen=True)
+class Event:
+    """Something that happened at one control step.
+
+    Attributes:
+        step: the control step (0-based, within the run).
+        level: Rerun text-log level: ``ERROR`` (divergence, failure) or ``WARN``.
+        text: one line saying what happened.
+    """
+
+    step: int
+    level: str
+    text: str
+
+    def __post_init__(self) -> None:
+        if self.level not in ("ERROR", "WARN", "INFO"):
+            raise ValueError(f"level: must be ERROR, WARN or INFO, got {self.level!r}")
+        if self.step < 0:
+            raise ValueError(f"step: must be >= 0, got {self.step}")
+
+
+def _step_of(text: str, dt: float, n: int) -> int:
+    """The step a warning names by its time ``t = … s``; the last step when it names none."""
+    match = _TIME_RE.search(text)
+    if match is None or not dt > 0:
+        return n - 1
+    try:
+        t = float(match.group(1))
+    except ValueError:
+        return n - 1
+    if not math.isfinite(t):
+        return n - 1
+    return int(min(max(math.floor(t / dt + 1e-9), 0), n - 1))
+
+
+def run_events(
+    meta: dict[str, Any], n_steps: int, metrics: dict[str, Any] | None = None
+) -> list[Event]:
+    """The events of a run, in step order.
+
+    Args:
+        meta: the RunLog's metadata (``diverged``, ``stop_reason``, ``plant_warning``, ``dt``).
+        n_steps: rows of the run's frame (≥ 1).
+        metrics: the run's metrics, for ``error`` (a plant or solver failure).
+
+    Returns:
+        A divergence event at the last step (``ERROR``, with the stop reason), a plant warning
+        at the step its time falls in (``WARN``), and a failure at the last step (``ERROR``).
+    """
+    if n_steps < 1:
+        return []
+    dt = float(meta.get("dt", 0.0) or 0.0)
+    events: list[Event] = []
+    warning = str(meta.get("plant_warning") or "")
+    if warning:
+        events.append(Event(_step_of(warning, dt, n_steps), "WARN", f"plant warning: {warning}"))
+    if meta.get("diverged"):
+        reason = str(meta.get("stop_reason") or "") or "diverged"
+        events.append(Event(n_steps - 1, "ERROR", f"diverged: {reason}; the run stops here"))
+    error = str((metrics or {}).get("error") or "")
+    if error:
+        events.append(Event(n_steps - 1, "ERROR", f"failed: {error}"))
+    return sorted(events, key=lambda e: e.step)
+
+
+def _matrix(m: Any) -> str:
+    a = np.atleast_2d(np.asarray(m, dtype=float))
+    rows = ["[" + ", ".join(f"{v:.4g}" for v in row) + "]" for row in a]
+    return rows[0] if len(rows) == 1 else "[" + ", ".join(rows) + "]"
+
+
+def _channel(cfg: Any) -> str:
+    d = cfg.delay
+    text = f"{getattr(d, 'kind', 'delay')} [{getattr(d, 'low', '?')}, {getattr(d, 'high', '?')}]"
+    text += f" steps, rule {getattr(cfg, 'rule', '?')}"
+    loss = getattr(cfg, "loss", 0.0)
+    return text + (f", loss {loss:g}" if loss else "")
+
+
+def run_panel_markdown(
+    meta: dict[str, Any],
+    metrics: dict[str, Any] | None = None,
+    scenario: Any = None,
+    events: list[Event] | None = None,
+) -> str:
+    """The run panel's Markdown.
+
+    Args:
+        meta: the RunLog's metadata.
+        metrics: the run's metrics (``testbed.sim.metrics.compute_metrics`` plus status).
+        scenario: the run's :class:`testbed.config.Scenario`, for the plant, the network, the
+            told delay bounds and the gains; without it the panel says what ``meta`` holds.
+        events: the run's events, listed at the top.
+
+    Returns:
+        Markdown text.
+    """
+    lines = [
+        f"# {meta.get('scenario', 'run')} · {meta.get('controller', '?')} · "
+        f"seed {meta.get('seed', 0)}"
+    ]
+    for e in events or []:
+        lines.append(f"**{e.level} at step {e.step}:** {e.text}")
+    lines.append("")
+    lines.append("## Colour key")
+    lines.append(
+        f"actual state **{COLOR_NAMES['actual']}** · delayed (the measurement a command was "
+        f"computed from; the command on its way) **{COLOR_NAMES['delayed']}** · predicted "
+        f"**{COLOR_NAMES['predicted']}** · reference **{COLOR_NAMES['reference']}** · "
+        f"d^O **{COLOR_NAMES['d_O']}**, d^I **{COLOR_NAMES['d_I']}** (points, one per step) · "
+        f"command u **{COLOR_NAMES['command']}** · events **{COLOR_NAMES['event']}**. "
+        "In the world view the solid car is the plant, the see-through cars are the delayed "
+        "and predicted states placed on the path."
+    )
+    lines.append("")
+    lines.append("## Set-up")
+    if scenario is not None:
+        summary = scenario.summary()
+        lines.append(
+            f"- plant: {summary['plant']}, vehicle {summary['vehicle']}, {summary['speed']}, "
+            f"path {summary['path']}, T_c = {scenario.dt:g} s, {scenario.duration:g} s"
+        )
+        lines.append(f"- uplink d^O: {_channel(scenario.uplink)}")
+        lines.append(f"- downlink d^I: {_channel(scenario.downlink)}")
+        ob, ib = scenario.output_bounds, scenario.input_bounds
+        lines.append(
+            f"- bounds told to the controller: h^O ∈ [{ob.low}, {ob.high}], "
+            f"h^I ∈ [{ib.low}, {ib.high}] steps"
+        )
+        g = scenario.gains
+        lines.append(f"- gains ({g.name or 'unnamed'}, {g.n_states} states):")
+        lines.append(f"  - K_lqr = {_matrix(g.K_lqr)}")
+        lines.append(f"  - K = {_matrix(g.K)}")
+        lines.append(f"  - L = {_matrix(g.L)}")
+    else:
+        for key in ("plant", "dt", "n_steps_planned"):
+            if key in meta:
+                lines.append(f"- {key}: {meta[key]}")
+    lines.append("")
+    lines.append("## Metrics")
+    source = metrics if metrics is not None else meta
+    for key, label, unit, fmt in _METRICS:
+        value = source.get(key)
+        if value is None or value == "":
+            continue
+        try:
+            text = fmt.format(value)
+        except (ValueError, TypeError):
+            text = str(value)
+        lines.append(f"- {label}: {text} {unit}".rstrip())
+    return "\n".join(lines) + "\n"
