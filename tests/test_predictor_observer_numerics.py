@@ -166,7 +166,7 @@ def test_both_formulations_give_the_same_commands_in_every_well_conditioned_ship
     checked = []
     for sc_name in shipped_scenarios():
         sc = load_scenario(sc_name)
-        if not _paper_is_well_conditioned(sc):
+        if sc.profiled or not _paper_is_well_conditioned(sc):  # the linear plant has one speed
             continue
         sc = sc.with_overrides(plant_kind="linear", duration=15.0)
         for name in set(sc.controllers) & {"proposed", "gonzalez"}:

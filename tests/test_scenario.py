@@ -115,7 +115,11 @@ _DELETE = object()
 
 # (what is wrong, the edit, text that must appear in the message besides the file name)
 BAD = [
-    ("unknown top key", (("speed",), 5.0), ["speed", "unknown key", "allowed keys", "duration"]),
+    (
+        "unknown top key",
+        (("velocity",), 5.0),
+        ["velocity", "unknown key", "allowed keys", "duration"],
+    ),
     (
         "unknown nested key",
         (("network", "uplink", "dealy"), 3),

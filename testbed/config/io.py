@@ -31,10 +31,14 @@ from testbed.config.schema import (
     PlantConfig,
     RoadConfig,
     Scenario,
+    SpeedConfig,
     is_number,
 )
+from testbed.errors import BadInput
 from testbed.network.channel import ChannelConfig, DelayModel
 from testbed.plant.base import SensorNoise
+from testbed.plant.mujoco.actuators import DriveBrake
+from testbed.plant.speed_profile import SpeedProfile
 
 SCENARIOS_DIR = Path(__file__).resolve().parent / "scenarios"
 
@@ -55,7 +59,21 @@ _TOP = {
     "noise",
     "network",
     "controller",
+    "speed",
 }
+_SPEED = {
+    "profile",
+    "basis",
+    "accel_max",
+    "decel_max",
+    "jerk_max",
+    "control",
+    "kp",
+    "ki",
+    "fade",
+    "drive",
+}
+_DRIVE = {"max_accel", "max_decel", "time_constant", "hold_speed"}
 _PLANT = {"kind", "vehicle", "speed", "tyre", "physics_step"}
 _ROAD = {"path", "initial_offset", "initial_heading", "initial_s"}
 _NOISE = {"std"}
@@ -222,13 +240,13 @@ def scenario_from_dict(
         base: directory relative paths in the document are taken from.
 
     Raises:
-        ValueError: ``"<source>: <key>: <problem>; allowed ..."``.
+        BadInput: ``"<source>: <key>: <problem>; allowed ..."``.
     """
     try:
         return _scenario_from_dict(data, source, base)
     except ValueError as exc:
         msg = str(exc)
-        raise ValueError(msg if msg.startswith(source) else f"{source}: {msg}") from None
+        raise BadInput(msg if msg.startswith(source) else f"{source}: {msg}") from None
 
 
 def _scenario_from_dict(data: dict[str, Any], source: str, base: Path | None) -> Scenario:
@@ -322,8 +340,48 @@ def _scenario_from_dict(data: dict[str, Any], source: str, base: Path | None) ->
             mk["output_weights"] = tuple(w)
         ck["mpc"] = _build(MPCConfig, mk, "controller.mpc")
     top["controller"] = _build(ControllerConfig, ck, "controller")
+    if "speed" in data:
+        top["speed_config"] = _speed(data["speed"])
 
     return Scenario(**top)
+
+
+def _speed(value: Any) -> SpeedConfig:
+    t = _table(value, "speed", _SPEED)
+    if "profile" not in t:
+        raise ValueError("speed.profile: missing required key (a list of [x, v] points)")
+    points = _typed(t, "profile", "list", "speed")
+    for i, p in enumerate(points):
+        if not isinstance(p, list) or len(p) != 2 or not all(is_number(q) for q in p):
+            raise ValueError(f"speed.profile[{i}]: must be two numbers [x, v], got {p!r}")
+    pk: dict[str, Any] = {"points": tuple(tuple(p) for p in points)}
+    if "basis" in t:
+        pk["basis"] = _typed(t, "basis", "str", "speed")
+    for key in ("accel_max", "decel_max", "jerk_max"):
+        if key in t:
+            pk[key] = _typed(t, key, "number", "speed")
+    sk: dict[str, Any] = {}
+    if "drive" in t:
+        d = _table(t["drive"], "speed.drive", _DRIVE)
+        for key in d:
+            _typed(d, key, "number", "speed.drive")
+        try:
+            sk["drive"] = DriveBrake(**d)
+        except ValueError as exc:
+            raise ValueError(f"speed.{exc}") from None
+    pk_built = _build(SpeedProfile, pk, "speed")
+    sk["profile"] = pk_built
+    if "control" in t:
+        sk["control"] = _typed(t, "control", "str", "speed")
+    for key in ("kp", "ki"):
+        if key in t:
+            sk[key] = _typed(t, key, "number", "speed")
+    if "fade" in t:
+        fade = _typed(t, "fade", "list", "speed")
+        if len(fade) != 2 or not all(is_number(x) for x in fade):
+            raise ValueError(f"speed.fade: must be two speeds [v_off, v_on] m/s, got {fade!r}")
+        sk["fade"] = tuple(fade)
+    return _build(SpeedConfig, sk, "speed")
 
 
 def shipped_scenarios() -> list[str]:

@@ -58,6 +58,25 @@ channels, the controllers and the gains they run with. Shipped scenarios live in
     control_horizon = 3
     u_max = 0.2
 
+    [speed]                     # optional (docs/speed.md); without it, plant.speed throughout
+    profile = [[0, 5], [4, 5], [9, 15]]   # [x, v]: x time [s] or distance [m], v [m/s]
+    basis = "time"              # time | distance
+    accel_max = 2.0             # [m/s^2] planned limits (within the drive's own)
+    decel_max = 3.0             # [m/s^2]
+    jerk_max = 2.0              # [m/s^3]
+    control = "pi"              # vehicle (the plant's speed hold) | pi | mpc (from the cloud)
+    kp = 0.8                    # [1/s]   pi only
+    ki = 0.2                    # [1/s^2] pi only
+    fade = [0.5, 1.5]           # [m/s] steering off below the first, on above the second
+
+    [speed.drive]               # the drive/brake actuator of control = pi | mpc
+    max_accel = 3.0             # [m/s^2]
+    max_decel = 6.0             # [m/s^2]
+    time_constant = 0.2         # [s]
+
+With a profile, ``plant.speed`` is the speed the controllers' fixed model is made for; the
+vehicle starts at the profile's first speed and follows the plan.
+
 Relative paths inside a scenario file are taken relative to that file. Every key is checked:
 an unknown key, a wrong type or a value out of range is a :class:`ValueError` naming the file,
 the key and what is allowed.
@@ -79,6 +98,8 @@ import numpy as np
 
 from controllers.base import Controller, DelayBounds, LinearModelData
 from controllers.factory import CONTROLLER_NAMES, make_controller
+from controllers.fade import DEFAULT_FADE, check_fade
+from controllers.longitudinal import SpeedController, make_speed_controller
 from controllers.mpc import MPCConfig
 from testbed.config.params import (
     GainSet,
@@ -90,7 +111,9 @@ from testbed.network.channel import ChannelConfig, DelayModel
 from testbed.plant.base import InitialCondition, Plant, SensorNoise
 from testbed.plant.lateral_model import LateralModel
 from testbed.plant.linear import LinearPlant
+from testbed.plant.mujoco.actuators import DriveBrake
 from testbed.plant.road import PATHS, ReferencePath, make_path
+from testbed.plant.speed_profile import SpeedPlan, SpeedProfile
 from testbed.plant.tyre import TYRE_MODES, TyreMode
 
 __all__ = [
@@ -190,6 +213,53 @@ class RoadConfig:
             raise ValueError(f"initial_s: must be >= 0 m, got {self.initial_s}")
 
 
+SPEED_CONTROLS = ("vehicle", "pi", "mpc")
+
+
+@dataclass(frozen=True)
+class SpeedConfig:
+    """The ``[speed]`` table.
+
+    Attributes:
+        profile: the reference speed; None for the constant ``plant.speed``.
+        control: ``vehicle`` (the plant's own speed hold follows the plan on board), ``pi`` or
+            ``mpc`` (a cloud speed controller over the delayed network).
+        kp: the PI's proportional gain [1/s].
+        ki: the PI's integral gain [1/s^2].
+        fade: (v_off, v_on) [m/s] of the steering fade at low speed.
+        drive: the drive/brake actuator of ``pi`` and ``mpc``.
+    """
+
+    profile: SpeedProfile | None = None
+    control: str = "vehicle"
+    kp: float = 0.8
+    ki: float = 0.2
+    fade: tuple[float, float] = DEFAULT_FADE
+    drive: DriveBrake = field(default_factory=DriveBrake)
+
+    def __post_init__(self) -> None:
+        if self.control not in SPEED_CONTROLS:
+            raise ValueError(f"control: got {self.control!r}; allowed: {', '.join(SPEED_CONTROLS)}")
+        for name in ("kp", "ki"):
+            value = getattr(self, name)
+            _finite(value, name)
+            if value < 0:
+                raise ValueError(f"{name}: must be >= 0, got {value!r}")
+        object.__setattr__(self, "fade", check_fade(self.fade))
+        p, d = self.profile, self.drive
+        if p is not None:
+            if p.accel_max > d.max_accel:
+                raise ValueError(
+                    f"accel_max: {p.accel_max:g} m/s^2 is beyond the vehicle's drive limit "
+                    f"drive.max_accel = {d.max_accel:g} m/s^2"
+                )
+            if p.decel_max > d.max_decel:
+                raise ValueError(
+                    f"decel_max: {p.decel_max:g} m/s^2 is beyond the vehicle's brake limit "
+                    f"drive.max_decel = {d.max_decel:g} m/s^2"
+                )
+
+
 @dataclass(frozen=True)
 class NetworkConfig:
     """The ``[network]`` table.
@@ -287,6 +357,7 @@ class Scenario:
         network: the ``[network]`` table.
         controller: the ``[controller]`` table.
         divergence_limit: |y_L| [m] beyond which a run stops, flagged diverged.
+        speed_config: the ``[speed]`` table.
         source: the file the scenario was read from ("" when built in code); for messages.
     """
 
@@ -302,6 +373,7 @@ class Scenario:
     network: NetworkConfig = field(default_factory=NetworkConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     divergence_limit: float = 5.0
+    speed_config: SpeedConfig = field(default_factory=SpeedConfig)
     source: str = field(default="", compare=False)
 
     def __post_init__(self) -> None:
@@ -340,6 +412,11 @@ class Scenario:
             raise ValueError(
                 f"plant.physics_step: the control period {dt} s must be a whole multiple of it, "
                 f"got {self.plant_config.physics_step} s"
+            )
+        if self.speed_config.profile is not None and self.plant_config.kind != "mujoco":
+            raise ValueError(
+                "speed.profile: a speed profile needs plant.kind = 'mujoco' (the linear plant "
+                "is the paper's model at one speed)"
             )
         # The controllers are told bounds; by default the channels' own.
         ctl = self.controller
@@ -383,7 +460,7 @@ class Scenario:
 
     def __getstate__(self) -> dict[str, Any]:
         # The cached path is rebuilt on demand: sweeps ship scenarios to workers small.
-        return {k: v for k, v in self.__dict__.items() if k != "path"}
+        return {k: v for k, v in self.__dict__.items() if k not in ("path", "speed_plan")}
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
@@ -425,10 +502,40 @@ class Scenario:
         """MuJoCo time step [s]."""
         return self.plant_config.physics_step
 
+    @property
+    def profiled(self) -> bool:
+        """Whether the speed follows a profile (a ``[speed]`` table with a profile)."""
+        return self.speed_config.profile is not None
+
+    @cached_property
+    def speed_plan(self) -> SpeedPlan | None:
+        """The planned speed per control step, one more than the run's; None without profile."""
+        p = self.speed_config.profile
+        return None if p is None else p.plan(self.dt, self.n_steps + 1)
+
+    def build_speed_controller(self) -> SpeedController | None:
+        """A fresh cloud speed controller; None when the plant holds the speed (or no profile)."""
+        sc = self.speed_config
+        if not self.profiled or sc.control == "vehicle":
+            return None
+        d = sc.drive
+        options = {"kp": sc.kp, "ki": sc.ki} if sc.control == "pi" else {}
+        return make_speed_controller(
+            sc.control,
+            self.dt,
+            self.input_bounds,
+            d.max_accel,
+            d.max_decel,
+            time_constant=d.time_constant,
+            **options,
+        )
+
     @cached_property
     def path(self) -> ReferencePath:
         """The reference path, long enough for the run."""
-        needed = self.road.initial_s + self.speed * self.duration + _PATH_MARGIN
+        plan = self.speed_plan
+        distance = self.speed * self.duration if plan is None else float(plan.s[-1])
+        needed = self.road.initial_s + distance + _PATH_MARGIN
         return make_path(self.road.path, total=max(_PATH_MIN_LENGTH, float(math.ceil(needed))))
 
     @property
@@ -507,6 +614,19 @@ class Scenario:
             )
         from testbed.plant.mujoco.plant import MujocoPlant  # imported here: MuJoCo is heavy
 
+        plan, sc = self.speed_plan, self.speed_config
+        if plan is not None:
+            return MujocoPlant(
+                vehicle=self.vehicle,
+                path=self.path,
+                speed=float(plan.v[0]),
+                noise=self.noise,
+                initial=self.initial,
+                control_period=self.dt,
+                physics_step=self.physics_step,
+                tyre_mode=self.tyre,
+                drive=None if sc.control == "vehicle" else sc.drive,
+            )
         return MujocoPlant(
             vehicle=self.vehicle,
             path=self.path,
@@ -596,7 +716,7 @@ class Scenario:
         }
         if c.u_max is not None:
             ctl["u_max"] = float(c.u_max)
-        return {
+        out = {
             "name": self.name,
             "description": self.description,
             "duration": float(self.duration),
@@ -625,12 +745,21 @@ class Scenario:
             },
             "controller": ctl,
         }
+        if self.profiled:
+            out["speed"] = _speed_dict(self.speed_config)
+        return out
 
     def to_toml(self) -> str:
         """The resolved scenario as TOML text."""
         import tomli_w
 
         return tomli_w.dumps(self.to_dict())
+
+    def _speed_summary(self) -> str:
+        p = self.speed_config.profile
+        if p is None:
+            return f"{self.speed:g} m/s"
+        return f"{p.speeds.min():g}-{p.speeds.max():g} m/s {self.speed_config.control}"
 
     def summary(self) -> dict[str, str]:
         """One-line fields for listings: plant, vehicle, speed, delays, controllers."""
@@ -639,7 +768,7 @@ class Scenario:
             "name": self.name,
             "plant": self.plant_kind + (f"/{self.tyre}" if self.plant_kind == "mujoco" else ""),
             "vehicle": self.vehicle.name,
-            "speed": f"{self.speed:g} m/s",
+            "speed": self._speed_summary(),
             "d_O": f"[{up.low},{up.high}] {self.uplink.rule}",
             "d_I": f"[{down.low},{down.high}] {self.downlink.rule}",
             "path": self.road.path,
@@ -697,6 +826,28 @@ def _gains_dict(g: GainSet) -> dict[str, Any]:
         "K_lqr": [float(x) for x in g.K_lqr[0]],
         "K": [float(x) for x in g.K[0]],
         "L": [[float(x) for x in row] for row in g.L],
+    }
+
+
+def _speed_dict(sc: SpeedConfig) -> dict[str, Any]:
+    p = sc.profile
+    assert p is not None
+    return {
+        "profile": [[float(x), float(v)] for x, v in p.points],
+        "basis": p.basis,
+        "accel_max": float(p.accel_max),
+        "decel_max": float(p.decel_max),
+        "jerk_max": float(p.jerk_max),
+        "control": sc.control,
+        "kp": float(sc.kp),
+        "ki": float(sc.ki),
+        "fade": [float(x) for x in sc.fade],
+        "drive": {
+            "max_accel": float(sc.drive.max_accel),
+            "max_decel": float(sc.drive.max_decel),
+            "time_constant": float(sc.drive.time_constant),
+            "hold_speed": float(sc.drive.hold_speed),
+        },
     }
 
 

@@ -34,6 +34,7 @@ from controllers.factory import CONTROLLER_NAMES
 from testbed.config import Scenario, load_scenario
 from testbed.sim.loop import RunLog, run_closed_loop
 from testbed.sim.metrics import compute_metrics
+from testbed.sim.speed import SpeedSetup
 
 __all__ = ["RUNS_DIR", "RunResult", "default_run_dir", "run_scenario", "simulate", "unused_path"]
 
@@ -106,6 +107,12 @@ def simulate(scenario: Scenario, controller_name: str, seed: int) -> tuple[RunLo
     except Exception as exc:  # a MuJoCo compile failure must not end a sweep
         return _empty_log(scenario, controller_name, seed), _describe(exc)
     meta = {"scenario": scenario.name, "plant": scenario.plant_kind}
+    plan = scenario.speed_plan
+    speed = (
+        None
+        if plan is None
+        else SpeedSetup(plan, scenario.build_speed_controller(), scenario.speed_config.fade)
+    )
     try:
         log = run_closed_loop(
             plant,
@@ -117,6 +124,7 @@ def simulate(scenario: Scenario, controller_name: str, seed: int) -> tuple[RunLo
             divergence_limit=scenario.divergence_limit,
             state_indices=scenario.controller_model().state_indices,
             meta=meta,
+            speed=speed,
         )
     except Exception as exc:  # plant or solver failure: recorded, never fatal to a sweep
         return _empty_log(scenario, controller_name, seed), _describe(exc)

@@ -11,6 +11,12 @@ One control cycle k (docs/architecture.md §2):
 
 The loop knows nothing of which controller it runs. A run stops early when the lateral offset
 exceeds the divergence limit or a state turns non-finite; that is recorded, never raised.
+
+With a :class:`~testbed.sim.speed.SpeedSetup` the speed follows a plan (docs/speed.md): the sensor
+packet also carries the measured [v, a_x], the curvature preview is taken along the planned
+distance, the lateral command fades out at low measured speed, and either the plant's speed
+hold follows the planned speed on board or a cloud speed controller's acceleration demand
+travels with the steering command in the same downlink packet.
 """
 
 from __future__ import annotations
@@ -26,6 +32,7 @@ from controllers.base import Controller
 from testbed.network.channel import Channel, ChannelConfig
 from testbed.plant.base import Plant
 from testbed.plant.lateral_model import STATE_NAMES_4
+from testbed.sim.speed import SpeedSetup
 
 __all__ = ["DIVERGENCE_LIMIT", "RunLog", "assemble_frame", "run_closed_loop"]
 
@@ -78,6 +85,7 @@ def run_closed_loop(
     divergence_limit: float = DIVERGENCE_LIMIT,
     state_indices: tuple[int, ...] | None = None,
     meta: dict[str, Any] | None = None,
+    speed: SpeedSetup | None = None,
 ) -> RunLog:
     """Run the closed loop for ``n_steps`` control steps.
 
@@ -92,6 +100,7 @@ def run_closed_loop(
         state_indices: which of [β, r, ψ_L, y_L] the controller sees (default: the last
             ``controller.n_states``).
         meta: extra metadata to keep with the log.
+        speed: the speed plan and its control; None for the plant's constant speed.
 
     Returns:
         The run's :class:`RunLog`.
@@ -100,15 +109,24 @@ def run_closed_loop(
         raise ValueError(f"n_steps: must be > 0, got {n_steps}")
     noise_ss, up_ss, down_ss = np.random.SeedSequence(seed).spawn(3)
     plant.reset(int(noise_ss.generate_state(1)[0]))
-    up = Channel(uplink, n_steps, np.random.default_rng(up_ss), payload_size=4)
-    down = Channel(downlink, n_steps, np.random.default_rng(down_ss), payload_size=1)
+    profiled = speed is not None
+    up = Channel(uplink, n_steps, np.random.default_rng(up_ss), payload_size=6 if profiled else 4)
+    down = Channel(
+        downlink, n_steps, np.random.default_rng(down_ss), payload_size=2 if profiled else 1
+    )
     idx = np.array(
         state_indices if state_indices is not None else range(4 - controller.n_states, 4)
     )
     dt = plant.dt
-    stations = plant.station() + plant.speed * dt * np.arange(n_steps)
+    if speed is None:
+        stations = plant.station() + plant.speed * dt * np.arange(n_steps)
+    else:
+        speed.check(n_steps, dt)
+        stations = plant.station() + speed.plan.s[:n_steps]
     curvature = np.asarray(plant.path.curvature_at(stations), dtype=float)
     controller.reset(n_steps, curvature)
+    if speed is not None:
+        lon = speed.start(controller, n_steps, plant)
     applied_inputs = np.zeros(n_steps)
     if controller.needs_oracle:
         controller.attach_oracle(applied_inputs)
@@ -127,20 +145,30 @@ def run_closed_loop(
         x = plant.state()
         true[k] = x
         pose[k] = plant.pose()
-        up.send(k, plant.measure())
+        if speed is None:
+            up.send(k, plant.measure())
+        else:
+            up.send(k, np.concatenate([plant.measure(), plant.measure_longitudinal()]))
         stamp = up.deliver(k)
         y = up.payload[stamp, idx] if stamp >= 0 else np.zeros(len(idx))
         t0 = clock()
-        u = controller.step(k, y, stamp)
+        if speed is None:
+            u = controller.step(k, y, stamp)
+        else:
+            u, accel = lon.step(k, y, up.payload[stamp, 4:6] if stamp >= 0 else None, stamp)
         floats[k, 3] = (clock() - t0) * 1e6
         pred[k, idx] = controller.prediction
-        down.send(k, u)
+        down.send(k, u if speed is None else (u, accel))
         cmd = down.deliver(k)
         u_applied = float(down.payload[cmd, 0]) if cmd >= 0 else 0.0
         applied_inputs[k] = u_applied
-        plant.step(u_applied)
+        if speed is None:
+            plant.step(u_applied)
+        else:
+            a_applied = float(down.payload[cmd, 1]) if cmd >= 0 else 0.0
+            lon.actuate(plant, k, u_applied, a_applied, accel)
         if stamp >= 0:
-            meas[k] = up.payload[stamp]
+            meas[k] = up.payload[stamp, :4]
         ints[k] = (stamp, k - stamp if stamp >= 0 else -1, cmd, k - cmd if cmd >= 0 else -1)
         floats[k, :3] = (u, u_applied, plant.steering_applied)
         if not (np.all(np.isfinite(x)) and np.isfinite(u)):
@@ -155,6 +183,9 @@ def run_closed_loop(
             break
 
     frame = assemble_frame(true, meas, pred, pose, ints, floats, curvature, dt, last)
+    if speed is not None:
+        for name, column in lon.columns(last).items():
+            frame[name] = column
     info = {
         "controller": controller.name,
         "seed": int(seed),

@@ -17,6 +17,16 @@ divergence is flagged ``diverged``; its means cover the steps before the stop):
   state and ``pred_n`` (number of predictions compared); None where the controller makes no
   prediction (LQR, MPC).
 
+With a speed profile (docs/speed.md; the frame then has ``v``, ``v_ref``, ``a_x``):
+
+* ``speed_error_mean``, ``speed_error_max`` [m/s] — |v − v_ref|, the true speed against the plan
+  at the same instant;
+* ``jerk_rms``, ``jerk_max`` [m/s^3] — of the longitudinal acceleration a_x (its change per
+  control period);
+* ``mean_abs_y_L_<lo>-<hi>`` [m] — mean |y_L| over the steps whose planned speed lies in each
+  band of :data:`SPEED_BANDS` (None where no step does);
+* ``min_speed`` [m/s].
+
 Values are plain Python numbers (JSON-ready); undefined ones are None, never NaN.
 """
 
@@ -30,7 +40,10 @@ import numpy as np
 from testbed.plant.lateral_model import STATE_NAMES_4
 from testbed.sim.loop import RunLog
 
-__all__ = ["TIMING_KEYS", "compute_metrics", "prediction_errors"]
+__all__ = ["SPEED_BANDS", "TIMING_KEYS", "compute_metrics", "prediction_errors", "speed_metrics"]
+
+# Bands of planned speed [m/s] the lateral error is reported in, lower bound inclusive.
+SPEED_BANDS = ((0.0, 2.5), (2.5, 7.5), (7.5, 12.5), (12.5, 17.5), (17.5, 60.0))
 
 # Keys whose values depend on the machine, not on the scenario and seed.
 TIMING_KEYS = frozenset({"controller_step_us_median", "controller_step_us_p99", "wall_time_s"})
@@ -120,9 +133,39 @@ def compute_metrics(runlog: RunLog) -> dict[str, Any]:
     steer = f["steer"].to_numpy(dtype=float)
     m["mean_abs_u_cmd"] = _num(np.nanmean(np.abs(u))) if np.any(np.isfinite(u)) else None
     m["max_abs_steer"] = _num(np.nanmax(np.abs(steer))) if np.any(np.isfinite(steer)) else None
+    if "v_ref" in f.columns:
+        m.update(speed_metrics(f, float(meta.get("dt", 0.05))))
     errors = prediction_errors(f)
     m["pred_n"] = int(max((e.size for e in errors.values()), default=0))
     for name in STATE_NAMES_4:
         e = errors.get(name)
         m[f"pred_rms_{name}"] = _num(np.sqrt(np.mean(e**2))) if e is not None else None
     return m
+
+
+def speed_metrics(frame: Any, dt: float) -> dict[str, Any]:
+    """Speed error, jerk and lateral error per speed band (see the module docstring).
+
+    Args:
+        frame: a RunLog frame with ``v``, ``v_ref``, ``a_x``, ``y_L``.
+        dt: control period [s].
+    """
+    v = frame["v"].to_numpy(dtype=float)
+    v_ref = frame["v_ref"].to_numpy(dtype=float)
+    a_x = frame["a_x"].to_numpy(dtype=float)
+    y = np.abs(frame["y_L"].to_numpy(dtype=float))
+    err = np.abs(v - v_ref)
+    err = err[np.isfinite(err)]
+    jerk = np.diff(a_x) / dt
+    jerk = jerk[np.isfinite(jerk)]
+    out: dict[str, Any] = {
+        "speed_error_mean": _num(err.mean()) if err.size else None,
+        "speed_error_max": _num(err.max()) if err.size else None,
+        "jerk_rms": _num(np.sqrt(np.mean(jerk**2))) if jerk.size else None,
+        "jerk_max": _num(np.abs(jerk).max()) if jerk.size else None,
+        "min_speed": _num(np.nanmin(v)) if np.any(np.isfinite(v)) else None,
+    }
+    for lo, hi in SPEED_BANDS:
+        rows = (v_ref >= lo) & (v_ref < hi) & np.isfinite(y)
+        out[f"mean_abs_y_L_{lo:g}-{hi:g}"] = _num(y[rows].mean()) if rows.any() else None
+    return out

@@ -1,4 +1,4 @@
-"""What the MuJoCo plant is made of besides the SUV: steering actuator, speed hold, timing."""
+"""What the MuJoCo plant is made of besides the SUV: steering, speed hold, drive/brake, timing."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 from testbed.config.params import BodyParams
 
-__all__ = ["SpeedHold", "SteeringActuator", "Timing"]
+__all__ = ["DriveBrake", "SpeedHold", "SteeringActuator", "Timing"]
 
 
 @dataclass(frozen=True)
@@ -66,6 +66,40 @@ class SpeedHold:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"speed_hold.{name}: must be a finite number >= 0, got {value!r}")
+
+
+@dataclass(frozen=True)
+class DriveBrake:
+    """Drive and brake seen from the wheels, following an acceleration demand.
+
+    The demand a [m/s^2] is limited to [-max_decel, max_accel], turned into the force m a and
+    passed through a first-order lag (engine and brake-pressure build-up), then applied as equal
+    torques on the four wheel spins. A brake force opposes the motion and is never more than
+    that of a stiff damper reaching the largest brake force at ``hold_speed``: the car comes to
+    rest and is held there instead of being pushed backwards. Used in place of the
+    plant's speed hold when the speed is controlled from the cloud.
+
+    Attributes:
+        max_accel: largest drive acceleration [m/s^2].
+        max_decel: largest brake deceleration [m/s^2] (a positive number).
+        time_constant: first-order lag of the force [s]; 0 for none.
+        hold_speed: speed at which the standstill damper reaches the largest brake force [m/s].
+    """
+
+    max_accel: float = 3.0
+    max_decel: float = 6.0
+    time_constant: float = 0.2
+    hold_speed: float = 0.2
+
+    def __post_init__(self) -> None:
+        for name in ("max_accel", "max_decel", "hold_speed"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"drive.{name}: must be a finite number > 0, got {value!r}")
+        if not (math.isfinite(self.time_constant) and self.time_constant >= 0):
+            raise ValueError(
+                f"drive.time_constant: must be a finite number >= 0 s, got {self.time_constant!r}"
+            )
 
 
 @dataclass(frozen=True)

@@ -2,7 +2,8 @@
 
 The kernel (:func:`advance`) runs every physics step of a control period: the steering
 actuator (rate limit, first-order lag; the dead time is applied to the command before it),
-MuJoCo's ``mj_step1``, the drive torque of the speed hold, the Magic Formula tyre forces of
+MuJoCo's ``mj_step1``, the drive torque (of the speed hold, or of the drive/brake actuator
+following an acceleration demand), the Magic Formula tyre forces of
 :mod:`testbed.plant.tyre` at the four contacts, and ``mj_step2``. MuJoCo's own functions are
 called through their C entry points in the very library the Python bindings loaded
 (:func:`entry_points` checks its version against ``mujoco.__version__``). The integer index and
@@ -108,10 +109,17 @@ I_CTRL_FL, I_CTRL_FR, I_CHASSIS, I_TYRES, N_INT = 16, 17, 18, 19, 20
     P_MASS,
     P_RADIUS,
     P_FMAX,
+    P_DRIVE_MODE,
+    P_ACCEL_CMD,
+    P_DRIVE_TAU,
+    P_DRIVE_MAX,
+    P_BRAKE_MAX,
+    P_HOLD_SPEED,
     N_PAR,
-) = range(12)
+) = range(18)
 # Layout of the kernel's actuator/controller state.
-S_RATE, S_DELTA, S_INTEG, N_STATE = 0, 1, 2, 3
+S_RATE, S_DELTA, S_INTEG, S_FORCE, N_STATE = 0, 1, 2, 3, 4
+# P_DRIVE_MODE: 0 = the speed hold on P_VREF, 1 = the drive/brake actuator on P_ACCEL_CMD.
 
 
 @numba.njit(cache=True)
@@ -146,6 +154,7 @@ def advance(
         0, or 1 + the index of the first step after which the velocities were not finite.
     """
     lag = 1.0 - math.exp(-h / par[P_TAU]) if par[P_TAU] > 0.0 else 1.0
+    drive_lag = 1.0 - math.exp(-h / par[P_DRIVE_TAU]) if par[P_DRIVE_TAU] > 0.0 else 1.0
     rate_step = par[P_RATE] * h
     wb, half_t = par[P_WB], par[P_HALF_TRACK]
     ch = idx[I_CHASSIS]
@@ -161,18 +170,31 @@ def advance(
 
         _call_md(step1, m_addr, d_addr)
 
-        # Speed hold: forward speed of the chassis along its heading.
+        # Forward speed of the chassis along its heading.
         cx, cy = xmat[ch, 0], xmat[ch, 3]
         norm = math.sqrt(cx * cx + cy * cy)
         forward = (qvel[0] * cx + qvel[1] * cy) / norm
-        err = par[P_VREF] - forward
-        st[S_INTEG] += err * h
-        fmax = par[P_FMAX]
-        if par[P_KI] > 0.0:
-            lim = fmax / (par[P_MASS] * par[P_KI])
-            st[S_INTEG] = min(max(st[S_INTEG], -lim), lim)
-        force = par[P_MASS] * (par[P_KP] * err + par[P_KI] * st[S_INTEG])
-        force = min(max(force, -fmax), fmax)
+        if par[P_DRIVE_MODE] == 0.0:
+            # Speed hold.
+            err = par[P_VREF] - forward
+            st[S_INTEG] += err * h
+            fmax = par[P_FMAX]
+            if par[P_KI] > 0.0:
+                lim = fmax / (par[P_MASS] * par[P_KI])
+                st[S_INTEG] = min(max(st[S_INTEG], -lim), lim)
+            force = par[P_MASS] * (par[P_KP] * err + par[P_KI] * st[S_INTEG])
+            force = min(max(force, -fmax), fmax)
+        else:
+            # Drive/brake actuator: the demand, limited, through a first-order lag.
+            demand = par[P_MASS] * min(max(par[P_ACCEL_CMD], -par[P_BRAKE_MAX]), par[P_DRIVE_MAX])
+            st[S_FORCE] += drive_lag * (demand - st[S_FORCE])
+            force = st[S_FORCE]
+            if force < 0.0:
+                # A brake opposes the motion and holds the car at standstill instead of pushing
+                # it backwards: near rest its force is that of a stiff damper whose full force
+                # (the largest brake force) is reached at P_HOLD_SPEED, never more than demanded.
+                hold = par[P_MASS] * par[P_BRAKE_MAX] * abs(forward) / par[P_HOLD_SPEED]
+                force = -min(-force, hold) if forward >= 0.0 else min(-force, hold)
         torque = 0.25 * force * par[P_RADIUS]
         for i in range(4):
             qfrc[idx[I_SPIN + i]] = torque

@@ -1,4 +1,4 @@
-"""The MuJoCo SUV as a plant: tyre forces, steering actuator, speed hold, path-frame sensor.
+"""The MuJoCo SUV as a plant: tyre forces, steering, speed hold or drive/brake, path sensor.
 
 One control period is one call of the compiled kernel (:mod:`testbed.plant.mujoco.kernel`).
 Tyre forces are evaluated after ``mj_step1`` from the current positions and velocities and the
@@ -18,12 +18,14 @@ from testbed.config.params import VehicleParams
 from testbed.plant import suv
 from testbed.plant.base import InitialCondition, SensorNoise
 from testbed.plant.mujoco import kernel
-from testbed.plant.mujoco.actuators import SpeedHold, SteeringActuator, Timing
+from testbed.plant.mujoco.actuators import DriveBrake, SpeedHold, SteeringActuator, Timing
 from testbed.plant.road import ReferencePath
 from testbed.plant.tyre import N_PARAMS, TyreMode, TyreParams, param_array
 
 _LOW_SPEED_ZETA = 0.5  # damping ratio of the tyre's standstill spring modes
 _SETTLE_TIME = 1.0  # [s] at rest, to find the static ride height once per plant
+# 1σ of the longitudinal measurement [v, a_x] [m/s, m/s^2]: GNSS/INS velocity and accelerometer.
+LONGITUDINAL_NOISE_STD = (0.02, 0.05)
 
 
 class MujocoPlant:
@@ -31,7 +33,14 @@ class MujocoPlant:
 
     The car starts at the path's pose at ``initial.s``, ``initial.offset`` to the left and
     ``initial.heading`` off the path, at static ride height, already at ``speed`` with its wheels
-    rolling; a drive-torque controller holds the speed.
+    rolling; a drive-torque controller holds the speed (its target can be moved with
+    :meth:`set_speed_target`), or, with ``drive`` given, a drive/brake actuator follows the
+    acceleration demand passed to :meth:`step`.
+
+    Longitudinal measurement (:meth:`longitudinal`, :meth:`measure_longitudinal`): v, the speed
+    of the CG along the heading, and a_x, its mean rate of change over the last control period
+    [m/s, m/s^2]; noise of :data:`LONGITUDINAL_NOISE_STD` from a stream of its own, so that the
+    lateral measurement's noise is the same with and without it.
 
     Measurement, true and noisy: β (side-slip of the CG velocity against the heading, 0 below
     0.1 m/s where it is undefined), r (yaw rate), ψ_L = yaw − path heading at the CG's projection,
@@ -49,6 +58,7 @@ class MujocoPlant:
         tyre_mode: ``magic-formula`` or ``native`` (MuJoCo friction, for comparison).
         steering: steering actuator; from ``vehicle.body`` when None.
         speed_hold: drive-torque controller gains.
+        drive: the drive/brake actuator; None for the speed hold.
         tyre_overrides: Magic Formula parameters to override for all wheels (e.g. relaxation
             lengths); the cornering stiffnesses always follow the set's c_f, c_r.
         scene: MJCF scene holding the SUV.
@@ -66,6 +76,7 @@ class MujocoPlant:
         tyre_mode: TyreMode = "magic-formula",
         steering: SteeringActuator | None = None,
         speed_hold: SpeedHold | None = None,
+        drive: DriveBrake | None = None,
         tyre_overrides: dict[str, float] | None = None,
         scene: str | Path = suv.SCENE_XML,
     ) -> None:
@@ -85,6 +96,7 @@ class MujocoPlant:
             steering if steering is not None else SteeringActuator.from_body(vehicle.body)
         )
         self.speed_hold = speed_hold if speed_hold is not None else SpeedHold()
+        self.drive = drive
         self.model = suv.build_model(vehicle, scene, tyre_mode, physics_step, path)
         self.data = mujoco.MjData(self.model)
         self.layout = suv.layout(vehicle)
@@ -151,6 +163,11 @@ class MujocoPlant:
         par[kernel.P_MASS] = v.lateral.m
         par[kernel.P_RADIUS] = body.wheel_radius
         par[kernel.P_FMAX] = body.mu * v.lateral.m * suv.GRAVITY
+        if self.drive is not None:  # switched on after the settling, which uses the hold
+            par[kernel.P_DRIVE_TAU] = self.drive.time_constant
+            par[kernel.P_DRIVE_MAX] = self.drive.max_accel
+            par[kernel.P_BRAKE_MAX] = self.drive.max_decel
+            par[kernel.P_HOLD_SPEED] = self.drive.hold_speed
         self._par = par
 
         loads = self.layout.wheel_load
@@ -183,6 +200,7 @@ class MujocoPlant:
         self._par[kernel.P_VREF] = vref
         self._rest_qpos = d.qpos.copy()
         self._rest_fz = self._fz.copy()
+        self._par[kernel.P_DRIVE_MODE] = 0.0 if self.drive is None else 1.0
 
     def _reset_internal(self, fz: np.ndarray) -> None:
         self._st = np.zeros(kernel.N_STATE)
@@ -226,6 +244,9 @@ class MujocoPlant:
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
         self._rng = np.random.default_rng(seed)
+        self._rng_long = np.random.default_rng((seed, 16))
+        self._par[kernel.P_VREF] = self.speed
+        self._par[kernel.P_ACCEL_CMD] = 0.0
         self._reset_internal(self._rest_fz.copy())
         ic = self.initial
         px, py, heading = self.path.pose_at(ic.s, ic.offset)
@@ -244,9 +265,26 @@ class MujocoPlant:
         spin_dof = self._idx[kernel.I_SPIN : kernel.I_SPIN + 4]
         d.qvel[spin_dof] = self.speed / self.vehicle.body.wheel_radius
         mujoco.mj_forward(m, d)
+        self._v_last = self.speed
+        self._a_x = 0.0
 
-    def step(self, steering: float) -> None:
-        """Advance one control period with ``steering`` [rad] commanded at the actuator."""
+    def set_speed_target(self, speed: float) -> None:
+        """Move the speed hold's target to ``speed`` [m/s] (no effect with a drive/brake)."""
+        self._par[kernel.P_VREF] = float(speed)
+
+    def step(self, steering: float, accel: float | None = None) -> None:
+        """Advance one control period.
+
+        Args:
+            steering: road-wheel steering angle commanded at the actuator [rad].
+            accel: acceleration demand at the drive/brake actuator [m/s^2]; ignored with the
+                speed hold. A non-finite demand is applied as 0 and reported in ``warning``.
+        """
+        if self.drive is not None:
+            a = 0.0 if accel is None else float(accel)
+            self._par[kernel.P_ACCEL_CMD] = a if math.isfinite(a) else 0.0
+            if not math.isfinite(a) and self._warning is None:
+                self._warning = f"non-finite acceleration demand at t = {self._k * self.dt:.3f} s"
         n = self.timing.substeps
         command = float(steering) if math.isfinite(steering) else 0.0
         commands, queue, dead = self._commands, self._queue, self._dead
@@ -259,6 +297,9 @@ class MujocoPlant:
         bad = self._run(commands)
         self._k += 1
         self._cache = None
+        v = self.forward_speed()
+        self._a_x = (v - self._v_last) / self.dt
+        self._v_last = v
         if self._warning is None:
             self._check(steering, bad)
 
@@ -330,6 +371,20 @@ class MujocoPlant:
         """A description of numerical trouble since reset (NaN, MuJoCo warnings), else None."""
         return self._warning
 
+    def longitudinal(self) -> np.ndarray:
+        """True [v, a_x] (2,) [m/s, m/s^2]: forward speed, its mean rate over the last period."""
+        return np.array([self._v_last, self._a_x])
+
+    def measure_longitudinal(self) -> np.ndarray:
+        """Noisy [v, a_x] (2,) [m/s, m/s^2] as the sensor samples them now."""
+        noise = np.asarray(LONGITUDINAL_NOISE_STD) * self._rng_long.standard_normal(2)
+        return self.longitudinal() + noise
+
+    @property
+    def drive_force(self) -> float:
+        """Force of the drive/brake actuator after its lag, before the standstill fade [N]."""
+        return float(self._st[kernel.S_FORCE])
+
     # --- extras for tests, identification and recording ---------------------------------------
 
     @property
@@ -361,4 +416,4 @@ class MujocoPlant:
         return self.data.qvel[self._idx[kernel.I_SPIN : kernel.I_SPIN + 4]].copy()
 
 
-__all__ = ["MujocoPlant"]
+__all__ = ["LONGITUDINAL_NOISE_STD", "MujocoPlant"]

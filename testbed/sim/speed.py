@@ -1,0 +1,117 @@
+"""The speed side of the closed loop: plan, speed control, and the fading of the steering.
+
+A :class:`SpeedSetup` hands :func:`testbed.sim.loop.run_closed_loop` the planned speed (a
+:class:`~testbed.plant.speed_profile.SpeedPlan`) and who holds it:
+
+- ``controller = None``: the plant's own speed hold, on board, its target moved to the planned
+  speed every control step (no network in that loop);
+- a :class:`controllers.longitudinal.SpeedController`: the cloud computes an acceleration
+  demand from the delayed [v, a_x] of the sensor packet; the demand travels in the same
+  downlink packet as the steering command and drives the plant's drive/brake actuator.
+
+Below ``fade[1]`` of measured speed the steering command is scaled down linearly, to 0 at
+``fade[0]`` (:mod:`controllers.fade`). A controller that fades on its own (``fades_itself``, the
+speed-scheduled ones, which keep the faded command in their input history) is left alone.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from controllers.base import Controller
+from controllers.fade import DEFAULT_FADE, check_fade, fade_factor
+from controllers.longitudinal import SpeedController
+from testbed.plant.speed_profile import SpeedPlan
+
+__all__ = ["SpeedSetup"]
+
+
+@dataclass(frozen=True)
+class SpeedSetup:
+    """The speed plan of a run and how it is followed.
+
+    Attributes:
+        plan: the planned motion, at least as many steps as the run.
+        controller: the cloud speed controller; None for the plant's own speed hold.
+        fade: (v_off, v_on) [m/s] of the steering fade, 0 <= v_off < v_on.
+    """
+
+    plan: SpeedPlan
+    controller: SpeedController | None = None
+    fade: tuple[float, float] = DEFAULT_FADE
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "fade", check_fade(self.fade))
+
+    def check(self, n_steps: int, dt: float) -> None:
+        """ValueError unless the plan covers ``n_steps`` steps of ``dt``."""
+        if self.plan.n_steps < n_steps:
+            raise ValueError(f"speed plan: {self.plan.n_steps} steps, the run needs {n_steps}")
+        if self.plan.n_steps > 1 and abs(self.plan.t[1] - self.plan.t[0] - dt) > 1e-9:
+            raise ValueError(f"speed plan: step {self.plan.t[1] - self.plan.t[0]} s, not {dt} s")
+
+    def start(self, controller: Controller, n_steps: int, plant: Any) -> _SpeedRun:
+        """Prepare one run's speed side (the lateral controller must be reset already)."""
+        return _SpeedRun(self, controller, n_steps, plant)
+
+
+class _SpeedRun:
+    """One run's speed side: the cloud's half of a step, the actuation, the logged columns."""
+
+    def __init__(self, setup: SpeedSetup, controller: Controller, n_steps: int, plant: Any):
+        self.setup, self.lateral, self.plant = setup, controller, plant
+        plan = setup.plan
+        self.v_ref = np.asarray(plan.v[:n_steps])
+        self.a_ref = np.asarray(plan.a[:n_steps])
+        self.scheduled = bool(getattr(controller, "speed_scheduled", False))
+        self.fades_itself = bool(getattr(controller, "fades_itself", False))
+        if self.scheduled:
+            controller.set_speed_plan(self.v_ref)  # type: ignore[attr-defined]
+        if setup.controller is not None:
+            setup.controller.reset(n_steps, self.v_ref, self.a_ref)
+        self.log = np.full((n_steps, 6), np.nan)  # v, a_x, meas_v, a_cmd, a_applied, fade
+
+    def step(
+        self, k: int, y: np.ndarray, lon: np.ndarray | None, stamp: int
+    ) -> tuple[float, float]:
+        """(steering [rad], acceleration demand [m/s^2]) of step k from the freshest packet."""
+        v_meas = float(lon[0]) if lon is not None else float(self.v_ref[0])
+        a_meas = float(lon[1]) if lon is not None else 0.0
+        self.log[k, :2] = self.plant.longitudinal()
+        self.log[k, 2] = v_meas if lon is not None else np.nan
+        if self.scheduled:
+            self.lateral.observe_speed(v_meas)  # type: ignore[attr-defined]
+        u = self.lateral.step(k, y, stamp)
+        fade = 1.0 if self.fades_itself else fade_factor(v_meas, self.setup.fade)
+        u *= fade
+        speed = self.setup.controller
+        accel = speed.step(k, v_meas, a_meas, stamp) if speed is not None else math.nan
+        self.log[k, 3], self.log[k, 5] = accel, fade
+        return u, accel
+
+    def actuate(self, plant: Any, k: int, steering: float, accel: float, _demand: float) -> None:
+        """Advance the plant one period with the applied commands."""
+        if self.setup.controller is None:
+            plant.set_speed_target(float(self.v_ref[min(k + 1, len(self.v_ref) - 1)]))
+            plant.step(steering)
+        else:
+            self.log[k, 4] = accel
+            plant.step(steering, accel)
+
+    def columns(self, last: int) -> dict[str, np.ndarray]:
+        """The speed columns of the RunLog frame, for the first ``last`` steps."""
+        lg = self.log[:last]
+        return {
+            "v": lg[:, 0],
+            "a_x": lg[:, 1],
+            "v_ref": self.v_ref[:last],
+            "a_ref": self.a_ref[:last],
+            "meas_v": lg[:, 2],
+            "a_cmd": lg[:, 3],
+            "a_applied": lg[:, 4],
+            "steer_fade": lg[:, 5],
+        }
