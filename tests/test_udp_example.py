@@ -1,0 +1,47 @@
+"""The plain-socket example controller (no testbed import) drives the vehicle."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "plain_socket_controller.py"
+
+
+def test_the_example_imports_nothing_of_the_testbed():
+    source = EXAMPLE.read_text()
+    imports = [line for line in source.splitlines() if line.startswith(("import", "from"))]
+    assert imports == ["import socket", "import struct", "import sys", "import zlib"]
+
+
+def test_plain_socket_controller_drives_the_lane_change(tmp_path):
+    """Must show: the example drives the vehicle through the lane change without diverging."""
+    out = tmp_path / "run"
+    vehicle = subprocess.Popen(
+        [sys.executable, "-m", "testbed.cli", "vehicle", "paper-sim-near-zero",
+         "--listen", "127.0.0.1:0", "--speedup", "4", "--duration", "14", "--no-rerun",
+         "--out", str(out), "--connect-timeout", "20"],
+        stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        first = vehicle.stdout.readline()
+        assert first.startswith("listening on "), first
+        address = first.split()[-1]
+        ctl = subprocess.run(
+            [sys.executable, str(EXAMPLE), address], capture_output=True, text=True, timeout=25
+        )
+        assert ctl.returncode == 0, ctl.stderr
+        assert "280 commands sent" in ctl.stdout
+        assert vehicle.wait(timeout=20) == 0
+    finally:
+        vehicle.kill()
+        vehicle.wait()
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["controller"] == "plain-socket"
+    assert m["status"] == "ok" and not m["diverged"] and m["n_steps"] == 280
+    # Through the lane change (25 m to 55 m at 5 m/s) and back on the new lane.
+    assert m["max_abs_y_L"] <= 1.0 + 1e-9  # never further off than the 1 m start
+    assert m["mean_abs_y_L"] < 0.3
+    assert m["rejected_total"] == 0 and m["commands_never"] == 0
