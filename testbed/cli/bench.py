@@ -20,6 +20,7 @@ TOPICS = (
     ("stability", "testbed.bench.stability"),
     ("recording", "testbed.bench.recording"),
     ("sweep", "testbed.bench.sweep"),
+    ("realtime", "testbed.bench.realtime"),
 )
 
 

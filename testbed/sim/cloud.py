@@ -110,7 +110,10 @@ def _handshake(sock, hello, timeout, stop, result) -> tuple[int, P.Welcome] | No
         sock.settimeout(0.25)
         try:
             data = sock.recv(P.PACKET_SIZE + 1)
-        except (TimeoutError, OSError):
+        except TimeoutError:
+            continue
+        except OSError:  # refused: the vehicle is not listening yet
+            time.sleep(0.25)
             continue
         msg = P.decode(data)
         if isinstance(msg, P.Reject):

@@ -154,6 +154,7 @@ def run_vehicle(
         lost_at, losses, in_loss = -1, 0, False
         ramp = config.fallback_rate * dt  # [rad] per cycle
         u_applied = 0.0
+        cpu0 = time.process_time()
         for k in range(n):
             tick = t0 + k * period_ns
             endpoint.poll(tick * 1e-9)
@@ -216,6 +217,9 @@ def run_vehicle(
             if plant.warning is not None and "non-finite" in plant.warning:
                 info.update(diverged=True, stop_reason=plant.warning)
                 break
+        wall = (clock() - t0) * 1e-9
+        if wall > 0 and last > 0:
+            info["vehicle_cpu_percent"] = 100.0 * (time.process_time() - cpu0) / wall
         # Commands still in flight for the last steps are taken before the end is announced.
         endpoint.poll(time.monotonic() + 2 * period_ns * 1e-9)
         for _ in range(3):
@@ -310,7 +314,9 @@ def transport_metrics(
     time: what the network adds); ``pacing_late_ms_*`` (tick start after schedule),
     ``commands_missed_cycle`` (arrived after their own cycle), ``commands_never`` (never
     arrived), ``commands_stale``; ``rejected_<reason>`` for every reason and
-    ``rejected_total``; ``link_lost``, ``link_lost_step``, ``link_losses``.
+    ``rejected_total``; ``link_lost``, ``link_lost_step``, ``link_losses``;
+    ``vehicle_cpu_percent``, the vehicle process's CPU time over the paced cycles per wall
+    time [% of one core].
     """
     m: dict[str, Any] = {
         "transport": "udp",
@@ -339,4 +345,5 @@ def transport_metrics(
     m["link_lost"] = bool(info.get("link_lost", False))
     m["link_lost_step"] = int(info.get("link_lost_step", -1))
     m["link_losses"] = int(info.get("link_losses", 0))
+    m["vehicle_cpu_percent"] = info.get("vehicle_cpu_percent")
     return m
