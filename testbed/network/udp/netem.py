@@ -1,4 +1,4 @@
-"""Linux netem between the vehicle and the cloud: a network-namespace pair joined by veth.
+r"""Linux netem between the vehicle and the cloud: a network-namespace pair joined by veth.
 
 Root only, optional, and nothing else depends on it. ``up`` makes two namespaces, one for each
 process, joined by a veth pair, and puts a ``tc qdisc … netem`` on each end: the vehicle's end
