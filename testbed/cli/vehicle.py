@@ -67,6 +67,14 @@ def add_realtime_options(p: argparse.ArgumentParser) -> None:
         help=f"periods of lost link after which the run ends (default {d.give_up_periods})",
     )
     p.add_argument(
+        "--rt-priority",
+        type=int,
+        default=0,
+        metavar="N",
+        help="run the paced cycles under SCHED_FIFO at priority N (1..99; needs root or "
+        "CAP_SYS_NICE); 0: the default scheduler (default)",
+    )
+    p.add_argument(
         "--connect-timeout",
         type=float,
         default=d.connect_timeout,
@@ -86,6 +94,7 @@ def realtime_config(args: argparse.Namespace):
         fallback_rate=args.fallback_rate,
         give_up_periods=args.give_up,
         connect_timeout=args.connect_timeout,
+        rt_priority=args.rt_priority,
     )
 
 

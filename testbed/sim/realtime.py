@@ -24,6 +24,7 @@ noise, so the run repeats the simulated one; each miss adds one step to that com
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -53,6 +54,9 @@ class RealtimeConfig:
             link is lost [rad/s of simulated time].
         give_up_periods: cycles of lost link after which the run ends (marked failed).
         connect_timeout: how long the vehicle waits for the cloud's HELLO and READY [s].
+        rt_priority: 1..99 to run the paced cycles under SCHED_FIFO at that priority (needs
+            root or CAP_SYS_NICE; refused → default scheduling, said in the metrics), 0 for the
+            default scheduler. On a loaded machine it is what keeps the ticks on time.
     """
 
     speedup: float = 1.0
@@ -61,6 +65,7 @@ class RealtimeConfig:
     fallback_rate: float = 0.1
     give_up_periods: int = 40
     connect_timeout: float = 60.0
+    rt_priority: int = 0
 
     def __post_init__(self) -> None:
         from testbed.errors import BadInput
@@ -75,6 +80,8 @@ class RealtimeConfig:
                 raise BadInput(f"--{name.replace('_', '-')}: must be an integer >= 1, got {value}")
         if not (np.isfinite(self.fallback_rate) and self.fallback_rate > 0):
             raise BadInput(f"--fallback-rate: must be > 0 rad/s, got {self.fallback_rate}")
+        if isinstance(self.rt_priority, bool) or self.rt_priority not in range(100):
+            raise BadInput(f"--rt-priority: must be an integer in 0..99, got {self.rt_priority}")
         if not self.connect_timeout > 0:
             raise BadInput(f"--connect-timeout: must be > 0 s, got {self.connect_timeout}")
 
@@ -154,6 +161,7 @@ def run_vehicle(
         lost_at, losses, in_loss = -1, 0, False
         ramp = config.fallback_rate * dt  # [rad] per cycle
         u_applied = 0.0
+        restore = _raise_priority(config.rt_priority, info)
         cpu0 = time.process_time()
         for k in range(n):
             tick = t0 + k * period_ns
@@ -220,6 +228,7 @@ def run_vehicle(
         wall = (clock() - t0) * 1e-9
         if wall > 0 and last > 0:
             info["vehicle_cpu_percent"] = 100.0 * (time.process_time() - cpu0) / wall
+        restore()
         # Commands still in flight for the last steps are taken before the end is announced.
         endpoint.poll(time.monotonic() + 2 * period_ns * 1e-9)
         for _ in range(3):
@@ -251,6 +260,21 @@ def run_vehicle(
     transport = _transport_frame(last, late_ns, sent_ns, ledger)
     metrics = transport_metrics(transport, endpoint, config, info)
     return RealtimeRun(RunLog(frame, meta, up.log(), down.log()), transport, metrics, status)
+
+
+def _raise_priority(priority: int, info: dict[str, Any]) -> Callable[[], None]:
+    """SCHED_FIFO at ``priority`` for this thread; returns the function that undoes it."""
+    info["scheduling"] = "default"
+    if priority == 0 or not hasattr(os, "sched_setscheduler"):
+        return lambda: None
+    old_policy, old_param = os.sched_getscheduler(0), os.sched_getparam(0)
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except OSError as exc:
+        info["scheduling"] = f"default (SCHED_FIFO refused: {exc.strerror})"
+        return lambda: None
+    info["scheduling"] = f"SCHED_FIFO {priority}"
+    return lambda: os.sched_setscheduler(0, old_policy, old_param)
 
 
 def _transport_frame(last: int, late_ns: np.ndarray, sent_ns: np.ndarray, ledger) -> pd.DataFrame:
@@ -316,7 +340,7 @@ def transport_metrics(
     arrived), ``commands_stale``; ``rejected_<reason>`` for every reason and
     ``rejected_total``; ``link_lost``, ``link_lost_step``, ``link_losses``;
     ``vehicle_cpu_percent``, the vehicle process's CPU time over the paced cycles per wall
-    time [% of one core].
+    time [% of one core]; ``scheduling`` (``default`` or ``SCHED_FIFO <priority>``).
     """
     m: dict[str, Any] = {
         "transport": "udp",
@@ -346,4 +370,5 @@ def transport_metrics(
     m["link_lost_step"] = int(info.get("link_lost_step", -1))
     m["link_losses"] = int(info.get("link_losses", 0))
     m["vehicle_cpu_percent"] = info.get("vehicle_cpu_percent")
+    m["scheduling"] = info.get("scheduling", "default")
     return m

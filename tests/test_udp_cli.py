@@ -1,0 +1,41 @@
+"""Bad input to the real-time commands: one line naming the option, exit code 2."""
+
+from __future__ import annotations
+
+import pytest
+
+from testbed.cli import main
+
+
+@pytest.mark.parametrize(
+    ("argv", "names"),
+    [
+        (["vehicle", "paper-sim", "--listen", "localhost"], "--listen"),
+        (["vehicle", "paper-sim", "--listen", "127.0.0.1:70000"], "--listen"),
+        (["vehicle", "paper-sim", "--speedup", "0"], "--speedup"),
+        (["vehicle", "paper-sim", "--budget", "1.5"], "--budget"),
+        (["vehicle", "paper-sim", "--rt-priority", "100"], "--rt-priority"),
+        (["vehicle", "paper-sim", "--watchdog", "0"], "--watchdog"),
+        (["cloud", "paper-sim", "--connect", "nowhere"], "--connect"),
+        (["cloud", "paper-sim", "-c", "nope", "--connect", "127.0.0.1:1"], "--controller"),
+        (["run", "paper-sim", "-c", "gonzalez", "--transport", "udp"], "--controller gonzalez"),
+        (["run", "paper-sim", "--transport", "udp", "--spawn"], "--spawn"),
+    ],
+)
+def test_bad_input_names_the_option(argv, names, capsys, tmp_path):
+    assert main([*argv, *(["--out", str(tmp_path / "r")] if argv[0] != "cloud" else [])]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and names in err, err
+    assert not (tmp_path / "r").exists()
+
+
+def test_a_busy_port_is_bad_input(capsys, tmp_path):
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+        code = main(
+            ["vehicle", "paper-sim", "--listen", f"127.0.0.1:{port}", "--out", str(tmp_path / "r")]
+        )
+    assert code == 2 and "cannot bind" in capsys.readouterr().err
