@@ -146,7 +146,9 @@ def test_fuzzed_datagrams_are_all_rejected_and_counted(tmp_path):
         return out
 
     out = tmp_path / "run"
-    vehicle, address = _start_vehicle("paper-sim", out, "--speedup", "4", "--duration", "10")
+    vehicle, address = _start_vehicle(
+        "paper-sim", out, "--speedup", "4", "--duration", "10", "--plant", "linear"
+    )
     relay = Relay(address, inject)
     relay.start()
     log = tmp_path / "commands.csv"
