@@ -7,11 +7,13 @@ from controllers.stability import (
     DelayRanges,
     Uncertainty,
     certify,
+    drop_unread_states,
     interconnection,
     lemma1_matrix,
     predictor_scaling,
     predictor_scaling_inv,
     recheck,
+    restrict,
 )
 from testbed.analysis.delay_map import delay_map, simulate, simulate_loop
 from testbed.cli import main
@@ -424,3 +426,52 @@ def test_certify_lqr_option_bad_count_exit_2(capsys, tmp_path):
     argv = ["certify", "paper-sim", "--lqr", "0", "1", "--out", str(tmp_path)]
     assert main(argv) == 2
     assert "lqr" in capsys.readouterr().err
+
+
+def _band(model_name, speed, n, band):
+    from testbed.cli.certify import stiffness_directions
+
+    p = load_vehicle(model_name).lateral
+    return Uncertainty.from_directions(*stiffness_directions(p, 0.05, speed, n), band)
+
+
+def test_a_channel_with_no_effect_is_not_reported_infeasible_alone(sim4):
+    # With ±5 % stiffness, channel 1 alone has no effect (it enters only y_Δ): it must not be
+    # called infeasible. It was, while the dead memory x(k-1) = S ζ − Υ u(k-1) + … (A^{-h}
+    # terms) stayed in the restricted problem.
+    m, g = sim4
+    unc = _band("hatchback", 5.0, 4, 0.05)
+    bounds = DelayRanges(4, 7, 3, 5)
+    ic = interconnection(m.A, m.B, g.K, g.L, bounds, unc, 6)
+    (sub,) = drop_unread_states([restrict(ic, {"1"})])
+    assert ic.A_bar.shape[0] - sub.A_bar.shape[0] == 4  # exactly x(k-1) is dropped
+    c = certify(m.A, m.B, g.K, g.L, bounds, unc)
+    alone = c.reason.split("alone infeasible:")[1].strip(" )").split(", ")
+    assert not c.certified
+    assert set(alone) == {"delta", "d_tilde", "p", "7"}
+
+
+def test_the_zeta_coordinates_certify_what_the_papers_z_coordinates_cannot(field3):
+    # Z = S ζ is a change of state coordinates: Lemma 1 is feasible in both or in neither in
+    # exact arithmetic. In float64 the paper's Z (cond(S) ≈ 7e6 for the CS55 at h^I ∈ [4, 5])
+    # loses a certificate that the ζ form, whose blocks carry no A^{-h}, finds.
+    from controllers.stability.lemma1 import _LmiProblem
+    from controllers.stability.theorem1 import Interconnection
+
+    m, g = field3
+    bounds = DelayRanges(6, 7, 4, 5)
+    assert certify(m.A, m.B, g.K, g.L, bounds, None).certified
+    S = predictor_scaling(m.A, 4, 5)
+    z_form = []
+    for d in (6, 7):
+        ic = interconnection(m.A, m.B, g.K, g.L, bounds, Uncertainty.none(3), d)
+        T = np.eye(ic.A_bar.shape[0])
+        T[:3, :3] = S
+        Ti = np.linalg.inv(T)
+        z_form.append(
+            Interconnection(
+                d, T @ ic.A_bar @ Ti, T @ ic.B_bar, ic.C_bar @ Ti, ic.D_bar, ic.channels, ic.mu
+            )
+        )
+    sol = _LmiProblem(z_form, "identity", 1e-7).solve(1.0)
+    assert sol is None or recheck(z_form, sol[0], 1.0, None) >= 0

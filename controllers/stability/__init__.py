@@ -20,6 +20,7 @@ from controllers.stability.ranges import DelayRanges, Uncertainty
 from controllers.stability.theorem1 import (
     Channel,
     Interconnection,
+    drop_unread_states,
     interconnection,
     predictor_scaling,
     predictor_scaling_inv,
@@ -38,6 +39,7 @@ __all__ = [
     "certify",
     "design_ccl",
     "design_largest_range",
+    "drop_unread_states",
     "interconnection",
     "lemma1_matrix",
     "predictor_scaling",

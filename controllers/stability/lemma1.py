@@ -29,6 +29,7 @@ from controllers.stability.ranges import DelayRanges, Uncertainty, _check_model
 from controllers.stability.theorem1 import (
     _CHANNELS,
     Interconnection,
+    drop_unread_states,
     interconnection,
     restrict,
 )
@@ -187,7 +188,7 @@ def _blocking_channels(
     """Channels that make Lemma 1 infeasible at β = 1 on their own (diagnosis of a failure)."""
     out = []
     for name in names:
-        sub = [restrict(ic, {name}) for ic in ics]
+        sub = drop_unread_states([restrict(ic, {name}) for ic in ics])
         prob = _LmiProblem(sub, multipliers, eps)
         if prob.solve(1.0) is None:
             out.append(name)

@@ -69,6 +69,7 @@ from controllers.stability.ranges import DelayRanges, Uncertainty, _check_model,
 __all__ = [
     "Channel",
     "Interconnection",
+    "drop_unread_states",
     "interconnection",
     "predictor_scaling",
     "predictor_scaling_inv",
@@ -420,3 +421,36 @@ def restrict(ic: Interconnection, names: set[str]) -> Interconnection:
         tuple(chans),
         ic.mu,
     )
+
+
+def drop_unread_states(ics: list[Interconnection]) -> list[Interconnection]:
+    """The interconnections without the state coordinates nothing reads, for every d^O alike.
+
+    A coordinate is dropped when no state (itself included) and no output reads it, for any of
+    the ``ics``, repeatedly, as in R10: a pure one-step memory such as x(k-1) once the channels
+    that read it are gone (:func:`restrict`). Exact for Lemma 1: with P = diag(P_kept, εI) the
+    dropped part contributes O(ε). It matters numerically: x(k-1) is written as S ζ − Υ u(k-1)
+    with the A^{-h} terms (‖S‖ ≈ 1e11 for the CS55 at h^I ∈ [4, 8]), and kept as a dead state
+    it makes the solver call infeasible a channel that has no effect at all.
+    """
+    states = np.arange(ics[0].A_bar.shape[0])
+    while True:
+        read = np.zeros(len(states), dtype=bool)
+        for ic in ics:
+            a_sub = ic.A_bar[np.ix_(states, states)]
+            read |= np.any(a_sub != 0, axis=0) | np.any(ic.C_bar[:, states] != 0, axis=0)
+        if read.all():
+            break
+        states = states[read]
+    return [
+        Interconnection(
+            ic.d_out,
+            ic.A_bar[np.ix_(states, states)],
+            ic.B_bar[states],
+            ic.C_bar[:, states],
+            ic.D_bar,
+            ic.channels,
+            ic.mu,
+        )
+        for ic in ics
+    ]
