@@ -88,9 +88,7 @@ def test_bad_scenario_via_the_console_script(tmp_path):
 
 
 def test_unknown_controller_option_is_exit_2(tmp_path, capsys):
-    with pytest.raises(SystemExit) as info:
-        main(["run", "linear-sim", "--controller", "pid", "--out", str(tmp_path / "o")])
-    assert info.value.code == 2
+    assert main(["run", "linear-sim", "--controller", "pid", "--out", str(tmp_path / "o")]) == 2
     assert "proposed" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
 

@@ -419,7 +419,7 @@ def test_design_range_bad_input_exit_2(capsys, tmp_path):
     assert main(base) == 2
     assert "h2-max" in capsys.readouterr().err
     assert main([*base, "--h2-max", "2"]) == 2
-    assert "h2_max" in capsys.readouterr().err
+    assert "--h2-max" in capsys.readouterr().err
 
 
 def test_certify_lqr_option_bad_count_exit_2(capsys, tmp_path):

@@ -108,7 +108,7 @@ def test_a_failing_run_is_recorded_and_the_sweep_goes_on(tiny, tmp_path):
     write_reports(summary, out, {tiny.name: tiny})
     by_seed = summary.set_index("seed")
     assert by_seed.loc[1, "status"] == "error"
-    assert "ValueError" in by_seed.loc[1, "error"] and "not a directory" in by_seed.loc[1, "error"]
+    assert "BadInput" in by_seed.loc[1, "error"] and "not a directory" in by_seed.loc[1, "error"]
     assert (by_seed.loc[[0, 2], "status"] == "ok").all()
     assert np.isfinite(by_seed.loc[[0, 2], "mean_abs_y_L"]).all()
     table = report.summary_table(summary)

@@ -19,7 +19,6 @@ import dataclasses
 import os
 import platform
 import shutil
-import tempfile
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -27,6 +26,9 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+
+from testbed.errors import BadInput
+from testbed.outputs import write_file, write_text
 
 # (experiment, scenario, controllers) — the paper's two experiments.
 EXPERIMENTS: tuple[tuple[str, str, tuple[str, ...]], ...] = (
@@ -348,21 +350,10 @@ def _write_figures(summary: pd.DataFrame, scenarios: dict, fig_dir: Path) -> dic
 
 def _publish(src_md: Path, src_figs: Sequence[Path], docs: Path) -> None:
     """Copy the markdown and figures into ``docs`` (each file replaced atomically)."""
-    from testbed.review.report import FILE_MODE
-
-    (docs / "figures").mkdir(parents=True, exist_ok=True)
     for src, dst in [(f, docs / "figures" / f.name) for f in src_figs] + [
         (src_md, docs / "reproduction.md")
     ]:
-        fd, tmp = tempfile.mkstemp(prefix=f".{dst.name}-", dir=dst.parent)
-        os.close(fd)
-        os.chmod(tmp, FILE_MODE)
-        try:
-            shutil.copyfile(src, tmp)
-            os.replace(tmp, dst)
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
+        write_file(dst, lambda tmp, src=src: shutil.copyfile(src, tmp))
 
 
 @dataclass(frozen=True)
@@ -415,17 +406,17 @@ def reproduce(
     """
     from testbed.config import load_scenario
     from testbed.review.sweep_report import write_reports
-    from testbed.sim.sweep import atomic_write_text, run_sweep
+    from testbed.sim.sweep import run_sweep
 
     if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
-        raise ValueError(f"--seeds: must be an integer >= 1, got {seeds!r}")
+        raise BadInput(f"--seeds: must be an integer >= 1, got {seeds!r}")
     t0 = time.perf_counter()
     scenarios = {}
     for _, name, _ in EXPERIMENTS:
         sc = load_scenario(name)
         scenarios[name] = sc.with_overrides(duration=duration, plant_kind=plant)
     plan = {name: list(ctl) for _, name, ctl in EXPERIMENTS}
-    n_workers = workers or os.cpu_count() or 1
+    n_workers = workers if workers is not None else (os.cpu_count() or 1)
     out = Path(out_dir)
     summary = run_sweep(
         list(scenarios.values()),
@@ -446,7 +437,7 @@ def reproduce(
         summary, claims, list(scenarios.values()), figures, wall, command, seeds, n_workers
     )
     md = out / "reproduction.md"
-    atomic_write_text(md, text)
+    write_text(md, text)
     if docs is not None:
         _publish(md, [out / rel for rel in figures.values()], Path(docs))
     return Reproduction(summary, claims, text, out, wall)

@@ -5,7 +5,9 @@ parser and sets ``func`` (called with the parsed arguments, returning an exit co
 imported only when their command runs, so ``testbed --help`` stays fast.
 
 Exit codes: 0 done, 1 failure, 2 bad input (the message names the file, the key and what is
-allowed).
+allowed). Bad input is :class:`testbed.errors.BadInput` (and a file the user named that does not
+exist); anything else is a failure of the testbed: one line on the terminal, the traceback in a
+log file under the command's output directory (``error.log``) or ``runs/errors/``.
 """
 
 from __future__ import annotations
@@ -14,6 +16,12 @@ import argparse
 import importlib
 import re
 import sys
+import time
+import traceback
+from importlib import metadata
+from pathlib import Path
+
+from testbed.errors import BadInput
 
 # (command, module, one-line help). The module's register() adds the full parser.
 COMMANDS: tuple[tuple[str, str, str], ...] = (
@@ -30,8 +38,12 @@ COMMANDS: tuple[tuple[str, str, str], ...] = (
 )
 
 
-class UsageError(ValueError):
-    """Bad input: reported with exit code 2."""
+def version() -> str:
+    """The installed package's version."""
+    try:
+        return metadata.version("testbed")
+    except metadata.PackageNotFoundError:
+        return "unknown (not installed)"
 
 
 def plain_help(doc: str | None) -> str:
@@ -48,6 +60,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
         description="Cloud control of a connected vehicle under network delay: "
         "MuJoCo SUV plant, network emulator, delay-compensating controllers.",
     )
+    parser.add_argument("--version", action="version", version=f"testbed {version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, module, help_text in COMMANDS:
         if only is None or only == name:
@@ -69,18 +82,60 @@ def main(argv: list[str] | None = None) -> int:
     names = {c[0] for c in COMMANDS}
     only = next((a for a in argv if not a.startswith("-")), None)
     parser = build_parser(only if only in names else None)
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help, --version, or an option argparse refused (exit 2)
+        return exc.code if isinstance(exc.code, int) else 2
     if not getattr(args, "func", None):
         parser.print_help()
         return 2 if argv else 0
     try:
         return int(args.func(args) or 0)
-    except (UsageError, ValueError, FileNotFoundError) as exc:
+    except BadInput as exc:
         print(f"testbed {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except (FileNotFoundError, IsADirectoryError, NotADirectoryError) as exc:
+        # A file the user named (a path the commands open as given) that is not there.
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"testbed {args.command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
+        print(f"testbed {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # a failure of the testbed itself: short message, traceback kept
+        log = _error_log(args, exc)
+        where = f" (traceback in {log})" if log else ""
+        first = str(exc).splitlines()[0] if str(exc) else ""
+        print(
+            f"testbed {args.command}: failed: {type(exc).__name__}: {first}{where}", file=sys.stderr
+        )
         return 1
+
+
+def _error_log(args: argparse.Namespace, exc: BaseException) -> Path | None:
+    """Write the traceback of a failure to a log file; returns it (None if it cannot be written).
+
+    The log goes into the command's output directory when it exists (``error.log``), else into
+    ``runs/errors/<time>-<command>.log``.
+    """
+    from testbed.outputs import RUNS_DIR, unused_path
+
+    text = "".join(traceback.format_exception(exc))
+    text = f"testbed {' '.join(sys.argv[1:])}\n\n{text}"
+    out = getattr(args, "out", None)
+    candidates = []
+    if out is not None and Path(out).is_dir():
+        candidates.append(Path(out) / "error.log")
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    candidates.append(unused_path(RUNS_DIR / "errors" / f"{stamp}-{args.command}.log"))
+    for path in candidates:
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(text)
+            return path
+        except OSError:
+            continue
+    return None
 
 
 if __name__ == "__main__":

@@ -10,6 +10,8 @@ import sys
 from pathlib import Path
 
 from testbed.bench.core import BenchRow
+from testbed.errors import BadInput
+from testbed.outputs import check_out_file, write_text
 
 __all__ = ["register", "run"]
 
@@ -65,7 +67,9 @@ def run(args: argparse.Namespace) -> int:
     wanted = [t.strip() for t in args.only.split(",") if t.strip()] or list(known)
     bad = [t for t in wanted if t not in known]
     if bad:
-        raise ValueError(f"--only: unknown topic {bad[0]!r}; allowed: {', '.join(known)}")
+        raise BadInput(f"--only: unknown topic {bad[0]!r}; allowed: {', '.join(known)}")
+    if args.json:
+        check_out_file(args.json, "--json")
     rows: list[BenchRow] = []
     print(f"testbed bench on {platform.processor() or platform.machine()}, "
           f"python {platform.python_version()}", file=sys.stderr)  # fmt: skip
@@ -79,5 +83,5 @@ def run(args: argparse.Namespace) -> int:
         rows.extend(module.rows(quick=args.quick))
     print(_format(rows))
     if args.json:
-        args.json.write_text(json.dumps([r.__dict__ for r in rows], indent=2))
+        write_text(args.json, json.dumps([r.__dict__ for r in rows], indent=2))
     return 0

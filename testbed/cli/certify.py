@@ -24,7 +24,6 @@ import argparse
 import dataclasses
 import json
 import sys
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -32,13 +31,17 @@ import numpy as np
 
 from controllers.stability import Certificate, DelayRanges, Uncertainty, certify
 from testbed.cli import plain_help
+from testbed.cli.options import float_in, int_in
 from testbed.config.params import GainSet, LateralParams, load_gains, load_vehicle
-from testbed.config.schema import LAWS
+from testbed.config.schema import DELAY_MAX, DURATION_MAX, LAWS, SEEDS_MAX, SPEED_MAX
+from testbed.errors import BadInput
+from testbed.outputs import check_out_dir, default_dir
 from testbed.plant.lateral_model import LateralModel
 
 __all__ = ["register"]
 
-RUNS_DIR = Path("runs")  # relative to where the command runs, like every other command
+# Control steps of one simulated run of the delay map: as long as the longest scenario (at 0.05 s).
+STEPS_MAX = int(DURATION_MAX / 0.05)
 
 
 @dataclass(frozen=True)
@@ -69,14 +72,14 @@ class Problem:
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.band) and 0 <= self.band < 1):
-            raise ValueError(f"uncertainty: relative band must be in [0, 1), got {self.band}")
+            raise BadInput(f"uncertainty: relative band must be in [0, 1), got {self.band}")
         if self.gains.n_states != self.n_states:
-            raise ValueError(
+            raise BadInput(
                 f"gains: set {self.gains.name!r} has n_states = {self.gains.n_states}, "
                 f"the model has {self.n_states}"
             )
         if self.law not in LAWS:
-            raise ValueError(f"law: got {self.law!r}; allowed: {', '.join(LAWS)}")
+            raise BadInput(f"law: got {self.law!r}; allowed: {', '.join(LAWS)}")
 
     @property
     def model(self) -> LateralModel:
@@ -123,12 +126,14 @@ def add_problem_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scenario", nargs="?", help="shipped scenario name or TOML path")
     parser.add_argument("--vehicle", default=None, help="vehicle set (hatchback, cs55 or path)")
     parser.add_argument("--gains", default=None, help="gain set (paper-sim, paper-field or path)")
-    parser.add_argument("--speed", type=float, default=None, help="speed [m/s]")
+    parser.add_argument("--speed", type=float_in(0.0, SPEED_MAX), default=None, help="speed [m/s]")
     parser.add_argument("--states", type=int, default=None, choices=(3, 4), help="model states")
-    parser.add_argument("--dt", type=float, default=None, help="control period [s] (0.05)")
+    parser.add_argument(
+        "--dt", type=float_in(0.0, 1.0), default=None, help="control period [s] (0.05)"
+    )
     parser.add_argument(
         "--output-delay",
-        type=int,
+        type=int_in(0, DELAY_MAX),
         nargs=2,
         metavar=("H1", "H2"),
         default=None,
@@ -136,7 +141,7 @@ def add_problem_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--input-delay",
-        type=int,
+        type=int_in(0, DELAY_MAX),
         nargs=2,
         metavar=("H1", "H2"),
         default=None,
@@ -193,22 +198,25 @@ def problem_from_args(args: argparse.Namespace) -> Problem:
     if args.vehicle:
         lateral = load_vehicle(args.vehicle).lateral
     if lateral is None:
-        raise ValueError("vehicle: give a SCENARIO or --vehicle (hatchback, cs55 or a TOML path)")
+        raise BadInput("vehicle: give a SCENARIO or --vehicle (hatchback, cs55 or a TOML path)")
     if args.gains:
         gains = load_gains(args.gains)
     if gains is None:
-        raise ValueError("gains: give a SCENARIO or --gains (paper-sim, paper-field or a path)")
+        raise BadInput("gains: give a SCENARIO or --gains (paper-sim, paper-field or a path)")
     speed = args.speed if args.speed is not None else (speed if speed is not None else lateral.v)
     if not (np.isfinite(speed) and speed > 0):
-        raise ValueError(f"speed: must be > 0 m/s, got {speed}")
+        raise BadInput(f"speed: must be > 0 m/s, got {speed}")
     n_states = args.states or n_states or gains.n_states
     dt = args.dt if args.dt is not None else dt
     if not (np.isfinite(dt) and dt > 0):
-        raise ValueError(f"dt: must be > 0 s, got {dt}")
+        raise BadInput(f"dt: must be > 0 s, got {dt}")
     bo = tuple(args.output_delay) if args.output_delay else bo
     bi = tuple(args.input_delay) if args.input_delay else bi
+    for flag, b in (("--output-delay", bo), ("--input-delay", bi)):
+        if b is not None and b[1] > DELAY_MAX:
+            raise BadInput(f"{flag}: h2 must be <= {DELAY_MAX} steps, got {b[1]}")
     if bo is None or bi is None:
-        raise ValueError(
+        raise BadInput(
             "output-delay, input-delay: give a SCENARIO or both --output-delay H1 H2 "
             "and --input-delay H1 H2"
         )
@@ -216,9 +224,9 @@ def problem_from_args(args: argparse.Namespace) -> Problem:
         bounds = DelayRanges(bo[0], bo[1], bi[0], bi[1])
     except ValueError as exc:
         flag = "output-delay" if "out" in str(exc).split(":")[0] else "input-delay"
-        raise ValueError(f"--{flag}: {exc}") from None
+        raise BadInput(f"--{flag}: {exc}") from None
     law = args.law or law or "s-inverse"
-    return Problem(
+    prob = Problem(
         name,
         lateral,
         float(speed),
@@ -229,6 +237,14 @@ def problem_from_args(args: argparse.Namespace) -> Problem:
         float(args.uncertainty),
         law,
     )
+    # The predictor needs A^-1 (controllers.stability refuses cond(A) > 1e12): at a very low
+    # speed the discrete model's A is numerically singular, which is the speed's fault.
+    if np.linalg.cond(prob.model.A) > 1e12:
+        raise BadInput(
+            f"speed: at {speed:g} m/s (dt {dt:g} s) the model's A is singular or nearly so and "
+            "the predictor needs A^-1; allowed: a higher speed"
+        )
+    return prob
 
 
 def lqr_gain(prob: Problem, weights: list[float]) -> np.ndarray:
@@ -242,13 +258,13 @@ def lqr_gain(prob: Problem, weights: list[float]) -> np.ndarray:
 
     n = prob.n_states
     if len(weights) != n + 1:
-        raise ValueError(
+        raise BadInput(
             f"lqr: give {n + 1} numbers (diagonal Q of the {n} states, then R), got {len(weights)}"
         )
     try:
         k = dlqr_gain(LinearModelData.of(prob.model), np.array(weights[:n]), float(weights[n]))
     except ValueError as exc:
-        raise ValueError(f"lqr: {exc}") from None
+        raise BadInput(f"lqr: {exc}") from None
     return k[None, :]
 
 
@@ -302,17 +318,16 @@ def certificate_dict(prob: Problem, cert: Certificate, multipliers: str) -> dict
 
 
 def out_dir(args: argparse.Namespace, prob: Problem, what: str) -> Path:
-    """``--out`` or a new directory under runs/ (never one that exists already)."""
-    from testbed.sim.experiment import unused_path
-
-    if args.out is not None:
-        d = Path(args.out)
-        if d.exists() and not d.is_dir():
-            raise ValueError(f"--out {d}: exists and is not a directory; allowed: a directory")
-    else:
-        d = unused_path(RUNS_DIR / f"{time.strftime('%Y%m%d-%H%M%S')}-{what}-{prob.name}")
+    """``--out`` or a new directory under runs/ (never one that exists already), created."""
+    d = Path(args.out) if args.out is not None else default_dir(what, prob.name)
     d.mkdir(parents=True, exist_ok=True)
     return d
+
+
+def check_out(args: argparse.Namespace) -> None:
+    """Refuse an ``--out`` that cannot be written, before any work (it may hold earlier results)."""
+    if args.out is not None:
+        check_out_dir(args.out, accept=lambda _: True)
 
 
 def _map_progress(done: int, total: int) -> None:
@@ -327,9 +342,9 @@ def _map(args: argparse.Namespace, prob: Problem, K: np.ndarray) -> int:
     b = prob.bounds
     n_o, n_i = args.map
     if n_o < 1 or n_i < 1:
-        raise ValueError(f"map: grid sizes must be >= 1, got {n_o} {n_i}")
+        raise BadInput(f"map: grid sizes must be >= 1, got {n_o} {n_i}")
     if args.seeds < 1 or not 0 <= args.loop_seeds <= args.seeds:
-        raise ValueError(
+        raise BadInput(
             f"seeds, loop-seeds: need seeds >= 1 and 0 <= loop-seeds <= seeds, "
             f"got {args.seeds}, {args.loop_seeds}"
         )
@@ -388,6 +403,7 @@ def _plant_model(prob: Problem, scale: float) -> LateralModel:
 
 
 def _main(args: argparse.Namespace) -> int:
+    check_out(args)
     prob = problem_from_args(args)
     K = prob.gains.K if args.lqr is None else lqr_gain(prob, args.lqr)
     if args.map:
@@ -413,17 +429,24 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_problem_arguments(p)
     p.add_argument(
         "--map",
-        type=int,
+        type=int_in(1, DELAY_MAX),
         nargs=2,
         metavar=("N_OUT", "N_IN"),
         default=None,
         help="delay-range map: h2^O = h1^O … h1^O+N_OUT-1, h2^I likewise",
     )
-    p.add_argument("--seeds", type=int, default=20, help="Monte-Carlo seeds per map cell")
-    p.add_argument("--steps", type=int, default=600, help="control steps per simulated run")
+    p.add_argument(
+        "--seeds", type=int_in(1, SEEDS_MAX), default=20, help="Monte-Carlo seeds per map cell"
+    )
+    p.add_argument(
+        "--steps",
+        type=int_in(1, STEPS_MAX),
+        default=600,
+        help=f"control steps per simulated run, in [1, {STEPS_MAX}]",
+    )
     p.add_argument(
         "--loop-seeds",
-        type=int,
+        type=int_in(0, SEEDS_MAX),
         default=0,
         help="also run each map cell through testbed.sim.loop (delay-line channels) for this many "
         "seeds (column loop_diverged_fraction)",

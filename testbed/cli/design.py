@@ -32,9 +32,13 @@ from testbed.cli import plain_help
 from testbed.cli.certify import (
     add_problem_arguments,
     certificate_dict,
+    check_out,
     out_dir,
     problem_from_args,
 )
+from testbed.cli.options import int_in
+from testbed.config.schema import DELAY_MAX
+from testbed.errors import BadInput
 
 __all__ = ["register"]
 
@@ -61,19 +65,26 @@ def gains_toml(
 
 
 def _main(args: argparse.Namespace) -> int:
+    check_out(args)
     if args.iterations < 1:
-        raise ValueError(f"--iterations: must be >= 1, got {args.iterations}")
+        raise BadInput(f"--iterations: must be >= 1, got {args.iterations}")
     if not (0 < args.beta <= 1):
-        raise ValueError(f"--beta: must be a decay rate in (0, 1], got {args.beta}")
+        raise BadInput(f"--beta: must be a decay rate in (0, 1], got {args.beta}")
     prob = problem_from_args(args)
     if args.multipliers != "identity":
-        raise ValueError("multipliers: the design uses Lemma 1 as printed; allowed: identity")
+        raise BadInput("multipliers: the design uses Lemma 1 as printed; allowed: identity")
     m = prob.model
     ccl = {"beta": args.beta, "K0": prob.gains.K, "L0": prob.gains.L, "max_iter": args.iterations}
     extra: dict = {}
     if args.objective == "range":
         if args.h2_max is None:
-            raise ValueError("h2-max: --objective range needs --h2-max H (largest h2 tried)")
+            raise BadInput("h2-max: --objective range needs --h2-max H (largest h2 tried)")
+        start = prob.bounds.h2_in if args.axis == "in" else prob.bounds.h2_out
+        if args.h2_max < start:
+            raise BadInput(
+                f"--h2-max: must be >= the given h2^{'I' if args.axis == 'in' else 'O'} = {start}, "
+                f"got {args.h2_max}"
+            )
 
         def report(h2: int, ok: bool) -> None:
             verdict = "certified" if ok else "not certified"
@@ -149,5 +160,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--axis", choices=("in", "out"), default="in", help="range: widen h2^I (in) or h2^O (out)"
     )
-    p.add_argument("--h2-max", type=int, default=None, help="range: largest h2 tried [steps]")
+    p.add_argument(
+        "--h2-max",
+        type=int_in(0, DELAY_MAX),
+        default=None,
+        help=f"range: largest h2 tried [steps], <= {DELAY_MAX}",
+    )
     p.set_defaults(func=_main)

@@ -30,10 +30,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import shutil
 import sys
-import tempfile
-import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -64,12 +61,14 @@ from testbed.analysis.identification.validate import (
     Prediction,
     multistep_prediction,
 )
+from testbed.cli.options import float_in
 from testbed.config.params import VehicleParams, load_vehicle
+from testbed.config.schema import SPEED_MAX
+from testbed.errors import BadInput
+from testbed.outputs import atomic_dir, check_out_dir, default_dir
 from testbed.plant.base import SensorNoise
 
 __all__ = ["main", "register", "run"]
-
-RUNS_DIR = Path("runs")
 MODELS = ("single-track", "roll")
 
 
@@ -80,13 +79,13 @@ def model_params(base: VehicleParams, model: str, relaxation: float = 0.0) -> Mo
         ValueError: for an unknown model, or a ``[body]`` whose roll cannot be derived.
     """
     if model not in MODELS:
-        raise ValueError(f"--model: got {model!r}; allowed: {', '.join(MODELS)}")
+        raise BadInput(f"--model: got {model!r}; allowed: {', '.join(MODELS)}")
     roll = None
     if model == "roll":
         try:
             roll = RollParams.from_vehicle(base)
         except ValueError as exc:
-            raise ValueError(f"--model roll: {base.name}: {exc}") from None
+            raise BadInput(f"--model roll: {base.name}: {exc}") from None
     return ModelParams(base.lateral, relaxation=relaxation, roll=roll)
 
 
@@ -206,7 +205,7 @@ def identify(
         The identified set with its fit and validation.
     """
     if hold not in HOLDS:
-        raise ValueError(f"hold: must be one of {', '.join(HOLDS)}, got {hold!r}")
+        raise BadInput(f"hold: must be one of {', '.join(HOLDS)}, got {hold!r}")
     base_model = model_params(base, model, relaxation)
     options = replace(options or FitOptions(), hold=hold)
     result = fit(estimation, base_model, options)
@@ -260,14 +259,8 @@ def identify(
 
 def write_outputs(result: Identification, out: Path, plots: bool = True) -> Path:
     """Write the result into ``out`` (created whole: a temp dir renamed at the end)."""
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"--out {out}: exists and is not a directory; allowed: a new directory")
-    if out.exists() and any(out.iterdir()):
-        raise ValueError(f"--out {out}: directory exists and is not empty")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    try:
+    out = check_out_dir(out)
+    with atomic_dir(out) as tmp:
         header = [
             f"Identified by `testbed identify` from {result.estimation.source}",
             f"validated on {result.validation.source}; see identification.json beside it.",
@@ -310,12 +303,6 @@ def write_outputs(result: Identification, out: Path, plots: bool = True) -> Path
                 result.prediction,
                 f"{result.vehicle.name}: held-out multi-step prediction error",
             )
-        if out.exists():
-            out.rmdir()
-        tmp.rename(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return out
 
 
@@ -349,7 +336,7 @@ def _parse_list(text: str, allowed: tuple[str, ...], flag: str) -> tuple[str, ..
     items = tuple(s.strip() for s in text.split(",") if s.strip())
     for item in items:
         if item not in allowed:
-            raise ValueError(f"{flag}: unknown name {item!r}; allowed: {', '.join(allowed)}")
+            raise BadInput(f"{flag}: unknown name {item!r}; allowed: {', '.join(allowed)}")
     return items
 
 
@@ -361,7 +348,7 @@ def _parse_noise(text: str) -> SensorNoise:
     try:
         values = tuple(float(s) for s in text.split(","))
     except ValueError:
-        raise ValueError(
+        raise BadInput(
             f"--noise: got {text!r}; allowed: default, none, or 4 comma-separated 1σ values "
             "for beta [rad], r [rad/s], psi_L [rad], y_L [m]"
         ) from None
@@ -370,7 +357,7 @@ def _parse_noise(text: str) -> SensorNoise:
 
 def _split(log: DriveLog, holdout: float) -> tuple[DriveLog, DriveLog]:
     if not 0.05 <= holdout <= 0.7:
-        raise ValueError(f"--holdout: must be in [0.05, 0.7], got {holdout}")
+        raise BadInput(f"--holdout: must be in [0.05, 0.7], got {holdout}")
     cut = round(log.n * (1 - holdout))
     return (
         log.slice(0, cut, f"{log.source}[first {100 * (1 - holdout):.0f} %]"),
@@ -406,7 +393,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--holdout", type=float, default=0.3, help="held-out fraction of --log without --validation"
     )
-    p.add_argument("--speed", type=float, help="MuJoCo: speed [m/s]; default the set's v")
+    p.add_argument(
+        "--speed",
+        type=float_in(0.0, SPEED_MAX),
+        help=f"MuJoCo: speed (0, {SPEED_MAX:g}] m/s; default the set's v",
+    )
     p.add_argument(
         "--noise",
         default="default",
@@ -457,14 +448,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the command; returns the exit code."""
+    if args.out is not None:
+        check_out_dir(args.out)
+    if args.validation is not None and args.log is None:
+        raise BadInput("--validation: a held-out log goes with --log (the log to fit)")
     try:
         base = load_vehicle(args.vehicle)
     except ValueError as exc:
-        raise ValueError(f"--vehicle: {exc}") from None
+        raise BadInput(f"--vehicle: {exc}") from None
     free = _parse_list(args.fit, FREE_PARAMETERS, "--fit")
     outputs = _parse_list(args.outputs, OUTPUTS, "--outputs") if args.outputs else None
     if not (math.isfinite(args.control_period) and args.control_period > 0):
-        raise ValueError(f"--control-period: must be > 0 s, got {args.control_period}")
+        raise BadInput(f"--control-period: must be > 0 s, got {args.control_period}")
     if args.log is not None:
         log = load_log(args.log)
         if args.validation is not None:
@@ -474,7 +469,7 @@ def run(args: argparse.Namespace) -> int:
         relaxation = args.relaxation if args.relaxation is not None else 0.0
         model = args.model or "single-track"
         if args.speed is not None:
-            raise ValueError(
+            raise BadInput(
                 "--speed: applies to the MuJoCo source only; a log carries its own speed (column v)"
             )
         meta: dict[str, Any] = {"source": "log", "log": str(args.log)}
@@ -484,7 +479,7 @@ def run(args: argparse.Namespace) -> int:
 
         speed = args.speed if args.speed is not None else base.lateral.v
         if not args.duration_scale > 0:
-            raise ValueError(f"--duration-scale: must be > 0, got {args.duration_scale}")
+            raise BadInput(f"--duration-scale: must be > 0, got {args.duration_scale}")
         # The SUV rolls (roll mode ≈ 1.4 Hz on the CS55, inside the excitation band).
         model = args.model or "roll"
         model_params(base, model)  # a set whose roll cannot be derived fails before driving
@@ -511,11 +506,7 @@ def run(args: argparse.Namespace) -> int:
         meta=meta,
         model=model,
     )
-    from testbed.sim.experiment import unused_path
-
-    out = args.out or unused_path(
-        RUNS_DIR / f"{time.strftime('%Y%m%d-%H%M%S')}-identify-{base.name}-{label}"
-    )
+    out = args.out or default_dir("identify", f"{base.name}-{label}")
     write_outputs(result, out, plots=not args.no_plots)
     print(report_text(result))
     print(f"wrote {out}/identified.toml")

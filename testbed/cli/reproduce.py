@@ -10,6 +10,8 @@ import argparse
 from pathlib import Path
 
 from testbed.analysis.reproduction import DEFAULT_SEEDS, reproduce
+from testbed.cli import options
+from testbed.outputs import check_out_dir, default_dir
 
 __all__ = ["register", "run"]
 
@@ -24,14 +26,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         "the summary table and one line per claim of the paper saying whether the measured "
         "ordering holds. An existing --out directory is resumed.",
     )
-    p.add_argument(
-        "--out",
-        type=Path,
-        default=None,
-        help="output directory (default: runs/<time>-reproduce-paper)",
-    )
-    p.add_argument(
-        "--seeds", type=int, default=DEFAULT_SEEDS, help="seeds 0..N-1 per controller (10)"
+    options.add_out(p, "default: runs/<time>-reproduce-paper; an existing one is resumed")
+    options.add_seeds(
+        p, default=DEFAULT_SEEDS, default_help=f"per controller, default {DEFAULT_SEEDS}"
     )
     p.add_argument(
         "--docs",
@@ -39,37 +36,18 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="also write reproduction.md and figures/*.png into this directory (e.g. docs)",
     )
-    p.add_argument(
-        "--workers", type=int, default=None, help="local worker processes (default: all cores)"
-    )
-    p.add_argument(
-        "--scheduler", default=None, metavar="ADDRESS", help="Dask scheduler address (optional)"
-    )
-    p.add_argument(
-        "--rerun",
-        choices=("first", "all", "none"),
-        default="first",
-        help="Rerun recordings: for the first seed of each controller (default), all, or none",
-    )
-    p.add_argument(
-        "--duration",
-        type=float,
-        default=None,
-        help="override every run's duration [s] (quick checks; not the paper's set-up)",
-    )
+    options.add_workers(p)
+    options.add_scheduler(p)
+    options.add_recording(p, default="first")
+    options.add_duration(p)
     p.add_argument(
         "--plant",
         choices=("mujoco", "linear"),
         default=None,
         help="override the plant (quick checks; the paper's experiments are on mujoco)",
     )
-    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    options.add_no_progress(p)
     p.set_defaults(func=run)
-
-
-# --------------------------------------------------------------------------------------------
-# Claims
-# --------------------------------------------------------------------------------------------
 
 
 def _command_line(args: argparse.Namespace) -> str:
@@ -89,19 +67,22 @@ def _command_line(args: argparse.Namespace) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``testbed reproduce``; exit code 1 when a run failed, 0 otherwise."""
-    from testbed.cli.sweep import default_out
     from testbed.review import report
+    from testbed.sim.sweep import accept_sweep_dir
 
-    out = args.out or default_out("reproduce", ["paper"])
-    rerun = {"first": "first", "all": True, "none": False}[args.rerun]
+    if args.out is not None:
+        check_out_dir(args.out, accept=accept_sweep_dir, kind="sweep")
+    if args.docs is not None:
+        check_out_dir(args.docs, "--docs", accept=lambda _: True)
+    out = args.out or default_dir("reproduce", "paper")
     command = _command_line(args)
     result = reproduce(
         out,
         seeds=args.seeds,
         docs=args.docs,
-        workers=args.workers,
+        workers=options.worker_count(args),
         scheduler=args.scheduler,
-        rerun=rerun,
+        rerun=options.recording(args),
         duration=args.duration,
         plant=args.plant,
         progress=not args.no_progress,

@@ -11,10 +11,10 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 from typing import Any
 
 from controllers.factory import CONTROLLER_NAMES
+from testbed.cli import options
 
 __all__ = ["register", "run"]
 
@@ -55,17 +55,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=None,
         help=f"one of {', '.join(CONTROLLER_NAMES)} (default: the scenario's first)",
     )
-    p.add_argument("--seed", "-s", type=int, default=None, help="seed (default: the scenario's)")
-    p.add_argument(
-        "--out",
-        type=Path,
-        default=None,
-        metavar="DIR",
-        help="run directory (default: runs/<time>-<scenario>-<controller>-s<seed>)",
-    )
-    p.add_argument("--no-rerun", action="store_true", help="do not write recording.rrd")
+    options.add_seed(p)
+    options.add_out(p, "default: runs/<time>-<scenario>-<controller>-s<seed>")
+    options.add_recording(p, default="all")
     p.add_argument("--spawn", action="store_true", help="open the Rerun viewer on the recording")
-    p.add_argument("--duration", type=float, default=None, help="override the duration [s]")
+    options.add_duration(p)
     p.add_argument(
         "--plant", choices=("linear", "mujoco"), default=None, help="override the plant kind"
     )
@@ -99,8 +93,10 @@ def format_metrics(metrics: dict[str, Any]) -> str:
 def run(args: argparse.Namespace) -> int:
     """Run the scenario; 0 when the run completed (diverged or not), 1 when it failed."""
     from testbed.config import load_scenario
-    from testbed.sim.experiment import run_scenario
+    from testbed.sim.experiment import check_run_target, run_scenario
 
+    if args.out is not None:
+        check_run_target(args.out)
     scenario = load_scenario(args.scenario)
     if args.duration is not None or args.plant is not None:
         scenario = scenario.with_overrides(duration=args.duration, plant_kind=args.plant)
@@ -108,7 +104,7 @@ def run(args: argparse.Namespace) -> int:
     seed = scenario.seed if args.seed is None else args.seed
     if args.transport == "udp":
         return _run_udp(args, scenario, controller, seed)
-    result = run_scenario(scenario, controller, seed, args.out, rerun=not args.no_rerun)
+    result = run_scenario(scenario, controller, seed, args.out, rerun=args.rerun != "none")
     m = result.metrics
     print(f"{scenario.name} / {controller} / seed {seed} ({scenario.plant_kind} plant)")
     print(format_metrics(m))
@@ -123,7 +119,7 @@ def run(args: argparse.Namespace) -> int:
         from testbed.review.recording import spawn_viewer
 
         rrd = result.out_dir / "recording.rrd"
-        if args.no_rerun or not rrd.is_file():
+        if args.rerun == "none" or not rrd.is_file():
             print("--spawn: no recording to open (--no-rerun, or it was not written)")
         elif spawn_viewer(rrd):
             print(f"--spawn: opened the Rerun viewer on {rrd}")
@@ -140,7 +136,7 @@ def _run_udp(args: argparse.Namespace, scenario: Any, controller: str, seed: int
     if args.spawn:
         raise BadInput("--spawn: not available with --transport udp; open the recording after")
     result = run_udp(
-        scenario, controller, seed, args.out, realtime_config(args), rerun=not args.no_rerun
+        scenario, controller, seed, args.out, realtime_config(args), rerun=args.rerun != "none"
     )
     print_realtime_summary(result.metrics, result.out_dir, scenario.name, seed)
     if result.metrics.get("cloud_error"):

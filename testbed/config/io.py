@@ -9,7 +9,6 @@ of range is an error naming the file, the key and what is allowed.
 from __future__ import annotations
 
 import dataclasses
-import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +20,7 @@ from testbed.config.params import (
     gains_from_dict,
     load_gains,
     load_vehicle,
+    read_toml,
     vehicle_from_dict,
 )
 from testbed.config.schema import (
@@ -97,11 +97,11 @@ _MPC = {f.name for f in dataclasses.fields(MPCConfig)}
 def _table(data: Any, where: str, allowed: set[str]) -> dict[str, Any]:
     """Check ``data`` is a table with only ``allowed`` keys; returns it."""
     if not isinstance(data, dict):
-        raise ValueError(f"{where}: must be a table, got {type(data).__name__}")
+        raise BadInput(f"{where}: must be a table, got {type(data).__name__}")
     unknown = sorted(set(data) - allowed)
     if unknown:
         key = f"{where}.{unknown[0]}" if where else unknown[0]
-        raise ValueError(f"{key}: unknown key; allowed keys are {', '.join(sorted(allowed))}")
+        raise BadInput(f"{key}: unknown key; allowed keys are {', '.join(sorted(allowed))}")
     return data
 
 
@@ -117,7 +117,7 @@ def _typed(data: dict[str, Any], key: str, kind: str, where: str) -> Any:
     }[kind]
     if not ok:
         article = {"str": "a string", "number": "a number", "int": "an integer", "list": "a list"}
-        raise ValueError(f"{name}: must be {article[kind]}, got {value!r}")
+        raise BadInput(f"{name}: must be {article[kind]}, got {value!r}")
     return value
 
 
@@ -134,10 +134,10 @@ def _vehicle(value: Any, where: str, base: Path | None) -> VehicleParams:
         try:
             return load_vehicle(_ref_file(value, base))
         except ValueError as exc:
-            raise ValueError(f"{where}: {exc}") from None
+            raise BadInput(f"{where}: {exc}") from None
     if isinstance(value, dict):
         return vehicle_from_dict(value, where)
-    raise ValueError(
+    raise BadInput(
         f"{where}: must be a vehicle set name, a TOML path or an inline table, got {value!r}"
     )
 
@@ -147,10 +147,10 @@ def _gains(value: Any, where: str, base: Path | None) -> GainSet:
         try:
             return load_gains(_ref_file(value, base))
         except ValueError as exc:
-            raise ValueError(f"{where}: {exc}") from None
+            raise BadInput(f"{where}: {exc}") from None
     if isinstance(value, dict):
         return gains_from_dict(value, where)
-    raise ValueError(
+    raise BadInput(
         f"{where}: must be a gain set name, a TOML path or an inline table, got {value!r}"
     )
 
@@ -160,53 +160,53 @@ def _delay(value: Any, where: str) -> DelayModel:
         try:
             return DelayModel.constant(value)
         except ValueError as exc:
-            raise ValueError(f"{where}.{exc}") from None
+            raise BadInput(f"{where}.{exc}") from None
     t = _table(value, where, _DELAY)
     kind = _typed(t, "kind", "str", where) if "kind" in t else "uniform"
     if kind not in DELAY_KINDS:
-        raise ValueError(f"{where}.kind: got {kind!r}; allowed: {', '.join(DELAY_KINDS)}")
+        raise BadInput(f"{where}.kind: got {kind!r}; allowed: {', '.join(DELAY_KINDS)}")
     if kind == "sum":
         if "parts" not in t:
-            raise ValueError(f"{where}.parts: a 'sum' delay needs a list of parts")
+            raise BadInput(f"{where}.parts: a 'sum' delay needs a list of parts")
         extra = sorted(set(t) & {"low", "high"})
         if extra:
-            raise ValueError(
+            raise BadInput(
                 f"{where}.{extra[0]}: not allowed with kind = 'sum' (the bounds are the parts' "
                 f"sums); allowed keys are kind, parts"
             )
         parts = _typed(t, "parts", "list", where)
         if not parts:
-            raise ValueError(f"{where}.parts: a 'sum' delay needs at least one part")
+            raise BadInput(f"{where}.parts: a 'sum' delay needs at least one part")
         return DelayModel.sum_of(*(_delay(p, f"{where}.parts[{i}]") for i, p in enumerate(parts)))
     if "parts" in t:
-        raise ValueError(f"{where}.parts: only allowed with kind = 'sum'")
+        raise BadInput(f"{where}.parts: only allowed with kind = 'sum'")
     if "low" not in t:
-        raise ValueError(f"{where}.low: missing required key (delay in steps)")
+        raise BadInput(f"{where}.low: missing required key (delay in steps)")
     low = _typed(t, "low", "int", where)
     high = _typed(t, "high", "int", where) if "high" in t else low
     if kind == "constant" and high != low:
-        raise ValueError(f"{where}.high: must equal low for kind = 'constant', got {high}")
+        raise BadInput(f"{where}.high: must equal low for kind = 'constant', got {high}")
     try:
         return DelayModel(kind, low, high)
     except ValueError as exc:
-        raise ValueError(f"{where}.{exc}") from None
+        raise BadInput(f"{where}.{exc}") from None
 
 
 def _channel(value: Any, where: str) -> ChannelConfig:
     t = _table(value, where, _CHANNEL)
     if "delay" not in t:
-        raise ValueError(f"{where}.delay: missing required key")
+        raise BadInput(f"{where}.delay: missing required key")
     kwargs: dict[str, Any] = {"delay": _delay(t["delay"], f"{where}.delay")}
     if "loss" in t:
         kwargs["loss"] = _typed(t, "loss", "number", where)
     if "rule" in t:
         kwargs["rule"] = _typed(t, "rule", "str", where)
         if kwargs["rule"] not in RULES:
-            raise ValueError(f"{where}.rule: got {kwargs['rule']!r}; allowed: {', '.join(RULES)}")
+            raise BadInput(f"{where}.rule: got {kwargs['rule']!r}; allowed: {', '.join(RULES)}")
     try:
         return ChannelConfig(**kwargs)
     except ValueError as exc:
-        raise ValueError(f"{where}.{exc}") from None
+        raise BadInput(f"{where}.{exc}") from None
 
 
 def _bounds(value: Any, where: str) -> DelayBounds:
@@ -215,18 +215,18 @@ def _bounds(value: Any, where: str) -> DelayBounds:
         or len(value) != 2
         or not all(isinstance(v, int) and not isinstance(v, bool) for v in value)
     ):
-        raise ValueError(f"{where}: must be two integers [h1, h2] in steps, got {value!r}")
+        raise BadInput(f"{where}: must be two integers [h1, h2] in steps, got {value!r}")
     try:
         return DelayBounds(value[0], value[1])
     except ValueError as exc:
-        raise ValueError(f"{where}: {exc}") from None
+        raise BadInput(f"{where}: {exc}") from None
 
 
 def _build(cls: type, kwargs: dict[str, Any], where: str) -> Any:
     try:
         return cls(**kwargs)
     except ValueError as exc:
-        raise ValueError(f"{where}.{exc}" if where else str(exc)) from None
+        raise BadInput(f"{where}.{exc}" if where else str(exc)) from None
 
 
 def scenario_from_dict(
@@ -265,7 +265,7 @@ def _scenario_from_dict(data: dict[str, Any], source: str, base: Path | None) ->
     if "controllers" in data:
         names = _typed(data, "controllers", "list", "")
         if not all(isinstance(n, str) for n in names):
-            raise ValueError(f"controllers: must be a list of names, got {names!r}")
+            raise BadInput(f"controllers: must be a list of names, got {names!r}")
         top["controllers"] = tuple(names)
 
     plant = _table(data.get("plant", {}), "plant", _PLANT)
@@ -292,11 +292,11 @@ def _scenario_from_dict(data: dict[str, Any], source: str, base: Path | None) ->
     if "std" in noise:
         std = _typed(noise, "std", "list", "noise")
         if len(std) != 4 or not all(is_number(s) for s in std):
-            raise ValueError(f"noise.std: must be 4 numbers for [beta, r, psi_L, y_L], got {std!r}")
+            raise BadInput(f"noise.std: must be 4 numbers for [beta, r, psi_L, y_L], got {std!r}")
         try:
             top["noise"] = SensorNoise(tuple(std))
         except ValueError as exc:
-            raise ValueError(str(exc)) from None
+            raise BadInput(str(exc)) from None
 
     net = _table(data.get("network", {}), "network", _NETWORK)
     nk: dict[str, Any] = {}
@@ -336,7 +336,7 @@ def _scenario_from_dict(data: dict[str, Any], source: str, base: Path | None) ->
         if "output_weights" in mk:
             w = _typed(mk, "output_weights", "list", "controller.mpc")
             if not all(is_number(x) for x in w):
-                raise ValueError(f"controller.mpc.output_weights: must be numbers, got {w!r}")
+                raise BadInput(f"controller.mpc.output_weights: must be numbers, got {w!r}")
             mk["output_weights"] = tuple(w)
         ck["mpc"] = _build(MPCConfig, mk, "controller.mpc")
     top["controller"] = _build(ControllerConfig, ck, "controller")
@@ -394,11 +394,11 @@ def resolve_scenario_path(name_or_path: str | Path) -> Path:
     p = Path(name_or_path)
     if p.suffix == ".toml" or p.exists() or len(p.parts) > 1:
         if not p.is_file():
-            raise ValueError(f"{p}: scenario file not found")
+            raise BadInput(f"{p}: scenario file not found")
         return p
     candidate = SCENARIOS_DIR / f"{name_or_path}.toml"
     if not candidate.is_file():
-        raise ValueError(
+        raise BadInput(
             f"{name_or_path}: no such scenario file or shipped scenario; shipped scenarios are "
             f"{', '.join(shipped_scenarios())}"
         )
@@ -413,11 +413,12 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
             key and what is allowed).
     """
     path = resolve_scenario_path(name_or_path)
-    try:
-        with path.open("rb") as fh:
-            data = tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"{path}: not valid TOML: {exc}") from None
+    data = read_toml(path)
+    if not data:
+        raise BadInput(
+            f"{path}: empty scenario file; allowed: a scenario document (the shipped ones are in "
+            "testbed/config/scenarios/)"
+        )
     return scenario_from_dict(data, str(path), base=path.resolve().parent)
 
 

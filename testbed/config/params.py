@@ -24,6 +24,8 @@ from typing import Any
 
 import numpy as np
 
+from testbed.errors import BadInput
+
 __all__ = [
     "ASSETS",
     "GAINS_DIR",
@@ -49,18 +51,18 @@ def _check_positive(obj: object, names: tuple[str, ...]) -> None:
     for name in names:
         value = getattr(obj, name)
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ValueError(f"{name}: must be a number, got {value!r}")
+            raise BadInput(f"{name}: must be a number, got {value!r}")
         if not math.isfinite(value) or value <= 0:
-            raise ValueError(f"{name}: must be a finite number > 0, got {value!r}")
+            raise BadInput(f"{name}: must be a finite number > 0, got {value!r}")
 
 
 def _check_nonnegative(obj: object, names: tuple[str, ...]) -> None:
     for name in names:
         value = getattr(obj, name)
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ValueError(f"{name}: must be a number, got {value!r}")
+            raise BadInput(f"{name}: must be a number, got {value!r}")
         if not math.isfinite(value) or value < 0:
-            raise ValueError(f"{name}: must be a finite number >= 0, got {value!r}")
+            raise BadInput(f"{name}: must be a finite number >= 0, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -155,14 +157,14 @@ class BodyParams:
         _check_positive(self, names)
         _check_nonnegative(self, ("steer_dead_time",))
         if self.suspension_damping_ratio >= 5:
-            raise ValueError(
+            raise BadInput(
                 f"suspension_damping_ratio: must be in (0, 5), got {self.suspension_damping_ratio}"
             )
         # Road cars roll 3-10 deg/g; past 30 the small-angle roll derivation does not hold.
         if self.roll_gradient > 30:
-            raise ValueError(f"roll_gradient: must be in (0, 30] deg/g, got {self.roll_gradient}")
+            raise BadInput(f"roll_gradient: must be in (0, 30] deg/g, got {self.roll_gradient}")
         if self.roll_stiffness_front_share >= 1:
-            raise ValueError(
+            raise BadInput(
                 "roll_stiffness_front_share: must be in (0, 1), "
                 f"got {self.roll_stiffness_front_share}"
             )
@@ -179,10 +181,10 @@ class VehicleParams:
 
     def __post_init__(self) -> None:
         if not self.name:
-            raise ValueError("name: must be a non-empty string")
+            raise BadInput("name: must be a non-empty string")
         # The wheels must sit inside the body, and the CG between the axles.
         if self.body.length < self.lateral.wheelbase:
-            raise ValueError(
+            raise BadInput(
                 f"body.length: must be >= wheelbase l_f + l_r = {self.lateral.wheelbase} m, "
                 f"got {self.body.length}"
             )
@@ -194,11 +196,11 @@ _TOP_KEYS = {"name", "description", "lateral", "body"}
 def _build(cls: type, table: Any, where: str) -> Any:
     """Build a dataclass from a TOML table, rejecting unknown and missing keys by name."""
     if not isinstance(table, dict):
-        raise ValueError(f"{where}: must be a table, got {type(table).__name__}")
+        raise BadInput(f"{where}: must be a table, got {type(table).__name__}")
     allowed = {f.name for f in fields(cls)}
     unknown = sorted(set(table) - allowed)
     if unknown:
-        raise ValueError(
+        raise BadInput(
             f"{where}.{unknown[0]}: unknown key; allowed keys are {', '.join(sorted(allowed))}"
         )
     try:
@@ -210,9 +212,9 @@ def _build(cls: type, table: Any, where: str) -> Any:
             if f.name not in table and f.default is MISSING and f.default_factory is MISSING
         ]
         missing = required[0] if required else "?"
-        raise ValueError(f"{where}.{missing}: missing required key ({exc})") from None
+        raise BadInput(f"{where}.{missing}: missing required key ({exc})") from None
     except ValueError as exc:
-        raise ValueError(f"{where}.{exc}") from None
+        raise BadInput(f"{where}.{exc}") from None
     return obj
 
 
@@ -229,11 +231,11 @@ def vehicle_from_dict(data: dict[str, Any], source: str = "<dict>") -> VehiclePa
     """
     unknown = sorted(set(data) - _TOP_KEYS)
     if unknown:
-        raise ValueError(
+        raise BadInput(
             f"{source}: {unknown[0]}: unknown key; allowed keys are {', '.join(sorted(_TOP_KEYS))}"
         )
     if "lateral" not in data:
-        raise ValueError(f"{source}: lateral: missing required table")
+        raise BadInput(f"{source}: lateral: missing required table")
     try:
         lateral = _build(LateralParams, data["lateral"], "lateral")
         body = _build(BodyParams, data.get("body", {}), "body")
@@ -244,7 +246,7 @@ def vehicle_from_dict(data: dict[str, Any], source: str = "<dict>") -> VehiclePa
             description=str(data.get("description", "")),
         )
     except ValueError as exc:
-        raise ValueError(f"{source}: {exc}") from None
+        raise BadInput(f"{source}: {exc}") from None
 
 
 def _resolve(name_or_path: str | Path, directory: Path) -> Path:
@@ -254,39 +256,52 @@ def _resolve(name_or_path: str | Path, directory: Path) -> Path:
     candidate = directory / f"{name_or_path}.toml"
     if not candidate.exists():
         known = sorted(p.stem for p in directory.glob("*.toml"))
-        raise ValueError(
+        raise BadInput(
             f"{name_or_path}: no such file or shipped set; shipped sets are {', '.join(known)}"
         )
     return candidate
 
 
-def _read_toml(path: Path) -> dict[str, Any]:
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """A TOML file the user named, parsed; any problem reading it is :class:`BadInput`.
+
+    Raises:
+        BadInput: naming the file when it is missing, a directory, unreadable, not UTF-8 text or
+            not valid TOML.
+    """
+    path = Path(path)
     if not path.exists():
-        raise ValueError(f"{path}: file not found")
+        raise BadInput(f"{path}: file not found")
+    if path.is_dir():
+        raise BadInput(f"{path}: is a directory; allowed: a TOML file")
     try:
         with path.open("rb") as fh:
             return tomllib.load(fh)
     except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"{path}: not valid TOML: {exc}") from None
+        raise BadInput(f"{path}: not valid TOML: {exc}") from None
+    except UnicodeDecodeError:
+        raise BadInput(f"{path}: not a text file (not UTF-8); allowed: a TOML file") from None
+    except OSError as exc:
+        raise BadInput(f"{path}: cannot read: {exc.strerror or exc}") from None
 
 
 def load_vehicle(name_or_path: str | Path) -> VehicleParams:
     """Load a vehicle parameter set by shipped name (``hatchback``, ``cs55``) or TOML path."""
     path = _resolve(name_or_path, VEHICLES_DIR)
-    return vehicle_from_dict(_read_toml(path), str(path))
+    return vehicle_from_dict(read_toml(path), str(path))
 
 
 def _as_matrix(value: Any, name: str, shape: tuple[int, int]) -> np.ndarray:
     try:
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError):
-        raise ValueError(f"{name}: must be a numeric matrix of shape {shape}") from None
+        raise BadInput(f"{name}: must be a numeric matrix of shape {shape}") from None
     if arr.ndim == 1 and shape[0] == 1:
         arr = arr[None, :]
     if arr.shape != shape:
-        raise ValueError(f"{name}: must have shape {shape}, got {arr.shape}")
+        raise BadInput(f"{name}: must have shape {shape}, got {arr.shape}")
     if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name}: every entry must be finite")
+        raise BadInput(f"{name}: every entry must be finite")
     arr.setflags(write=False)
     return arr
 
@@ -311,7 +326,7 @@ class GainSet:
 
     def __post_init__(self) -> None:
         if self.n_states not in (3, 4):
-            raise ValueError(f"n_states: must be 3 or 4, got {self.n_states!r}")
+            raise BadInput(f"n_states: must be 3 or 4, got {self.n_states!r}")
         n = self.n_states
         object.__setattr__(self, "K_lqr", _as_matrix(self.K_lqr, "K_lqr", (1, n)))
         object.__setattr__(self, "K", _as_matrix(self.K, "K", (1, n)))
@@ -325,12 +340,12 @@ def gains_from_dict(data: dict[str, Any], source: str = "<dict>") -> GainSet:
     """Build a :class:`GainSet` from a parsed TOML document (keys n_states, K_lqr, K, L)."""
     unknown = sorted(set(data) - _GAIN_KEYS)
     if unknown:
-        raise ValueError(
+        raise BadInput(
             f"{source}: {unknown[0]}: unknown key; allowed keys are {', '.join(sorted(_GAIN_KEYS))}"
         )
     for key in ("n_states", "K_lqr", "K", "L"):
         if key not in data:
-            raise ValueError(f"{source}: {key}: missing required key")
+            raise BadInput(f"{source}: {key}: missing required key")
     try:
         return GainSet(
             n_states=data["n_states"],
@@ -340,10 +355,10 @@ def gains_from_dict(data: dict[str, Any], source: str = "<dict>") -> GainSet:
             name=str(data.get("name", Path(source).stem)),
         )
     except ValueError as exc:
-        raise ValueError(f"{source}: {exc}") from None
+        raise BadInput(f"{source}: {exc}") from None
 
 
 def load_gains(name_or_path: str | Path) -> GainSet:
     """Load a gain set by shipped name (``paper-sim``, ``paper-field``) or TOML path."""
     path = _resolve(name_or_path, GAINS_DIR)
-    return gains_from_dict(_read_toml(path), str(path))
+    return gains_from_dict(read_toml(path), str(path))

@@ -107,6 +107,7 @@ from testbed.config.params import (
     load_gains,
     load_vehicle,
 )
+from testbed.errors import BadInput
 from testbed.network.channel import ChannelConfig, DelayModel
 from testbed.plant.base import InitialCondition, Plant, SensorNoise
 from testbed.plant.lateral_model import LateralModel
@@ -138,6 +139,15 @@ FORMULATIONS = ("paper", "state")
 RULES = ("freshest", "delay-line")
 DELAY_KINDS = ("constant", "uniform", "sum")
 _NAME_RE = re.compile(r"^[A-Za-z0-9_.-]+$")
+# Bounds of the settings a command line can also give (testbed/cli/options.py checks its options
+# against the same numbers).
+NAME_MAX = 100  # characters of a scenario name (it names run directories)
+DURATION_MAX = 3600.0  # [s] of one run
+SEED_MAX = 2**63 - 1  # the largest integer a TOML file (scenario.toml) holds
+SEEDS_MAX = 10_000  # seeds of a sweep
+DELAY_MAX = 200  # [steps] largest delay of a channel, and of the bounds a controller is told
+HORIZON_MAX = 200  # [steps] MPC prediction horizon
+SPEED_MAX = 60.0  # [m/s] of the vehicle
 # The path is built this much longer than the nominal distance of a run, so a vehicle that runs
 # a little ahead (or looks l_s ahead) still projects onto it.
 _PATH_MARGIN = 60.0  # [m]
@@ -169,12 +179,12 @@ class PlantConfig:
 
     def __post_init__(self) -> None:
         if self.kind not in PLANT_KINDS:
-            raise ValueError(f"kind: got {self.kind!r}; allowed: {', '.join(PLANT_KINDS)}")
+            raise BadInput(f"kind: got {self.kind!r}; allowed: {', '.join(PLANT_KINDS)}")
         if self.tyre not in TYRE_MODES:
-            raise ValueError(f"tyre: got {self.tyre!r}; allowed: {', '.join(TYRE_MODES)}")
+            raise BadInput(f"tyre: got {self.tyre!r}; allowed: {', '.join(TYRE_MODES)}")
         if not isinstance(self.vehicle, VehicleParams):
-            raise ValueError("vehicle: must be a vehicle parameter set")
-        _positive(self.speed, "speed", upper=60.0, unit="m/s")
+            raise BadInput("vehicle: must be a vehicle parameter set")
+        _positive(self.speed, "speed", upper=SPEED_MAX, unit="m/s")
         _positive(self.physics_step, "physics_step", upper=0.05, unit="s")
 
 
@@ -196,21 +206,19 @@ class RoadConfig:
 
     def __post_init__(self) -> None:
         if self.path not in PATHS:
-            raise ValueError(f"path: got {self.path!r}; allowed: {', '.join(PATHS)}")
+            raise BadInput(f"path: got {self.path!r}; allowed: {', '.join(PATHS)}")
         _finite(self.initial_offset, "initial_offset")
         if abs(self.initial_offset) > 4.0:
-            raise ValueError(
+            raise BadInput(
                 f"initial_offset: must be within ±4 m (one lane either way), "
                 f"got {self.initial_offset}"
             )
         _finite(self.initial_heading, "initial_heading")
         if abs(self.initial_heading) > 0.5:
-            raise ValueError(
-                f"initial_heading: must be within ±0.5 rad, got {self.initial_heading}"
-            )
+            raise BadInput(f"initial_heading: must be within ±0.5 rad, got {self.initial_heading}")
         _finite(self.initial_s, "initial_s")
         if self.initial_s < 0:
-            raise ValueError(f"initial_s: must be >= 0 m, got {self.initial_s}")
+            raise BadInput(f"initial_s: must be >= 0 m, got {self.initial_s}")
 
 
 SPEED_CONTROLS = ("vehicle", "pi", "mpc")
@@ -279,10 +287,11 @@ class NetworkConfig:
         for name in ("uplink", "downlink"):
             channel = getattr(self, name)
             if not isinstance(channel, ChannelConfig):
-                raise ValueError(f"{name}: must be a channel configuration")
-            if channel.delay.high > 200:
-                raise ValueError(
-                    f"{name}.delay: largest delay must be <= 200 steps, got {channel.delay.high}"
+                raise BadInput(f"{name}: must be a channel configuration")
+            if channel.delay.high > DELAY_MAX:
+                raise BadInput(
+                    f"{name}.delay: largest delay must be <= {DELAY_MAX} steps, "
+                    f"got {channel.delay.high}"
                 )
 
 
@@ -316,24 +325,29 @@ class ControllerConfig:
 
     def __post_init__(self) -> None:
         if isinstance(self.n_states, bool) or self.n_states not in (3, 4):
-            raise ValueError(f"n_states: got {self.n_states!r}; allowed: 3, 4")
+            raise BadInput(f"n_states: got {self.n_states!r}; allowed: 3, 4")
         if self.gains.n_states != self.n_states:
-            raise ValueError(
+            raise BadInput(
                 f"gains: the gain set {self.gains.name!r} is for {self.gains.n_states} states, "
                 f"the controller model has n_states = {self.n_states}"
             )
         if self.law not in LAWS:
-            raise ValueError(f"law: got {self.law!r}; allowed: {', '.join(LAWS)}")
+            raise BadInput(f"law: got {self.law!r}; allowed: {', '.join(LAWS)}")
         if self.formulation not in FORMULATIONS:
-            raise ValueError(
+            raise BadInput(
                 f"formulation: got {self.formulation!r}; allowed: {', '.join(FORMULATIONS)}"
             )
         if self.u_max is not None:
             _positive(self.u_max, "u_max", upper=1.5, unit="rad")
+        for name in ("output_bounds", "input_bounds"):
+            told = getattr(self, name)
+            if told is not None and told.high > DELAY_MAX:
+                raise BadInput(f"{name}: h2 must be <= {DELAY_MAX} steps, got {told.high}")
+        _integer(self.mpc.prediction_horizon, "mpc.prediction_horizon", low=1, high=HORIZON_MAX)
         try:
             self.mpc.for_states(self.n_states)
         except ValueError as exc:
-            raise ValueError(f"mpc.{exc}") from None
+            raise BadInput(f"mpc.{exc}") from None
 
 
 @dataclass(frozen=True, eq=False)
@@ -377,39 +391,41 @@ class Scenario:
     source: str = field(default="", compare=False)
 
     def __post_init__(self) -> None:
-        if not isinstance(self.name, str) or not _NAME_RE.match(self.name):
-            raise ValueError(
-                f"name: must be letters, digits, '_', '.', '-' (it names run directories), "
-                f"got {self.name!r}"
+        if (
+            not isinstance(self.name, str)
+            or not _NAME_RE.match(self.name)
+            or len(self.name) > NAME_MAX
+        ):
+            raise BadInput(
+                f"name: must be at most {NAME_MAX} letters, digits, '_', '.', '-' (it names run "
+                f"directories), got {self.name!r}"
             )
         if not isinstance(self.description, str):
-            raise ValueError("description: must be a string")
-        _positive(self.duration, "duration", upper=3600.0, unit="s")
-        _integer(self.seed, "seed", low=0)
-        _integer(self.seeds, "seeds", low=1, high=10_000)
+            raise BadInput("description: must be a string")
+        _positive(self.duration, "duration", upper=DURATION_MAX, unit="s")
+        _integer(self.seed, "seed", low=0, high=SEED_MAX)
+        _integer(self.seeds, "seeds", low=1, high=SEEDS_MAX)
         controllers = tuple(self.controllers)
         if not controllers:
-            raise ValueError(
-                f"controllers: must name at least one of {', '.join(CONTROLLER_NAMES)}"
-            )
+            raise BadInput(f"controllers: must name at least one of {', '.join(CONTROLLER_NAMES)}")
         for c in controllers:
             if c not in CONTROLLER_NAMES:
-                raise ValueError(
+                raise BadInput(
                     f"controllers: unknown controller {c!r}; allowed: {', '.join(CONTROLLER_NAMES)}"
                 )
         if len(set(controllers)) != len(controllers):
-            raise ValueError(f"controllers: each controller at most once, got {list(controllers)}")
+            raise BadInput(f"controllers: each controller at most once, got {list(controllers)}")
         object.__setattr__(self, "controllers", controllers)
         _positive(self.divergence_limit, "divergence_limit", upper=100.0, unit="m")
         dt = self.network.control_period
         if self.duration < 2 * dt:
-            raise ValueError(
+            raise BadInput(
                 f"duration: must cover at least two control periods ({2 * dt} s), "
                 f"got {self.duration}"
             )
         ratio = dt / self.plant_config.physics_step
         if self.plant_config.kind == "mujoco" and abs(ratio - round(ratio)) > 1e-6:
-            raise ValueError(
+            raise BadInput(
                 f"plant.physics_step: the control period {dt} s must be a whole multiple of it, "
                 f"got {self.plant_config.physics_step} s"
             )
@@ -437,7 +453,7 @@ class Scenario:
         h1_up = self.network.uplink.delay.low
         told = self.controller.output_bounds
         if told is not None and h1_up > told.high:
-            raise ValueError(
+            raise BadInput(
                 f"controller.output_bounds: h2^O = {told.high} is below the uplink's smallest "
                 f"delay {h1_up}, so no packet would ever be usable; allowed: h2^O >= {h1_up}"
             )
@@ -448,7 +464,7 @@ class Scenario:
             try:
                 self.build_controller("proposed")
             except ValueError as exc:
-                raise ValueError(f"controller.{exc}") from None
+                raise BadInput(f"controller.{exc}") from None
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Scenario):
@@ -682,13 +698,13 @@ class Scenario:
             try:
                 changes["plant_config"] = dataclasses.replace(self.plant_config, kind=plant_kind)
             except ValueError as exc:
-                raise ValueError(f"{where} plant.{exc}") from None
+                raise BadInput(f"{where} plant.{exc}") from None
         if not changes:
             return self
         try:
             return dataclasses.replace(self, **changes)
         except ValueError as exc:
-            raise ValueError(f"{where} {exc}") from None
+            raise BadInput(f"{where} {exc}") from None
 
     # -- resolved form -------------------------------------------------------------------------
 
@@ -788,21 +804,23 @@ def is_number(value: object) -> bool:
 
 def _finite(value: object, name: str) -> None:
     if not is_number(value) or not math.isfinite(value):  # type: ignore[arg-type]
-        raise ValueError(f"{name}: must be a finite number, got {value!r}")
+        raise BadInput(f"{name}: must be a finite number, got {value!r}")
 
 
 def _positive(value: object, name: str, upper: float, unit: str) -> None:
     _finite(value, name)
     if not 0 < value <= upper:  # type: ignore[operator]
-        raise ValueError(f"{name}: must be in (0, {upper:g}] {unit}, got {value!r}")
+        raise BadInput(f"{name}: must be in (0, {upper:g}] {unit}, got {value!r}")
 
 
 def _integer(value: object, name: str, low: int, high: int | None = None) -> None:
     if isinstance(value, bool) or not isinstance(value, int | np.integer):
-        raise ValueError(f"{name}: must be an integer, got {value!r}")
+        raise BadInput(f"{name}: must be an integer, got {value!r}")
     if value < low or (high is not None and value > high):
         rng = f">= {low}" if high is None else f"in [{low}, {high}]"
-        raise ValueError(f"{name}: must be {rng}, got {value}")
+        if high is not None and high > 10**9:
+            rng = f">= {low} and <= {high}"
+        raise BadInput(f"{name}: must be {rng}, got {value}")
 
 
 # ---------------------------------------------------------------------------------------------

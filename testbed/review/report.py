@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,11 +23,11 @@ import pandas as pd
 from matplotlib.figure import Figure
 from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
+from testbed.outputs import write_file
 from testbed.plant.road import ReferencePath
 
 __all__ = [
     "CONTROLLER_COLOURS",
-    "FILE_MODE",
     "METRIC_LABELS",
     "Trace",
     "boxplot_figure",
@@ -54,9 +53,6 @@ METRIC_LABELS = {
     "mean_abs_y_L": "mean |y_L| [m]",
     "mean_abs_psi_L": "mean |ψ_L| [rad]",
 }
-
-
-FILE_MODE = 0o644  # what open() would give under the usual umask; mkstemp's default is 0o600
 
 
 @dataclass(frozen=True)
@@ -178,20 +174,13 @@ def table_text(table: pd.DataFrame) -> str:
 
 def save_figure(fig: Figure, path: str | os.PathLike[str], dpi: int = 120) -> Path:
     """Write a figure as PNG atomically and close it; returns the path."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(suffix=".png", prefix=f".{path.stem}-", dir=path.parent)
-    os.close(fd)
-    os.chmod(tmp, FILE_MODE)
     try:
         # Fixed metadata keeps the files byte-identical across runs of the same data.
-        fig.savefig(tmp, dpi=dpi, format="png", metadata={"Software": None})
-        os.replace(tmp, path)
+        return write_file(
+            path, lambda tmp: fig.savefig(tmp, dpi=dpi, format="png", metadata={"Software": None})
+        )
     finally:
         plt.close(fig)
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return path
 
 
 def boxplot_figure(

@@ -13,9 +13,10 @@ from pathlib import Path
 import pandas as pd
 
 from testbed.config import Scenario
+from testbed.outputs import write_text
 from testbed.review import report
 from testbed.review.report import Trace
-from testbed.sim.sweep import atomic_write_text, read_timeseries
+from testbed.sim.sweep import read_timeseries
 
 __all__ = ["first_seed_traces", "write_reports"]
 
@@ -41,7 +42,7 @@ def write_reports(
     out = Path(out_dir)
     written: dict[str, Path] = {}
     table = report.summary_table(summary)
-    atomic_write_text(out / "summary.md", report.table_markdown(table))
+    write_text(out / "summary.md", report.table_markdown(table))
     written["summary_md"] = out / "summary.md"
     written["boxplot"] = report.plot_boxplot(summary, out / "boxplot.png", title=title)
     traces = first_seed_traces(summary)

@@ -19,8 +19,6 @@ name) raises :class:`ValueError`.
 from __future__ import annotations
 
 import json
-import os
-import shutil
 import time
 import traceback
 from dataclasses import dataclass
@@ -32,13 +30,21 @@ import pandas as pd
 
 from controllers.factory import CONTROLLER_NAMES
 from testbed.config import Scenario, load_scenario
+from testbed.errors import BadInput
+from testbed.outputs import RUNS_DIR, atomic_dir, check_out_dir, unused_path
 from testbed.sim.loop import RunLog, run_closed_loop
 from testbed.sim.metrics import compute_metrics
 from testbed.sim.speed import SpeedSetup
 
-__all__ = ["RUNS_DIR", "RunResult", "default_run_dir", "run_scenario", "simulate", "unused_path"]
-
-RUNS_DIR = Path("runs")
+__all__ = [
+    "RunResult",
+    "accept_run_dir",
+    "check_run_target",
+    "default_run_dir",
+    "run_scenario",
+    "simulate",
+    "write_run_directory",
+]
 
 
 @dataclass(frozen=True)
@@ -61,19 +67,15 @@ class RunResult:
         return self.metrics.get("status") == "ok"
 
 
-def unused_path(path: Path) -> Path:
-    """``path``, or ``path-2``, ``path-3``, … whichever does not exist yet."""
-    candidate, n = path, 1
-    while candidate.exists():
-        n += 1
-        candidate = path.with_name(f"{path.name}-{n}")
-    return candidate
-
-
 def default_run_dir(scenario: Scenario, controller_name: str, seed: int) -> Path:
     """``runs/<YYYYmmdd-HHMMSS>-<scenario>-<controller>-s<seed>`` (relative to the cwd)."""
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
     return unused_path(RUNS_DIR / f"{stamp}-{scenario.name}-{controller_name}-s{seed}")
+
+
+def accept_run_dir(path: Path) -> bool:
+    """Whether an existing non-empty directory may be replaced by a run: a previous run's."""
+    return (path / "metrics.json").is_file()
 
 
 def _empty_log(scenario: Scenario, controller_name: str, seed: int) -> RunLog:
@@ -96,14 +98,12 @@ def simulate(scenario: Scenario, controller_name: str, seed: int) -> tuple[RunLo
         ValueError: for an unknown controller or a configuration the builders reject.
     """
     if controller_name not in CONTROLLER_NAMES:
-        raise ValueError(
+        raise BadInput(
             f"controller: unknown name {controller_name!r}; allowed: {', '.join(CONTROLLER_NAMES)}"
         )
     controller = scenario.build_controller(controller_name)
     try:
         plant = scenario.build_plant()
-    except ValueError:
-        raise
     except Exception as exc:  # a MuJoCo compile failure must not end a sweep
         return _empty_log(scenario, controller_name, seed), _describe(exc)
     meta = {"scenario": scenario.name, "plant": scenario.plant_kind}
@@ -167,7 +167,7 @@ def run_scenario(
         scenario = load_scenario(scenario)
     seed = scenario.seed if seed is None else seed
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise ValueError(f"seed: must be an integer >= 0, got {seed!r}")
+        raise BadInput(f"seed: must be an integer >= 0, got {seed!r}")
     if scenario.seed != seed:
         scenario = scenario.with_overrides(seed=seed)
     target: Path | None = None
@@ -224,12 +224,7 @@ def write_run_directory(
         t0: ``time.perf_counter()`` at the start of the run, for ``wall_time_s``.
         extra: more tables, written as ``<name>.csv``.
     """
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = target.parent / f".{target.name}.tmp-{os.getpid()}"
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir()
-    try:
+    with atomic_dir(target) as tmp:
         (tmp / "scenario.toml").write_text(scenario.to_toml())
         log.frame.to_csv(tmp / "timeseries.csv", index=False)
         for name, table in (extra or {}).items():
@@ -239,33 +234,22 @@ def write_run_directory(
         with (tmp / "metrics.json").open("w") as fh:
             json.dump(metrics, fh, indent=2, sort_keys=False)
             fh.write("\n")
-        _replace(tmp, target)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
 
 
 def check_run_target(target: Path) -> None:
-    """Refuse an ``--out`` that is a file or a non-empty directory other than a run's."""
-    if target.exists():
-        if not target.is_dir():
-            raise ValueError(f"--out {target}: exists and is not a directory")
-        if any(target.iterdir()) and not (target / "metrics.json").is_file():
-            raise ValueError(
-                f"--out {target}: a non-empty directory that is not a run directory; "
-                "choose a new or empty directory, or a previous run's"
-            )
+    """Refuse an ``--out`` that cannot be a run directory, before the run.
 
-
-def _replace(tmp: Path, target: Path) -> None:
-    """Move the finished directory into place, replacing a previous run's."""
-    if target.exists():
-        old = target.parent / f".{target.name}.old-{os.getpid()}"
-        target.rename(old)
-        tmp.rename(target)
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        tmp.rename(target)
+    Raises:
+        BadInput: a file, a path under a file or not writable, the current directory, or a
+            non-empty directory other than a previous run's.
+    """
+    target = Path(target)
+    if target.absolute() == Path.cwd() or target.name in ("", ".", ".."):
+        raise BadInput(
+            f"--out {target}: the current or a parent directory cannot be a run directory; "
+            "allowed: a new or empty directory, or a previous run's"
+        )
+    check_out_dir(target, accept=accept_run_dir, kind="run")
 
 
 def _write_recording(

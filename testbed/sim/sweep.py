@@ -27,7 +27,6 @@ import math
 import multiprocessing
 import os
 import sys
-import tempfile
 import time
 import tomllib
 from collections import deque
@@ -43,9 +42,10 @@ import pandas as pd
 
 from controllers.factory import CONTROLLER_NAMES
 from testbed.config import Scenario, load_scenario
+from testbed.errors import BadInput
+from testbed.outputs import check_out_dir, write_text
 
 SUMMARY_KEYS = ("scenario", "controller", "seed", "status", "error", "resumed", "wall_s", "run_dir")
-_FILE_MODE = 0o644  # what open() gives under the usual umask; mkstemp's default is 0o600
 # Metrics shown first in summary.csv (docs/architecture.md §7); any other scalar metric follows.
 HEADLINE_METRICS = (
     "mean_abs_y_L",
@@ -74,6 +74,11 @@ class Job:
     seed: int
     run_dir: str
     rerun: bool = False
+
+
+def accept_sweep_dir(path: Path) -> bool:
+    """Whether an existing non-empty directory is a sweep's (which a new sweep resumes)."""
+    return (path / "summary.csv").is_file() or any(path.glob("*/*/seed-*"))
 
 
 def run_dir_for(out_dir: str | os.PathLike[str], scenario: str, controller: str, seed: int) -> Path:
@@ -389,18 +394,18 @@ def plan_jobs(
         ValueError: unknown scenario or controller, bad seeds, or two scenarios of one name.
     """
     if rerun not in (True, False, "first"):
-        raise ValueError(f"rerun: got {rerun!r}; allowed: True, False, 'first'")
+        raise BadInput(f"rerun: got {rerun!r}; allowed: True, False, 'first'")
     loaded = [s if isinstance(s, Scenario) else load_scenario(s) for s in scenarios]
     if not loaded:
-        raise ValueError("scenarios: name at least one scenario")
+        raise BadInput("scenarios: name at least one scenario")
     names = [s.name for s in loaded]
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
-        raise ValueError(f"scenarios: two scenarios named {dup[0]!r} would share run directories")
+        raise BadInput(f"scenarios: two scenarios named {dup[0]!r} would share run directories")
     if isinstance(controllers, Mapping):
         unknown = sorted(set(controllers) - set(names))
         if unknown:
-            raise ValueError(f"controllers: no scenario named {unknown[0]!r} in the sweep")
+            raise BadInput(f"controllers: no scenario named {unknown[0]!r} in the sweep")
     jobs = []
     for sc in loaded:
         if controllers is None:
@@ -410,17 +415,17 @@ def plan_jobs(
         else:
             names_c = list(controllers)
         if not names_c:
-            raise ValueError(f"controllers: none given for scenario {sc.name!r}")
+            raise BadInput(f"controllers: none given for scenario {sc.name!r}")
         for c in names_c:
             if c not in CONTROLLER_NAMES:
-                raise ValueError(
+                raise BadInput(
                     f"controllers: unknown controller {c!r}; allowed: {', '.join(CONTROLLER_NAMES)}"
                 )
         if seeds is None:
             seed_list = list(range(sc.seeds))
         elif isinstance(seeds, int) and not isinstance(seeds, bool):
             if seeds < 1:
-                raise ValueError(f"seeds: must be >= 1, got {seeds}")
+                raise BadInput(f"seeds: must be >= 1, got {seeds}")
             seed_list = list(range(seeds))
         else:
             seed_list = [int(s) for s in seeds]
@@ -429,26 +434,13 @@ def plan_jobs(
                 or any(s < 0 for s in seed_list)
                 or len(set(seed_list)) < len(seed_list)
             ):
-                raise ValueError(f"seeds: must be distinct integers >= 0, got {seed_list}")
+                raise BadInput(f"seeds: must be distinct integers >= 0, got {seed_list}")
         for c in dict.fromkeys(names_c):
             for k, seed in enumerate(seed_list):
                 record = rerun is True or (rerun == "first" and k == 0)
                 run_dir = run_dir_for(out_dir, sc.name, c, seed)
                 jobs.append(Job(sc, c, seed, str(run_dir), record))
     return jobs
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    """Write a file atomically (a temporary file renamed at the end)."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}-", dir=path.parent)
-    os.chmod(tmp, _FILE_MODE)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 def _summary_frame(rows: Sequence[dict[str, Any]]) -> pd.DataFrame:
@@ -516,10 +508,8 @@ def run_sweep(
     if workers is None:
         workers = os.cpu_count() or 1
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise ValueError(f"workers: must be an integer >= 1, got {workers!r}")
-    out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"{out}: --out must be a directory, it is a file")
+        raise BadInput(f"workers: must be an integer >= 1, got {workers!r}")
+    out = check_out_dir(out_dir, accept=accept_sweep_dir, kind="sweep")
     out.mkdir(parents=True, exist_ok=True)
 
     bar = Progress(len(jobs), enabled=progress)
@@ -551,14 +541,14 @@ def run_sweep(
     finally:
         bar.close()
     summary = _summary_frame([r for r in rows if r is not None])
-    atomic_write_text(out / "summary.csv", summary.to_csv(index=False))
+    write_text(out / "summary.csv", summary.to_csv(index=False))
     return summary
 
 
 __all__ = [
     "Job",
     "Progress",
-    "atomic_write_text",
+    "accept_sweep_dir",
     "completed_row",
     "plan_jobs",
     "read_timeseries",

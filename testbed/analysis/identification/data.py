@@ -28,6 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
+from testbed.errors import BadInput
+
 __all__ = [
     "MIN_DURATION",
     "MIN_SAMPLES",
@@ -94,21 +96,21 @@ class DriveLog:
             value = getattr(self, f.name)
             if value is None:
                 if f.name in REQUIRED_COLUMNS:
-                    raise ValueError(f"{where}: column {f.name!r}: missing required column")
+                    raise BadInput(f"{where}: column {f.name!r}: missing required column")
                 continue
             arr = np.asarray(value, dtype=float)
             if arr.ndim != 1:
-                raise ValueError(f"{where}: column {f.name!r}: must be 1-D, got {arr.shape}")
+                raise BadInput(f"{where}: column {f.name!r}: must be 1-D, got {arr.shape}")
             if n is None:
                 n = len(arr)
             elif len(arr) != n:
-                raise ValueError(
+                raise BadInput(
                     f"{where}: column {f.name!r}: has {len(arr)} samples, column 't' has {n}"
                 )
             bad = ~np.isfinite(arr)
             if bad.any():
                 i = int(np.argmax(bad))
-                raise ValueError(
+                raise BadInput(
                     f"{where}: column {f.name!r}: {int(bad.sum())} non-finite value(s) "
                     f"(NaN or inf), first at data row {i + 1}; allowed: finite numbers"
                 )
@@ -118,24 +120,24 @@ class DriveLog:
         dt = np.diff(self.t)
         if np.any(dt <= 0):
             i = int(np.argmax(dt <= 0))
-            raise ValueError(
+            raise BadInput(
                 f"{where}: column 't': time not strictly increasing at data row {i + 2} "
                 f"(t = {self.t[i]} then {self.t[i + 1]})"
             )
         if np.any(self.v <= 0):
             i = int(np.argmax(self.v <= 0))
-            raise ValueError(
+            raise BadInput(
                 f"{where}: column 'v': speed must be > 0 m/s (the linear model divides by it); "
                 f"data row {i + 1} has {self.v[i]}"
             )
         if len(self.t) < MIN_SAMPLES or self.duration < MIN_DURATION:
-            raise ValueError(
+            raise BadInput(
                 f"{where}: too short to identify: {len(self.t)} samples over "
                 f"{self.duration:.3g} s; need at least {MIN_SAMPLES} samples and "
                 f"{MIN_DURATION} s"
             )
         if np.ptp(self.delta) == 0:
-            raise ValueError(
+            raise BadInput(
                 f"{where}: column 'delta': constant steering, nothing to identify from; "
                 "the log needs steering excitation (steps, sweeps, random steering)"
             )
@@ -182,7 +184,9 @@ def load_log(path: str | Path) -> DriveLog:
 
     path = Path(path)
     if not path.exists():
-        raise ValueError(f"{path}: file not found")
+        raise BadInput(f"{path}: file not found")
+    if path.is_dir():
+        raise BadInput(f"{path}: is a directory; allowed: a CSV or Parquet log file")
     name = path.name.lower()
     try:
         if name.endswith((".parquet", ".pq")):
@@ -190,13 +194,19 @@ def load_log(path: str | Path) -> DriveLog:
         elif name.endswith((".csv", ".csv.gz", ".txt")):
             frame = pd.read_csv(path, comment="#")
         else:
-            raise ValueError(f"{path}: unknown log format; allowed: .csv, .csv.gz, .parquet, .pq")
-    except (OSError, pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
-        raise ValueError(f"{path}: cannot read the log: {exc}") from None
+            raise BadInput(f"{path}: unknown log format; allowed: .csv, .csv.gz, .parquet, .pq")
+    except UnicodeDecodeError:
+        raise BadInput(f"{path}: not a text file (not UTF-8); allowed: a CSV log") from None
+    except (OSError, ValueError, pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
+        # pyarrow's ArrowInvalid (not a Parquet file) is a ValueError
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise BadInput(f"{path}: cannot read the log: {first}") from None
+    if len(frame) == 0:
+        raise BadInput(f"{path}: no data rows (a header only); the log needs samples")
     frame.columns = [str(c).strip() for c in frame.columns]
     for col in REQUIRED_COLUMNS:
         if col not in frame.columns:
-            raise ValueError(
+            raise BadInput(
                 f"{path}: column {col!r}: missing required column; required: "
                 f"{', '.join(REQUIRED_COLUMNS)}; optional: {', '.join(OPTIONAL_COLUMNS)}"
             )
@@ -207,7 +217,7 @@ def load_log(path: str | Path) -> DriveLog:
             text = np.isnan(values) & frame[col].notna().to_numpy()
             if text.any():
                 i = int(np.argmax(text))
-                raise ValueError(
+                raise BadInput(
                     f"{path}: column {col!r}: not a number: {frame[col].iloc[i]!r} at data row "
                     f"{i + 1} (1 = the first row after the header); allowed: numbers"
                 )

@@ -1,0 +1,189 @@
+"""The options several commands share, defined once: the same name, meaning and bounds everywhere.
+
+``--out``, ``--workers``, ``--scheduler``, ``--duration``, ``--seed``, ``--seeds``,
+``--no-progress`` and the recording options (``--rerun``, ``--no-rerun``) behave the same in
+``run``, ``sweep`` and ``reproduce``. Their numbers are bounded as the same settings are in a
+scenario file (:mod:`testbed.config.schema`), so a value the file would refuse is refused on the
+command line too, at parse time, with exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+from collections.abc import Callable
+from pathlib import Path
+
+from controllers.factory import CONTROLLER_NAMES
+from testbed.config.schema import DURATION_MAX, SEED_MAX, SEEDS_MAX
+
+__all__ = [
+    "RECORDING_CHOICES",
+    "WORKERS_MAX",
+    "add_duration",
+    "add_no_progress",
+    "add_out",
+    "add_recording",
+    "add_scheduler",
+    "add_seed",
+    "add_seeds",
+    "add_workers",
+    "controller_list",
+    "float_in",
+    "int_in",
+    "recording",
+    "worker_count",
+]
+
+WORKERS_MAX = 1024  # local worker processes
+RECORDING_CHOICES = ("all", "first", "none")
+
+
+def int_in(low: int, high: int | None = None) -> Callable[[str], int]:
+    """An argparse type: an integer in [low, high] (no upper bound when ``high`` is None)."""
+    allowed = f">= {low}" if high is None else f"in [{low}, {high}]"
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"must be an integer {allowed}, got {text!r}"
+            ) from None
+        if value < low or (high is not None and value > high):
+            raise argparse.ArgumentTypeError(f"must be an integer {allowed}, got {text}")
+        return value
+
+    return parse
+
+
+def float_in(low: float, high: float, low_open: bool = True) -> Callable[[str], float]:
+    """An argparse type: a finite number in (low, high] (or [low, high] with ``low_open`` False)."""
+    allowed = f"{'(' if low_open else '['}{low:g}, {high:g}]"
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"must be a number in {allowed}, got {text!r}"
+            ) from None
+        below = value <= low if low_open else value < low
+        if not math.isfinite(value) or below or value > high:
+            raise argparse.ArgumentTypeError(f"must be a number in {allowed}, got {text}")
+        return value
+
+    return parse
+
+
+def controller_list(text: str) -> list[str]:
+    """An argparse type: comma-separated controller names, at least one, each known."""
+    names = [c.strip() for c in text.split(",") if c.strip()]
+    if not names:
+        raise argparse.ArgumentTypeError(
+            f"name at least one controller; allowed: {', '.join(CONTROLLER_NAMES)}"
+        )
+    for name in names:
+        if name not in CONTROLLER_NAMES:
+            raise argparse.ArgumentTypeError(
+                f"unknown controller {name!r}; allowed: {', '.join(CONTROLLER_NAMES)}"
+            )
+    return list(dict.fromkeys(names))
+
+
+def add_out(parser: argparse.ArgumentParser, default_help: str) -> None:
+    """``--out DIR``: the output directory (checked before any work starts)."""
+    parser.add_argument(
+        "--out", type=Path, default=None, metavar="DIR", help=f"output directory ({default_help})"
+    )
+
+
+def add_workers(parser: argparse.ArgumentParser) -> None:
+    """``--workers N``: local worker processes, 1 … WORKERS_MAX; all cores when not given."""
+    parser.add_argument(
+        "--workers",
+        type=int_in(1, WORKERS_MAX),
+        default=None,
+        metavar="N",
+        help="local worker processes, >= 1 (default: all cores)",
+    )
+
+
+def worker_count(args: argparse.Namespace) -> int:
+    """The number of local workers the parsed ``--workers`` means."""
+    return args.workers if args.workers is not None else (os.cpu_count() or 1)
+
+
+def add_scheduler(parser: argparse.ArgumentParser) -> None:
+    """``--scheduler ADDRESS``: a Dask scheduler instead of local processes."""
+    parser.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="Dask scheduler address (tcp://host:8786) instead of local processes; its workers "
+        "must see the output directory",
+    )
+
+
+def add_duration(parser: argparse.ArgumentParser) -> None:
+    """``--duration S``: override the runs' simulated time, bounded as in a scenario file."""
+    parser.add_argument(
+        "--duration",
+        type=float_in(0.0, DURATION_MAX),
+        default=None,
+        metavar="S",
+        help=f"override the runs' duration, (0, {DURATION_MAX:g}] s",
+    )
+
+
+def add_seed(parser: argparse.ArgumentParser) -> None:
+    """``--seed N``: one run's seed, bounded as in a scenario file."""
+    parser.add_argument(
+        "--seed",
+        "-s",
+        type=int_in(0, SEED_MAX),
+        default=None,
+        metavar="N",
+        help="seed, >= 0 (default: the scenario's)",
+    )
+
+
+def add_seeds(parser: argparse.ArgumentParser, default: int | None, default_help: str) -> None:
+    """``--seeds N``: seeds 0 … N-1, bounded as in a scenario file."""
+    parser.add_argument(
+        "--seeds",
+        type=int_in(1, SEEDS_MAX),
+        default=default,
+        metavar="N",
+        help=f"seeds 0..N-1, N in [1, {SEEDS_MAX}] ({default_help})",
+    )
+
+
+def add_no_progress(parser: argparse.ArgumentParser) -> None:
+    """``--no-progress``: no progress bar on stderr."""
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+
+
+def add_recording(parser: argparse.ArgumentParser, default: str) -> None:
+    """``--rerun {all,first,none}`` and its short form ``--no-rerun`` (= ``--rerun none``)."""
+    group = parser.add_mutually_exclusive_group()
+    group.add_argument(
+        "--rerun",
+        choices=RECORDING_CHOICES,
+        default=default,
+        help="Rerun recordings (recording.rrd): every run, the first seed of each scenario and "
+        f"controller, or none (default: {default})",
+    )
+    group.add_argument(
+        "--no-rerun",
+        dest="rerun",
+        action="store_const",
+        const="none",
+        help="write no Rerun recordings (the same as --rerun none)",
+    )
+
+
+def recording(args: argparse.Namespace) -> bool | str:
+    """The parsed recording options as :func:`testbed.sim.sweep.run_sweep` takes them."""
+    return {"all": True, "first": "first", "none": False}[args.rerun]

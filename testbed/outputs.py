@@ -1,0 +1,185 @@
+"""Where results go: the runs directory, new output directories, atomic writes.
+
+Every command writes its results under :data:`RUNS_DIR` (``./runs``) unless told ``--out``; a
+default directory is named by time and what runs in it and never collides with an existing one
+(:func:`default_dir`). An ``--out`` is checked before any work starts (:func:`check_out_dir`),
+so a path that cannot be written fails in milliseconds with exit code 2, not after the whole
+computation. Files and directories are written under a temporary name beside their target and
+renamed at the end (:func:`write_text`, :func:`write_file`, :func:`atomic_dir`): a reader sees
+the old version or the new, never half of one.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+from testbed.errors import BadInput
+
+__all__ = [
+    "FILE_MODE",
+    "RUNS_DIR",
+    "TMP_MARK",
+    "atomic_dir",
+    "check_out_dir",
+    "check_out_file",
+    "default_dir",
+    "unused_path",
+    "write_file",
+    "write_text",
+]
+
+RUNS_DIR = Path("runs")  # relative to where the command runs
+FILE_MODE = 0o644  # what open() gives under the usual umask; mkstemp's default is 0o600
+TMP_MARK = ".tmp-"  # in the name of a directory being written: ``.<name>.tmp-<pid>``
+
+
+def unused_path(path: Path) -> Path:
+    """``path``, or ``path-2``, ``path-3``, … whichever does not exist yet."""
+    candidate, n = path, 1
+    while candidate.exists():
+        n += 1
+        candidate = path.with_name(f"{path.name}-{n}")
+    return candidate
+
+
+def default_dir(kind: str, label: str) -> Path:
+    """A new directory name under ``runs/``: ``<YYYYmmdd-HHMMSS>-<kind>-<label>``.
+
+    Two calls within the same second get distinct names (``-2``, ``-3``, …). The label is cut
+    to 80 characters so that the name stays a valid file name.
+    """
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    return unused_path(RUNS_DIR / f"{stamp}-{kind}-{label[:80]}")
+
+
+def _nearest_existing(path: Path) -> Path:
+    p = path.absolute()
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    return p
+
+
+def _check_creatable(path: Path, flag: str) -> None:
+    """``path`` can be created: its nearest existing ancestor is a writable directory."""
+    for part in (path.name, *(p.name for p in path.parents)):
+        if len(part.encode()) > 255:
+            raise BadInput(f"{flag} {path}: a path component is longer than 255 bytes")
+    anc = _nearest_existing(path)
+    if not anc.is_dir():
+        raise BadInput(
+            f"{flag} {path}: {anc} is a file, not a directory; allowed: a directory path"
+        )
+    if not os.access(anc, os.W_OK | os.X_OK):
+        raise BadInput(f"{flag} {path}: {anc} is not writable")
+
+
+def check_out_dir(
+    path: str | os.PathLike[str],
+    flag: str = "--out",
+    accept: Callable[[Path], bool] | None = None,
+    kind: str = "output",
+) -> Path:
+    """Check, before any work, that ``path`` can be the output directory; returns it.
+
+    Args:
+        path: the directory asked for.
+        flag: the option it came from, for the message.
+        accept: for an existing non-empty directory, whether it may be written into (e.g. a
+            previous run's or sweep's); None accepts only an empty or missing directory.
+        kind: what ``accept`` accepts, for the message (``run``, ``sweep``).
+
+    Raises:
+        BadInput: the path is a file, lies under a file, is not writable, has a component longer
+            than a file name may be, or is a non-empty directory that ``accept`` refuses.
+    """
+    p = Path(path)
+    if p.exists():
+        if not p.is_dir():
+            raise BadInput(f"{flag} {p}: exists and is not a directory; allowed: a directory")
+        if not os.access(p, os.W_OK | os.X_OK):
+            raise BadInput(f"{flag} {p}: directory is not writable")
+        if any(p.iterdir()) and not (accept is not None and accept(p)):
+            raise BadInput(
+                f"{flag} {p}: a non-empty directory that is not a {kind} directory; "
+                f"allowed: a new or empty directory, or a previous {kind}'s"
+            )
+        return p
+    _check_creatable(p, flag)
+    return p
+
+
+def check_out_file(path: str | os.PathLike[str], flag: str) -> Path:
+    """Check, before any work, that the file ``path`` can be written; returns it.
+
+    Raises:
+        BadInput: the path is a directory, lies under a file or is not writable.
+    """
+    p = Path(path)
+    if p.is_dir():
+        raise BadInput(f"{flag} {p}: is a directory; allowed: a file path")
+    if p.exists():
+        if not os.access(p, os.W_OK):
+            raise BadInput(f"{flag} {p}: file is not writable")
+        return p
+    _check_creatable(p, flag)
+    return p
+
+
+def write_file(path: str | os.PathLike[str], write: Callable[[Path], object]) -> Path:
+    """Write a file atomically: ``write(tmp)`` fills a temporary file, renamed to ``path``.
+
+    The temporary file is beside ``path`` (same file system), with :data:`FILE_MODE`; it is
+    removed if ``write`` raises.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, name = tempfile.mkstemp(prefix=f".{path.name}-", suffix=path.suffix, dir=path.parent)
+    os.close(fd)
+    tmp = Path(name)
+    os.chmod(tmp, FILE_MODE)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+def write_text(path: str | os.PathLike[str], text: str) -> Path:
+    """Write a text file atomically."""
+    return write_file(path, lambda tmp: tmp.write_text(text))
+
+
+@contextmanager
+def atomic_dir(target: str | os.PathLike[str]) -> Iterator[Path]:
+    """A directory written whole: yields ``.<name>.tmp-<pid>`` beside ``target``, renamed to it.
+
+    An existing ``target`` (a previous run's, or empty) is replaced at the end. If the block
+    raises, the temporary directory is removed and ``target`` is left as it was. A process killed
+    inside the block leaves the temporary directory, whose name (:data:`TMP_MARK`) lets a
+    resumed sweep recognise and remove it.
+    """
+    target = Path(target)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = target.parent / f".{target.name}{TMP_MARK}{os.getpid()}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir()
+    try:
+        yield tmp
+        if target.exists():
+            old = target.parent / f".{target.name}.old-{os.getpid()}"
+            target.rename(old)
+            tmp.rename(target)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            tmp.rename(target)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
