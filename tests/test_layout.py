@@ -16,12 +16,14 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 
-# What each stage may import besides itself, third-party packages and ``testbed.errors``.
+# What each stage may import besides itself, third-party packages, ``testbed.errors`` and
+# ``testbed.outputs`` (where results are written: every stage that writes files uses it).
 # ``config.params`` is the parameter sets, below the plant; ``config`` the scenario, above it.
 ALLOWED: dict[str, set[str]] = {
     "controllers": set(),
     "testbed": set(),
     "errors": set(),
+    "outputs": set(),
     "config.params": set(),
     "plant": {"config.params"},
     "network": set(),
@@ -85,7 +87,7 @@ def violations(root: Path = ROOT) -> list[str]:
         own = stage(module)
         for target in project_imports(file):
             other = stage(target)
-            if target.startswith("testbed.errors") and own != "controllers":
+            if target.startswith(("testbed.errors", "testbed.outputs")) and own != "controllers":
                 continue
             excepted = any(rel == f and f"{target}.".startswith(f"{m}.") for f, m in EXCEPTIONS)
             if other == own or excepted:
