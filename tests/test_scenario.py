@@ -123,7 +123,7 @@ BAD = [
     (
         "unknown nested key",
         (("network", "uplink", "dealy"), 3),
-        ["network.uplink.dealy", "unknown key", "delay, loss, rule"],
+        ["network.uplink.dealy", "unknown key", "apply, compute, delay, duplicate, loss, rule"],
     ),
     (
         "h1 > h2",
@@ -244,5 +244,5 @@ def test_bad_vehicle_reference_names_it(tmp_path):
 def test_scenario_from_dict_rejects_sum_with_bounds():
     doc = _doc("paper-field")
     doc["network"]["uplink"]["delay"]["low"] = 3
-    with pytest.raises(ValueError, match=r"network\.uplink\.delay\.low: not allowed"):
+    with pytest.raises(ValueError, match=r"network\.uplink\.delay\.low: unknown key"):
         scenario_from_dict(doc, "x.toml")

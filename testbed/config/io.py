@@ -24,8 +24,6 @@ from testbed.config.params import (
     vehicle_from_dict,
 )
 from testbed.config.schema import (
-    DELAY_KINDS,
-    RULES,
     ControllerConfig,
     NetworkConfig,
     PlantConfig,
@@ -35,7 +33,8 @@ from testbed.config.schema import (
     is_number,
 )
 from testbed.errors import BadInput
-from testbed.network.channel import ChannelConfig, DelayModel
+from testbed.network.clock import ClockConfig
+from testbed.network.spec import channel_from_dict
 from testbed.plant.base import SensorNoise
 from testbed.plant.mujoco.actuators import DriveBrake
 from testbed.plant.speed_profile import SpeedProfile
@@ -77,9 +76,8 @@ _DRIVE = {"max_accel", "max_decel", "time_constant", "hold_speed"}
 _PLANT = {"kind", "vehicle", "speed", "tyre", "physics_step"}
 _ROAD = {"path", "initial_offset", "initial_heading", "initial_s"}
 _NOISE = {"std"}
-_NETWORK = {"control_period", "uplink", "downlink"}
-_CHANNEL = {"delay", "loss", "rule"}
-_DELAY = {"kind", "low", "high", "parts"}
+_NETWORK = {"control_period", "uplink", "downlink", "clock"}
+_CLOCK = {"offset", "drift"}
 _CONTROLLER = {
     "model",
     "n_states",
@@ -153,60 +151,6 @@ def _gains(value: Any, where: str, base: Path | None) -> GainSet:
     raise BadInput(
         f"{where}: must be a gain set name, a TOML path or an inline table, got {value!r}"
     )
-
-
-def _delay(value: Any, where: str) -> DelayModel:
-    if isinstance(value, int) and not isinstance(value, bool):
-        try:
-            return DelayModel.constant(value)
-        except ValueError as exc:
-            raise BadInput(f"{where}.{exc}") from None
-    t = _table(value, where, _DELAY)
-    kind = _typed(t, "kind", "str", where) if "kind" in t else "uniform"
-    if kind not in DELAY_KINDS:
-        raise BadInput(f"{where}.kind: got {kind!r}; allowed: {', '.join(DELAY_KINDS)}")
-    if kind == "sum":
-        if "parts" not in t:
-            raise BadInput(f"{where}.parts: a 'sum' delay needs a list of parts")
-        extra = sorted(set(t) & {"low", "high"})
-        if extra:
-            raise BadInput(
-                f"{where}.{extra[0]}: not allowed with kind = 'sum' (the bounds are the parts' "
-                f"sums); allowed keys are kind, parts"
-            )
-        parts = _typed(t, "parts", "list", where)
-        if not parts:
-            raise BadInput(f"{where}.parts: a 'sum' delay needs at least one part")
-        return DelayModel.sum_of(*(_delay(p, f"{where}.parts[{i}]") for i, p in enumerate(parts)))
-    if "parts" in t:
-        raise BadInput(f"{where}.parts: only allowed with kind = 'sum'")
-    if "low" not in t:
-        raise BadInput(f"{where}.low: missing required key (delay in steps)")
-    low = _typed(t, "low", "int", where)
-    high = _typed(t, "high", "int", where) if "high" in t else low
-    if kind == "constant" and high != low:
-        raise BadInput(f"{where}.high: must equal low for kind = 'constant', got {high}")
-    try:
-        return DelayModel(kind, low, high)
-    except ValueError as exc:
-        raise BadInput(f"{where}.{exc}") from None
-
-
-def _channel(value: Any, where: str) -> ChannelConfig:
-    t = _table(value, where, _CHANNEL)
-    if "delay" not in t:
-        raise BadInput(f"{where}.delay: missing required key")
-    kwargs: dict[str, Any] = {"delay": _delay(t["delay"], f"{where}.delay")}
-    if "loss" in t:
-        kwargs["loss"] = _typed(t, "loss", "number", where)
-    if "rule" in t:
-        kwargs["rule"] = _typed(t, "rule", "str", where)
-        if kwargs["rule"] not in RULES:
-            raise BadInput(f"{where}.rule: got {kwargs['rule']!r}; allowed: {', '.join(RULES)}")
-    try:
-        return ChannelConfig(**kwargs)
-    except ValueError as exc:
-        raise BadInput(f"{where}.{exc}") from None
 
 
 def _bounds(value: Any, where: str) -> DelayBounds:
@@ -302,9 +246,13 @@ def _scenario_from_dict(data: dict[str, Any], source: str, base: Path | None) ->
     nk: dict[str, Any] = {}
     if "control_period" in net:
         nk["control_period"] = _typed(net, "control_period", "number", "network")
+    dt = nk.get("control_period", NetworkConfig.control_period)
     for key in ("uplink", "downlink"):
         if key in net:
-            nk[key] = _channel(net[key], f"network.{key}")
+            nk[key] = channel_from_dict(net[key], f"network.{key}", dt, base)
+    if "clock" in net:
+        clock = _table(net["clock"], "network.clock", _CLOCK)
+        nk["clock"] = _build(ClockConfig, clock, "network")
     top["network"] = _build(NetworkConfig, nk, "network")
 
     ctl = _table(data.get("controller", {}), "controller", _CONTROLLER)

@@ -34,13 +34,21 @@ channels, the controllers and the gains they run with. Shipped scenarios live in
     control_period = 0.05       # [s] T_c
 
     [network.uplink]            # sensor → cloud (output delay d^O)
-    delay = { kind = "uniform", low = 4, high = 7 }   # [steps]; constant | uniform | sum
-    loss = 0.0                  # packet loss probability [0, 1)
+    delay = { kind = "uniform", low = 4, high = 7 }   # [steps], or a model in seconds, or a
+                                # trace (testbed.network.spec, docs/network.md)
+    loss = 0.0                  # packet loss probability [0, 1), or a gilbert-elliott table
     rule = "delay-line"         # freshest | delay-line (testbed.network.channel)
+    duplicate = 0.0             # probability a packet is sent twice (freshest only)
 
     [network.downlink]          # cloud → actuator (input delay d^I)
     delay = { kind = "sum", parts = [{ kind = "constant", low = 2 },
                                      { kind = "uniform", low = 0, high = 4 }] }
+    apply = "tick"              # tick | arrival (the next physics step; MuJoCo plant only)
+    compute = { kind = "gamma", shape = 2.0, scale = 0.002 }  # optional; or "measured"
+
+    [network.clock]             # optional: cloud clock minus vehicle clock
+    offset = 0.0                # [s]
+    drift = 0.0                 # [s/s]
 
     [controller]
     model = "hatchback"         # nominal vehicle the controllers predict with (name, path, table)
@@ -108,7 +116,10 @@ from testbed.config.params import (
     load_vehicle,
 )
 from testbed.errors import BadInput
-from testbed.network.channel import ChannelConfig, DelayModel
+from testbed.network.channel import ChannelConfig, DelayModel, delay_bounds_steps
+from testbed.network.clock import ClockConfig
+from testbed.network.spec import channel_to_dict
+from testbed.network.trace import TraceReplay
 from testbed.plant.base import InitialCondition, Plant, SensorNoise
 from testbed.plant.lateral_model import LateralModel
 from testbed.plant.linear import LinearPlant
@@ -137,7 +148,6 @@ PLANT_KINDS = ("mujoco", "linear")
 LAWS = ("s-inverse", "literal")
 FORMULATIONS = ("paper", "state")
 RULES = ("freshest", "delay-line")
-DELAY_KINDS = ("constant", "uniform", "sum")
 _NAME_RE = re.compile(r"^[A-Za-z0-9_.-]+$")
 # Bounds of the settings a command line can also give (testbed/cli/options.py checks its options
 # against the same numbers).
@@ -276,11 +286,13 @@ class NetworkConfig:
         control_period: T_c [s].
         uplink: sensor → cloud channel (output delay d^O).
         downlink: cloud → actuator channel (input delay d^I).
+        clock: offset and drift of the cloud's clock against the vehicle's.
     """
 
     control_period: float = 0.05
     uplink: ChannelConfig = field(default_factory=lambda: ChannelConfig(DelayModel.constant(1)))
     downlink: ChannelConfig = field(default_factory=lambda: ChannelConfig(DelayModel.constant(1)))
+    clock: ClockConfig = field(default_factory=ClockConfig)
 
     def __post_init__(self) -> None:
         _positive(self.control_period, "control_period", upper=1.0, unit="s")
@@ -288,11 +300,19 @@ class NetworkConfig:
             channel = getattr(self, name)
             if not isinstance(channel, ChannelConfig):
                 raise BadInput(f"{name}: must be a channel configuration")
-            if channel.delay.high > DELAY_MAX:
+            high = self.bounds_steps(name)[1]
+            if math.isfinite(high) and high > DELAY_MAX:
                 raise BadInput(
-                    f"{name}.delay: largest delay must be <= {DELAY_MAX} steps, "
-                    f"got {channel.delay.high}"
+                    f"{name}.delay: largest delay must be <= {DELAY_MAX} steps, got {high}"
                 )
+        for key in ("apply", "compute"):
+            default = "tick" if key == "apply" else None
+            if getattr(self.uplink, key) != default:
+                raise BadInput(f"uplink.{key}: only the downlink has it (it is the actuator's)")
+
+    def bounds_steps(self, name: str) -> tuple[int, float]:
+        """(h1, h2) of channel ``name``'s effective delay [steps]; h2 may be inf."""
+        return delay_bounds_steps(getattr(self, name), self.control_period)
 
 
 @dataclass(frozen=True)
@@ -437,20 +457,28 @@ class Scenario:
         # The controllers are told bounds; by default the channels' own.
         ctl = self.controller
         if ctl.output_bounds is None or ctl.input_bounds is None:
-            object.__setattr__(
-                self,
-                "controller",
-                dataclasses.replace(
-                    ctl,
-                    output_bounds=ctl.output_bounds
-                    or DelayBounds(*self.network.uplink.delay.bounds),
-                    input_bounds=ctl.input_bounds
-                    or DelayBounds(*self.network.downlink.delay.bounds),
-                ),
+            told = {}
+            for key, name in (("output_bounds", "uplink"), ("input_bounds", "downlink")):
+                lo, hi = self.network.bounds_steps(name)
+                if getattr(ctl, key) is None and not math.isfinite(hi):
+                    raise BadInput(
+                        f"controller.{key}: the {name}'s delay is unbounded; state the bounds "
+                        "the controllers are told, [h1, h2] in steps"
+                    )
+                told[key] = getattr(ctl, key) or DelayBounds(lo, int(hi))
+            object.__setattr__(self, "controller", dataclasses.replace(ctl, **told))
+        for name in ("uplink", "downlink"):
+            model = getattr(self.network, name).delay
+            if isinstance(model, TraceReplay):
+                model.check_covers(self.duration, f"network.{name}.delay")
+        if self.network.downlink.apply == "arrival" and self.plant_config.kind != "mujoco":
+            raise BadInput(
+                "network.downlink.apply: 'arrival' needs physics steps within the control "
+                "period, which only the MuJoCo plant has; allowed with the linear plant: 'tick'"
             )
         # A packet older than h2^O told to the predictor-observers is never used: if the uplink
         # cannot deliver a younger one, they would never start and the run would be u = 0.
-        h1_up = self.network.uplink.delay.low
+        h1_up = self.network.bounds_steps("uplink")[0]
         told = self.controller.output_bounds
         if told is not None and h1_up > told.high:
             raise BadInput(
@@ -756,8 +784,9 @@ class Scenario:
             "noise": {"std": [float(s) for s in self.noise.std]},
             "network": {
                 "control_period": float(n.control_period),
-                "uplink": _channel_dict(n.uplink),
-                "downlink": _channel_dict(n.downlink),
+                "uplink": channel_to_dict(n.uplink),
+                "downlink": channel_to_dict(n.downlink),
+                **({"clock": n.clock.to_dict()} if n.clock.active else {}),
             },
             "controller": ctl,
         }
@@ -779,14 +808,14 @@ class Scenario:
 
     def summary(self) -> dict[str, str]:
         """One-line fields for listings: plant, vehicle, speed, delays, controllers."""
-        up, down = self.uplink.delay, self.downlink.delay
+        up, down = self.network.bounds_steps("uplink"), self.network.bounds_steps("downlink")
         return {
             "name": self.name,
             "plant": self.plant_kind + (f"/{self.tyre}" if self.plant_kind == "mujoco" else ""),
             "vehicle": self.vehicle.name,
             "speed": self._speed_summary(),
-            "d_O": f"[{up.low},{up.high}] {self.uplink.rule}",
-            "d_I": f"[{down.low},{down.high}] {self.downlink.rule}",
+            "d_O": f"[{up[0]},{up[1]:g}] {self.uplink.rule}",
+            "d_I": f"[{down[0]},{down[1]:g}] {self.downlink.rule}",
             "path": self.road.path,
             "controllers": ",".join(self.controllers),
         }
@@ -868,6 +897,3 @@ def _speed_dict(sc: SpeedConfig) -> dict[str, Any]:
         },
     }
 
-
-def _channel_dict(c: ChannelConfig) -> dict[str, Any]:
-    return {"delay": c.delay.to_dict(), "loss": float(c.loss), "rule": c.rule}

@@ -20,20 +20,52 @@ the receiver reads the sample stamped k − d_k, with d_k drawn afresh per step.
 can then go back in time (the read at k+1 can be older than the one at k), which a packet
 receiver that keeps the freshest packet never does; the effective delay is exactly the drawn
 one. With loss, a read whose packet was lost repeats the previous read.
+
+Time in seconds. A channel whose delay is a model in seconds (:mod:`testbed.network.delays`), a
+trace (:mod:`testbed.network.trace`), or that has Gilbert–Elliott loss, duplication, a compute
+time or ``apply = "arrival"``, runs on the time axis: the packet sent at t = k·T_c (plus the
+controller's compute time, on the downlink) with delay d arrives at t + d, and the receiver
+takes it at its first instant at or after the arrival: the next control tick
+(``apply = "tick"``, the uplink and the paper's downlink), or the next physics step of the
+plant (``apply = "arrival"``, a real actuator; :meth:`Channel.deliver_period`). An integer-step
+model on this path gives exactly the integer-step numbers. Jitter reorders packets; the
+freshest-packet rule drops the stale ones, and the packet log counts them (``stale``). A
+duplicated packet (probability ``duplicate``, as netem's ``duplicate``) is a second copy with
+its own delay and loss draw; whichever copy arrives first counts.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
 import pandas as pd
 
-__all__ = ["Channel", "ChannelConfig", "DelayKind", "DelayModel", "ReceiverRule"]
+from testbed.errors import BadInput
+from testbed.network.delays import Delay
+from testbed.network.loss import Bernoulli, GilbertElliott
+from testbed.network.trace import TraceReplay
+
+__all__ = [
+    "APPLY_MODES",
+    "ApplyMode",
+    "Channel",
+    "ChannelConfig",
+    "DelayKind",
+    "DelayModel",
+    "ReceiverRule",
+    "delay_bounds_steps",
+]
 
 DelayKind = Literal["constant", "uniform", "sum"]
 ReceiverRule = Literal["freshest", "delay-line"]
+ApplyMode = Literal["tick", "arrival"]
+APPLY_MODES = ("tick", "arrival")
+# An arrival this close to a grid instant (in grid steps) counts as at it: k·T_c + d·T_c in
+# floating point must land on step k + d.
+_GRID_TOL = 1e-6
 
 
 @dataclass(frozen=True)
@@ -56,7 +88,7 @@ class DelayModel:
 
     def __post_init__(self) -> None:
         if self.kind not in ("constant", "uniform", "sum"):
-            raise ValueError(
+            raise BadInput(
                 f"kind: unknown delay model {self.kind!r}; allowed: constant, uniform, sum"
             )
         if self.kind == "sum":
@@ -68,9 +100,9 @@ class DelayModel:
         for name in ("low", "high"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | np.integer):
-                raise ValueError(f"{name}: must be an integer number of steps, got {value!r}")
+                raise BadInput(f"{name}: must be an integer number of steps, got {value!r}")
             if value < 0:
-                raise ValueError(f"{name}: must be >= 0 steps, got {value}")
+                raise BadInput(f"{name}: must be >= 0 steps, got {value}")
         if self.kind == "constant":
             object.__setattr__(self, "high", self.low)
         if self.low > self.high:
@@ -121,34 +153,103 @@ class ChannelConfig:
     """One direction of the network.
 
     Attributes:
-        delay: the delay model (per packet for ``freshest``, per read for ``delay-line``).
-        loss: probability that a packet is lost [0, 1).
+        delay: the delay model: an integer-step :class:`DelayModel`, a model in seconds
+            (:class:`testbed.network.delays.Delay`) or a trace (:class:`TraceReplay`). Per
+            packet for ``freshest``, per read for ``delay-line``.
+        loss: probability that a packet is lost, in [0, 1), or a Gilbert–Elliott model.
         rule: ``freshest`` (a packet network: the receiver keeps the newest packet it holds)
             or ``delay-line`` (the paper's model: each step reads the sample d_k steps old).
+        duplicate: probability that a packet is sent twice, in [0, 1] (``freshest`` only).
+        apply: when the receiver takes a packet: ``tick`` (its next control tick) or
+            ``arrival`` (the plant's next physics step; the downlink only).
+        compute: the controller's compute time added to the downlink's delay: a model in
+            seconds, ``"measured"`` (the controller's measured wall time of the step, which
+            makes runs machine-dependent), or None.
     """
 
-    delay: DelayModel
-    loss: float = 0.0
+    delay: DelayModel | Delay | TraceReplay
+    loss: float | GilbertElliott = 0.0
     rule: ReceiverRule = "freshest"
+    duplicate: float = 0.0
+    apply: ApplyMode = "tick"
+    compute: Delay | str | None = None
 
     def __post_init__(self) -> None:
         if self.rule not in ("freshest", "delay-line"):
-            raise ValueError(f"rule: must be 'freshest' or 'delay-line', got {self.rule!r}")
-        if not (np.isfinite(self.loss) and 0.0 <= self.loss < 1.0):
-            raise ValueError(f"loss: must be a probability in [0, 1), got {self.loss!r}")
+            raise BadInput(f"rule: must be 'freshest' or 'delay-line', got {self.rule!r}")
+        if not isinstance(self.loss, GilbertElliott):
+            if isinstance(self.loss, bool) or not isinstance(self.loss, int | float):
+                raise BadInput(f"loss: must be a probability in [0, 1), got {self.loss!r}")
+            if not (np.isfinite(self.loss) and 0.0 <= self.loss < 1.0):
+                raise BadInput(f"loss: must be a probability in [0, 1), got {self.loss!r}")
+        dup = self.duplicate
+        if isinstance(dup, bool) or not isinstance(dup, int | float) or not 0 <= dup <= 1:
+            raise BadInput(f"duplicate: must be a probability in [0, 1], got {dup!r}")
+        if self.apply not in APPLY_MODES:
+            raise BadInput(f"apply: got {self.apply!r}; allowed: {', '.join(APPLY_MODES)}")
+        if isinstance(self.compute, str) and self.compute != "measured":
+            raise BadInput(f"compute: got {self.compute!r}; allowed: a delay model or 'measured'")
+        if self.rule == "delay-line" and (dup > 0 or self.apply != "tick"):
+            raise BadInput(
+                "rule: 'delay-line' reads one sample per tick; duplicate and apply = 'arrival' "
+                "need rule = 'freshest'"
+            )
+
+    @property
+    def timed(self) -> bool:
+        """Whether the channel runs on the time axis (anything beyond integer steps)."""
+        return not (
+            isinstance(self.delay, DelayModel)
+            and not isinstance(self.loss, GilbertElliott)
+            and self.duplicate == 0
+            and self.apply == "tick"
+            and self.compute is None
+        )
+
+    def loss_model(self) -> Bernoulli | GilbertElliott:
+        """The loss as a model object."""
+        return self.loss if isinstance(self.loss, GilbertElliott) else Bernoulli(self.loss)
+
+
+def delay_bounds_steps(config: ChannelConfig, dt: float) -> tuple[int, float]:
+    """(h1, h2) of the effective delay in control steps; h2 may be ``inf``.
+
+    A packet taken at the first tick at or after its arrival has ceil(d / T_c) steps of delay;
+    with ``apply = "arrival"`` the lower bound is floor(d / T_c) (it may act within a period).
+    """
+    model = config.delay
+    if isinstance(model, DelayModel) and config.compute is None:
+        return model.low, model.high
+    lo, hi = model.bounds
+    if isinstance(config.compute, str):
+        hi = math.inf
+    elif config.compute is not None:
+        c_lo, c_hi = config.compute.bounds
+        lo, hi = lo + c_lo, hi + c_hi
+    low = (
+        math.floor(lo / dt + _GRID_TOL)
+        if config.apply == "arrival"
+        else math.ceil(lo / dt - _GRID_TOL)
+    )
+    return int(max(low, 0)), (math.ceil(hi / dt - _GRID_TOL) if math.isfinite(hi) else math.inf)
 
 
 class Channel:
-    """A packet channel with bounded delay, loss and the freshest-packet rule at the receiver.
+    """A packet channel: delay, loss, duplication and the receiver's rule.
 
     All randomness is drawn up front for ``n_steps`` packets from ``rng``, so a channel is
-    deterministic given its seed and independent of what is sent through it.
+    deterministic given its seed and independent of what is sent through it (a ``measured``
+    compute time is the one thing known only when the packet is sent).
 
     Args:
-        config: delay model and loss probability.
+        config: delay model, loss, rule, duplication, apply mode, compute time.
         n_steps: number of steps (one packet sent per step).
         rng: the channel's own generator.
         payload_size: length of each packet's payload vector.
+        dt: control period T_c [s]; needed for a channel on the time axis
+            (:attr:`ChannelConfig.timed`).
+        substeps: physics steps per control period, the receiver's grid with
+            ``apply = "arrival"`` (1 otherwise).
     """
 
     def __init__(
@@ -157,19 +258,33 @@ class Channel:
         n_steps: int,
         rng: np.random.Generator,
         payload_size: int = 1,
+        dt: float | None = None,
+        substeps: int = 1,
     ) -> None:
         if n_steps <= 0:
             raise ValueError(f"n_steps: must be > 0, got {n_steps}")
         self.config = config
         self.n_steps = n_steps
-        self.delay = config.delay.draw(rng, n_steps)
+        self.payload = np.zeros((n_steps, payload_size))
+        self.rule = config.rule
+        self.timed = config.timed
+        self.held = -1  # stamp of the packet held, -1 before the first arrival
+        self._sent = 0
+        self.used = np.zeros(n_steps, dtype=bool)
+        if self.timed:
+            if dt is None or not dt > 0:
+                raise ValueError("dt: a channel on the time axis needs the control period")
+            self._init_timed(rng, float(dt), substeps if config.apply == "arrival" else 1)
+            return
+        self.delay = config.delay.draw(rng, n_steps)  # type: ignore[union-attr]
         self.lost = (
             rng.random(n_steps) < config.loss if config.loss > 0 else np.zeros(n_steps, bool)
         )
         self.arrival = np.arange(n_steps, dtype=np.int64) + self.delay
-        self.used = np.zeros(n_steps, dtype=bool)
-        self.payload = np.zeros((n_steps, payload_size))
-        self.rule = config.rule
+        self._init_rule()
+
+    def _init_rule(self) -> None:
+        n_steps = self.n_steps
         if self.rule == "freshest":
             # Packets bucketed by arrival step: at step k only the newest arrival can matter.
             self._newest_arriving = np.full(n_steps, -1, dtype=np.int64)
@@ -184,18 +299,94 @@ class Channel:
             ok[ok] &= ~self.lost[read[ok]]
             self._read = np.where(ok, read, -1)
             self.arrival = np.full(n_steps, -1, dtype=np.int64)
-        self.held = -1  # stamp of the packet held, -1 before the first arrival
-        self._sent = 0
 
-    def send(self, k: int, payload: np.ndarray | float) -> None:
-        """Send the packet stamped ``k`` (packets must be sent in step order)."""
+    # -- the time axis -----------------------------------------------------------------------
+
+    def _draw(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        model = self.config.delay
+        if isinstance(model, TraceReplay):
+            return model.delays_at(np.arange(n) * self._dt)
+        if isinstance(model, DelayModel):
+            return model.draw(rng, n) * self._dt
+        return np.asarray(model.sample(rng, n), dtype=float)
+
+    def _init_timed(self, rng: np.random.Generator, dt: float, substeps: int) -> None:
+        cfg, n = self.config, self.n_steps
+        self._dt, self._sub = dt, int(substeps)
+        self._h = dt / self._sub
+        loss = cfg.loss_model()
+        copies = 2 if cfg.duplicate > 0 else 1
+        delay = np.full((copies, n), np.nan)
+        lost = np.ones((copies, n), dtype=bool)
+        delay[0] = self._draw(rng, n)
+        lost[0] = loss.draw(rng, n) | np.isnan(delay[0])
+        self._dup = np.zeros(n, dtype=bool)
+        if copies == 2:
+            dup = self._dup = rng.random(n) < cfg.duplicate
+            delay[1] = self._draw(rng, n)
+            lost[1] = loss.draw(rng, n) | np.isnan(delay[1]) | ~dup
+        compute = np.zeros(n)
+        if cfg.compute is not None and not isinstance(cfg.compute, str):
+            compute = np.asarray(cfg.compute.sample(rng, n), dtype=float)
+        self.compute = compute
+        self.copy_delay, self.copy_lost = delay, lost
+        self.send_time = np.arange(n) * dt + compute
+        self.arrival_time = np.where(lost, np.nan, self.send_time + delay)
+        grid_len = n * self._sub
+        self._grid = np.full((copies, n), grid_len, dtype=np.int64)
+        self._newest = np.full(grid_len, -1, dtype=np.int64)
+        self._used_at = np.full(n, -1, dtype=np.int64)
+        # For the log: the delay of the packet's first copy (what was drawn for it).
+        self.delay = delay[0]
+        self.lost = lost.all(axis=0)
+        self._measured = cfg.compute == "measured"
+        if self.rule == "delay-line":
+            steps = np.ceil(np.nan_to_num(delay[0], nan=0.0) / dt - _GRID_TOL).astype(np.int64)
+            self._steps = steps
+            self.delay, self.lost = steps, lost[0]
+            self.arrival = np.arange(n, dtype=np.int64) + steps
+            self._init_rule()
+            self.delay = delay[0]
+            return
+        if not self._measured:
+            self._bucket(np.arange(n))
+
+    def _bucket(self, stamps: np.ndarray) -> None:
+        """Put the packets ``stamps`` into the receiver's grid by arrival."""
+        a = self.arrival_time[:, stamps]
+        ok = np.isfinite(a)
+        g = np.full(a.shape, self._newest.size, dtype=np.int64)
+        g[ok] = np.ceil(a[ok] / self._h - _GRID_TOL).astype(np.int64)
+        self._grid[:, stamps] = g
+        inside = g < self._newest.size
+        stamp_grid = np.broadcast_to(stamps, g.shape)
+        np.maximum.at(self._newest, g[inside], stamp_grid[inside])
+
+    # -- sending and receiving -----------------------------------------------------------------
+
+    def send(self, k: int, payload: np.ndarray | float, extra_delay: float = 0.0) -> None:
+        """Send the packet stamped ``k`` (packets must be sent in step order).
+
+        Args:
+            k: the stamp (the step it is sent at).
+            payload: its content.
+            extra_delay: the measured compute time [s] before it leaves (``compute =
+                "measured"`` only; ignored otherwise).
+        """
         if k != self._sent:
             raise ValueError(f"send: packets must be sent in order, expected step {self._sent}")
         self.payload[k] = payload
         self._sent += 1
+        if self.timed and self._measured and self.rule == "freshest":
+            self.compute[k] = extra_delay
+            self.send_time[k] = k * self._dt + extra_delay
+            self.arrival_time[:, k] = np.where(
+                self.copy_lost[:, k], np.nan, self.send_time[k] + self.copy_delay[:, k]
+            )
+            self._bucket(np.array([k]))
 
     def deliver(self, k: int) -> int:
-        """Deliver everything arriving at step ``k``; return the stamp held (-1 if none yet).
+        """Deliver everything arriving by step ``k``'s tick; return the stamp held (-1 if none).
 
         Called once per step, after ``send(k, ...)``, so that a 0-step delay arrives at once.
         """
@@ -207,29 +398,92 @@ class Channel:
                     self.used[read] = True
                     self.arrival[read] = k
             return self.held
+        if self.timed:
+            if self._sub != 1:
+                return int(self.deliver_period(k)[0])
+            newest = self._newest[k]
+            if newest > self.held:
+                self.held = int(newest)
+                self.used[newest] = True
+                self._used_at[newest] = k
+            return self.held
         newest = self._newest_arriving[k]
         if newest > self.held:
             self.held = int(newest)
             self.used[newest] = True
         return self.held
 
+    def deliver_period(self, k: int) -> np.ndarray:
+        """The stamps held at each of period ``k``'s physics steps (substeps,) int64.
+
+        The receiver takes a packet at the first grid instant at or after its arrival (the
+        grid is the physics steps with ``apply = "arrival"``, the ticks otherwise).
+        """
+        if not self.timed or self._sub == 1 or self.rule == "delay-line":
+            return np.full(1, self.deliver(k), dtype=np.int64)
+        seg = self._newest[k * self._sub : (k + 1) * self._sub]
+        held = np.maximum.accumulate(np.maximum(seg, self.held))
+        new = np.flatnonzero(held[1:] != held[:-1]) + 1
+        if held[0] != self.held and held[0] >= 0:
+            new = np.concatenate([[0], new])
+        for j in new:
+            stamp = int(held[j])
+            self.used[stamp] = True
+            self._used_at[stamp] = k * self._sub + int(j)
+        self.held = int(held[-1])
+        return held
+
     def effective_delay(self, k: int) -> int:
         """``k - stamp(held)``, or -1 while nothing has arrived."""
         return k - self.held if self.held >= 0 else -1
 
     def log(self) -> pd.DataFrame:
-        """The packet log: one row per packet sent.
+        """The packet log: one row per packet sent (and per duplicate copy, if any).
 
-        For ``delay-line`` channels ``delay`` is the delay drawn for the read at that step and
-        ``arrival_step`` the first step the packet was read (-1 if never).
+        Integer-step channels: ``send_step``, ``delay`` [steps], ``arrival_step`` (-1 if lost),
+        ``lost``, ``used`` (it became the freshest held packet on arrival). For ``delay-line``
+        channels ``delay`` is the delay drawn for the read at that step and ``arrival_step`` the
+        first step the packet was read (-1 if never).
+
+        Channels on the time axis add ``duplicate`` (True for the second copy), ``send_time``,
+        ``delay``, ``arrival_time`` [s] (NaN if lost), ``applied_time`` [s] (the receiver's
+        grid instant at which it became the held packet, NaN if never) and ``stale`` (it
+        arrived within the run after a newer packet: the freshest-packet rule dropped it).
         """
         n = self._sent
-        return pd.DataFrame(
-            {
-                "send_step": np.arange(n),
-                "delay": self.delay[:n],
-                "arrival_step": np.where(self.lost[:n], -1, self.arrival[:n]),
-                "lost": self.lost[:n],
-                "used": self.used[:n],
-            }
-        )
+        if not self.timed or self.rule == "delay-line":
+            return pd.DataFrame(
+                {
+                    "send_step": np.arange(n),
+                    "delay": self.delay[:n],
+                    "arrival_step": np.where(self.lost[:n], -1, self.arrival[:n]),
+                    "lost": self.lost[:n],
+                    "used": self.used[:n],
+                }
+            )
+        copies = self.copy_delay.shape[0]
+        frames = []
+        end = self.n_steps * self._sub
+        for c in range(copies):
+            g = self._grid[c, :n]
+            used_at = self._used_at[:n]
+            taken = (used_at >= 0) & (g == used_at)
+            arrived = g < min(end, self._sent * self._sub)
+            frame = pd.DataFrame(
+                {
+                    "send_step": np.arange(n),
+                    "duplicate": c == 1,
+                    "send_time": self.send_time[:n],
+                    "delay": self.copy_delay[c, :n],
+                    "arrival_time": self.arrival_time[c, :n],
+                    "arrival_step": np.where(g < end, g // self._sub, -1),
+                    "applied_time": np.where(taken, used_at * self._h, np.nan),
+                    "lost": self.copy_lost[c, :n],
+                    "used": taken,
+                    "stale": arrived & ~taken & ~self.copy_lost[c, :n],
+                }
+            )
+            if c == 1:
+                frame = frame[self._dup[:n]]
+            frames.append(frame)
+        return pd.concat(frames, ignore_index=True) if copies > 1 else frames[0]

@@ -106,7 +106,12 @@ def simulate(scenario: Scenario, controller_name: str, seed: int) -> tuple[RunLo
         plant = scenario.build_plant()
     except Exception as exc:  # a MuJoCo compile failure must not end a sweep
         return _empty_log(scenario, controller_name, seed), _describe(exc)
-    meta = {"scenario": scenario.name, "plant": scenario.plant_kind}
+    meta = {
+        "scenario": scenario.name,
+        "plant": scenario.plant_kind,
+        "told_output_bounds": [scenario.output_bounds.low, scenario.output_bounds.high],
+        "told_input_bounds": [scenario.input_bounds.low, scenario.input_bounds.high],
+    }
     plan = scenario.speed_plan
     speed = (
         None
@@ -125,6 +130,7 @@ def simulate(scenario: Scenario, controller_name: str, seed: int) -> tuple[RunLo
             state_indices=scenario.controller_model().state_indices,
             meta=meta,
             speed=speed,
+            clock=scenario.network.clock,
         )
     except Exception as exc:  # plant or solver failure: recorded, never fatal to a sweep
         return _empty_log(scenario, controller_name, seed), _describe(exc)

@@ -30,6 +30,7 @@ import pandas as pd
 
 from controllers.base import Controller
 from testbed.network.channel import Channel, ChannelConfig
+from testbed.network.clock import ClockConfig
 from testbed.plant.base import Plant
 from testbed.plant.lateral_model import STATE_NAMES_4
 from testbed.sim.speed import SpeedSetup
@@ -47,10 +48,14 @@ class RunLog:
         frame: one row per control step; columns ``step``, ``time`` [s], the true state
             ``beta, r, psi_L, y_L``, the measurement the controller used ``meas_*`` with its
             stamp ``meas_stamp`` and delay ``d_O`` [steps], the controller's prediction for
-            the actuation instant ``pred_*``, the command ``u_cmd`` [rad], the applied command
+            the actuation instant ``pred_*``, the true delay ``d_O_true`` [steps] (``d_O`` is
+            what the controller read from the stamp; they differ by the clock offset), the
+            command ``u_cmd`` [rad], the applied command
             ``u_applied`` [rad] with its stamp ``cmd_stamp`` and delay ``d_I`` [steps], the
             step ``cmd_applied_step`` at which this step's command first reached the actuator
-            (-1 if never), the road-wheel angle after the actuator ``steer`` [rad], the planned
+            (-1 if never; with ``apply = "arrival"`` the command at the period's first physics
+            step, the packet log has the instants within the period), the road-wheel angle
+            after the actuator ``steer`` [rad], the planned
             ``curvature`` [1/m], the world pose ``pos_x, pos_y`` [m], ``yaw`` [rad], and
             ``controller_us``, the wall time of the controller's step [µs].
         meta: scenario, controller, seed, diverged, divergence step, plant warning, …
@@ -86,6 +91,7 @@ def run_closed_loop(
     state_indices: tuple[int, ...] | None = None,
     meta: dict[str, Any] | None = None,
     speed: SpeedSetup | None = None,
+    clock: ClockConfig | None = None,
 ) -> RunLog:
     """Run the closed loop for ``n_steps`` control steps.
 
@@ -101,6 +107,7 @@ def run_closed_loop(
             ``controller.n_states``).
         meta: extra metadata to keep with the log.
         speed: the speed plan and its control; None for the plant's constant speed.
+        clock: offset and drift of the cloud's clock against the vehicle's (none by default).
 
     Returns:
         The run's :class:`RunLog`.
@@ -109,15 +116,30 @@ def run_closed_loop(
         raise ValueError(f"n_steps: must be > 0, got {n_steps}")
     noise_ss, up_ss, down_ss = np.random.SeedSequence(seed).spawn(3)
     plant.reset(int(noise_ss.generate_state(1)[0]))
+    dt = plant.dt
     profiled = speed is not None
-    up = Channel(uplink, n_steps, np.random.default_rng(up_ss), payload_size=6 if profiled else 4)
-    down = Channel(
-        downlink, n_steps, np.random.default_rng(down_ss), payload_size=2 if profiled else 1
+    up = Channel(
+        uplink, n_steps, np.random.default_rng(up_ss), payload_size=6 if profiled else 4, dt=dt
     )
+    by_arrival = downlink.apply == "arrival"
+    substeps = 1
+    if by_arrival:
+        if not hasattr(plant, "step_commands"):
+            raise ValueError(
+                "downlink.apply: 'arrival' needs a plant with physics steps (the MuJoCo plant)"
+            )
+        if profiled:
+            raise ValueError("downlink.apply: 'arrival' is not available with a speed profile")
+        substeps = int(plant.substeps)  # type: ignore[attr-defined]
+    down = Channel(
+        downlink, n_steps, np.random.default_rng(down_ss), payload_size=2 if profiled else 1,
+        dt=dt, substeps=substeps,
+    )  # fmt: skip
+    measured = downlink.compute == "measured"
+    clock = clock if clock is not None and clock.active else None
     idx = np.array(
         state_indices if state_indices is not None else range(4 - controller.n_states, 4)
     )
-    dt = plant.dt
     if speed is None:
         stations = plant.station() + plant.speed * dt * np.arange(n_steps)
     else:
@@ -135,9 +157,9 @@ def run_closed_loop(
     meas = np.full((n_steps, 4), np.nan)
     pred = np.full((n_steps, 4), np.nan)
     pose = np.full((n_steps, 3), np.nan)
-    ints = np.full((n_steps, 4), -1, dtype=np.int64)  # meas_stamp, d_O, cmd_stamp, d_I
+    ints = np.full((n_steps, 5), -1, dtype=np.int64)  # meas_stamp, d_O, cmd_stamp, d_I, d_O_true
     floats = np.full((n_steps, 4), np.nan)  # u_cmd, u_applied, steer, controller_us
-    clock = time.perf_counter
+    wall = time.perf_counter
     diverged = False
     stop_reason = ""
     last = n_steps
@@ -151,25 +173,39 @@ def run_closed_loop(
             up.send(k, np.concatenate([plant.measure(), plant.measure_longitudinal()]))
         stamp = up.deliver(k)
         y = up.payload[stamp, idx] if stamp >= 0 else np.zeros(len(idx))
-        t0 = clock()
+        told = stamp
+        if clock is not None and stamp >= 0:
+            # The stamp is in the vehicle's clock: the cloud reads the age off its own.
+            told = min(k, max(0, stamp - clock.steps_ahead(stamp * dt, dt)))
+        t0 = wall()
         if speed is None:
-            u = controller.step(k, y, stamp)
+            u = controller.step(k, y, told)
         else:
-            u, accel = lon.step(k, y, up.payload[stamp, 4:6] if stamp >= 0 else None, stamp)
-        floats[k, 3] = (clock() - t0) * 1e6
+            u, accel = lon.step(k, y, up.payload[stamp, 4:6] if stamp >= 0 else None, told)
+        floats[k, 3] = (wall() - t0) * 1e6
         pred[k, idx] = controller.prediction
-        down.send(k, u if speed is None else (u, accel))
-        cmd = down.deliver(k)
-        u_applied = float(down.payload[cmd, 0]) if cmd >= 0 else 0.0
-        applied_inputs[k] = u_applied
-        if speed is None:
-            plant.step(u_applied)
+        extra = floats[k, 3] * 1e-6 if measured else 0.0
+        down.send(k, u if speed is None else (u, accel), extra)
+        if by_arrival:
+            held = down.deliver_period(k)
+            commands = np.where(held >= 0, down.payload[np.maximum(held, 0), 0], 0.0)
+            cmd = int(held[0])
+            u_applied = float(commands[0])
+            applied_inputs[k] = u_applied
+            plant.step_commands(commands)  # type: ignore[attr-defined]
         else:
-            a_applied = float(down.payload[cmd, 1]) if cmd >= 0 else 0.0
-            lon.actuate(plant, k, u_applied, a_applied, accel)
+            cmd = down.deliver(k)
+            u_applied = float(down.payload[cmd, 0]) if cmd >= 0 else 0.0
+            applied_inputs[k] = u_applied
+            if speed is None:
+                plant.step(u_applied)
+            else:
+                a_applied = float(down.payload[cmd, 1]) if cmd >= 0 else 0.0
+                lon.actuate(plant, k, u_applied, a_applied, accel)
         if stamp >= 0:
             meas[k] = up.payload[stamp, :4]
-        ints[k] = (stamp, k - stamp if stamp >= 0 else -1, cmd, k - cmd if cmd >= 0 else -1)
+        d_true = k - stamp if stamp >= 0 else -1
+        ints[k] = (stamp, k - told if stamp >= 0 else -1, cmd, k - cmd if cmd >= 0 else -1, d_true)
         floats[k, :3] = (u, u_applied, plant.steering_applied)
         if not (np.all(np.isfinite(x)) and np.isfinite(u)):
             diverged, stop_reason, last = True, f"non-finite value at step {k}", k + 1
@@ -242,6 +278,7 @@ def assemble_frame(
         columns[f"meas_{name}"] = meas[:last, j]
     columns["meas_stamp"] = ints[:last, 0]
     columns["d_O"] = ints[:last, 1]
+    columns["d_O_true"] = ints[:last, 4]
     for j, name in enumerate(STATE_NAMES_4):
         columns[f"pred_{name}"] = pred[:last, j]
     columns["u_cmd"] = floats[:last, 0]

@@ -10,6 +10,11 @@ divergence is flagged ``diverged``; its means cover the steps before the stop):
 * ``controller_step_us_median`` [µs] — the controller's wall time per step (machine-dependent,
   the one metric that is not deterministic);
 * the delays seen: ``mean_d_O``, ``max_d_O``, ``mean_d_I``, ``max_d_I`` [steps];
+* told bounds versus reality, per direction (``O``: d^O true, ``I``: d^I), when the run's
+  meta holds the bounds the controllers were told: ``told_h2_O`` / ``told_h2_I``, the
+  fraction of steps whose delay exceeded h2 (``exceed_frac_d_O``, ``exceed_frac_d_I``), the
+  largest excess [steps] (``exceed_max_d_O``, ``exceed_max_d_I``, 0 when never) and the
+  fraction below h1 (``below_frac_d_O``, ``below_frac_d_I``);
 * the steering effort: ``mean_abs_u_cmd`` [rad], ``max_abs_steer`` [rad];
 * where the controller predicts (``pred_*`` finite), the error of its prediction of the state at
   the actuation instant: the prediction made at step k is for the true state at step
@@ -129,6 +134,19 @@ def compute_metrics(runlog: RunLog) -> dict[str, Any]:
         d = d[d >= 0]
         m[f"mean_{col}"] = _num(d.mean()) if d.size else None
         m[f"max_{col}"] = int(d.max()) if d.size else None
+    told = (("O", "d_O_true" if "d_O_true" in f else "d_O", "told_output_bounds"),
+            ("I", "d_I", "told_input_bounds"))  # fmt: skip
+    for tag, col, key in told:
+        if key not in meta:
+            continue
+        h1, h2 = meta[key]
+        d = f[col].to_numpy()
+        d = d[d >= 0]
+        m[f"told_h2_{tag}"] = int(h2)
+        over = d[d > h2] - h2
+        m[f"exceed_frac_d_{tag}"] = _num(over.size / d.size) if d.size else None
+        m[f"exceed_max_d_{tag}"] = int(over.max()) if over.size else 0
+        m[f"below_frac_d_{tag}"] = _num(np.count_nonzero(d < h1) / d.size) if d.size else None
     u = f["u_cmd"].to_numpy(dtype=float)
     steer = f["steer"].to_numpy(dtype=float)
     m["mean_abs_u_cmd"] = _num(np.nanmean(np.abs(u))) if np.any(np.isfinite(u)) else None

@@ -210,6 +210,7 @@ class MujocoPlant:
         # Commands of the physics steps ahead: the first `dead` entries are those already sent.
         self._queue = np.zeros(self._dead + self.timing.substeps)
         self._commands = np.zeros(self.timing.substeps)
+        self._demand = np.zeros(self.timing.substeps)  # this period's demand, per physics step
         self._k = 0
         self._warning: str | None = None
         self._warn_counts = self.data.warning.number.copy()
@@ -280,21 +281,58 @@ class MujocoPlant:
             accel: acceleration demand at the drive/brake actuator [m/s^2]; ignored with the
                 speed hold. A non-finite demand is applied as 0 and reported in ``warning``.
         """
+        self._set_accel(accel)
+        command = float(steering) if math.isfinite(steering) else 0.0
+        if self._dead:
+            self._demand.fill(command)
+            self._advance(steering)
+        else:
+            self._commands.fill(command)
+            self._run_period(steering)
+
+    @property
+    def substeps(self) -> int:
+        """Physics steps per control period."""
+        return self.timing.substeps
+
+    def _set_accel(self, accel: float | None) -> None:
         if self.drive is not None:
             a = 0.0 if accel is None else float(accel)
             self._par[kernel.P_ACCEL_CMD] = a if math.isfinite(a) else 0.0
             if not math.isfinite(a) and self._warning is None:
                 self._warning = f"non-finite acceleration demand at t = {self._k * self.dt:.3f} s"
-        n = self.timing.substeps
-        command = float(steering) if math.isfinite(steering) else 0.0
-        commands, queue, dead = self._commands, self._queue, self._dead
-        if dead:
-            queue[dead:] = command
-            commands[:] = queue[:n]
-            queue[:dead] = queue[n:]  # numpy copies overlapping slices correctly
+
+    def step_commands(self, commands: np.ndarray, accel: float | None = None) -> None:
+        """Advance one control period with a steering demand [rad] per physics step.
+
+        Args:
+            commands: (substeps,) the demand reaching the actuator at each physics step of the
+                period (a command that arrives within the period acts from the next step).
+            accel: acceleration demand for the period [m/s^2] (as in :meth:`step`).
+        """
+        self._set_accel(accel)
+        c = np.asarray(commands, dtype=float)
+        if c.shape != (self.timing.substeps,):
+            raise ValueError(f"commands: need shape ({self.timing.substeps},), got {c.shape}")
+        finite = np.isfinite(c)
+        self._demand[:] = np.where(finite, c, 0.0)
+        worst = float(c[~finite][0]) if not finite.all() else float(c[-1])
+        if self._dead:
+            self._advance(worst)
         else:
-            commands.fill(command)
-        bad = self._run(commands)
+            self._commands[:] = self._demand
+            self._run_period(worst)
+
+    def _advance(self, steering: float) -> None:
+        # The actuator's dead time: the demand enters a queue of `dead` physics steps.
+        n, dead, queue = self.timing.substeps, self._dead, self._queue
+        queue[dead:] = self._demand
+        self._commands[:] = queue[:n]
+        queue[:dead] = queue[n:]  # numpy copies overlapping slices correctly
+        self._run_period(steering)
+
+    def _run_period(self, steering: float) -> None:
+        bad = self._run(self._commands)
         self._k += 1
         self._cache = None
         v = self.forward_speed()
