@@ -255,7 +255,8 @@ def assemble_frame(
         meas: (n, 4) the measurement the controller used.
         pred: (n, 4) the controller's prediction for the actuation instant.
         pose: (n, 3) world pose x [m], y [m], yaw [rad].
-        ints: (n, 4) meas_stamp, d_O, cmd_stamp, d_I [steps] (-1: none).
+        ints: (n, 4) meas_stamp, d_O, cmd_stamp, d_I [steps] (-1: none), optionally a fifth
+            column d_O_true (differs from d_O under a clock offset).
         floats: (n, 4) u_cmd [rad], u_applied [rad], steer [rad], controller_us [µs].
         curvature: (n,) the planned curvature [1/m].
         dt: control period [s].
@@ -278,7 +279,8 @@ def assemble_frame(
         columns[f"meas_{name}"] = meas[:last, j]
     columns["meas_stamp"] = ints[:last, 0]
     columns["d_O"] = ints[:last, 1]
-    columns["d_O_true"] = ints[:last, 4]
+    # Without a clock offset (or a fifth column) the controller's d^O is the true one.
+    columns["d_O_true"] = ints[:last, 4] if ints.shape[1] > 4 else ints[:last, 1]
     for j, name in enumerate(STATE_NAMES_4):
         columns[f"pred_{name}"] = pred[:last, j]
     columns["u_cmd"] = floats[:last, 0]
