@@ -118,7 +118,7 @@ from testbed.config.params import (
 from testbed.errors import BadInput
 from testbed.network.channel import ChannelConfig, DelayModel, delay_bounds_steps
 from testbed.network.clock import ClockConfig
-from testbed.network.spec import channel_to_dict
+from testbed.network.spec import DELAY_KINDS, channel_to_dict
 from testbed.network.trace import TraceReplay
 from testbed.plant.base import InitialCondition, Plant, SensorNoise
 from testbed.plant.lateral_model import LateralModel
