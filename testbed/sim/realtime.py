@@ -256,6 +256,8 @@ def run_vehicle(
         "stop_reason": info["stop_reason"],
         "plant_warning": plant.warning or "",
         "state_indices": list(scenario.controller_model().state_indices),
+        "told_output_bounds": [scenario.output_bounds.low, scenario.output_bounds.high],
+        "told_input_bounds": [scenario.input_bounds.low, scenario.input_bounds.high],
     }
     transport = _transport_frame(last, late_ns, sent_ns, ledger)
     metrics = transport_metrics(transport, endpoint, config, info)
