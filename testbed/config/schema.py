@@ -476,6 +476,11 @@ class Scenario:
                 "network.downlink.apply: 'arrival' needs physics steps within the control "
                 "period, which only the MuJoCo plant has; allowed with the linear plant: 'tick'"
             )
+        if self.network.downlink.apply == "arrival" and self.speed_config.profile is not None:
+            raise ValueError(
+                "network.downlink.apply: 'arrival' is not available with a [speed] profile yet; "
+                "allowed: 'tick'"
+            )
         # A packet older than h2^O told to the predictor-observers is never used: if the uplink
         # cannot deliver a younger one, they would never start and the run would be u = 0.
         h1_up = self.network.bounds_steps("uplink")[0]
@@ -896,4 +901,3 @@ def _speed_dict(sc: SpeedConfig) -> dict[str, Any]:
             "hold_speed": float(sc.drive.hold_speed),
         },
     }
-
