@@ -477,7 +477,7 @@ class Scenario:
                 "period, which only the MuJoCo plant has; allowed with the linear plant: 'tick'"
             )
         if self.network.downlink.apply == "arrival" and self.speed_config.profile is not None:
-            raise ValueError(
+            raise BadInput(
                 "network.downlink.apply: 'arrival' is not available with a [speed] profile yet; "
                 "allowed: 'tick'"
             )
