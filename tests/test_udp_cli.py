@@ -20,6 +20,9 @@ from testbed.cli import main
         (["cloud", "paper-sim", "-c", "nope", "--connect", "127.0.0.1:1"], "--controller"),
         (["run", "paper-sim", "-c", "gonzalez", "--transport", "udp"], "--controller gonzalez"),
         (["run", "paper-sim", "--transport", "udp", "--spawn"], "--spawn"),
+        (["run", "speed-ramp", "--transport", "udp"], "[speed]"),
+        (["vehicle", "stop-and-go", "--listen", "127.0.0.1:0"], "[speed]"),
+        (["cloud", "speed-ramp", "--connect", "127.0.0.1:1"], "[speed]"),
     ],
 )
 def test_bad_input_names_the_option(argv, names, capsys, tmp_path):

@@ -131,6 +131,7 @@ def run(args: argparse.Namespace) -> int:
     from testbed.config import load_scenario
     from testbed.network.udp.endpoint import VehicleEndpoint, parse_address
     from testbed.sim.experiment import check_run_target
+    from testbed.sim.realtime import check_realtime_scenario
     from testbed.sim.realtime_run import StopFlag, vehicle_to_directory
 
     config = realtime_config(args)
@@ -141,6 +142,7 @@ def run(args: argparse.Namespace) -> int:
     seed = scenario.seed if args.seed is None else args.seed
     if isinstance(seed, bool) or seed < 0:
         raise BadInput(f"--seed: must be an integer >= 0, got {seed}")
+    check_realtime_scenario(scenario)
     if args.out is not None:
         check_run_target(args.out)
     flag = StopFlag()

@@ -67,6 +67,9 @@ def run_cloud(
         BadInput: a controller that cannot run over the wire, or a vehicle whose run does not
             match the scenario.
     """
+    from testbed.sim.realtime import check_realtime_scenario
+
+    check_realtime_scenario(scenario)
     controller = scenario.build_controller(controller_name)
     if controller.needs_oracle:
         raise BadInput(

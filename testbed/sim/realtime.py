@@ -39,7 +39,19 @@ from testbed.network.udp import protocol as P
 from testbed.network.udp.endpoint import REJECT_REASONS, VehicleEndpoint
 from testbed.sim.loop import RunLog, assemble_frame
 
-__all__ = ["RealtimeConfig", "RealtimeRun", "run_vehicle"]
+__all__ = ["RealtimeConfig", "RealtimeRun", "check_realtime_scenario", "run_vehicle"]
+
+
+def check_realtime_scenario(scenario: Scenario) -> None:
+    """:class:`BadInput` for a scenario the real-time transport cannot run yet."""
+    from testbed.errors import BadInput
+
+    if getattr(scenario, "speed_plan", None) is not None:
+        raise BadInput(
+            f"{scenario.name}: [speed]: a speed profile cannot run over UDP yet (the packet "
+            "format has the fields, the vehicle and cloud do not use them); run it with "
+            "--transport sim"
+        )
 
 
 @dataclass(frozen=True)
@@ -126,6 +138,7 @@ def run_vehicle(
             run, marked failed, with that reason.
         plant: a plant already built from the scenario (built here when None).
     """
+    check_realtime_scenario(scenario)
     n = scenario.n_steps
     dt = scenario.dt
     plant = plant if plant is not None else scenario.build_plant()

@@ -26,7 +26,7 @@ from testbed.errors import BadInput
 from testbed.network.udp.endpoint import VehicleEndpoint
 from testbed.sim.experiment import RunResult, check_run_target, default_run_dir, write_run_directory
 from testbed.sim.metrics import compute_metrics
-from testbed.sim.realtime import RealtimeConfig, run_vehicle
+from testbed.sim.realtime import RealtimeConfig, check_realtime_scenario, run_vehicle
 
 __all__ = ["StopFlag", "run_udp", "vehicle_to_directory"]
 
@@ -125,6 +125,7 @@ def run_udp(
     """
     if out_dir is not None:
         check_run_target(Path(out_dir))
+    check_realtime_scenario(scenario)
     if scenario.build_controller(controller_name).needs_oracle:
         raise BadInput(
             f"--controller {controller_name}: needs the inputs the actuator applied, which only "
