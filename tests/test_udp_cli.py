@@ -17,7 +17,7 @@ from testbed.cli import main
         (["vehicle", "paper-sim", "--rt-priority", "100"], "--rt-priority"),
         (["vehicle", "paper-sim", "--watchdog", "0"], "--watchdog"),
         (["cloud", "paper-sim", "--connect", "nowhere"], "--connect"),
-        (["cloud", "paper-sim", "-c", "nope", "--connect", "127.0.0.1:1"], "--controller"),
+        (["cloud", "paper-sim", "-c", "nope", "--connect", "127.0.0.1:1"], "--controller 'nope'"),
         (["run", "paper-sim", "-c", "gonzalez", "--transport", "udp"], "--controller gonzalez"),
         (["run", "paper-sim", "--transport", "udp", "--spawn"], "--spawn"),
         (["run", "speed-ramp", "--transport", "udp"], "[speed]"),

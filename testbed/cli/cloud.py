@@ -55,17 +55,12 @@ def run(args: argparse.Namespace) -> int:
     import signal
 
     from testbed.config import load_scenario
-    from testbed.errors import BadInput
     from testbed.network.udp.endpoint import parse_address
     from testbed.sim.cloud import run_cloud
 
     address = parse_address(args.connect, "--connect")
     scenario = load_scenario(args.scenario)
     name = args.controller or scenario.controllers[0]
-    if name not in CONTROLLER_NAMES:
-        raise BadInput(
-            f"--controller: unknown name {name!r}; allowed: {', '.join(CONTROLLER_NAMES)}"
-        )
     stopped: list[int] = []
     for s in (signal.SIGINT, signal.SIGTERM):
         signal.signal(s, lambda signum, _f: stopped.append(signum))

@@ -57,7 +57,7 @@ def run_cloud(
 
     Args:
         scenario: the scenario the controller is built from (gains, bounds, model, path).
-        controller_name: the controller (a name the factory knows).
+        controller_name: the controller, any name or reference the controller factory knows.
         address: the vehicle's (host, port).
         connect_timeout: how long to keep saying HELLO [s].
         silence_timeout: how long the vehicle may stay silent once the run started [s].
@@ -70,7 +70,10 @@ def run_cloud(
     from testbed.sim.realtime import check_realtime_scenario
 
     check_realtime_scenario(scenario)
-    controller = scenario.build_controller(controller_name)
+    try:
+        controller = scenario.build_controller(controller_name)
+    except ValueError as exc:  # the factory names what it knows
+        raise BadInput(f"--controller {controller_name!r}: {exc}") from None
     if controller.needs_oracle:
         raise BadInput(
             f"--controller {controller_name}: needs the inputs the actuator applied, which "
