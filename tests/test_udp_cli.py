@@ -42,3 +42,19 @@ def test_a_busy_port_is_bad_input(capsys, tmp_path):
             ["vehicle", "paper-sim", "--listen", f"127.0.0.1:{port}", "--out", str(tmp_path / "r")]
         )
     assert code == 2 and "cannot bind" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("downlink", "names"),
+    [({"apply": "arrival"}, "downlink.apply"), ({"compute": "measured"}, "downlink.compute")],
+)
+def test_downlink_options_of_the_simulated_loop_only_are_refused(downlink, names):
+    from testbed.config import load_scenario
+    from testbed.config.io import scenario_from_dict
+    from testbed.errors import BadInput
+    from testbed.sim.realtime import check_realtime_scenario
+
+    d = load_scenario("paper-sim").to_dict()
+    d["network"]["downlink"].update(rule="freshest", **downlink)
+    with pytest.raises(BadInput, match=names):
+        check_realtime_scenario(scenario_from_dict(d))

@@ -52,6 +52,17 @@ def check_realtime_scenario(scenario: Scenario) -> None:
             "format has the fields, the vehicle and cloud do not use them); run it with "
             "--transport sim"
         )
+    down = scenario.downlink
+    if getattr(down, "apply", "tick") != "tick":
+        raise BadInput(
+            f"{scenario.name}: network.downlink.apply: only 'tick' over UDP (the vehicle "
+            f"applies commands at its control ticks), got {down.apply!r}"
+        )
+    if getattr(down, "compute", None) == "measured":
+        raise BadInput(
+            f"{scenario.name}: network.downlink.compute: 'measured' is for the simulated loop; "
+            "over UDP the controller's real computing time is already on the path"
+        )
 
 
 @dataclass(frozen=True)
