@@ -475,3 +475,29 @@ def test_the_zeta_coordinates_certify_what_the_papers_z_coordinates_cannot(field
         )
     sol = _LmiProblem(z_form, "identity", 1e-7).solve(1.0)
     assert sol is None or recheck(z_form, sol[0], 1.0, None) >= 0
+
+
+@pytest.mark.parametrize(("h2o", "h2i"), [(7, 5), (10, 9), (7, 32)])
+def test_fast_simulator_matches_the_loop_in_the_state_formulation(sim4, aggressive, h2o, h2i):
+    m, g = sim4
+    K = aggressive if h2i == 9 else g.K
+    b = DelayRanges(4, h2o, 3, h2i)
+    drawn = []
+    loop = simulate_loop(m, K, g.L, b, [m] * 4, 600, 3, delays_out=drawn, formulation="state")
+    fast = simulate(
+        m.A, m.B, K, g.L, b, [(m.A, m.B)] * 4, 600, delays=tuple(drawn), formulation="state"
+    )
+    assert np.array_equal(fast.diverged, loop.diverged)
+    ok = ~loop.diverged
+    assert np.allclose(fast.mean_abs_y_L[ok], loop.mean_abs_y_L[ok], rtol=1e-6, atol=1e-9)
+    assert np.allclose(fast.final_norm[ok], loop.final_norm[ok], rtol=1e-5, atol=1e-9)
+
+
+def test_table2_at_h2i_32_diverges_only_in_the_papers_arithmetic(sim4):
+    # d^I ∈ [3, 32]: S = (A^-3 + A^-32)/2 carries 0.289^-32 ≈ 2e17 from the fast mode.
+    m, g = sim4
+    b, plants = DelayRanges(4, 7, 3, 32), [(m.A, m.B)] * 4
+    with np.errstate(all="ignore"):
+        paper = simulate(m.A, m.B, g.K, g.L, b, plants, n_steps=600, seed=1)
+    state = simulate(m.A, m.B, g.K, g.L, b, plants, n_steps=600, seed=1, formulation="state")
+    assert paper.diverged.all() and not state.diverged.any()

@@ -91,6 +91,35 @@ def _history_matrices(
     return np.array(ads), np.array(maps), hist
 
 
+def _state_matrices(
+    A: np.ndarray, B: np.ndarray, K: np.ndarray, L: np.ndarray, bounds: DelayRanges, law: str
+) -> tuple[np.ndarray, np.ndarray, int, np.ndarray, np.ndarray, np.ndarray]:
+    """The state formulation's maps, read from the controller, on [u(k-1) … u(k-H)].
+
+    Returns (A^d, the map from the history to x̄ − A^d y per d^O, H, the command's gain on x̂,
+    its coefficient of u(k), and one array whose row 0 is the command's row on the history and
+    rows 1… the observer model's ½ B (u(k−h1) + u(k−h2)) on it).
+    """
+    n = A.shape[0]
+    ctl = PredictorObserver(
+        LinearModelData(A, B.reshape(n), np.zeros(n)), K, L, bounds.output, bounds.input,
+        law=law, formulation="state",  # type: ignore[arg-type]
+    )  # fmt: skip
+    hist = max(ctl.window, bounds.h2_out + bounds.h2_in + 1)
+    rev = slice(None, None, -1)  # the controller's window is oldest first
+
+    def newest_first(w: np.ndarray) -> np.ndarray:
+        out = np.zeros((*w.shape[:-1], hist))
+        out[..., : w.shape[-1]] = w[..., rev]
+        return out
+
+    d_rows = list(bounds.output_delays)
+    ads = ctl.estimate_output[d_rows]
+    maps = newest_first(ctl.estimate_inputs[d_rows])
+    model_u = np.vstack([newest_first(ctl.command_inputs), newest_first(ctl.model_inputs)])
+    return ads, maps, hist, ctl.command_state, ctl.model_now, model_u
+
+
 def simulate(
     A: np.ndarray,
     B: np.ndarray,
@@ -103,6 +132,7 @@ def simulate(
     seed: int = 0,
     law: str = "s-inverse",
     delays: tuple[np.ndarray, np.ndarray] | None = None,
+    formulation: str = "paper",
 ) -> SimResult:
     """Run the predictor-observer on linear plants under random bounded delays, all seeds at once.
 
@@ -119,18 +149,25 @@ def simulate(
         law: ``s-inverse`` (u = K S⁻¹ Ẑ) or ``literal``.
         delays: (d^O, d^I), each (n_steps, n_seeds) integers within the bounds, to replay given
             delay sequences (e.g. those of a :func:`simulate_loop` run) instead of drawing them.
+        formulation: the predictor-observer's arithmetic, ``paper`` (Z with A^{-h}) or
+            ``state`` (the controller's maps without A^{-h}, docs/predictor-observer-numerics.md;
+            needed where the paper's loses its digits, e.g. Table 2 from h2^I ≈ 28).
     """
     n = A.shape[0]
     rng = np.random.default_rng(seed)
     n_s = len(plants)
     At = np.array([p[0] for p in plants])
     Bt = np.array([np.reshape(p[1], n) for p in plants])
-    S = predictor_scaling(A, bounds.h1_in, bounds.h2_in)
-    Kz = (np.reshape(K, (1, n)) @ (np.linalg.inv(S) if law == "s-inverse" else np.eye(n))).reshape(
-        n
-    )
-    F = S @ B.reshape(n)
-    ads, maps, hist = _history_matrices(A, B, bounds)
+    if formulation == "state":
+        ads, maps, hist, Kz, F, model_u = _state_matrices(A, B, K, L, bounds, law)
+    else:
+        S = predictor_scaling(A, bounds.h1_in, bounds.h2_in)
+        Kz = (
+            np.reshape(K, (1, n)) @ (np.linalg.inv(S) if law == "s-inverse" else np.eye(n))
+        ).reshape(n)
+        F = S @ B.reshape(n)
+        ads, maps, hist = _history_matrices(A, B, bounds)
+        model_u = None
     x0 = np.eye(n)[-1] if x0 is None else np.asarray(x0, dtype=float)
     # xs[j] = x(k - j); one row more than h2^O because a held sample can be one step older.
     depth = bounds.h2_out + 2
@@ -183,9 +220,14 @@ def simulate(
             start = usable & ~started
             z_hat = np.where(start[:, None], z_bar, z_hat)
             started |= start
-            u = np.where(started, z_hat @ Kz, 0.0)
+            if model_u is None:
+                u = np.where(started, z_hat @ Kz, 0.0)
+            else:  # the state formulation's command also reads the command history
+                u = np.where(started, z_hat @ Kz + u_hist[:, : model_u.shape[1]] @ model_u[0], 0.0)
             z_corr = z_hat @ a_minus_l.T + z_bar @ L.T
             z_next = np.where(usable[:, None], z_corr, z_hat @ A.T) + np.outer(u, F)
+            if model_u is not None:  # ½ B (u(k-h1) + u(k-h2)) from the history
+                z_next = z_next + u_hist[:, : model_u.shape[1]] @ model_u[1:].T
             z_hat = np.where(started[:, None], z_next, z_hat)
             u_all = np.concatenate([u[:, None], u_hist], axis=1)  # u_all[:, j] = u(k - j)
             read_in = k - d_in[k]
@@ -220,6 +262,7 @@ def simulate_loop(
     seed: int = 0,
     law: str = "s-inverse",
     delays_out: list[np.ndarray] | None = None,
+    formulation: str = "paper",
 ) -> SimResult:
     """The same experiment as :func:`simulate`, through :func:`testbed.sim.loop.run_closed_loop`.
 
@@ -242,6 +285,7 @@ def simulate_loop(
         delays_out: if given, receives the drawn delays d^O and d^I, each (n_steps, n_seeds)
             (the ``delay`` column of the channel logs; a run stopped early repeats its sequence),
             for replay in :func:`simulate`.
+        formulation: the predictor-observer's arithmetic, ``paper`` or ``state``.
     """
     from testbed.network.channel import ChannelConfig, DelayModel
     from testbed.plant.linear import InitialCondition, LinearPlant, SensorNoise
@@ -259,8 +303,9 @@ def simulate_loop(
     for i, pm in enumerate(plants):
         plant = LinearPlant(pm, straight(total=length), SensorNoise((0.0,) * 4), InitialCondition())
         ctl = PredictorObserver(
-            LinearModelData.of(model), K, L, bounds.output, bounds.input, law=ctl_law
-        )
+            LinearModelData.of(model), K, L, bounds.output, bounds.input, law=ctl_law,
+            formulation=formulation,  # type: ignore[arg-type]
+        )  # fmt: skip
         log = run_closed_loop(plant, ctl, up, down, n_steps, seed=seed + i, state_indices=idx)
         states = log.frame[cols].to_numpy()
         d, f = _diverged(states, 1.0, log.diverged or len(states) < n_steps)
@@ -318,6 +363,7 @@ def delay_map(
     law: str = "s-inverse",
     loop: tuple[LateralModel, list[LateralModel]] | None = None,
     progress: Callable[[int, int], None] | None = None,
+    formulation: str = "paper",
 ) -> list[MapCell]:
     """Certificate and simulation over a grid of (h2^O, h2^I); see the module docstring.
 
@@ -338,6 +384,8 @@ def delay_map(
         law: ``s-inverse`` (u = K S⁻¹ Ẑ) or ``literal``, for certificate and simulations.
         loop: (controller model, plant models) to also run :func:`simulate_loop` in every cell.
         progress: called with (cells done, cells in all) after each cell.
+        formulation: the simulated predictor-observer's arithmetic (``paper`` or ``state``);
+            the certificate does not depend on it (docs/predictor-observer-numerics.md).
     """
     cells = []
     n_cells = len(h2_out_values) * len(h2_in_values)
@@ -345,16 +393,22 @@ def delay_map(
         for h2i in h2_in_values:
             b = DelayRanges(h1_out, h2o, h1_in, h2i)
             cert = certify(A, B, K, L, b, unc, law=law, multipliers=multipliers, diagnose=False)
-            sim = simulate(A, B, K, L, b, plants, n_steps=n_steps, seed=seed, law=law)
+            sim = simulate(
+                A, B, K, L, b, plants, n_steps=n_steps, seed=seed, law=law,
+                formulation=formulation,
+            )  # fmt: skip
             loop_frac, agrees = float("nan"), None
             if loop is not None:
                 drawn: list[np.ndarray] = []
-                res = simulate_loop(loop[0], K, L, b, loop[1], n_steps, seed, law, drawn)
+                res = simulate_loop(
+                    loop[0], K, L, b, loop[1], n_steps, seed, law, drawn, formulation
+                )
                 loop_frac = res.diverged_fraction
                 # The loop's own delay draws replayed in the fast simulator, seed by seed.
                 twin = simulate(
-                    A, B, K, L, b, plants[: len(loop[1])], n_steps, law=law, delays=tuple(drawn)
-                )
+                    A, B, K, L, b, plants[: len(loop[1])], n_steps, law=law,
+                    delays=tuple(drawn), formulation=formulation,
+                )  # fmt: skip
                 agrees = bool(np.array_equal(twin.diverged, res.diverged))
             cells.append(
                 MapCell(

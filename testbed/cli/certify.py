@@ -158,6 +158,14 @@ def add_problem_arguments(parser: argparse.ArgumentParser) -> None:
         "literal (u = K Z, the paper's printed law)",
     )
     parser.add_argument(
+        "--formulation",
+        choices=("paper", "state"),
+        default="paper",
+        help="arithmetic of the predictor-observer simulated by --map: paper (Z with A^-h, the "
+        "default) or state (the same commands without A^-h, for long delays); the certificate "
+        "itself does not depend on it",
+    )
+    parser.add_argument(
         "--multipliers",
         choices=("identity", "diagonal"),
         default="identity",
@@ -369,6 +377,7 @@ def _map(args: argparse.Namespace, prob: Problem, K: np.ndarray) -> int:
         law=prob.law,
         loop=loop,
         progress=_map_progress,
+        formulation=args.formulation,
     )
     d = out_dir(args, prob, "delay-map")
     gains = prob.gains.name if args.lqr is None else f"dlqr Q={args.lqr[:-1]} R={args.lqr[-1]}"
