@@ -33,6 +33,7 @@ COMMANDS: tuple[tuple[str, str, str], ...] = (
     ("identify", "testbed.cli.identify", "identify the linear model from the plant or a log"),
     ("certify", "testbed.cli.certify", "check Theorem 1 + Lemma 1 for a scenario's gains"),
     ("design", "testbed.cli.design", "synthesise gains by cone complementarity"),
+    ("network", "testbed.cli.network", "statistics and model fits of delay traces"),
     ("vehicle", "testbed.cli.vehicle", "the vehicle in real time, serving a cloud over UDP"),
     ("cloud", "testbed.cli.cloud", "a controller serving a vehicle over UDP"),
 )

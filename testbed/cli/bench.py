@@ -22,6 +22,7 @@ TOPICS = (
     ("stability", "testbed.bench.stability"),
     ("recording", "testbed.bench.recording"),
     ("sweep", "testbed.bench.sweep"),
+    ("network", "testbed.bench.network"),
     ("realtime", "testbed.bench.realtime"),
 )
 

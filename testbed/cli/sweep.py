@@ -6,6 +6,7 @@ import argparse
 import sys
 
 from testbed.cli import options
+from testbed.errors import BadInput
 from testbed.outputs import check_out_dir, default_dir
 
 __all__ = ["register", "run"]
@@ -37,6 +38,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     options.add_recording(p, default="all")
     options.add_duration(p)
     options.add_no_progress(p)
+    p.add_argument(
+        "--grid",
+        action="append",
+        default=[],
+        metavar="KEY=V1,V2,...",
+        help="sweep a key of the scenario file over values (repeatable: every combination; one "
+        "scenario only), e.g. network.uplink.delay.high=5,7,9; adds grid.csv, grid.md, grid.png",
+    )
     p.set_defaults(func=run)
 
 
@@ -49,10 +58,20 @@ def run(args: argparse.Namespace) -> int:
 
     if args.out is not None:
         check_out_dir(args.out, accept=accept_sweep_dir, kind="sweep")
-    scenarios = [load_scenario(s) for s in args.scenarios]
+    points = []
+    if args.grid:
+        from testbed.sim.grid import expand_grid
+
+        if len(args.scenarios) != 1:
+            raise BadInput(f"--grid: sweeps one scenario, got {len(args.scenarios)}")
+        points = expand_grid(args.scenarios[0], args.grid)
+        scenarios = [p.scenario for p in points]
+    else:
+        scenarios = [load_scenario(s) for s in args.scenarios]
     if args.duration is not None:
         scenarios = [s.with_overrides(duration=args.duration) for s in scenarios]
-    out = args.out or default_dir("sweep", "+".join(s.name for s in scenarios))
+    label = points[0].scenario.name.rsplit(".g", 1)[0] + "-grid" if points else None
+    out = args.out or default_dir("sweep", label or "+".join(s.name for s in scenarios))
     summary = run_sweep(
         scenarios,
         args.controllers,
@@ -65,6 +84,11 @@ def run(args: argparse.Namespace) -> int:
     )
     write_reports(summary, out, {s.name: s for s in scenarios})
     print(report.table_text(report.summary_table(summary)))
+    if points:
+        from testbed.review.grid_report import write_grid_report
+
+        paths = write_grid_report(summary, {p.scenario.name: p.values for p in points}, out)
+        print(f"grid: {paths['csv']}, {paths['md']}, {paths['png']}")
     failed = summary[summary["status"] == "error"]
     for r in failed.itertuples(index=False):
         print(f"failed: {r.scenario} {r.controller} seed {r.seed}: {r.error}", file=sys.stderr)

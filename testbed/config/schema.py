@@ -791,7 +791,7 @@ class Scenario:
                 "control_period": float(n.control_period),
                 "uplink": channel_to_dict(n.uplink),
                 "downlink": channel_to_dict(n.downlink),
-                **({"clock": n.clock.to_dict()} if n.clock.active else {}),
+                "clock": n.clock.to_dict(),
             },
             "controller": ctl,
         }

@@ -288,10 +288,9 @@ class Channel:
         if self.rule == "freshest":
             # Packets bucketed by arrival step: at step k only the newest arrival can matter.
             self._newest_arriving = np.full(n_steps, -1, dtype=np.int64)
-            for stamp in np.flatnonzero(~self.lost):
-                a = self.arrival[stamp]
-                if a < n_steps and stamp > self._newest_arriving[a]:
-                    self._newest_arriving[a] = stamp
+            stamps = np.flatnonzero(~self.lost)
+            inside = stamps[self.arrival[stamps] < n_steps]
+            np.maximum.at(self._newest_arriving, self.arrival[inside], inside)
         else:
             # The delay belongs to the read at step k: it reads the sample stamped k - d_k.
             read = np.arange(n_steps, dtype=np.int64) - self.delay
@@ -335,6 +334,8 @@ class Channel:
         grid_len = n * self._sub
         self._grid = np.full((copies, n), grid_len, dtype=np.int64)
         self._newest = np.full(grid_len, -1, dtype=np.int64)
+        self._tick_max = np.full(n, -1, dtype=np.int64)
+        self._hold_row = np.full(self._sub, -1, dtype=np.int64)
         self._used_at = np.full(n, -1, dtype=np.int64)
         # For the log: the delay of the packet's first copy (what was drawn for it).
         self.delay = delay[0]
@@ -348,8 +349,12 @@ class Channel:
             self._init_rule()
             self.delay = delay[0]
             return
+        self._held_grid: np.ndarray | None = None
+        self._delivered = 0  # periods delivered so far
         if not self._measured:
             self._bucket(np.arange(n))
+            # Everything is known up front: the stamp held at every grid instant, at once.
+            self._held_grid = np.maximum.accumulate(self._newest)
 
     def _bucket(self, stamps: np.ndarray) -> None:
         """Put the packets ``stamps`` into the receiver's grid by arrival."""
@@ -361,6 +366,8 @@ class Channel:
         inside = g < self._newest.size
         stamp_grid = np.broadcast_to(stamps, g.shape)
         np.maximum.at(self._newest, g[inside], stamp_grid[inside])
+        # The newest stamp arriving in each control period (the fast path of deliver_period).
+        np.maximum.at(self._tick_max, g[inside] // self._sub, stamp_grid[inside])
 
     # -- sending and receiving -----------------------------------------------------------------
 
@@ -401,6 +408,10 @@ class Channel:
         if self.timed:
             if self._sub != 1:
                 return int(self.deliver_period(k)[0])
+            if self._held_grid is not None:
+                self.held = int(self._held_grid[k])
+                self._delivered = k + 1
+                return self.held
             newest = self._newest[k]
             if newest > self.held:
                 self.held = int(newest)
@@ -417,10 +428,20 @@ class Channel:
         """The stamps held at each of period ``k``'s physics steps (substeps,) int64.
 
         The receiver takes a packet at the first grid instant at or after its arrival (the
-        grid is the physics steps with ``apply = "arrival"``, the ticks otherwise).
+        grid is the physics steps with ``apply = "arrival"``, the ticks otherwise). The array
+        returned may be reused by the next call: copy it to keep it.
         """
         if not self.timed or self._sub == 1 or self.rule == "delay-line":
             return np.full(1, self.deliver(k), dtype=np.int64)
+        if self._held_grid is not None:
+            row = self._held_grid[k * self._sub : (k + 1) * self._sub]
+            self.held = int(row[-1])
+            self._delivered = k + 1
+            return row
+        if self._tick_max[k] <= self.held:  # nothing newer arrives in this period
+            if self._hold_row[0] != self.held:
+                self._hold_row.fill(self.held)
+            return self._hold_row
         seg = self._newest[k * self._sub : (k + 1) * self._sub]
         held = np.maximum.accumulate(np.maximum(seg, self.held))
         new = np.flatnonzero(held[1:] != held[:-1]) + 1
@@ -432,6 +453,16 @@ class Channel:
             self._used_at[stamp] = k * self._sub + int(j)
         self.held = int(held[-1])
         return held
+
+    def _mark_used(self) -> None:
+        """``used`` and the instant each stamp was taken, from the held stamps so far."""
+        grid = self._held_grid[: self._delivered * self._sub]  # type: ignore[index]
+        change = np.flatnonzero(np.diff(grid, prepend=-1) != 0)
+        change = change[grid[change] >= 0]
+        self.used[:] = False
+        self.used[grid[change]] = True
+        self._used_at[:] = -1
+        self._used_at[grid[change]] = change
 
     def effective_delay(self, k: int) -> int:
         """``k - stamp(held)``, or -1 while nothing has arrived."""
@@ -461,6 +492,8 @@ class Channel:
                     "used": self.used[:n],
                 }
             )
+        if self._held_grid is not None:
+            self._mark_used()
         copies = self.copy_delay.shape[0]
         frames = []
         end = self.n_steps * self._sub

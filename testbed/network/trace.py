@@ -3,7 +3,8 @@
 A trace is a CSV file with a header and either the columns ``send_time`` and ``delay``, or
 ``send_time`` and ``receive_time``, all in seconds (other columns are ignored). An empty cell or
 NaN in ``delay`` / ``receive_time`` marks a lost packet; send times must be finite and
-non-decreasing; delays must be >= 0.
+non-decreasing; delays must be >= 0. Lines starting with ``#`` are comments (the shipped
+synthetic trace says so in its first line).
 
 Replay (:class:`TraceReplay`): the packet a channel sends at time t (from the start of the run)
 gets the delay of the trace's last packet sent at or before ``first + offset + t`` (the trace
@@ -122,7 +123,7 @@ def load_trace(path: str | Path) -> Trace:
     if not p.is_file():
         raise BadInput(f"{where}: trace file not found")
     try:
-        frame = pd.read_csv(p, engine="c")
+        frame = pd.read_csv(p, engine="c", comment="#")
     except pd.errors.EmptyDataError:
         raise BadInput(
             f"{where}: the trace is empty (need a header and at least one row)"

@@ -1,0 +1,153 @@
+"""The report of a grid sweep: each metric against the swept value, per controller.
+
+:func:`write_grid_report` writes, in the sweep directory:
+
+* ``grid.csv`` — summary.csv with one column per swept key;
+* ``grid.md`` — per point and controller: the swept values, runs, diverged, median and IQR of
+  each metric (over the runs that did not diverge);
+* ``grid.png`` — one panel per metric: the median (line) and IQR (band) per controller against
+  the first swept key (the other keys, if any, as separate lines); a point where runs diverged
+  is marked with a red × at the top of the panel and the count of diverged runs.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from testbed.review.report import colour, save_figure
+
+__all__ = ["GRID_METRICS", "grid_frame", "grid_table", "write_grid_report"]
+
+GRID_METRICS = ("mean_abs_y_L", "max_abs_y_L", "mean_abs_psi_L", "mean_abs_u_cmd")
+
+
+def grid_frame(summary: pd.DataFrame, values: dict[str, dict[str, Any]]) -> pd.DataFrame:
+    """summary.csv with the swept values as columns (``values``: scenario name → key → value)."""
+    keys = list(next(iter(values.values())))
+    df = summary.copy()
+    for key in keys:
+        df[key] = [values.get(s, {}).get(key) for s in df["scenario"]]
+    return df
+
+
+def _diverged(df: pd.DataFrame) -> pd.Series:
+    return df["diverged"].astype(bool) | (df["status"] != "ok")
+
+
+def grid_table(frame: pd.DataFrame, keys: Sequence[str]) -> pd.DataFrame:
+    """Per point × controller: runs, diverged, median and IQR of each metric (ok runs)."""
+    rows = []
+    metrics = [m for m in GRID_METRICS if m in frame]
+    for (scenario, ctl), g in frame.groupby(["scenario", "controller"], sort=False):
+        row: dict[str, Any] = {k: g[k].iloc[0] for k in keys}
+        row.update(controller=ctl, runs=len(g), diverged=int(_diverged(g).sum()))
+        ok = g[~_diverged(g)]
+        for m in metrics:
+            x = pd.to_numeric(ok[m], errors="coerce").dropna()
+            row[f"{m}_median"] = float(x.median()) if len(x) else np.nan
+            row[f"{m}_iqr"] = float(x.quantile(0.75) - x.quantile(0.25)) if len(x) else np.nan
+        row["scenario"] = scenario
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _markdown(table: pd.DataFrame) -> str:
+    cols = list(table.columns)
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for r in table.itertuples(index=False):
+        cells = [f"{v:.4g}" if isinstance(v, float) else str(v) for v in r]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _positions(values: list[Any]) -> tuple[np.ndarray, list[str] | None]:
+    if all(isinstance(v, int | float) and not isinstance(v, bool) for v in values):
+        return np.asarray(values, dtype=float), None
+    labels = [str(v) for v in values]
+    order = list(dict.fromkeys(labels))
+    return np.array([order.index(v) for v in labels], dtype=float), order
+
+
+def grid_figure(frame: pd.DataFrame, keys: Sequence[str]) -> Any:
+    """The figure of :mod:`this module <testbed.review.grid_report>`."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    metrics = [m for m in GRID_METRICS if m in frame]
+    fig, axes = plt.subplots(1, len(metrics), figsize=(4.6 * len(metrics), 4.0), squeeze=False)
+    x_key, others = keys[0], list(keys[1:])
+    controllers = list(dict.fromkeys(frame["controller"]))
+    groups = frame.groupby(others, sort=False) if others else [((), frame)]
+    styles = ["-", "--", ":", "-."]
+    for ax, metric in zip(axes[0], metrics, strict=True):
+        top = 0.0
+        marks = []
+        for gi, (other, sub) in enumerate(groups):
+            other = other if isinstance(other, tuple) else (other,)
+            suffix = ", ".join(f"{k}={v}" for k, v in zip(others, other, strict=True))
+            for ci, ctl in enumerate(controllers):
+                c = sub[sub["controller"] == ctl]
+                if c.empty:
+                    continue
+                pts = list(dict.fromkeys(c[x_key]))
+                xs, labels = _positions(pts)
+                med, lo, hi, div = [], [], [], []
+                for p in pts:
+                    runs = c[c[x_key] == p]
+                    ok = pd.to_numeric(runs[~_diverged(runs)][metric], errors="coerce").dropna()
+                    med.append(ok.median() if len(ok) else np.nan)
+                    lo.append(ok.quantile(0.25) if len(ok) else np.nan)
+                    hi.append(ok.quantile(0.75) if len(ok) else np.nan)
+                    div.append(int(_diverged(runs).sum()))
+                order = np.argsort(xs)
+                xs, med, lo, hi = (
+                    xs[order],
+                    np.array(med)[order],
+                    np.array(lo)[order],
+                    np.array(hi)[order],
+                )
+                div = np.array(div)[order]
+                col = colour(ctl, ci)
+                label = ctl + (f" ({suffix})" if suffix else "")
+                ax.plot(xs, med, styles[gi % 4], marker="o", ms=3, color=col, label=label)
+                ax.fill_between(xs, lo, hi, color=col, alpha=0.18, lw=0)
+                top = max(top, np.nanmax(hi) if np.any(np.isfinite(hi)) else 0.0)
+                marks.extend((x, n, col) for x, n in zip(xs, div, strict=True) if n > 0)
+                if labels is not None:
+                    ax.set_xticks(range(len(labels)), [labels[i] for i in range(len(labels))])
+        for x, n, col in marks:
+            ax.plot([x], [1.0], "x", color="tab:red", ms=8, mew=2, clip_on=False,
+                    transform=ax.get_xaxis_transform())  # fmt: skip
+            ax.annotate(f"{n} div.", (x, 1.0), xycoords=("data", "axes fraction"),
+                        xytext=(0, 6), textcoords="offset points", ha="center", fontsize=7,
+                        color=col)  # fmt: skip
+        ax.set_xlabel(x_key)
+        ax.set_title(metric, fontsize=10, pad=16)
+        ax.grid(alpha=0.3)
+    axes[0][0].legend(fontsize=7, loc="upper left")
+    fig.suptitle(
+        "median and IQR over seeds (non-diverged runs); × = runs that diverged", fontsize=9
+    )
+    fig.tight_layout()
+    return fig
+
+
+def write_grid_report(
+    summary: pd.DataFrame, values: dict[str, dict[str, Any]], out: Path
+) -> dict[str, Path]:
+    """Write grid.csv, grid.md and grid.png into ``out``; returns their paths."""
+    keys = list(next(iter(values.values())))
+    frame = grid_frame(summary, values)
+    paths = {"csv": out / "grid.csv", "md": out / "grid.md", "png": out / "grid.png"}
+    frame.to_csv(paths["csv"], index=False)
+    table = grid_table(frame, keys)
+    paths["md"].write_text("# Grid sweep\n\n" + _markdown(table.drop(columns="scenario")))
+    save_figure(grid_figure(frame, keys), paths["png"])  # closes the figure
+    return paths
