@@ -31,7 +31,7 @@ from testbed.review.recording import (
     spawn_viewer,
     write_recording,
 )
-from testbed.review.style import VIEWER_BACKGROUND, contrast_ratio
+from testbed.review.style import COLORS, VIEWER_BACKGROUND, contrast_ratio
 from testbed.sim.loop import RunLog, run_closed_loop
 
 N_STEPS = 100
@@ -125,6 +125,14 @@ def _content(file: Path) -> list[tuple[str, bool, pa.Table]]:
     return sorted(items, key=lambda item: (item[0], item[1]))
 
 
+def _logged(pattern: str, summary: dict[str, int]) -> bool:
+    """Whether an entity (or, for ``path/**``, any entity under ``path``) is in the file."""
+    if pattern.endswith("/**"):
+        root = "/" + pattern[:-3]
+        return any(e == root or e.startswith(root + "/") for e in summary)
+    return f"/{pattern}" in summary
+
+
 def test_every_entity_the_blueprint_shows_is_in_the_file(run4: RunLog, rrd4: Path) -> None:
     summary = read_recording_summary(rrd4)
     shown = read_blueprint_contents(rrd4)
@@ -132,7 +140,7 @@ def test_every_entity_the_blueprint_shows_is_in_the_file(run4: RunLog, rrd4: Pat
     expected = {p for paths in layout.values() for p in paths}
     # The blueprint written into the file is the layout, and everything it shows was logged.
     assert set(shown) == expected
-    missing = [p for p in shown if f"/{p}" not in summary]
+    missing = [p for p in shown if not _logged(p, summary)]
     assert not missing
     assert {"World", "Run", "Delays [steps]", "Steering [rad]"} <= set(layout)
     assert "Events" not in layout  # nothing happened in this run
@@ -151,7 +159,7 @@ def test_row_counts_follow_the_run(run4: RunLog, rrd4: Path) -> None:
     n = len(df)
     assert n == N_STEPS
     summary = read_recording_summary(rrd4)
-    for name in ("world/vehicle", "steering/u_cmd", "steering/u_applied", "steering/steer"):
+    for name in ("world/car/chassis", "world/car/wheel_fl", "world/trajectory", "steering/steer"):
         assert summary[f"/{name}"] == n
     for s in STATE_NAMES_4:
         assert summary[f"/states/{s}/actual"] == n
@@ -163,7 +171,7 @@ def test_row_counts_follow_the_run(run4: RunLog, rrd4: Path) -> None:
         assert summary[f"/controller/{s}/predicted"] == int(df[f"pred_{s}"].notna().sum())
     assert summary["/delays/d_O"] == int(np.count_nonzero(df.d_O >= 0))
     assert summary["/delays/d_I"] == int(np.count_nonzero(df.d_I >= 0))
-    for static in ("world/reference", "world/road/edges", "world/road/lanes", "world/trajectory"):
+    for static in ("world/reference", "world/road/edges", "world/road/lanes", "world/road/surface"):
         assert summary[f"/{static}"] == 1
 
 
@@ -189,20 +197,133 @@ def test_states_are_aligned_on_the_actuator_time_line(run4: RunLog, rrd4: Path) 
     np.testing.assert_allclose(meas["sim_time"] * 1e-9, df.time.to_numpy()[j], atol=1e-9)
 
 
-def test_vehicle_box_has_the_body_dimensions_and_follows_the_pose(run4: RunLog, rrd4: Path) -> None:
-    body = load_vehicle("hatchback").body
-    chunk = next(
-        c for c in RrdReader(rrd4).stream().to_chunks() if c.entity_path == "/world/vehicle/body"
+def _static(file: Path, entity: str) -> pa.RecordBatch:
+    return next(
+        c.to_record_batch()
+        for c in RrdReader(file).stream().to_chunks()
+        if c.entity_path == entity and c.is_static
     )
-    batch = chunk.to_record_batch()
-    half = np.asarray(batch.column("Boxes3D:half_sizes").to_pylist()[0][0])
-    np.testing.assert_allclose(half, [body.length / 2, body.width / 2, body.height / 2])
-    pose = _temporal(rrd4, "/world/vehicle")
-    np.testing.assert_allclose(
-        pose["translation"][:, :2], run4.frame[["pos_x", "pos_y"]], rtol=1e-6
+
+
+def _yaw(q: np.ndarray) -> np.ndarray:
+    """Yaw of x-y-z-w quaternions (n, 4)."""
+    x, y, z, w = q.T
+    return np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+def _rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Vectors (n, 3) rotated by x-y-z-w quaternions (n, 4)."""
+    u, w = q[:, :3], q[:, 3:]
+    return v + 2.0 * np.cross(u, np.cross(u, v) + w * v)
+
+
+def test_car_is_the_mujoco_suv_posed_every_step(run4: RunLog, rrd4: Path) -> None:
+    import mujoco
+
+    from testbed.plant.suv import build_model
+
+    vehicle = load_vehicle("hatchback")
+    model = build_model(vehicle)
+    chassis = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "chassis")
+    visual = [
+        g
+        for g in range(model.ngeom)
+        if model.geom_bodyid[g] == chassis and model.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX
+    ]
+    # The chassis's boxes are the model's own visual geoms, at their poses in the body.
+    batch = _static(rrd4, "/world/car/chassis/boxes")
+    half = np.asarray(batch.column("Boxes3D:half_sizes").to_pylist()[0])
+    centers = np.asarray(batch.column("Boxes3D:centers").to_pylist()[0])
+    np.testing.assert_allclose(half, model.geom_size[visual], rtol=1e-6)
+    np.testing.assert_allclose(centers, model.geom_pos[visual], atol=1e-6)
+    df = run4.frame
+    pose = _temporal(rrd4, "/world/car/chassis")
+    assert len(pose["step"]) == len(df)
+    np.testing.assert_allclose(pose["translation"][:, :2], df[["pos_x", "pos_y"]], rtol=1e-6)
+    np.testing.assert_allclose(pose["translation"][:, 2], vehicle.body.cg_height, rtol=1e-6)
+    np.testing.assert_allclose(np.unwrap(_yaw(pose["quaternion"])), np.unwrap(df.yaw), atol=1e-6)
+    # Every geom's world pose at every step: the chassis's pose applied to the geom's.
+    world = pose["translation"][:, None, :] + np.stack(
+        [_rotate(pose["quaternion"], np.broadcast_to(c, (len(df), 3))) for c in centers], axis=1
     )
-    yaw = 2 * np.arctan2(pose["quaternion"][:, 2], pose["quaternion"][:, 3])
-    np.testing.assert_allclose(np.unwrap(yaw), np.unwrap(run4.frame.yaw), atol=1e-6)
+    data = mujoco.MjData(model)
+    from testbed.review.car import car_joints
+
+    joints = car_joints(
+        vehicle, df[["pos_x", "pos_y"]].to_numpy(), df.yaw.to_numpy(), df.r.to_numpy(),
+        df.steer.to_numpy(), run4.meta["dt"], model,
+    )  # fmt: skip
+    for k in (0, len(df) // 2, len(df) - 1):
+        data.qpos[:] = joints.qpos[k]
+        mujoco.mj_kinematics(model, data)
+        np.testing.assert_allclose(world[k], data.geom_xpos[visual], atol=1e-5)
+    # The wheels stay on the ground, the body rolls with the lateral acceleration, and the
+    # front wheels steer by the logged road-wheel angle.
+    for c in ("fl", "fr", "rl", "rr"):
+        wheel = _temporal(rrd4, f"/world/car/wheel_{c}")
+        np.testing.assert_allclose(wheel["translation"][:, 2], vehicle.body.wheel_radius, atol=1e-3)
+    fl = _temporal(rrd4, "/world/car/wheel_fl")["quaternion"]
+    fr = _temporal(rrd4, "/world/car/wheel_fr")["quaternion"]
+
+    def heading(q: np.ndarray) -> np.ndarray:
+        # The axle (the wheel's y axis) does not turn with the spin.
+        axle = _rotate(q, np.broadcast_to([0.0, 1.0, 0.0], (len(q), 3)))
+        return np.unwrap(np.arctan2(-axle[:, 0], axle[:, 1]))
+
+    steer = (heading(fl) + heading(fr)) / 2 - np.unwrap(df.yaw.to_numpy())
+    busy = np.abs(df.steer.to_numpy()) > 0.01
+    assert np.count_nonzero(busy) > 10
+    np.testing.assert_allclose(steer[busy], df.steer.to_numpy()[busy], atol=0.02)
+
+
+def test_ghosts_sit_at_the_delayed_and_predicted_states_on_the_path(
+    run4: RunLog, rrd4: Path
+) -> None:
+    df = run4.frame
+    l_s = load_vehicle("hatchback").lateral.l_s
+
+    def placed(step: int, psi: float, y: float) -> tuple[float, float, float]:
+        s = PATH.project(float(df.pos_x.iloc[step]), float(df.pos_y.iloc[step])).s
+        x, yy, heading = PATH.pose_at(s, y - l_s * np.sin(psi))
+        return x, yy, heading + psi
+
+    pred = _temporal(rrd4, "/world/ghost/predicted")
+    applied = df.cmd_applied_step.to_numpy()
+    rows = np.flatnonzero((applied >= 0) & df.pred_y_L.notna().to_numpy())
+    by_step = {int(applied[k]): k for k in rows}
+    assert len(pred["step"]) == len(by_step) > 50
+    for i, j in enumerate(pred["step"]):
+        k = by_step[int(j)]
+        x, y, yaw = placed(int(j), df.pred_psi_L.iloc[k], df.pred_y_L.iloc[k])
+        np.testing.assert_allclose(pred["translation"][i, :2], [x, y], atol=1e-6)
+        assert abs(_yaw(pred["quaternion"][i : i + 1])[0] - yaw) < 1e-6
+    delayed = _temporal(rrd4, "/world/ghost/delayed")
+    stamp = df.cmd_stamp.to_numpy()
+    for i, j in enumerate(delayed["step"]):
+        k = int(stamp[j])
+        x, y, _ = placed(k, df.meas_psi_L.iloc[k], df.meas_y_L.iloc[k])
+        np.testing.assert_allclose(delayed["translation"][i, :2], [x, y], atol=1e-6)
+    # See-through, in the colours of their meaning.
+    for kind in ("delayed", "predicted"):
+        batch = _static(rrd4, f"/world/ghost/{kind}/boxes")
+        packed = int(batch.column("Boxes3D:colors").to_pylist()[0][0])
+        assert (packed >> 8 & 255, packed >> 16 & 255, packed >> 24 & 255) == (
+            COLORS[kind][2],
+            COLORS[kind][1],
+            COLORS[kind][0],
+        ) and (packed & 255) < 128
+
+
+def test_road_is_drawn_only_over_the_driven_range(run4: RunLog, rrd4: Path) -> None:
+    x = run4.frame.pos_x.to_numpy()
+    for entity in ("/world/road/edges", "/world/road/lanes", "/world/reference"):
+        strips = _static(rrd4, entity).column("LineStrips3D:strips").to_pylist()[0]
+        xs = np.concatenate([np.asarray(s)[:, 0] for s in strips])
+        assert xs.min() > x.min() - 45 and xs.max() < x.max() + 70, entity
+    # Lane lines are dashed: many short strips, 6 m long at most.
+    dashes = _static(rrd4, "/world/road/lanes").column("LineStrips3D:strips").to_pylist()[0]
+    lengths = [np.sum(np.hypot(*np.diff(np.asarray(d)[:, :2], axis=0).T)) for d in dashes]
+    assert len(dashes) > 10 and max(lengths) <= 6.0 + 1e-6
 
 
 def test_same_runlog_gives_the_same_content(run4: RunLog, rrd4: Path, tmp_path: Path) -> None:
@@ -234,7 +355,7 @@ def test_three_state_run_leaves_out_beta_predictions(tmp_path: Path) -> None:
     assert summary["/states/y_L/predicted"] == _n_predicted(run.frame, "y_L") > 0
     shown = read_blueprint_contents(out)
     assert "states/beta/predicted" not in shown
-    assert all(f"/{p}" in summary for p in shown)
+    assert all(_logged(p, summary) for p in shown)
 
 
 def test_diverged_runs_record_what_there_is(tmp_path: Path) -> None:
@@ -243,11 +364,11 @@ def test_diverged_runs_record_what_there_is(tmp_path: Path) -> None:
     assert one.diverged and len(one.frame) == 1
     out = write_recording(one, PATH, tmp_path / "one.rrd")
     summary = read_recording_summary(out)
-    assert summary["/world/vehicle"] == 1
+    assert summary["/world/car/chassis"] == 1
     assert summary["/states/y_L/actual"] == 1
     assert "/states/y_L/predicted" not in summary  # no command reached the actuator
-    assert "/world/trajectory" not in summary  # a single point is no line
-    assert all(f"/{p}" in summary for p in read_blueprint_contents(out))
+    assert summary["/world/trajectory"] == 1
+    assert all(_logged(p, summary) for p in read_blueprint_contents(out))
     # An LQR with three times its gain against 8-step delays each way oscillates out of the
     # lane and is stopped part-way.
     bad = _run(controller="lqr", gain_scale=3.0, delay=((8, 8), (8, 8)), n_steps=200)
@@ -379,3 +500,38 @@ def test_run_panel_names_scenario_gains_bounds_and_metrics(tmp_path: Path) -> No
     assert f"{s.gains.K[0, 0]:.4g}" in text and "K_lqr" in text
     assert f"mean |y_L|: {result.metrics['mean_abs_y_L']:.4f} m" in text
     assert "linear-sim · proposed · seed 0" in text and "Colour key" in text
+
+
+def test_sweep_summary_has_every_run_on_one_time_line(tmp_path: Path) -> None:
+    from testbed.cli import main
+    from testbed.cli.view import recording_of
+
+    out = tmp_path / "sweep"
+    code = main(
+        ["sweep", "linear-sim", "--controllers", "lqr,proposed", "--seeds", "2", "--duration",
+         "1.0", "--out", str(out), "--no-rerun", "--no-progress", "--workers", "1"]
+    )  # fmt: skip
+    assert code == 0
+    rrd = out / "summary.rrd"
+    assert recording_of(out) == rrd
+    summary = read_recording_summary(rrd)
+    for c in ("lqr", "proposed"):
+        for seed in (0, 1):
+            for state in ("y_L", "psi_L"):
+                assert summary[f"/sweep/linear-sim/{c}/seed{seed}/{state}"] == 20
+    views = read_blueprint_views(rrd)
+    views.pop("panels")
+    colors = read_series_colors(rrd)
+    plots = [v for v in views.values() if v["kind"] == "TimeSeries"]
+    assert len(plots) == 2 and all(v["time_link"] == "LinkToGlobal" for v in plots)
+    for view in plots:
+        shown = [colors[p] for p in view["contents"]]
+        assert len(shown) == 4 and len(set(shown)) == 4
+        assert all(contrast_ratio(c, VIEWER_BACKGROUND) >= 3.0 for c in shown)
+
+
+def test_view_names_what_it_cannot_open(tmp_path: Path) -> None:
+    from testbed.cli import main
+
+    assert main(["view", str(tmp_path)]) == 2
+    assert main(["view", str(tmp_path / "missing")]) == 2

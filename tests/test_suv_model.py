@@ -154,3 +154,48 @@ def test_mjcf_that_does_not_parse_names_the_file(cs55, tmp_path):
     path.write_text("<mujoco><worldbody><body></mujoco>")
     with pytest.raises(ValueError, match=r"garbled\.xml.*failed to load"):
         suv.build_model(cs55, path)
+
+
+@pytest.mark.parametrize("name", ["cs55", "hatchback"])
+def test_visual_body_is_massless_contactless_and_in_one_piece(name):
+    from testbed.config.params import load_vehicle
+    from testbed.plant.suv_visual import CHASSIS_GEOMS
+
+    vehicle = load_vehicle(name)
+    model = suv.build_model(vehicle)
+    lay = suv.layout(vehicle)
+    chassis = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "chassis")
+    # The visual geoms change neither mass nor contacts: the body masses are the layout's.
+    assert model.body_mass[chassis] == pytest.approx(lay.chassis_mass)
+    visual = [g for g in range(model.ngeom) if model.geom_group[g] == 2]
+    assert len(visual) >= 30
+    assert not np.any(model.geom_contype[visual]) and not np.any(model.geom_conaffinity[visual])
+    # No floating parts: every chassis box touches another one (boxes in the chassis frame,
+    # the slanted windscreen by its bounding box), and together they form one piece.
+    boxes = {}
+    for n in CHASSIS_GEOMS:
+        g = model.geom(n)
+        rot = bool(np.any(np.abs(np.array(g.quat[1:])) > 1e-9))
+        half = np.array(g.size) + (0.05 if rot else 0.0)
+        boxes[n] = (np.array(g.pos) - half, np.array(g.pos) + half)
+
+    def touch(a, b, tol=1e-6):
+        return bool(
+            np.all(boxes[a][0] <= boxes[b][1] + tol) and np.all(boxes[b][0] <= boxes[a][1] + tol)
+        )
+
+    seen, todo = {"body_centre"}, ["body_centre"]
+    while todo:
+        a = todo.pop()
+        for b in boxes:
+            if b not in seen and touch(a, b):
+                seen.add(b)
+                todo.append(b)
+    assert seen == set(boxes)
+    # The glasshouse stands on the belt line (the cabin used to float 0.3 m above the body).
+    glass, lower = model.geom("glasshouse"), model.geom("body_centre")
+    assert glass.pos[2] - glass.size[2] == pytest.approx(lower.pos[2] + lower.size[2], abs=1e-9)
+    # The wheels sit in their arches: the arch is wider and higher than the tyre.
+    arch = model.geom("arch_top_front")
+    assert arch.size[0] > vehicle.body.wheel_radius
+    assert arch.pos[2] - arch.size[2] > 2 * vehicle.body.wheel_radius - vehicle.body.cg_height

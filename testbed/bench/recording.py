@@ -48,11 +48,14 @@ def bench_write(runlog: RunLog, path: ReferencePath, repeat: int = 7) -> list[Be
         repeat: number of writes; the median is reported.
 
     Returns:
-        Write time [ms] (goal: well under a second for 400 steps) and file size [KiB].
+        Write time [ms] and file size [KiB] of a recording with the car's geometry, its ghosts
+        and the road (goals for 400 steps: under 100 ms, under 2 MiB). The car's MuJoCo model
+        is compiled once per parameter set and cached, so the first write is not counted.
     """
     times = []
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "recording.rrd"
+        write_recording(runlog, path, out)  # compiles and caches the car's model
         for _ in range(repeat):
             t0 = time.perf_counter()
             write_recording(runlog, path, out)
@@ -60,8 +63,9 @@ def bench_write(runlog: RunLog, path: ReferencePath, repeat: int = 7) -> list[Be
         size = out.stat().st_size
     ms = 1e3 * float(np.median(times))
     n = len(runlog.frame)
-    how = f"median of {repeat} write_recording calls, {n}-step run"
+    how = f"median of {repeat} write_recording calls, {n}-step run, car geometry and road"
+    kib = size / 1024
     return [
-        BenchRow(f"recording write ({n} steps)", ms, "ms", "<= 250 ms", ms <= 250.0, how),
-        BenchRow(f"recording size ({n} steps)", size / 1024, "KiB", "", None, how),
+        BenchRow(f"recording write ({n} steps)", ms, "ms", "< 100 ms", ms < 100.0, how),
+        BenchRow(f"recording size ({n} steps)", kib, "KiB", "< 2048 KiB", kib < 2048, how),
     ]

@@ -29,6 +29,7 @@ COMMANDS: tuple[tuple[str, str, str], ...] = (
     ("sweep", "testbed.cli.sweep", "many runs in parallel (local processes or Dask)"),
     ("reproduce", "testbed.cli.reproduce", "re-run the paper's experiments"),
     ("list", "testbed.cli.listing", "list shipped scenarios, controllers, parameter sets"),
+    ("view", "testbed.cli.view", "open a run or a sweep in the Rerun viewer"),
     ("bench", "testbed.cli.bench", "performance figures as a table"),
     ("identify", "testbed.cli.identify", "identify the linear model from the plant or a log"),
     ("certify", "testbed.cli.certify", "check Theorem 1 + Lemma 1 for a scenario's gains"),

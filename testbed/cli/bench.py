@@ -21,6 +21,7 @@ TOPICS = (
     ("plant", "testbed.bench.plant"),
     ("stability", "testbed.bench.stability"),
     ("recording", "testbed.bench.recording"),
+    ("video", "testbed.bench.video"),
     ("sweep", "testbed.bench.sweep"),
     ("network", "testbed.bench.network"),
     ("realtime", "testbed.bench.realtime"),

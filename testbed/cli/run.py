@@ -5,12 +5,15 @@ Examples::
     testbed run paper-sim --controller proposed --seed 3
     testbed run my-scenario.toml --controller lqr --out runs/try1 --no-rerun
     testbed run linear-sim --controller mpc --duration 5 --spawn
+    testbed run paper-sim --controller proposed --video proposed.mp4
+    testbed run paper-sim --controller proposed --viewer
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 from typing import Any
 
 from controllers.factory import CONTROLLER_NAMES
@@ -59,6 +62,20 @@ def register(sub: argparse._SubParsersAction) -> None:
     options.add_out(p, "default: runs/<time>-<scenario>-<controller>-s<seed>")
     options.add_recording(p, default="all")
     p.add_argument("--spawn", action="store_true", help="open the Rerun viewer on the recording")
+    p.add_argument(
+        "--viewer",
+        action="store_true",
+        help="watch the SUV drive the run in MuJoCo's viewer (the run replayed, the viewer "
+        "synced once per control step at real time; needs a display)",
+    )
+    p.add_argument(
+        "--video",
+        type=Path,
+        default=None,
+        metavar="FILE.mp4",
+        help="render the run to an MP4: offscreen MuJoCo (MUJOCO_GL=egl unless set), chase "
+        "camera, overlay of t, y_L and the delays",
+    )
     options.add_duration(p)
     p.add_argument(
         "--plant", choices=("linear", "mujoco"), default=None, help="override the plant kind"
@@ -93,6 +110,16 @@ def format_metrics(metrics: dict[str, Any]) -> str:
 def run(args: argparse.Namespace) -> int:
     """Run the scenario; 0 when the run completed (diverged or not), 1 when it failed."""
     from testbed.config import load_scenario
+    from testbed.errors import BadInput
+
+    if args.video is not None:
+        if args.video.suffix.lower() != ".mp4":
+            raise BadInput(f"--video {args.video}: must name an .mp4 file")
+        if not args.video.parent.is_dir():
+            raise BadInput(f"--video {args.video}: directory {args.video.parent} does not exist")
+        from testbed.review.video import select_gl
+
+        select_gl()  # before anything imports MuJoCo
     from testbed.sim.experiment import check_run_target, run_scenario
 
     if args.out is not None:
@@ -103,6 +130,8 @@ def run(args: argparse.Namespace) -> int:
     controller = args.controller or scenario.controllers[0]
     seed = scenario.seed if args.seed is None else args.seed
     if args.transport == "udp":
+        if args.viewer or args.video is not None:
+            raise BadInput("--viewer, --video: not available with --transport udp")
         return _run_udp(args, scenario, controller, seed)
     result = run_scenario(scenario, controller, seed, args.out, rerun=args.rerun != "none")
     m = result.metrics
@@ -115,15 +144,47 @@ def run(args: argparse.Namespace) -> int:
     if m.get("recording", "").startswith(("failed", "skipped: testbed")):
         print(f"recording: {m['recording']}", file=sys.stderr)
     print(f"wrote {result.out_dir}")
+    rrd = result.out_dir / "recording.rrd"
+    if rrd.is_file():
+        print(f"open the recording with: testbed view {result.out_dir}")
+    status = 1 if m.get("status") == "error" else 0
     if args.spawn:
         from testbed.review.recording import spawn_viewer
 
-        rrd = result.out_dir / "recording.rrd"
         if args.rerun == "none" or not rrd.is_file():
             print("--spawn: no recording to open (--no-rerun, or it was not written)")
         elif spawn_viewer(rrd):
             print(f"--spawn: opened the Rerun viewer on {rrd}")
-    return 1 if m.get("status") == "error" else 0
+    if args.video is not None or args.viewer:
+        status = max(status, _watch(args, scenario, result))
+    return status
+
+
+def _watch(args: argparse.Namespace, scenario: Any, result: Any) -> int:
+    """The video and the MuJoCo viewer of a finished run; 1 when one could not be made."""
+    from testbed.review import video
+
+    if len(result.runlog.frame) == 0:
+        print("--video, --viewer: the run produced no steps", file=sys.stderr)
+        return 1
+    status = 0
+    if args.video is not None:
+        try:
+            stats = video.render_video(result.runlog, scenario.path, scenario.vehicle, args.video)
+        except RuntimeError as exc:
+            print(f"--video: {exc}", file=sys.stderr)
+            status = 1
+        else:
+            print(
+                f"video: {stats.file} ({stats.frames} frames at {stats.fps:g} fps, rendered in "
+                f"{stats.seconds:.1f} s)\nopen it with: xdg-open {stats.file}"
+            )
+    if args.viewer:
+        problem = video.watch(result.runlog, scenario.path, scenario.vehicle)
+        if problem is not None:
+            print(f"--viewer: {problem}", file=sys.stderr)
+            status = 1
+    return status
 
 
 def _run_udp(args: argparse.Namespace, scenario: Any, controller: str, seed: int) -> int:

@@ -82,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
         rerun=options.recording(args),
         progress=not args.no_progress,
     )
-    write_reports(summary, out, {s.name: s for s in scenarios})
+    written = write_reports(summary, out, {s.name: s for s in scenarios})
     print(report.table_text(report.summary_table(summary)))
     if points:
         from testbed.review.grid_report import write_grid_report
@@ -93,4 +93,6 @@ def run(args: argparse.Namespace) -> int:
     for r in failed.itertuples(index=False):
         print(f"failed: {r.scenario} {r.controller} seed {r.seed}: {r.error}", file=sys.stderr)
     print(f"sweep directory: {out}")
+    if "summary_rrd" in written:
+        print(f"open every run's y_L and ψ_L with: testbed view {out}")
     return 1 if len(failed) else 0

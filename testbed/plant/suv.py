@@ -28,6 +28,7 @@ import numpy as np
 
 from testbed.config.params import ASSETS, VehicleParams
 from testbed.plant.road import ReferencePath
+from testbed.plant.suv_visual import visual_geoms
 from testbed.plant.tyre import TyreMode
 
 __all__ = [
@@ -269,16 +270,12 @@ def shape_spec(
     chassis.ipos = lay.chassis_com
     chassis.iquat = [1.0, 0.0, 0.0, 0.0]
     chassis.inertia = lay.chassis_inertia
-    # Visual body: a lower box over the wheelbase and a glasshouse, sized by the set.
-    centre_x = (vehicle.lateral.l_f - vehicle.lateral.l_r) / 2
-    floor = body.wheel_radius - body.cg_height
-    lower = _need(spec.geom("body_lower"), "geom", "body_lower")
-    lower.size = [body.length / 2, body.width / 2, 0.15 * body.height]
-    lower.pos = [centre_x, 0.0, floor + 0.15 * body.height + 0.1]
-    upper = _need(spec.geom("body_upper"), "geom", "body_upper")
-    upper.size = [0.33 * body.length, 0.475 * body.width, 0.125 * body.height]
-    upper.pos = [centre_x - 0.1 * body.length, 0.0, floor + 0.7 * body.height]
-
+    # The visual body (massless, no contacts): placed and sized by the set.
+    for name, placement in visual_geoms(vehicle).items():
+        geom = _need(spec.geom(name), "geom", name)
+        geom.pos = placement.pos
+        geom.size = placement.size
+        geom.quat = placement.quat
     roll = roll_stiffness(vehicle, lay)
     for name, rate in zip(("antiroll_front", "antiroll_rear"), roll.bar_rates, strict=True):
         bar = _need(spec.tendon(name), "tendon", name)

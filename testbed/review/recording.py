@@ -50,7 +50,6 @@ import shutil
 import subprocess
 import sys
 import uuid
-from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -59,11 +58,20 @@ import rerun as rr
 import rerun.blueprint as rrb
 from rerun.chunk import RrdReader
 
-from testbed.config.params import BodyParams, VehicleParams
+from testbed.config.params import VehicleParams, load_vehicle
 from testbed.plant.lateral_model import STATE_NAMES_4
 from testbed.plant.road import ReferencePath
+from testbed.review.car import car_geometry, car_poses
 from testbed.review.panel import Event, run_events, run_panel_markdown
-from testbed.review.style import COLORS
+from testbed.review.style import COLORS, GHOST_ALPHA, WORLD_COLORS
+from testbed.review.world import (
+    driven_anchors,
+    preview_points,
+    ribbon_mesh,
+    road_scene,
+    state_pose,
+    stations,
+)
 from testbed.sim.loop import RunLog
 
 __all__ = [
@@ -216,13 +224,38 @@ def _time_series_view(title: str, contents: list[str], n_steps: int) -> Any:
     )
 
 
-def _world_view(contents: list[str]) -> Any:
-    return _with_id(
-        rrb.Spatial3DView(name=WORLD_VIEW, origin="world", contents=contents), WORLD_VIEW
+CAR_ENTITY = "/world/car/chassis/boxes"
+
+
+def _world_view(contents: list[str], start: tuple[float, float, float]) -> Any:
+    # The eye follows the car (Rerun keeps the eye's offset to the tracked entity), starting
+    # behind and above it.
+    x, y, yaw = start
+    eye = rrb.EyeControls3D(
+        kind=rrb.Eye3DKind.Orbital,
+        position=(
+            x - 12.0 * np.cos(yaw) - 5.0 * np.sin(yaw),
+            y - 12.0 * np.sin(yaw) + 5.0 * np.cos(yaw),
+            6.0,
+        ),
+        look_target=(x, y, 0.8),
+        eye_up=(0.0, 0.0, 1.0),
+        tracking_entity=CAR_ENTITY,
     )
+    view = rrb.Spatial3DView(
+        name=WORLD_VIEW,
+        origin="world",
+        contents=contents,
+        eye_controls=eye,
+        background=rrb.Background(kind="SolidColor", color=(24, 30, 38)),
+        line_grid=rrb.LineGrid3D(visible=False),
+    )
+    return _with_id(view, WORLD_VIEW)
 
 
-def _blueprint(layout: dict[str, list[str]], n_steps: int) -> rrb.Blueprint:
+def _blueprint(
+    layout: dict[str, list[str]], n_steps: int, start: tuple[float, float, float]
+) -> rrb.Blueprint:
     """The default blueprint.
 
     Left: the world (large), the run panel and the events under it. Right, in tabs: the
@@ -232,7 +265,7 @@ def _blueprint(layout: dict[str, list[str]], n_steps: int) -> rrb.Blueprint:
     views: dict[str, Any] = {}
     for title, contents in layout.items():
         if title == WORLD_VIEW:
-            views[title] = _world_view(contents)
+            views[title] = _world_view(contents, start)
         elif title == RUN_PANEL:
             views[title] = _with_id(
                 rrb.TextDocumentView(name=title, origin="/", contents=contents), title
@@ -315,15 +348,24 @@ def _pose(runlog: RunLog) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _world_entities(runlog: RunLog) -> list[str]:
-    """The world entities a run logs: the trajectory needs two poses, the vehicle one."""
+    """The world entities a run logs (paths the World view shows)."""
     xy, yaw = _pose(runlog)
-    finite = np.all(np.isfinite(xy), axis=1)
-    entities = ["world/road/edges", "world/road/lanes", "world/reference", "world/vehicle/body"]
-    if np.count_nonzero(finite) >= 2:
-        entities.append("world/trajectory")
-    if np.any(finite & np.isfinite(yaw)):
-        entities.append("world/vehicle")
+    ok = np.all(np.isfinite(xy), axis=1) & np.isfinite(yaw)
+    entities = ["world/road/**", "world/reference"]
+    if np.any(ok):
+        entities += ["world/car/**", "world/preview/**", "world/trajectory"]
+    entities += [f"world/ghost/{kind}/**" for kind in _ghost_states(runlog)]
     return entities
+
+
+def _start(runlog: RunLog) -> tuple[float, float, float]:
+    """The first finite pose (x, y, yaw), where the eye starts."""
+    xy, yaw = _pose(runlog)
+    ok = np.flatnonzero(np.all(np.isfinite(xy), axis=1) & np.isfinite(yaw))
+    if len(ok) == 0:
+        return (0.0, 0.0, 0.0)
+    i = ok[0]
+    return (float(xy[i, 0]), float(xy[i, 1]), float(yaw[i]))
 
 
 def _check(runlog: RunLog) -> None:
@@ -334,68 +376,276 @@ def _check(runlog: RunLog) -> None:
         raise ValueError("runlog.frame: no rows; a recording needs at least one step")
 
 
-def _polylines(lines: Iterable[np.ndarray], z: float = 0.0) -> list[np.ndarray]:
-    return [np.column_stack([ln[:, 0], ln[:, 1], np.full(len(ln), z)]) for ln in lines]
+def _xyz(points: np.ndarray, z: float) -> np.ndarray:
+    return np.column_stack([points[:, 0], points[:, 1], np.full(len(points), z)])
+
+
+def _rgba(rgba: np.ndarray, alpha: int | None = None) -> np.ndarray:
+    out = np.round(np.asarray(rgba) * 255).astype(np.uint8)
+    if alpha is not None:
+        out[..., 3] = alpha
+    return out
+
+
+def _wxyz_to_xyzw(q: np.ndarray) -> np.ndarray:
+    return np.asarray(q)[..., [1, 2, 3, 0]]
+
+
+def _log_shapes(
+    rec: rr.RecordingStream,
+    entity: str,
+    geoms: list,
+    color: tuple[int, int, int, int] | None = None,
+) -> None:
+    """Static boxes and cylinders of one body, in its frame (``color`` overrides theirs)."""
+    for kind in ("box", "cylinder"):
+        part = [g for g in geoms if g[1] == kind]
+        if not part:
+            continue
+        size = np.array([g[2] for g in part])
+        centers = np.array([g[3] for g in part])
+        quats = _wxyz_to_xyzw(np.array([g[4] for g in part]))
+        colors = np.array([_rgba(g[5]) for g in part]) if color is None else [color] * len(part)
+        if kind == "box":
+            arch: Any = rr.Boxes3D(
+                half_sizes=size, centers=centers, quaternions=quats, colors=colors,
+                fill_mode="solid",
+            )  # fmt: skip
+        else:
+            arch = rr.Cylinders3D(
+                lengths=2 * size[:, 1], radii=size[:, 0], centers=centers, quaternions=quats,
+                colors=colors, fill_mode="solid",
+            )  # fmt: skip
+        rec.log(f"{entity}/{kind}es" if kind == "box" else f"{entity}/{kind}s", arch, static=True)
+
+
+def _ghost_states(runlog: RunLog) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Per ghost (``delayed``, ``predicted``): steps (m,), stations' steps (m,), states (m, 2).
+
+    At step j the delayed ghost is the measurement behind the command applied at j, placed at
+    the station the car had when it was measured; the predicted ghost is the prediction made
+    for step j, placed at the car's station at j. States are (ψ_L, y_L).
+    """
+    df = runlog.frame
+    n = len(df)
+    stamp = df["cmd_stamp"].to_numpy(dtype=np.int64)
+    applied = df["cmd_applied_step"].to_numpy(dtype=np.int64)
+    meas = df[["meas_psi_L", "meas_y_L"]].to_numpy(dtype=float)
+    pred = df[["pred_psi_L", "pred_y_L"]].to_numpy(dtype=float)
+    out = {}
+    j = np.flatnonzero((stamp >= 0) & (stamp < n))
+    j = j[np.all(np.isfinite(meas[stamp[j]]), axis=1)]
+    if len(j):
+        out["delayed"] = (j, stamp[j], meas[stamp[j]])
+    k = np.flatnonzero((applied >= 0) & (applied < n) & np.all(np.isfinite(pred), axis=1))
+    if len(k):
+        order = np.argsort(applied[k], kind="stable")
+        k = k[order]
+        out["predicted"] = (applied[k], applied[k], pred[k])
+    return out
+
+
+def ghost_poses(
+    runlog: RunLog, path: ReferencePath, preview: float
+) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """World poses of the ghost cars: kind → steps (m,), positions (m, 2) [m], yaw (m,) [rad].
+
+    Args:
+        runlog: the run.
+        path: its reference path.
+        preview: the preview distance l_s [m] of the vehicle.
+    """
+    xy, _ = _pose(runlog)
+    s = stations(path, xy)
+    out = {}
+    for kind, (steps, at, states) in _ghost_states(runlog).items():
+        station = s[at]
+        ok = np.isfinite(station)
+        pos, yaw = state_pose(path, station[ok], states[ok, 0], states[ok, 1], preview)
+        out[kind] = (steps[ok], pos, yaw)
+    return out
+
+
+def _trajectory_trail(xy: np.ndarray) -> tuple[np.ndarray, list[int]]:
+    """The driven path up to each step: the last 40 positions, and 60 of those before.
+
+    Returns:
+        (m, 3) points of every step's trail one after the other, and each trail's length.
+    """
+    n = len(xy)
+    rows, lengths = [], []
+    for i in range(n):
+        older = max(i + 1 - 40, 0)
+        picks = np.linspace(0, older - 1, min(older, 60)).astype(int) if older else []
+        idx = np.concatenate([np.asarray(picks, dtype=int), np.arange(older, i + 1)])
+        rows.append(idx)
+        lengths.append(len(idx))
+    return _xyz(xy[np.concatenate(rows)], 0.03), lengths
 
 
 def _log_world(
     rec: rr.RecordingStream,
     runlog: RunLog,
     path: ReferencePath,
-    body: BodyParams,
+    vehicle: VehicleParams,
     times: np.ndarray,
 ) -> None:
-    markings = path.lane_markings()
-    edges = [v for k, v in sorted(markings.items()) if "/edge_" in k]
-    lanes = [v for k, v in sorted(markings.items()) if "/lane_" in k]
-    static: list[tuple[str, Any]] = [
-        (
-            "world/road/edges",
-            rr.LineStrips3D(_polylines(edges), colors=(235, 235, 235), radii=0.08),
-        ),
-        (
-            "world/road/lanes",
-            rr.LineStrips3D(_polylines(lanes), colors=(200, 200, 120), radii=0.05),
-        ),
-        (
-            "world/reference",
-            rr.LineStrips3D(
-                _polylines([np.column_stack([path.x, path.y])], z=0.02),
-                colors=COLORS["reference"],
-                radii=0.06,
-            ),
-        ),
-        (
-            "world/vehicle/body",
-            rr.Boxes3D(
-                half_sizes=[(body.length / 2, body.width / 2, body.height / 2)],
-                centers=[(0.0, 0.0, body.height / 2)],
-                colors=(220, 60, 40),
-                fill_mode="solid",
-            ),
-        ),
-    ]
     xy, yaw = _pose(runlog)
-    finite = np.all(np.isfinite(xy), axis=1)
-    if np.count_nonzero(finite) >= 2:
-        static.append(
-            (
-                "world/trajectory",
-                rr.LineStrips3D(_polylines([xy[finite]], z=0.04), colors=(220, 60, 40), radii=0.05),
-            )
+    df = runlog.frame
+    dt = float(runlog.meta.get("dt") or (times[1] - times[0] if len(times) > 1 else 0.05))
+    # The road, over the driven range only.
+    scene = road_scene(path, xy)
+    for name, ribbons, color, z in (
+        ("surface", scene.surfaces, WORLD_COLORS["asphalt"], 0.0),
+        ("grass", scene.grass, WORLD_COLORS["grass"], -0.01),
+    ):
+        meshes = [ribbon_mesh(a, b, z) for a, b in ribbons if len(a) >= 2]
+        if not meshes:
+            continue
+        offsets = np.cumsum([0] + [len(v) for v, _ in meshes[:-1]])
+        vertices = np.vstack([v for v, _ in meshes])
+        triangles = np.vstack([t + o for (_, t), o in zip(meshes, offsets, strict=True)])
+        rec.log(
+            f"world/road/{name}",
+            rr.Mesh3D(vertex_positions=vertices, triangle_indices=triangles, albedo_factor=color),
+            static=True,
         )
-    for entity, archetype in static:
-        rec.log(entity, archetype, static=True)
-    ok = finite & np.isfinite(yaw)
-    half = yaw[ok] / 2
-    quat = np.column_stack([np.zeros_like(half), np.zeros_like(half), np.sin(half), np.cos(half)])
-    translation = np.column_stack([xy[ok], np.zeros(np.count_nonzero(ok))])
-    if np.any(ok):
+    if scene.solid:
+        rec.log(
+            "world/road/edges",
+            rr.LineStrips3D([_xyz(p, 0.01) for p in scene.solid], colors=WORLD_COLORS["marking"],
+                            radii=0.08),
+            static=True,
+        )  # fmt: skip
+    if scene.dashes:
+        rec.log(
+            "world/road/lanes",
+            rr.LineStrips3D([_xyz(p, 0.01) for p in scene.dashes], colors=WORLD_COLORS["marking"],
+                            radii=0.06),
+            static=True,
+        )  # fmt: skip
+    anchors = driven_anchors(path, xy)
+    s_lo, s_hi = np.nanmin(stations(path, anchors)), np.nanmax(stations(path, anchors))
+    ref = (path.s >= s_lo - 1.0) & (path.s <= s_hi + 1.0)
+    if np.count_nonzero(ref) >= 2:
+        ref_xy = np.column_stack([path.x[ref], path.y[ref]])[
+            :: max(1, int(0.5 / float(np.mean(np.diff(path.s)))))
+        ]
+        rec.log(
+            "world/reference",
+            rr.LineStrips3D([_xyz(ref_xy, 0.02)], colors=COLORS["reference"], radii=0.07),
+            static=True,
+        )
+    ok = np.all(np.isfinite(xy), axis=1) & np.isfinite(yaw)
+    if not np.any(ok):
+        return
+    # The car: the MuJoCo model's visual geoms, each body posed per step.
+    geo = car_geometry(vehicle)
+    poses = car_poses(
+        vehicle, xy, yaw, df["r"].to_numpy(dtype=float), df["steer"].to_numpy(dtype=float), dt
+    )
+    index = _index(poses.steps, times)
+    for b, body in enumerate(geo.bodies):
+        entity = f"world/car/{body}"
         rec.send_columns(
-            "world/vehicle",
-            indexes=_index(np.flatnonzero(ok), times),
+            entity,
+            indexes=index,
+            columns=rr.Transform3D.columns(
+                translation=poses.position[:, b], quaternion=poses.quaternion[:, b]
+            ),
+        )
+        _log_shapes(rec, entity, geo.geoms[body])
+    # Ghosts: the whole car at rest, see-through, at the delayed and predicted states.
+    ghost = _rest_geoms(vehicle, dt)
+    for kind, (steps, pos, gyaw) in ghost_poses(runlog, path, vehicle.lateral.l_s).items():
+        entity = f"world/ghost/{kind}"
+        translation = np.column_stack([pos, np.full(len(pos), vehicle.body.cg_height)])
+        half = gyaw / 2
+        zero = np.zeros_like(half)
+        quat = np.column_stack([zero, zero, np.sin(half), np.cos(half)])
+        rec.send_columns(
+            entity,
+            indexes=_index(steps, times),
             columns=rr.Transform3D.columns(translation=translation, quaternion=quat),
         )
+        _log_shapes(rec, entity, ghost, (*COLORS[kind], GHOST_ALPHA))
+    # The preview point and y_L, its offset from the path: an arrow from the point to its
+    # foot on the reference.
+    steps = np.flatnonzero(ok)
+    point, foot = preview_points(path, xy[ok], yaw[ok], vehicle.lateral.l_s)
+    have = np.all(np.isfinite(foot), axis=1)
+    if np.any(have):
+        index = _index(steps[have], times)
+        rec.send_columns(
+            "world/preview/y_L",
+            indexes=index,
+            columns=rr.Arrows3D.columns(
+                origins=_xyz(point[have], 0.06), vectors=_xyz(foot[have] - point[have], 0.0)
+            ),
+        )
+        rec.log(
+            "world/preview/y_L",
+            rr.Arrows3D.from_fields(colors=COLORS["preview"], radii=0.05),
+            static=True,
+        )
+        rec.send_columns(
+            "world/preview/point",
+            indexes=index,
+            columns=rr.Points3D.columns(positions=_xyz(point[have], 0.06)),
+        )
+        rec.log(
+            "world/preview/point",
+            rr.Points3D.from_fields(colors=COLORS["preview"], radii=0.2),
+            static=True,
+        )
+    # The driven path, growing with time: a trail of the CG's positions up to each step.
+    trail, lengths = _trajectory_trail(xy[ok])
+    rec.send_columns(
+        "world/trajectory",
+        indexes=_index(steps, times),
+        columns=rr.Points3D.columns(positions=trail).partition(lengths),
+    )
+    rec.log(
+        "world/trajectory",
+        rr.Points3D.from_fields(colors=COLORS["path"], radii=0.07),
+        static=True,
+    )
+
+
+def _rest_geoms(vehicle: VehicleParams, dt: float) -> list:
+    """Every visual geom of the car at rest, in the chassis frame (for the ghosts)."""
+    from testbed.review.car import car_geometry as geometry
+
+    geo = geometry(vehicle)
+    rest = car_poses(vehicle, np.zeros((1, 2)), np.zeros(1), np.zeros(1), np.zeros(1), dt)
+    out = []
+    lift = np.array([0.0, 0.0, vehicle.body.cg_height])
+    for b, body in enumerate(geo.bodies):
+        origin = rest.position[0, b] - lift
+        q_body = rest.quaternion[0, b][[3, 0, 1, 2]]  # w-first
+        for name, kind, size, pos, quat, rgba in geo.geoms[body]:
+            out.append((name, kind, size, origin + _rotate(q_body, pos), _qmul(q_body, quat), rgba))
+    return out
+
+
+def _rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """A vector rotated by a w-first unit quaternion."""
+    w, u = q[0], q[1:]
+    return v + 2.0 * np.cross(u, np.cross(u, v) + w * v)
+
+
+def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The product of w-first quaternions a b."""
+    w1, x1, y1, z1 = a
+    w2, x2, y2, z2 = b
+    return np.array(
+        [
+            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+        ]
+    )
 
 
 def _index(steps: np.ndarray, times: np.ndarray) -> list[rr.TimeColumn]:
@@ -475,7 +725,8 @@ def write_recording(
         runlog: the run (any length ≥ 1, 3- or 4-state, early-stopped or not).
         path: the reference path the run followed.
         out_file: the ``.rrd`` to write; its directory must exist.
-        vehicle: for the body box's dimensions (a mid-size SUV's when None).
+        vehicle: the run's vehicle parameter set, which shapes the SUV drawn (the CS55 when
+            None).
         application_id: Rerun application id; recordings with one id share a blueprint.
         metrics: the run's metrics, shown in the run panel (the metadata's when None).
         scenario: the run's :class:`testbed.config.Scenario`, for the run panel's set-up
@@ -491,7 +742,7 @@ def write_recording(
     out_file = Path(out_file)
     if not out_file.parent.is_dir():
         raise ValueError(f"{out_file}: directory {out_file.parent} does not exist")
-    body = vehicle.body if vehicle is not None else BodyParams()
+    vehicle = vehicle if vehicle is not None else load_vehicle("cs55")
     times = runlog.frame["time"].to_numpy(dtype=float)
     series = _scalar_series(runlog, metrics)
     layout = blueprint_layout(runlog, metrics)
@@ -507,9 +758,9 @@ def write_recording(
         rec = rr.RecordingStream(
             application_id, recording_id=recording_id(runlog, application_id), send_properties=False
         )
-        rec.save(tmp, default_blueprint=_blueprint(layout, len(runlog.frame)))
+        rec.save(tmp, default_blueprint=_blueprint(layout, len(runlog.frame), _start(runlog)))
         rec.send_recording_name(name)
-        _log_world(rec, runlog, path, body, times)
+        _log_world(rec, runlog, path, vehicle, times)
         _log_series(rec, series, times)
         _log_text(rec, runlog, times, metrics, scenario)
         rec.flush()

@@ -39,9 +39,17 @@ COLORS: dict[str, RGB] = {
     "d_I": (204, 121, 167),
     "command": (190, 150, 255),
     "event": (255, 70, 70),
-    "car": (200, 40, 30),
+    "preview": (240, 228, 66),
     "path": (255, 255, 255),
 }
+# The road in the world view and the video.
+WORLD_COLORS: dict[str, RGB] = {
+    "asphalt": (62, 64, 68),
+    "grass": (62, 105, 48),
+    "marking": (235, 235, 235),
+}
+# Opacity (0…255) of the ghost cars at the delayed and predicted states.
+GHOST_ALPHA = 70
 
 # How the key in the run panel names each colour.
 COLOR_NAMES: dict[str, str] = {

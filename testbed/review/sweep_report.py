@@ -1,7 +1,8 @@
 """The figures and tables of a sweep directory, drawn from its summary and run directories.
 
 :func:`testbed.sim.sweep.run_sweep` writes ``summary.csv`` and the run directories;
-:func:`write_reports` adds ``summary.md``, ``boxplot.png`` and ``trajectories.png``.
+:func:`write_reports` adds ``summary.md``, ``boxplot.png``, ``summary.rrd`` and
+``trajectories.png``.
 """
 
 from __future__ import annotations
@@ -36,8 +37,9 @@ def write_reports(
         title: figure title.
 
     Returns:
-        The written files by kind: ``summary_md``, ``boxplot``, ``trajectories`` (the last
-        only when some run finished).
+        The written files by kind: ``summary_md``, ``boxplot``, ``summary_rrd`` (the sweep's
+        Rerun recording, :mod:`testbed.review.summary_recording`) and ``trajectories`` (the
+        last two only when some run finished).
     """
     out = Path(out_dir)
     written: dict[str, Path] = {}
@@ -45,6 +47,11 @@ def write_reports(
     write_text(out / "summary.md", report.table_markdown(table))
     written["summary_md"] = out / "summary.md"
     written["boxplot"] = report.plot_boxplot(summary, out / "boxplot.png", title=title)
+    from testbed.review.summary_recording import write_summary_recording
+
+    rrd = write_summary_recording(summary, out, report.table_markdown(table))
+    if rrd is not None:
+        written["summary_rrd"] = rrd
     traces = first_seed_traces(summary)
     if traces:
         refs = {name: sc.path for name, sc in (scenarios or {}).items()}

@@ -44,9 +44,13 @@
   </default>
 
   <asset>
-    <material name="body" rgba="0.75 0.12 0.1 1"/>
-    <material name="glass" rgba="0.2 0.25 0.3 0.8"/>
-    <material name="tyre" rgba="0.08 0.08 0.08 1"/>
+    <material name="body" rgba="0.78 0.16 0.12 1" specular="0.5" shininess="0.6"/>
+    <material name="glass" rgba="0.12 0.16 0.22 1" specular="0.8" shininess="0.9"/>
+    <material name="trim" rgba="0.12 0.12 0.13 1"/>
+    <material name="tyre" rgba="0.05 0.05 0.05 1"/>
+    <material name="rim" rgba="0.75 0.76 0.78 1" specular="0.6"/>
+    <material name="headlight" rgba="1 0.97 0.85 1" emission="0.8"/>
+    <material name="taillight" rgba="0.85 0.04 0.04 1" emission="0.5"/>
   </asset>
 
   <worldbody>
@@ -54,9 +58,28 @@
     <body name="chassis" pos="0 0 0.65" childclass="suv">
       <freejoint name="root"/>
       <inertial pos="-0.05 0 0.06" mass="1470" diaginertia="700 2200 2450"/>
-      <geom name="body_lower" class="visual" size="2.25 0.9275 0.3" pos="-0.15 0 0.05"/>
-      <geom name="body_upper" class="visual" size="1.5 0.88 0.25" pos="-0.4 0 0.6"
-        material="glass"/>
+      <!-- The visual body (testbed/plant/suv_visual.py sizes it from the parameter set): massless,
+           no contacts, group 2. Lower body in pieces that leave an arch over each wheel,
+           glasshouse, windscreen and roof, mirrors, lights. -->
+      <geom name="body_centre" class="visual" material="body" size="0.9167 0.9275 0.3392" pos="-0.155 0 -0.009025"/>
+      <geom name="body_nose" class="visual" material="body" size="0.2584 0.9275 0.3392" pos="1.837 0 -0.009025"/>
+      <geom name="body_tail" class="visual" material="body" size="0.2584 0.9275 0.3392" pos="-2.147 0 -0.009025"/>
+      <geom name="arch_top_front" class="visual" material="body" size="0.4083 0.9275 0.1051" pos="1.17 0 0.2251"/>
+      <geom name="wheelhouse_front" class="visual" material="trim" size="0.4083 0.6425 0.2341" pos="1.17 0 -0.1141"/>
+      <geom name="arch_top_rear" class="visual" material="body" size="0.4083 0.9275 0.1051" pos="-1.48 0 0.2251"/>
+      <geom name="wheelhouse_rear" class="visual" material="trim" size="0.4083 0.6425 0.2341" pos="-1.48 0 -0.1141"/>
+      <geom name="bumper_front" class="visual" material="trim" size="0.125 0.8875 0.11" pos="2.02 0 -0.2983"/>
+      <geom name="bumper_rear" class="visual" material="trim" size="0.125 0.8875 0.11" pos="-2.33 0 -0.2983"/>
+      <geom name="grille" class="visual" material="trim" size="0.0175 0.5194 0.1992" pos="2.092 0 0.05097"/>
+      <geom name="glasshouse" class="visual" material="glass" size="1.333 0.8575 0.3249" pos="-0.9525 0 0.6551"/>
+      <geom name="roof" class="visual" material="body" size="1.333 0.8375 0.03" pos="-0.9525 0 1.01"/>
+      <geom name="windscreen" class="visual" material="glass" size="0.41 0.8575 0.02" pos="0.6141 0 0.6429" quat="0.8971702 0 0.441685 0"/>
+      <geom name="mirror_left" class="visual" material="body" size="0.06 0.09 0.07" pos="0.73 0.9675 0.3602"/>
+      <geom name="headlight_left" class="visual" material="headlight" size="0.0175 0.15 0.055" pos="2.092 0.7175 0.2452"/>
+      <geom name="taillight_left" class="visual" material="taillight" size="0.0175 0.11 0.09" pos="-2.403 0.7875 0.2202"/>
+      <geom name="mirror_right" class="visual" material="body" size="0.06 0.09 0.07" pos="0.73 -0.9675 0.3602"/>
+      <geom name="headlight_right" class="visual" material="headlight" size="0.0175 0.15 0.055" pos="2.092 -0.7175 0.2452"/>
+      <geom name="taillight_right" class="visual" material="taillight" size="0.0175 0.11 0.09" pos="-2.403 -0.7875 0.2202"/>
       <site name="imu" pos="0 0 0" size="0.02" group="4"/>
 
       <body name="knuckle_fl" pos="1.17 0.785 -0.295">
@@ -68,6 +91,9 @@
           <joint name="spin_fl" class="spin"/>
           <geom name="tyre_fl" class="tyre"/>
           <geom name="wheel_fl_visual" class="wheel_visual"/>
+          <geom name="rim_fl" class="visual" type="cylinder" material="rim" size="0.2201 0.06825 0" pos="0 0.05625 0" quat="0.7071068 0.7071068 0 0"/>
+          <geom name="spoke_a_fl" class="visual" material="rim" size="0.213 0.008 0.02485" pos="0 0.1245 0"/>
+          <geom name="spoke_b_fl" class="visual" material="rim" size="0.02485 0.008 0.213" pos="0 0.1245 0"/>
           <site name="touch_fl" class="touch"/>
         </body>
       </body>
@@ -80,6 +106,9 @@
           <joint name="spin_fr" class="spin"/>
           <geom name="tyre_fr" class="tyre"/>
           <geom name="wheel_fr_visual" class="wheel_visual"/>
+          <geom name="rim_fr" class="visual" type="cylinder" material="rim" size="0.2201 0.06825 0" pos="0 -0.05625 0" quat="0.7071068 0.7071068 0 0"/>
+          <geom name="spoke_a_fr" class="visual" material="rim" size="0.213 0.008 0.02485" pos="0 -0.1245 0"/>
+          <geom name="spoke_b_fr" class="visual" material="rim" size="0.02485 0.008 0.213" pos="0 -0.1245 0"/>
           <site name="touch_fr" class="touch"/>
         </body>
       </body>
@@ -91,6 +120,9 @@
           <joint name="spin_rl" class="spin"/>
           <geom name="tyre_rl" class="tyre"/>
           <geom name="wheel_rl_visual" class="wheel_visual"/>
+          <geom name="rim_rl" class="visual" type="cylinder" material="rim" size="0.2201 0.06825 0" pos="0 0.05625 0" quat="0.7071068 0.7071068 0 0"/>
+          <geom name="spoke_a_rl" class="visual" material="rim" size="0.213 0.008 0.02485" pos="0 0.1245 0"/>
+          <geom name="spoke_b_rl" class="visual" material="rim" size="0.02485 0.008 0.213" pos="0 0.1245 0"/>
           <site name="touch_rl" class="touch"/>
         </body>
       </body>
@@ -102,6 +134,9 @@
           <joint name="spin_rr" class="spin"/>
           <geom name="tyre_rr" class="tyre"/>
           <geom name="wheel_rr_visual" class="wheel_visual"/>
+          <geom name="rim_rr" class="visual" type="cylinder" material="rim" size="0.2201 0.06825 0" pos="0 -0.05625 0" quat="0.7071068 0.7071068 0 0"/>
+          <geom name="spoke_a_rr" class="visual" material="rim" size="0.213 0.008 0.02485" pos="0 -0.1245 0"/>
+          <geom name="spoke_b_rr" class="visual" material="rim" size="0.02485 0.008 0.213" pos="0 -0.1245 0"/>
           <site name="touch_rr" class="touch"/>
         </body>
       </body>

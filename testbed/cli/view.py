@@ -1,0 +1,59 @@
+"""``testbed view``: open a run or a sweep in the Rerun viewer, with its own blueprint.
+
+Examples::
+
+    testbed view runs/20260101-120000-paper-sim-proposed-s0      # a run: recording.rrd
+    testbed view runs/20260101-120000-sweep-paper-sim            # a sweep: summary.rrd
+    testbed view path/to/file.rrd
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``view`` sub-command."""
+    p = sub.add_parser(
+        "view",
+        help="open a run or a sweep in the Rerun viewer",
+        description="Open a run directory (its recording.rrd), a sweep directory (its "
+        "summary.rrd) or an .rrd file in the Rerun viewer; each file carries its own default "
+        "blueprint.",
+    )
+    p.add_argument("target", metavar="DIR", type=Path, help="run or sweep directory, or .rrd")
+    p.set_defaults(func=run)
+
+
+def recording_of(target: Path) -> Path:
+    """The recording a directory or file stands for.
+
+    Raises:
+        ValueError: naming the target when it holds no recording.
+    """
+    if target.is_file():
+        if target.suffix != ".rrd":
+            raise ValueError(f"{target}: not a Rerun recording (.rrd)")
+        return target
+    if not target.is_dir():
+        raise ValueError(f"{target}: no such file or directory")
+    for name in ("recording.rrd", "summary.rrd"):
+        if (target / name).is_file():
+            return target / name
+    raise ValueError(
+        f"{target}: holds neither recording.rrd (a run) nor summary.rrd (a sweep); runs "
+        "written with --no-rerun have no recording"
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    """Open the viewer; 0 when it started, 1 when it could not (the reason is printed)."""
+    from testbed.review.recording import spawn_viewer
+
+    rrd = recording_of(args.target)
+    if spawn_viewer(rrd):
+        print(f"opened the Rerun viewer on {rrd}")
+        return 0
+    print(f"recording: {rrd}\nopen it with: rerun {rrd}")
+    return 1

@@ -1,0 +1,394 @@
+"""Watch the SUV drive a run: an MP4 rendered offscreen, or MuJoCo's own viewer.
+
+Both replay the run's log through the MuJoCo SUV scene (the model the plant runs, with its own
+visual geoms; the joint configuration per step is :func:`testbed.review.car.car_joints`), one
+frame per control step, so a run of either plant can be watched. The road's dashed lane lines,
+edge lines and verges come from :func:`testbed.review.world.road_scene` and are added to the
+rendered scene as visual-only geoms (the physics model is not touched).
+
+* :func:`render_video` — offscreen ``mujoco.Renderer`` (``MUJOCO_GL=egl`` unless set; ``osmesa``
+  works too), a chase camera behind the car, an overlay with the time, y_L, the delays and a
+  strip chart of y_L; encoded H.264 by the ``imageio-ffmpeg`` package's ffmpeg.
+* :func:`watch` — ``mujoco.viewer.launch_passive``, synced once per control step at real time.
+
+``MUJOCO_GL`` is read by MuJoCo when it is first imported: :func:`select_gl` sets it, and the
+``testbed run`` command calls it before anything imports MuJoCo.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["VideoStats", "gl_problem", "render_video", "select_gl", "watch"]
+
+_MARKING = (0.95, 0.95, 0.95, 1.0)
+_GRASS = (0.30, 0.45, 0.22, 1.0)
+_LINE_HALF_WIDTH = {"solid": 0.1, "dash": 0.075}
+_NEAR = 90.0  # [m] road drawn around the car in a frame
+
+
+def select_gl(backend: str = "egl") -> str:
+    """Set ``MUJOCO_GL`` (unless the user set it) before MuJoCo is imported; returns it."""
+    return os.environ.setdefault("MUJOCO_GL", backend)
+
+
+def gl_problem(width: int = 64, height: int = 48) -> str | None:
+    """Why an offscreen OpenGL context cannot be made here, or None when it can.
+
+    Creates a tiny renderer on an empty model (in this process: call it after
+    :func:`select_gl`).
+    """
+    try:
+        import mujoco
+
+        model = mujoco.MjModel.from_xml_string(
+            f'<mujoco><visual><global offwidth="{width}" offheight="{height}"/></visual>'
+            '<worldbody><geom type="box" size="1 1 1"/></worldbody></mujoco>'
+        )
+        with mujoco.Renderer(model, height, width) as renderer:
+            renderer.update_scene(mujoco.MjData(model))
+            renderer.render()
+    except Exception as exc:  # no display, no EGL/OSMesa library, no device
+        return f"MUJOCO_GL={os.environ.get('MUJOCO_GL', '')!s}: {type(exc).__name__}: {exc}"
+    return None
+
+
+@dataclass(frozen=True)
+class VideoStats:
+    """What :func:`render_video` wrote.
+
+    Attributes:
+        file: the MP4.
+        frames: number of frames.
+        fps: frames per second (the control rate: real time).
+        seconds: wall time of rendering and encoding [s].
+    """
+
+    file: Path
+    frames: int
+    fps: float
+    seconds: float
+
+
+def _road_boxes(path: Any, xy: np.ndarray) -> np.ndarray:
+    """Flat boxes of the markings and verges (m, 8).
+
+    Columns: centre x, y, z, half-length, half-width, half-height, yaw, kind (0 marking, 1 grass).
+    """
+    from testbed.review.world import road_scene
+
+    scene = road_scene(path, xy, reach=40.0)
+    rows = []
+
+    def segments(line: np.ndarray, half_w: float, z: float, kind: int, every: int) -> None:
+        pts = line[::every] if len(line) > every else line
+        if len(pts) < 2:
+            pts = line[[0, -1]]
+        a, b = pts[:-1], pts[1:]
+        mid, d = (a + b) / 2, b - a
+        length = np.hypot(d[:, 0], d[:, 1]) / 2
+        yaw = np.arctan2(d[:, 1], d[:, 0])
+        for m, hl, y in zip(mid, length, yaw, strict=True):
+            overlap = 0.02 if kind == 0 else 0.0
+            rows.append((m[0], m[1], z, hl + overlap, half_w, 0.006, y, kind))
+
+    for line in scene.solid:
+        segments(line, _LINE_HALF_WIDTH["solid"], 0.014, 0, 8)
+    for dash in scene.dashes:
+        segments(dash[[0, -1]], _LINE_HALF_WIDTH["dash"], 0.014, 0, 1)
+    for left, right in scene.grass:
+        centre = (left + right) / 2
+        half_w = float(np.median(np.hypot(*(right - left).T))) / 2
+        segments(centre, half_w, 0.006, 1, 12)
+    return np.array(rows) if rows else np.zeros((0, 8))
+
+
+def _add_boxes(scene: Any, boxes: np.ndarray, centre: np.ndarray) -> None:
+    import mujoco
+
+    # Shadow maps and reflections cost most of a software-rendered frame (0.7 s of 1 s at
+    # 960x540 under llvmpipe, measured); the road's markings give depth enough.
+    scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+    scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
+    near = np.hypot(boxes[:, 0] - centre[0], boxes[:, 1] - centre[1]) < _NEAR
+    for row in boxes[near]:
+        if scene.ngeom >= scene.maxgeom:
+            return
+        c, s = math.cos(row[6]), math.sin(row[6])
+        mat = np.array([c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0])
+        rgba = np.array(_GRASS if row[7] else _MARKING, dtype=np.float32)
+        mujoco.mjv_initGeom(
+            scene.geoms[scene.ngeom],
+            mujoco.mjtGeom.mjGEOM_BOX,
+            np.array(row[3:6]),
+            np.array(row[0:3]),
+            mat,
+            rgba,
+        )
+        scene.ngeom += 1
+
+
+class _Replay:
+    """The scene model and the joint configuration of every step of a run."""
+
+    def __init__(self, runlog: Any, path: Any, vehicle: Any) -> None:
+        import mujoco
+
+        from testbed.plant import suv
+        from testbed.review.car import car_joints
+
+        self.model = suv.build_model(vehicle, path=path)
+        self.data = mujoco.MjData(self.model)
+        df = runlog.frame
+        self.frame = df
+        xy = df[["pos_x", "pos_y"]].to_numpy(dtype=float)
+        yaw = df["yaw"].to_numpy(dtype=float)
+        self.dt = float(runlog.meta.get("dt") or 0.05)
+        self.joints = car_joints(
+            vehicle, xy, yaw, df["r"].to_numpy(float), df["steer"].to_numpy(float), self.dt,
+            self.model,
+        )  # fmt: skip
+        self.xy, self.yaw = xy, yaw
+        self.boxes = _road_boxes(path, xy)
+        self.option = mujoco.MjvOption()
+        self.option.geomgroup[1] = 0  # the scene's straight markings: replaced by the road's
+        self.option.geomgroup[3] = 0  # the tyres' contact ellipsoids
+        self.chassis = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "chassis")
+
+    def pose(self, i: int) -> None:
+        import mujoco
+
+        self.data.qpos[:] = self.joints.qpos[i]
+        mujoco.mj_kinematics(self.model, self.data)
+        mujoco.mj_camlight(self.model, self.data)
+
+
+def _chase_camera(cam: Any, xy: np.ndarray, heading: float) -> None:
+    import mujoco
+
+    cam.type = mujoco.mjtCamera.mjCAMERA_FREE
+    ahead = 1.5
+    cam.lookat[:] = (xy[0] + ahead * math.cos(heading), xy[1] + ahead * math.sin(heading), 0.9)
+    cam.distance = 11.0
+    # Behind and a little to the left: the car's side and its wheels show.
+    cam.azimuth = math.degrees(heading) - 22.0
+    cam.elevation = -14.0
+
+
+def _font(size: int) -> Any:
+    from PIL import ImageFont
+
+    try:
+        return ImageFont.load_default(size=size)
+    except TypeError:  # Pillow without FreeType sizes
+        return ImageFont.load_default()
+
+
+def _overlay(image: np.ndarray, replay: _Replay, i: int, title: str) -> np.ndarray:
+    from PIL import Image, ImageDraw
+
+    from testbed.review.style import COLORS
+
+    df = replay.frame
+    step = int(replay.joints.steps[i])
+    img = Image.fromarray(image)
+    draw = ImageDraw.Draw(img, "RGBA")
+    w, h = img.size
+    big, small = _font(max(14, h // 28)), _font(max(12, h // 36))
+    y_l = float(df["y_L"].iloc[step])
+    d_o, d_i = int(df["d_O"].iloc[step]), int(df["d_I"].iloc[step])
+    lines = [
+        (title, (235, 235, 235)),
+        (f"t = {df['time'].iloc[step]:.2f} s", (235, 235, 235)),
+        (f"y_L = {y_l:+.3f} m", COLORS["actual"]),
+        (f"d^O = {d_o if d_o >= 0 else '-'} steps", COLORS["d_O"]),
+        (f"d^I = {d_i if d_i >= 0 else '-'} steps", COLORS["d_I"]),
+    ]
+    pad, line_h = 10, int(big.size * 1.3) if hasattr(big, "size") else 22
+    draw.rectangle((0, 0, int(w * 0.3), pad * 2 + line_h * len(lines)), fill=(0, 0, 0, 150))
+    for k, (text, color) in enumerate(lines):
+        draw.text((pad, pad + k * line_h), text, fill=(*color, 255), font=big)
+    # A strip chart of y_L over the whole run with the time cursor, bottom right.
+    y_all = df["y_L"].to_numpy(dtype=float)
+    pred = df["pred_y_L"].to_numpy(dtype=float)
+    cw, ch = int(w * 0.34), int(h * 0.2)
+    x0, y0 = w - cw - pad, h - ch - pad
+    draw.rectangle((x0, y0, x0 + cw, y0 + ch), fill=(0, 0, 0, 150))
+    finite = y_all[np.isfinite(y_all)]
+    span = max(float(np.max(np.abs(finite))) if finite.size else 1.0, 0.05) * 1.1
+    n = max(len(y_all) - 1, 1)
+
+    def to_px(k: np.ndarray, v: np.ndarray) -> list[tuple[float, float]]:
+        return list(zip(x0 + k / n * cw, y0 + ch / 2 - v / span * ch / 2, strict=True))
+
+    ks = np.arange(len(y_all))
+    draw.line(to_px(np.array([0, n]), np.zeros(2)), fill=(*COLORS["reference"], 255), width=1)
+    applied = df["cmd_applied_step"].to_numpy()
+    ok = (applied >= 0) & np.isfinite(pred)
+    if np.count_nonzero(ok) > 1:
+        order = np.argsort(applied[ok])
+        draw.line(to_px(applied[ok][order], pred[ok][order]), fill=(*COLORS["predicted"], 255))
+    good = np.isfinite(y_all)
+    draw.line(to_px(ks[good], y_all[good]), fill=(*COLORS["actual"], 255), width=2)
+    cx = x0 + step / n * cw
+    draw.line([(cx, y0), (cx, y0 + ch)], fill=(255, 255, 255, 160), width=1)
+    draw.text(
+        (x0 + 6, y0 + 4),
+        f"y_L [m] (white), predicted (blue), ±{span:.2f} m",
+        fill=(220, 220, 220, 255),
+        font=small,
+    )
+    return np.asarray(img)
+
+
+def render_video(
+    runlog: Any,
+    path: Any,
+    vehicle: Any,
+    out_file: Path | str,
+    width: int = 960,
+    height: int = 540,
+    max_frames: int | None = None,
+) -> VideoStats:
+    """Render a run to an MP4, one frame per control step (real time).
+
+    Args:
+        runlog: the run (:class:`testbed.sim.loop.RunLog`).
+        path: its reference path.
+        vehicle: its vehicle parameter set.
+        out_file: the ``.mp4`` to write (its directory must exist); written under a temporary
+            name and renamed at the end.
+        width: frame width [px] (≤ 1280, the scene's offscreen buffer).
+        height: frame height [px] (≤ 720).
+        max_frames: render only the first frames (tests).
+
+    Raises:
+        ValueError: for a directory that does not exist or a frame larger than the buffer.
+        RuntimeError: when no OpenGL context can be made (the reason is in the message).
+    """
+    import imageio_ffmpeg
+    import mujoco
+
+    out_file = Path(out_file)
+    if not out_file.parent.is_dir():
+        raise ValueError(f"{out_file}: directory {out_file.parent} does not exist")
+    if not (16 <= width <= 1280 and 16 <= height <= 720) or width % 2 or height % 2:
+        raise ValueError(f"video size: {width}x{height}; allowed: even, up to 1280x720")
+    t0 = time.perf_counter()
+    replay = _Replay(runlog, path, vehicle)
+    n = (
+        len(replay.joints.steps)
+        if max_frames is None
+        else min(max_frames, len(replay.joints.steps))
+    )
+    meta = runlog.meta
+    title = (
+        f"{meta.get('scenario', '')} · {meta.get('controller', '')} · seed {meta.get('seed', 0)}"
+    )
+    fps = 1.0 / replay.dt
+    tmp = out_file.with_name(f".{out_file.stem}.{os.getpid()}.tmp{out_file.suffix}")
+    try:
+        renderer = mujoco.Renderer(replay.model, height, width)
+    except Exception as exc:
+        raise RuntimeError(
+            f"no offscreen OpenGL context (MUJOCO_GL={os.environ.get('MUJOCO_GL', '')}): {exc}"
+        ) from None
+    cam = mujoco.MjvCamera()
+    heading = float(replay.yaw[replay.joints.steps[0]]) if n else 0.0
+    writer = imageio_ffmpeg.write_frames(
+        str(tmp), (width, height), fps=fps, codec="libx264", pix_fmt_out="yuv420p",
+        quality=7, macro_block_size=2, ffmpeg_log_level="error",
+    )  # fmt: skip
+    try:
+        writer.send(None)
+        for i in range(n):
+            replay.pose(i)
+            step = replay.joints.steps[i]
+            # The chase camera follows the heading smoothly (a 0.5 s lag), not every wobble.
+            heading += (float(replay.yaw[step]) - heading) * min(1.0, replay.dt / 0.5)
+            _chase_camera(cam, replay.xy[step], heading)
+            renderer.update_scene(replay.data, camera=cam, scene_option=replay.option)
+            _add_boxes(renderer.scene, replay.boxes, replay.xy[step])
+            frame = _overlay(renderer.render(), replay, i, title)
+            writer.send(np.ascontiguousarray(frame))
+        writer.close()
+        os.replace(tmp, out_file)
+    finally:
+        renderer.close()
+        tmp.unlink(missing_ok=True)
+    return VideoStats(out_file, n, fps, time.perf_counter() - t0)
+
+
+def first_frame(
+    runlog: Any, path: Any, vehicle: Any, step: int, width: int = 960, height: int = 540
+) -> np.ndarray:
+    """One rendered and overlaid frame (height, width, 3) at ``step``, for docs and tests."""
+    import mujoco
+
+    replay = _Replay(runlog, path, vehicle)
+    i = int(np.searchsorted(replay.joints.steps, step))
+    i = min(i, len(replay.joints.steps) - 1)
+    with mujoco.Renderer(replay.model, height, width) as renderer:
+        heading = float(replay.yaw[replay.joints.steps[i]])
+        cam = mujoco.MjvCamera()
+        replay.pose(i)
+        _chase_camera(cam, replay.xy[replay.joints.steps[i]], heading)
+        renderer.update_scene(replay.data, camera=cam, scene_option=replay.option)
+        _add_boxes(renderer.scene, replay.boxes, replay.xy[replay.joints.steps[i]])
+        image = renderer.render()
+    meta = runlog.meta
+    title = (
+        f"{meta.get('scenario', '')} · {meta.get('controller', '')} · seed {meta.get('seed', 0)}"
+    )
+    return _overlay(image, replay, i, title)
+
+
+def watch(runlog: Any, path: Any, vehicle: Any, speed: float = 1.0) -> str | None:
+    """Replay a run in MuJoCo's viewer, synced once per control step; None, or why not.
+
+    Args:
+        runlog: the run.
+        path: its reference path.
+        vehicle: its vehicle parameter set.
+        speed: playback speed (1 = real time).
+    """
+    import sys
+
+    if sys.platform.startswith("linux") and not (
+        os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
+    ):
+        return "no display (DISPLAY and WAYLAND_DISPLAY unset)"
+    import mujoco
+    import mujoco.viewer
+
+    replay = _Replay(runlog, path, vehicle)
+    try:
+        viewer = mujoco.viewer.launch_passive(replay.model, replay.data)
+    except Exception as exc:
+        return f"the MuJoCo viewer did not start: {exc}"
+    with viewer:
+        viewer.opt.geomgroup[1] = 0
+        viewer.opt.geomgroup[3] = 0
+        viewer.cam.type = mujoco.mjtCamera.mjCAMERA_TRACKING
+        viewer.cam.trackbodyid = replay.chassis
+        viewer.cam.distance, viewer.cam.elevation = 12.0, -18.0
+        start = time.perf_counter()
+        for i in range(len(replay.joints.steps)):
+            if not viewer.is_running():
+                break
+            with viewer.lock():
+                replay.pose(i)
+                viewer.user_scn.ngeom = 0
+                _add_boxes(viewer.user_scn, replay.boxes, replay.xy[replay.joints.steps[i]])
+            viewer.sync()
+            wait = start + (i + 1) * replay.dt / speed - time.perf_counter()
+            if wait > 0:
+                time.sleep(wait)
+    return None

@@ -1,0 +1,90 @@
+"""Watching a run: one video frame rendered offscreen, and the MP4 written by testbed run."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# MuJoCo reads MUJOCO_GL when it is first imported: the rendering runs in a fresh process.
+_PROBE = """
+import json, sys
+from testbed.review.video import gl_problem, select_gl
+select_gl(sys.argv[1])
+print(json.dumps({"problem": gl_problem()}))
+"""
+
+
+def _gl_problem() -> str | None:
+    for backend in ("egl", "osmesa"):
+        env = {**os.environ, "MUJOCO_GL": backend}
+        done = subprocess.run(
+            [sys.executable, "-c", _PROBE, backend], capture_output=True, text=True, env=env,
+            timeout=120,
+        )  # fmt: skip
+        if done.returncode == 0:
+            problem = json.loads(done.stdout.strip().splitlines()[-1])["problem"]
+            if problem is None:
+                return None
+        else:
+            problem = done.stderr.strip().splitlines()[-1] if done.stderr.strip() else "crashed"
+    return problem
+
+
+@pytest.fixture(scope="module")
+def gl() -> str:
+    problem = _gl_problem()
+    if problem is not None:
+        pytest.skip(f"no offscreen OpenGL context here ({problem}); .ci/run installs EGL/OSMesa")
+    return "egl"
+
+
+def test_testbed_run_writes_a_video_of_the_suv(gl: str, tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    video = tmp_path / "car.mp4"
+    env = {**os.environ, "MUJOCO_GL": gl}
+    done = subprocess.run(
+        [sys.executable, "-m", "testbed.cli", "run", "linear-sim", "-c", "lqr", "--duration",
+         "1.0", "--out", str(out), "--no-rerun", "--video", str(video)],
+        capture_output=True, text=True, env=env, timeout=300,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr[-800:]
+    assert video.is_file() and video.stat().st_size > 10_000
+    assert f"open it with: xdg-open {video}" in done.stdout
+    import imageio_ffmpeg
+
+    frames, _ = imageio_ffmpeg.count_frames_and_secs(str(video))
+    assert frames == 20  # one per control step of 1 s at 20 Hz
+
+
+def test_one_frame_shows_the_car_on_the_road_with_the_overlay(gl: str, tmp_path: Path) -> None:
+    script = f"""
+import numpy as np, sys
+from testbed.review.video import first_frame, select_gl
+select_gl({gl!r})
+from testbed.config import load_scenario
+from testbed.sim.experiment import run_scenario
+s = load_scenario("linear-sim").with_overrides(duration=1.0)
+r = run_scenario(s, "lqr", 0, write=False)
+img = first_frame(r.runlog, s.path, s.vehicle, 10, 320, 180)
+np.save({str(tmp_path / "frame.npy")!r}, img)
+"""
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                          env={**os.environ, "MUJOCO_GL": gl}, timeout=300)  # fmt: skip
+    assert done.returncode == 0, done.stderr[-800:]
+    img = np.load(tmp_path / "frame.npy")
+    assert img.shape == (180, 320, 3)
+    # The car's red body is in the middle of the picture, seen from behind.
+    centre = img[60:150, 110:210].reshape(-1, 3).astype(int)
+    red = (centre[:, 0] > 120) & (centre[:, 1] < 80) & (centre[:, 2] < 80)
+    assert np.count_nonzero(red) > 100
+    # The overlay's dark panel at the top left, with light text on it.
+    panel = img[2:60, 2:90].reshape(-1, 3).astype(int)
+    assert np.median(panel.sum(axis=1)) < 200 and np.max(panel.sum(axis=1)) > 500
