@@ -30,18 +30,20 @@ def recording_of(target: Path) -> Path:
     """The recording a directory or file stands for.
 
     Raises:
-        ValueError: naming the target when it holds no recording.
+        BadInput: naming the target when it holds no recording.
     """
+    from testbed.errors import BadInput
+
     if target.is_file():
         if target.suffix != ".rrd":
-            raise ValueError(f"{target}: not a Rerun recording (.rrd)")
+            raise BadInput(f"{target}: not a Rerun recording (.rrd)")
         return target
     if not target.is_dir():
-        raise ValueError(f"{target}: no such file or directory")
+        raise BadInput(f"{target}: no such file or directory")
     for name in ("recording.rrd", "summary.rrd"):
         if (target / name).is_file():
             return target / name
-    raise ValueError(
+    raise BadInput(
         f"{target}: holds neither recording.rrd (a run) nor summary.rrd (a sweep); runs "
         "written with --no-rerun have no recording"
     )
