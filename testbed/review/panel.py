@@ -145,6 +145,18 @@ def run_panel_markdown(
     for e in events or []:
         lines.append(f"**{e.level} at step {e.step}:** {e.text}")
     lines.append("")
+    lines.append("## Metrics")
+    source = metrics if metrics is not None else meta
+    for key, label, unit, fmt in _METRICS:
+        value = source.get(key)
+        if value is None or value == "":
+            continue
+        try:
+            text = fmt.format(value)
+        except (ValueError, TypeError):
+            text = str(value)
+        lines.append(f"- {label}: {text} {unit}".rstrip())
+    lines.append("")
     lines.append("## Colour key")
     lines.append(
         f"actual state **{COLOR_NAMES['actual']}** · delayed (the measurement a command was "
@@ -179,16 +191,4 @@ def run_panel_markdown(
         for key in ("plant", "dt", "n_steps_planned"):
             if key in meta:
                 lines.append(f"- {key}: {meta[key]}")
-    lines.append("")
-    lines.append("## Metrics")
-    source = metrics if metrics is not None else meta
-    for key, label, unit, fmt in _METRICS:
-        value = source.get(key)
-        if value is None or value == "":
-            continue
-        try:
-            text = fmt.format(value)
-        except (ValueError, TypeError):
-            text = str(value)
-        lines.append(f"- {label}: {text} {unit}".rstrip())
     return "\n".join(lines) + "\n"

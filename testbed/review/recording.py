@@ -207,7 +207,9 @@ WORLD_VIEW = "World"
 MAIN_PLOT = f"Actuator time: {STATE_LABELS['y_L']}"
 
 
-def _time_series_view(title: str, contents: list[str], n_steps: int) -> Any:
+def _time_series_view(
+    title: str, contents: list[str], n_steps: int, y_range: tuple[float, float] | None = None
+) -> Any:
     # Every plot spans the whole run on the step time line and zooms with the others.
     axis = rrb.TimeAxis(
         link=rrb.components.LinkAxis.LinkToGlobal,
@@ -216,9 +218,17 @@ def _time_series_view(title: str, contents: list[str], n_steps: int) -> Any:
             end=rrb.TimeRangeBoundary.absolute(seq=max(n_steps - 1, 1)),
         ),
     )
+    # The y axis spans what the plant did: a prediction that blows up (a diverged run) would
+    # otherwise squash the true state into a flat line.
+    axis_y = rrb.ScalarAxis(range=y_range) if y_range is not None else None
     return _with_id(
         rrb.TimeSeriesView(
-            name=title, origin="/", contents=contents, axis_x=axis, plot_legend=_NO_LEGEND
+            name=title,
+            origin="/",
+            contents=contents,
+            axis_x=axis,
+            axis_y=axis_y,
+            plot_legend=_NO_LEGEND,
         ),
         title,
     )
@@ -254,7 +264,10 @@ def _world_view(contents: list[str], start: tuple[float, float, float]) -> Any:
 
 
 def _blueprint(
-    layout: dict[str, list[str]], n_steps: int, start: tuple[float, float, float]
+    layout: dict[str, list[str]],
+    n_steps: int,
+    start: tuple[float, float, float],
+    ranges: dict[str, tuple[float, float]] | None = None,
 ) -> rrb.Blueprint:
     """The default blueprint.
 
@@ -275,9 +288,9 @@ def _blueprint(
                 rrb.TextLogView(name=title, origin="/", contents=contents), title
             )
         else:
-            views[title] = _time_series_view(title, contents, n_steps)
+            views[title] = _time_series_view(title, contents, n_steps, (ranges or {}).get(title))
     left_parts = [views[WORLD_VIEW]] + [views[t] for t in (RUN_PANEL, EVENTS_VIEW) if t in views]
-    left_shares = [5, 4, 1][: len(left_parts)]
+    left_shares = [5, 4, 2][: len(left_parts)]
     left = _with_id(rrb.Vertical(*left_parts, row_shares=left_shares), "left")
     actuator = [v for t, v in views.items() if t.startswith("Actuator time") and t != MAIN_PLOT]
     controller = [v for t, v in views.items() if t.startswith("Controller time")]
@@ -356,6 +369,26 @@ def _world_entities(runlog: RunLog) -> list[str]:
         entities += ["world/car/**", "world/preview/**", "world/trajectory"]
     entities += [f"world/ghost/{kind}/**" for kind in _ghost_states(runlog)]
     return entities
+
+
+def _y_ranges(
+    layout: dict[str, list[str]], series: dict[str, tuple[np.ndarray, np.ndarray]]
+) -> dict[str, tuple[float, float]]:
+    """Per state and steering plot: the range of the plant's own series, with a margin."""
+    out = {}
+    for title, paths in layout.items():
+        own = [p for p in paths if p.endswith(("/actual", "/reference", "/steer"))]
+        values = [series[p][1] for p in own if p in series]
+        if not values or not title.startswith(("Actuator", "Controller", "Steering")):
+            continue
+        v = np.concatenate(values)
+        v = v[np.isfinite(v)]
+        if v.size == 0:
+            continue
+        lo, hi = float(v.min()), float(v.max())
+        pad = max(0.15 * (hi - lo), 1e-3)
+        out[title] = (lo - pad, hi + pad)
+    return out
 
 
 def _start(runlog: RunLog) -> tuple[float, float, float]:
@@ -758,7 +791,8 @@ def write_recording(
         rec = rr.RecordingStream(
             application_id, recording_id=recording_id(runlog, application_id), send_properties=False
         )
-        rec.save(tmp, default_blueprint=_blueprint(layout, len(runlog.frame), _start(runlog)))
+        blueprint = _blueprint(layout, len(runlog.frame), _start(runlog), _y_ranges(layout, series))
+        rec.save(tmp, default_blueprint=blueprint)
         rec.send_recording_name(name)
         _log_world(rec, runlog, path, vehicle, times)
         _log_series(rec, series, times)

@@ -35,6 +35,7 @@ CONTROLLER_HUES = (
     (190, 150, 255),
     (240, 240, 240),
 )
+HUE_NAMES = ("sky blue", "orange", "green", "yellow", "pink", "vermilion", "lilac", "white")
 _ID_NAMESPACE = uuid.UUID("0d3c1f3e-6a0e-4d7c-9f1e-2b7d5c9a4e11")
 
 
@@ -96,7 +97,8 @@ def write_summary_recording(
     scenarios = list(dict.fromkeys(s for s, _, _, _, _ in runs))
     key = ["## Colour key", ""]
     for i, c in enumerate(controllers):
-        key.append(f"- {c}: rgb{CONTROLLER_HUES[i % len(CONTROLLER_HUES)]} (seeds dark → light)")
+        name = HUE_NAMES[i % len(HUE_NAMES)]
+        key.append(f"- {c}: {name} (seeds {min(seeds_of[c])} … {max(seeds_of[c])}: dark → light)")
     text = "\n".join([f"# Sweep {out.name}", "", *key, "", "## Summary", "", table_markdown])
     views = []
     for sc in scenarios:
