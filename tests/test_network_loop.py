@@ -109,3 +109,17 @@ def test_an_unbounded_delay_needs_told_bounds():
         BadInput, match=r"controller\.output_bounds: the uplink's delay is unbounded"
     ):
         scenario_from_dict(doc)
+
+
+def test_measured_compute_time_delays_each_command_by_the_controller_step():
+    doc = _doc("linear-sim")
+    doc["duration"] = 2.0
+    doc["network"]["downlink"] = {"delay": 2, "compute": "measured", "rule": "freshest"}
+    doc["controller"]["input_bounds"] = [2, 4]
+    s = scenario_from_dict(doc)
+    log, err = simulate(s, "mpc", 0)
+    assert err is None
+    down = log.downlink
+    extra = down.send_time.to_numpy() - np.arange(len(down)) * s.dt
+    np.testing.assert_allclose(extra, log.frame.controller_us.to_numpy() * 1e-6, rtol=1e-9)
+    np.testing.assert_allclose(down.arrival_time, down.send_time + 2 * s.dt)
