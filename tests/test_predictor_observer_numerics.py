@@ -166,7 +166,8 @@ def test_both_formulations_give_the_same_commands_in_every_well_conditioned_ship
     checked = []
     for sc_name in shipped_scenarios():
         sc = load_scenario(sc_name)
-        if sc.profiled or not _paper_is_well_conditioned(sc):  # the linear plant has one speed
+        # The linear plant has one speed, and no physics steps to apply a command on arrival.
+        if sc.profiled or sc.downlink.apply == "arrival" or not _paper_is_well_conditioned(sc):
             continue
         sc = sc.with_overrides(plant_kind="linear", duration=15.0)
         for name in set(sc.controllers) & {"proposed", "gonzalez"}:
