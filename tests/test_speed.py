@@ -132,3 +132,103 @@ def test_constant_speed_scenarios_have_no_speed_columns_or_keys():
     assert not sc.profiled and "speed" not in sc.to_dict()
     r = run_scenario(sc.with_overrides(duration=1.0), "proposed", seed=0, write=False)
     assert "v_ref" not in r.runlog.frame and "speed_error_mean" not in r.metrics
+
+
+# --- gain scheduling across speed --------------------------------------------------------------
+
+
+def _scheduled(name: str = "speed-ramp-scheduled"):
+    return load_scenario(name)
+
+
+def test_a_schedule_of_one_repeated_design_gives_the_fixed_controllers_commands():
+    from controllers.base import LinearModelData
+    from controllers.predictor_observer import PredictorObserver
+    from controllers.scheduled import ScheduledPredictorObserver
+    from testbed.plant.lateral_model import LateralModel
+
+    sc = load_scenario("paper-sim")
+    model = LinearModelData.of(sc.controller_model())
+    g = sc.gains
+
+    def design(m):
+        return PredictorObserver(
+            m, g.K, g.L, sc.output_bounds, sc.input_bounds, formulation="state"
+        )
+
+    fixed = design(model)
+    other = LinearModelData.of(LateralModel.from_params(sc.vehicle.lateral, 0.05, v=9.0))
+    sched = ScheduledPredictorObserver(np.array([5.0, 9.0]), [design(model), design(other)])
+    rng = np.random.default_rng(0)
+    curv = 0.01 * np.sin(np.arange(200) / 20)
+    fixed.reset(200, curv)
+    sched.reset(200, curv)
+    sched.set_speed_plan(np.full(200, 5.0))  # at the grid's first point: weight 0 on the other
+    for k in range(200):
+        stamp = k - int(rng.integers(4, 8))
+        y = rng.normal(size=4) * 0.1
+        sched.observe_speed(5.0)
+        assert sched.step(k, y, stamp) == pytest.approx(fixed.step(k, y, stamp), abs=1e-12)
+
+
+def test_the_scheduled_controller_blends_the_designs_around_the_speed():
+    from controllers.scheduled import locate
+
+    grid = np.array([5.0, 7.5, 10.0, 12.5, 15.0])
+    assert locate(grid, 8.75) == (1, 0.5)
+    assert locate(grid, 3.0) == (0, 0.0) and locate(grid, 20.0) == (3, 1.0)
+
+
+def test_the_shipped_schedule_is_certified_at_every_point_and_covers_the_ramp():
+    sc = _scheduled()
+    s = sc.controller.schedule
+    assert s is not None and s.speeds == (5.0, 7.5, 10.0, 12.5, 15.0) and all(s.certified)
+    assert all(0 < d < 1 for d in s.decay)
+    again = scenario_from_dict(sc.to_dict(), "resolved.toml")
+    assert again.to_dict() == sc.to_dict()
+
+
+def test_a_grid_that_does_not_cover_the_profile_is_bad_input(tmp_path, capsys):
+    doc = load_scenario("speed-ramp-scheduled").to_dict()
+    doc["speed"]["profile"] = [[0.0, 5.0], [15.0, 5.0], [160.0, 18.0]]
+    with pytest.raises(BadInput, match=r"controller\.schedule: the grid 5-15 m/s .* 5-18 m/s"):
+        scenario_from_dict(doc, "bad.toml")
+    f = tmp_path / "bad.toml"
+    import tomli_w
+
+    f.write_text(tomli_w.dumps(doc))
+    assert main(["run", str(f), "-c", "proposed", "--out", str(tmp_path / "o")]) == 2
+    assert "controller.schedule" in capsys.readouterr().err
+
+
+def test_scheduled_proposed_beats_the_fixed_5_mps_gains_on_the_ramp():
+    # MuJoCo plant, paper-sim's delays, 5 -> 15 m/s through the lane change. The full 10 seeds
+    # over 20 s are in docs/speed.md (`testbed sweep speed-ramp speed-ramp-scheduled ...`); here
+    # 3 seeds over 16 s, long enough for 15 m/s (from ≈ 10.6 s).
+    fixed = load_scenario("speed-ramp").with_overrides(duration=16.0)
+    sched = _scheduled().with_overrides(duration=16.0)
+    ys = {}
+    for sc in (fixed, sched):
+        ms = [run_scenario(sc, "proposed", seed=s, write=False).metrics for s in range(3)]
+        ys[sc.name] = np.mean([m["mean_abs_y_L"] for m in ms])
+        if sc is sched:
+            assert not any(m["diverged"] for m in ms)
+            assert max(m["speed_error_max"] for m in ms) < SPEED_ERROR_BOUND
+            assert all(m["mean_abs_y_L_12.5-17.5"] is not None for m in ms)
+    assert ys["speed-ramp-scheduled"] < 0.7 * ys["speed-ramp"]
+
+
+def test_design_over_a_speed_grid_writes_a_schedule_with_a_verdict_per_point(tmp_path):
+    import json
+
+    from testbed.config.schedule import load_schedule
+
+    out = tmp_path / "grid"
+    code = main(["design", "paper-sim", "--speeds", "5,10", "--recipe", "30", "--out", str(out)])
+    s = load_schedule(out / "schedule.toml")
+    verdicts = json.loads((out / "certificate.json").read_text())["points"]
+    assert s.speeds == (5.0, 10.0) and [p["speed"] for p in verdicts] == [5.0, 10.0]
+    assert list(s.certified) == [p["certified"] for p in verdicts]
+    assert s.certified[0]  # the recipe at 5 m/s holds (docs/speed.md)
+    assert code == (0 if all(s.certified) else 1)
+    assert main(["design", "paper-sim", "--speeds", "10,5", "--out", str(tmp_path / "b")]) == 2

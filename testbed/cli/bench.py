@@ -25,6 +25,7 @@ TOPICS = (
     ("sweep", "testbed.bench.sweep"),
     ("network", "testbed.bench.network"),
     ("realtime", "testbed.bench.realtime"),
+    ("speed", "testbed.bench.speed"),
 )
 
 

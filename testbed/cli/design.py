@@ -5,6 +5,7 @@ Examples::
     testbed design paper-sim --out runs/design-sim
     testbed design --vehicle hatchback --gains paper-sim --output-delay 4 7 --input-delay 3 5
     testbed design paper-sim --objective range --axis in --h2-max 16
+    testbed design paper-sim --speeds 5,7.5,10,12.5,15     # a gain schedule across speed
 
 ``--objective decay`` (the default) designs for the given bounds. ``--objective range`` widens
 h2^I (``--axis in``) or h2^O (``--axis out``) from the given bounds up to ``--h2-max`` by
@@ -15,7 +16,8 @@ The gains of ``--gains`` (or the scenario's) fix the channel structure and serve
 written set; the new K (law u = K S⁻¹ Ẑ) and L are certified by the analysis of
 ``testbed certify`` before they are written. Writes ``gains.toml`` (the format of
 ``assets/gains/*.toml``) and ``certificate.json`` to ``--out DIR``; exit code 1 when no
-certified gains were found.
+certified gains were found. ``--speeds`` designs one point per speed and writes a gain schedule
+instead (:mod:`testbed.cli.design_grid`, docs/speed.md).
 """
 
 from __future__ import annotations
@@ -73,6 +75,10 @@ def _main(args: argparse.Namespace) -> int:
     prob = problem_from_args(args)
     if args.multipliers != "identity":
         raise BadInput("multipliers: the design uses Lemma 1 as printed; allowed: identity")
+    if args.speeds is not None:
+        from testbed.cli.design_grid import run_grid
+
+        return run_grid(args, prob)
     m = prob.model
     ccl = {"beta": args.beta, "K0": prob.gains.K, "L0": prob.gains.L, "max_iter": args.iterations}
     extra: dict = {}
@@ -165,5 +171,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         type=int_in(0, DELAY_MAX),
         default=None,
         help=f"range: largest h2 tried [steps], <= {DELAY_MAX}",
+    )
+    p.add_argument(
+        "--speeds",
+        default=None,
+        help="comma-separated grid speeds [m/s]: write a gain schedule, one design per speed",
+    )
+    p.add_argument(
+        "--recipe",
+        type=float,
+        default=None,
+        help="with --speeds: dlqr recipe gains with this input weight R at every point instead "
+        "of CCL, each certified where the certificate holds",
     )
     p.set_defaults(func=_main)

@@ -23,6 +23,7 @@ from testbed.config.params import (
     read_toml,
     vehicle_from_dict,
 )
+from testbed.config.schedule import GainSchedule, load_schedule, schedule_from_dict
 from testbed.config.schema import (
     ControllerConfig,
     NetworkConfig,
@@ -88,6 +89,7 @@ _CONTROLLER = {
     "formulation",
     "u_max",
     "mpc",
+    "schedule",
 }
 _MPC = {f.name for f in dataclasses.fields(MPCConfig)}
 
@@ -151,6 +153,18 @@ def _gains(value: Any, where: str, base: Path | None) -> GainSet:
     raise BadInput(
         f"{where}: must be a gain set name, a TOML path or an inline table, got {value!r}"
     )
+
+
+def _schedule(value: Any, where: str, base: Path | None) -> GainSchedule:
+    try:
+        if isinstance(value, str):
+            return load_schedule(_ref_file(value, base))
+        if isinstance(value, dict):
+            return schedule_from_dict(value, where)
+    except ValueError as exc:
+        msg = str(exc)
+        raise ValueError(msg if msg.startswith(where) else f"{where}: {msg}") from None
+    raise ValueError(f"{where}: must be a schedule name, a TOML path or an inline table")
 
 
 def _bounds(value: Any, where: str) -> DelayBounds:
@@ -272,6 +286,8 @@ def _scenario_from_dict(data: dict[str, Any], source: str, base: Path | None) ->
         ck["formulation"] = _typed(ctl, "formulation", "str", "controller")
     if "u_max" in ctl:
         ck["u_max"] = _typed(ctl, "u_max", "number", "controller")
+    if "schedule" in ctl:
+        ck["schedule"] = _schedule(ctl["schedule"], "controller.schedule", base)
     if "mpc" in ctl:
         mpc = _table(ctl["mpc"], "controller.mpc", _MPC)
         mk = dict(mpc)

@@ -58,6 +58,8 @@ channels, the controllers and the gains they run with. Shipped scenarios live in
     input_bounds = [3, 5]       # [h1^I, h2^I]; default: the downlink's
     law = "s-inverse"           # s-inverse | literal (controllers.predictor_observer)
     u_max = 0.6                 # [rad] saturation of LQR and the predictor-observers (optional)
+    schedule = "paper-sim-5-15" # optional: gains per speed (assets/schedules or a TOML path);
+                                # lqr and proposed are then scheduled across speed (docs/speed.md)
 
     [controller.mpc]            # optional: controllers.mpc.MPCConfig fields (Table 3 defaults)
     output_weights = [0.05, 0.1, 0.1, 0.2]
@@ -109,12 +111,15 @@ from controllers.factory import CONTROLLER_NAMES, make_controller
 from controllers.fade import DEFAULT_FADE, check_fade
 from controllers.longitudinal import SpeedController, make_speed_controller
 from controllers.mpc import MPCConfig
+from controllers.predictor_observer import PredictorObserver
+from controllers.scheduled import ScheduledLQR, ScheduledPredictorObserver
 from testbed.config.params import (
     GainSet,
     VehicleParams,
     load_gains,
     load_vehicle,
 )
+from testbed.config.schedule import GainSchedule
 from testbed.errors import BadInput
 from testbed.network.channel import ChannelConfig, DelayModel, delay_bounds_steps
 from testbed.network.clock import ClockConfig
@@ -331,6 +336,8 @@ class ControllerConfig:
             A^{-h}; needed for long delays, see docs/predictor-observer-numerics.md).
         u_max: steering saturation of LQR and the predictor-observers [rad], None for none.
         mpc: MPC design parameters.
+        schedule: gain sets on a speed grid; with it, ``lqr`` and ``proposed`` are scheduled
+            across speed (``gains`` is then unused by them).
     """
 
     model: VehicleParams = field(default_factory=lambda: load_vehicle("hatchback"))
@@ -342,8 +349,14 @@ class ControllerConfig:
     formulation: str = "paper"
     u_max: float | None = None
     mpc: MPCConfig = field(default_factory=MPCConfig)
+    schedule: GainSchedule | None = None
 
     def __post_init__(self) -> None:
+        if self.schedule is not None and self.schedule.n_states != self.n_states:
+            raise ValueError(
+                f"schedule: {self.schedule.name!r} is for {self.schedule.n_states} states, the "
+                f"controller model has n_states = {self.n_states}"
+            )
         if isinstance(self.n_states, bool) or self.n_states not in (3, 4):
             raise BadInput(f"n_states: got {self.n_states!r}; allowed: 3, 4")
         if self.gains.n_states != self.n_states:
@@ -454,6 +467,22 @@ class Scenario:
                 "speed.profile: a speed profile needs plant.kind = 'mujoco' (the linear plant "
                 "is the paper's model at one speed)"
             )
+        sched = self.controller.schedule
+        if sched is not None:
+            p = self.speed_config.profile
+            fade_on = self.speed_config.fade[1]
+            if p is None:
+                low = high = self.speed
+            else:
+                moving = p.speeds[p.speeds >= fade_on]
+                low = float(moving.min()) if moving.size else fade_on
+                low, high = max(low, fade_on), float(p.speeds.max())
+            if not sched.covers(low, high):
+                raise ValueError(
+                    f"controller.schedule: the grid {sched.speeds[0]:g}-{sched.speeds[-1]:g} m/s "
+                    f"of {sched.name!r} does not cover the speeds {low:g}-{high:g} m/s driven "
+                    "(above the steering fade); allowed: a grid spanning them"
+                )
         # The controllers are told bounds; by default the channels' own.
         ctl = self.controller
         if ctl.output_bounds is None or ctl.input_bounds is None:
@@ -688,7 +717,14 @@ class Scenario:
         )
 
     def build_controller(self, name: str) -> Controller:
-        """A fresh controller by name, with the scenario's model, gains and delay bounds."""
+        """A fresh controller by name, with the scenario's model, gains and delay bounds.
+
+        With a gain schedule, ``lqr`` and ``proposed`` are the speed-scheduled ones
+        (:mod:`controllers.scheduled`); the other controllers keep the fixed gains and model.
+        """
+        sched = self.controller.schedule
+        if sched is not None and name in ("lqr", "proposed"):
+            return self._build_scheduled(name, sched)
         g = self.gains
         return make_controller(
             name,
@@ -703,6 +739,32 @@ class Scenario:
             u_max=self.controller.u_max,
             formulation=self.controller.formulation,  # type: ignore[arg-type]
         )
+
+    def _build_scheduled(self, name: str, sched: GainSchedule) -> Controller:
+        c = self.controller
+        fade = self.speed_config.fade
+        speeds = np.array(sched.speeds)
+        if name == "lqr":
+            gains = np.array([p.K_lqr[0] for p in sched.points])
+            return ScheduledLQR(speeds, gains, u_max=c.u_max, fade=fade)
+        designs = []
+        for v, p in zip(sched.speeds, sched.points, strict=True):
+            model = LateralModel.from_params(
+                c.model.lateral, dt=self.dt, v=v, n_states=self.n_states
+            )
+            designs.append(
+                PredictorObserver(
+                    LinearModelData.of(model),
+                    p.K,
+                    p.L,
+                    self.output_bounds,
+                    self.input_bounds,
+                    law=self.law,  # type: ignore[arg-type]
+                    u_max=c.u_max,
+                    formulation="state",
+                )
+            )
+        return ScheduledPredictorObserver(speeds, designs, fade=fade)
 
     def with_overrides(
         self,
@@ -765,6 +827,8 @@ class Scenario:
         }
         if c.u_max is not None:
             ctl["u_max"] = float(c.u_max)
+        if c.schedule is not None:
+            ctl["schedule"] = c.schedule.to_dict()
         out = {
             "name": self.name,
             "description": self.description,
