@@ -509,9 +509,14 @@ def test_sweep_summary_has_every_run_on_one_time_line(tmp_path: Path) -> None:
     out = tmp_path / "sweep"
     code = main(
         ["sweep", "linear-sim", "--controllers", "lqr,proposed", "--seeds", "2", "--duration",
-         "1.0", "--out", str(out), "--no-rerun", "--no-progress", "--workers", "1"]
+         "1.0", "--out", str(out), "--no-rerun", "--no-progress", "--workers", "1",
+         "--format", "svg"]
     )  # fmt: skip
     assert code == 0
+    # Figures in the asked format (vector SVG), with their labels in mathtext.
+    for name in ("boxplot.svg", "trajectories.svg"):
+        assert (out / name).read_text().startswith("<?xml"), name
+    assert not (out / "boxplot.png").exists()
     rrd = out / "summary.rrd"
     assert recording_of(out) == rrd
     summary = read_recording_summary(rrd)
@@ -535,3 +540,24 @@ def test_view_names_what_it_cannot_open(tmp_path: Path) -> None:
 
     assert main(["view", str(tmp_path)]) == 2
     assert main(["view", str(tmp_path / "missing")]) == 2
+
+
+def test_figures_are_300_dpi_png_or_vector_and_say_log_scale(tmp_path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from PIL import Image
+
+    from testbed.review.report import METRIC_LABELS, save_figure
+
+    fig, ax = plt.subplots(figsize=(2, 1))
+    ax.plot([0, 1], [0, 1])
+    png = save_figure(fig, tmp_path / "f.png")
+    assert round(Image.open(png).info["dpi"][0]) == 300
+    fig, _ = plt.subplots()
+    assert save_figure(fig, tmp_path / "f.pdf").read_bytes().startswith(b"%PDF")
+    fig, _ = plt.subplots()
+    with pytest.raises(ValueError, match="png, pdf, svg"):
+        save_figure(fig, tmp_path / "f.jpg")
+    assert METRIC_LABELS["mean_abs_y_L"] == r"mean $|y_L|$ [m]"

@@ -39,6 +39,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     options.add_duration(p)
     options.add_no_progress(p)
     p.add_argument(
+        "--format",
+        choices=("png", "pdf", "svg"),
+        default="png",
+        help="format of boxplot and trajectories (png at 300 dpi, or vector pdf / svg)",
+    )
+    p.add_argument(
         "--grid",
         action="append",
         default=[],
@@ -82,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
         rerun=options.recording(args),
         progress=not args.no_progress,
     )
-    written = write_reports(summary, out, {s.name: s for s in scenarios})
+    written = write_reports(summary, out, {s.name: s for s in scenarios}, fmt=args.format)
     print(report.table_text(report.summary_table(summary)))
     if points:
         from testbed.review.grid_report import write_grid_report
@@ -93,6 +99,9 @@ def run(args: argparse.Namespace) -> int:
     for r in failed.itertuples(index=False):
         print(f"failed: {r.scenario} {r.controller} seed {r.seed}: {r.error}", file=sys.stderr)
     print(f"sweep directory: {out}")
+    for kind in ("boxplot", "trajectories"):
+        if kind in written:
+            print(f"{kind}: {written[kind]} (open it with: xdg-open {written[kind]})")
     if "summary_rrd" in written:
         print(f"open every run's y_L and ψ_L with: testbed view {out}")
     return 1 if len(failed) else 0

@@ -50,8 +50,8 @@ CONTROLLER_COLOURS = {
     "proposed": "tab:red",
 }
 METRIC_LABELS = {
-    "mean_abs_y_L": "mean |y_L| [m]",
-    "mean_abs_psi_L": "mean |ψ_L| [rad]",
+    "mean_abs_y_L": r"mean $|y_L|$ [m]",
+    "mean_abs_psi_L": r"mean $|\psi_L|$ [rad]",
 }
 
 
@@ -172,12 +172,29 @@ def table_text(table: pd.DataFrame) -> str:
     return shown.to_string(index=False, float_format=lambda x: f"{x:.4f}")
 
 
-def save_figure(fig: Figure, path: str | os.PathLike[str], dpi: int = 120) -> Path:
-    """Write a figure as PNG atomically and close it; returns the path."""
+FIGURE_FORMATS = ("png", "pdf", "svg")
+FIGURE_DPI = 300  # for print and docs; PDF and SVG are vector, the dpi sizes their rasters
+
+
+def save_figure(fig: Figure, path: str | os.PathLike[str], dpi: int = FIGURE_DPI) -> Path:
+    """Write a figure atomically, in the format its suffix names (png, pdf, svg); closes it.
+
+    Raises:
+        ValueError: for another suffix.
+    """
+    fmt = Path(path).suffix.lower().lstrip(".")
+    if fmt not in FIGURE_FORMATS:
+        plt.close(fig)
+        raise ValueError(f"{path}: figure format must be one of {', '.join(FIGURE_FORMATS)}")
+    # Fixed metadata keeps the files byte-identical across runs of the same data.
+    metadata = {"Creator": None, "Producer": None, "CreationDate": None} if fmt == "pdf" else {}
+    if fmt == "png":
+        metadata = {"Software": None}
+    elif fmt == "svg":
+        metadata = {"Date": None}
     try:
-        # Fixed metadata keeps the files byte-identical across runs of the same data.
         return write_file(
-            path, lambda tmp: fig.savefig(tmp, dpi=dpi, format="png", metadata={"Software": None})
+            path, lambda tmp: fig.savefig(tmp, dpi=dpi, format=fmt, metadata=metadata)
         )
     finally:
         plt.close(fig)
@@ -260,7 +277,8 @@ def boxplot_figure(
             if i == 0:
                 ax.set_title(scenario, fontsize=9, pad=12)
             if j == 0:
-                ax.set_ylabel(METRIC_LABELS.get(metric, metric))
+                label = METRIC_LABELS.get(metric, metric)
+                ax.set_ylabel(f"{label}, log scale" if log else label)
             ax.grid(axis="y", alpha=0.3)
     if title:
         fig.suptitle(title)
@@ -311,10 +329,14 @@ def trajectories_figure(
             if in_x.any():
                 ax_xy.plot(ref.x[in_x], ref.y[in_x], "k--", lw=1.0, label="reference", zorder=5)
                 y_parts.append(ref.y[in_x])
+            labelled: set[str] = set()
             for key, line in ref.lane_markings().items():
                 in_l = (line[:, 0] >= x_lo - 5) & (line[:, 0] <= x_hi + 5)
-                style = "-" if "edge" in key else (0, (6, 6))
-                ax_xy.plot(line[in_l, 0], line[in_l, 1], color="0.6", lw=0.8, ls=style)
+                kind = "edge line" if "edge" in key else "lane line"
+                style = "-" if kind == "edge line" else (0, (6, 6))
+                label = kind if kind not in labelled else None
+                labelled.add(kind)
+                ax_xy.plot(line[in_l, 0], line[in_l, 1], color="0.6", lw=0.8, ls=style, label=label)
         y_all = np.concatenate(y_parts) if y_parts else np.zeros(1)
         y_all = y_all[np.isfinite(y_all)]
         if len(y_all):
@@ -335,7 +357,7 @@ def trajectories_figure(
         ax_xy.legend(fontsize=7, loc="best")
         ax_y.axhline(0.0, color="0.6", lw=0.8)
         ax_y.set_xlabel("time [s]")
-        ax_y.set_ylabel("y_L [m]")
+        ax_y.set_ylabel(r"$y_L$ [m]")
         ax_y.set_title(f"{scenario}: lateral offset at the preview point", fontsize=9)
         ax_y.grid(alpha=0.3)
     if title:

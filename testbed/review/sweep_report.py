@@ -27,6 +27,7 @@ def write_reports(
     out_dir: str | os.PathLike[str],
     scenarios: Mapping[str, Scenario] | None = None,
     title: str | None = None,
+    fmt: str = "png",
 ) -> dict[str, Path]:
     """Write the summary table, box plot and trajectory plot of a sweep into ``out_dir``.
 
@@ -35,6 +36,7 @@ def write_reports(
         out_dir: the sweep directory.
         scenarios: scenarios by name, for the reference paths (none drawn for a missing one).
         title: figure title.
+        fmt: the figures' format: ``png`` (300 dpi), ``pdf`` or ``svg``.
 
     Returns:
         The written files by kind: ``summary_md``, ``boxplot``, ``summary_rrd`` (the sweep's
@@ -46,7 +48,7 @@ def write_reports(
     table = report.summary_table(summary)
     write_text(out / "summary.md", report.table_markdown(table))
     written["summary_md"] = out / "summary.md"
-    written["boxplot"] = report.plot_boxplot(summary, out / "boxplot.png", title=title)
+    written["boxplot"] = report.plot_boxplot(summary, out / f"boxplot.{fmt}", title=title)
     from testbed.review.summary_recording import write_summary_recording
 
     rrd = write_summary_recording(summary, out, report.table_markdown(table))
@@ -56,7 +58,7 @@ def write_reports(
     if traces:
         refs = {name: sc.path for name, sc in (scenarios or {}).items()}
         written["trajectories"] = report.plot_trajectories(
-            traces, out / "trajectories.png", refs, title=title
+            traces, out / f"trajectories.{fmt}", refs, title=title
         )
     return written
 
