@@ -494,12 +494,21 @@ def write_map(cells: list[MapCell], out: Path, title: str = "") -> tuple[Path, P
                 fontsize=10,
                 fontweight="bold" if cert[i, j] else "normal",
             )
+    from matplotlib.lines import Line2D
+
     fig.colorbar(im, ax=ax, label="simulated share of diverged seeds")
-    ax.set_xlabel("largest input delay h2^I [steps]")
-    ax.set_ylabel("largest output delay h2^O [steps]")
-    ax.set_title(title or "C = certified (Theorem 1 + Lemma 1); colour = simulation")
-    fig.tight_layout()
-    fig.savefig(tmp_png, dpi=120)
+    ax.set_xlabel(r"largest input delay $h_2^I$ [steps]")
+    ax.set_ylabel(r"largest output delay $h_2^O$ [steps]")
+    ax.set_title(title or "proven (letters) against simulated (colour)")
+    # The map's own key, below the axes where it covers no cell.
+    key = [
+        Line2D([], [], ls="none", marker="$C$", color="k", markersize=8,
+               label="certified: Theorem 1 + Lemma 1 hold"),
+        Line2D([], [], ls="none", marker=".", color="k", markersize=3, label="not certified"),
+    ]  # fmt: skip
+    fig.legend(handles=key, loc="lower center", ncol=2, fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0.06, 1, 1))
+    fig.savefig(tmp_png, dpi=300)
     plt.close(fig)
     os.replace(tmp_csv, csv_path)
     os.replace(tmp_png, png_path)
