@@ -2,7 +2,10 @@
 
 For a grid of largest delays (h2^O, h2^I), with the smallest delays fixed, the map holds
 
-* the verdict of Theorem 1 + Lemma 1 (:func:`controllers.stability.certify`), and
+* the verdict of Theorem 1 + Lemma 1 (:func:`controllers.stability.certify`),
+* optionally (``switched=True``) the verdict on the exact switched loop
+  (:func:`controllers.stability.switched_lmi.certify_switched`) and the worst delay sequence found
+  (:func:`controllers.stability.worst.worst_sequence`), and
 * the simulated behaviour of the same bounds: the predictor-observer (u = K S⁻¹ Ẑ, the paper's
   equations with the two-bound average Ω̄) on the linear model, with uniform random integer delays
   drawn independently every step, as in the paper's simulation, and a constant stiffness scale per
@@ -58,11 +61,15 @@ class SimResult:
             step, non-finite, or the state norm over the last quarter exceeds the initial one).
         mean_abs_y_L: (n_seeds,) mean |y_L| over the run [m].
         final_norm: (n_seeds,) largest state norm over the last quarter of the run.
+        grown: (n_seeds,) the asymptotic part of ``diverged``: non-finite, or the state norm over
+            the last quarter above the initial one (not a transient beyond 5 m alone); None
+            when not recorded.
     """
 
     diverged: np.ndarray
     mean_abs_y_L: np.ndarray
     final_norm: np.ndarray
+    grown: np.ndarray | None = None
 
     @property
     def diverged_fraction(self) -> float:
@@ -241,8 +248,10 @@ def simulate(
             xs[0] = x_next
             u_hist = u_all[:, :-1]
     x0n = float(np.linalg.norm(x0))
-    diverged = exceeded | ~np.isfinite(final) | (final > x0n)
-    return SimResult(diverged=diverged, mean_abs_y_L=sumy / n_steps, final_norm=final)
+    grown = ~np.isfinite(final) | (final > x0n)
+    return SimResult(
+        diverged=exceeded | grown, mean_abs_y_L=sumy / n_steps, final_norm=final, grown=grown
+    )
 
 
 def _diverged(states: np.ndarray, x0_norm: float, stopped: bool) -> tuple[bool, float]:
@@ -334,6 +343,12 @@ class MapCell:
         loop_diverged_fraction: the same share in :func:`simulate_loop` (NaN when not run).
         loop_agrees: whether the fast simulator, replaying the loop's delay sequences on the same
             plants, gives every loop seed the same divergence verdict (None when not run).
+        grown_fraction: share of seeds in the fast simulator whose state grew (tail norm above
+            the initial one, or non-finite): ``diverged_fraction`` without the runs that only
+            crossed the 5 m limit in a transient.
+        switched_certified: the switched-loop certificate's verdict (None when not run).
+        switched_beta: its decay rate (NaN when not certified or not run).
+        worst_rho: ρ^{1/p} of the worst delay sequence found (NaN when not run).
     """
 
     h2_out: int
@@ -344,6 +359,10 @@ class MapCell:
     mean_abs_y_L: float
     loop_diverged_fraction: float = float("nan")
     loop_agrees: bool | None = None
+    grown_fraction: float = float("nan")
+    switched_certified: bool | None = None
+    switched_beta: float = float("nan")
+    worst_rho: float = float("nan")
 
 
 def delay_map(
@@ -364,6 +383,7 @@ def delay_map(
     loop: tuple[LateralModel, list[LateralModel]] | None = None,
     progress: Callable[[int, int], None] | None = None,
     formulation: str = "paper",
+    switched: bool = False,
 ) -> list[MapCell]:
     """Certificate and simulation over a grid of (h2^O, h2^I); see the module docstring.
 
@@ -386,6 +406,9 @@ def delay_map(
         progress: called with (cells done, cells in all) after each cell.
         formulation: the simulated predictor-observer's arithmetic (``paper`` or ``state``);
             the certificate does not depend on it (docs/predictor-observer-numerics.md).
+        switched: also certify the exact switched loop (nominal plant) in every cell and search
+            its worst delay sequence (exhaustive to period 2, local search to 6); the LMI grows
+            fast with h2^O + h2^I (docs/certificate.md).
     """
     cells = []
     n_cells = len(h2_out_values) * len(h2_in_values)
@@ -410,6 +433,9 @@ def delay_map(
                     delays=tuple(drawn), formulation=formulation,
                 )  # fmt: skip
                 agrees = bool(np.array_equal(twin.diverged, res.diverged))
+            sw_ok, sw_beta, worst = None, float("nan"), float("nan")
+            if switched:
+                sw_ok, sw_beta, worst = _switched_cell(A, B, K, L, b, law)
             cells.append(
                 MapCell(
                     h2o,
@@ -420,11 +446,38 @@ def delay_map(
                     float(np.median(sim.mean_abs_y_L)),
                     loop_frac,
                     agrees,
+                    float(np.mean(sim.grown)),
+                    sw_ok,
+                    sw_beta,
+                    worst,
                 )
             )
             if progress is not None:
                 progress(len(cells), n_cells)
     return cells
+
+
+def _switched_cell(
+    A: np.ndarray, B: np.ndarray, K: np.ndarray, L: np.ndarray, b: DelayRanges, law: str
+) -> tuple[bool, float, float]:
+    """(certified, β, worst ρ found) of the exact switched loop of one cell."""
+    from controllers.stability.switched import switched_loop
+    from controllers.stability.switched_lmi import certify_switched
+    from controllers.stability.worst import worst_sequence
+
+    n = A.shape[0]
+    ctl = PredictorObserver(
+        LinearModelData(A, np.reshape(B, n), np.zeros(n)),
+        K,
+        L,
+        b.output,
+        b.input,
+        law="s-inverse" if law == "predicted" else "literal",
+    )
+    sw = switched_loop(ctl)
+    cert = certify_switched(sw)
+    worst = worst_sequence(sw, period=2, local_period=6, P=None if cert.P is None else cert.P[0])
+    return cert.certified, cert.beta, worst.rho
 
 
 def write_map(cells: list[MapCell], out: Path, title: str = "") -> tuple[Path, Path]:
@@ -451,6 +504,10 @@ def write_map(cells: list[MapCell], out: Path, title: str = "") -> tuple[Path, P
                 "median_mean_abs_y_L",
                 "loop_diverged_fraction",
                 "loop_agrees",
+                "grown_fraction",
+                "switched_certified",
+                "switched_beta",
+                "worst_rho",
             ]
         )
         for c in cells:
@@ -464,15 +521,24 @@ def write_map(cells: list[MapCell], out: Path, title: str = "") -> tuple[Path, P
                     f"{c.mean_abs_y_L:.6g}",
                     "" if np.isnan(c.loop_diverged_fraction) else f"{c.loop_diverged_fraction:.4g}",
                     "" if c.loop_agrees is None else int(c.loop_agrees),
+                    f"{c.grown_fraction:.4g}",
+                    "" if c.switched_certified is None else int(c.switched_certified),
+                    "" if np.isnan(c.switched_beta) else f"{c.switched_beta:.6g}",
+                    "" if np.isnan(c.worst_rho) else f"{c.worst_rho:.6g}",
                 ]
             )
     hos = sorted({c.h2_out for c in cells})
     his = sorted({c.h2_in for c in cells})
     grid = np.full((len(hos), len(his)), np.nan)
     cert = np.zeros_like(grid, dtype=bool)
+    sw = np.zeros_like(grid, dtype=bool)
+    grows = np.zeros_like(grid, dtype=bool)
+    layered = any(c.switched_certified is not None for c in cells)
     for c in cells:
         i, j = hos.index(c.h2_out), his.index(c.h2_in)
         grid[i, j], cert[i, j] = c.diverged_fraction, c.certified
+        sw[i, j] = bool(c.switched_certified)
+        grows[i, j] = bool(c.worst_rho > 1)
     fig, ax = plt.subplots(figsize=(6.4, 5.0))
     im = ax.imshow(
         grid,
@@ -485,28 +551,47 @@ def write_map(cells: list[MapCell], out: Path, title: str = "") -> tuple[Path, P
     )
     for i, ho in enumerate(hos):
         for j, hi in enumerate(his):
+            if not layered:
+                mark = "C" if cert[i, j] else "·"
+            elif cert[i, j]:
+                mark = "C" if sw[i, j] else "T"
+            else:
+                mark = "S" if sw[i, j] else ("×" if grows[i, j] else "·")
             ax.text(
                 hi,
                 ho,
-                "C" if cert[i, j] else "·",
+                mark,
                 ha="center",
                 va="center",
                 fontsize=10,
-                fontweight="bold" if cert[i, j] else "normal",
+                fontweight="bold" if mark != "·" else "normal",
             )
     from matplotlib.lines import Line2D
 
     fig.colorbar(im, ax=ax, label="simulated share of diverged seeds")
+    ax.set_xticks(his)
+    ax.set_yticks(hos)
     ax.set_xlabel(r"largest input delay $h_2^I$ [steps]")
     ax.set_ylabel(r"largest output delay $h_2^O$ [steps]")
     ax.set_title(title or "proven (letters) against simulated (colour)")
     # The map's own key, below the axes where it covers no cell.
+    if layered:
+        marks = (
+            ("$C$", "both certified"),
+            ("$T$", "Theorem 1 only"),
+            ("$S$", "switched loop only"),
+            ("$×$", "growing sequence found"),
+        )
+    else:
+        marks = (("$C$", "certified: Theorem 1 + Lemma 1 hold"),)
     key = [
-        Line2D([], [], ls="none", marker="$C$", color="k", markersize=8,
-               label="certified: Theorem 1 + Lemma 1 hold"),
-        Line2D([], [], ls="none", marker=".", color="k", markersize=3, label="not certified"),
-    ]  # fmt: skip
-    fig.legend(handles=key, loc="lower center", ncol=2, fontsize=8, frameon=False)
+        Line2D([], [], ls="none", marker=m, color="k", markersize=8, label=text)
+        for m, text in marks
+    ]
+    key.append(
+        Line2D([], [], ls="none", marker=".", color="k", markersize=3, label="not certified")
+    )
+    fig.legend(handles=key, loc="lower center", ncol=len(key), fontsize=7, frameon=False)
     fig.tight_layout(rect=(0, 0.06, 1, 1))
     fig.savefig(tmp_png, dpi=300)
     plt.close(fig)

@@ -55,6 +55,7 @@ def rows(quick: bool = False, include_map: bool | None = None) -> list[BenchRow]
             "certify, d^O in [4,7], d^I in [3,4] (certified)",
         )
     )
+    out.extend(_switched_rows(model, g, quick))
     if include_map:
         import numpy as np
 
@@ -84,3 +85,40 @@ def rows(quick: bool = False, include_map: bool | None = None) -> list[BenchRow]
             )
         )
     return out
+
+
+def _switched_rows(model: LateralModel, g, quick: bool) -> list[BenchRow]:
+    """The switched-loop certificate and the worst-sequence search for the paper-sim bounds."""
+    from controllers.base import LinearModelData
+    from controllers.predictor_observer import PredictorObserver
+    from controllers.stability.switched import switched_loop
+    from controllers.stability.switched_lmi import certify_switched
+    from controllers.stability.worst import worst_sequence
+
+    b = DelayRanges(4, 7, 3, 5)
+    ctl = PredictorObserver(LinearModelData.of(model), g.K, g.L, b.output, b.input)
+    t0 = time.perf_counter()
+    loop = switched_loop(ctl)
+    cert = certify_switched(loop)
+    t_cert = time.perf_counter() - t0
+    period = 4 if quick else 6
+    w = worst_sequence(loop, period=period, P=None if cert.P is None else cert.P[0])
+    return [
+        BenchRow(
+            f"switched-loop certificate, paper-sim bounds (N = {cert.n_states}, "
+            f"{cert.n_solves} LMI solves, beta = {cert.beta:.5f})",
+            t_cert,
+            "s",
+            "< 5 s",
+            t_cert < 5.0,
+            "testbed certify paper-sim --method switched",
+        ),
+        BenchRow(
+            f"worst delay sequence, exhaustive to period {period} ({w.n_products} products)",
+            w.seconds,
+            "s",
+            "< 10 s" if period == 6 else "",
+            w.seconds < 10.0 if period == 6 else None,
+            f"testbed certify paper-sim --method switched --worst --period {period}",
+        ),
+    ]

@@ -11,7 +11,17 @@ The model uncertainty is a ± band on both cornering stiffnesses together (``--u
 (:meth:`controllers.stability.Uncertainty.from_directions`). The derivatives are central
 differences of the discretised model.
 
-Writes ``certificate.json`` (verdict, β, margin, reason, μ_i per d^O) to ``--out DIR``.
+``--method switched`` certifies the exact closed loop instead (linear plant, the controller's own
+matrices, the paper's delay-line model) as a switched linear system ξ(k+1) = M(d^O_k, d^I_k) ξ(k):
+a quadratic Lyapunov function common to every delay pair (``--lyapunov mode-dependent``: one per
+pair) bounds the decay under every delay sequence in the bounds. With ``--uncertainty`` (and
+``--speed-band``) the plant takes the vertices of the box c_f, c_r ± band, v ± speed band and its
+centre, and one P must hold for all of them. ``--worst`` searches the delay sequences for the
+slowest decay (exhaustive to ``--period``, local search to ``--local-period``) and prints
+"proven <= beta, found >= rho" with the sequence. See docs/certificate.md.
+
+Writes ``certificate.json`` (verdict, β, margin, reason, μ_i per d^O; for ``switched`` the size of
+the system and the worst sequence) to ``--out DIR``.
 
 Exit codes: 0 when the question was answered, certified or not (the verdict is printed and in
 ``certificate.json``); 1 when a map finds a certified cell that diverged in simulation; 2 for
@@ -296,22 +306,27 @@ def run_certificate(
     )
 
 
-def certificate_dict(prob: Problem, cert: Certificate, multipliers: str) -> dict:
-    """JSON-ready record of a certificate."""
+def problem_dict(prob: Problem, multipliers: str) -> dict:
+    """JSON-ready record of a problem."""
     b = prob.bounds
     return {
-        "problem": {
-            "name": prob.name,
-            "speed": prob.speed,
-            "n_states": prob.n_states,
-            "dt": prob.dt,
-            "gains": prob.gains.name,
-            "output_delay": [b.h1_out, b.h2_out],
-            "input_delay": [b.h1_in, b.h2_in],
-            "uncertainty_band": prob.band,
-            "law": prob.law,
-            "multipliers": multipliers,
-        },
+        "name": prob.name,
+        "speed": prob.speed,
+        "n_states": prob.n_states,
+        "dt": prob.dt,
+        "gains": prob.gains.name,
+        "output_delay": [b.h1_out, b.h2_out],
+        "input_delay": [b.h1_in, b.h2_in],
+        "uncertainty_band": prob.band,
+        "law": prob.law,
+        "multipliers": multipliers,
+    }
+
+
+def certificate_dict(prob: Problem, cert: Certificate, multipliers: str) -> dict:
+    """JSON-ready record of a certificate."""
+    return {
+        "problem": problem_dict(prob, multipliers),
         "certified": cert.certified,
         "beta": None if not cert.certified else cert.beta,
         "margin": cert.margin,
@@ -378,12 +393,32 @@ def _map(args: argparse.Namespace, prob: Problem, K: np.ndarray) -> int:
         loop=loop,
         progress=_map_progress,
         formulation=args.formulation,
+        switched=args.method == "switched",
     )
     d = out_dir(args, prob, "delay-map")
     gains = prob.gains.name if args.lqr is None else f"dlqr Q={args.lqr[:-1]} R={args.lqr[-1]}"
     title = f"{gains}: h1^O={b.h1_out}, h1^I={b.h1_in}, band {prob.band}"
     csv_path, png_path = write_map(cells, d, title)
     unsound = [c for c in cells if c.certified and c.diverged_fraction > 0]
+    sw_unsound = []
+    if args.method == "switched":
+        # The switched certificate bounds the decay rate, not the overshoot: its contradictions
+        # are a state that grew or a sequence found above β, not a transient beyond 5 m.
+        sw_unsound = [
+            c
+            for c in cells
+            if c.switched_certified and (c.grown_fraction > 0 or c.worst_rho > c.switched_beta)
+        ]
+        transient = [
+            c for c in cells if c.switched_certified and c.diverged_fraction > c.grown_fraction
+        ]
+        print(
+            f"switched loop: {sum(bool(c.switched_certified) for c in cells)}/{len(cells)} cells "
+            f"certified ({sum(bool(c.switched_certified) and not c.certified for c in cells)} "
+            f"beyond Theorem 1), {sum(c.worst_rho > 1 for c in cells)} with a growing delay "
+            f"sequence found, {len(sw_unsound)} certified-but-grown, {len(transient)} certified "
+            f"with a transient beyond 5 m"
+        )
     print(
         f"{sum(c.certified for c in cells)}/{len(cells)} cells certified, "
         f"{sum(c.diverged_fraction > 0 for c in cells)} with a diverged seed, "
@@ -397,7 +432,7 @@ def _map(args: argparse.Namespace, prob: Problem, K: np.ndarray) -> int:
             f"replaying its delays, the fast simulator agrees seed by seed in {same}/{len(cells)}"
         )
     print(f"wrote {csv_path} and {png_path}")
-    return 1 if unsound else 0
+    return 1 if unsound or sw_unsound else 0
 
 
 def _scales(prob: Problem, n_seeds: int, seed: int = 0) -> np.ndarray:
@@ -411,12 +446,127 @@ def _plant_model(prob: Problem, scale: float) -> LateralModel:
     return LateralModel.from_params(p, prob.dt, prob.speed, prob.n_states)
 
 
+def vertex_plants(prob: Problem, speed_band: float) -> list[tuple[str, LateralModel]]:
+    """The plant models of the parameter box: its centre, then its vertices.
+
+    The box is c_f, c_r each ± ``prob.band`` (independently) and the speed ± ``speed_band``
+    (relative); the controller keeps the nominal model.
+    """
+    if not (np.isfinite(speed_band) and 0 <= speed_band < 1):
+        raise ValueError(f"speed-band: relative band must be in [0, 1), got {speed_band}")
+    out = [("centre", prob.model)]
+    bands = [(1 - prob.band, 1 + prob.band)] if prob.band else [(1.0,)]
+    speeds = (1 - speed_band, 1 + speed_band) if speed_band else (1.0,)
+    for sf in bands[0]:
+        for sr in bands[0]:
+            for sv in speeds:
+                if (sf, sr, sv) == (1.0, 1.0, 1.0):
+                    continue
+                q = dataclasses.replace(
+                    prob.lateral, c_f=prob.lateral.c_f * sf, c_r=prob.lateral.c_r * sr
+                )
+                m = LateralModel.from_params(q, prob.dt, prob.speed * sv, prob.n_states)
+                out.append((f"c_f x{sf:g}, c_r x{sr:g}, v x{sv:g}", m))
+    return out
+
+
+def switched_problem(prob: Problem, K: np.ndarray, speed_band: float = 0.0):
+    """The switched loop of a problem: (loop, plant labels) for the nominal or the box plants."""
+    from controllers.base import LinearModelData
+    from controllers.predictor_observer import PredictorObserver
+    from controllers.stability.switched import switched_loop
+
+    m = prob.model
+    ctl = PredictorObserver(
+        LinearModelData.of(m),
+        K,
+        prob.gains.L,
+        prob.bounds.output,
+        prob.bounds.input,
+        law="s-inverse" if prob.law == "predicted" else "literal",
+    )
+    if prob.band == 0 and speed_band == 0:
+        return switched_loop(ctl), ["nominal"]
+    plants = vertex_plants(prob, speed_band)
+    return switched_loop(ctl, [(p.A, p.B) for _, p in plants]), [name for name, _ in plants]
+
+
+def _switched(args: argparse.Namespace, prob: Problem, K: np.ndarray) -> int:
+    from controllers.stability.switched_lmi import certify_switched
+    from controllers.stability.worst import worst_sequence
+
+    if args.period < 1 or args.local_period < 0:
+        raise ValueError(
+            f"period, local-period: need period >= 1 and local-period >= 0, "
+            f"got {args.period}, {args.local_period}"
+        )
+    if not (0 < args.beta_tol <= 0.1):
+        raise ValueError(f"beta-tol: must be in (0, 0.1], got {args.beta_tol}")
+    d = out_dir(args, prob, "certify")
+    loop, labels = switched_problem(prob, K, args.speed_band)
+    cert = certify_switched(loop, lyapunov=args.lyapunov, beta_tol=args.beta_tol)
+    b = prob.bounds
+    record = {
+        "problem": problem_dict(prob, args.multipliers),
+        "method": "switched",
+        "lyapunov": cert.lyapunov,
+        "plants": labels,
+        "speed_band": args.speed_band,
+        "certified": cert.certified,
+        "beta": cert.beta if cert.certified else None,
+        "reason": cert.reason,
+        "max_eig": None if not np.isfinite(cert.max_eig) else cert.max_eig,
+        "spectral_radius": cert.spectral_radius,
+        "worst_constant_pair": list(loop.modes[cert.worst_mode]),
+        "n_states": cert.n_states,
+        "n_modes": cert.n_modes,
+        "n_solves": cert.n_solves,
+        "seconds": cert.seconds,
+    }
+    print(cert.summary())
+    if args.worst:
+        w = worst_sequence(
+            loop,
+            period=args.period,
+            local_period=args.local_period,
+            P=None if cert.P is None or len(cert.P) != 1 else cert.P[0],
+        )
+        record["worst"] = {
+            "rho": w.rho,
+            "sequence": [list(p) for p in w.sequence],
+            "plant": labels[w.plant],
+            "exhaustive_period": w.exhaustive_period,
+            "local_period": w.local_period,
+            "n_products": w.n_products,
+            "seconds": w.seconds,
+        }
+        proven = f"proven <= {cert.beta:.5f}" if cert.certified else "not proven"
+        verdict = "grows" if w.rho > 1 else "decays"
+        print(
+            f"{proven}, found >= {w.rho:.5f} (the loop {verdict} under this sequence): "
+            f"period {w.period} [(d^O,d^I) per step] {w.describe()}"
+            + ("" if len(labels) == 1 else f"; plant {labels[w.plant]}")
+            + f" ({w.n_products} products, {w.seconds:.1f} s)"
+        )
+    (d / "certificate.json").write_text(json.dumps(record, indent=2))
+    print(
+        f"wrote {d / 'certificate.json'} ({cert.seconds:.1f} s, {cert.n_solves} LMI solves, "
+        f"N = {cert.n_states}, {cert.n_modes} modes; d^O in [{b.h1_out}, {b.h2_out}], "
+        f"d^I in [{b.h1_in}, {b.h2_in}])"
+    )
+    return 0
+
+
 def _main(args: argparse.Namespace) -> int:
     check_out(args)
     prob = problem_from_args(args)
     K = prob.gains.K if args.lqr is None else lqr_gain(prob, args.lqr)
     if args.map:
         return _map(args, prob, K)
+    if args.method == "switched":
+        return _switched(args, prob, K)
+    if args.worst or args.speed_band:
+        raise ValueError("worst, speed-band: need --method switched")
     cert = run_certificate(prob, args.multipliers, K=K)
     d = out_dir(args, prob, "certify")
     (d / "certificate.json").write_text(
@@ -468,5 +618,44 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         help="replace K by the discrete LQR gain of diag(Q_1 … Q_n) and R (n + 1 numbers), "
         "e.g. --lqr 0 0 1 100 1 for a heavy y_L weight",
+    )
+    p.add_argument(
+        "--method",
+        choices=("theorem1", "switched"),
+        default="theorem1",
+        help="theorem1: Theorem 1 + Lemma 1 as in the paper (default); switched: a quadratic "
+        "Lyapunov function of the exact switched loop (docs/certificate.md); with --map, the "
+        "switched verdict and the worst sequence found are a third layer of the map",
+    )
+    p.add_argument(
+        "--lyapunov",
+        choices=("common", "mode-dependent"),
+        default="common",
+        help="switched: one P for every delay pair (default), or one P per pair (less "
+        "conservative, 12x the LMI for the paper-sim bounds)",
+    )
+    p.add_argument(
+        "--speed-band",
+        type=float,
+        default=0.0,
+        help="switched: relative speed band of the plant box (0.1 = ±10 %%), with --uncertainty "
+        "as the c_f, c_r band",
+    )
+    p.add_argument(
+        "--beta-tol", type=float, default=2e-4, help="switched: bisection tolerance on beta"
+    )
+    p.add_argument(
+        "--worst",
+        action="store_true",
+        help="switched: also search the delay sequences for the slowest decay",
+    )
+    p.add_argument(
+        "--period", type=int, default=6, help="--worst: exhaustive search up to this period"
+    )
+    p.add_argument(
+        "--local-period",
+        type=int,
+        default=0,
+        help="--worst: local search for the longer periods up to this one (0: none)",
     )
     p.set_defaults(func=_main)
