@@ -472,7 +472,7 @@ def _switched_cell(
         L,
         b.output,
         b.input,
-        law="s-inverse" if law == "predicted" else "literal",
+        law=law,
     )
     sw = switched_loop(ctl)
     cert = certify_switched(sw)

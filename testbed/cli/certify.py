@@ -483,7 +483,7 @@ def switched_problem(prob: Problem, K: np.ndarray, speed_band: float = 0.0):
         prob.gains.L,
         prob.bounds.output,
         prob.bounds.input,
-        law="s-inverse" if prob.law == "predicted" else "literal",
+        law=prob.law,
     )
     if prob.band == 0 and speed_band == 0:
         return switched_loop(ctl), ["nominal"]
