@@ -30,10 +30,15 @@ def _model(vehicle="hatchback", v=5.0, n=4, scale=1.0):
     return LateralModel.from_params(lat, 0.05, v, n)
 
 
-def _replay(ctl, plant_model, general, n_steps=400, seed=3):
+def _replay(ctl, plant_model, reduce, n_steps=400, seed=3):
     """Run testbed.sim.loop, then the same delay sequence through M; the largest differences."""
     b = DelayRanges.from_bounds(ctl.output_bounds, ctl.input_bounds)
-    sw = switched_loop(ctl, [(plant_model.A, plant_model.B)] if general else None)
+    nominal = plant_model is None
+    plant_model = plant_model or _model()
+    general = switched_loop(
+        ctl, None if nominal else [(plant_model.A, plant_model.B)], reduce=False
+    )
+    sw = switched_loop(ctl, None if nominal else [(plant_model.A, plant_model.B)], reduce=reduce)
     up = ChannelConfig(DelayModel.uniform(b.h1_out, b.h2_out), rule="delay-line")
     down = ChannelConfig(DelayModel.uniform(b.h1_in, b.h2_in), rule="delay-line")
     length = plant_model.v * plant_model.dt * n_steps + 50.0
@@ -48,21 +53,19 @@ def _replay(ctl, plant_model, general, n_steps=400, seed=3):
     # From the first usable packet on, the loop is the switched system; before it u = 0.
     start = int(np.flatnonzero(np.isfinite(fr[f"pred_{cols[0]}"].to_numpy()))[0])
     assert np.all(u[:start] == 0)
-    h = b.h2_out
-    xi = np.zeros(sw.size)
-    if general:
-        old = start - h  # x(k - h2^O); before k = 0 the plant rested (a = 0)
-        xi[sw.state["x_old"]] = (
-            X[old]
-            if old >= 0
-            else np.linalg.solve(np.linalg.matrix_power(plant_model.A, -old), X[0])
-        )
-        for i in range(h):
-            xi[sw.state["applied"].start + i] = a[start - 1 - i] if start - 1 - i >= 0 else 0.0
-    else:
-        xi[sw.state["x"]] = X[start]  # ε and the command history are 0 before the start
+    h, g = b.h2_out, general.state
+    xi = np.zeros(general.size)
+    old = start - h  # x(k - h2^O); before k = 0 the plant rested (a = 0)
+    xi[g["x_old"]] = (
+        X[old] if old >= 0 else np.linalg.solve(np.linalg.matrix_power(plant_model.A, -old), X[0])
+    )
+    for i in range(h):
+        xi[g["applied"].start + i] = a[start - 1 - i] if start - 1 - i >= 0 else 0.0
+    # The observer starts at its estimate of the first usable packet (histories are 0).
     d0 = int(fr.d_O[start])
-    xi[sw.state["z_hat"]] = np.linalg.matrix_power(ctl.model.A, d0) @ X[start - d0]
+    xi[g["observer"]] = ctl.estimate_output[d0] @ X[start - d0]
+    if sw.from_general is not None:
+        xi = sw.from_general @ xi
     err_x = err_u = 0.0
     for k in range(start, len(fr)):
         err_x = max(err_x, float(np.abs(sw.x_now[0] @ xi - X[k]).max()))
@@ -70,26 +73,29 @@ def _replay(ctl, plant_model, general, n_steps=400, seed=3):
         # No command held yet: a = 0, which is u(k - h2^I) (before the start, 0).
         d_in = int(fr.d_I[k]) if fr.cmd_stamp[k] >= 0 else b.h2_in
         xi = sw.matrices[sw.mode_of(int(fr.d_O[k]), d_in)] @ xi
-    return err_x, err_u, len(fr) - start, float(np.abs(X).max())
+    return err_x, err_u, len(fr) - start, float(np.abs(X).max()), sw.size
 
 
 @pytest.mark.parametrize(
-    ("kind", "general", "scale"),
+    ("kind", "formulation", "scale", "reduce", "size"),
     [
-        ("proposed", False, 1.0),
-        ("proposed", True, 1.0),
-        ("proposed", True, 0.9),
-        ("gonzalez", False, 1.0),
-        ("gonzalez", True, 1.1),
+        ("proposed", "paper", None, True, 20),
+        ("proposed", "state", None, True, 20),
+        ("proposed", "paper", None, False, 27),
+        ("proposed", "state", 0.9, True, 27),  # another plant: the general state
+        ("gonzalez", "paper", None, True, 13),  # exact Ω: no input-delay error to carry
+        ("gonzalez", "state", 1.1, True, 27),
     ],
 )
-def test_switched_system_reproduces_the_loop(kind, general, scale):
-    model = _model()
+def test_switched_system_reproduces_the_loop(kind, formulation, scale, reduce, size):
     g = load_gains("paper-sim")
     cls = PredictorObserver if kind == "proposed" else GonzalezController
-    ctl = cls(LinearModelData.of(model), g.K, g.L, BOUNDS.output, BOUNDS.input)
-    err_x, err_u, steps, scale_x = _replay(ctl, _model(scale=scale), general)
-    assert steps > 350 and scale_x >= 1.0
+    ctl = cls(
+        LinearModelData.of(_model()), g.K, g.L, BOUNDS.output, BOUNDS.input, formulation=formulation
+    )
+    plant = None if scale is None else _model(scale=scale)
+    err_x, err_u, steps, scale_x, n = _replay(ctl, plant, reduce)
+    assert n == size and steps > 350 and scale_x >= 1.0
     assert err_x < 1e-9 and err_u < 1e-9
 
 
@@ -197,9 +203,7 @@ def test_bad_input_exit_2(tmp_path, capsys):
     assert "speed-band" in capsys.readouterr().err
     assert main([*base, "--worst"]) == 2
     assert "--method switched" in capsys.readouterr().err
-    with pytest.raises(SystemExit) as exc:
-        main([*base, "--method", "fancy"])
-    assert exc.value.code == 2
+    assert main([*base, "--method", "fancy"]) == 2
 
 
 def test_delay_map_third_layer(tmp_path):

@@ -2,22 +2,26 @@
 
 The loop of a linear plant x(k+1) = A_p x(k) + B_p a(k), the predictor-observer (ρ = 0, no
 saturation, after its first usable packet) and the paper's delay-line model (y(k) = x(k - d^O_k),
-applied command a(k) = u(k - d^I_k)) is linear in a finite history for every delay pair. Its state
-is chosen to hold only what the loop reads:
+applied command a(k) = u(k - d^I_k)) is linear in a finite history for every delay pair.
 
-    ξ(k) = [x(k - h2^O),  a(k-1) … a(k-h2^O),  Ẑ(k),  u(k-1) … u(k-h2^O-h2^I)]
+M is assembled from the controller's public matrices as a linear system (its ``estimate_*``,
+``command_*`` and ``model_*`` maps, ``L``, ``window``; either formulation), so it certifies the
+law that runs; tests replay :func:`testbed.sim.loop.run_closed_loop` through it. The general
+state holds what the loop reads:
 
-of size 2n + 2 h2^O + h2^I (27 for the paper-sim bounds). The state history x(k-1) … x(k-h2^O)
-that the observer reads is not stored: every x(k - j), j <= h2^O, is A_p^{h2^O - j} x(k - h2^O)
-plus the applied commands since, so storing the scalar applied commands a instead of n-vectors
-saves (n - 1) h2^O states and needs no inverse of A_p. The command history is the controller's
-own window: its Ω̄ reads back to u(k - h2^O - h2^I).
+    ξ(k) = [x(k - h2^O),  a(k-1) … a(k-h2^O),  observer state,  u(k-1) … u(k-M)]
 
-M is assembled from the controller's public matrices (K S⁻¹ as ``KS``, F, L and its nominal
-model) and its prediction weights Z̄ = A^d y + Σ_m W_d[m] u(k-m) (+ the applied inputs for
-González), so the system certifies the law that runs; tests replay
-:func:`testbed.sim.loop.run_closed_loop` through it. The plant (A_p, B_p) may differ from the
-controller's model (robustness over a parameter box).
+of size 2n + 2 h2^O + M (M = h2^O + h2^I: 27 for the paper-sim bounds). The state history
+x(k-1) … x(k-h2^O) is not stored: every x(k - j), j <= h2^O, is A_p^{h2^O - j} x(k - h2^O) plus
+the applied commands since, so the scalar applied commands replace n-vectors and no inverse of
+A_p is needed. Any plant (A_p, B_p) may be used (robustness over a parameter box).
+
+With the controller's model as the plant the system is projected onto
+[x(k), ε(k-1) … ε(k-h2^O), observer state, u(k-1) … u(k-h2^I)], ε(t) = ½(u(t-h1^I) +
+u(t-h2^I)) - a(t), of size 2n + h2^O + h2^I (20 for paper-sim; González 2n + h2^I): the estimate
+reads the past only through these (A^d x(k-d) = x(k) - Σ_{i<d} A^i B a(k-1-i)). The projection T
+is exact, T M_i = M̃_i T for every mode (checked), and what it drops is a part that flushes out
+of the shift registers, so the joint spectral radius is unchanged.
 """
 
 from __future__ import annotations
@@ -29,7 +33,7 @@ import numpy as np
 from controllers.predictor_observer import PredictorObserver
 from controllers.stability.ranges import DelayRanges
 
-__all__ = ["SwitchedLoop", "prediction_weights", "switched_loop"]
+__all__ = ["SwitchedLoop", "switched_loop"]
 
 
 @dataclass(frozen=True)
@@ -46,6 +50,7 @@ class SwitchedLoop:
             ``commands`` u(k-1) ….
         x_now: (n_plants, n, N) the map ξ(k) → x(k) of each plant.
         u_now: (N,) the map ξ(k) → u(k).
+        from_general: (N, N_general) the projection from the general state, when reduced.
     """
 
     matrices: np.ndarray
@@ -56,6 +61,7 @@ class SwitchedLoop:
     state: dict[str, slice]
     x_now: np.ndarray
     u_now: np.ndarray
+    from_general: np.ndarray | None = None
 
     @property
     def size(self) -> int:
@@ -73,49 +79,26 @@ class SwitchedLoop:
         )
 
 
-def prediction_weights(ctl: PredictorObserver, d: int) -> tuple[np.ndarray, np.ndarray]:
-    """Z̄ - A^d y of the controller as weights on the commands and the applied inputs.
-
-    Args:
-        ctl: the controller.
-        d: output delay d^O [steps].
-
-    Returns:
-        W_u (n, M) and W_a (n, h2^O): column m - 1 multiplies u(k - m), resp. a(k - m).
-        W_a is zero unless the controller uses the exact Ω (González).
-    """
-    a, b = np.asarray(ctl.model.A), np.asarray(ctl.model.B)
-    n = a.shape[0]
-    h1, h2 = ctl.input_bounds.low, ctl.input_bounds.high
-    big = ctl.output_bounds.high + h2
-    a_inv = np.linalg.inv(a)
-    w_u = np.zeros((n, max(big, 1)))
-    w_a = np.zeros((n, max(ctl.output_bounds.high, 1)))
-    for hj in (h1, h2):
-        for m in range(1, hj + 1):  # Φ_k(h_j): u(k - h_j + i), i = h_j - m
-            w_u[:, m - 1] += 0.5 * (np.linalg.matrix_power(a_inv, hj - m + 1) @ b)
-    if ctl.needs_oracle:
-        for m in range(1, d + 1):  # Ω: the inputs actually applied
-            w_a[:, m - 1] = np.linalg.matrix_power(a, m - 1) @ b
-    else:
-        for hj in (h1, h2):  # Ω̄: the inputs applied if the delay were h_j
-            for m in range(hj + 1, d + hj + 1):
-                w_u[:, m - 1] += 0.5 * (np.linalg.matrix_power(a, m - hj - 1) @ b)
-    return w_u, w_a
-
-
 def switched_loop(
     ctl: PredictorObserver,
     plants: list[tuple[np.ndarray, np.ndarray]] | None = None,
+    *,
+    reduce: bool = True,
 ) -> SwitchedLoop:
     """Assemble M(d^O, d^I) of the controller's loop for every delay pair in its bounds.
 
-    With the controller's own model as the plant (the default) the smaller realization of
-    :func:`_nominal_loop` is used; other plants use the general one.
+    M is built from the controller's public linear-system matrices (its ``estimate_*``,
+    ``command_*``, ``model_*`` maps, ``L`` and ``window``; either formulation) in the general
+    state of the module docstring. With the controller's model as the only plant and
+    ``reduce``, it is then projected onto the smaller state [x(k), ε history, observer state,
+    u(k-1) … u(k-h2^I)] (:func:`_reduction`), which is exact when T M_i = M̃_i T for every mode
+    (checked; otherwise the general system is returned).
 
     Args:
-        ctl: the predictor-observer (proposed or González) as it runs: its bounds, gains and law.
+        ctl: the predictor-observer (proposed or González) as it runs: its bounds, gains, law and
+            formulation.
         plants: (A_p (n, n), B_p (n,)) of each plant; default the controller's own model.
+        reduce: project onto the smaller exact state when possible.
 
     Returns:
         The switched system, modes ordered by plant, then d^O, then d^I.
@@ -123,39 +106,85 @@ def switched_loop(
     Raises:
         ValueError: when a plant does not match the controller's state count.
     """
-    if plants is None:
-        return _nominal_loop(ctl)
-    return _general_loop(ctl, plants)
-
-
-def _nominal_loop(ctl: PredictorObserver) -> SwitchedLoop:
-    """The loop with the controller's model as the plant, in the smallest exact state.
-
-    With A_p = A, A^d x(k-d) = x(k) - Σ_{i<d} A^i B a(k-1-i), and the Ω̄ part of Z̄ is
-    Σ_{i<d} A^i B ū(k-1-i), ū(t) = ½ (u(t-h1^I) + u(t-h2^I)). So
-    Z̄ = x(k) + Φ + Σ_{i<d} A^i B ε(k-1-i) with the scalar input-delay error
-    ε(t) = ū(t) - a(t), and the state
-
-        ξ(k) = [x(k),  ε(k-1) … ε(k-h2^O),  Ẑ(k),  u(k-1) … u(k-h2^I)]
-
-    has 2n + h2^O + h2^I entries (20 for the paper-sim bounds). For González (exact Ω) the ε
-    terms cancel and are left out.
-    """
+    nominal = plants is None
     A = np.asarray(ctl.model.A, dtype=float)
     B = np.asarray(ctl.model.B, dtype=float).reshape(-1)
-    n = A.shape[0]
-    bounds = DelayRanges.from_bounds(ctl.output_bounds, ctl.input_bounds)
-    h1, h2 = bounds.h1_in, bounds.h2_in
-    h = 0 if ctl.needs_oracle else bounds.h2_out
+    general = _general_loop(ctl, [(A, B)] if nominal else plants)
+    if not (nominal and reduce):
+        return general
+    for with_error in (False, True) if ctl.needs_oracle else (True,):
+        T, state = _reduction(ctl, general, with_error)
+        Tp = np.linalg.pinv(T)
+        reduced = np.einsum("ij,mjk,kl->mil", T, general.matrices, Tp)
+        resid = max(
+            float(np.abs(T @ M - R @ T).max()) / max(1.0, float(np.abs(M).max()))
+            for M, R in zip(general.matrices, reduced, strict=True)
+        )
+        if resid < 1e-9:
+            return SwitchedLoop(
+                matrices=reduced,
+                modes=general.modes,
+                plant_index=general.plant_index,
+                bounds=general.bounds,
+                n=general.n,
+                state=state,
+                x_now=np.einsum("pij,jk->pik", general.x_now, Tp),
+                u_now=general.u_now @ Tp,
+                from_general=T,
+            )
+    return general
+
+
+def _reduction(
+    ctl: PredictorObserver, general: SwitchedLoop, with_error: bool
+) -> tuple[np.ndarray, dict[str, slice]]:
+    """T: general state → [x(k), ε(k-1) … ε(k-h2^O), observer, u(k-1) … u(k-h2^I)].
+
+    ε(t) = ½ (u(t-h1^I) + u(t-h2^I)) - a(t) is the input-delay error; with the controller's
+    model as plant, A^d x(k-d) = x(k) - Σ_{i<d} A^i B a(k-1-i), so the estimate depends on the
+    past only through x(k), ε and the recent commands (González: ε cancels, ``with_error`` False).
+    """
+    n, b = general.n, general.bounds
+    h, h1, h2 = b.h2_out if with_error else 0, b.h1_in, b.h2_in
+    g = general.state
+    Ng = general.size
+    N = 2 * n + h + h2
     X, E = slice(0, n), slice(n, n + h)
     Z = slice(n + h, 2 * n + h)
-    U = slice(2 * n + h, 2 * n + h + h2)
-    N = 2 * n + h + h2
-    ks = np.asarray(ctl.KS, dtype=float).reshape(-1)
-    f = np.asarray(ctl.F, dtype=float).reshape(-1)
+    U = slice(2 * n + h, N)
+    T = np.zeros((N, Ng))
+    T[X] = general.x_now[0]
+    for i in range(h):  # ε(k-1-i) = ½ (u(k-1-i-h1) + u(k-1-i-h2)) - a(k-1-i)
+        for hj in (h1, h2):
+            T[E.start + i, g["commands"].start + i + hj] += 0.5
+        T[E.start + i, g["applied"].start + i] -= 1.0
+    T[Z, g["observer"]] = np.eye(n)
+    for i in range(h2):
+        T[U.start + i, g["commands"].start + i] = 1.0
+    return T, {"x": X, "delay_error": E, "observer": Z, "commands": U}
+
+
+def _general_loop(
+    ctl: PredictorObserver, plants: list[tuple[np.ndarray, np.ndarray]]
+) -> SwitchedLoop:
+    """The loop with any plants (A_p, B_p), in the general state of the module docstring."""
+    A = np.asarray(ctl.model.A, dtype=float)
+    n = A.shape[0]
+    bounds = DelayRanges.from_bounds(ctl.output_bounds, ctl.input_bounds)
+    h, big = bounds.h2_out, int(ctl.window)
+    X, Aa = slice(0, n), slice(n, n + h)
+    Z = slice(n + h, 2 * n + h)
+    U = slice(2 * n + h, 2 * n + h + big)
+    N = 2 * n + h + big
     L = np.asarray(ctl.L, dtype=float)
-    r_u = np.zeros(N)
-    r_u[Z] = ks
+
+    def window(w: np.ndarray) -> np.ndarray:
+        """Columns of a window map (oldest first, u(k-M) … u(k-1)) as u(k-1) … u(k-M)."""
+        return np.asarray(w, dtype=float)[..., ::-1]
+
+    r_u = np.zeros(N)  # u(k) = c_ξ ξ + c_u u_w (ρ = 0, no saturation)
+    r_u[Z] = np.asarray(ctl.command_state, dtype=float).reshape(-1)
+    r_u[U] = window(ctl.command_inputs).reshape(-1)
 
     def command(j: int) -> np.ndarray:  # row of u(k - j), j >= 0
         if j == 0:
@@ -164,79 +193,8 @@ def _nominal_loop(ctl: PredictorObserver) -> SwitchedLoop:
         e[U.start + j - 1] = 1.0
         return e
 
-    w_u, _ = prediction_weights(ctl, 0)  # Φ only: the Ω̄ part is carried by ε
-    base = np.zeros((n, N))  # Z̄ without the ε terms
-    base[:, X] = np.eye(n)
-    base[:, U] = w_u[:, :h2]
-    a_pow_b = [np.linalg.matrix_power(A, i) @ B for i in range(max(h, 1))]
-    u_bar = 0.5 * (command(h1) + command(h2))
-    mats, modes = [], []
-    for d_out in bounds.output_delays:
-        zbar = base.copy()
-        for i in range(min(d_out, h)):  # ε(k-1-i)
-            zbar[:, E.start + i] += a_pow_b[i]
-        z_next = L @ zbar + np.outer(f, r_u)
-        z_next[:, Z] += A - L
-        for d_in in range(h1, h2 + 1):
-            applied = command(d_in)
-            M = np.zeros((N, N))
-            M[X, X] = A
-            M[X] += np.outer(B, applied)
-            if h:
-                M[E.start] = u_bar - applied
-                for i in range(1, h):
-                    M[E.start + i, E.start + i - 1] = 1.0
-            M[Z] = z_next
-            if h2:
-                M[U.start] = r_u
-                for i in range(1, h2):
-                    M[U.start + i, U.start + i - 1] = 1.0
-            mats.append(M)
-            modes.append((d_out, d_in))
-    x_now = np.zeros((1, n, N))
-    x_now[0][:, X] = np.eye(n)
-    return SwitchedLoop(
-        matrices=np.array(mats),
-        modes=tuple(modes),
-        plant_index=(0,) * len(modes),
-        bounds=bounds,
-        n=n,
-        state={"x": X, "delay_error": E, "z_hat": Z, "commands": U},
-        x_now=x_now,
-        u_now=r_u,
-    )
-
-
-def _general_loop(
-    ctl: PredictorObserver, plants: list[tuple[np.ndarray, np.ndarray]]
-) -> SwitchedLoop:
-    """The loop with any plants (A_p, B_p), in the state of the module docstring."""
-    A = np.asarray(ctl.model.A, dtype=float)
-    n = A.shape[0]
-    bounds = DelayRanges.from_bounds(ctl.output_bounds, ctl.input_bounds)
-    h, big = bounds.h2_out, bounds.h2_out + bounds.h2_in
-    X, Aa = slice(0, n), slice(n, n + h)
-    Z = slice(n + h, 2 * n + h)
-    U = slice(2 * n + h, 2 * n + h + big)
-    N = 2 * n + h + big
-    ks = np.asarray(ctl.KS, dtype=float).reshape(-1)
-    f = np.asarray(ctl.F, dtype=float).reshape(-1)
-    L = np.asarray(ctl.L, dtype=float)
-    a_minus_l = A - L
-
-    def unit(j: int) -> np.ndarray:
-        e = np.zeros(N)
-        e[j] = 1.0
-        return e
-
-    r_u = np.zeros(N)
-    r_u[Z] = ks  # u(k) = K S⁻¹ Ẑ(k) (the law's gain on Ẑ)
-
-    def command(j: int) -> np.ndarray:  # row of u(k - j), j >= 0
-        return r_u if j == 0 else unit(U.start + j - 1)
-
-    weights = {d: prediction_weights(ctl, d) for d in bounds.output_delays}
-    a_pow = [np.linalg.matrix_power(A, j) for j in range(h + 1)]
+    model_u = window(ctl.model_inputs)
+    model_now = np.asarray(ctl.model_now, dtype=float).reshape(-1)
     mats, modes, owner, x_now = [], [], [], []
     for p_idx, (ap, bp) in enumerate(plants):
         ap = np.asarray(ap, dtype=float)
@@ -257,24 +215,26 @@ def _general_loop(
 
         x_now.append(x_back(0))
         for d_out in bounds.output_delays:
-            w_u, w_a = weights[d_out]
-            zbar = a_pow[d_out] @ x_back(d_out)
-            zbar[:, U] += w_u[:, :big]
+            est = np.asarray(ctl.estimate_output[d_out], dtype=float) @ x_back(d_out)
+            est[:, U] += window(ctl.estimate_inputs[d_out])
+            applied_w = window(ctl.estimate_applied[d_out])
+            if np.any(applied_w[:, h:]):
+                raise ValueError("controller: reads applied inputs older than h2^O")
             if h:
-                zbar[:, Aa] += w_a[:, :h]
-            z_next = L @ zbar + np.outer(f, r_u)
-            z_next[:, Z] += a_minus_l
+                est[:, Aa] += applied_w[:, :h]
+            z_next = L @ est + np.outer(model_now, r_u)
+            z_next[:, Z] += A - L
+            z_next[:, U] += model_u
             for d_in in range(bounds.h1_in, bounds.h2_in + 1):
                 M = np.zeros((N, N))
                 applied = command(d_in)
+                M[X, X] = ap
                 if h:
-                    M[X, X] = ap
                     M[X, Aa.start + h - 1] += bp  # x(k+1-h2) = A_p x(k-h2) + B_p a(k-h2)
                     M[Aa.start] = applied
                     for i in range(1, h):
                         M[Aa.start + i, Aa.start + i - 1] = 1.0
                 else:
-                    M[X, X] = ap
                     M[X] += np.outer(bp, applied)
                 M[Z] = z_next
                 if big:
@@ -290,7 +250,7 @@ def _general_loop(
         plant_index=tuple(owner),
         bounds=bounds,
         n=n,
-        state={"x_old": X, "applied": Aa, "z_hat": Z, "commands": U},
+        state={"x_old": X, "applied": Aa, "observer": Z, "commands": U},
         x_now=np.array(x_now),
         u_now=r_u,
     )

@@ -453,7 +453,7 @@ def vertex_plants(prob: Problem, speed_band: float) -> list[tuple[str, LateralMo
     (relative); the controller keeps the nominal model.
     """
     if not (np.isfinite(speed_band) and 0 <= speed_band < 1):
-        raise ValueError(f"speed-band: relative band must be in [0, 1), got {speed_band}")
+        raise BadInput(f"speed-band: relative band must be in [0, 1), got {speed_band}")
     out = [("centre", prob.model)]
     bands = [(1 - prob.band, 1 + prob.band)] if prob.band else [(1.0,)]
     speeds = (1 - speed_band, 1 + speed_band) if speed_band else (1.0,)
@@ -495,15 +495,15 @@ def _switched(args: argparse.Namespace, prob: Problem, K: np.ndarray) -> int:
     from controllers.stability.switched_lmi import certify_switched
     from controllers.stability.worst import worst_sequence
 
-    if args.period < 1 or args.local_period < 0:
-        raise ValueError(
-            f"period, local-period: need period >= 1 and local-period >= 0, "
-            f"got {args.period}, {args.local_period}"
-        )
-    if not (0 < args.beta_tol <= 0.1):
-        raise ValueError(f"beta-tol: must be in (0, 0.1], got {args.beta_tol}")
     d = out_dir(args, prob, "certify")
     loop, labels = switched_problem(prob, K, args.speed_band)
+    n_p = 1 if args.lyapunov == "common" else len(loop.matrices)
+    print(
+        f"  switched loop: N = {loop.size}, {len(loop.matrices)} modes, {n_p} P; the LMI's cost "
+        f"grows as modes x N^6 (docs/certificate.md)",
+        file=sys.stderr,
+        flush=True,
+    )
     cert = certify_switched(loop, lyapunov=args.lyapunov, beta_tol=args.beta_tol)
     b = prob.bounds
     record = {
@@ -566,7 +566,7 @@ def _main(args: argparse.Namespace) -> int:
     if args.method == "switched":
         return _switched(args, prob, K)
     if args.worst or args.speed_band:
-        raise ValueError("worst, speed-band: need --method switched")
+        raise BadInput("worst, speed-band: need --method switched")
     cert = run_certificate(prob, args.multipliers, K=K)
     d = out_dir(args, prob, "certify")
     (d / "certificate.json").write_text(
@@ -636,13 +636,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--speed-band",
-        type=float,
+        type=float_in(0.0, 0.9, low_open=False),
         default=0.0,
         help="switched: relative speed band of the plant box (0.1 = ±10 %%), with --uncertainty "
         "as the c_f, c_r band",
     )
     p.add_argument(
-        "--beta-tol", type=float, default=2e-4, help="switched: bisection tolerance on beta"
+        "--beta-tol",
+        type=float_in(0.0, 0.1),
+        default=2e-4,
+        help="switched: bisection tolerance on beta",
     )
     p.add_argument(
         "--worst",
@@ -650,11 +653,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="switched: also search the delay sequences for the slowest decay",
     )
     p.add_argument(
-        "--period", type=int, default=6, help="--worst: exhaustive search up to this period"
+        "--period",
+        type=int_in(1, 10),
+        default=6,
+        help="--worst: exhaustive search up to this period",
     )
     p.add_argument(
         "--local-period",
-        type=int,
+        type=int_in(0, 200),
         default=0,
         help="--worst: local search for the longer periods up to this one (0: none)",
     )
