@@ -157,7 +157,7 @@ def test_destabilising_sequence_is_shown(tmp_path, capsys):
     argv = ["certify", "--vehicle", "hatchback", "--gains", "paper-sim", "--speed", "5"]
     argv += ["--states", "4", "--output-delay", "1", "2", "--input-delay", "1", "4"]
     argv += ["--lqr", "0", "0", "1", "100", "1", "--method", "switched", "--worst"]
-    argv += ["--period", "3", "--out", str(tmp_path)]
+    argv += ["--period", "3", "--formulation", "state", "--out", str(tmp_path)]
     assert main(argv) == 0
     out = capsys.readouterr().out
     assert "NOT CERTIFIED" in out and "not proven, found >= 1.0" in out and "grows" in out

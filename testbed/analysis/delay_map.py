@@ -435,7 +435,7 @@ def delay_map(
                 agrees = bool(np.array_equal(twin.diverged, res.diverged))
             sw_ok, sw_beta, worst = None, float("nan"), float("nan")
             if switched:
-                sw_ok, sw_beta, worst = _switched_cell(A, B, K, L, b, law)
+                sw_ok, sw_beta, worst = _switched_cell(A, B, K, L, b, law, formulation)
             cells.append(
                 MapCell(
                     h2o,
@@ -458,7 +458,13 @@ def delay_map(
 
 
 def _switched_cell(
-    A: np.ndarray, B: np.ndarray, K: np.ndarray, L: np.ndarray, b: DelayRanges, law: str
+    A: np.ndarray,
+    B: np.ndarray,
+    K: np.ndarray,
+    L: np.ndarray,
+    b: DelayRanges,
+    law: str,
+    formulation: str,
 ) -> tuple[bool, float, float]:
     """(certified, β, worst ρ found) of the exact switched loop of one cell."""
     from controllers.stability.switched import switched_loop
@@ -472,7 +478,8 @@ def _switched_cell(
         L,
         b.output,
         b.input,
-        law=law,
+        law=law,  # type: ignore[arg-type]
+        formulation=formulation,  # type: ignore[arg-type]
     )
     sw = switched_loop(ctl)
     cert = certify_switched(sw)

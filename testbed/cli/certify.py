@@ -171,9 +171,9 @@ def add_problem_arguments(parser: argparse.ArgumentParser) -> None:
         "--formulation",
         choices=("paper", "state"),
         default="paper",
-        help="arithmetic of the predictor-observer simulated by --map: paper (Z with A^-h, the "
-        "default) or state (the same commands without A^-h, for long delays); the certificate "
-        "itself does not depend on it",
+        help="arithmetic of the predictor-observer simulated by --map and certified by --method "
+        "switched: paper (Z with A^-h, the default) or state (the same commands without A^-h, "
+        "for long delays); Theorem 1 itself does not depend on it",
     )
     parser.add_argument(
         "--multipliers",
@@ -470,7 +470,9 @@ def vertex_plants(prob: Problem, speed_band: float) -> list[tuple[str, LateralMo
     return out
 
 
-def switched_problem(prob: Problem, K: np.ndarray, speed_band: float = 0.0):
+def switched_problem(
+    prob: Problem, K: np.ndarray, speed_band: float = 0.0, formulation: str = "paper"
+):
     """The switched loop of a problem: (loop, plant labels) for the nominal or the box plants."""
     from controllers.base import LinearModelData
     from controllers.predictor_observer import PredictorObserver
@@ -483,7 +485,8 @@ def switched_problem(prob: Problem, K: np.ndarray, speed_band: float = 0.0):
         prob.gains.L,
         prob.bounds.output,
         prob.bounds.input,
-        law=prob.law,
+        law=prob.law,  # type: ignore[arg-type]
+        formulation=formulation,  # type: ignore[arg-type]
     )
     if prob.band == 0 and speed_band == 0:
         return switched_loop(ctl), ["nominal"]
@@ -496,7 +499,7 @@ def _switched(args: argparse.Namespace, prob: Problem, K: np.ndarray) -> int:
     from controllers.stability.worst import worst_sequence
 
     d = out_dir(args, prob, "certify")
-    loop, labels = switched_problem(prob, K, args.speed_band)
+    loop, labels = switched_problem(prob, K, args.speed_band, args.formulation)
     n_p = 1 if args.lyapunov == "common" else len(loop.matrices)
     print(
         f"  switched loop: N = {loop.size}, {len(loop.matrices)} modes, {n_p} P; the LMI's cost "
