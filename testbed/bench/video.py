@@ -9,6 +9,8 @@ import sys
 
 from testbed.bench.core import BenchRow
 
+__all__ = ["rows"]
+
 # MuJoCo picks its OpenGL backend when first imported, so the video renders in a fresh process.
 _SCRIPT = """
 import json, sys, tempfile, time

@@ -12,6 +12,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+__all__ = ["recording_of", "register", "run"]
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``view`` sub-command."""
