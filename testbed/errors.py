@@ -6,7 +6,7 @@ what is allowed) and with code 1 on anything else, which is a failure of the tes
 
 from __future__ import annotations
 
-__all__ = ["BadInput"]
+__all__ = ["BadInput", "Terminated"]
 
 
 class BadInput(ValueError):
@@ -14,4 +14,12 @@ class BadInput(ValueError):
 
     The message is one line naming the file (or option), the key and what is allowed. It derives
     from :class:`ValueError` so that code which validates with ``ValueError`` keeps working.
+    """
+
+
+class Terminated(BaseException):
+    """The process received SIGTERM; raised where it is caught, so that clean-up code runs.
+
+    Like :class:`KeyboardInterrupt` it is no :class:`Exception`: a handler of failures does not
+    swallow it. Commands exit with code 143 on it.
     """

@@ -21,7 +21,7 @@ import traceback
 from importlib import metadata
 from pathlib import Path
 
-from testbed.errors import BadInput
+from testbed.errors import BadInput, Terminated
 
 # (command, module, one-line help). The module's register() adds the full parser.
 COMMANDS: tuple[tuple[str, str, str], ...] = (
@@ -80,6 +80,14 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``testbed`` console script; returns the exit code."""
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:  # before a command runs (while its modules are imported)
+        print("testbed: interrupted", file=sys.stderr)
+        return 130
+
+
+def _main(argv: list[str] | None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     names = {c[0] for c in COMMANDS}
     only = next((a for a in argv if not a.startswith("-")), None)
@@ -104,6 +112,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"testbed {args.command}: interrupted", file=sys.stderr)
         return 130
+    except Terminated:
+        print(f"testbed {args.command}: terminated (SIGTERM)", file=sys.stderr)
+        return 143
     except Exception as exc:  # a failure of the testbed itself: short message, traceback kept
         log = _error_log(args, exc)
         where = f" (traceback in {log})" if log else ""

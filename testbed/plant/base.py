@@ -119,3 +119,11 @@ class Plant(Protocol):
     def warning(self) -> str | None:
         """A description of numerical trouble since reset (NaN, solver warnings), else None."""
         ...
+
+    @property
+    def failed(self) -> bool:
+        """Whether the simulation broke down since reset (MuJoCo reset the state): a void run.
+
+        ``warning`` says when and why.
+        """
+        ...

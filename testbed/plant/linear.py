@@ -100,3 +100,8 @@ class LinearPlant:
     def warning(self) -> str | None:
         """Numerical trouble since reset, else None."""
         return self._warning
+
+    @property
+    def failed(self) -> bool:
+        """Always False: the linear plant's state is never reset behind the loop's back."""
+        return False

@@ -134,6 +134,9 @@ def simulate(scenario: Scenario, controller_name: str, seed: int) -> tuple[RunLo
         )
     except Exception as exc:  # plant or solver failure: recorded, never fatal to a sweep
         return _empty_log(scenario, controller_name, seed), _describe(exc)
+    if log.meta.get("plant_failed"):
+        # The plant broke down (MuJoCo reset its state): the numbers after it measure nothing.
+        return log, f"plant failure: {log.meta['plant_warning']}"
     return log, None
 
 

@@ -80,6 +80,9 @@ class RunLog:
         return bool(self.meta.get("diverged", False))
 
 
+# A controller that overflows (long delays, absurd gains) is detected below as a non-finite
+# command and recorded; numpy's RuntimeWarnings on the way there are noise on the terminal.
+@np.errstate(all="ignore")
 def run_closed_loop(
     plant: Plant,
     controller: Controller,
@@ -160,7 +163,7 @@ def run_closed_loop(
     ints = np.full((n_steps, 5), -1, dtype=np.int64)  # meas_stamp, d_O, cmd_stamp, d_I, d_O_true
     floats = np.full((n_steps, 4), np.nan)  # u_cmd, u_applied, steer, controller_us
     wall = time.perf_counter
-    diverged = False
+    diverged = failed = False
     stop_reason = ""
     last = n_steps
     for k in range(n_steps):
@@ -214,6 +217,9 @@ def run_closed_loop(
             diverged, last = True, k + 1
             stop_reason = f"|y_L| > {divergence_limit} m at step {k}"
             break
+        if plant.failed:
+            diverged, stop_reason, last, failed = True, str(plant.warning), k + 1, True
+            break
         if plant.warning is not None and "non-finite" in plant.warning:
             diverged, stop_reason, last = True, plant.warning, k + 1
             break
@@ -231,6 +237,7 @@ def run_closed_loop(
         "diverged": diverged,
         "stop_reason": stop_reason,
         "plant_warning": plant.warning or "",
+        "plant_failed": failed,
         "state_indices": [int(i) for i in idx],
     }
     info.update(meta or {})

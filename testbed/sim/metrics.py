@@ -89,6 +89,7 @@ def prediction_errors(frame: Any) -> dict[str, np.ndarray]:
     return out
 
 
+@np.errstate(all="ignore")  # a run that overflowed is described, not warned about
 def compute_metrics(runlog: RunLog) -> dict[str, Any]:
     """The metrics of one run (see the module docstring for the keys and units).
 

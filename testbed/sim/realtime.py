@@ -246,6 +246,9 @@ def run_vehicle(
                 limit = scenario.divergence_limit
                 info.update(diverged=True, stop_reason=f"|y_L| > {limit} m at step {k}")
                 break
+            if plant.failed:
+                info.update(diverged=True, stop_reason=str(plant.warning), plant_failed=True)
+                break
             if plant.warning is not None and "non-finite" in plant.warning:
                 info.update(diverged=True, stop_reason=plant.warning)
                 break
@@ -279,6 +282,7 @@ def run_vehicle(
         "diverged": bool(info["diverged"]),
         "stop_reason": info["stop_reason"],
         "plant_warning": plant.warning or "",
+        "plant_failed": bool(info.get("plant_failed", False)),
         "state_indices": list(scenario.controller_model().state_indices),
         "told_output_bounds": [scenario.output_bounds.low, scenario.output_bounds.high],
         "told_input_bounds": [scenario.input_bounds.low, scenario.input_bounds.high],

@@ -22,16 +22,18 @@ workers must see ``out_dir`` (a shared file system) and have this package instal
 
 from __future__ import annotations
 
+import fcntl
+import itertools
 import json
 import math
-import multiprocessing
 import os
+import shutil
 import sys
 import time
 import tomllib
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, Future, wait
 from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -43,7 +45,8 @@ import pandas as pd
 from controllers.factory import CONTROLLER_NAMES
 from testbed.config import Scenario, load_scenario
 from testbed.errors import BadInput
-from testbed.outputs import check_out_dir, write_text
+from testbed.outputs import TMP_MARK, check_out_dir, write_text
+from testbed.sim.workers import PRELOAD, worker_pool
 
 SUMMARY_KEYS = ("scenario", "controller", "seed", "status", "error", "resumed", "wall_s", "run_dir")
 # Metrics shown first in summary.csv (docs/architecture.md §7); any other scalar metric follows.
@@ -78,7 +81,49 @@ class Job:
 
 def accept_sweep_dir(path: Path) -> bool:
     """Whether an existing non-empty directory is a sweep's (which a new sweep resumes)."""
-    return (path / "summary.csv").is_file() or any(path.glob("*/*/seed-*"))
+    return (
+        (path / "summary.csv").is_file()
+        or any(path.glob("*/*/seed-*"))
+        or any(path.glob("*/*/.seed-*"))
+    )
+
+
+@contextmanager
+def sweep_lock(out: Path) -> Iterator[None]:
+    """Hold the sweep directory's lock for the block: one sweep at a time writes into it.
+
+    The lock is an ``flock`` on the directory itself, so nothing is left behind and a killed
+    sweep's lock goes with its process.
+
+    Raises:
+        BadInput: another sweep holds it.
+    """
+    fd = os.open(out, os.O_RDONLY | os.O_DIRECTORY)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise BadInput(
+                f"--out {out}: another sweep is writing into this directory; wait for it to end "
+                "or choose another directory"
+            ) from None
+        yield
+    finally:
+        os.close(fd)  # releases the lock
+
+
+def remove_leftovers(out: Path) -> list[Path]:
+    """Remove the temporary run directories a killed worker left (``.seed-N.tmp-PID``, ``.old``).
+
+    Only safe under :func:`sweep_lock`: no other process writes into ``out`` then.
+    """
+    gone = []
+    for pattern in (f"*/*/.seed-*{TMP_MARK}*", "*/*/.seed-*.old-*"):
+        for p in out.glob(pattern):
+            if p.is_dir():
+                shutil.rmtree(p, ignore_errors=True)
+                gone.append(p)
+    return gone
 
 
 def run_dir_for(out_dir: str | os.PathLike[str], scenario: str, controller: str, seed: int) -> Path:
@@ -156,12 +201,15 @@ def _same_scenario(run_dir: Path, scenario: Scenario) -> bool:
 def completed_row(job: Job) -> dict[str, Any] | None:
     """The summary row of a job whose run directory is complete, else None.
 
-    Complete: ``metrics.json`` is there, the stored resolved scenario is the job's (seed aside),
-    and ``recording.rrd`` too when the job asks for one.
+    Complete: ``metrics.json`` and the per-step table (``timeseries.csv`` or ``.parquet``) are
+    there, the stored resolved scenario is the job's (seed aside), and ``recording.rrd`` too
+    when the job asks for one.
     """
     run_dir = Path(job.run_dir)
     metrics_path = run_dir / "metrics.json"
     if not metrics_path.is_file() or not _same_scenario(run_dir, job.scenario):
+        return None
+    if not any((run_dir / f"timeseries.{ext}").is_file() for ext in ("csv", "parquet")):
         return None
     if job.rerun and not (run_dir / "recording.rrd").is_file():
         return None  # asked for a recording this time
@@ -264,27 +312,18 @@ def _single_threaded_children() -> Iterator[None]:
                 os.environ[k] = v
 
 
-def _mp_context() -> multiprocessing.context.BaseContext:
-    """Fresh interpreters for the workers, never a fork of this (possibly threaded) process.
-
-    Where available a fork server is used: it imports the experiment machinery once and forks
-    clean workers from itself, so a pool starts in milliseconds instead of re-importing MuJoCo,
-    cvxpy and numba in every worker; elsewhere plain spawn.
-    """
-    if "forkserver" in multiprocessing.get_all_start_methods():
-        ctx = multiprocessing.get_context("forkserver")
-        ctx.set_forkserver_preload(["testbed.sim.experiment", "testbed.sim.sweep"])
-        return ctx
-    return multiprocessing.get_context("spawn")
-
-
 def _execute_local(
     jobs: Sequence[Job],
     workers: int,
     on_row: Callable[[int, dict[str, Any]], None],
     fn: Callable[[Job], dict[str, Any]] = run_job,
+    imports: Sequence[str] = PRELOAD,
 ) -> None:
     """Run jobs in fresh local processes, calling ``on_row(index, row)`` as each finishes.
+
+    The workers are those of :func:`testbed.sim.workers.worker_pool`: they import ``imports``
+    before the first job (a failure there raises WorkerStartupError) and end with the sweep
+    however it ends.
 
     At most two jobs per worker are in flight, so nothing grows with the sweep's length. When a
     worker process dies the pool is rebuilt; the jobs that were in flight with it go back in the
@@ -292,7 +331,7 @@ def _execute_local(
     one recorded as failed for it.
     """
     with _single_threaded_children():
-        _run_pools(jobs, workers, on_row, fn)
+        _run_pools(jobs, workers, on_row, fn, imports)
 
 
 def _run_pools(
@@ -300,13 +339,13 @@ def _run_pools(
     workers: int,
     on_row: Callable[[int, dict[str, Any]], None],
     fn: Callable[[Job], dict[str, Any]],
+    imports: Sequence[str],
 ) -> None:
     """The body of :func:`_execute_local`: pools rebuilt until every job has a row."""
-    ctx = _mp_context()
     queue: deque[tuple[int, bool]] = deque((i, False) for i in range(len(jobs)))
     while queue:
         broken = False
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        with worker_pool(workers, imports) as pool:
             in_flight: dict[Future, tuple[int, bool]] = {}
             while queue or in_flight:
                 # A suspect runs alone: wait until the pool is idle, then submit only it.
@@ -357,7 +396,7 @@ def _execute_dask(
             index[fut.key] = i
             return fut
 
-        first = [submit(i) for i, _ in zip(pending, range(limit), strict=False)]
+        first = [submit(i) for i in itertools.islice(pending, limit)]
         seq = as_completed(first)
         for fut in seq:
             i = index.pop(fut.key)
@@ -511,37 +550,39 @@ def run_sweep(
         raise BadInput(f"workers: must be an integer >= 1, got {workers!r}")
     out = check_out_dir(out_dir, accept=accept_sweep_dir, kind="sweep")
     out.mkdir(parents=True, exist_ok=True)
+    with sweep_lock(out):
+        remove_leftovers(out)
 
-    bar = Progress(len(jobs), enabled=progress)
-    rows: list[dict[str, Any] | None] = [None] * len(jobs)
+        bar = Progress(len(jobs), enabled=progress)
+        rows: list[dict[str, Any] | None] = [None] * len(jobs)
 
-    def on_row(i: int, row: dict[str, Any]) -> None:
-        rows[i] = row
-        bar.update(row)
-        if callback is not None:
-            callback(row)
+        def on_row(i: int, row: dict[str, Any]) -> None:
+            rows[i] = row
+            bar.update(row)
+            if callback is not None:
+                callback(row)
 
-    todo = []
-    for i, job in enumerate(jobs):
-        row = completed_row(job)
-        if row is None:
-            todo.append(i)
-        else:
-            on_row(i, row)
-    pending = [jobs[i] for i in todo]
+        todo = []
+        for i, job in enumerate(jobs):
+            row = completed_row(job)
+            if row is None:
+                todo.append(i)
+            else:
+                on_row(i, row)
+        pending = [jobs[i] for i in todo]
 
-    def on_pending(j: int, row: dict[str, Any]) -> None:
-        on_row(todo[j], row)
+        def on_pending(j: int, row: dict[str, Any]) -> None:
+            on_row(todo[j], row)
 
-    try:
-        if pending and scheduler:
-            _execute_dask(pending, scheduler, on_pending)
-        elif pending:
-            _execute_local(pending, min(workers, len(pending)), on_pending)
-    finally:
-        bar.close()
-    summary = _summary_frame([r for r in rows if r is not None])
-    write_text(out / "summary.csv", summary.to_csv(index=False))
+        try:
+            if pending and scheduler:
+                _execute_dask(pending, scheduler, on_pending)
+            elif pending:
+                _execute_local(pending, min(workers, len(pending)), on_pending)
+        finally:
+            bar.close()
+        summary = _summary_frame([r for r in rows if r is not None])
+        write_text(out / "summary.csv", summary.to_csv(index=False))
     return summary
 
 
@@ -552,7 +593,9 @@ __all__ = [
     "completed_row",
     "plan_jobs",
     "read_timeseries",
+    "remove_leftovers",
     "run_dir_for",
     "run_job",
     "run_sweep",
+    "sweep_lock",
 ]

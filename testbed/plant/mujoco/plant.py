@@ -22,6 +22,15 @@ from testbed.plant.mujoco.actuators import DriveBrake, SpeedHold, SteeringActuat
 from testbed.plant.road import ReferencePath
 from testbed.plant.tyre import N_PARAMS, TyreMode, TyreParams, param_array
 
+# The warnings on which MuJoCo resets the simulation state (mj_checkPos/Vel/Acc): after one, the
+# car is back at its model's initial pose and the run measures nothing.
+RESETTING_WARNINGS = frozenset(
+    {
+        mujoco.mjtWarning.mjWARN_BADQPOS,
+        mujoco.mjtWarning.mjWARN_BADQVEL,
+        mujoco.mjtWarning.mjWARN_BADQACC,
+    }
+)
 _LOW_SPEED_ZETA = 0.5  # damping ratio of the tyre's standstill spring modes
 _SETTLE_TIME = 1.0  # [s] at rest, to find the static ride height once per plant
 # 1σ of the longitudinal measurement [v, a_x] [m/s, m/s^2]: GNSS/INS velocity and accelerometer.
@@ -213,6 +222,7 @@ class MujocoPlant:
         self._demand = np.zeros(self.timing.substeps)  # this period's demand, per physics step
         self._k = 0
         self._warning: str | None = None
+        self._failed = False
         self._warn_counts = self.data.warning.number.copy()
         self._cache: np.ndarray | None = None
         self._station = 0.0
@@ -338,17 +348,30 @@ class MujocoPlant:
         v = self.forward_speed()
         self._a_x = (v - self._v_last) / self.dt
         self._v_last = v
-        if self._warning is None:
+        if not self._failed:
             self._check(steering, bad)
 
     def _check(self, steering: float, bad: int) -> None:
         counts = self.data.warning.number
         t = self._k * self.dt
-        if np.any(counts > self._warn_counts):
-            kind = mujoco.mjtWarning(int(np.argmax(counts > self._warn_counts))).name
-            self._warning = f"MuJoCo warning {kind} in the period ending at t = {t:.3f} s"
+        new = counts > self._warn_counts
+        if np.any(new):
+            self._warn_counts = counts.copy()
+            kinds = [mujoco.mjtWarning(int(i)) for i in np.flatnonzero(new)]
+            resets = [k for k in kinds if k in RESETTING_WARNINGS]
+            text = (
+                f"MuJoCo warning {(resets or kinds)[0].name} in the period ending at t = {t:.3f} s"
+            )
             if kernel.MUJOCO_MESSAGE:
-                self._warning += f": {kernel.MUJOCO_MESSAGE.pop()}"
+                text += f": {kernel.MUJOCO_MESSAGE.pop()}"
+            if resets:
+                # MuJoCo has reset the state: what follows is no simulation of the car.
+                self._failed = True
+                self._warning = f"{text} (MuJoCo reset the simulation state)"
+            elif self._warning is None:
+                self._warning = text
+        elif self._warning is not None:
+            return
         elif bad:
             t_bad = t - self.dt + bad * self.timing.physics_step
             self._warning = f"non-finite velocities at t = {t_bad:.3f} s"
@@ -408,6 +431,11 @@ class MujocoPlant:
     def warning(self) -> str | None:
         """A description of numerical trouble since reset (NaN, MuJoCo warnings), else None."""
         return self._warning
+
+    @property
+    def failed(self) -> bool:
+        """Whether MuJoCo reset the state since :meth:`reset` (``warning`` says when and why)."""
+        return self._failed
 
     def longitudinal(self) -> np.ndarray:
         """True [v, a_x] (2,) [m/s, m/s^2]: forward speed, its mean rate over the last period."""
