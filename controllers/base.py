@@ -1,4 +1,4 @@
-"""The controller interface.
+"""The controller interface and its construction contract.
 
 A controller lives in the cloud: it sees only what the network delivers. At every control step
 k the loop hands it the freshest sensor packet it holds (the measured output ``y`` and its stamp,
@@ -10,17 +10,45 @@ delay it used.
 The reference path's curvature along the planned route is known to the cloud in advance; it is
 given at reset as one value per control step (``curvature[k]`` [1/m]).
 
+Construction contract (docs/extending.md). A controller outside this package (referenced as
+``package.module:Class``, ``path/to/file.py:Class`` or by a name registered under the entry-point
+group ``testbed.controllers``) is a subclass of :class:`Controller` built as::
+
+    MyController(setup, **options)
+
+where ``setup`` is a :class:`ControllerSetup` (the discrete model, the control period, the told
+delay bounds, the scenario's gain set and steering limit) and ``options`` are the entries of the
+scenario's ``[controller.options]`` table. An option the constructor does not name is refused
+(by name) before it is called, unless the constructor takes ``**kwargs``.
+
+Each step returns the command u(k) [rad] as a real number. Optional telemetry: a controller that
+declares ``telemetry_names`` fills ``self.telemetry[name]`` (a float) in every step; each name
+becomes a column ``tel_<name>`` of the run's timeseries and an entity ``telemetry/<name>`` of its
+Rerun recording.
+
 Nothing in ``controllers/`` imports the plant, MuJoCo or the network emulator.
 """
 
 from __future__ import annotations
 
+import re
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Controller", "DelayBounds", "LinearModelData", "gain_row"]
+__all__ = [
+    "TELEMETRY_NAME",
+    "Controller",
+    "ControllerSetup",
+    "DelayBounds",
+    "GainMatrices",
+    "LinearModelData",
+    "gain_row",
+]
+
+# A telemetry name: it becomes a column name and a Rerun entity path component.
+TELEMETRY_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]{0,39}$")
 
 
 @dataclass(frozen=True)
@@ -93,6 +121,76 @@ class LinearModelData:
         return cls(model.A, model.B, model.P)  # type: ignore[attr-defined]
 
 
+@dataclass(frozen=True)
+class GainMatrices:
+    """The scenario's gain set, as plain arrays (the paper's Table 2 / Table 6 layout).
+
+    Attributes:
+        K_lqr: (n,) gain of the LQR, u = K_lqr x.
+        K: (n,) state-feedback gain of the predictor-observers.
+        L: (n, n) observer gain.
+        name: the gain set's name ("" when built in code).
+    """
+
+    K_lqr: np.ndarray
+    K: np.ndarray
+    L: np.ndarray
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        n = np.asarray(self.K_lqr, dtype=float).size
+        object.__setattr__(self, "K_lqr", gain_row(self.K_lqr, n, "K_lqr"))
+        object.__setattr__(self, "K", gain_row(self.K, n, "K"))
+        ell = np.array(self.L, dtype=float)
+        if ell.shape != (n, n) or not np.all(np.isfinite(ell)):
+            raise ValueError(f"L: must be ({n}, {n}) and finite, got shape {ell.shape}")
+        ell.setflags(write=False)
+        object.__setattr__(self, "L", ell)
+
+
+@dataclass(frozen=True)
+class ControllerSetup:
+    """Everything a controller is given at construction (the construction contract).
+
+    Attributes:
+        model: the nominal discrete model x(k+1) = A x + B u + P ρ, sampled at
+            ``control_period``; its state is the controller's output y (n states).
+        control_period: T_c [s].
+        output_bounds: [h1^O, h2^O] as the controller is told them [steps].
+        input_bounds: [h1^I, h2^I] as the controller is told them [steps].
+        gains: the scenario's gain set.
+        u_max: the scenario's steering saturation [rad], None for none.
+        state_names: (n,) names of the states, e.g. ``("beta", "r", "psi_L", "y_L")``.
+    """
+
+    model: LinearModelData
+    control_period: float
+    output_bounds: DelayBounds
+    input_bounds: DelayBounds
+    gains: GainMatrices
+    u_max: float | None = None
+    state_names: tuple[str, ...] = ("beta", "r", "psi_L", "y_L")
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.model, LinearModelData):
+            raise ValueError("model: must be a LinearModelData")
+        dt = self.control_period
+        if isinstance(dt, bool) or not isinstance(dt, int | float) or not 0 < dt < float("inf"):
+            raise ValueError(f"control_period: must be a number > 0 [s], got {dt!r}")
+        for name in ("output_bounds", "input_bounds"):
+            if not isinstance(getattr(self, name), DelayBounds):
+                raise ValueError(f"{name}: must be a DelayBounds")
+        if not isinstance(self.gains, GainMatrices) or self.gains.K.shape != (self.model.n,):
+            raise ValueError(f"gains: must be a GainMatrices for {self.model.n} states")
+        if len(self.state_names) != self.model.n:
+            raise ValueError(f"state_names: must name {self.model.n} states")
+
+    @property
+    def n_states(self) -> int:
+        """Number of states of the model (and length of y)."""
+        return self.model.n
+
+
 def gain_row(gain: np.ndarray, n: int, name: str = "K") -> np.ndarray:
     """A state-feedback gain as a read-only (n,) row; ValueError naming ``name`` otherwise."""
     k = np.array(gain, dtype=float)
@@ -117,15 +215,20 @@ class Controller(ABC):
             command just computed (NaN where the controller makes no prediction).
         output_delay: after each step, the d_k^O it used (-1 before the first packet).
         needs_oracle: True for a controller that must be handed the inputs actually applied.
+        telemetry_names: names of the optional scalar telemetry the controller publishes
+            (letters, digits, '_'; empty for none).
+        telemetry: after each step, name → value for every name of ``telemetry_names``.
     """
 
     name: str = "controller"
     needs_oracle: bool = False
+    telemetry_names: tuple[str, ...] = ()
 
     def __init__(self, n_states: int) -> None:
         self.n_states = n_states
         self.prediction = np.full(n_states, np.nan)
         self.output_delay = -1
+        self.telemetry: dict[str, float] = dict.fromkeys(self.telemetry_names, float("nan"))
         self._curvature = np.zeros(1)
 
     def reset(self, n_steps: int, curvature: np.ndarray | None = None) -> None:
@@ -138,6 +241,8 @@ class Controller(ABC):
         self._curvature = curvature
         self.prediction = np.full(self.n_states, np.nan)
         self.output_delay = -1
+        for key in self.telemetry_names:
+            self.telemetry[key] = float("nan")
 
     def attach_oracle(self, applied_inputs: np.ndarray) -> None:
         """Give the controller the array of inputs actually applied, filled in as the run goes.

@@ -88,8 +88,10 @@ def test_bad_scenario_via_the_console_script(tmp_path):
 
 
 def test_unknown_controller_option_is_exit_2(tmp_path, capsys):
-    assert main(["run", "linear-sim", "--controller", "pid", "--out", str(tmp_path / "o")]) == 2
-    assert "proposed" in capsys.readouterr().err
+    code = main(["run", "linear-sim", "--controller", "pid", "--out", str(tmp_path / "o")])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "'pid'" in err and "proposed" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "o").exists()
 
 

@@ -1,10 +1,11 @@
-"""``testbed list``: the shipped scenarios, controllers, vehicle sets and gain sets."""
+"""``testbed list``: shipped scenarios, controllers (with where each comes from), parameter sets."""
 
 from __future__ import annotations
 
 import argparse
 
 from controllers.factory import CONTROLLER_NAMES
+from controllers.registry import ENTRY_POINT_GROUP, registered_controllers
 
 __all__ = ["register", "run"]
 
@@ -73,10 +74,15 @@ def run(args: argparse.Namespace) -> int:
     print(_table(rows))
     print()
     print("Controllers:")
+    crows: list[tuple[str, ...]] = [("controller", "from", "what")]
+    crows += [(c, "built-in", _CONTROLLER_HELP.get(c, "")) for c in CONTROLLER_NAMES]
+    for r in registered_controllers():
+        shadowed = " (hidden by the built-in of that name)" if r.name in CONTROLLER_NAMES else ""
+        crows.append((r.name, r.distribution or "?", f"{r.value}{shadowed}"))
+    print(_table(crows))
     print(
-        _table(
-            [("controller", "what"), *((c, _CONTROLLER_HELP.get(c, "")) for c in CONTROLLER_NAMES)]
-        )
+        f"Also: package.module:Class or path/to/file.py:Class; installed packages register "
+        f"names under the entry-point group {ENTRY_POINT_GROUP} (docs/extending.md)."
     )
     print()
     vrows: list[tuple[str, ...]] = [

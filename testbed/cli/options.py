@@ -78,17 +78,16 @@ def float_in(low: float, high: float, low_open: bool = True) -> Callable[[str], 
 
 
 def controller_list(text: str) -> list[str]:
-    """An argparse type: comma-separated controller names, at least one, each known."""
+    """An argparse type: comma-separated controller names or references, at least one.
+
+    Each is resolved later (controllers.registry), where a bad one is bad input naming it.
+    """
     names = [c.strip() for c in text.split(",") if c.strip()]
     if not names:
         raise argparse.ArgumentTypeError(
-            f"name at least one controller; allowed: {', '.join(CONTROLLER_NAMES)}"
+            f"name at least one controller; allowed: {', '.join(CONTROLLER_NAMES)} or a "
+            "reference (package.module:Class, path/to/file.py:Class, a registered name)"
         )
-    for name in names:
-        if name not in CONTROLLER_NAMES:
-            raise argparse.ArgumentTypeError(
-                f"unknown controller {name!r}; allowed: {', '.join(CONTROLLER_NAMES)}"
-            )
     return list(dict.fromkeys(names))
 
 

@@ -7,6 +7,7 @@ Examples::
     testbed run linear-sim --controller mpc --duration 5 --spawn
     testbed run paper-sim --controller proposed --video proposed.mp4
     testbed run paper-sim --controller proposed --viewer
+    testbed run paper-sim --controller ./my_controller.py:MyController
 """
 
 from __future__ import annotations
@@ -53,10 +54,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--controller",
         "-c",
-        metavar="NAME",
-        choices=CONTROLLER_NAMES,
+        metavar="REF",
         default=None,
-        help=f"one of {', '.join(CONTROLLER_NAMES)} (default: the scenario's first)",
+        help=f"one of {', '.join(CONTROLLER_NAMES)}, a name registered by an installed package "
+        "(testbed list), package.module:Class or path/to/file.py:Class (default: the scenario's "
+        "first)",
     )
     options.add_seed(p)
     options.add_out(p, "default: runs/<time>-<scenario>-<controller>-s<seed>")
@@ -135,7 +137,9 @@ def run(args: argparse.Namespace) -> int:
         return _run_udp(args, scenario, controller, seed)
     result = run_scenario(scenario, controller, seed, args.out, rerun=args.rerun != "none")
     m = result.metrics
-    print(f"{scenario.name} / {controller} / seed {seed} ({scenario.plant_kind} plant)")
+    print(f"{scenario.name} / {m['controller']} / seed {seed} ({scenario.plant_kind} plant)")
+    if m["controller_ref"] != m["controller"]:
+        print(f"controller: {m['controller_ref']}")
     print(format_metrics(m))
     if m.get("stop_reason"):
         print(f"stopped: {m['stop_reason']}")

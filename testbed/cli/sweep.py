@@ -28,8 +28,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--controllers",
         type=options.controller_list,
         default=None,
-        metavar="NAMES",
-        help="comma-separated controller names (default: each scenario's own list)",
+        metavar="REFS",
+        help="comma-separated controller names or references (package.module:Class, "
+        "path/to/file.py:Class, a registered name; default: each scenario's own list)",
     )
     options.add_seeds(p, default=None, default_help="default: each scenario's seeds")
     options.add_out(p, "default: runs/<time>-sweep-<scenarios>; an existing sweep is resumed")

@@ -14,6 +14,7 @@ from typing import Any
 
 from controllers.base import DelayBounds
 from controllers.mpc import MPCConfig
+from controllers.registry import ControllerReferenceError, parse_reference
 from testbed.config.params import (
     GainSet,
     VehicleParams,
@@ -90,6 +91,7 @@ _CONTROLLER = {
     "u_max",
     "mpc",
     "schedule",
+    "options",
 }
 _MPC = {f.name for f in dataclasses.fields(MPCConfig)}
 
@@ -127,6 +129,14 @@ def _ref_file(value: str, base: Path | None) -> str | Path:
     if p.suffix == ".toml" and not p.is_absolute() and base is not None:
         return base / p
     return value
+
+
+def _controller_ref(value: str, base: Path | None) -> str:
+    """A controller reference with a ``file.py`` path taken relative to the scenario file."""
+    try:
+        return parse_reference(value, base).ref
+    except ControllerReferenceError as exc:
+        raise BadInput(f"controllers: {str(exc).removeprefix('controller: ')}") from None
 
 
 def _vehicle(value: Any, where: str, base: Path | None) -> VehicleParams:
@@ -224,7 +234,7 @@ def _scenario_from_dict(data: dict[str, Any], source: str, base: Path | None) ->
         names = _typed(data, "controllers", "list", "")
         if not all(isinstance(n, str) for n in names):
             raise BadInput(f"controllers: must be a list of names, got {names!r}")
-        top["controllers"] = tuple(names)
+        top["controllers"] = tuple(_controller_ref(n, base) for n in names)
 
     plant = _table(data.get("plant", {}), "plant", _PLANT)
     pk: dict[str, Any] = {}
@@ -303,6 +313,8 @@ def _scenario_from_dict(data: dict[str, Any], source: str, base: Path | None) ->
                 raise BadInput(f"controller.mpc.output_weights: must be numbers, got {w!r}")
             mk["output_weights"] = tuple(w)
         ck["mpc"] = _build(MPCConfig, mk, "controller.mpc")
+    if "options" in ctl:
+        ck["options"] = dict(_table(ctl["options"], "controller.options", set(ctl["options"])))
     top["controller"] = _build(ControllerConfig, ck, "controller")
     if "speed" in data:
         top["speed_config"] = _speed(data["speed"])

@@ -11,7 +11,7 @@ channels, the controllers and the gains they run with. Shipped scenarios live in
     duration = 20.0             # [s] simulated time of one run
     seed = 0                    # default seed of `testbed run`
     seeds = 10                  # default number of seeds of sweeps and `testbed reproduce`
-    controllers = ["lqr", "mpc", "gonzalez", "proposed"]
+    controllers = ["lqr", "mpc", "gonzalez", "proposed"]   # or references (below)
     divergence_limit = 5.0      # [m] |y_L| beyond which a run stops, flagged diverged
 
     [plant]
@@ -61,6 +61,9 @@ channels, the controllers and the gains they run with. Shipped scenarios live in
     schedule = "paper-sim-5-15" # optional: gains per speed (assets/schedules or a TOML path);
                                 # lqr and proposed are then scheduled across speed (docs/speed.md)
 
+    [controller.options]        # keyword arguments of the controllers given by reference
+    horizon = 12                # (a sub-table named by a controller's label: for it alone)
+
     [controller.mpc]            # optional: controllers.mpc.MPCConfig fields (Table 3 defaults)
     output_weights = [0.05, 0.1, 0.1, 0.2]
     input_weight = 1.0
@@ -87,6 +90,11 @@ channels, the controllers and the gains they run with. Shipped scenarios live in
 With a profile, ``plant.speed`` is the speed the controllers' fixed model is made for; the
 vehicle starts at the profile's first speed and follows the plan.
 
+A controller is a built-in name or a reference (controllers.registry): ``package.module:Class``,
+``path/to/file.py:Class`` or a name registered under the entry-point group
+``testbed.controllers``; the class follows the construction contract of controllers.base and
+gets :meth:`Scenario.controller_setup` and its ``[controller.options]``.
+
 Relative paths inside a scenario file are taken relative to that file. Every key is checked:
 an unknown key, a wrong type or a value out of range is a :class:`ValueError` naming the file,
 the key and what is allowed.
@@ -106,12 +114,26 @@ from typing import Any, Literal
 
 import numpy as np
 
-from controllers.base import Controller, DelayBounds, LinearModelData
+from controllers.base import (
+    Controller,
+    ControllerSetup,
+    DelayBounds,
+    GainMatrices,
+    LinearModelData,
+)
 from controllers.factory import CONTROLLER_NAMES, make_controller
 from controllers.fade import DEFAULT_FADE, check_fade
 from controllers.longitudinal import SpeedController, make_speed_controller
 from controllers.mpc import MPCConfig
 from controllers.predictor_observer import PredictorObserver
+from controllers.registry import (
+    ControllerRef,
+    ControllerReferenceError,
+    construct,
+    load_class,
+    parse_reference,
+    unique_labels,
+)
 from controllers.scheduled import ScheduledLQR, ScheduledPredictorObserver
 from testbed.config.params import (
     GainSet,
@@ -338,6 +360,8 @@ class ControllerConfig:
         mpc: MPC design parameters.
         schedule: gain sets on a speed grid; with it, ``lqr`` and ``proposed`` are scheduled
             across speed (``gains`` is then unused by them).
+        options: the ``[controller.options]`` table: keyword arguments of the controllers given
+            by reference (a sub-table named by a controller's label holds its own).
     """
 
     model: VehicleParams = field(default_factory=lambda: load_vehicle("hatchback"))
@@ -350,8 +374,11 @@ class ControllerConfig:
     u_max: float | None = None
     mpc: MPCConfig = field(default_factory=MPCConfig)
     schedule: GainSchedule | None = None
+    options: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        if not isinstance(self.options, dict) or not all(isinstance(k, str) for k in self.options):
+            raise BadInput("options: must be a table of option names")
         if self.schedule is not None and self.schedule.n_states != self.n_states:
             raise ValueError(
                 f"schedule: {self.schedule.name!r} is for {self.schedule.n_states} states, the "
@@ -440,12 +467,19 @@ class Scenario:
         _integer(self.seeds, "seeds", low=1, high=SEEDS_MAX)
         controllers = tuple(self.controllers)
         if not controllers:
-            raise BadInput(f"controllers: must name at least one of {', '.join(CONTROLLER_NAMES)}")
+            raise BadInput(
+                f"controllers: must name at least one of {', '.join(CONTROLLER_NAMES)} "
+                "or a reference to a controller"
+            )
+        refs = []
         for c in controllers:
-            if c not in CONTROLLER_NAMES:
-                raise BadInput(
-                    f"controllers: unknown controller {c!r}; allowed: {', '.join(CONTROLLER_NAMES)}"
-                )
+            try:
+                refs.append(parse_reference(c))
+                if not refs[-1].is_builtin:
+                    load_class(refs[-1])
+            except ControllerReferenceError as exc:
+                raise BadInput(f"controllers: {_strip_key(exc)}") from None
+        controllers = tuple(r.ref for r in refs)
         if len(set(controllers)) != len(controllers):
             raise BadInput(f"controllers: each controller at most once, got {list(controllers)}")
         object.__setattr__(self, "controllers", controllers)
@@ -716,15 +750,61 @@ class Scenario:
             tyre_mode=self.tyre,
         )
 
+    def controller_setup(self) -> ControllerSetup:
+        """What a controller given by reference is built with (controllers.base contract)."""
+        g = self.gains
+        model = self.controller_model()
+        return ControllerSetup(
+            model=LinearModelData.of(model),
+            control_period=self.dt,
+            output_bounds=self.output_bounds,
+            input_bounds=self.input_bounds,
+            gains=GainMatrices(g.K_lqr, g.K, g.L, g.name),
+            u_max=self.controller.u_max,
+            state_names=tuple(model.state_names),
+        )
+
+    def controller_labels(self) -> dict[str, str]:
+        """Reference → label of the scenario's controllers (distinct labels)."""
+        return unique_labels([parse_reference(c) for c in self.controllers])
+
+    def controller_options(self, ref: ControllerRef) -> dict[str, Any]:
+        """The ``[controller.options]`` a controller by reference is given.
+
+        The table's entries are shared by every controller by reference, except the sub-tables
+        named by one of the scenario's controller labels, which go to that controller alone.
+        """
+        options = self.controller.options
+        labels = set(self.controller_labels().values()) | {ref.label}
+        shared = {k: v for k, v in options.items() if not (isinstance(v, dict) and k in labels)}
+        own = options.get(ref.label)
+        if isinstance(own, dict):
+            shared.update(own)
+        return shared
+
     def build_controller(self, name: str) -> Controller:
-        """A fresh controller by name, with the scenario's model, gains and delay bounds.
+        """A fresh controller by name or reference, with the scenario's model, gains, bounds.
 
         With a gain schedule, ``lqr`` and ``proposed`` are the speed-scheduled ones
         (:mod:`controllers.scheduled`); the other controllers keep the fixed gains and model.
+
+        Raises:
+            BadInput: an unknown name, a reference that cannot be loaded, an option its class
+                does not take, or a constructor that raises (its message shown).
         """
         sched = self.controller.schedule
         if sched is not None and name in ("lqr", "proposed"):
             return self._build_scheduled(name, sched)
+        where = self.source or self.name
+        try:
+            ref = parse_reference(name)
+            if not ref.is_builtin:
+                cls = load_class(ref)
+                return construct(
+                    cls, self.controller_setup(), self.controller_options(ref), ref.label
+                )
+        except ControllerReferenceError as exc:
+            raise BadInput(f"{where}: {exc}") from None
         g = self.gains
         return make_controller(
             name,
@@ -829,6 +909,8 @@ class Scenario:
             ctl["u_max"] = float(c.u_max)
         if c.schedule is not None:
             ctl["schedule"] = c.schedule.to_dict()
+        if c.options:
+            ctl["options"] = dict(c.options)
         out = {
             "name": self.name,
             "description": self.description,
@@ -886,7 +968,7 @@ class Scenario:
             "d_O": f"[{up[0]},{up[1]:g}] {self.uplink.rule}",
             "d_I": f"[{down[0]},{down[1]:g}] {self.downlink.rule}",
             "path": self.road.path,
-            "controllers": ",".join(self.controllers),
+            "controllers": ",".join(self.controller_labels().values()),
         }
 
 
@@ -898,6 +980,12 @@ class Scenario:
 def is_number(value: object) -> bool:
     """Whether ``value`` is a real number (an int or a float, not a bool)."""
     return not isinstance(value, bool) and isinstance(value, int | float | np.floating)
+
+
+def _strip_key(exc: Exception) -> str:
+    """A registry message without its leading ``controller:`` (the caller names the key)."""
+    text = str(exc)
+    return text.removeprefix("controller: ")
 
 
 def _finite(value: object, name: str) -> None:

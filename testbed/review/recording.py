@@ -20,6 +20,8 @@ Entities (paths without the leading ``/`` that Rerun adds):
   as the controller saw and predicted it at step ``k``);
 * ``delays/d_O``, ``delays/d_I`` [steps] (points); ``steering/u_cmd``, ``steering/u_applied``,
   ``steering/steer`` [rad];
+* ``telemetry/<name>`` — each telemetry value a controller publishes (the timeseries column
+  ``tel_<name>``), on the controller's time line;
 * ``run/info`` — the run panel (Markdown: scenario, controller, network, told delay bounds,
   gains, metrics, colour key; :mod:`testbed.review.panel`); ``events`` — a text log with the
   divergence, any plant warning and a failure at their steps, and ``states/y_L/events``, a
@@ -184,6 +186,9 @@ def _scalar_series(
         out[f"delays/{name}"] = _series(step, np.where(d >= 0, d, np.nan))
     for name in ("u_cmd", "u_applied", "steer"):
         out[f"steering/{name}"] = _series(step, df[name].to_numpy(dtype=float))
+    for column in df.columns:
+        if column.startswith("tel_"):
+            out[f"telemetry/{column[4:]}"] = _series(step, df[column].to_numpy(dtype=float))
     return {k: v for k, v in out.items() if len(v[0]) > 0}
 
 
@@ -294,7 +299,7 @@ def _blueprint(
     left = _with_id(rrb.Vertical(*left_parts, row_shares=left_shares), "left")
     actuator = [v for t, v in views.items() if t.startswith("Actuator time") and t != MAIN_PLOT]
     controller = [v for t, v in views.items() if t.startswith("Controller time")]
-    signals = [v for t, v in views.items() if t.startswith(("Delays", "Steering"))]
+    signals = [v for t, v in views.items() if t.startswith(("Delays", "Steering", "Telemetry"))]
     tabs = []
     small = actuator + signals
     if MAIN_PLOT in views or small:
@@ -351,6 +356,9 @@ def blueprint_layout(runlog: RunLog, metrics: dict[str, Any] | None = None) -> d
         paths = [f"{prefix}/{n}" for n in names if f"{prefix}/{n}" in logged]
         if paths:
             layout[title] = paths
+    telemetry = sorted(p for p in logged if p.startswith("telemetry/"))
+    if telemetry:
+        layout["Telemetry"] = telemetry
     return layout
 
 

@@ -2,18 +2,21 @@
 
 A run directory (docs/architecture.md §7) holds:
 
-* ``scenario.toml`` — the resolved scenario (vehicles and gains inline), with this run's seed;
+* ``scenario.toml`` — the resolved scenario (vehicles and gains inline), with this run's seed
+  and this run's controller (its full reference) first in ``controllers``;
 * ``timeseries.csv`` — the RunLog frame, one row per control step;
 * ``metrics.json`` — :func:`testbed.sim.metrics.compute_metrics` plus the run's identity
-  (``scenario``, ``controller``, ``seed``, ``plant``), ``status`` (``ok``, ``diverged`` or
+  (``scenario``, ``controller`` (its label), ``controller_ref`` (the full reference), ``seed``,
+  ``plant``), ``status`` (``ok``, ``diverged`` or
   ``error``), ``error`` (the exception, if any), ``recording`` (written / skipped / failed) and
   ``wall_time_s``;
 * ``recording.rrd`` — the Rerun recording, unless ``rerun=False``.
 
 The directory is written under a temporary name beside its target and renamed at the end, so a
 run directory is complete or absent. A plant or solver failure during the run is caught and
-recorded (``status = "error"``, ``diverged`` True); bad input (an invalid scenario or controller
-name) raises :class:`ValueError`.
+recorded (``status = "error"``, ``diverged`` True); bad input (an invalid scenario, an unknown
+controller, a reference that cannot be loaded or built) raises :class:`testbed.errors.BadInput`
+before anything is written.
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ from typing import Any
 
 import pandas as pd
 
-from controllers.factory import CONTROLLER_NAMES
+from controllers.registry import ControllerReferenceError, parse_reference
 from testbed.config import Scenario, load_scenario
 from testbed.errors import BadInput
 from testbed.outputs import RUNS_DIR, atomic_dir, check_out_dir, unused_path
@@ -91,27 +94,50 @@ def _empty_log(scenario: Scenario, controller_name: str, seed: int) -> RunLog:
     return RunLog(pd.DataFrame({c: [] for c in cols}), meta)
 
 
-def simulate(scenario: Scenario, controller_name: str, seed: int) -> tuple[RunLog, str | None]:
-    """Run the closed loop; returns the log and the error text (None when it ran).
+def controller_reference(controller: str) -> tuple[str, str]:
+    """The canonical reference and label of a controller name or reference.
 
     Raises:
-        ValueError: for an unknown controller or a configuration the builders reject.
+        BadInput: a reference of none of the accepted forms.
     """
-    if controller_name not in CONTROLLER_NAMES:
-        raise BadInput(
-            f"controller: unknown name {controller_name!r}; allowed: {', '.join(CONTROLLER_NAMES)}"
-        )
-    controller = scenario.build_controller(controller_name)
+    try:
+        ref = parse_reference(controller)
+    except ControllerReferenceError as exc:
+        raise BadInput(str(exc)) from None
+    return ref.ref, ref.label
+
+
+def simulate(
+    scenario: Scenario, controller_name: str, seed: int, label: str | None = None
+) -> tuple[RunLog, str | None]:
+    """Run the closed loop; returns the log and the error text (None when it ran).
+
+    Args:
+        scenario: the scenario.
+        controller_name: a built-in name or a reference (controllers.registry).
+        seed: the run's seed.
+        label: the controller's name in the log's metadata (default: its label).
+
+    Raises:
+        BadInput: for an unknown controller, a reference that cannot be loaded or built, or a
+            configuration the builders reject.
+    """
+    ref, default_label = controller_reference(controller_name)
+    label = label or default_label
+    controller = scenario.build_controller(ref)
     try:
         plant = scenario.build_plant()
     except Exception as exc:  # a MuJoCo compile failure must not end a sweep
-        return _empty_log(scenario, controller_name, seed), _describe(exc)
-    meta = {
+        return _empty_log(scenario, label, seed), _describe(exc)
+    meta: dict[str, Any] = {
         "scenario": scenario.name,
         "plant": scenario.plant_kind,
         "told_output_bounds": [scenario.output_bounds.low, scenario.output_bounds.high],
         "told_input_bounds": [scenario.input_bounds.low, scenario.input_bounds.high],
     }
+    meta["controller"] = label
+    if ref != label:
+        meta["controller_ref"] = ref
     plan = scenario.speed_plan
     speed = (
         None
@@ -133,7 +159,7 @@ def simulate(scenario: Scenario, controller_name: str, seed: int) -> tuple[RunLo
             clock=scenario.network.clock,
         )
     except Exception as exc:  # plant or solver failure: recorded, never fatal to a sweep
-        return _empty_log(scenario, controller_name, seed), _describe(exc)
+        return _empty_log(scenario, label, seed), _describe(exc)
     if log.meta.get("plant_failed"):
         # The plant broke down (MuJoCo reset its state): the numbers after it measure nothing.
         return log, f"plant failure: {log.meta['plant_warning']}"
@@ -153,25 +179,33 @@ def run_scenario(
     out_dir: Path | str | None = None,
     rerun: bool = True,
     write: bool = True,
+    label: str | None = None,
 ) -> RunResult:
     """Run one scenario with one controller and seed, and write its run directory.
 
     Args:
         scenario: a :class:`Scenario`, or a shipped scenario name / TOML path.
-        controller_name: one of :data:`controllers.factory.CONTROLLER_NAMES`.
+        controller_name: one of :data:`controllers.factory.CONTROLLER_NAMES`, or a reference
+            (``package.module:Class``, ``path/to/file.py:Class`` relative to the working
+            directory, or a name registered under the entry-point group
+            ``testbed.controllers``).
         seed: the run's seed; the scenario's ``seed`` when None.
         out_dir: the run directory; :func:`default_run_dir` when None. An existing directory
             is replaced only if it holds a previous run (its ``metrics.json``) or is empty.
         rerun: also write ``recording.rrd``.
         write: False to write nothing (the result's ``out_dir`` is then None).
+        label: the controller's name in the metrics and the default directory name (default:
+            the reference's label).
 
     Returns:
         The run's log, metrics and directory.
 
     Raises:
-        ValueError: bad input (scenario, controller name, an ``out_dir`` that is a file or a
+        BadInput: bad input (scenario, controller, an ``out_dir`` that is a file or a
             non-empty directory that is not a run directory).
     """
+    ref, default_label = controller_reference(controller_name)
+    label = label or default_label
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
     seed = scenario.seed if seed is None else seed
@@ -181,18 +215,15 @@ def run_scenario(
         scenario = scenario.with_overrides(seed=seed)
     target: Path | None = None
     if write:
-        target = (
-            Path(out_dir)
-            if out_dir is not None
-            else default_run_dir(scenario, controller_name, seed)
-        )
+        target = Path(out_dir) if out_dir is not None else default_run_dir(scenario, label, seed)
         check_run_target(target)
 
     t0 = time.perf_counter()
-    log, error = simulate(scenario, controller_name, seed)
+    log, error = simulate(scenario, ref, seed, label)
     metrics: dict[str, Any] = {
         "scenario": scenario.name,
-        "controller": controller_name,
+        "controller": label,
+        "controller_ref": ref,
         "seed": int(seed),
         "plant": scenario.plant_kind,
     }
@@ -234,7 +265,8 @@ def write_run_directory(
         extra: more tables, written as ``<name>.csv``.
     """
     with atomic_dir(target) as tmp:
-        (tmp / "scenario.toml").write_text(scenario.to_toml())
+        ref = str(metrics.get("controller_ref") or metrics.get("controller") or "")
+        (tmp / "scenario.toml").write_text(_run_scenario(scenario, ref).to_toml())
         log.frame.to_csv(tmp / "timeseries.csv", index=False)
         for name, table in (extra or {}).items():
             table.to_csv(tmp / f"{name}.csv", index=False)
@@ -243,6 +275,14 @@ def write_run_directory(
         with (tmp / "metrics.json").open("w") as fh:
             json.dump(metrics, fh, indent=2, sort_keys=False)
             fh.write("\n")
+
+
+def _run_scenario(scenario: Scenario, ref: str) -> Scenario:
+    """The scenario as this run's ``scenario.toml`` records it: its controller first."""
+    if not ref or scenario.controllers[0] == ref:
+        return scenario
+    rest = tuple(c for c in scenario.controllers if c != ref)
+    return scenario.with_overrides(controllers=(ref, *rest))
 
 
 def check_run_target(target: Path) -> None:

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from controllers.base import Controller
+from controllers.base import TELEMETRY_NAME, Controller
 from testbed.network.channel import Channel, ChannelConfig
 from testbed.network.clock import ClockConfig
 from testbed.plant.base import Plant
@@ -57,7 +57,9 @@ class RunLog:
             step, the packet log has the instants within the period), the road-wheel angle
             after the actuator ``steer`` [rad], the planned
             ``curvature`` [1/m], the world pose ``pos_x, pos_y`` [m], ``yaw`` [rad], and
-            ``controller_us``, the wall time of the controller's step [µs].
+            ``controller_us``, the wall time of the controller's step [µs]; then one column
+            ``tel_<name>`` per name of the controller's ``telemetry_names`` (NaN where it
+            published none).
         meta: scenario, controller, seed, diverged, divergence step, plant warning, …
         uplink: the uplink's packet log (see :meth:`testbed.network.channel.Channel.log`).
         downlink: the downlink's packet log.
@@ -163,6 +165,11 @@ def run_closed_loop(
     ints = np.full((n_steps, 5), -1, dtype=np.int64)  # meas_stamp, d_O, cmd_stamp, d_I, d_O_true
     floats = np.full((n_steps, 4), np.nan)  # u_cmd, u_applied, steer, controller_us
     wall = time.perf_counter
+    tel_names = tuple(controller.telemetry_names)
+    bad = [t for t in tel_names if not TELEMETRY_NAME.match(str(t))]
+    if bad or len(set(tel_names)) != len(tel_names):
+        raise ValueError(f"telemetry_names: must be distinct identifiers, got {list(tel_names)}")
+    tel = np.full((n_steps, len(tel_names)), np.nan)
     diverged = failed = False
     stop_reason = ""
     last = n_steps
@@ -187,6 +194,10 @@ def run_closed_loop(
             u, accel = lon.step(k, y, up.payload[stamp, 4:6] if stamp >= 0 else None, told)
         floats[k, 3] = (wall() - t0) * 1e6
         pred[k, idx] = controller.prediction
+        if tel_names:
+            published = controller.telemetry
+            for j, name in enumerate(tel_names):
+                tel[k, j] = published.get(name, np.nan)
         extra = floats[k, 3] * 1e-6 if measured else 0.0
         down.send(k, u if speed is None else (u, accel), extra)
         if by_arrival:
@@ -224,7 +235,8 @@ def run_closed_loop(
             diverged, stop_reason, last = True, plant.warning, k + 1
             break
 
-    frame = assemble_frame(true, meas, pred, pose, ints, floats, curvature, dt, last)
+    telemetry = {name: tel[:, j] for j, name in enumerate(tel_names)}
+    frame = assemble_frame(true, meas, pred, pose, ints, floats, curvature, dt, last, telemetry)
     if speed is not None:
         for name, column in lon.columns(last).items():
             frame[name] = column
@@ -254,6 +266,7 @@ def assemble_frame(
     curvature: np.ndarray,
     dt: float,
     last: int,
+    telemetry: dict[str, np.ndarray] | None = None,
 ) -> pd.DataFrame:
     """The RunLog frame from the loop's per-step arrays (the first ``last`` rows).
 
@@ -268,6 +281,8 @@ def assemble_frame(
         curvature: (n,) the planned curvature [1/m].
         dt: control period [s].
         last: number of steps run.
+        telemetry: the controller's telemetry, name → (n,) values (NaN where none), as
+            columns ``tel_<name>``.
     """
     # The first step at which each command was applied (a delay-line read can return to an
     # older command later: only its first application counts).
@@ -301,4 +316,6 @@ def assemble_frame(
     columns["pos_y"] = pose[:last, 1]
     columns["yaw"] = pose[:last, 2]
     columns["controller_us"] = floats[:last, 3]
+    for name, values in (telemetry or {}).items():
+        columns[f"tel_{name}"] = values[:last]
     return pd.DataFrame(columns)

@@ -42,7 +42,12 @@ from typing import IO, Any
 
 import pandas as pd
 
-from controllers.factory import CONTROLLER_NAMES
+from controllers.registry import (
+    ControllerRef,
+    ControllerReferenceError,
+    parse_reference,
+    unique_labels,
+)
 from testbed.config import Scenario, load_scenario
 from testbed.errors import BadInput
 from testbed.outputs import TMP_MARK, check_out_dir, write_text
@@ -66,10 +71,11 @@ class Job:
 
     Attributes:
         scenario: the validated scenario (pickled to the worker as is, overrides included).
-        controller: controller name.
+        controller: controller name or canonical reference.
         seed: the run's seed.
         run_dir: the run's output directory.
         rerun: whether to write the run's Rerun recording.
+        label: the controller's short name in directories and reports ("" for ``controller``).
     """
 
     scenario: Scenario
@@ -77,6 +83,12 @@ class Job:
     seed: int
     run_dir: str
     rerun: bool = False
+    label: str = ""
+
+    @property
+    def controller_label(self) -> str:
+        """The controller's name in the summary and the run directory's path."""
+        return self.label or self.controller
 
 
 def accept_sweep_dir(path: Path) -> bool:
@@ -148,10 +160,12 @@ def _row(
     """A summary row: the job's identity, the run's status and error, its scalar metrics."""
     row = {
         "scenario": job.scenario.name,
-        "controller": job.controller,
+        "controller": job.controller_label,
         "seed": job.seed,
         **_scalar_metrics(metrics),
     }
+    row["controller"] = job.controller_label
+    row["controller_ref"] = job.controller
     # The run's own status (ok | diverged | error) wins; an exception is an error too.
     row["status"] = "error" if error else str(metrics.get("status", "ok"))
     row["error"] = error or str(metrics.get("error") or "")
@@ -175,7 +189,9 @@ def run_job(job: Job) -> dict[str, Any]:
     try:
         from testbed.sim.experiment import run_scenario
 
-        result = run_scenario(job.scenario, job.controller, job.seed, job.run_dir, rerun=job.rerun)
+        result = run_scenario(
+            job.scenario, job.controller, job.seed, job.run_dir, rerun=job.rerun, label=job.label
+        )
         return _row(job, result.metrics, wall=time.perf_counter() - t0)
     except Exception as exc:  # a failed run is data, not a reason to stop the sweep
         msg = f"{type(exc).__name__}: {exc}".replace("\n", " ")
@@ -455,11 +471,8 @@ def plan_jobs(
             names_c = list(controllers)
         if not names_c:
             raise BadInput(f"controllers: none given for scenario {sc.name!r}")
-        for c in names_c:
-            if c not in CONTROLLER_NAMES:
-                raise BadInput(
-                    f"controllers: unknown controller {c!r}; allowed: {', '.join(CONTROLLER_NAMES)}"
-                )
+        refs = _controller_refs(sc, names_c)
+        labels = unique_labels(refs)
         if seeds is None:
             seed_list = list(range(sc.seeds))
         elif isinstance(seeds, int) and not isinstance(seeds, bool):
@@ -474,12 +487,32 @@ def plan_jobs(
                 or len(set(seed_list)) < len(seed_list)
             ):
                 raise BadInput(f"seeds: must be distinct integers >= 0, got {seed_list}")
-        for c in dict.fromkeys(names_c):
+        for c in dict.fromkeys(r.ref for r in refs):
             for k, seed in enumerate(seed_list):
                 record = rerun is True or (rerun == "first" and k == 0)
-                run_dir = run_dir_for(out_dir, sc.name, c, seed)
-                jobs.append(Job(sc, c, seed, str(run_dir), record))
+                run_dir = run_dir_for(out_dir, sc.name, labels[c], seed)
+                label = "" if labels[c] == c else labels[c]
+                jobs.append(Job(sc, c, seed, str(run_dir), record, label))
     return jobs
+
+
+def _controller_refs(scenario: Scenario, names: Sequence[str]) -> list[ControllerRef]:
+    """The controllers' references, each checked to load and build with the scenario.
+
+    Raises:
+        BadInput: a reference that cannot be loaded, an option its class does not take, a
+            constructor that raises; before any directory is made.
+    """
+    refs = []
+    for name in names:
+        try:
+            ref = parse_reference(name)
+        except ControllerReferenceError as exc:
+            raise BadInput(f"controllers: {str(exc).removeprefix('controller: ')}") from None
+        if not ref.is_builtin:
+            scenario.build_controller(ref.ref)  # a class that cannot be built fails here, once
+        refs.append(ref)
+    return refs
 
 
 def _summary_frame(rows: Sequence[dict[str, Any]]) -> pd.DataFrame:
