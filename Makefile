@@ -7,10 +7,14 @@ STAMP := $(VENV)/.installed
 
 .PHONY: demo test bench lint format install clean
 
-$(STAMP): pyproject.toml
+EXAMPLE := examples/smith-controller
+
+# The example controller package is installed too: the tests find it by its entry point.
+$(STAMP): pyproject.toml $(EXAMPLE)/pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	$(BIN)/python -m pip install --quiet --no-deps -e $(EXAMPLE)
 	touch $(STAMP)
 
 install: $(STAMP)

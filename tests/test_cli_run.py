@@ -53,8 +53,8 @@ def _bad_files(tmp_path: Path) -> dict[str, tuple[Path, list[str]]]:
     )
     write(
         "unknown-controller",
-        lambda d: d.update(controllers=["lqr", "smith"]),
-        ["controllers", "'smith'", "allowed: lqr, mpc"],
+        lambda d: d.update(controllers=["lqr", "no-such-controller"]),
+        ["controllers", "'no-such-controller'", "allowed: lqr, mpc"],
     )
     write("wrong-type", lambda d: d["network"].update(control_period="50ms"), ["control_period"])
     cases["missing-file"] = (tmp_path / "missing.toml", ["scenario file not found"])

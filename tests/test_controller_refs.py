@@ -258,8 +258,8 @@ def test_registry_errors_name_the_problem(user_dir):
             "from controllers.base import Controller\nclass A(Controller):\n    pass\n"
         )
         load_class(parse_reference(f"{user_dir}/abstract_one.py:A"))
-    with pytest.raises(ValueError, match="controllers: unknown controller .smith."):
-        load_scenario("linear-sim").with_overrides(controllers=["smith"])
+    with pytest.raises(ValueError, match="controllers: unknown controller 'no-such-controller'"):
+        load_scenario("linear-sim").with_overrides(controllers=["no-such-controller"])
 
 
 def test_scenario_file_with_a_bad_reference_names_the_file(tmp_path, capsys):
@@ -271,3 +271,17 @@ def test_scenario_file_with_a_bad_reference_names_the_file(tmp_path, capsys):
     err = capsys.readouterr().err
     assert str(f) in err and "controllers" in err and "not found" in err
     assert textwrap.dedent(err).count("\n") == 1
+
+
+def test_the_bench_copy_of_lqr_is_the_built_in_by_another_route(tmp_path):
+    from testbed.bench.references import COPY_CLASS, external_lqr_source, rows
+
+    f = tmp_path / "lqr_copy.py"
+    f.write_text(external_lqr_source())
+    scenario = load_scenario("linear-sim").with_overrides(duration=5.0)
+    copy = run_scenario(scenario, f"{f}:{COPY_CLASS}", seed=2, write=False)
+    builtin = run_scenario(scenario, "lqr", seed=2, write=False)
+    np.testing.assert_array_equal(copy.runlog.frame["u_cmd"], builtin.runlog.frame["u_cmd"])
+    names = [r.name for r in rows(quick=True)]
+    assert "external copy of lqr / built-in lqr, linear-plant run" in names
+    assert "resolve a controller reference (file.py:Class, cold)" in names

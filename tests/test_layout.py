@@ -42,7 +42,9 @@ ALLOWED: dict[str, set[str]] = {
         "controllers",
     },
 }
-ALLOWED["cli"] = ALLOWED["bench"] | {"bench"}
+# The controller contract's checks run the closed loop on the linear plant.
+ALLOWED["contracts"] = {"config", "config.params", "plant", "network", "sim", "controllers"}
+ALLOWED["cli"] = ALLOWED["bench"] | {"bench", "contracts"}
 # The one import against the flow: a run directory holds the run's recording, so the experiment
 # writes it (imported only when a recording is asked for).
 EXCEPTIONS = {("testbed/sim/experiment.py", "testbed.review.recording")}

@@ -30,6 +30,7 @@ COMMANDS: tuple[tuple[str, str, str], ...] = (
     ("reproduce", "testbed.cli.reproduce", "re-run the paper's experiments"),
     ("list", "testbed.cli.listing", "list shipped scenarios, controllers, parameter sets"),
     ("view", "testbed.cli.view", "open a run or a sweep in the Rerun viewer"),
+    ("check-controller", "testbed.cli.check_controller", "check a controller's contract"),
     ("bench", "testbed.cli.bench", "performance figures as a table"),
     ("identify", "testbed.cli.identify", "identify the linear model from the plant or a log"),
     ("certify", "testbed.cli.certify", "check Theorem 1 + Lemma 1 for a scenario's gains"),

@@ -18,6 +18,7 @@ __all__ = ["register", "run"]
 # (topic, module): each module exposes rows(quick: bool) -> list[BenchRow].
 TOPICS = (
     ("controllers", "testbed.bench.controllers"),
+    ("references", "testbed.bench.references"),
     ("plant", "testbed.bench.plant"),
     ("stability", "testbed.bench.stability"),
     ("recording", "testbed.bench.recording"),

@@ -93,6 +93,7 @@ def vehicle_to_directory(
     metrics: dict[str, Any] = {
         "scenario": scenario.name,
         "controller": controller,
+        "controller_ref": controller_name or controller,
         "seed": int(seed),
         "plant": scenario.plant_kind,
     }

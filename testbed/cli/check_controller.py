@@ -1,0 +1,92 @@
+"""``testbed check-controller REF``: the controller contract, exercised on the linear plant.
+
+Examples::
+
+    testbed check-controller ./my_controller.py:MyController
+    testbed check-controller my_pkg.module:MyController --scenario paper-sim --option gain=0.5
+    testbed check-controller proposed
+
+The checks (testbed.contracts): the controller builds, resets, its steps before any packet are
+finite, every step returns a real number, finite measurements give finite commands, the same
+seed gives the same commands, a NaN measurement does not make it raise, and its median step is
+shorter than the control period. Exit code 0 when every check passes, 1 when one fails, 2 for a
+reference that cannot be loaded or built.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tomllib
+from typing import Any
+
+from testbed.errors import BadInput
+
+__all__ = ["parse_options", "register", "run"]
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``check-controller`` sub-command."""
+    p = sub.add_parser(
+        "check-controller",
+        help="check a controller against the controller contract",
+        description="Build the controller from a scenario's setup and exercise it on the "
+        "scenario's linear plant (types, determinism, finite output, no packet yet, a NaN "
+        "measurement, step time); print one line per check. Exit 0: all pass, 1: a check "
+        "failed, 2: the reference cannot be loaded or built.",
+    )
+    p.add_argument(
+        "controller",
+        metavar="REF",
+        help="built-in or registered name, package.module:Class or path/to/file.py:Class",
+    )
+    p.add_argument(
+        "--scenario",
+        default="linear-sim",
+        help="scenario whose model, gains, delays and options the controller gets "
+        "(default: linear-sim; always on its linear plant)",
+    )
+    p.add_argument(
+        "--option",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help='a constructor option (VALUE read as TOML: 0.5, true, "text", [1, 2]; '
+        "else as a string); repeatable; replaces the scenario's [controller.options]",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of the closed-loop runs")
+    p.add_argument(
+        "--duration", type=float, default=None, help="simulated time of each run [s] (max 10 s)"
+    )
+    p.set_defaults(func=run)
+
+
+def parse_options(items: list[str]) -> dict[str, Any] | None:
+    """``KEY=VALUE`` items → options (values read as TOML, else strings); None for none."""
+    if not items:
+        return None
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        key = key.strip()
+        if not sep or not key.isidentifier():
+            raise BadInput(f"--option {item!r}: must be KEY=VALUE with KEY a Python name")
+        try:
+            out[key] = tomllib.loads(f"v = {value}")["v"]
+        except tomllib.TOMLDecodeError:
+            out[key] = value
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the checks and print the report; 0 when all pass, 1 otherwise."""
+    from testbed.contracts import check_controller
+
+    report = check_controller(
+        args.controller,
+        args.scenario,
+        options=parse_options(args.option),
+        seed=args.seed,
+        duration=args.duration,
+    )
+    print(report.text())
+    return 0 if report.ok else 1
