@@ -265,7 +265,7 @@ def write_run_directory(
         extra: more tables, written as ``<name>.csv``.
     """
     with atomic_dir(target) as tmp:
-        ref = str(metrics.get("controller_ref") or metrics.get("controller") or "")
+        ref = str(metrics.get("controller_ref") or "")
         (tmp / "scenario.toml").write_text(_run_scenario(scenario, ref).to_toml())
         log.frame.to_csv(tmp / "timeseries.csv", index=False)
         for name, table in (extra or {}).items():

@@ -93,10 +93,11 @@ def vehicle_to_directory(
     metrics: dict[str, Any] = {
         "scenario": scenario.name,
         "controller": controller,
-        "controller_ref": controller_name or controller,
         "seed": int(seed),
         "plant": scenario.plant_kind,
     }
+    if controller_name:  # a cloud started here, by reference; an outside cloud has only a name
+        metrics["controller_ref"] = controller_name
     metrics.update(compute_metrics(run.runlog))
     if run.status == "failed":
         metrics["status"] = "failed"
