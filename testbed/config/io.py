@@ -76,7 +76,7 @@ _SPEED = {
 }
 _DRIVE = {"max_accel", "max_decel", "time_constant", "hold_speed"}
 _PLANT = {"kind", "vehicle", "speed", "tyre", "physics_step"}
-_ROAD = {"path", "initial_offset", "initial_heading", "initial_s"}
+_ROAD = {"path", "initial_offset", "initial_heading", "initial_s", "segments"}
 _NOISE = {"std"}
 _NETWORK = {"control_period", "uplink", "downlink", "clock"}
 _CLOCK = {"offset", "drift"}
@@ -251,6 +251,12 @@ def _scenario_from_dict(data: dict[str, Any], source: str, base: Path | None) ->
     rk: dict[str, Any] = {}
     if "path" in road:
         rk["path"] = _typed(road, "path", "str", "road")
+        if rk["path"].endswith(".csv"):
+            csv = Path(rk["path"]).expanduser()
+            rk["path"] = str((csv if csv.is_absolute() or base is None else base / csv).resolve())
+    if "segments" in road:
+        rk["segments"] = tuple(_typed(road, "segments", "list", "road"))
+        rk.setdefault("path", "")
     for key in ("initial_offset", "initial_heading", "initial_s"):
         if key in road:
             rk[key] = _typed(road, key, "number", "road")

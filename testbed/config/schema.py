@@ -22,7 +22,10 @@ channels, the controllers and the gains they run with. Shipped scenarios live in
     physics_step = 0.002        # [s]; the control period must be a whole multiple of it
 
     [road]
-    path = "lane-change"        # lane-change | iso-dlc | straight (testbed.plant.road.make_path)
+    path = "lane-change"        # lane-change | iso-dlc | iso-3888-2 | straight, or "track.csv"
+                                # (columns x, y [m], waypoints; testbed.plant.tracks)
+    # segments = [{ kind = "straight", length = 30 }, { kind = "clothoid", length = 20,
+    #              curvature = 0.02 }, { kind = "arc", length = 40, curvature = 0.02 }]
     initial_offset = 1.0        # [m] CG offset from the path, positive left
     initial_heading = 0.0       # [rad] heading relative to the path
     initial_s = 0.0             # [m] arc length of the start
@@ -109,7 +112,8 @@ import dataclasses
 import math
 import re
 from dataclasses import dataclass, field
-from functools import cached_property
+from functools import cached_property, lru_cache
+from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
@@ -153,6 +157,7 @@ from testbed.plant.linear import LinearPlant
 from testbed.plant.mujoco.actuators import DriveBrake
 from testbed.plant.road import PATHS, ReferencePath, make_path
 from testbed.plant.speed_profile import SpeedPlan, SpeedProfile
+from testbed.plant.tracks import path_from_segments, path_from_waypoints, read_waypoints
 from testbed.plant.tyre import TYRE_MODES, TyreMode
 
 __all__ = [
@@ -230,20 +235,32 @@ class RoadConfig:
     """The ``[road]`` table.
 
     Attributes:
-        path: name of a shipped reference path (:data:`testbed.plant.road.PATHS`).
+        path: name of a shipped reference path (:data:`testbed.plant.road.PATHS`), or a CSV
+            file of waypoints (columns ``x``, ``y`` [m]; :mod:`testbed.plant.tracks`); ""
+            with ``segments``.
         initial_offset: CG offset from the path at the start, positive left [m].
         initial_heading: heading relative to the path at the start [rad].
         initial_s: arc length of the start along the path [m].
+        segments: the path as pieces ``{kind, length, curvature}`` (straight, arc, clothoid),
+            instead of ``path``; empty for none.
     """
 
     path: str = "lane-change"
     initial_offset: float = 1.0
     initial_heading: float = 0.0
     initial_s: float = 0.0
+    segments: tuple[dict[str, Any], ...] = ()
 
     def __post_init__(self) -> None:
-        if self.path not in PATHS:
-            raise BadInput(f"path: got {self.path!r}; allowed: {', '.join(PATHS)}")
+        object.__setattr__(self, "segments", tuple(self.segments))
+        if self.segments:
+            if self.path:
+                raise BadInput("segments: give either path or segments, not both")
+        elif not (self.path in PATHS or self.path.endswith(".csv")):
+            raise BadInput(
+                f"path: got {self.path!r}; allowed: {', '.join(PATHS)}, a CSV file of waypoints "
+                "(columns x, y) or segments = [...]"
+            )
         _finite(self.initial_offset, "initial_offset")
         if abs(self.initial_offset) > 4.0:
             raise BadInput(
@@ -561,6 +578,9 @@ class Scenario:
                 self.build_controller("proposed")
             except ValueError as exc:
                 raise BadInput(f"controller.{exc}") from None
+        # A user's road is built now: a bad waypoint file or an undrivable curve is bad input.
+        if self.road.segments or self.road.path.endswith(".csv"):
+            self.check_road()
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Scenario):
@@ -648,7 +668,45 @@ class Scenario:
         plan = self.speed_plan
         distance = self.speed * self.duration if plan is None else float(plan.s[-1])
         needed = self.road.initial_s + distance + _PATH_MARGIN
-        return make_path(self.road.path, total=max(_PATH_MIN_LENGTH, float(math.ceil(needed))))
+        total = max(_PATH_MIN_LENGTH, float(math.ceil(needed)))
+        road = self.road
+        if road.segments:
+            pieces = tuple(tuple(sorted(p.items())) for p in road.segments)
+            return _segments_path(pieces, total)
+        if road.path.endswith(".csv"):
+            csv = Path(road.path)
+            stat = csv.stat() if csv.is_file() else None
+            key = (stat.st_mtime_ns, stat.st_size) if stat else None
+            return _waypoint_path(road.path, key, total)
+        return make_path(road.path, total=total)
+
+    def check_road(self) -> None:
+        """Check that the vehicle can drive the road's curvature.
+
+        Raises:
+            BadInput: a curvature beyond the steering limit (tan δ_max / wheelbase) or the grip
+                at the scenario's speed (μ g / v²), naming where along the path.
+        """
+        lat, body = self.vehicle.lateral, self.vehicle.body
+        steer = math.tan(body.steer_max) / lat.wheelbase
+        speed = self.speed
+        plan = self.speed_plan
+        if plan is not None:
+            speed = max(speed, float(np.max(plan.v)))
+        grip = body.mu * 9.81 / speed**2
+        limit = min(steer, grip)
+        path = self.path
+        i = int(np.argmax(np.abs(path.curvature)))
+        kappa = float(path.curvature[i])
+        if abs(kappa) > limit:
+            which = self.road.path or "segments"
+            raise BadInput(
+                f"road.{'segments' if self.road.segments else 'path'}: {which}: curvature "
+                f"{kappa:.3g} 1/m at s = {path.s[i]:.1f} m is beyond what the vehicle can drive: "
+                f"at most {limit:.3g} 1/m (steering {body.steer_max:g} rad on a "
+                f"{lat.wheelbase:g} m wheelbase: {steer:.3g} 1/m; grip mu g at {speed:g} m/s: "
+                f"{grip:.3g} 1/m)"
+            )
 
     @property
     def initial(self) -> InitialCondition:
@@ -927,7 +985,7 @@ class Scenario:
                 "physics_step": float(p.physics_step),
             },
             "road": {
-                "path": r.path,
+                **({"segments": [dict(p) for p in r.segments]} if r.segments else {"path": r.path}),
                 "initial_offset": float(r.initial_offset),
                 "initial_heading": float(r.initial_heading),
                 "initial_s": float(r.initial_s),
@@ -967,7 +1025,7 @@ class Scenario:
             "speed": self._speed_summary(),
             "d_O": f"[{up[0]},{up[1]:g}] {self.uplink.rule}",
             "d_I": f"[{down[0]},{down[1]:g}] {self.downlink.rule}",
-            "path": self.road.path,
+            "path": "segments" if self.road.segments else Path(self.road.path).name,
             "controllers": ",".join(self.controller_labels().values()),
         }
 
@@ -980,6 +1038,18 @@ class Scenario:
 def is_number(value: object) -> bool:
     """Whether ``value`` is a real number (an int or a float, not a bool)."""
     return not isinstance(value, bool) and isinstance(value, int | float | np.floating)
+
+
+@lru_cache(maxsize=16)
+def _waypoint_path(file: str, _stamp: tuple[int, int] | None, total: float) -> ReferencePath:
+    """A waypoint file's path, fitted once per file version and length (the fit takes ~0.5 s)."""
+    x, y = read_waypoints(file)
+    return path_from_waypoints(x, y, name=Path(file).stem, total=total)
+
+
+@lru_cache(maxsize=16)
+def _segments_path(pieces: tuple[tuple[tuple[str, Any], ...], ...], total: float) -> ReferencePath:
+    return path_from_segments([dict(p) for p in pieces], name="segments", total=total)
 
 
 def _strip_key(exc: Exception) -> str:

@@ -1,4 +1,4 @@
-"""Reference paths: a lane change on a twin four-lane road, the ISO 3888-1 double lane change.
+"""Reference paths: a lane change on a twin four-lane road, the ISO 3888-1 and 3888-2 tracks.
 
 A path is a dense polyline in the world's x-y plane (x forward along the road, y to the left),
 with arc length ``s`` [m], heading [rad] and curvature [1/m] at every sample. Curvature is
@@ -9,6 +9,10 @@ The lane change of the paper (Fig. 5 / Fig. 10) is drawn here as a raised-cosine
 lane width between two lanes of one carriageway: straight ``x_start`` metres, then the shift over
 ``length`` metres, then straight. Its curvature is continuous at both ends of the shift except
 for a step to ±(W/2)(π/L)², which a real lane-change plan also has.
+
+The shipped paths change lanes on a straight road: their markings are the twin carriageway's,
+straight along x. A user's path (:mod:`testbed.plant.tracks`: waypoints or segments) is the
+centre of its lane, and its markings follow it (``markings="follow"``).
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ __all__ = [
     "PathProjection",
     "ReferencePath",
     "iso_double_lane_change",
+    "iso_obstacle_avoidance",
     "lane_change",
     "make_path",
     "straight",
@@ -61,9 +66,17 @@ class ReferencePath:
         x: (N,) sample x [m], strictly increasing arc length along the samples.
         y: (N,) sample y [m].
         name: label for reports.
+        markings: ``road`` — the path runs on a straight twin four-lane road along x (it
+            changes lanes on it); ``follow`` — the path is the centre of its lane and the
+            markings of its carriageway follow it.
     """
 
-    def __init__(self, x: np.ndarray, y: np.ndarray, name: str = "path") -> None:
+    def __init__(
+        self, x: np.ndarray, y: np.ndarray, name: str = "path", markings: str = "road"
+    ) -> None:
+        if markings not in ("road", "follow"):
+            raise ValueError(f"markings: got {markings!r}; allowed: road, follow")
+        self.markings = markings
         x = np.asarray(x, dtype=float)
         y = np.asarray(y, dtype=float)
         if x.shape != y.shape or x.ndim != 1 or len(x) < 3:
@@ -130,10 +143,15 @@ class ReferencePath:
         )
 
     def lane_markings(self) -> dict[str, np.ndarray]:
-        """Polylines (M, 2) of the twin four-lane road's markings, for drawing.
+        """Polylines (M, 2) of the road's markings, for drawing.
 
-        The path starts in the second lane from the left edge of the right-hand carriageway.
+        The path starts in the second lane from the left edge of the right-hand carriageway of
+        a twin four-lane road. With ``markings="road"`` the road is straight along x; with
+        ``"follow"`` the markings of the path's own carriageway are offset along its normal
+        (keys ``right/edge_0``, ``right/lane_1`` … ``right/edge_4``, as for the straight road).
         """
+        if self.markings == "follow":
+            return self._following_markings()
         x0 = np.linspace(self.x[0] - 20.0, self.x[-1] + 20.0, 200)
         y_ref0 = float(self.y[0])
         # Lane centre of the start lane at y_ref0; markings at half-lane offsets.
@@ -147,6 +165,18 @@ class ReferencePath:
                     yj = base + j * LANE_WIDTH
                 kind = "edge" if j in (0, LANES_PER_CARRIAGEWAY) else "lane"
                 lines[f"{carriageway}/{kind}_{j}"] = np.column_stack([x0, np.full_like(x0, yj)])
+        return lines
+
+    def _following_markings(self) -> dict[str, np.ndarray]:
+        step = max(round(1.0 / self._ds), 1)  # a vertex about every metre
+        idx = np.unique(np.concatenate([np.arange(0, len(self.x), step), [len(self.x) - 1]]))
+        x, y, h = self.x[idx], self.y[idx], self.heading[idx]
+        normal = np.column_stack([-np.sin(h), np.cos(h)])
+        lines: dict[str, np.ndarray] = {}
+        for j in range(LANES_PER_CARRIAGEWAY + 1):
+            offset = 1.5 * LANE_WIDTH - j * LANE_WIDTH  # left of the path, the start lane's centre
+            kind = "edge" if j in (0, LANES_PER_CARRIAGEWAY) else "lane"
+            lines[f"right/{kind}_{j}"] = np.column_stack([x, y]) + offset * normal
         return lines
 
 
@@ -202,17 +232,53 @@ def iso_double_lane_change(total: float = 250.0, ds: float = 0.05) -> ReferenceP
     return ReferencePath(x, y, name="iso-dlc")
 
 
+def iso_obstacle_avoidance(
+    total: float = 250.0, ds: float = 0.05, vehicle_width: float = 1.85
+) -> ReferencePath:
+    """The ISO 3888-2 obstacle avoidance (severe lane change) as a smooth centre line.
+
+    Sections (ISO 3888-2:2011): entry lane 12 m (width 1.1·w + 0.25 m), lateral offset
+    13.5 m, side lane 11 m (width w + 1 m, its near edge 1 m beyond the entry lane's far edge),
+    offset back 12.5 m, exit lane 12 m. The centre line moves between the lanes' centres,
+    ½(1.1·w + 0.25) + 1 + ½(w + 1) = 3.57 m for w = 1.85 m, with raised-cosine transitions,
+    after a straight run-up of 40 m.
+
+    Args:
+        total: total path length along x [m].
+        ds: sample spacing [m].
+        vehicle_width: the vehicle width w the lanes are set for [m].
+    """
+    offset = 0.5 * (1.1 * vehicle_width + 0.25) + 1.0 + 0.5 * (vehicle_width + 1.0)
+    run_up = 40.0 + 12.0  # straight run-up, then the entry lane
+    segments = [(run_up, 0.0), (13.5, offset), (11.0, offset), (12.5, 0.0)]
+    x = np.arange(0.0, total + ds, ds)
+    y = np.zeros_like(x)
+    x0 = y0 = 0.0
+    for seg_len, y1 in segments:
+        xi = np.clip((x - x0) / seg_len, 0.0, 1.0)
+        mask = x >= x0
+        y[mask] = (y0 + 0.5 * (y1 - y0) * (1.0 - np.cos(np.pi * xi)))[mask]
+        x0 += seg_len
+        y0 = y1
+    return ReferencePath(x, y, name="iso-3888-2")
+
+
 def straight(total: float = 200.0, ds: float = 0.05) -> ReferencePath:
     """A straight path along +x."""
     x = np.arange(0.0, total + ds, ds)
     return ReferencePath(x, np.zeros_like(x), name="straight")
 
 
-PATHS = {"lane-change": lane_change, "iso-dlc": iso_double_lane_change, "straight": straight}
+PATHS = {
+    "lane-change": lane_change,
+    "iso-dlc": iso_double_lane_change,
+    "iso-3888-2": iso_obstacle_avoidance,
+    "straight": straight,
+}
 
 
 def make_path(name: str, **kwargs: float) -> ReferencePath:
-    """Build a shipped reference path by name (``lane-change``, ``iso-dlc``, ``straight``)."""
+    """A shipped path by name: ``lane-change``, ``iso-dlc``, ``iso-3888-2``, ``straight``."""
     if name not in PATHS:
         raise ValueError(f"path: unknown path {name!r}; allowed: {', '.join(PATHS)}")
     return PATHS[name](**kwargs)

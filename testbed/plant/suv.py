@@ -354,9 +354,18 @@ def _find_geom(spec: mujoco.MjSpec, name: str) -> mujoco.MjsGeom | None:
 
 
 def _draw_markings(spec: mujoco.MjSpec, path: ReferencePath) -> None:
-    for key, line in path.lane_markings().items():
+    markings = path.lane_markings()
+    for geom in list(spec.geoms):
+        key = geom.name.replace("_", "/", 1)
+        if geom.name.startswith(("right_", "left_")) and key not in markings:
+            geom.rgba = [0.0, 0.0, 0.0, 0.0]  # a road that follows the path has one carriageway
+    for key, line in markings.items():
         geom = _find_geom(spec, key.replace("/", "_"))
         if geom is None:
+            continue
+        if np.ptp(line[:, 1]) > 1e-9:
+            # The scene's markings are straight boxes; a curved one is drawn in the recording.
+            geom.rgba = [0.0, 0.0, 0.0, 0.0]
             continue
         x0, x1 = float(line[0, 0]), float(line[-1, 0])
         geom.pos = [(x0 + x1) / 2, float(line[0, 1]), geom.pos[2]]
