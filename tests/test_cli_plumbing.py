@@ -8,6 +8,9 @@ log file.
 
 from __future__ import annotations
 
+import json
+
+import numpy as np
 import pytest
 
 from testbed.cli import main
@@ -199,3 +202,27 @@ def test_an_empty_scenario_file_is_refused(tmp_path, capsys):
 def test_a_low_speed_that_makes_the_model_singular_names_the_speed(tmp_path, capsys):
     assert main(["certify", "paper-sim", "--speed", "0.05", "--out", str(tmp_path / "c")]) == 2
     assert "speed: at 0.05 m/s" in _err(capsys)
+
+
+def test_identify_gives_a_verdict_on_a_log_in_the_wrong_units(tmp_path, capsys):
+    from testbed.analysis.identification.data import load_log
+
+    good = tmp_path / "good"
+    assert main(["identify", "--vehicle", "cs55", "--speed", "10", "--out", str(good)]) == 0
+    assert "verdict: identified" in capsys.readouterr().out
+    assert "verdict: identified" in (good / "identified.toml").read_text()
+    log = load_log(good / "estimation.csv").to_frame()
+    log["delta"] = np.degrees(log["delta"])  # steering in degrees
+    log["r"] = np.degrees(log["r"])  # yaw rate in deg/s
+    log["v"] = log["v"] * 3.6  # speed in km/h
+    bad_log = tmp_path / "degrees.csv"
+    log.to_csv(bad_log, index=False)
+    out = tmp_path / "bad"
+    assert main(["identify", "--vehicle", "cs55", "--log", str(bad_log), "--out", str(out)]) == 1
+    err = _err(capsys)
+    assert "verdict: AT A BOUND" in err or "verdict: NOT IDENTIFIABLE" in err
+    assert "units: column 'delta'" in err and "do not use this set" in err
+    assert "do not use this set" in (out / "identified.toml").read_text()
+    assert (
+        json.loads((out / "identification.json").read_text())["verdict"]["status"] != "identified"
+    )

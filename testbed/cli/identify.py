@@ -61,6 +61,7 @@ from testbed.analysis.identification.validate import (
     Prediction,
     multistep_prediction,
 )
+from testbed.analysis.identification.verdict import Verdict, judge
 from testbed.cli.options import float_in
 from testbed.config.params import VehicleParams, load_vehicle
 from testbed.config.schema import SPEED_MAX
@@ -97,6 +98,7 @@ class Identification:
         vehicle: the identified parameter set (lateral estimates, the rest from the base).
         base: the base parameter set.
         fit: the least-squares result.
+        verdict: whether the set may be used (identified / at a bound / not identifiable).
         estimation: the log fitted.
         validation: the held-out log.
         prediction: multi-step prediction on the held-out log, ``identified`` and ``base``.
@@ -107,6 +109,7 @@ class Identification:
     vehicle: VehicleParams
     base: VehicleParams
     fit: FitResult
+    verdict: Verdict
     estimation: DriveLog
     validation: DriveLog
     prediction: dict[str, Prediction]
@@ -125,6 +128,7 @@ class Identification:
         return {
             "base": self.base.name,
             "identified": self.vehicle.name,
+            "verdict": self.verdict.as_dict(),
             "meta": self.meta,
             "estimates": {
                 n: {
@@ -209,6 +213,7 @@ def identify(
     base_model = model_params(base, model, relaxation)
     options = replace(options or FitOptions(), hold=hold)
     result = fit(estimation, base_model, options)
+    verdict = judge(result, estimation)
     speed = float(np.mean(estimation.v))
     lateral = replace(
         base.lateral,
@@ -221,7 +226,7 @@ def identify(
         lateral=lateral,
         description=(
             f"{base.description} Lateral stiffnesses identified by `testbed identify` at "
-            f"{speed:.3g} m/s from {estimation.source}."
+            f"{speed:.3g} m/s from {estimation.source}. {verdict.line()}."
         ).strip(),
     )
     # The held-out response of both sets, from the identified initial state estimate.
@@ -243,6 +248,7 @@ def identify(
         vehicle=vehicle,
         base=base,
         fit=result,
+        verdict=verdict,
         estimation=estimation,
         validation=validation,
         prediction=prediction,
@@ -262,6 +268,7 @@ def write_outputs(result: Identification, out: Path, plots: bool = True) -> Path
     out = check_out_dir(out)
     with atomic_dir(out) as tmp:
         header = [
+            result.verdict.line(),
             f"Identified by `testbed identify` from {result.estimation.source}",
             f"validated on {result.validation.source}; see identification.json beside it.",
         ]
@@ -318,6 +325,7 @@ def report_text(result: Identification) -> str:
         f"model {_model_label(result.fit.params)}",
         estimates_table(f, result.reference()),
         quality_table(f, result.prediction, result.sim_nrmse),
+        result.verdict.line(),
     ]
     return "\n".join(lines)
 
@@ -510,6 +518,9 @@ def run(args: argparse.Namespace) -> int:
     write_outputs(result, out, plots=not args.no_plots)
     print(report_text(result))
     print(f"wrote {out}/identified.toml")
+    if not result.verdict.ok:
+        print(f"testbed identify: {result.verdict.line()}", file=sys.stderr)
+        return 1
     return 0
 
 

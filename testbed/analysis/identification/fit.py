@@ -140,6 +140,9 @@ class FitResult:
     success: bool
     message: str
     correlation: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    bounds: tuple[np.ndarray, np.ndarray] = field(
+        default_factory=lambda: (np.zeros(0), np.zeros(0))
+    )
 
     @property
     def ci95(self) -> tuple[np.ndarray, np.ndarray]:
@@ -320,4 +323,5 @@ def fit(log: DriveLog, base: ModelParams, options: FitOptions | None = None) -> 
         success=bool(res.success),
         message=str(res.message),
         correlation=corr,
+        bounds=(lo[:p] * scale, hi[:p] * scale),
     )
