@@ -30,7 +30,7 @@ def make_controller(
     mpc: MPCConfig | None = None,
     law: ControlLaw = "s-inverse",
     u_max: float | None = None,
-    formulation: Formulation = "paper",
+    formulation: Formulation = "state",
 ) -> Controller:
     """A controller by name.
 

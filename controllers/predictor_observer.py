@@ -38,8 +38,8 @@ Two formulations compute the same commands in exact arithmetic (derivation:
 - ``formulation="paper"``: the paper's coordinates Z, with A^{-h}. For a stiff model these
   powers explode (‖A^{-8}‖ ≈ 1.2e11 for the CS55's 3-state model at T_c = 50 ms) and the
   cancellation of the huge Φ terms in Z̄ − Ẑ loses every digit: on the CS55 it diverges from
-  d = 13 under constant delays where the state formulation predicts to round-off. It is the
-  default so that the recorded results of the shipped scenarios stay bit for bit as they are.
+  d = 13 under constant delays where the state formulation predicts to round-off. It is kept
+  to show the difference; ``state`` is the default.
 
 Everything but y and the input history depends only on d, so one matrix per d ∈ [0, h2^O]
 is precomputed for each term: a control step is a handful of small matrix-vector products.
@@ -129,7 +129,7 @@ class PredictorObserver(Controller):
         input_bounds: DelayBounds,
         law: ControlLaw = "s-inverse",
         u_max: float | None = None,
-        formulation: Formulation = "paper",
+        formulation: Formulation = "state",
     ) -> None:
         n = model.n
         super().__init__(n)

@@ -17,7 +17,9 @@ def sim():
 
 def test_s_inverse_law_keeps_the_eigenvalues_of_a_plus_bk(sim):
     model, g = sim
-    c = PredictorObserver(model, g.K, g.L, DelayBounds(4, 7), DelayBounds(3, 5))
+    c = PredictorObserver(
+        model, g.K, g.L, DelayBounds(4, 7), DelayBounds(3, 5), formulation="paper"
+    )
     a_f = model.A + np.outer(c.F, c.KS)
     a_bk = model.A + np.outer(model.B, g.K[0])
     np.testing.assert_allclose(
@@ -28,7 +30,9 @@ def test_s_inverse_law_keeps_the_eigenvalues_of_a_plus_bk(sim):
 
 def test_literal_law_is_the_unstable_pitfall_of_the_notes(sim):
     model, g = sim
-    c = PredictorObserver(model, g.K, g.L, DelayBounds(4, 7), DelayBounds(3, 5), law="literal")
+    c = PredictorObserver(
+        model, g.K, g.L, DelayBounds(4, 7), DelayBounds(3, 5), law="literal", formulation="paper"
+    )
     rho = np.max(np.abs(np.linalg.eigvals(model.A + np.outer(c.F, c.KS))))
     assert rho == pytest.approx(9.58, abs=0.01)
 
@@ -72,7 +76,9 @@ def test_gonzalez_refuses_to_run_without_its_oracle(sim):
 
 def test_stale_packet_beyond_h2_is_not_used_for_correction(sim):
     model, g = sim
-    c = PredictorObserver(model, g.K, g.L, DelayBounds(4, 7), DelayBounds(3, 3))
+    c = PredictorObserver(
+        model, g.K, g.L, DelayBounds(4, 7), DelayBounds(3, 3), formulation="paper"
+    )
     c.reset(40)
     y = np.array([0.0, 0.0, 0.0, 1.0])
     for k in range(4, 12):

@@ -189,6 +189,8 @@ def test_bad_scenario_names_file_key_and_allowed(tmp_path, what, edit, expect):
 
 def test_paper_formulation_where_s_is_singular_in_float64_is_refused_by_name(tmp_path):
     doc = _edit(_doc("paper-field"), ("controller", "input_bounds"), [30, 30])
+    assert load_scenario(_write(tmp_path, doc)).controller.formulation == "state"  # the default
+    doc["controller"]["formulation"] = "paper"
     f = _write(tmp_path, doc)
     with pytest.raises(ValueError) as info:
         load_scenario(f)

@@ -498,6 +498,6 @@ def test_table2_at_h2i_32_diverges_only_in_the_papers_arithmetic(sim4):
     m, g = sim4
     b, plants = DelayRanges(4, 7, 3, 32), [(m.A, m.B)] * 4
     with np.errstate(all="ignore"):
-        paper = simulate(m.A, m.B, g.K, g.L, b, plants, n_steps=600, seed=1)
+        paper = simulate(m.A, m.B, g.K, g.L, b, plants, n_steps=600, seed=1, formulation="paper")
     state = simulate(m.A, m.B, g.K, g.L, b, plants, n_steps=600, seed=1, formulation="state")
     assert paper.diverged.all() and not state.diverged.any()

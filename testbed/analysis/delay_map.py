@@ -139,7 +139,7 @@ def simulate(
     seed: int = 0,
     law: str = "s-inverse",
     delays: tuple[np.ndarray, np.ndarray] | None = None,
-    formulation: str = "paper",
+    formulation: str = "state",
 ) -> SimResult:
     """Run the predictor-observer on linear plants under random bounded delays, all seeds at once.
 
@@ -271,7 +271,7 @@ def simulate_loop(
     seed: int = 0,
     law: str = "s-inverse",
     delays_out: list[np.ndarray] | None = None,
-    formulation: str = "paper",
+    formulation: str = "state",
 ) -> SimResult:
     """The same experiment as :func:`simulate`, through :func:`testbed.sim.loop.run_closed_loop`.
 
@@ -382,7 +382,7 @@ def delay_map(
     law: str = "s-inverse",
     loop: tuple[LateralModel, list[LateralModel]] | None = None,
     progress: Callable[[int, int], None] | None = None,
-    formulation: str = "paper",
+    formulation: str = "state",
     switched: bool = False,
 ) -> list[MapCell]:
     """Certificate and simulation over a grid of (h2^O, h2^I); see the module docstring.

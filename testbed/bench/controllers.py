@@ -34,7 +34,7 @@ def _controller_step_time(
     repeat: int,
     output_bounds: tuple[int, int] = (4, 7),
     input_bounds: tuple[int, int] = (3, 5),
-    formulation: str = "paper",
+    formulation: str = "state",
 ) -> float:
     p = load_vehicle("hatchback").lateral
     g = load_gains("paper-sim")

@@ -170,10 +170,10 @@ def add_problem_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--formulation",
         choices=("paper", "state"),
-        default="paper",
+        default="state",
         help="arithmetic of the predictor-observer simulated by --map and certified by --method "
-        "switched: paper (Z with A^-h, the default) or state (the same commands without A^-h, "
-        "for long delays); Theorem 1 itself does not depend on it",
+        "switched: state (the default: the paper's commands without A^-h) or paper (Z with "
+        "A^-h, as printed); Theorem 1 itself does not depend on it",
     )
     parser.add_argument(
         "--multipliers",
@@ -471,7 +471,7 @@ def vertex_plants(prob: Problem, speed_band: float) -> list[tuple[str, LateralMo
 
 
 def switched_problem(
-    prob: Problem, K: np.ndarray, speed_band: float = 0.0, formulation: str = "paper"
+    prob: Problem, K: np.ndarray, speed_band: float = 0.0, formulation: str = "state"
 ):
     """The switched loop of a problem: (loop, plant labels) for the nominal or the box plants."""
     from controllers.base import LinearModelData

@@ -370,9 +370,9 @@ class ControllerConfig:
         output_bounds: [h1^O, h2^O] the controllers are told, None for the uplink's bounds.
         input_bounds: [h1^I, h2^I] the controllers are told, None for the downlink's bounds.
         law: the predictor-observers' control law.
-        formulation: the predictor-observers' arithmetic: ``paper`` (the paper's coordinates
-            Z with A^{-h}, the default) or ``state`` (the same commands computed without
-            A^{-h}; needed for long delays, see docs/predictor-observer-numerics.md).
+        formulation: the predictor-observers' arithmetic: ``state`` (the default: the paper's
+            commands computed without A^{-h}, exact to round-off at any delay) or ``paper``
+            (the paper's coordinates Z with A^{-h}; see docs/predictor-observer-numerics.md).
         u_max: steering saturation of LQR and the predictor-observers [rad], None for none.
         mpc: MPC design parameters.
         schedule: gain sets on a speed grid; with it, ``lqr`` and ``proposed`` are scheduled
@@ -387,7 +387,7 @@ class ControllerConfig:
     output_bounds: DelayBounds | None = None
     input_bounds: DelayBounds | None = None
     law: str = "s-inverse"
-    formulation: str = "paper"
+    formulation: str = "state"
     u_max: float | None = None
     mpc: MPCConfig = field(default_factory=MPCConfig)
     schedule: GainSchedule | None = None
