@@ -34,7 +34,7 @@ from controllers.stability.theorem1 import (
     restrict,
 )
 
-__all__ = ["Certificate", "certify", "lemma1_matrix", "recheck"]
+__all__ = ["Certificate", "certify", "lemma1_matrix", "recheck", "solve_feasibility"]
 
 Multipliers = Literal["identity", "diagonal"]
 
@@ -169,17 +169,25 @@ class _LmiProblem:
     def solve(self, beta: float) -> tuple[np.ndarray, np.ndarray | None] | None:
         self.b2.value = beta**2
         self.n_solves += 1
-        try:
-            # "Inaccurate" answers are not trusted blindly: the caller re-checks every answer.
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", UserWarning)
-                self.problem.solve(solver=cp.CLARABEL)
-        except cp.SolverError:
-            return None
-        if self.problem.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or self.P.value is None:
+        if not solve_feasibility(self.problem) or self.P.value is None:
             return None
         lam = None if self.lam is None else np.asarray(self.lam.value, dtype=float)
         return np.asarray(self.P.value, dtype=float), lam
+
+
+def solve_feasibility(problem: cp.Problem) -> bool:
+    """Solve an LMI feasibility problem with Clarabel; True when the solver found a point.
+
+    "Inaccurate" answers count as found: they are not trusted blindly, every caller re-checks
+    the matrices it gets with eigvalsh.
+    """
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)
+            problem.solve(solver=cp.CLARABEL)
+    except cp.SolverError:
+        return False
+    return problem.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE)
 
 
 def _blocking_channels(

@@ -19,13 +19,13 @@ eigenvalue), and every answer is re-checked with eigvalsh before it counts.
 from __future__ import annotations
 
 import time
-import warnings
 from dataclasses import dataclass
 from typing import Literal
 
 import cvxpy as cp
 import numpy as np
 
+from controllers.stability.lemma1 import solve_feasibility
 from controllers.stability.switched import SwitchedLoop
 
 __all__ = ["SwitchedCertificate", "certify_switched", "recheck_switched", "tight_beta"]
@@ -136,13 +136,7 @@ class _Lmi:
     def solve(self, beta: float) -> np.ndarray | None:
         self.b2.value = beta**2
         self.n_solves += 1
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", UserWarning)
-                self.problem.solve(solver=cp.CLARABEL)
-        except cp.SolverError:
-            return None
-        if self.problem.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
+        if not solve_feasibility(self.problem):
             return None
         if any(p.value is None for p in self.P):
             return None

@@ -52,6 +52,7 @@ import shutil
 import subprocess
 import sys
 import uuid
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -847,6 +848,23 @@ def read_recording_summary(file: Path | str) -> dict[str, int]:
     return dict(sorted(rows.items()))
 
 
+def _blueprint_batches(file: Path | str) -> Iterator[tuple[Any, Any]]:
+    """(chunk, record batch) of every chunk of the file's first blueprint store.
+
+    Raises:
+        ValueError: when the file does not exist or holds no blueprint.
+    """
+    file = Path(file)
+    if not file.is_file():
+        raise ValueError(f"{file}: no such recording file")
+    reader = RrdReader(file)
+    blueprints = reader.blueprints()
+    if not blueprints:
+        raise ValueError(f"{file}: holds no blueprint store")
+    for chunk in reader.stream(store=blueprints[0]).to_chunks():
+        yield chunk, chunk.to_record_batch()
+
+
 def read_blueprint_contents(file: Path | str) -> list[str]:
     """The entity-path expressions the file's blueprint views show (e.g. ``+ /states/r/actual``).
 
@@ -859,16 +877,8 @@ def read_blueprint_contents(file: Path | str) -> list[str]:
     Raises:
         ValueError: when the file does not exist or holds no blueprint.
     """
-    file = Path(file)
-    if not file.is_file():
-        raise ValueError(f"{file}: no such recording file")
-    reader = RrdReader(file)
-    blueprints = reader.blueprints()
-    if not blueprints:
-        raise ValueError(f"{file}: holds no blueprint store")
     exprs: set[str] = set()
-    for chunk in reader.stream(store=blueprints[0]).to_chunks():
-        batch = chunk.to_record_batch()
+    for _, batch in _blueprint_batches(file):
         for field, column in zip(batch.schema, batch.columns, strict=True):
             if field.name.endswith(":query"):
                 for row in column.to_pylist():
@@ -892,16 +902,8 @@ def read_blueprint_views(file: Path | str) -> dict[str, dict[str, Any]]:
     Raises:
         ValueError: when the file does not exist or holds no blueprint.
     """
-    file = Path(file)
-    if not file.is_file():
-        raise ValueError(f"{file}: no such recording file")
-    reader = RrdReader(file)
-    blueprints = reader.blueprints()
-    if not blueprints:
-        raise ValueError(f"{file}: holds no blueprint store")
     props: dict[str, dict[str, Any]] = {}
-    for chunk in reader.stream(store=blueprints[0]).to_chunks():
-        batch = chunk.to_record_batch()
+    for chunk, batch in _blueprint_batches(file):
         row = props.setdefault(chunk.entity_path, {})
         for field, column in zip(batch.schema, batch.columns, strict=True):
             if ":" in field.name:
