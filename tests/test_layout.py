@@ -60,7 +60,8 @@ def stage(module: str) -> str | None:
     if len(parts) == 1:
         return "testbed"
     if parts[1] == "config":
-        return "config.params" if parts[2:3] == ["params"] else "config"
+        # The parameter sets and the TOML-table reader they use come before the plant.
+        return "config.params" if parts[2:3] in (["params"], ["tables"]) else "config"
     return parts[1]
 
 

@@ -360,7 +360,10 @@ def _parse_noise(text: str) -> SensorNoise:
             f"--noise: got {text!r}; allowed: default, none, or 4 comma-separated 1σ values "
             "for beta [rad], r [rad/s], psi_L [rad], y_L [m]"
         ) from None
-    return SensorNoise(values)  # type: ignore[arg-type]
+    try:
+        return SensorNoise(values)  # type: ignore[arg-type]
+    except ValueError as exc:
+        raise BadInput(f"--noise: {exc}") from None
 
 
 def _split(log: DriveLog, holdout: float) -> tuple[DriveLog, DriveLog]:

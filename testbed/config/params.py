@@ -18,12 +18,13 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import MISSING, dataclass, field, fields
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from testbed.config.tables import from_table
 from testbed.errors import BadInput
 
 __all__ = [
@@ -190,61 +191,23 @@ class VehicleParams:
             )
 
 
-_TOP_KEYS = {"name", "description", "lateral", "body"}
-
-
-def _build(cls: type, table: Any, where: str) -> Any:
-    """Build a dataclass from a TOML table, rejecting unknown and missing keys by name."""
-    if not isinstance(table, dict):
-        raise BadInput(f"{where}: must be a table, got {type(table).__name__}")
-    allowed = {f.name for f in fields(cls)}
-    unknown = sorted(set(table) - allowed)
-    if unknown:
-        raise BadInput(
-            f"{where}.{unknown[0]}: unknown key; allowed keys are {', '.join(sorted(allowed))}"
-        )
-    try:
-        obj = cls(**table)
-    except TypeError as exc:
-        required = [
-            f.name
-            for f in fields(cls)
-            if f.name not in table and f.default is MISSING and f.default_factory is MISSING
-        ]
-        missing = required[0] if required else "?"
-        raise BadInput(f"{where}.{missing}: missing required key ({exc})") from None
-    except ValueError as exc:
-        raise BadInput(f"{where}.{exc}") from None
-    return obj
-
-
 def vehicle_from_dict(data: dict[str, Any], source: str = "<dict>") -> VehicleParams:
     """Build a :class:`VehicleParams` from a parsed TOML document.
 
+    The keys are the dataclasses' fields (:mod:`testbed.config.tables`).
+
     Args:
-        data: the document: ``name``, optional ``description``, ``[lateral]``, optional
-            ``[body]``.
+        data: the document: ``name`` (default: the stem of ``source``), optional
+            ``description``, ``[lateral]``, optional ``[body]``.
         source: where it came from, for error messages.
 
     Raises:
-        ValueError: naming the source, the key and what is allowed.
+        BadInput: naming the source, the key and what is allowed.
     """
-    unknown = sorted(set(data) - _TOP_KEYS)
-    if unknown:
-        raise BadInput(
-            f"{source}: {unknown[0]}: unknown key; allowed keys are {', '.join(sorted(_TOP_KEYS))}"
-        )
-    if "lateral" not in data:
-        raise BadInput(f"{source}: lateral: missing required table")
+    if isinstance(data, dict) and "name" not in data:
+        data = {"name": Path(source).stem, **data}
     try:
-        lateral = _build(LateralParams, data["lateral"], "lateral")
-        body = _build(BodyParams, data.get("body", {}), "body")
-        return VehicleParams(
-            name=str(data.get("name", Path(source).stem)),
-            lateral=lateral,
-            body=body,
-            description=str(data.get("description", "")),
-        )
+        return from_table(VehicleParams, data)
     except ValueError as exc:
         raise BadInput(f"{source}: {exc}") from None
 

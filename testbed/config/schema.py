@@ -60,6 +60,7 @@ channels, the controllers and the gains they run with. Shipped scenarios live in
     output_bounds = [4, 7]      # [h1^O, h2^O] the controllers are told; default: the uplink's
     input_bounds = [3, 5]       # [h1^I, h2^I]; default: the downlink's
     law = "s-inverse"           # s-inverse | literal (controllers.predictor_observer)
+    formulation = "state"       # state | paper (docs/predictor-observer-numerics.md)
     u_max = 0.6                 # [rad] saturation of LQR and the predictor-observers (optional)
     schedule = "paper-sim-5-15" # optional: gains per speed (assets/schedules or a TOML path);
                                 # lqr and proposed are then scheduled across speed (docs/speed.md)
@@ -89,6 +90,7 @@ channels, the controllers and the gains they run with. Shipped scenarios live in
     max_accel = 3.0             # [m/s^2]
     max_decel = 6.0             # [m/s^2]
     time_constant = 0.2         # [s]
+    hold_speed = 0.2            # [m/s] the standstill damper reaches the full brake force here
 
 With a profile, ``plant.speed`` is the speed the controllers' fixed model is made for; the
 vehicle starts at the profile's first speed and follows the plan.
@@ -98,9 +100,11 @@ A controller is a built-in name or a reference (controllers.registry): ``package
 ``testbed.controllers``; the class follows the construction contract of controllers.base and
 gets :meth:`Scenario.controller_setup` and its ``[controller.options]``.
 
-Relative paths inside a scenario file are taken relative to that file. Every key is checked:
-an unknown key, a wrong type or a value out of range is a :class:`ValueError` naming the file,
-the key and what is allowed.
+Relative paths inside a scenario file are taken relative to that file. The keys a table allows
+and their types are its dataclass's fields (:mod:`testbed.config.tables`; the fields holding a
+reference say how they are read in :mod:`testbed.config.fields`), so a new field is a new key.
+Every key is checked: an unknown key, a wrong type or a value out of range is a
+:class:`~testbed.errors.BadInput` naming the file, the key and what is allowed.
 
 :meth:`Scenario.to_dict` gives the *resolved* scenario, with the vehicle parameter sets and the
 gains written inline, so the ``scenario.toml`` beside a run's output reproduces it on its own.
@@ -139,6 +143,17 @@ from controllers.registry import (
     unique_labels,
 )
 from controllers.scheduled import ScheduledLQR, ScheduledPredictorObserver
+from testbed.config.fields import (
+    bounds_list,
+    gains_table,
+    read_bounds,
+    read_channel,
+    read_controllers,
+    read_gains,
+    read_road_path,
+    read_schedule,
+    read_vehicle,
+)
 from testbed.config.params import (
     GainSet,
     VehicleParams,
@@ -146,6 +161,7 @@ from testbed.config.params import (
     load_vehicle,
 )
 from testbed.config.schedule import GainSchedule
+from testbed.config.tables import is_number, to_table, toml_field
 from testbed.errors import BadInput
 from testbed.network.channel import ChannelConfig, DelayModel, delay_bounds_steps
 from testbed.network.clock import ClockConfig
@@ -172,7 +188,6 @@ __all__ = [
     "PlantKind",
     "RoadConfig",
     "Scenario",
-    "is_number",
 ]
 
 PlantKind = Literal["mujoco", "linear"]
@@ -194,6 +209,7 @@ SPEED_MAX = 60.0  # [m/s] of the vehicle
 # a little ahead (or looks l_s ahead) still projects onto it.
 _PATH_MARGIN = 60.0  # [m]
 _PATH_MIN_LENGTH = 200.0  # [m]
+DEFAULT_ROAD = "lane-change"  # the road of a scenario that names none
 
 
 # ---------------------------------------------------------------------------------------------
@@ -214,7 +230,10 @@ class PlantConfig:
     """
 
     kind: PlantKind = "mujoco"
-    vehicle: VehicleParams = field(default_factory=lambda: load_vehicle("hatchback"))
+    vehicle: VehicleParams = field(
+        default_factory=lambda: load_vehicle("hatchback"),
+        metadata=toml_field(parse=read_vehicle),
+    )
     speed: float = 5.0
     tyre: TyreMode = "magic-formula"
     physics_step: float = 0.002
@@ -237,7 +256,7 @@ class RoadConfig:
     Attributes:
         path: name of a shipped reference path (:data:`testbed.plant.road.PATHS`), or a CSV
             file of waypoints (columns ``x``, ``y`` [m]; :mod:`testbed.plant.tracks`); ""
-            with ``segments``.
+            with ``segments``. Neither given: :data:`DEFAULT_ROAD`.
         initial_offset: CG offset from the path at the start, positive left [m].
         initial_heading: heading relative to the path at the start [rad].
         initial_s: arc length of the start along the path [m].
@@ -245,7 +264,7 @@ class RoadConfig:
             instead of ``path``; empty for none.
     """
 
-    path: str = "lane-change"
+    path: str = field(default="", metadata=toml_field(parse=read_road_path))
     initial_offset: float = 1.0
     initial_heading: float = 0.0
     initial_s: float = 0.0
@@ -256,7 +275,9 @@ class RoadConfig:
         if self.segments:
             if self.path:
                 raise BadInput("segments: give either path or segments, not both")
-        elif not (self.path in PATHS or self.path.endswith(".csv")):
+        elif not self.path:
+            object.__setattr__(self, "path", DEFAULT_ROAD)
+        if not self.segments and not (self.path in PATHS or self.path.endswith(".csv")):
             raise BadInput(
                 f"path: got {self.path!r}; allowed: {', '.join(PATHS)}, a CSV file of waypoints "
                 "(columns x, y) or segments = [...]"
@@ -292,7 +313,9 @@ class SpeedConfig:
         drive: the drive/brake actuator of ``pi`` and ``mpc``.
     """
 
-    profile: SpeedProfile | None = None
+    profile: SpeedProfile | None = field(
+        default=None, metadata=toml_field(flatten={"points": "profile"})
+    )
     control: str = "vehicle"
     kp: float = 0.8
     ki: float = 0.2
@@ -334,8 +357,14 @@ class NetworkConfig:
     """
 
     control_period: float = 0.05
-    uplink: ChannelConfig = field(default_factory=lambda: ChannelConfig(DelayModel.constant(1)))
-    downlink: ChannelConfig = field(default_factory=lambda: ChannelConfig(DelayModel.constant(1)))
+    uplink: ChannelConfig = field(
+        default_factory=lambda: ChannelConfig(DelayModel.constant(1)),
+        metadata=toml_field(parse=read_channel, dump=channel_to_dict),
+    )
+    downlink: ChannelConfig = field(
+        default_factory=lambda: ChannelConfig(DelayModel.constant(1)),
+        metadata=toml_field(parse=read_channel, dump=channel_to_dict),
+    )
     clock: ClockConfig = field(default_factory=ClockConfig)
 
     def __post_init__(self) -> None:
@@ -381,16 +410,28 @@ class ControllerConfig:
             by reference (a sub-table named by a controller's label holds its own).
     """
 
-    model: VehicleParams = field(default_factory=lambda: load_vehicle("hatchback"))
+    model: VehicleParams = field(
+        default_factory=lambda: load_vehicle("hatchback"),
+        metadata=toml_field(parse=read_vehicle),
+    )
     n_states: int = 4
-    gains: GainSet = field(default_factory=lambda: load_gains("paper-sim"))
-    output_bounds: DelayBounds | None = None
-    input_bounds: DelayBounds | None = None
+    gains: GainSet = field(
+        default_factory=lambda: load_gains("paper-sim"),
+        metadata=toml_field(parse=read_gains, dump=gains_table),
+    )
+    output_bounds: DelayBounds | None = field(
+        default=None, metadata=toml_field(parse=read_bounds, dump=bounds_list)
+    )
+    input_bounds: DelayBounds | None = field(
+        default=None, metadata=toml_field(parse=read_bounds, dump=bounds_list)
+    )
     law: str = "s-inverse"
     formulation: str = "state"
     u_max: float | None = None
     mpc: MPCConfig = field(default_factory=MPCConfig)
-    schedule: GainSchedule | None = None
+    schedule: GainSchedule | None = field(
+        default=None, metadata=toml_field(parse=read_schedule, dump=GainSchedule.to_dict)
+    )
     options: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -427,6 +468,11 @@ class ControllerConfig:
             raise BadInput(f"mpc.{exc}") from None
 
 
+def _speed_table(sc: SpeedConfig) -> dict[str, Any] | None:
+    """The ``[speed]`` table; none without a profile (the default, constant ``plant.speed``)."""
+    return to_table(sc) if sc.profile is not None else None
+
+
 @dataclass(frozen=True, eq=False)
 class Scenario:
     """One experiment, validated.
@@ -457,15 +503,19 @@ class Scenario:
     duration: float = 20.0
     seed: int = 0
     seeds: int = 10
-    controllers: tuple[str, ...] = ("lqr",)
-    plant_config: PlantConfig = field(default_factory=PlantConfig)
+    controllers: tuple[str, ...] = field(
+        default=("lqr",), metadata=toml_field(parse=read_controllers)
+    )
+    plant_config: PlantConfig = field(default_factory=PlantConfig, metadata=toml_field(key="plant"))
     road: RoadConfig = field(default_factory=RoadConfig)
     noise: SensorNoise = field(default_factory=SensorNoise)
     network: NetworkConfig = field(default_factory=NetworkConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     divergence_limit: float = 5.0
-    speed_config: SpeedConfig = field(default_factory=SpeedConfig)
-    source: str = field(default="", compare=False)
+    speed_config: SpeedConfig = field(
+        default_factory=SpeedConfig, metadata=toml_field(key="speed", dump=_speed_table)
+    )
+    source: str = field(default="", compare=False, metadata=toml_field(skip=True))
 
     def __post_init__(self) -> None:
         if (
@@ -946,62 +996,7 @@ class Scenario:
 
         ``scenario_from_dict(s.to_dict()) == s`` for every valid scenario.
         """
-        p, r, n, c = self.plant_config, self.road, self.network, self.controller
-        ctl: dict[str, Any] = {
-            "model": _vehicle_dict(c.model),
-            "n_states": c.n_states,
-            "gains": _gains_dict(c.gains),
-            "output_bounds": [self.output_bounds.low, self.output_bounds.high],
-            "input_bounds": [self.input_bounds.low, self.input_bounds.high],
-            "law": c.law,
-            "formulation": c.formulation,
-            "mpc": {
-                "output_weights": list(c.mpc.output_weights),
-                "input_weight": float(c.mpc.input_weight),
-                "prediction_horizon": c.mpc.prediction_horizon,
-                "control_horizon": c.mpc.control_horizon,
-                "u_max": float(c.mpc.u_max),
-            },
-        }
-        if c.u_max is not None:
-            ctl["u_max"] = float(c.u_max)
-        if c.schedule is not None:
-            ctl["schedule"] = c.schedule.to_dict()
-        if c.options:
-            ctl["options"] = dict(c.options)
-        out = {
-            "name": self.name,
-            "description": self.description,
-            "duration": float(self.duration),
-            "seed": int(self.seed),
-            "seeds": int(self.seeds),
-            "controllers": list(self.controllers),
-            "divergence_limit": float(self.divergence_limit),
-            "plant": {
-                "kind": p.kind,
-                "vehicle": _vehicle_dict(p.vehicle),
-                "speed": float(p.speed),
-                "tyre": p.tyre,
-                "physics_step": float(p.physics_step),
-            },
-            "road": {
-                **({"segments": [dict(p) for p in r.segments]} if r.segments else {"path": r.path}),
-                "initial_offset": float(r.initial_offset),
-                "initial_heading": float(r.initial_heading),
-                "initial_s": float(r.initial_s),
-            },
-            "noise": {"std": [float(s) for s in self.noise.std]},
-            "network": {
-                "control_period": float(n.control_period),
-                "uplink": channel_to_dict(n.uplink),
-                "downlink": channel_to_dict(n.downlink),
-                "clock": n.clock.to_dict(),
-            },
-            "controller": ctl,
-        }
-        if self.profiled:
-            out["speed"] = _speed_dict(self.speed_config)
-        return out
+        return to_table(self)
 
     def to_toml(self) -> str:
         """The resolved scenario as TOML text."""
@@ -1033,11 +1028,6 @@ class Scenario:
 # ---------------------------------------------------------------------------------------------
 # Checks
 # ---------------------------------------------------------------------------------------------
-
-
-def is_number(value: object) -> bool:
-    """Whether ``value`` is a real number (an int or a float, not a bool)."""
-    return not isinstance(value, bool) and isinstance(value, int | float | np.floating)
 
 
 @lru_cache(maxsize=16)
@@ -1077,49 +1067,3 @@ def _integer(value: object, name: str, low: int, high: int | None = None) -> Non
         if high is not None and high > 10**9:
             rng = f">= {low} and <= {high}"
         raise BadInput(f"{name}: must be {rng}, got {value}")
-
-
-# ---------------------------------------------------------------------------------------------
-# Resolved form helpers
-# ---------------------------------------------------------------------------------------------
-
-
-def _vehicle_dict(v: VehicleParams) -> dict[str, Any]:
-    return {
-        "name": v.name,
-        "description": v.description,
-        "lateral": {k: float(x) for k, x in dataclasses.asdict(v.lateral).items()},
-        "body": {k: float(x) for k, x in dataclasses.asdict(v.body).items()},
-    }
-
-
-def _gains_dict(g: GainSet) -> dict[str, Any]:
-    return {
-        "name": g.name,
-        "n_states": int(g.n_states),
-        "K_lqr": [float(x) for x in g.K_lqr[0]],
-        "K": [float(x) for x in g.K[0]],
-        "L": [[float(x) for x in row] for row in g.L],
-    }
-
-
-def _speed_dict(sc: SpeedConfig) -> dict[str, Any]:
-    p = sc.profile
-    assert p is not None
-    return {
-        "profile": [[float(x), float(v)] for x, v in p.points],
-        "basis": p.basis,
-        "accel_max": float(p.accel_max),
-        "decel_max": float(p.decel_max),
-        "jerk_max": float(p.jerk_max),
-        "control": sc.control,
-        "kp": float(sc.kp),
-        "ki": float(sc.ki),
-        "fade": [float(x) for x in sc.fade],
-        "drive": {
-            "max_accel": float(sc.drive.max_accel),
-            "max_decel": float(sc.drive.max_decel),
-            "time_constant": float(sc.drive.time_constant),
-            "hold_speed": float(sc.drive.hold_speed),
-        },
-    }

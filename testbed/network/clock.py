@@ -33,9 +33,9 @@ class ClockConfig:
         for name, limit in (("offset", 10.0), ("drift", 1e-2)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | float):
-                raise BadInput(f"clock.{name}: must be a number, got {value!r}")
+                raise BadInput(f"{name}: must be a number, got {value!r}")
             if not (math.isfinite(value) and abs(value) <= limit):
-                raise BadInput(f"clock.{name}: must be within ±{limit:g}, got {value!r}")
+                raise BadInput(f"{name}: must be within ±{limit:g}, got {value!r}")
             object.__setattr__(self, name, float(value))
 
     @property

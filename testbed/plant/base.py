@@ -38,8 +38,7 @@ class SensorNoise:
         std = tuple(float(s) for s in self.std)
         if len(std) != 4 or not all(np.isfinite(s) and s >= 0 for s in std):
             raise ValueError(
-                "noise.std: must be 4 finite numbers >= 0 for [beta, r, psi_L, y_L], "
-                f"got {self.std}"
+                f"std: must be 4 finite numbers >= 0 for [beta, r, psi_L, y_L], got {self.std}"
             )
         object.__setattr__(self, "std", std)
 

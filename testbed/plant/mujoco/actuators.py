@@ -95,10 +95,10 @@ class DriveBrake:
         for name in ("max_accel", "max_decel", "hold_speed"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"drive.{name}: must be a finite number > 0, got {value!r}")
+                raise ValueError(f"{name}: must be a finite number > 0, got {value!r}")
         if not (math.isfinite(self.time_constant) and self.time_constant >= 0):
             raise ValueError(
-                f"drive.time_constant: must be a finite number >= 0 s, got {self.time_constant!r}"
+                f"time_constant: must be a finite number >= 0 s, got {self.time_constant!r}"
             )
 
 

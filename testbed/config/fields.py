@@ -1,0 +1,150 @@
+"""How the scenario fields that hold references are read from a file and written back.
+
+Most scenario keys are read by their dataclass annotation (:mod:`testbed.config.tables`). These
+are the others: a value that names something to load (a vehicle or gain set by name, path or
+inline table, a gain schedule, a controller reference, a waypoint file), or whose table has a
+grammar of its own (a network channel). Each ``read_*`` is a ``toml_field(parse=...)`` hook:
+``read_x(value, where, context)``; each ``*_table`` / ``*_list`` is the matching ``dump``
+(a channel's is :func:`testbed.network.spec.channel_to_dict`).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from controllers.base import DelayBounds
+from controllers.registry import ControllerReferenceError, parse_reference
+from testbed.config.params import (
+    GainSet,
+    VehicleParams,
+    gains_from_dict,
+    load_gains,
+    load_vehicle,
+    vehicle_from_dict,
+)
+from testbed.config.schedule import GainSchedule, load_schedule, schedule_from_dict
+from testbed.config.tables import FieldContext
+from testbed.errors import BadInput
+from testbed.network.channel import ChannelConfig
+from testbed.network.spec import channel_from_dict
+
+__all__ = [
+    "bounds_list",
+    "gains_table",
+    "read_bounds",
+    "read_channel",
+    "read_controllers",
+    "read_gains",
+    "read_road_path",
+    "read_schedule",
+    "read_vehicle",
+]
+
+
+def _ref_file(value: str, base: Path | None) -> str | Path:
+    """A vehicle/gain/schedule reference: a path relative to the scenario file, or a name."""
+    p = Path(value)
+    if p.suffix == ".toml" and not p.is_absolute() and base is not None:
+        return base / p
+    return value
+
+
+def read_vehicle(value: Any, where: str, context: FieldContext) -> VehicleParams:
+    """A vehicle set: a shipped name, a TOML path or an inline table."""
+    if isinstance(value, str):
+        try:
+            return load_vehicle(_ref_file(value, context.base))
+        except ValueError as exc:
+            raise BadInput(f"{where}: {exc}") from None
+    if isinstance(value, dict):
+        return vehicle_from_dict(value, where)
+    raise BadInput(
+        f"{where}: must be a vehicle set name, a TOML path or an inline table, got {value!r}"
+    )
+
+
+def read_gains(value: Any, where: str, context: FieldContext) -> GainSet:
+    """A gain set: a shipped name, a TOML path or an inline table."""
+    if isinstance(value, str):
+        try:
+            return load_gains(_ref_file(value, context.base))
+        except ValueError as exc:
+            raise BadInput(f"{where}: {exc}") from None
+    if isinstance(value, dict):
+        return gains_from_dict(value, where)
+    raise BadInput(
+        f"{where}: must be a gain set name, a TOML path or an inline table, got {value!r}"
+    )
+
+
+def gains_table(g: GainSet) -> dict[str, Any]:
+    """A gain set written inline."""
+    return {
+        "name": g.name,
+        "n_states": int(g.n_states),
+        "K_lqr": [float(x) for x in g.K_lqr[0]],
+        "K": [float(x) for x in g.K[0]],
+        "L": [[float(x) for x in row] for row in g.L],
+    }
+
+
+def read_schedule(value: Any, where: str, context: FieldContext) -> GainSchedule:
+    """A gain schedule: a shipped name, a TOML path or an inline table."""
+    try:
+        if isinstance(value, str):
+            return load_schedule(_ref_file(value, context.base))
+        if isinstance(value, dict):
+            return schedule_from_dict(value, where)
+    except ValueError as exc:
+        msg = str(exc)
+        raise BadInput(msg if msg.startswith(where) else f"{where}: {msg}") from None
+    raise BadInput(f"{where}: must be a schedule name, a TOML path or an inline table")
+
+
+def read_bounds(value: Any, where: str, context: FieldContext) -> DelayBounds:
+    """Delay bounds the controllers are told: ``[h1, h2]`` in control steps."""
+    if (
+        not isinstance(value, list)
+        or len(value) != 2
+        or not all(isinstance(v, int) and not isinstance(v, bool) for v in value)
+    ):
+        raise BadInput(f"{where}: must be two integers [h1, h2] in steps, got {value!r}")
+    try:
+        return DelayBounds(value[0], value[1])
+    except ValueError as exc:
+        raise BadInput(f"{where}: {exc}") from None
+
+
+def bounds_list(b: DelayBounds | None) -> list[int] | None:
+    """``[h1, h2]``."""
+    return None if b is None else [int(b.low), int(b.high)]
+
+
+def read_channel(value: Any, where: str, context: FieldContext) -> ChannelConfig:
+    """A ``[network.uplink]`` / ``[network.downlink]`` table (delays in the table's period)."""
+    return channel_from_dict(value, where, context.sibling("control_period"), context.base)
+
+
+def read_controllers(value: Any, where: str, context: FieldContext) -> tuple[str, ...]:
+    """Controller names or references; a ``file.py`` path is taken relative to the file."""
+    if not isinstance(value, list) or not all(isinstance(n, str) for n in value):
+        raise BadInput(f"{where}: must be a list of names, got {value!r}")
+    refs = []
+    for name in value:
+        try:
+            refs.append(parse_reference(name, context.base).ref)
+        except ControllerReferenceError as exc:
+            raise BadInput(f"{where}: {str(exc).removeprefix('controller: ')}") from None
+    return tuple(refs)
+
+
+def read_road_path(value: Any, where: str, context: FieldContext) -> str:
+    """A shipped path's name, or a waypoint CSV file (made absolute, from the file's directory)."""
+    if not isinstance(value, str):
+        raise BadInput(f"{where}: must be a string, got {value!r}")
+    if value.endswith(".csv"):
+        csv = Path(value).expanduser()
+        base = context.base
+        return str((csv if csv.is_absolute() or base is None else base / csv).resolve())
+    return value
