@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from testbed.config.params import ASSETS, GainSet
+from testbed.errors import BadInput
 
 __all__ = ["SCHEDULES_DIR", "GainSchedule", "load_schedule", "schedule_from_dict"]
 
@@ -66,15 +67,15 @@ class GainSchedule:
     def __post_init__(self) -> None:
         speeds = tuple(float(v) for v in self.speeds)
         if len(speeds) < 2:
-            raise ValueError("point: a schedule needs at least two speeds")
+            raise BadInput("point: a schedule needs at least two speeds")
         if not all(np.isfinite(v) and v > 0 for v in speeds):
-            raise ValueError(f"point.speed: must be finite speeds > 0 m/s, got {list(speeds)}")
+            raise BadInput(f"point.speed: must be finite speeds > 0 m/s, got {list(speeds)}")
         if any(b <= a for a, b in itertools.pairwise(speeds)):
-            raise ValueError(f"point.speed: must increase strictly, got {list(speeds)}")
+            raise BadInput(f"point.speed: must increase strictly, got {list(speeds)}")
         if not (len(self.points) == len(self.certified) == len(self.decay) == len(speeds)):
-            raise ValueError("point: one gain set, verdict and decay per speed")
+            raise BadInput("point: one gain set, verdict and decay per speed")
         if len({p.n_states for p in self.points}) != 1:
-            raise ValueError("point: every point must have the same n_states")
+            raise BadInput("point: every point must have the same n_states")
         object.__setattr__(self, "speeds", speeds)
 
     @property
@@ -91,7 +92,7 @@ class GainSchedule:
         for v, p in zip(self.speeds, self.points, strict=True):
             if abs(v - speed) < 1e-9:
                 return p
-        raise ValueError(f"speed: {speed} m/s is not on the grid {list(self.speeds)}")
+        raise BadInput(f"speed: {speed} m/s is not on the grid {list(self.speeds)}")
 
     def to_dict(self) -> dict[str, Any]:
         """The schedule as a TOML-ready dict (the file format of the module docstring)."""
@@ -128,36 +129,36 @@ def schedule_from_dict(data: dict[str, Any], source: str = "<dict>") -> GainSche
         return _from_dict(data, source)
     except ValueError as exc:
         msg = str(exc)
-        raise ValueError(msg if msg.startswith(source) else f"{source}: {msg}") from None
+        raise BadInput(msg if msg.startswith(source) else f"{source}: {msg}") from None
 
 
 def _from_dict(data: dict[str, Any], source: str) -> GainSchedule:
     unknown = sorted(set(data) - _TOP)
     if unknown:
-        raise ValueError(f"{unknown[0]}: unknown key; allowed keys are {', '.join(sorted(_TOP))}")
+        raise BadInput(f"{unknown[0]}: unknown key; allowed keys are {', '.join(sorted(_TOP))}")
     for key in ("n_states", "point"):
         if key not in data:
-            raise ValueError(f"{key}: missing required key")
+            raise BadInput(f"{key}: missing required key")
     raw = data["point"]
     if not isinstance(raw, list) or not all(isinstance(p, dict) for p in raw):
-        raise ValueError("point: must be an array of tables [[point]]")
+        raise BadInput("point: must be an array of tables [[point]]")
     speeds, points, certified, decay = [], [], [], []
     for i, p in enumerate(raw):
         bad = sorted(set(p) - _POINT)
         if bad:
-            raise ValueError(
+            raise BadInput(
                 f"point[{i}].{bad[0]}: unknown key; allowed keys are {', '.join(sorted(_POINT))}"
             )
         for key in ("speed", "K_lqr", "K", "L"):
             if key not in p:
-                raise ValueError(f"point[{i}].{key}: missing required key")
+                raise BadInput(f"point[{i}].{key}: missing required key")
         v = p["speed"]
         if isinstance(v, bool) or not isinstance(v, int | float):
-            raise ValueError(f"point[{i}].speed: must be a number, got {v!r}")
+            raise BadInput(f"point[{i}].speed: must be a number, got {v!r}")
         try:
             g = GainSet(data["n_states"], p["K_lqr"], p["K"], p["L"], name=f"{v:g} m/s")
         except ValueError as exc:
-            raise ValueError(f"point[{i}].{exc}") from None
+            raise BadInput(f"point[{i}].{exc}") from None
         speeds.append(float(v))
         points.append(g)
         certified.append(bool(p.get("certified", False)))
@@ -167,7 +168,7 @@ def _from_dict(data: dict[str, Any], source: str) -> GainSchedule:
         if key in data:
             b = data[key]
             if not (isinstance(b, list) and len(b) == 2 and all(isinstance(x, int) for x in b)):
-                raise ValueError(f"{key}: must be two integers [h1, h2], got {b!r}")
+                raise BadInput(f"{key}: must be two integers [h1, h2], got {b!r}")
             bounds[key] = (b[0], b[1])
     return GainSchedule(
         name=str(data.get("name", Path(source).stem)),
@@ -188,15 +189,15 @@ def load_schedule(name_or_path: str | Path) -> GainSchedule:
         path = SCHEDULES_DIR / f"{name_or_path}.toml"
         if not path.exists():
             known = sorted(p.stem for p in SCHEDULES_DIR.glob("*.toml"))
-            raise ValueError(
+            raise BadInput(
                 f"{name_or_path}: no such file or shipped schedule; shipped schedules are "
                 f"{', '.join(known) or '(none)'}"
             )
     if not path.exists():
-        raise ValueError(f"{path}: file not found")
+        raise BadInput(f"{path}: file not found")
     try:
         with path.open("rb") as fh:
             data = tomllib.load(fh)
     except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"{path}: not valid TOML: {exc}") from None
+        raise BadInput(f"{path}: not valid TOML: {exc}") from None
     return schedule_from_dict(data, str(path))

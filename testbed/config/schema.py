@@ -324,22 +324,22 @@ class SpeedConfig:
 
     def __post_init__(self) -> None:
         if self.control not in SPEED_CONTROLS:
-            raise ValueError(f"control: got {self.control!r}; allowed: {', '.join(SPEED_CONTROLS)}")
+            raise BadInput(f"control: got {self.control!r}; allowed: {', '.join(SPEED_CONTROLS)}")
         for name in ("kp", "ki"):
             value = getattr(self, name)
             _finite(value, name)
             if value < 0:
-                raise ValueError(f"{name}: must be >= 0, got {value!r}")
+                raise BadInput(f"{name}: must be >= 0, got {value!r}")
         object.__setattr__(self, "fade", check_fade(self.fade))
         p, d = self.profile, self.drive
         if p is not None:
             if p.accel_max > d.max_accel:
-                raise ValueError(
+                raise BadInput(
                     f"accel_max: {p.accel_max:g} m/s^2 is beyond the vehicle's drive limit "
                     f"drive.max_accel = {d.max_accel:g} m/s^2"
                 )
             if p.decel_max > d.max_decel:
-                raise ValueError(
+                raise BadInput(
                     f"decel_max: {p.decel_max:g} m/s^2 is beyond the vehicle's brake limit "
                     f"drive.max_decel = {d.max_decel:g} m/s^2"
                 )
@@ -438,7 +438,7 @@ class ControllerConfig:
         if not isinstance(self.options, dict) or not all(isinstance(k, str) for k in self.options):
             raise BadInput("options: must be a table of option names")
         if self.schedule is not None and self.schedule.n_states != self.n_states:
-            raise ValueError(
+            raise BadInput(
                 f"schedule: {self.schedule.name!r} is for {self.schedule.n_states} states, the "
                 f"controller model has n_states = {self.n_states}"
             )
@@ -564,7 +564,7 @@ class Scenario:
                 f"got {self.plant_config.physics_step} s"
             )
         if self.speed_config.profile is not None and self.plant_config.kind != "mujoco":
-            raise ValueError(
+            raise BadInput(
                 "speed.profile: a speed profile needs plant.kind = 'mujoco' (the linear plant "
                 "is the paper's model at one speed)"
             )
@@ -579,7 +579,7 @@ class Scenario:
                 low = float(moving.min()) if moving.size else fade_on
                 low, high = max(low, fade_on), float(p.speeds.max())
             if not sched.covers(low, high):
-                raise ValueError(
+                raise BadInput(
                     f"controller.schedule: the grid {sched.speeds[0]:g}-{sched.speeds[-1]:g} m/s "
                     f"of {sched.name!r} does not cover the speeds {low:g}-{high:g} m/s driven "
                     "(above the steering fade); allowed: a grid spanning them"
