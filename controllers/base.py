@@ -70,6 +70,7 @@ class DelayBounds:
                 raise ValueError(f"{name}: must be an integer number of steps, got {value!r}")
             if value < 0:
                 raise ValueError(f"{name}: delay bound must be >= 0 steps, got {value}")
+            object.__setattr__(self, name, int(value))
         if self.low > self.high:
             raise ValueError(f"low, high: need h1 <= h2, got h1={self.low}, h2={self.high}")
 
@@ -77,6 +78,11 @@ class DelayBounds:
     def mean(self) -> int:
         """The mid-range delay, rounded to the nearest step (ties to even)."""
         return round((self.low + self.high) / 2)
+
+    @property
+    def delays(self) -> range:
+        """Every delay in [h1, h2] [steps], smallest first."""
+        return range(self.low, self.high + 1)
 
 
 @dataclass(frozen=True)
