@@ -46,7 +46,8 @@ def test_mu_closed_forms(sim4):
 
 def test_s_inverse_is_accurate(field3):
     m, _ = field3
-    S, Si = predictor_scaling(m.A, 4, 8), predictor_scaling_inv(m.A, 4, 8)
+    hi = DelayBounds(4, 8)
+    S, Si = predictor_scaling(m.A, hi), predictor_scaling_inv(m.A, hi)
     assert np.linalg.cond(S) > 1e9  # why S⁻¹ is not taken by inversion
     assert np.allclose(Si @ S, np.eye(3), atol=1e-4)
 
@@ -98,7 +99,7 @@ def test_theorem1_reproduces_the_loop(sim4):
     A, B, n = m.A, m.B[:, None], 4
     b = DelayRanges(4, 6, 3, 5)
     h = (b.h1_in, b.h2_in)
-    S, Si = predictor_scaling(A, *h), predictor_scaling_inv(A, *h)
+    S, Si = predictor_scaling(A, b.input), predictor_scaling_inv(A, b.input)
     Kt = g.K @ Si
     Ai = np.linalg.inv(A)
     rng = np.random.default_rng(0)
@@ -461,7 +462,7 @@ def test_the_zeta_coordinates_certify_what_the_papers_z_coordinates_cannot(field
     m, g = field3
     bounds = DelayRanges(6, 7, 4, 5)
     assert certify(m.A, m.B, g.K, g.L, bounds, None).certified
-    S = predictor_scaling(m.A, 4, 5)
+    S = predictor_scaling(m.A, bounds.input)
     z_form = []
     for d in (6, 7):
         ic = interconnection(m.A, m.B, g.K, g.L, bounds, Uncertainty.none(3), d)

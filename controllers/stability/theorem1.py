@@ -62,6 +62,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from controllers.base import DelayBounds
 from controllers.hinf import fir_hinf_norm
 from controllers.predictor_observer import ControlLaw
 from controllers.stability.ranges import DelayRanges, Uncertainty, _check_model, _matrix
@@ -120,19 +121,20 @@ def _mpow(A: np.ndarray, Ainv: np.ndarray, k: int) -> np.ndarray:
     return np.linalg.matrix_power(A, k) if k >= 0 else np.linalg.matrix_power(Ainv, -k)
 
 
-def predictor_scaling(A: np.ndarray, h1_in: int, h2_in: int) -> np.ndarray:
-    """S = (A^{-h1^I} + A^{-h2^I}) / 2, (n, n): Z(k) ≈ S x(k + d^I)."""
+def predictor_scaling(A: np.ndarray, input_bounds: DelayBounds) -> np.ndarray:
+    """S = (A^{-h1^I} + A^{-h2^I}) / 2, (n, n): Z(k) ≈ S x(k + d^I), for d^I in [h1^I, h2^I]."""
     Ainv = np.linalg.inv(A)
-    return 0.5 * (_mpow(A, Ainv, -h1_in) + _mpow(A, Ainv, -h2_in))
+    return 0.5 * (_mpow(A, Ainv, -input_bounds.low) + _mpow(A, Ainv, -input_bounds.high))
 
 
-def predictor_scaling_inv(A: np.ndarray, h1_in: int, h2_in: int) -> np.ndarray:
+def predictor_scaling_inv(A: np.ndarray, input_bounds: DelayBounds) -> np.ndarray:
     """S⁻¹ = 2 A^{h2} (I + A^{h2-h1})⁻¹, computed without inverting the ill-conditioned S."""
     n = A.shape[0]
+    h1, h2 = input_bounds.low, input_bounds.high
     return (
         2.0
-        * np.linalg.matrix_power(A, h2_in)
-        @ np.linalg.inv(np.eye(n) + np.linalg.matrix_power(A, h2_in - h1_in))
+        * np.linalg.matrix_power(A, h2)
+        @ np.linalg.inv(np.eye(n) + np.linalg.matrix_power(A, h2 - h1))
     )
 
 

@@ -168,7 +168,7 @@ def simulate(
     if formulation == "state":
         ads, maps, hist, Kz, F, model_u = _state_matrices(A, B, K, L, bounds, law)
     else:
-        S = predictor_scaling(A, bounds.h1_in, bounds.h2_in)
+        S = predictor_scaling(A, bounds.input)
         Kz = (
             np.reshape(K, (1, n)) @ (np.linalg.inv(S) if law == "s-inverse" else np.eye(n))
         ).reshape(n)
