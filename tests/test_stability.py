@@ -39,7 +39,15 @@ def _rho(M):
 
 def test_mu_closed_forms(sim4):
     m, g = sim4
-    ic = interconnection(m.A, m.B, g.K, g.L, DelayRanges(4, 7, 3, 5), Uncertainty.none(4), 6)
+    ic = interconnection(
+        m.A,
+        m.B,
+        g.K,
+        g.L,
+        DelayRanges(DelayBounds(4, 7), DelayBounds(3, 5)),
+        Uncertainty.none(4),
+        6,
+    )
     assert ic.mu["mu1"] == pytest.approx((3 + 5 - 2) / 2)  # ½Σ_j (h_j − 1), taps >= 0
     assert ic.mu["mu7"] == 5.0  # d − 1
 
@@ -55,7 +63,9 @@ def test_s_inverse_is_accurate(field3):
 def test_known_answer_nominal_blocks(sim4):
     # γ = γ̃ = 0 and h1^I = h2^I: only the diagonal blocks A + BK and A − L remain.
     m, g = sim4
-    c = certify(m.A, m.B, g.K, g.L, DelayRanges(4, 7, 3, 3), None, beta_tol=1e-4)
+    c = certify(
+        m.A, m.B, g.K, g.L, DelayRanges(DelayBounds(4, 7), DelayBounds(3, 3)), None, beta_tol=1e-4
+    )
     rho = max(_rho(m.A + m.B[:, None] @ g.K), _rho(m.A - g.L))
     assert c.certified
     assert rho - 1e-6 <= c.beta <= rho + 2e-3
@@ -64,14 +74,18 @@ def test_known_answer_nominal_blocks(sim4):
 
 def test_known_answer_unstable_observer(sim4):
     m, g = sim4
-    c = certify(m.A, m.B, g.K, -g.L, DelayRanges(4, 7, 3, 3), None)  # A + L is unstable
+    c = certify(
+        m.A, m.B, g.K, -g.L, DelayRanges(DelayBounds(4, 7), DelayBounds(3, 3)), None
+    )  # A + L is unstable
     assert not c.certified
     assert "spectral radius" in c.reason
 
 
 def test_literal_law_is_not_certified(sim4):
     m, g = sim4
-    c = certify(m.A, m.B, g.K, g.L, DelayRanges(4, 7, 3, 3), None, law="literal")
+    c = certify(
+        m.A, m.B, g.K, g.L, DelayRanges(DelayBounds(4, 7), DelayBounds(3, 3)), None, law="literal"
+    )
     assert not c.certified
     assert c.spectral_radius > 1  # the pitfall of the notes: |eig| ≈ 9.6
 
@@ -80,14 +94,16 @@ def test_growing_range_never_helps(sim4):
     m, g = sim4
     prev_ok, prev_beta = True, 0.0
     for h2o in (4, 5, 7):  # nested output ranges, fixed input range (same law)
-        c = certify(m.A, m.B, g.K, g.L, DelayRanges(4, h2o, 3, 4), None)
+        c = certify(m.A, m.B, g.K, g.L, DelayRanges(DelayBounds(4, h2o), DelayBounds(3, 4)), None)
         assert not (c.certified and not prev_ok)
         if c.certified:
             assert c.beta >= prev_beta - 1e-3
             prev_beta = c.beta
         prev_ok = c.certified
     verdicts = [
-        certify(m.A, m.B, g.K, g.L, DelayRanges(4, 7, 3, h2i), None).certified
+        certify(
+            m.A, m.B, g.K, g.L, DelayRanges(DelayBounds(4, 7), DelayBounds(3, h2i)), None
+        ).certified
         for h2i in (3, 4, 5, 6)
     ]
     assert verdicts == sorted(verdicts, reverse=True)  # once lost, never regained
@@ -97,8 +113,8 @@ def test_theorem1_reproduces_the_loop(sim4):
     """Ā, B̄ with the true signals reproduce the simulated predictor-observer exactly (γ = 0)."""
     m, g = sim4
     A, B, n = m.A, m.B[:, None], 4
-    b = DelayRanges(4, 6, 3, 5)
-    h = (b.h1_in, b.h2_in)
+    b = DelayRanges(DelayBounds(4, 6), DelayBounds(3, 5))
+    h = (b.input.low, b.input.high)
     S, Si = predictor_scaling(A, b.input), predictor_scaling_inv(A, b.input)
     Kt = g.K @ Si
     Ai = np.linalg.inv(A)
@@ -111,7 +127,7 @@ def test_theorem1_reproduces_the_loop(sim4):
     Z = np.zeros((T + 1, n))
     ep = np.zeros((T + 1, n))
     wd = np.zeros(T + 1)
-    dO = rng.integers(b.h1_out, b.h2_out + 1, T + 1)
+    dO = rng.integers(b.output.low, b.output.high + 1, T + 1)
     dI = rng.integers(*h, size=T + 1)
     dI = np.clip(dI + rng.integers(0, 2, T + 1), *h)
 
@@ -162,9 +178,9 @@ def test_theorem1_reproduces_the_loop(sim4):
 
 def test_recheck_rejects_a_wrong_P(sim4):
     m, g = sim4
-    b = DelayRanges(4, 5, 3, 3)
+    b = DelayRanges(DelayBounds(4, 5), DelayBounds(3, 3))
     c = certify(m.A, m.B, g.K, g.L, b, None)
-    ics = [interconnection(m.A, m.B, g.K, g.L, b, Uncertainty.none(4), d) for d in b.output_delays]
+    ics = [interconnection(m.A, m.B, g.K, g.L, b, Uncertainty.none(4), d) for d in b.output.delays]
     assert recheck(ics, c.P, c.beta, None) < 0
     assert recheck(ics, np.eye(c.P.shape[0]), c.beta, None) > 0
     M = lemma1_matrix(ics[0], c.P, c.beta)
@@ -174,7 +190,7 @@ def test_recheck_rejects_a_wrong_P(sim4):
 def test_paper_table2_verdict(sim4):
     """Table 2 gains, paper-sim bounds: measured NOT certified (see docs/certificate.md)."""
     m, g = sim4
-    c = certify(m.A, m.B, g.K, g.L, DelayRanges(4, 7, 3, 5), None)
+    c = certify(m.A, m.B, g.K, g.L, DelayRanges(DelayBounds(4, 7), DelayBounds(3, 5)), None)
     assert not c.certified
     assert "d_tilde" in c.reason.split("alone infeasible:")[1]
     assert c.spectral_radius < 1  # the nominal loop itself is stable
@@ -182,10 +198,10 @@ def test_paper_table2_verdict(sim4):
 
 def test_paper_table6_verdict(field3):
     m, g = field3
-    c = certify(m.A, m.B, g.K, g.L, DelayRanges(6, 7, 4, 8), None)
+    c = certify(m.A, m.B, g.K, g.L, DelayRanges(DelayBounds(6, 7), DelayBounds(4, 8)), None)
     assert not c.certified
     assert c.spectral_radius < 1
-    c_const = certify(m.A, m.B, g.K, g.L, DelayRanges(6, 7, 4, 5), None)
+    c_const = certify(m.A, m.B, g.K, g.L, DelayRanges(DelayBounds(6, 7), DelayBounds(4, 5)), None)
     assert c_const.certified  # a narrower input range is certified
 
 
@@ -235,7 +251,7 @@ def test_fast_simulator_matches_the_loop(sim4, aggressive, h2o, h2i, gain, any_d
     """Replaying the delays of testbed.sim.loop runs (delay-line) gives the loop's verdicts."""
     m, g = sim4
     K = g.K if gain == "table2" else aggressive
-    b = DelayRanges(4, h2o, 3, h2i)
+    b = DelayRanges(DelayBounds(4, h2o), DelayBounds(3, h2i))
     drawn = []
     loop = simulate_loop(m, K, g.L, b, [m] * 4, n_steps=600, seed=3, delays_out=drawn)
     fast = simulate(m.A, m.B, K, g.L, b, [(m.A, m.B)] * 4, n_steps=600, delays=tuple(drawn))
@@ -250,28 +266,45 @@ def test_fast_simulator_matches_the_loop(sim4, aggressive, h2o, h2i, gain, any_d
 def test_simulator_sees_the_literal_law_diverge(sim4):
     m, g = sim4
     plants = [(np.array(m.A), np.array(m.B))] * 4
-    s = simulate(m.A, m.B, g.K, g.L, DelayRanges(4, 7, 3, 5), plants, n_steps=300, law="literal")
+    s = simulate(
+        m.A,
+        m.B,
+        g.K,
+        g.L,
+        DelayRanges(DelayBounds(4, 7), DelayBounds(3, 5)),
+        plants,
+        n_steps=300,
+        law="literal",
+    )
     assert s.diverged_fraction == 1.0
 
 
-def test_delay_ranges_bridge_to_controller_bounds():
-    r = DelayRanges.from_bounds(DelayBounds(4, 7), DelayBounds(3, 5))
-    assert r == DelayRanges(4, 7, 3, 5)
+def test_delay_ranges_hold_the_controllers_bounds():
+    r = DelayRanges(DelayBounds(4, 7), DelayBounds(np.int64(3), np.int64(5)))
     assert (r.output, r.input) == (DelayBounds(4, 7), DelayBounds(3, 5))
+    assert list(r.output.delays) == [4, 5, 6, 7] and r.tau == 2
+    assert type(r.input.high) is int  # JSON-ready, as certificate.json writes it
+    assert r.describe() == "d^O in [4, 7], d^I in [3, 5]"
 
 
 def test_bad_input_errors(sim4):
     m, g = sim4
-    with pytest.raises(ValueError, match="h2_out"):
-        DelayRanges(7, 4, 3, 5)
-    with pytest.raises(ValueError, match="h2_in"):
-        DelayRanges(4, 7, 5, 3)
+    with pytest.raises(ValueError, match="output: must be a DelayBounds"):
+        DelayRanges((4, 7), DelayBounds(3, 5))
+    with pytest.raises(ValueError, match="input: must be a DelayBounds"):
+        DelayRanges(DelayBounds(4, 7), None)
     with pytest.raises(ValueError, match="A: singular"):
-        certify(np.diag([1.0, 0.0, 1.0, 1.0]), m.B, g.K, g.L, DelayRanges(1, 1, 1, 1))
+        certify(
+            np.diag([1.0, 0.0, 1.0, 1.0]),
+            m.B,
+            g.K,
+            g.L,
+            DelayRanges(DelayBounds(1, 1), DelayBounds(1, 1)),
+        )
     with pytest.raises(ValueError, match="K: must have shape"):
-        certify(m.A, m.B, np.ones((1, 3)), g.L, DelayRanges(1, 1, 1, 1))
+        certify(m.A, m.B, np.ones((1, 3)), g.L, DelayRanges(DelayBounds(1, 1), DelayBounds(1, 1)))
     with pytest.raises(ValueError, match="L: must have shape"):
-        certify(m.A, m.B, g.K, np.eye(3), DelayRanges(1, 1, 1, 1))
+        certify(m.A, m.B, g.K, np.eye(3), DelayRanges(DelayBounds(1, 1), DelayBounds(1, 1)))
 
 
 @pytest.mark.parametrize(
@@ -346,7 +379,7 @@ def test_design_is_certified_and_stable_in_simulation(sim4, tmp_path):
     rc = main([*args, "--output-delay", "1", "3", "--input-delay", "1", "2", "--out", str(out)])
     assert rc == 0
     gains = load_gains(out / "gains.toml")
-    b = DelayRanges(1, 3, 1, 2)
+    b = DelayRanges(DelayBounds(1, 3), DelayBounds(1, 2))
     assert certify(m.A, m.B, gains.K, gains.L, b, None).certified
     assert _loop_never_diverges(m, gains, b)
 
@@ -408,10 +441,12 @@ def test_design_largest_range_is_certified_and_stable(sim4, tmp_path, capsys):
     )
     assert "CERTIFIED: decay" in capsys.readouterr().out
     # stable in the testbed's loop, on the scenario's delays and on the widened range
-    assert _loop_never_diverges(m, gains, DelayRanges(1, 2, 1, 2))
-    assert _loop_never_diverges(m, gains, DelayRanges(1, 2, 1, h2))
+    assert _loop_never_diverges(m, gains, DelayRanges(DelayBounds(1, 2), DelayBounds(1, 2)))
+    assert _loop_never_diverges(m, gains, DelayRanges(DelayBounds(1, 2), DelayBounds(1, h2)))
     # the Table 2 gains are not certified on that range: the design earned it
-    assert not certify(m.A, m.B, g.K, g.L, DelayRanges(1, 2, 1, h2), None).certified
+    assert not certify(
+        m.A, m.B, g.K, g.L, DelayRanges(DelayBounds(1, 2), DelayBounds(1, h2)), None
+    ).certified
 
 
 def test_design_range_bad_input_exit_2(capsys, tmp_path):
@@ -442,7 +477,7 @@ def test_a_channel_with_no_effect_is_not_reported_infeasible_alone(sim4):
     # terms) stayed in the restricted problem.
     m, g = sim4
     unc = _band("hatchback", 5.0, 4, 0.05)
-    bounds = DelayRanges(4, 7, 3, 5)
+    bounds = DelayRanges(DelayBounds(4, 7), DelayBounds(3, 5))
     ic = interconnection(m.A, m.B, g.K, g.L, bounds, unc, 6)
     (sub,) = drop_unread_states([restrict(ic, {"1"})])
     assert ic.A_bar.shape[0] - sub.A_bar.shape[0] == 4  # exactly x(k-1) is dropped
@@ -460,7 +495,7 @@ def test_the_zeta_coordinates_certify_what_the_papers_z_coordinates_cannot(field
     from controllers.stability.theorem1 import Interconnection
 
     m, g = field3
-    bounds = DelayRanges(6, 7, 4, 5)
+    bounds = DelayRanges(DelayBounds(6, 7), DelayBounds(4, 5))
     assert certify(m.A, m.B, g.K, g.L, bounds, None).certified
     S = predictor_scaling(m.A, bounds.input)
     z_form = []
@@ -482,7 +517,7 @@ def test_the_zeta_coordinates_certify_what_the_papers_z_coordinates_cannot(field
 def test_fast_simulator_matches_the_loop_in_the_state_formulation(sim4, aggressive, h2o, h2i):
     m, g = sim4
     K = aggressive if h2i == 9 else g.K
-    b = DelayRanges(4, h2o, 3, h2i)
+    b = DelayRanges(DelayBounds(4, h2o), DelayBounds(3, h2i))
     drawn = []
     loop = simulate_loop(m, K, g.L, b, [m] * 4, 600, 3, delays_out=drawn, formulation="state")
     fast = simulate(
@@ -497,7 +532,7 @@ def test_fast_simulator_matches_the_loop_in_the_state_formulation(sim4, aggressi
 def test_table2_at_h2i_32_diverges_only_in_the_papers_arithmetic(sim4):
     # d^I ∈ [3, 32]: S = (A^-3 + A^-32)/2 carries 0.289^-32 ≈ 2e17 from the fast mode.
     m, g = sim4
-    b, plants = DelayRanges(4, 7, 3, 32), [(m.A, m.B)] * 4
+    b, plants = DelayRanges(DelayBounds(4, 7), DelayBounds(3, 32)), [(m.A, m.B)] * 4
     with np.errstate(all="ignore"):
         paper = simulate(m.A, m.B, g.K, g.L, b, plants, n_steps=600, seed=1, formulation="paper")
     state = simulate(m.A, m.B, g.K, g.L, b, plants, n_steps=600, seed=1, formulation="state")

@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from controllers.base import LinearModelData
+from controllers.base import DelayBounds, LinearModelData
 from controllers.predictor_observer import GonzalezController, PredictorObserver
 from controllers.stability import DelayRanges
 from controllers.stability.switched import switched_loop
@@ -21,7 +21,7 @@ from testbed.plant.road import straight
 from testbed.sim.loop import run_closed_loop
 
 NAMES = ["beta", "r", "psi_L", "y_L"]
-BOUNDS = DelayRanges(4, 7, 3, 5)  # the paper-sim bounds
+BOUNDS = DelayRanges(DelayBounds(4, 7), DelayBounds(3, 5))  # the paper-sim bounds
 
 
 def _model(vehicle="hatchback", v=5.0, n=4, scale=1.0):
@@ -32,15 +32,15 @@ def _model(vehicle="hatchback", v=5.0, n=4, scale=1.0):
 
 def _replay(ctl, plant_model, reduce, n_steps=400, seed=3):
     """Run testbed.sim.loop, then the same delay sequence through M; the largest differences."""
-    b = DelayRanges.from_bounds(ctl.output_bounds, ctl.input_bounds)
+    bo, bi = ctl.output_bounds, ctl.input_bounds
     nominal = plant_model is None
     plant_model = plant_model or _model()
     general = switched_loop(
         ctl, None if nominal else [(plant_model.A, plant_model.B)], reduce=False
     )
     sw = switched_loop(ctl, None if nominal else [(plant_model.A, plant_model.B)], reduce=reduce)
-    up = ChannelConfig(DelayModel.uniform(b.h1_out, b.h2_out), rule="delay-line")
-    down = ChannelConfig(DelayModel.uniform(b.h1_in, b.h2_in), rule="delay-line")
+    up = ChannelConfig(DelayModel.uniform(bo.low, bo.high), rule="delay-line")
+    down = ChannelConfig(DelayModel.uniform(bi.low, bi.high), rule="delay-line")
     length = plant_model.v * plant_model.dt * n_steps + 50.0
     plant = LinearPlant(
         plant_model, straight(total=length), SensorNoise((0.0,) * 4), InitialCondition()
@@ -53,7 +53,7 @@ def _replay(ctl, plant_model, reduce, n_steps=400, seed=3):
     # From the first usable packet on, the loop is the switched system; before it u = 0.
     start = int(np.flatnonzero(np.isfinite(fr[f"pred_{cols[0]}"].to_numpy()))[0])
     assert np.all(u[:start] == 0)
-    h, g = b.h2_out, general.state
+    h, g = bo.high, general.state
     xi = np.zeros(general.size)
     old = start - h  # x(k - h2^O); before k = 0 the plant rested (a = 0)
     xi[g["x_old"]] = (
@@ -71,7 +71,7 @@ def _replay(ctl, plant_model, reduce, n_steps=400, seed=3):
         err_x = max(err_x, float(np.abs(sw.x_now[0] @ xi - X[k]).max()))
         err_u = max(err_u, abs(float(sw.u_now @ xi) - u[k]))
         # No command held yet: a = 0, which is u(k - h2^I) (before the start, 0).
-        d_in = int(fr.d_I[k]) if fr.cmd_stamp[k] >= 0 else b.h2_in
+        d_in = int(fr.d_I[k]) if fr.cmd_stamp[k] >= 0 else bi.high
         xi = sw.matrices[sw.mode_of(int(fr.d_O[k]), d_in)] @ xi
     return err_x, err_u, len(fr) - start, float(np.abs(X).max()), sw.size
 
@@ -114,7 +114,7 @@ def _heavy_lqr_loop(h2_out, h2_in, model=None):
     model = model or _model()
     g = load_gains("paper-sim")
     K = dlqr_gain(LinearModelData.of(model), np.array([0.0, 0.0, 1.0, 100.0]), 1.0)[None, :]
-    b = DelayRanges(1, h2_out, 1, h2_in)
+    b = DelayRanges(DelayBounds(1, h2_out), DelayBounds(1, h2_in))
     return model, K, g.L, b, PredictorObserver(LinearModelData.of(model), K, g.L, b.output, b.input)
 
 

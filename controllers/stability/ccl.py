@@ -15,6 +15,7 @@ from typing import Literal
 import cvxpy as cp
 import numpy as np
 
+from controllers.base import DelayBounds
 from controllers.stability.lemma1 import Certificate, certify
 from controllers.stability.ranges import DelayRanges, Uncertainty, _check_model, _matrix
 from controllers.stability.theorem1 import _blocks, _prune, _terms
@@ -98,7 +99,7 @@ def design_ccl(
     Lv = cp.Variable((n, n))
     cons = [cp.abs(Kv) <= gain_bound, cp.abs(Lv) <= gain_bound]
     structure = []
-    for d in bounds.output_delays:
+    for d in bounds.output.delays:
         t = _terms(A, B, bounds, unc, d)
         A_num, Bc, Cr, Dd, lay = _blocks(t, unc, bounds.tau, K0, K0 @ t.Sinv, L0)
         states, keep = _prune(A_num, Bc, Cr, Dd, [c for c, _, _ in lay])
@@ -208,14 +209,17 @@ def design_largest_range(
     """
     if axis not in ("in", "out"):
         raise ValueError(f"axis: got {axis!r}; allowed: in, out")
-    lo_h2 = bounds.h2_in if axis == "in" else bounds.h2_out
+    lo_h2 = (bounds.input if axis == "in" else bounds.output).high
     if isinstance(h2_max, bool) or not isinstance(h2_max, int | np.integer) or h2_max < lo_h2:
-        raise ValueError(f"h2_max: must be an integer >= h2_{axis} = {lo_h2}, got {h2_max!r}")
+        h2 = "h2^I" if axis == "in" else "h2^O"
+        raise ValueError(
+            f"h2_max: must be an integer >= the bounds' {h2} = {lo_h2}, got {h2_max!r}"
+        )
 
     def widen(h2: int) -> DelayRanges:
         if axis == "in":
-            return DelayRanges(bounds.h1_out, bounds.h2_out, bounds.h1_in, h2)
-        return DelayRanges(bounds.h1_out, h2, bounds.h1_in, bounds.h2_in)
+            return DelayRanges(bounds.output, DelayBounds(bounds.input.low, h2))
+        return DelayRanges(DelayBounds(bounds.output.low, h2), bounds.input)
 
     tried: list[tuple[int, bool]] = []
 

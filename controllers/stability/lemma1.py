@@ -262,7 +262,8 @@ def certify(
     A, B = _check_model(A, B)
     n, m = B.shape
     unc = Uncertainty.none(n, m) if unc is None else unc
-    ics = [interconnection(A, B, K, L, bounds, unc, d, law) for d in bounds.output_delays]
+    ics = [interconnection(A, B, K, L, bounds, unc, d, law) for d in bounds.output.delays]
+    ho = bounds.output
     mu = {ic.d_out: ic.mu for ic in ics}
     chans = {ic.d_out: tuple(ch.name for ch in ic.channels) for ic in ics}
     rho = max(float(np.abs(np.linalg.eigvals(ic.A_bar)).max()) for ic in ics)
@@ -322,7 +323,7 @@ def certify(
         return result(
             False,
             np.nan,
-            f"Lemma 1 LMI infeasible at beta = 1 for d^O in [{bounds.h1_out}, {bounds.h2_out}] "
+            f"Lemma 1 LMI infeasible at beta = 1 for d^O in [{ho.low}, {ho.high}] "
             f"(spectral radius of Ā {rho:.4f}; channels {', '.join(prob.names)}{why})",
             prob=prob,
         )
@@ -338,7 +339,7 @@ def certify(
     return result(
         True,
         hi_beta,
-        f"one P for all d^O in [{bounds.h1_out}, {bounds.h2_out}], re-checked by eigvalsh",
+        f"one P for all d^O in [{ho.low}, {ho.high}], re-checked by eigvalsh",
         sol=(P, lam),
         max_eig=worst,
         prob=prob,

@@ -33,63 +33,31 @@ def _matrix(value: object, name: str, shape: tuple[int | None, int | None]) -> n
 
 @dataclass(frozen=True)
 class DelayRanges:
-    """Both delay ranges of Theorem 1: output (uplink) and input (downlink) [control steps].
-
-    The controllers take each range as a :class:`controllers.base.DelayBounds` (low, high);
-    :attr:`output`, :attr:`input` and :meth:`from_bounds` convert between the two forms.
+    """Both delay ranges of Theorem 1, each as the controllers take it [control steps].
 
     Attributes:
-        h1_out: smallest output delay h1^O >= 0.
-        h2_out: largest output delay h2^O >= h1^O.
-        h1_in: smallest input delay h1^I >= 0.
-        h2_in: largest input delay h2^I >= h1^I.
+        output: [h1^O, h2^O] of the output (uplink, sensor -> cloud) delay d^O.
+        input: [h1^I, h2^I] of the input (downlink, cloud -> actuator) delay d^I.
     """
 
-    h1_out: int
-    h2_out: int
-    h1_in: int
-    h2_in: int
+    output: DelayBounds
+    input: DelayBounds
 
     def __post_init__(self) -> None:
-        for name in ("h1_out", "h2_out", "h1_in", "h2_in"):
+        for name in ("output", "input"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 0:
-                raise ValueError(f"{name}: must be an integer number of steps >= 0, got {value!r}")
-            object.__setattr__(self, name, int(value))
-        if self.h2_out < self.h1_out:
-            raise ValueError(
-                f"h2_out: must be >= h1_out = {self.h1_out} (bounds out of order), "
-                f"got {self.h2_out}"
-            )
-        if self.h2_in < self.h1_in:
-            raise ValueError(
-                f"h2_in: must be >= h1_in = {self.h1_in} (bounds out of order), got {self.h2_in}"
-            )
-
-    @classmethod
-    def from_bounds(cls, output: DelayBounds, input_: DelayBounds) -> DelayRanges:
-        """The ranges of a controller's output and input :class:`DelayBounds`."""
-        return cls(output.low, output.high, input_.low, input_.high)
-
-    @property
-    def output(self) -> DelayBounds:
-        """[h1^O, h2^O] as the controllers take it."""
-        return DelayBounds(self.h1_out, self.h2_out)
-
-    @property
-    def input(self) -> DelayBounds:
-        """[h1^I, h2^I] as the controllers take it."""
-        return DelayBounds(self.h1_in, self.h2_in)
+            if not isinstance(value, DelayBounds):
+                raise ValueError(f"{name}: must be a DelayBounds(low, high) [steps], got {value!r}")
 
     @property
     def tau(self) -> int:
         """Width of the input-delay range τ = h2^I - h1^I [steps]."""
-        return self.h2_in - self.h1_in
+        return self.input.high - self.input.low
 
-    @property
-    def output_delays(self) -> range:
-        """Every output delay d^O the certificate must cover."""
-        return range(self.h1_out, self.h2_out + 1)
+    def describe(self) -> str:
+        """The ranges as text, e.g. ``d^O in [4, 7], d^I in [3, 5]``."""
+        o, i = self.output, self.input
+        return f"d^O in [{o.low}, {o.high}], d^I in [{i.low}, {i.high}]"
 
 
 @dataclass(frozen=True)

@@ -73,10 +73,7 @@ class SwitchedLoop:
         for i, (mode, p) in enumerate(zip(self.modes, self.plant_index, strict=True)):
             if mode == (d_out, d_in) and p == plant:
                 return i
-        raise ValueError(
-            f"delay pair: ({d_out}, {d_in}) is outside d^O in [{self.bounds.h1_out}, "
-            f"{self.bounds.h2_out}], d^I in [{self.bounds.h1_in}, {self.bounds.h2_in}]"
-        )
+        raise ValueError(f"delay pair: ({d_out}, {d_in}) is outside {self.bounds.describe()}")
 
 
 def switched_loop(
@@ -145,7 +142,7 @@ def _reduction(
     past only through x(k), ε and the recent commands (González: ε cancels, ``with_error`` False).
     """
     n, b = general.n, general.bounds
-    h, h1, h2 = b.h2_out if with_error else 0, b.h1_in, b.h2_in
+    h, h1, h2 = b.output.high if with_error else 0, b.input.low, b.input.high
     g = general.state
     Ng = general.size
     N = 2 * n + h + h2
@@ -170,8 +167,8 @@ def _general_loop(
     """The loop with any plants (A_p, B_p), in the general state of the module docstring."""
     A = np.asarray(ctl.model.A, dtype=float)
     n = A.shape[0]
-    bounds = DelayRanges.from_bounds(ctl.output_bounds, ctl.input_bounds)
-    h, big = bounds.h2_out, int(ctl.window)
+    bounds = DelayRanges(ctl.output_bounds, ctl.input_bounds)
+    h, big = bounds.output.high, int(ctl.window)
     X, Aa = slice(0, n), slice(n, n + h)
     Z = slice(n + h, 2 * n + h)
     U = slice(2 * n + h, 2 * n + h + big)
@@ -214,7 +211,7 @@ def _general_loop(
             return T
 
         x_now.append(x_back(0))
-        for d_out in bounds.output_delays:
+        for d_out in bounds.output.delays:
             est = np.asarray(ctl.estimate_output[d_out], dtype=float) @ x_back(d_out)
             est[:, U] += window(ctl.estimate_inputs[d_out])
             applied_w = window(ctl.estimate_applied[d_out])
@@ -225,7 +222,7 @@ def _general_loop(
             z_next = L @ est + np.outer(model_now, r_u)
             z_next[:, Z] += A - L
             z_next[:, U] += model_u
-            for d_in in range(bounds.h1_in, bounds.h2_in + 1):
+            for d_in in bounds.input.delays:
                 M = np.zeros((N, N))
                 applied = command(d_in)
                 M[X, X] = ap

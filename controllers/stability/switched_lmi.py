@@ -242,11 +242,10 @@ def certify_switched(
             n_solves=lmi.n_solves,
         )
     P, worst, hi = best
-    b = loop.bounds
     return result(
         True,
         hi,
-        f"{len(mats)} modes (d^O in [{b.h1_out}, {b.h2_out}], d^I in [{b.h1_in}, {b.h2_in}]"
+        f"{len(mats)} modes ({loop.bounds.describe()}"
         f"{'' if len(set(loop.plant_index)) == 1 else f', {len(set(loop.plant_index))} plants'}"
         f"), N = {loop.size}, largest spectral radius {rho:.5f}, re-checked by eigvalsh",
         P=P,

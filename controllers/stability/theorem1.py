@@ -159,8 +159,8 @@ class _Terms:
 def _terms(A: np.ndarray, B: np.ndarray, bounds: DelayRanges, unc: Uncertainty, d: int) -> _Terms:
     n, m = B.shape
     Ainv = np.linalg.inv(A)
-    pw = {k: _mpow(A, Ainv, k) for k in range(-bounds.h2_in - 2, d + bounds.h2_in + 2)}
-    h = (bounds.h1_in, bounds.h2_in)
+    h = (bounds.input.low, bounds.input.high)
+    pw = {k: _mpow(A, Ainv, k) for k in range(-h[1] - 2, d + h[1] + 2)}
     S = 0.5 * (pw[-h[0]] + pw[-h[1]])
     # S⁻¹ = 2 A^{h2} (I + A^{h2-h1})⁻¹: the bracket has eigenvalues in [1, 2], unlike S.
     Sinv = 2.0 * pw[h[1]] @ np.linalg.inv(np.eye(n) + pw[h[1] - h[0]])

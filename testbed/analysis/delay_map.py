@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from controllers.base import LinearModelData
+from controllers.base import DelayBounds, LinearModelData
 from controllers.predictor_observer import PredictorObserver
 from controllers.stability import DelayRanges, Uncertainty, certify, predictor_scaling
 from testbed.plant.lateral_model import LateralModel
@@ -84,11 +84,11 @@ def _history_matrices(
     n = A.shape[0]
     Ainv = np.linalg.inv(A)
     b = B.reshape(n)
-    hist = bounds.h2_out + bounds.h2_in + 1
+    hist = bounds.output.high + bounds.input.high + 1
     ads, maps = [], []
-    for d in bounds.output_delays:
+    for d in bounds.output.delays:
         M = np.zeros((n, hist))
-        for hj in (bounds.h1_in, bounds.h2_in):
+        for hj in (bounds.input.low, bounds.input.high):
             for i in range(hj):  # Φ_k(h_j): u(k - h_j + i)
                 M[:, hj - i - 1] += 0.5 * np.linalg.matrix_power(Ainv, i + 1) @ b
             for i in range(d):  # Ω̄_k(d): u(k - d + i - h_j)
@@ -112,7 +112,7 @@ def _state_matrices(
         LinearModelData(A, B.reshape(n), np.zeros(n)), K, L, bounds.output, bounds.input,
         law=law, formulation="state",  # type: ignore[arg-type]
     )  # fmt: skip
-    hist = max(ctl.window, bounds.h2_out + bounds.h2_in + 1)
+    hist = max(ctl.window, bounds.output.high + bounds.input.high + 1)
     rev = slice(None, None, -1)  # the controller's window is oldest first
 
     def newest_first(w: np.ndarray) -> np.ndarray:
@@ -120,7 +120,7 @@ def _state_matrices(
         out[..., : w.shape[-1]] = w[..., rev]
         return out
 
-    d_rows = list(bounds.output_delays)
+    d_rows = list(bounds.output.delays)
     ads = ctl.estimate_output[d_rows]
     maps = newest_first(ctl.estimate_inputs[d_rows])
     model_u = np.vstack([newest_first(ctl.command_inputs), newest_first(ctl.model_inputs)])
@@ -177,22 +177,23 @@ def simulate(
         model_u = None
     x0 = np.eye(n)[-1] if x0 is None else np.asarray(x0, dtype=float)
     # xs[j] = x(k - j); one row more than h2^O because a held sample can be one step older.
-    depth = bounds.h2_out + 2
+    bo, bi = bounds.output, bounds.input
+    depth = bo.high + 2
     xs = np.zeros((depth, n_s, n))
     xs[0] = x0
-    u_hist = np.zeros((n_s, max(hist, bounds.h2_in + 2)))  # u_hist[:, j] = u(k - 1 - j)
+    u_hist = np.zeros((n_s, max(hist, bi.high + 2)))  # u_hist[:, j] = u(k - 1 - j)
     z_hat = np.zeros((n_s, n))
     sumy = np.zeros(n_s)
     final = np.zeros(n_s)
     tail = n_steps - n_steps // 4
     if delays is None:
-        d_out = rng.integers(bounds.h1_out, bounds.h2_out + 1, size=(n_steps, n_s))
-        d_in = rng.integers(bounds.h1_in, bounds.h2_in + 1, size=(n_steps, n_s))
+        d_out = rng.integers(bo.low, bo.high + 1, size=(n_steps, n_s))
+        d_in = rng.integers(bi.low, bi.high + 1, size=(n_steps, n_s))
     else:
         d_out, d_in = (np.asarray(d, dtype=np.int64) for d in delays)
         for name, d, lo, hi in (
-            ("delays[0]", d_out, bounds.h1_out, bounds.h2_out),
-            ("delays[1]", d_in, bounds.h1_in, bounds.h2_in),
+            ("delays[0]", d_out, bo.low, bo.high),
+            ("delays[1]", d_in, bi.low, bi.high),
         ):
             if d.shape != (n_steps, n_s) or d.min() < lo or d.max() > hi:
                 raise ValueError(
@@ -218,8 +219,8 @@ def simulate(
             read = k - d_out[k]
             held_out = np.where(read >= 0, read, held_out)
             d_eff = np.where(held_out >= 0, k - held_out, depth - 1)
-            usable = (held_out >= 0) & (d_eff <= bounds.h2_out)
-            di = np.clip(d_eff, bounds.h1_out, bounds.h2_out) - bounds.h1_out
+            usable = (held_out >= 0) & (d_eff <= bo.high)
+            di = np.clip(d_eff, bo.low, bo.high) - bo.low
             y = xs[np.clip(d_eff, 0, depth - 1), idx]
             z_bar = np.einsum("sij,sj->si", ads[di], y) + np.einsum(
                 "sij,sj->si", maps[di], u_hist[:, :hist]
@@ -305,8 +306,8 @@ def simulate_loop(
     idx = list(model.state_indices)
     names = ["beta", "r", "psi_L", "y_L"]
     cols = [names[i] for i in idx]
-    up = ChannelConfig(DelayModel.uniform(bounds.h1_out, bounds.h2_out), rule="delay-line")
-    down = ChannelConfig(DelayModel.uniform(bounds.h1_in, bounds.h2_in), rule="delay-line")
+    up = ChannelConfig(DelayModel.uniform(bounds.output.low, bounds.output.high), rule="delay-line")
+    down = ChannelConfig(DelayModel.uniform(bounds.input.low, bounds.input.high), rule="delay-line")
     length = model.v * model.dt * n_steps + 50.0
     div, mean_y, final, d_o, d_i = [], [], [], [], []
     for i, pm in enumerate(plants):
@@ -414,7 +415,7 @@ def delay_map(
     n_cells = len(h2_out_values) * len(h2_in_values)
     for h2o in h2_out_values:
         for h2i in h2_in_values:
-            b = DelayRanges(h1_out, h2o, h1_in, h2i)
+            b = DelayRanges(DelayBounds(h1_out, h2o), DelayBounds(h1_in, h2i))
             cert = certify(A, B, K, L, b, unc, law=law, multipliers=multipliers, diagnose=False)
             sim = simulate(
                 A, B, K, L, b, plants, n_steps=n_steps, seed=seed, law=law,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 
+from controllers.base import DelayBounds
 from controllers.stability import DelayRanges, certify
 from testbed.bench.core import BenchRow
 from testbed.config.params import load_gains, load_vehicle
@@ -24,7 +25,7 @@ def rows(quick: bool = False, include_map: bool | None = None) -> list[BenchRow]
         include_map = not quick
     model = LateralModel.from_params(load_vehicle("hatchback").lateral, 0.05, 5.0, 4)
     g = load_gains("paper-sim")
-    b = DelayRanges(4, 7, 3, 5)
+    b = DelayRanges(DelayBounds(4, 7), DelayBounds(3, 5))
     times = []
     for _ in range(3):
         t0 = time.perf_counter()
@@ -41,7 +42,7 @@ def rows(quick: bool = False, include_map: bool | None = None) -> list[BenchRow]
             "controllers.stability.certify, d^O in [4,7], d^I in [3,5], median of 3",
         ),
     ]
-    b2 = DelayRanges(4, 7, 3, 4)
+    b2 = DelayRanges(DelayBounds(4, 7), DelayBounds(3, 4))
     t0 = time.perf_counter()
     c = certify(model.A, model.B, g.K, g.L, b2, None)
     t = time.perf_counter() - t0
@@ -95,8 +96,9 @@ def _switched_rows(model: LateralModel, g, quick: bool) -> list[BenchRow]:
     from controllers.stability.switched_lmi import certify_switched
     from controllers.stability.worst import worst_sequence
 
-    b = DelayRanges(4, 7, 3, 5)
-    ctl = PredictorObserver(LinearModelData.of(model), g.K, g.L, b.output, b.input)
+    ctl = PredictorObserver(
+        LinearModelData.of(model), g.K, g.L, DelayBounds(4, 7), DelayBounds(3, 5)
+    )
     t0 = time.perf_counter()
     loop = switched_loop(ctl)
     cert = certify_switched(loop)

@@ -39,6 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
+from controllers.base import DelayBounds
 from controllers.stability import Certificate, DelayRanges, Uncertainty, certify
 from testbed.cli import plain_help
 from testbed.cli.options import float_in, int_in
@@ -238,11 +239,7 @@ def problem_from_args(args: argparse.Namespace) -> Problem:
             "output-delay, input-delay: give a SCENARIO or both --output-delay H1 H2 "
             "and --input-delay H1 H2"
         )
-    try:
-        bounds = DelayRanges(bo[0], bo[1], bi[0], bi[1])
-    except ValueError as exc:
-        flag = "output-delay" if "out" in str(exc).split(":")[0] else "input-delay"
-        raise BadInput(f"--{flag}: {exc}") from None
+    bounds = DelayRanges(_bounds("--output-delay", bo), _bounds("--input-delay", bi))
     law = args.law or law or "s-inverse"
     prob = Problem(
         name,
@@ -263,6 +260,14 @@ def problem_from_args(args: argparse.Namespace) -> Problem:
             "the predictor needs A^-1; allowed: a higher speed"
         )
     return prob
+
+
+def _bounds(flag: str, b: tuple[int, int]) -> DelayBounds:
+    """The bounds (h1, h2) [steps] given for ``flag`` (or read from the scenario)."""
+    try:
+        return DelayBounds(*b)
+    except ValueError as exc:
+        raise BadInput(f"{flag}: {exc}") from None
 
 
 def lqr_gain(prob: Problem, weights: list[float]) -> np.ndarray:
@@ -315,8 +320,8 @@ def problem_dict(prob: Problem, multipliers: str) -> dict:
         "n_states": prob.n_states,
         "dt": prob.dt,
         "gains": prob.gains.name,
-        "output_delay": [b.h1_out, b.h2_out],
-        "input_delay": [b.h1_in, b.h2_in],
+        "output_delay": [b.output.low, b.output.high],
+        "input_delay": [b.input.low, b.input.high],
         "uncertainty_band": prob.band,
         "law": prob.law,
         "multipliers": multipliers,
@@ -381,10 +386,10 @@ def _map(args: argparse.Namespace, prob: Problem, K: np.ndarray) -> int:
         B=m.B,
         K=K,
         L=prob.gains.L,
-        h1_out=b.h1_out,
-        h1_in=b.h1_in,
-        h2_out_values=list(range(b.h1_out, b.h1_out + n_o)),
-        h2_in_values=list(range(b.h1_in, b.h1_in + n_i)),
+        h1_out=b.output.low,
+        h1_in=b.input.low,
+        h2_out_values=list(range(b.output.low, b.output.low + n_o)),
+        h2_in_values=list(range(b.input.low, b.input.low + n_i)),
         unc=prob.uncertainty(),
         plants=prob.plants(args.seeds),
         n_steps=args.steps,
@@ -397,7 +402,7 @@ def _map(args: argparse.Namespace, prob: Problem, K: np.ndarray) -> int:
     )
     d = out_dir(args, prob, "delay-map")
     gains = prob.gains.name if args.lqr is None else f"dlqr Q={args.lqr[:-1]} R={args.lqr[-1]}"
-    title = f"{gains}: h1^O={b.h1_out}, h1^I={b.h1_in}, band {prob.band}"
+    title = f"{gains}: h1^O={b.output.low}, h1^I={b.input.low}, band {prob.band}"
     csv_path, png_path = write_map(cells, d, title)
     unsound = [c for c in cells if c.certified and c.diverged_fraction > 0]
     sw_unsound = []
@@ -554,8 +559,7 @@ def _switched(args: argparse.Namespace, prob: Problem, K: np.ndarray) -> int:
     (d / "certificate.json").write_text(json.dumps(record, indent=2))
     print(
         f"wrote {d / 'certificate.json'} ({cert.seconds:.1f} s, {cert.n_solves} LMI solves, "
-        f"N = {cert.n_states}, {cert.n_modes} modes; d^O in [{b.h1_out}, {b.h2_out}], "
-        f"d^I in [{b.h1_in}, {b.h2_in}])"
+        f"N = {cert.n_states}, {cert.n_modes} modes; {b.describe()})"
     )
     return 0
 

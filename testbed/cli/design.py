@@ -85,7 +85,7 @@ def _main(args: argparse.Namespace) -> int:
     if args.objective == "range":
         if args.h2_max is None:
             raise BadInput("h2-max: --objective range needs --h2-max H (largest h2 tried)")
-        start = prob.bounds.h2_in if args.axis == "in" else prob.bounds.h2_out
+        start = (prob.bounds.input if args.axis == "in" else prob.bounds.output).high
         if args.h2_max < start:
             raise BadInput(
                 f"--h2-max: must be >= the given h2^{'I' if args.axis == 'in' else 'O'} = {start}, "
@@ -116,7 +116,7 @@ def _main(args: argparse.Namespace) -> int:
         des, b = rd.design, rd.bounds
         print(
             f"largest certified h2^{'I' if args.axis == 'in' else 'O'}: "
-            f"{b.h2_in if args.axis == 'in' else b.h2_out} (tried {rd.tried})"
+            f"{(b.input if args.axis == 'in' else b.output).high} (tried {rd.tried})"
         )
     else:
         try:
@@ -133,7 +133,7 @@ def _main(args: argparse.Namespace) -> int:
     )
     text = gains_toml(
         f"design-{prob.name}",
-        f"CCL design for d^O in [{b.h1_out}, {b.h2_out}], d^I in [{b.h1_in}, {b.h2_in}], "
+        f"CCL design for {b.describe()}, "
         f"stiffness band {prob.band}; {'certified' if cert.certified else 'NOT certified'}",
         prob.n_states,
         prob.gains.K_lqr,

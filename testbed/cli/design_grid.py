@@ -122,15 +122,15 @@ def run_grid(args: argparse.Namespace, prob: Problem) -> int:
     schedule = GainSchedule(
         name=f"schedule-{prob.name}",
         description=(
-            f"{prob.name}: {how} per speed for d^O in [{b.h1_out}, {b.h2_out}], d^I in "
-            f"[{b.h1_in}, {b.h2_in}]; {sum(certified)} of {len(speeds)} points certified"
+            f"{prob.name}: {how} per speed for {b.describe()}; "
+            f"{sum(certified)} of {len(speeds)} points certified"
         ),
         speeds=tuple(speeds),
         points=tuple(points),
         certified=tuple(certified),
         decay=tuple(decay),
-        output_bounds=(b.h1_out, b.h2_out),
-        input_bounds=(b.h1_in, b.h2_in),
+        output_bounds=(b.output.low, b.output.high),
+        input_bounds=(b.input.low, b.input.high),
     )
     d = out_dir(args, prob, "schedule")
     (d / "schedule.toml").write_text(tomli_w.dumps(schedule.to_dict()))
