@@ -129,8 +129,8 @@ def run_grid(args: argparse.Namespace, prob: Problem) -> int:
         points=tuple(points),
         certified=tuple(certified),
         decay=tuple(decay),
-        output_bounds=(b.output.low, b.output.high),
-        input_bounds=(b.input.low, b.input.high),
+        output_bounds=b.output,
+        input_bounds=b.input,
     )
     d = out_dir(args, prob, "schedule")
     (d / "schedule.toml").write_text(tomli_w.dumps(schedule.to_dict()))

@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from controllers.base import DelayBounds
 from testbed.config.params import ASSETS, GainSet
 from testbed.errors import BadInput
 
@@ -61,8 +62,8 @@ class GainSchedule:
     certified: tuple[bool, ...]
     decay: tuple[float | None, ...]
     vehicle: str = ""
-    output_bounds: tuple[int, int] | None = None
-    input_bounds: tuple[int, int] | None = None
+    output_bounds: DelayBounds | None = None
+    input_bounds: DelayBounds | None = None
 
     def __post_init__(self) -> None:
         speeds = tuple(float(v) for v in self.speeds)
@@ -104,9 +105,9 @@ class GainSchedule:
         if self.vehicle:
             out["vehicle"] = self.vehicle
         if self.output_bounds is not None:
-            out["output_bounds"] = list(self.output_bounds)
+            out["output_bounds"] = [self.output_bounds.low, self.output_bounds.high]
         if self.input_bounds is not None:
-            out["input_bounds"] = list(self.input_bounds)
+            out["input_bounds"] = [self.input_bounds.low, self.input_bounds.high]
         pts = []
         for v, g, ok, dec in zip(self.speeds, self.points, self.certified, self.decay, strict=True):
             p: dict[str, Any] = {
@@ -169,7 +170,10 @@ def _from_dict(data: dict[str, Any], source: str) -> GainSchedule:
             b = data[key]
             if not (isinstance(b, list) and len(b) == 2 and all(isinstance(x, int) for x in b)):
                 raise BadInput(f"{key}: must be two integers [h1, h2], got {b!r}")
-            bounds[key] = (b[0], b[1])
+            try:
+                bounds[key] = DelayBounds(b[0], b[1])
+            except ValueError as exc:
+                raise BadInput(f"{key}: {exc}") from None
     return GainSchedule(
         name=str(data.get("name", Path(source).stem)),
         description=str(data.get("description", "")),
