@@ -232,8 +232,8 @@ def _run(scenario: Scenario, controller: Controller, seed: int) -> tuple[_Probe,
         log = run_closed_loop(
             scenario.build_plant(),
             probe,
-            scenario.uplink,
-            scenario.downlink,
+            scenario.network.uplink,
+            scenario.network.downlink,
             scenario.n_steps,
             seed=seed,
             divergence_limit=scenario.divergence_limit,
@@ -278,10 +278,10 @@ def check_controller(
         results[check] = CheckResult(check, "pass" if ok else "fail", detail)
 
     first = build()
-    n = scenario.n_states
-    put("construct", True, f"{type(first).__name__}, {n} states, dt = {scenario.dt:g} s")
+    n, dt = scenario.controller.n_states, scenario.network.control_period
+    put("construct", True, f"{type(first).__name__}, {n} states, dt = {dt:g} s")
     n_steps = scenario.n_steps
-    stations = scenario.road.initial_s + scenario.speed * scenario.dt * np.arange(n_steps)
+    stations = scenario.road.initial_s + scenario.plant.speed * dt * np.arange(n_steps)
     curvature = np.asarray(scenario.path.curvature_at(stations), dtype=float)
     try:
         first.reset(n_steps, curvature)
@@ -345,7 +345,7 @@ def check_controller(
             else:
                 put("determinism", True, f"same seed {seed}: {len(u)} identical commands")
         step_us = float(np.median(log.frame["controller_us"].to_numpy()))
-        period_us = scenario.dt * 1e6
+        period_us = dt * 1e6
         put(
             "step-time",
             step_us < period_us,
@@ -365,14 +365,14 @@ def _nan_check(
     controller: Controller, scenario: Scenario, n_steps: int, curvature: np.ndarray
 ) -> CheckResult:
     """A NaN in one measurement after a few good ones: the step must not raise."""
-    n = scenario.n_states
+    n = scenario.controller.n_states
     try:
         controller.reset(n_steps, curvature)
         if controller.needs_oracle:
             controller.attach_oracle(np.zeros(n_steps))
         y = np.zeros(n)
         y[-1] = 0.1
-        delay = scenario.output_bounds.low
+        delay = scenario.controller.output_bounds.low
         k_nan = delay + 5
         for k in range(k_nan):
             controller.step(k, y, k - delay if k >= delay else -1)

@@ -224,7 +224,7 @@ def test_options_per_controller_by_label(user_dir, tmp_path):
     ref = parse_reference(f"{user_dir}/my_controllers.py:ScaledLQR")
     assert scenario.controller_options(ref) == {"scale": 0.5}
     c = scenario.build_controller(ref.ref)
-    np.testing.assert_allclose(c.K, 0.5 * scenario.gains.K_lqr[0])
+    np.testing.assert_allclose(c.K, 0.5 * scenario.controller.gains.K_lqr[0])
 
 
 def test_module_reference_and_scenario_relative_file(user_dir, tmp_path, monkeypatch):

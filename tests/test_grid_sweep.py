@@ -15,7 +15,7 @@ def test_grid_expands_the_product_and_keeps_the_file_defaults():
     assert len(points) == 4
     highs = [p.scenario.network.bounds_steps("uplink")[1] for p in points]
     assert highs == [7, 7, 9, 9]
-    assert [p.scenario.downlink.loss for p in points] == [0, 0.1, 0, 0.1]
+    assert [p.scenario.network.downlink.loss for p in points] == [0, 0.1, 0, 0.1]
     assert [p.values["network.downlink.loss"] for p in points] == [0, 0.1, 0, 0.1]
     assert len({p.scenario.name for p in points}) == 4
 

@@ -272,7 +272,7 @@ def test_outputs_a_parameter_set_a_scenario_can_use(tmp_path: Path) -> None:
         )
     )
     scen = load_scenario(scen_file)
-    assert scen.controller_vehicle.lateral.c_f == ident.lateral.c_f
+    assert scen.controller.model.lateral.c_f == ident.lateral.c_f
 
 
 def _write_csv(tmp_path: Path, log: DriveLog, edit=None) -> Path:

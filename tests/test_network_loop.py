@@ -30,7 +30,7 @@ def test_a_command_arriving_mid_period_acts_at_the_next_physics_step():
     log_t, err_t = simulate(tick, "proposed", 0)
     log_a, err_a = simulate(arrival, "proposed", 0)
     assert err_t is None and err_a is None
-    dt, h = arrival.dt, arrival.physics_step
+    dt, h = arrival.network.control_period, arrival.plant.physics_step
     down = log_a.downlink
     used = down[down.used].sort_values("applied_time")
     # On the packet log: each command is applied at the first physics step at or after its
@@ -120,6 +120,6 @@ def test_measured_compute_time_delays_each_command_by_the_controller_step():
     log, err = simulate(s, "mpc", 0)
     assert err is None
     down = log.downlink
-    extra = down.send_time.to_numpy() - np.arange(len(down)) * s.dt
+    extra = down.send_time.to_numpy() - np.arange(len(down)) * s.network.control_period
     np.testing.assert_allclose(extra, log.frame.controller_us.to_numpy() * 1e-6, rtol=1e-9)
-    np.testing.assert_allclose(down.arrival_time, down.send_time + 2 * s.dt)
+    np.testing.assert_allclose(down.arrival_time, down.send_time + 2 * s.network.control_period)

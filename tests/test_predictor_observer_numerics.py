@@ -156,7 +156,7 @@ def test_the_oracle_is_exact_to_far_below_the_tolerances():
 def _paper_is_well_conditioned(sc):
     """The paper's round-off amplification ‖S⁻¹‖ max_i ‖A^{-i}‖ (i ≤ h2^I) below 1e3."""
     a = sc.controller_model().A
-    h1, h2 = sc.input_bounds.low, sc.input_bounds.high
+    h1, h2 = sc.controller.input_bounds.low, sc.controller.input_bounds.high
     a_neg = [np.linalg.matrix_power(np.linalg.inv(a), i) for i in range(h2 + 1)]
     s_inv = np.linalg.inv(0.5 * (a_neg[h1] + a_neg[h2]))
     return np.linalg.norm(s_inv, 2) * max(np.linalg.norm(m, 2) for m in a_neg) < 1e3
@@ -167,7 +167,11 @@ def test_both_formulations_give_the_same_commands_in_every_well_conditioned_ship
     for sc_name in shipped_scenarios():
         sc = load_scenario(sc_name)
         # The linear plant has one speed, and no physics steps to apply a command on arrival.
-        if sc.profiled or sc.downlink.apply == "arrival" or not _paper_is_well_conditioned(sc):
+        if (
+            sc.profiled
+            or sc.network.downlink.apply == "arrival"
+            or not _paper_is_well_conditioned(sc)
+        ):
             continue
         sc = sc.with_overrides(plant_kind="linear", duration=15.0)
         for name in set(sc.controllers) & {"proposed", "gonzalez"}:
@@ -230,9 +234,12 @@ def test_the_documented_linear_system_is_what_a_step_computes(name, formulation)
 
 def test_long_delay_scenario_tracks_on_the_mujoco_plant_in_the_state_formulation():
     sc = load_scenario("long-delay")
-    assert sc.plant_kind == "mujoco" and sc.vehicle.name == "cs55"
+    assert sc.plant.kind == "mujoco" and sc.plant.vehicle.name == "cs55"
     assert sc.controller.formulation == "state"
-    assert sc.uplink.delay.bounds == (10, 16) and sc.downlink.delay.bounds == (10, 20)
+    assert sc.network.uplink.delay.bounds == (10, 16) and sc.network.downlink.delay.bounds == (
+        10,
+        20,
+    )
     log, error = simulate(sc, "proposed", seed=0)
     assert error is None and not log.diverged
     y = np.abs(log.frame.y_L.to_numpy())

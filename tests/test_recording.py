@@ -495,9 +495,9 @@ def test_run_panel_names_scenario_gains_bounds_and_metrics(tmp_path: Path) -> No
     s = load_scenario("linear-sim").with_overrides(duration=1.0)
     result = run_scenario(s, "proposed", 0, tmp_path / "run")
     text = _panel(result.out_dir / "recording.rrd")
-    ob, ib = s.output_bounds, s.input_bounds
+    ob, ib = s.controller.output_bounds, s.controller.input_bounds
     assert f"h^O ∈ [{ob.low}, {ob.high}]" in text and f"h^I ∈ [{ib.low}, {ib.high}]" in text
-    assert f"{s.gains.K[0, 0]:.4g}" in text and "K_lqr" in text
+    assert f"{s.controller.gains.K[0, 0]:.4g}" in text and "K_lqr" in text
     assert f"mean |y_L|: {result.metrics['mean_abs_y_L']:.4f} m" in text
     assert "linear-sim · proposed · seed 0" in text and "Colour key" in text
 

@@ -73,7 +73,7 @@ def test_segments_chain_straight_clothoid_arc_and_the_controllers_preview_them(t
     scenario = load_scenario(f)
     result = run_scenario(scenario, "proposed", seed=0, out_dir=tmp_path / "run")
     frame = result.runlog.frame
-    stations = scenario.road.initial_s + scenario.speed * frame["time"].to_numpy()
+    stations = scenario.road.initial_s + scenario.plant.speed * frame["time"].to_numpy()
     np.testing.assert_allclose(frame["curvature"], scenario.path.curvature_at(stations))
     assert frame["curvature"].max() == pytest.approx(0.02, rel=1e-3)
     assert result.ok

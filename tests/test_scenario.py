@@ -42,35 +42,47 @@ def test_shipped_scenario_round_trips_through_its_resolved_toml(name, tmp_path):
     assert isinstance(doc["plant"]["vehicle"], dict)
     assert isinstance(doc["controller"]["gains"], dict)
     assert set(s.controllers) <= set(CONTROLLER_NAMES)
-    assert s.path.length >= s.road.initial_s + s.speed * s.duration
+    assert s.path.length >= s.road.initial_s + s.plant.speed * s.duration
 
 
 def test_paper_scenarios_hold_the_papers_numbers():
     sim = load_scenario("paper-sim")
-    assert (sim.vehicle.name, sim.speed, sim.dt, sim.n_steps) == ("hatchback", 5.0, 0.05, 400)
-    assert sim.uplink.delay.bounds == (4, 7) and sim.downlink.delay.bounds == (3, 5)
-    assert sim.uplink.rule == sim.downlink.rule == "delay-line"
-    assert (sim.output_bounds.low, sim.output_bounds.high) == (4, 7)
-    assert (sim.input_bounds.low, sim.input_bounds.high) == (3, 5)
+    assert (sim.plant.vehicle.name, sim.plant.speed, sim.network.control_period, sim.n_steps) == (
+        "hatchback",
+        5.0,
+        0.05,
+        400,
+    )
+    assert sim.network.uplink.delay.bounds == (4, 7) and sim.network.downlink.delay.bounds == (3, 5)
+    assert sim.network.uplink.rule == sim.network.downlink.rule == "delay-line"
+    assert (sim.controller.output_bounds.low, sim.controller.output_bounds.high) == (4, 7)
+    assert (sim.controller.input_bounds.low, sim.controller.input_bounds.high) == (3, 5)
     assert {"lqr", "mpc", "gonzalez", "proposed"} <= set(sim.controllers)
     assert sim.initial.offset == 1.0 and sim.road.path == "lane-change"
     near = load_scenario("paper-sim-near-zero")
-    assert near.uplink.delay.bounds == near.downlink.delay.bounds == (1, 1)
+    assert near.network.uplink.delay.bounds == near.network.downlink.delay.bounds == (1, 1)
     field = load_scenario("paper-field")
-    assert (field.vehicle.name, field.speed, field.n_states) == ("cs55", 3.5, 3)
+    assert (field.plant.vehicle.name, field.plant.speed, field.controller.n_states) == (
+        "cs55",
+        3.5,
+        3,
+    )
     # Table 5: inherent + added.
-    assert field.uplink.delay.kind == "sum" and field.uplink.delay.bounds == (6, 7)
-    assert field.downlink.delay.bounds == (4, 8)
-    assert field.gains.name == "paper-field"
+    assert field.network.uplink.delay.kind == "sum" and field.network.uplink.delay.bounds == (6, 7)
+    assert field.network.downlink.delay.bounds == (4, 8)
+    assert field.controller.gains.name == "paper-field"
     bare = load_scenario("paper-field-no-added")
-    assert bare.uplink.delay.bounds == (1, 1) and bare.downlink.delay.bounds == (2, 6)
-    assert load_scenario("linear-sim").plant_kind == "linear"
+    assert bare.network.uplink.delay.bounds == (1, 1) and bare.network.downlink.delay.bounds == (
+        2,
+        6,
+    )
+    assert load_scenario("linear-sim").plant.kind == "linear"
 
 
 def test_controller_model_and_builders():
     s = load_scenario("paper-field")
     m = s.controller_model()
-    ref = LateralModel.from_params(s.controller_vehicle.lateral, dt=0.05, v=3.5, n_states=3)
+    ref = LateralModel.from_params(s.controller.model.lateral, dt=0.05, v=3.5, n_states=3)
     np.testing.assert_array_equal(m.A, ref.A)
     assert m.state_indices == (1, 2, 3)
     for name in CONTROLLER_NAMES:
@@ -82,7 +94,7 @@ def test_controller_model_and_builders():
 def test_with_overrides_revalidates():
     s = load_scenario("paper-sim")
     short = s.with_overrides(seed=4, duration=1.0, plant_kind="linear")
-    assert (short.seed, short.n_steps, short.plant_kind) == (4, 20, "linear")
+    assert (short.seed, short.n_steps, short.plant.kind) == (4, 20, "linear")
     assert s.n_steps == 400  # the original is unchanged
     with pytest.raises(ValueError, match=r"kind.*allowed: mujoco, linear"):
         s.with_overrides(plant_kind="carsim")
@@ -226,8 +238,10 @@ def test_minimal_file_takes_defaults_and_relative_vehicle_path(tmp_path):
     f = tmp_path / "mine.toml"
     f.write_text('controllers = ["lqr"]\n[plant]\nkind = "linear"\nvehicle = "sets/car.toml"\n')
     s = load_scenario(f)
-    assert s.name == "mine" and s.vehicle.name == "my-car" and s.vehicle.lateral.m == 900.0
-    assert s.controller_vehicle.name == "hatchback"  # the nominal model stays the shipped one
+    assert (
+        s.name == "mine" and s.plant.vehicle.name == "my-car" and s.plant.vehicle.lateral.m == 900.0
+    )
+    assert s.controller.model.name == "hatchback"  # the nominal model stays the shipped one
     assert isinstance(s, Scenario) and s.duration == 20.0 and s.seeds == 10
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -99,8 +101,7 @@ def test_speed_controllers_follow_the_plan_feed_forward_when_the_error_is_nil():
 @pytest.mark.parametrize("control", ["pi", "mpc"])
 def test_stop_and_go_comes_to_rest_and_drives_on_with_the_steering_faded(control, tmp_path):
     sc = load_scenario("stop-and-go")
-    sc = sc.__class__(**{**sc.__dict__, "speed_config": sc.speed_config.__class__(
-        **{**sc.speed_config.__dict__, "control": control})})  # fmt: skip
+    sc = dataclasses.replace(sc, speed=dataclasses.replace(sc.speed, control=control))
     r = run_scenario(sc, "proposed", seed=1, write=False)
     f, m = r.runlog.frame, r.metrics
     assert m["status"] == "ok" and m["plant_warning"] == ""
@@ -149,15 +150,20 @@ def test_a_schedule_of_one_repeated_design_gives_the_fixed_controllers_commands(
 
     sc = load_scenario("paper-sim")
     model = LinearModelData.of(sc.controller_model())
-    g = sc.gains
+    g = sc.controller.gains
 
     def design(m):
         return PredictorObserver(
-            m, g.K, g.L, sc.output_bounds, sc.input_bounds, formulation="state"
+            m,
+            g.K,
+            g.L,
+            sc.controller.output_bounds,
+            sc.controller.input_bounds,
+            formulation="state",
         )
 
     fixed = design(model)
-    other = LinearModelData.of(LateralModel.from_params(sc.vehicle.lateral, 0.05, v=9.0))
+    other = LinearModelData.of(LateralModel.from_params(sc.plant.vehicle.lateral, 0.05, v=9.0))
     sched = ScheduledPredictorObserver(np.array([5.0, 9.0]), [design(model), design(other)])
     rng = np.random.default_rng(0)
     curv = 0.01 * np.sin(np.arange(200) / 20)

@@ -155,7 +155,7 @@ def _all_keys(cls: type, prefix: str = "") -> list[str]:
 def test_the_documented_example_is_a_valid_scenario_naming_every_key():
     text = _example_document()
     scenario = scenario_from_dict(tomllib.loads(text), "example.toml")
-    assert scenario.speed_config.profile is not None and scenario.controller.schedule is not None
+    assert scenario.speed.profile is not None and scenario.controller.schedule is not None
     missing = [
         key
         for key in _all_keys(schema.Scenario)

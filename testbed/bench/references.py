@@ -67,9 +67,10 @@ def _resolve_entry_point(name: str) -> float:
 def _run_time(scenario: Scenario, ref: str) -> float:
     plant = scenario.build_plant()
     controller = scenario.build_controller(ref)
+    net = scenario.network
     t0 = time.perf_counter()
     run_closed_loop(
-        plant, controller, scenario.uplink, scenario.downlink, scenario.n_steps, seed=0,
+        plant, controller, net.uplink, net.downlink, scenario.n_steps, seed=0,
         state_indices=scenario.controller_model().state_indices,
     )  # fmt: skip
     return time.perf_counter() - t0

@@ -47,7 +47,7 @@ def _loop_times(scenarios: list, repeat: int) -> list[float]:
     setups = []
     for sc in scenarios:
         plan = sc.speed_plan
-        speed = SpeedSetup(plan, sc.build_speed_controller(), sc.speed_config.fade)
+        speed = SpeedSetup(plan, sc.build_speed_controller(), sc.speed.fade)
         setups.append((sc, sc.build_plant(), speed))
     times: list[list[float]] = [[] for _ in scenarios]
     for seed in range(repeat):
@@ -55,7 +55,7 @@ def _loop_times(scenarios: list, repeat: int) -> list[float]:
             controller = sc.build_controller("proposed")
             t0 = time.perf_counter()
             run_closed_loop(
-                plant, controller, sc.uplink, sc.downlink, sc.n_steps, seed=seed,
+                plant, controller, sc.network.uplink, sc.network.downlink, sc.n_steps, seed=seed,
                 state_indices=sc.controller_model().state_indices, speed=speed,
             )  # fmt: skip
             times[i].append(time.perf_counter() - t0)
@@ -69,9 +69,7 @@ def rows(quick: bool = False) -> list[BenchRow]:
     runs = 3 if quick else 9
     ramp = load_scenario("speed-ramp-scheduled")
     # The same run, controller and network; the speed held from the cloud or by the plant.
-    on_board = dataclasses.replace(
-        ramp, speed_config=dataclasses.replace(ramp.speed_config, control="vehicle")
-    )
+    on_board = dataclasses.replace(ramp, speed=dataclasses.replace(ramp.speed, control="vehicle"))
     with_lon, without = _loop_times([ramp, on_board], runs)
     ratio = with_lon / without
     return [

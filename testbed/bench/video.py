@@ -25,7 +25,7 @@ from testbed.sim.experiment import run_scenario
 s = load_scenario("paper-sim").with_overrides(duration=float(sys.argv[1]))
 r = run_scenario(s, "proposed", 0, write=False)
 with tempfile.TemporaryDirectory() as tmp:
-    stats = render_video(r.runlog, s.path, s.vehicle, Path(tmp) / "run.mp4")
+    stats = render_video(r.runlog, s.path, s.plant.vehicle, Path(tmp) / "run.mp4")
 print(json.dumps({"seconds": stats.seconds, "frames": stats.frames}))
 """
 

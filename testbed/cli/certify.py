@@ -205,15 +205,15 @@ def problem_from_args(args: argparse.Namespace) -> Problem:
         sc = load_scenario(args.scenario)
         name = sc.name
         lateral, speed, n_states, dt, gains = (
-            sc.controller_vehicle.lateral,
-            sc.speed,
-            sc.n_states,
-            sc.dt,
-            sc.gains,
+            sc.controller.model.lateral,
+            sc.plant.speed,
+            sc.controller.n_states,
+            sc.network.control_period,
+            sc.controller.gains,
         )
-        bo = (sc.output_bounds.low, sc.output_bounds.high)
-        bi = (sc.input_bounds.low, sc.input_bounds.high)
-        law = sc.law
+        bo = (sc.controller.output_bounds.low, sc.controller.output_bounds.high)
+        bi = (sc.controller.input_bounds.low, sc.controller.input_bounds.high)
+        law = sc.controller.law
     if args.vehicle:
         lateral = load_vehicle(args.vehicle).lateral
     if lateral is None:

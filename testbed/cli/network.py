@@ -108,13 +108,13 @@ def series_of(target: str, packets: int, seed: int | None) -> tuple[str, dict[st
     for i, name in enumerate(("uplink", "downlink")):
         cfg = getattr(s.network, name)
         rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(3)[1 + i])
-        ch = Channel(cfg, packets, rng, dt=s.dt)
-        t = np.arange(packets) * s.dt
+        ch = Channel(cfg, packets, rng, dt=s.network.control_period)
+        t = np.arange(packets) * s.network.control_period
         if ch.timed:
             d = ch.copy_delay[0] + ch.compute
             d = np.where(ch.copy_lost[0], np.nan, d)
         else:
-            d = np.where(ch.lost, np.nan, ch.delay * s.dt)
+            d = np.where(ch.lost, np.nan, ch.delay * s.network.control_period)
         out[name] = (t, d)
     return s.name, out
 

@@ -137,7 +137,7 @@ def run(args: argparse.Namespace) -> int:
         return _run_udp(args, scenario, controller, seed)
     result = run_scenario(scenario, controller, seed, args.out, rerun=args.rerun != "none")
     m = result.metrics
-    print(f"{scenario.name} / {m['controller']} / seed {seed} ({scenario.plant_kind} plant)")
+    print(f"{scenario.name} / {m['controller']} / seed {seed} ({scenario.plant.kind} plant)")
     if m["controller_ref"] != m["controller"]:
         print(f"controller: {m['controller_ref']}")
     print(format_metrics(m))
@@ -174,7 +174,9 @@ def _watch(args: argparse.Namespace, scenario: Any, result: Any) -> int:
     status = 0
     if args.video is not None:
         try:
-            stats = video.render_video(result.runlog, scenario.path, scenario.vehicle, args.video)
+            stats = video.render_video(
+                result.runlog, scenario.path, scenario.plant.vehicle, args.video
+            )
         except RuntimeError as exc:
             print(f"--video: {exc}", file=sys.stderr)
             status = 1
@@ -184,7 +186,7 @@ def _watch(args: argparse.Namespace, scenario: Any, result: Any) -> int:
                 f"{stats.seconds:.1f} s)\nopen it with: xdg-open {stats.file}"
             )
     if args.viewer:
-        problem = video.watch(result.runlog, scenario.path, scenario.vehicle)
+        problem = video.watch(result.runlog, scenario.path, scenario.plant.vehicle)
         if problem is not None:
             print(f"--viewer: {problem}", file=sys.stderr)
             status = 1

@@ -396,7 +396,8 @@ class ControllerConfig:
         model: the nominal vehicle parameter set the controllers' linear model is built from.
         n_states: 4 ([β, r, ψ_L, y_L]) or 3 ([r, ψ_L, y_L]).
         gains: the gain set (its ``n_states`` must match).
-        output_bounds: [h1^O, h2^O] the controllers are told, None for the uplink's bounds.
+        output_bounds: [h1^O, h2^O] the controllers are told, None for the uplink's bounds
+            (a :class:`Scenario` resolves None: its ``controller`` always has both bounds).
         input_bounds: [h1^I, h2^I] the controllers are told, None for the downlink's bounds.
         law: the predictor-observers' control law.
         formulation: the predictor-observers' arithmetic: ``state`` (the default: the paper's
@@ -488,13 +489,13 @@ class Scenario:
         seeds: default number of seeds of sweeps and ``testbed reproduce``.
         controllers: the controllers the scenario compares (names of
             :data:`controllers.factory.CONTROLLER_NAMES`).
-        plant_config: the ``[plant]`` table.
+        plant: the ``[plant]`` table.
         road: the ``[road]`` table.
         noise: the sensor noise.
         network: the ``[network]`` table.
         controller: the ``[controller]`` table.
         divergence_limit: |y_L| [m] beyond which a run stops, flagged diverged.
-        speed_config: the ``[speed]`` table.
+        speed: the ``[speed]`` table.
         source: the file the scenario was read from ("" when built in code); for messages.
     """
 
@@ -506,15 +507,13 @@ class Scenario:
     controllers: tuple[str, ...] = field(
         default=("lqr",), metadata=toml_field(parse=read_controllers)
     )
-    plant_config: PlantConfig = field(default_factory=PlantConfig, metadata=toml_field(key="plant"))
+    plant: PlantConfig = field(default_factory=PlantConfig)
     road: RoadConfig = field(default_factory=RoadConfig)
     noise: SensorNoise = field(default_factory=SensorNoise)
     network: NetworkConfig = field(default_factory=NetworkConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     divergence_limit: float = 5.0
-    speed_config: SpeedConfig = field(
-        default_factory=SpeedConfig, metadata=toml_field(key="speed", dump=_speed_table)
-    )
+    speed: SpeedConfig = field(default_factory=SpeedConfig, metadata=toml_field(dump=_speed_table))
     source: str = field(default="", compare=False, metadata=toml_field(skip=True))
 
     def __post_init__(self) -> None:
@@ -557,23 +556,23 @@ class Scenario:
                 f"duration: must cover at least two control periods ({2 * dt} s), "
                 f"got {self.duration}"
             )
-        ratio = dt / self.plant_config.physics_step
-        if self.plant_config.kind == "mujoco" and abs(ratio - round(ratio)) > 1e-6:
+        ratio = dt / self.plant.physics_step
+        if self.plant.kind == "mujoco" and abs(ratio - round(ratio)) > 1e-6:
             raise BadInput(
                 f"plant.physics_step: the control period {dt} s must be a whole multiple of it, "
-                f"got {self.plant_config.physics_step} s"
+                f"got {self.plant.physics_step} s"
             )
-        if self.speed_config.profile is not None and self.plant_config.kind != "mujoco":
+        if self.speed.profile is not None and self.plant.kind != "mujoco":
             raise BadInput(
                 "speed.profile: a speed profile needs plant.kind = 'mujoco' (the linear plant "
                 "is the paper's model at one speed)"
             )
         sched = self.controller.schedule
         if sched is not None:
-            p = self.speed_config.profile
-            fade_on = self.speed_config.fade[1]
+            p = self.speed.profile
+            fade_on = self.speed.fade[1]
             if p is None:
-                low = high = self.speed
+                low = high = self.plant.speed
             else:
                 moving = p.speeds[p.speeds >= fade_on]
                 low = float(moving.min()) if moving.size else fade_on
@@ -601,12 +600,12 @@ class Scenario:
             model = getattr(self.network, name).delay
             if isinstance(model, TraceReplay):
                 model.check_covers(self.duration, f"network.{name}.delay")
-        if self.network.downlink.apply == "arrival" and self.plant_config.kind != "mujoco":
+        if self.network.downlink.apply == "arrival" and self.plant.kind != "mujoco":
             raise BadInput(
                 "network.downlink.apply: 'arrival' needs physics steps within the control "
                 "period, which only the MuJoCo plant has; allowed with the linear plant: 'tick'"
             )
-        if self.network.downlink.apply == "arrival" and self.speed_config.profile is not None:
+        if self.network.downlink.apply == "arrival" and self.speed.profile is not None:
             raise BadInput(
                 "network.downlink.apply: 'arrival' is not available with a [speed] profile yet; "
                 "allowed: 'tick'"
@@ -647,65 +646,35 @@ class Scenario:
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
 
-    # -- the names other modules rely on -----------------------------------------------------
-
-    @property
-    def dt(self) -> float:
-        """Control period T_c [s]."""
-        return self.network.control_period
+    # -- derived -------------------------------------------------------------------------------
 
     @property
     def n_steps(self) -> int:
         """Number of control steps of one run."""
-        return round(self.duration / self.dt)
-
-    @property
-    def plant_kind(self) -> str:
-        """``mujoco`` or ``linear``."""
-        return self.plant_config.kind
-
-    @property
-    def vehicle(self) -> VehicleParams:
-        """The plant's vehicle parameter set."""
-        return self.plant_config.vehicle
-
-    @property
-    def speed(self) -> float:
-        """Longitudinal speed [m/s]."""
-        return self.plant_config.speed
-
-    @property
-    def tyre(self) -> str:
-        """Tyre mode of the MuJoCo plant."""
-        return self.plant_config.tyre
-
-    @property
-    def physics_step(self) -> float:
-        """MuJoCo time step [s]."""
-        return self.plant_config.physics_step
+        return round(self.duration / self.network.control_period)
 
     @property
     def profiled(self) -> bool:
         """Whether the speed follows a profile (a ``[speed]`` table with a profile)."""
-        return self.speed_config.profile is not None
+        return self.speed.profile is not None
 
     @cached_property
     def speed_plan(self) -> SpeedPlan | None:
         """The planned speed per control step, one more than the run's; None without profile."""
-        p = self.speed_config.profile
-        return None if p is None else p.plan(self.dt, self.n_steps + 1)
+        p = self.speed.profile
+        return None if p is None else p.plan(self.network.control_period, self.n_steps + 1)
 
     def build_speed_controller(self) -> SpeedController | None:
         """A fresh cloud speed controller; None when the plant holds the speed (or no profile)."""
-        sc = self.speed_config
+        sc = self.speed
         if not self.profiled or sc.control == "vehicle":
             return None
         d = sc.drive
         options = {"kp": sc.kp, "ki": sc.ki} if sc.control == "pi" else {}
         return make_speed_controller(
             sc.control,
-            self.dt,
-            self.input_bounds,
+            self.network.control_period,
+            self.controller.input_bounds,
             d.max_accel,
             d.max_decel,
             time_constant=d.time_constant,
@@ -716,7 +685,7 @@ class Scenario:
     def path(self) -> ReferencePath:
         """The reference path, long enough for the run."""
         plan = self.speed_plan
-        distance = self.speed * self.duration if plan is None else float(plan.s[-1])
+        distance = self.plant.speed * self.duration if plan is None else float(plan.s[-1])
         needed = self.road.initial_s + distance + _PATH_MARGIN
         total = max(_PATH_MIN_LENGTH, float(math.ceil(needed)))
         road = self.road
@@ -737,9 +706,9 @@ class Scenario:
             BadInput: a curvature beyond the steering limit (tan δ_max / wheelbase) or the grip
                 at the scenario's speed (μ g / v²), naming where along the path.
         """
-        lat, body = self.vehicle.lateral, self.vehicle.body
+        lat, body = self.plant.vehicle.lateral, self.plant.vehicle.body
         steer = math.tan(body.steer_max) / lat.wheelbase
-        speed = self.speed
+        speed = self.plant.speed
         plan = self.speed_plan
         if plan is not None:
             speed = max(speed, float(np.max(plan.v)))
@@ -764,111 +733,64 @@ class Scenario:
         r = self.road
         return InitialCondition(r.initial_offset, r.initial_heading, r.initial_s)
 
-    @property
-    def uplink(self) -> ChannelConfig:
-        """Sensor → cloud channel."""
-        return self.network.uplink
-
-    @property
-    def downlink(self) -> ChannelConfig:
-        """Cloud → actuator channel."""
-        return self.network.downlink
-
-    @property
-    def controller_vehicle(self) -> VehicleParams:
-        """The nominal vehicle parameter set the controllers predict with."""
-        return self.controller.model
-
-    @property
-    def n_states(self) -> int:
-        """Number of states of the controllers' model."""
-        return self.controller.n_states
-
-    @property
-    def gains(self) -> GainSet:
-        """The controller and observer gains."""
-        return self.controller.gains
-
-    @property
-    def output_bounds(self) -> DelayBounds:
-        """[h1^O, h2^O] as the controllers are told them."""
-        assert self.controller.output_bounds is not None  # set in __post_init__
-        return self.controller.output_bounds
-
-    @property
-    def input_bounds(self) -> DelayBounds:
-        """[h1^I, h2^I] as the controllers are told them."""
-        assert self.controller.input_bounds is not None  # set in __post_init__
-        return self.controller.input_bounds
-
-    @property
-    def law(self) -> str:
-        """The predictor-observers' control law."""
-        return self.controller.law
-
-    @property
-    def mpc(self) -> MPCConfig:
-        """MPC design parameters."""
-        return self.controller.mpc
-
     # -- builders ------------------------------------------------------------------------------
 
     def controller_model(self) -> LateralModel:
-        """The controllers' nominal discrete model: controller_vehicle at ``speed``, T_c."""
+        """The controllers' nominal discrete model: controller.model at plant.speed, T_c."""
+        c = self.controller
         return LateralModel.from_params(
-            self.controller_vehicle.lateral, dt=self.dt, v=self.speed, n_states=self.n_states
+            c.model.lateral, dt=self.network.control_period, v=self.plant.speed, n_states=c.n_states
         )
 
     def build_plant(self) -> Plant:
         """A fresh plant of the scenario's kind (call ``reset(seed)`` before use)."""
-        if self.plant_kind == "linear":
-            model = LateralModel.from_params(
-                self.vehicle.lateral, dt=self.dt, v=self.speed, n_states=4
-            )
+        p, dt = self.plant, self.network.control_period
+        if p.kind == "linear":
+            model = LateralModel.from_params(p.vehicle.lateral, dt=dt, v=p.speed, n_states=4)
             return LinearPlant(
                 model=model,
                 path=self.path,
                 noise=self.noise,
                 initial=self.initial,
-                preview_distance=self.vehicle.lateral.l_s,
+                preview_distance=p.vehicle.lateral.l_s,
             )
         from testbed.plant.mujoco.plant import MujocoPlant  # imported here: MuJoCo is heavy
 
-        plan, sc = self.speed_plan, self.speed_config
+        plan, sc = self.speed_plan, self.speed
         if plan is not None:
             return MujocoPlant(
-                vehicle=self.vehicle,
+                vehicle=p.vehicle,
                 path=self.path,
                 speed=float(plan.v[0]),
                 noise=self.noise,
                 initial=self.initial,
-                control_period=self.dt,
-                physics_step=self.physics_step,
-                tyre_mode=self.tyre,
+                control_period=dt,
+                physics_step=p.physics_step,
+                tyre_mode=p.tyre,
                 drive=None if sc.control == "vehicle" else sc.drive,
             )
         return MujocoPlant(
-            vehicle=self.vehicle,
+            vehicle=p.vehicle,
             path=self.path,
-            speed=self.speed,
+            speed=p.speed,
             noise=self.noise,
             initial=self.initial,
-            control_period=self.dt,
-            physics_step=self.physics_step,
-            tyre_mode=self.tyre,
+            control_period=dt,
+            physics_step=p.physics_step,
+            tyre_mode=p.tyre,
         )
 
     def controller_setup(self) -> ControllerSetup:
         """What a controller given by reference is built with (controllers.base contract)."""
-        g = self.gains
+        c, g = self.controller, self.controller.gains
         model = self.controller_model()
         return ControllerSetup(
             model=LinearModelData.of(model),
-            control_period=self.dt,
-            output_bounds=self.output_bounds,
-            input_bounds=self.input_bounds,
+            control_period=self.network.control_period,
+            output_bounds=c.output_bounds,
+            input_bounds=c.input_bounds,
             gains=GainMatrices(g.K_lqr, g.K, g.L, g.name),
-            u_max=self.controller.u_max,
+            u_max=c.u_max,
             state_names=tuple(model.state_names),
         )
 
@@ -913,24 +835,25 @@ class Scenario:
                 )
         except ControllerReferenceError as exc:
             raise BadInput(f"{where}: {exc}") from None
-        g = self.gains
+        c = self.controller
+        g = c.gains
         return make_controller(
             name,
             LinearModelData.of(self.controller_model()),
             g.K_lqr,
             g.K,
             g.L,
-            self.output_bounds,
-            self.input_bounds,
-            mpc=self.mpc,
-            law=self.law,  # type: ignore[arg-type]
-            u_max=self.controller.u_max,
-            formulation=self.controller.formulation,  # type: ignore[arg-type]
+            c.output_bounds,
+            c.input_bounds,
+            mpc=c.mpc,
+            law=c.law,  # type: ignore[arg-type]
+            u_max=c.u_max,
+            formulation=c.formulation,  # type: ignore[arg-type]
         )
 
     def _build_scheduled(self, name: str, sched: GainSchedule) -> Controller:
         c = self.controller
-        fade = self.speed_config.fade
+        fade = self.speed.fade
         speeds = np.array(sched.speeds)
         if name == "lqr":
             gains = np.array([p.K_lqr[0] for p in sched.points])
@@ -938,16 +861,16 @@ class Scenario:
         designs = []
         for v, p in zip(sched.speeds, sched.points, strict=True):
             model = LateralModel.from_params(
-                c.model.lateral, dt=self.dt, v=v, n_states=self.n_states
+                c.model.lateral, dt=self.network.control_period, v=v, n_states=c.n_states
             )
             designs.append(
                 PredictorObserver(
                     LinearModelData.of(model),
                     p.K,
                     p.L,
-                    self.output_bounds,
-                    self.input_bounds,
-                    law=self.law,  # type: ignore[arg-type]
+                    c.output_bounds,
+                    c.input_bounds,
+                    law=c.law,  # type: ignore[arg-type]
                     u_max=c.u_max,
                     formulation="state",
                 )
@@ -979,7 +902,7 @@ class Scenario:
         where = f"{self.source or self.name}: override of"
         if plant_kind is not None:
             try:
-                changes["plant_config"] = dataclasses.replace(self.plant_config, kind=plant_kind)
+                changes["plant"] = dataclasses.replace(self.plant, kind=plant_kind)
             except ValueError as exc:
                 raise BadInput(f"{where} plant.{exc}") from None
         if not changes:
@@ -1005,21 +928,22 @@ class Scenario:
         return tomli_w.dumps(self.to_dict())
 
     def _speed_summary(self) -> str:
-        p = self.speed_config.profile
+        p = self.speed.profile
         if p is None:
-            return f"{self.speed:g} m/s"
-        return f"{p.speeds.min():g}-{p.speeds.max():g} m/s {self.speed_config.control}"
+            return f"{self.plant.speed:g} m/s"
+        return f"{p.speeds.min():g}-{p.speeds.max():g} m/s {self.speed.control}"
 
     def summary(self) -> dict[str, str]:
         """One-line fields for listings: plant, vehicle, speed, delays, controllers."""
-        up, down = self.network.bounds_steps("uplink"), self.network.bounds_steps("downlink")
+        p, n = self.plant, self.network
+        up, down = n.bounds_steps("uplink"), n.bounds_steps("downlink")
         return {
             "name": self.name,
-            "plant": self.plant_kind + (f"/{self.tyre}" if self.plant_kind == "mujoco" else ""),
-            "vehicle": self.vehicle.name,
+            "plant": p.kind + (f"/{p.tyre}" if p.kind == "mujoco" else ""),
+            "vehicle": p.vehicle.name,
             "speed": self._speed_summary(),
-            "d_O": f"[{up[0]},{up[1]:g}] {self.uplink.rule}",
-            "d_I": f"[{down[0]},{down[1]:g}] {self.downlink.rule}",
+            "d_O": f"[{up[0]},{up[1]:g}] {n.uplink.rule}",
+            "d_I": f"[{down[0]},{down[1]:g}] {n.downlink.rule}",
             "path": "segments" if self.road.segments else Path(self.road.path).name,
             "controllers": ",".join(self.controller_labels().values()),
         }

@@ -173,16 +173,17 @@ def run_panel_markdown(
         summary = scenario.summary()
         lines.append(
             f"- plant: {summary['plant']}, vehicle {summary['vehicle']}, {summary['speed']}, "
-            f"path {summary['path']}, T_c = {scenario.dt:g} s, {scenario.duration:g} s"
+            f"path {summary['path']}, T_c = {scenario.network.control_period:g} s, "
+            f"{scenario.duration:g} s"
         )
-        lines.append(f"- uplink d^O: {_channel(scenario.uplink)}")
-        lines.append(f"- downlink d^I: {_channel(scenario.downlink)}")
-        ob, ib = scenario.output_bounds, scenario.input_bounds
+        lines.append(f"- uplink d^O: {_channel(scenario.network.uplink)}")
+        lines.append(f"- downlink d^I: {_channel(scenario.network.downlink)}")
+        ob, ib = scenario.controller.output_bounds, scenario.controller.input_bounds
         lines.append(
             f"- bounds told to the controller: h^O ∈ [{ob.low}, {ob.high}], "
             f"h^I ∈ [{ib.low}, {ib.high}] steps"
         )
-        g = scenario.gains
+        g = scenario.controller.gains
         lines.append(f"- gains ({g.name or 'unnamed'}, {g.n_states} states):")
         lines.append(f"  - K_lqr = {_matrix(g.K_lqr)}")
         lines.append(f"  - K = {_matrix(g.K)}")

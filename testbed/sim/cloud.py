@@ -93,10 +93,10 @@ def run_cloud(
             result.reason = result.reason or f"no vehicle answered within {connect_timeout:g} s"
             return result
         session, w = welcome
-        if abs(w.period - scenario.dt) > 1e-12:
+        if abs(w.period - scenario.network.control_period) > 1e-12:
             raise BadInput(
                 f"vehicle at {address[0]}:{address[1]}: control period {w.period} s, but the "
-                f"scenario {scenario.name!r} has {scenario.dt} s"
+                f"scenario {scenario.name!r} has {scenario.network.control_period} s"
             )
         stations = w.station0 + w.speed * w.period * np.arange(w.n_steps)
         controller.reset(w.n_steps, np.asarray(scenario.path.curvature_at(stations), float))

@@ -129,11 +129,12 @@ def simulate(
         plant = scenario.build_plant()
     except Exception as exc:  # a MuJoCo compile failure must not end a sweep
         return _empty_log(scenario, label, seed), _describe(exc)
+    told_o, told_i = scenario.controller.output_bounds, scenario.controller.input_bounds
     meta: dict[str, Any] = {
         "scenario": scenario.name,
-        "plant": scenario.plant_kind,
-        "told_output_bounds": [scenario.output_bounds.low, scenario.output_bounds.high],
-        "told_input_bounds": [scenario.input_bounds.low, scenario.input_bounds.high],
+        "plant": scenario.plant.kind,
+        "told_output_bounds": [told_o.low, told_o.high],
+        "told_input_bounds": [told_i.low, told_i.high],
     }
     meta["controller"] = label
     if ref != label:
@@ -142,14 +143,14 @@ def simulate(
     speed = (
         None
         if plan is None
-        else SpeedSetup(plan, scenario.build_speed_controller(), scenario.speed_config.fade)
+        else SpeedSetup(plan, scenario.build_speed_controller(), scenario.speed.fade)
     )
     try:
         log = run_closed_loop(
             plant,
             controller,
-            scenario.uplink,
-            scenario.downlink,
+            scenario.network.uplink,
+            scenario.network.downlink,
             scenario.n_steps,
             seed=seed,
             divergence_limit=scenario.divergence_limit,
@@ -225,7 +226,7 @@ def run_scenario(
         "controller": label,
         "controller_ref": ref,
         "seed": int(seed),
-        "plant": scenario.plant_kind,
+        "plant": scenario.plant.kind,
     }
     metrics.update(compute_metrics(log))
     if error is not None:
@@ -318,7 +319,7 @@ def _write_recording(
             log,
             scenario.path,
             out / "recording.rrd",
-            scenario.vehicle,
+            scenario.plant.vehicle,
             metrics=metrics,
             scenario=scenario,
         )

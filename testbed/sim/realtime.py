@@ -52,7 +52,7 @@ def check_realtime_scenario(scenario: Scenario) -> None:
             "format has the fields, the vehicle and cloud do not use them); run it with "
             "--transport sim"
         )
-    down = scenario.downlink
+    down = scenario.network.downlink
     if getattr(down, "apply", "tick") != "tick":
         raise BadInput(
             f"{scenario.name}: network.downlink.apply: only 'tick' over UDP (the vehicle "
@@ -151,12 +151,14 @@ def run_vehicle(
     """
     check_realtime_scenario(scenario)
     n = scenario.n_steps
-    dt = scenario.dt
+    dt = scenario.network.control_period
     plant = plant if plant is not None else scenario.build_plant()
     noise_ss, up_ss, down_ss = np.random.SeedSequence(seed).spawn(3)
     plant.reset(int(noise_ss.generate_state(1)[0]))
-    up = Channel(scenario.uplink, n, np.random.default_rng(up_ss), payload_size=4, dt=dt)
-    down = Channel(scenario.downlink, n, np.random.default_rng(down_ss), payload_size=2, dt=dt)
+    up = Channel(scenario.network.uplink, n, np.random.default_rng(up_ss), payload_size=4, dt=dt)
+    down = Channel(
+        scenario.network.downlink, n, np.random.default_rng(down_ss), payload_size=2, dt=dt
+    )
     station0 = plant.station()
     curvature = np.asarray(plant.path.curvature_at(station0 + plant.speed * dt * np.arange(n)))
     preview = np.concatenate([curvature, np.full(P.PREVIEW_LEN, curvature[-1])])
@@ -271,9 +273,10 @@ def run_vehicle(
         floats[:, 3] = ledger.controller_us
         pred[:] = ledger.prediction
     frame = assemble_frame(true, meas, pred, pose, ints, floats, curvature, dt, last)
+    told_o, told_i = scenario.controller.output_bounds, scenario.controller.input_bounds
     meta = {
         "scenario": scenario.name,
-        "plant": scenario.plant_kind,
+        "plant": scenario.plant.kind,
         "controller": endpoint.client_name or "unknown",
         "seed": int(seed),
         "dt": float(dt),
@@ -284,8 +287,8 @@ def run_vehicle(
         "plant_warning": plant.warning or "",
         "plant_failed": bool(info.get("plant_failed", False)),
         "state_indices": list(scenario.controller_model().state_indices),
-        "told_output_bounds": [scenario.output_bounds.low, scenario.output_bounds.high],
-        "told_input_bounds": [scenario.input_bounds.low, scenario.input_bounds.high],
+        "told_output_bounds": [told_o.low, told_o.high],
+        "told_input_bounds": [told_i.low, told_i.high],
     }
     transport = _transport_frame(last, late_ns, sent_ns, ledger)
     metrics = transport_metrics(transport, endpoint, config, info)

@@ -94,7 +94,7 @@ def vehicle_to_directory(
         "scenario": scenario.name,
         "controller": controller,
         "seed": int(seed),
-        "plant": scenario.plant_kind,
+        "plant": scenario.plant.kind,
     }
     if controller_name:  # a cloud started here, by reference; an outside cloud has only a name
         metrics["controller_ref"] = controller_name
