@@ -43,6 +43,7 @@ from controllers.registry import ControllerReferenceError, construct, parse_refe
 from testbed.config import Scenario, load_scenario
 from testbed.errors import BadInput
 from testbed.sim.loop import RunLog, run_closed_loop
+from testbed.tables import text_table
 
 __all__ = ["CHECKS", "CheckResult", "ContractReport", "check_controller"]
 
@@ -113,10 +114,10 @@ class ContractReport:
 
     def text(self) -> str:
         """The report as printed by ``testbed check-controller``."""
-        width = max(len(n) for n in CHECKS)
+        rows = [(c.status.upper(), c.name, c.detail) for c in self.checks]
         lines = [f"{self.controller} on {self.scenario} (linear plant)"]
-        for c in self.checks:
-            lines.append(f"  {c.status.upper():4s}  {c.name.ljust(width)}  {c.detail}".rstrip())
+        if rows:
+            lines.append(text_table(rows, align="lll", indent="  "))
         if self.ok:
             lines.append(f"all {len(self.checks)} checks passed")
         else:

@@ -16,14 +16,16 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 
-# What each stage may import besides itself, third-party packages, ``testbed.errors`` and
-# ``testbed.outputs`` (where results are written: every stage that writes files uses it).
+# What each stage may import besides itself, third-party packages, ``testbed.errors``,
+# ``testbed.outputs`` (where results are written: every stage that writes files uses it) and
+# ``testbed.tables`` (the tables printed and written: every stage that shows one uses it).
 # ``config.params`` is the parameter sets, below the plant; ``config`` the scenario, above it.
 ALLOWED: dict[str, set[str]] = {
     "controllers": set(),
     "testbed": set(),
     "errors": set(),
     "outputs": set(),
+    "tables": set(),
     "config.params": set(),
     "plant": {"config.params"},
     "network": set(),
@@ -90,7 +92,8 @@ def violations(root: Path = ROOT) -> list[str]:
         own = stage(module)
         for target in project_imports(file):
             other = stage(target)
-            if target.startswith(("testbed.errors", "testbed.outputs")) and own != "controllers":
+            shared = ("testbed.errors", "testbed.outputs", "testbed.tables")
+            if target.startswith(shared) and own != "controllers":
                 continue
             excepted = any(rel == f and f"{target}.".startswith(f"{m}.") for f, m in EXCEPTIONS)
             if other == own or excepted:

@@ -29,6 +29,7 @@ import pandas as pd
 
 from testbed.errors import BadInput
 from testbed.outputs import write_file, write_text
+from testbed.tables import markdown_table
 
 # (experiment, scenario, controllers) — the paper's two experiments.
 EXPERIMENTS: tuple[tuple[str, str, tuple[str, ...]], ...] = (
@@ -227,17 +228,14 @@ def evaluate_claims(summary: pd.DataFrame) -> list[Claim]:
 
 
 def _setup_table(scenarios: Sequence) -> str:
-    lines = [
-        "| scenario | plant | vehicle | speed | d^O [steps] | d^I [steps] | path | duration |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
+    rows = []
     for sc in scenarios:
         s = sc.summary()
-        lines.append(
-            f"| {s['name']} | {s['plant']} | {s['vehicle']} | {s['speed']} | {s['d_O']} | "
-            f"{s['d_I']} | {s['path']} | {sc.duration:g} s |"
-        )
-    return "\n".join(lines)
+        rows.append((s["name"], s["plant"], s["vehicle"], s["speed"], s["d_O"], s["d_I"],
+                     s["path"], f"{sc.duration:g} s"))  # fmt: skip
+    header = ("scenario", "plant", "vehicle", "speed", "d^O [steps]", "d^I [steps]", "path",
+              "duration")  # fmt: skip
+    return markdown_table(rows, header).rstrip("\n")
 
 
 def markdown(

@@ -12,6 +12,7 @@ from pathlib import Path
 from testbed.bench.core import BenchRow
 from testbed.errors import BadInput
 from testbed.outputs import check_out_file, write_text
+from testbed.tables import text_table
 
 __all__ = ["register", "run"]
 
@@ -50,19 +51,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _format(rows: list[BenchRow]) -> str:
-    head = ("figure", "value", "target", "ok", "how")
-    table = [head]
+    body = []
     for r in rows:
         ok = "" if r.ok is None else ("yes" if r.ok else "NO")
-        table.append((r.name, f"{r.value:.4g} {r.unit}", r.target, ok, r.how))
-    widths = [max(len(row[i]) for row in table) for i in range(4)]
-    lines = []
-    for j, row in enumerate(table):
-        cells = [row[i].ljust(widths[i]) for i in range(4)] + [row[4]]
-        lines.append("  ".join(cells).rstrip())
-        if j == 0:
-            lines.append("  ".join("-" * w for w in widths) + "  ---")
-    return "\n".join(lines)
+        body.append((r.name, f"{r.value:.4g} {r.unit}", r.target, ok, r.how))
+    return text_table(body, header=("figure", "value", "target", "ok", "how"))
 
 
 def run(args: argparse.Namespace) -> int:

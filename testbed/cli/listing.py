@@ -6,6 +6,7 @@ import argparse
 
 from controllers.factory import CONTROLLER_NAMES
 from controllers.registry import ENTRY_POINT_GROUP, registered_controllers
+from testbed.tables import text_table
 
 __all__ = ["register", "run"]
 
@@ -29,33 +30,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _table(rows: list[tuple[str, ...]]) -> str:
-    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
-    lines = []
-    for j, r in enumerate(rows):
-        lines.append("  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip())
-        if j == 0:
-            lines.append("  ".join("-" * w for w in widths))
-    return "\n".join(lines)
-
-
 def run(args: argparse.Namespace) -> int:
     """Print the lists."""
     from testbed.config import load_scenario, shipped_scenarios
     from testbed.config.params import GAINS_DIR, VEHICLES_DIR, load_gains, load_vehicle
 
-    rows: list[tuple[str, ...]] = [
-        (
-            "scenario",
-            "plant",
-            "vehicle",
-            "speed",
-            "path",
-            "d_O [steps]",
-            "d_I [steps]",
-            "controllers",
-        )
-    ]
+    head = ("scenario", "plant", "vehicle", "speed", "path", "d_O [steps]", "d_I [steps]",
+            "controllers")  # fmt: skip
+    rows: list[tuple[str, ...]] = []
     for name in shipped_scenarios():
         s = load_scenario(name).summary()
         rows.append(
@@ -71,34 +53,35 @@ def run(args: argparse.Namespace) -> int:
             )
         )
     print("Scenarios (testbed/config/scenarios/):")
-    print(_table(rows))
+    print(text_table(rows, header=head))
     print()
     print("Controllers:")
-    crows: list[tuple[str, ...]] = [("controller", "from", "what")]
-    crows += [(c, "built-in", _CONTROLLER_HELP.get(c, "")) for c in CONTROLLER_NAMES]
+    crows: list[tuple[str, ...]] = [
+        (c, "built-in", _CONTROLLER_HELP.get(c, "")) for c in CONTROLLER_NAMES
+    ]
     for r in registered_controllers():
         shadowed = " (hidden by the built-in of that name)" if r.name in CONTROLLER_NAMES else ""
         crows.append((r.name, r.distribution or "?", f"{r.value}{shadowed}"))
-    print(_table(crows))
+    print(text_table(crows, header=("controller", "from", "what")))
     print(
         f"Also: package.module:Class or path/to/file.py:Class; installed packages register "
         f"names under the entry-point group {ENTRY_POINT_GROUP} (docs/extending.md)."
     )
     print()
-    vrows: list[tuple[str, ...]] = [
-        ("vehicle set", "m [kg]", "l_f+l_r [m]", "v [m/s]", "description")
-    ]
+    vrows: list[tuple[str, ...]] = []
     for p in sorted(VEHICLES_DIR.glob("*.toml")):
         v = load_vehicle(p)
         lat = v.lateral
         vrows.append((p.stem, f"{lat.m:g}", f"{lat.wheelbase:g}", f"{lat.v:g}", v.description))
     print("Vehicle sets (assets/vehicles/):")
-    print(_table(vrows))
+    print(
+        text_table(vrows, header=("vehicle set", "m [kg]", "l_f+l_r [m]", "v [m/s]", "description"))
+    )
     print()
-    grows: list[tuple[str, ...]] = [("gain set", "states", "file")]
+    grows: list[tuple[str, ...]] = []
     for p in sorted(GAINS_DIR.glob("*.toml")):
         g = load_gains(p)
         grows.append((p.stem, str(g.n_states), str(p.relative_to(GAINS_DIR.parent.parent))))
     print("Gain sets (assets/gains/):")
-    print(_table(grows))
+    print(text_table(grows, header=("gain set", "states", "file")))
     return 0

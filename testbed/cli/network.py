@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from testbed.errors import BadInput
+from testbed.tables import text_table
 
 __all__ = ["register", "run_fit", "run_stats", "series_of"]
 
@@ -144,10 +145,8 @@ def run_stats(args: argparse.Namespace) -> int:
     table = pd.DataFrame(rows)
     table.to_csv(out / "stats.csv", index_label="statistic")
     keys = list(next(iter(rows.values())))
-    width = max(len(k) for k in keys)
-    print(f"{'':<{width}}  " + "  ".join(f"{k:>12}" for k in rows))
-    for key in keys:
-        print(f"{key:<{width}}  " + "  ".join(f"{_fmt(key, r[key]):>12}" for r in rows.values()))
+    cells = [[key, *(_fmt(key, r[key]) for r in rows.values())] for key in keys]
+    print(text_table(cells, header=["", *rows], rule=False))
     for k, (t, d) in series.items():
         plot(
             t, d, f"{name}: {k}" + (" (synthetic)" if "synthetic" in name else ""), out / f"{k}.png"

@@ -19,6 +19,7 @@ from typing import Any
 
 from controllers.factory import CONTROLLER_NAMES
 from testbed.cli import options
+from testbed.tables import text_table
 
 __all__ = ["register", "run"]
 
@@ -104,9 +105,7 @@ def format_metrics(metrics: dict[str, Any]) -> str:
         value = metrics[key]
         text = "-" if value is None else fmt.format(value)
         rows.append((key, text, unit))
-    width = max(len(r[0]) for r in rows)
-    vwidth = max(len(r[1]) for r in rows)
-    return "\n".join(f"{k.ljust(width)}  {v.rjust(vwidth)} {u}".rstrip() for k, v, u in rows)
+    return text_table(rows, align="lrl")
 
 
 def run(args: argparse.Namespace) -> int:

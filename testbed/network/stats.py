@@ -22,6 +22,7 @@ from scipy import special, stats
 from testbed.errors import BadInput
 from testbed.network import delays as dm
 from testbed.network.loss import burst_lengths
+from testbed.tables import text_table
 
 __all__ = ["Fit", "fit_delays", "fit_loss", "fit_snippet", "plot", "summarize"]
 
@@ -233,10 +234,13 @@ def fit_snippet(delay: np.ndarray, source: str, fits: list[Fit], direction: str 
     rho = score_lag1(delay, best)
     lines = [
         f"# testbed network fit {source}: maximum-likelihood fits ranked by AIC (best first).",
-        "# kind        AIC           KS distance",
+        text_table(
+            [(f.kind, f"{f.aic:.6g}", f"{f.ks:.4f}") for f in fits],
+            header=("kind", "AIC", "KS distance"),
+            rule=False,
+            indent="#   ",
+        ),
     ]
-    for f in fits:
-        lines.append(f"#   {f.kind:<10} {f.aic:<13.6g} {f.ks:.4f}")
     lines.append(f"# lag-1 autocorrelation of the best fit's normal scores: {rho:.3f}")
     lines.append(f"[network.{direction}]")
     delay_table = _rounded(best.model)

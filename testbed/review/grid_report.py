@@ -20,6 +20,7 @@ import numpy as np
 import pandas as pd
 
 from testbed.review.report import colour, save_figure
+from testbed.tables import markdown_table
 
 __all__ = ["GRID_METRICS", "grid_frame", "grid_table", "write_grid_report"]
 
@@ -57,12 +58,11 @@ def grid_table(frame: pd.DataFrame, keys: Sequence[str]) -> pd.DataFrame:
 
 
 def _markdown(table: pd.DataFrame) -> str:
-    cols = list(table.columns)
-    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-    for r in table.itertuples(index=False):
-        cells = [f"{v:.4g}" if isinstance(v, float) else str(v) for v in r]
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+    rows = [
+        [f"{v:.4g}" if isinstance(v, float) else str(v) for v in r]
+        for r in table.itertuples(index=False)
+    ]
+    return markdown_table(rows, list(table.columns))
 
 
 def _positions(values: list[Any]) -> tuple[np.ndarray, list[str] | None]:

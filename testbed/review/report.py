@@ -25,6 +25,7 @@ from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
 from testbed.outputs import write_file
 from testbed.plant.road import ReferencePath
+from testbed.tables import markdown_table, text_table
 
 __all__ = [
     "CONTROLLER_COLOURS",
@@ -139,37 +140,31 @@ def summary_table(summary: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def table_markdown(table: pd.DataFrame) -> str:
-    """The summary table of :func:`summary_table` as a GitHub markdown table."""
-    header = (
-        "| scenario | controller | runs | failed | diverged | mean abs y_L median [m] | "
-        "IQR [m] | mean abs psi_L median [rad] | IQR [rad] |"
-    )
-    lines = [header, "|" + "---|" * 9]
+def _summary_rows(table: pd.DataFrame, missing: str) -> list[tuple[object, ...]]:
+    """The cells of :func:`summary_table`'s rows; a metric without runs is ``missing``."""
 
     def num(x: float) -> str:
-        return "–" if not np.isfinite(x) else f"{x:.4f}"
+        return missing if not np.isfinite(x) else f"{x:.4f}"
 
-    for r in table.itertuples(index=False):
-        lines.append(
-            f"| {r.scenario} | {r.controller} | {r.runs} | {r.failed} | {r.diverged} | "
-            f"{num(r.y_L_median)} | {num(r.y_L_iqr)} | {num(r.psi_L_median)} | "
-            f"{num(r.psi_L_iqr)} |"
-        )
-    return "\n".join(lines) + "\n"
+    return [
+        (r.scenario, r.controller, r.runs, r.failed, r.diverged, num(r.y_L_median),
+         num(r.y_L_iqr), num(r.psi_L_median), num(r.psi_L_iqr))
+        for r in table.itertuples(index=False)
+    ]  # fmt: skip
+
+
+def table_markdown(table: pd.DataFrame) -> str:
+    """The summary table of :func:`summary_table` as a GitHub markdown table."""
+    header = ("scenario", "controller", "runs", "failed", "diverged", "mean abs y_L median [m]",
+              "IQR [m]", "mean abs psi_L median [rad]", "IQR [rad]")  # fmt: skip
+    return markdown_table(_summary_rows(table, "–"), header)
 
 
 def table_text(table: pd.DataFrame) -> str:
     """The summary table as aligned plain text, for the terminal."""
-    shown = table.rename(
-        columns={
-            "y_L_median": "|y_L| med [m]",
-            "y_L_iqr": "IQR [m]",
-            "psi_L_median": "|psi_L| med [rad]",
-            "psi_L_iqr": "IQR [rad]",
-        }
-    )
-    return shown.to_string(index=False, float_format=lambda x: f"{x:.4f}")
+    header = ("scenario", "controller", "runs", "failed", "diverged", "|y_L| med [m]", "IQR [m]",
+              "|psi_L| med [rad]", "IQR [rad]")  # fmt: skip
+    return text_table(_summary_rows(table, "NaN"), header, rule=False)
 
 
 FIGURE_FORMATS = ("png", "pdf", "svg")

@@ -11,6 +11,7 @@ import numpy as np
 
 from testbed.analysis.identification.fit import UNITS, FitResult
 from testbed.config.params import LateralParams, VehicleParams
+from testbed.tables import text_table
 
 __all__ = [
     "LATERAL_COMMENTS",
@@ -77,28 +78,25 @@ def parameter_set_toml(
 def estimates_table(fit: FitResult, reference: dict[str, float] | None = None) -> str:
     """A plain-text table: parameter, estimate, std, 95 % interval, start, reference."""
     lo, hi = fit.ci95
-    width = max(13, *(len(f"{n} [{UNITS[n]}]") + 1 for n in fit.names))
-    head = f"{'parameter':<{width}}{'estimate':>13}{'std':>11}{'95 % interval':>29}{'start':>13}"
+    header = ["parameter", "estimate", "std", "95 % interval", "start"]
     if reference:
-        head += f"{'reference':>13}{'error':>9}"
-    rows = [head, "-" * len(head)]
+        header += ["reference", "error"]
+    rows = []
     for i, name in enumerate(fit.names):
         interval = (
             f"[{lo[i]:.5g}, {hi[i]:.5g}]" if math.isfinite(fit.std[i]) else "not identifiable"
         )
-        row = (
-            f"{name + ' [' + UNITS[name] + ']':<{width}}{fit.estimate[i]:>13.6g}{fit.std[i]:>11.3g}"
-            f"{interval:>29}{fit.initial[i]:>13.6g}"
-        )
+        row = [f"{name} [{UNITS[name]}]", f"{fit.estimate[i]:.6g}", f"{fit.std[i]:.3g}", interval,
+               f"{fit.initial[i]:.6g}"]  # fmt: skip
         if reference:
             ref = reference.get(name)
             if ref is None:
-                row += f"{'':>13}{'':>9}"
+                row += ["", ""]
             else:
                 err = (fit.estimate[i] / ref - 1) * 100 if ref else math.nan
-                row += f"{ref:>13.6g}{err:>8.2f}%"
+                row += [f"{ref:.6g}", f"{err:.2f}%"]
         rows.append(row)
-    return "\n".join(rows)
+    return text_table(rows, header, align="l" + "r" * (len(header) - 1))
 
 
 def quality_table(
