@@ -17,9 +17,10 @@ from testbed.analysis.identification.data import DriveLog, load_log, write_log
 from testbed.analysis.identification.excite import Excitation, mujoco_logs
 from testbed.analysis.identification.fit import FitOptions, fit
 from testbed.analysis.identification.model import ModelParams, RollParams, _continuous, simulate
+from testbed.analysis.identification.report import write_outputs
+from testbed.analysis.identification.run import identify
 from testbed.analysis.identification.validate import multistep_prediction
 from testbed.cli import main as cli_main
-from testbed.cli.identify import identify, write_outputs
 from testbed.config.params import load_vehicle
 from testbed.plant.base import DEFAULT_NOISE_STD
 from testbed.plant.lateral_model import LateralModel, continuous_matrices

@@ -28,14 +28,10 @@ parameter set a scenario can name as ``[controller] model``), ``identification.j
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
-from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
-
-import numpy as np
 
 from testbed.analysis.identification.data import (
     OPTIONAL_COLUMNS,
@@ -43,301 +39,21 @@ from testbed.analysis.identification.data import (
     UNITS,
     DriveLog,
     load_log,
-    write_log,
 )
 from testbed.analysis.identification.excite import Excitation, mujoco_logs
-from testbed.analysis.identification.fit import FREE_PARAMETERS, OUTPUTS, FitOptions, FitResult, fit
-from testbed.analysis.identification.model import HOLDS, ModelParams, RollParams, simulate
-from testbed.analysis.identification.report import (
-    estimates_table,
-    parameter_set_toml,
-    plot_fit,
-    plot_prediction,
-    quality_table,
-)
-from testbed.analysis.identification.validate import (
-    CONTROL_PERIOD,
-    DEFAULT_HORIZON,
-    Prediction,
-    multistep_prediction,
-)
-from testbed.analysis.identification.verdict import Verdict, judge
+from testbed.analysis.identification.fit import FREE_PARAMETERS, OUTPUTS, FitOptions
+from testbed.analysis.identification.model import HOLDS
+from testbed.analysis.identification.report import report_text, write_outputs
+from testbed.analysis.identification.run import MODELS, identify, model_params
+from testbed.analysis.identification.validate import CONTROL_PERIOD, DEFAULT_HORIZON
 from testbed.cli.options import float_in
-from testbed.config.params import VehicleParams, load_vehicle
+from testbed.config.params import load_vehicle
 from testbed.config.schema import SPEED_MAX
 from testbed.errors import BadInput
-from testbed.outputs import atomic_dir, check_out_dir, default_dir
+from testbed.outputs import check_out_dir, default_dir
 from testbed.plant.base import SensorNoise
 
 __all__ = ["main", "register", "run"]
-MODELS = ("single-track", "roll")
-
-
-def model_params(base: VehicleParams, model: str, relaxation: float = 0.0) -> ModelParams:
-    """The fitted model's starting point: the set's lateral values, and its roll for ``roll``.
-
-    Raises:
-        ValueError: for an unknown model, or a ``[body]`` whose roll cannot be derived.
-    """
-    if model not in MODELS:
-        raise BadInput(f"--model: got {model!r}; allowed: {', '.join(MODELS)}")
-    roll = None
-    if model == "roll":
-        try:
-            roll = RollParams.from_vehicle(base)
-        except ValueError as exc:
-            raise BadInput(f"--model roll: {base.name}: {exc}") from None
-    return ModelParams(base.lateral, relaxation=relaxation, roll=roll)
-
-
-@dataclass(frozen=True)
-class Identification:
-    """Everything an identification produced.
-
-    Attributes:
-        vehicle: the identified parameter set (lateral estimates, the rest from the base).
-        base: the base parameter set.
-        fit: the least-squares result.
-        verdict: whether the set may be used (identified / at a bound / not identifiable).
-        estimation: the log fitted.
-        validation: the held-out log.
-        prediction: multi-step prediction on the held-out log, ``identified`` and ``base``.
-        sim_nrmse: output-error NRMSE per channel on the held-out log, identified and base.
-        meta: source description (MuJoCo settings, or the log's file).
-    """
-
-    vehicle: VehicleParams
-    base: VehicleParams
-    fit: FitResult
-    verdict: Verdict
-    estimation: DriveLog
-    validation: DriveLog
-    prediction: dict[str, Prediction]
-    sim_nrmse: dict[str, dict[str, float]]
-    meta: dict[str, Any] = field(default_factory=dict)
-
-    def reference(self) -> dict[str, float]:
-        """The base set's values of the free lateral parameters (the tyre model's, for MuJoCo)."""
-        lat = self.base.lateral
-        return {n: getattr(lat, n) for n in ("c_f", "c_r", "I_z") if n in self.fit.names}
-
-    def as_dict(self) -> dict[str, Any]:
-        """JSON-ready summary."""
-        lo, hi = self.fit.ci95
-        f = self.fit
-        return {
-            "base": self.base.name,
-            "identified": self.vehicle.name,
-            "verdict": self.verdict.as_dict(),
-            "meta": self.meta,
-            "estimates": {
-                n: {
-                    "value": float(f.estimate[i]),
-                    "std": float(f.std[i]),
-                    "ci95": [float(lo[i]), float(hi[i])],
-                    "start": float(f.initial[i]),
-                    "reference": self.reference().get(n),
-                }
-                for i, n in enumerate(f.names)
-            },
-            "correlation": np.nan_to_num(f.correlation).tolist(),
-            "fit": {
-                "outputs": list(f.outputs),
-                "nrmse": f.nrmse,
-                "residual_std": f.residual_std,
-                "residual_lag1_autocorrelation": f.whiteness,
-                "condition": f.condition,
-                "n_samples": f.n_samples,
-                "nfev": f.nfev,
-                "success": f.success,
-                "message": f.message,
-                "initial_state": f.x0.tolist(),
-            },
-            "validation": {
-                "simulation_nrmse": self.sim_nrmse,
-                "prediction": {k: p.as_dict() for k, p in self.prediction.items()},
-            },
-        }
-
-
-def _sim_channels(
-    params: ModelParams, log: DriveLog, x0: np.ndarray, hold: str = "foh"
-) -> dict[str, np.ndarray]:
-    resp = simulate(params, log, x0=x0, n_states=2, hold=hold)
-    return {"beta": resp.states[:, 0], "r": resp.states[:, 1], "ay": resp.ay}
-
-
-def _nrmse(sim: dict[str, np.ndarray], log: DriveLog) -> dict[str, float]:
-    out = {}
-    for c in OUTPUTS:
-        meas = getattr(log, c)
-        if meas is not None:
-            out[c] = float(np.sqrt(np.mean((sim[c] - meas) ** 2)) / max(np.std(meas), 1e-300))
-    return out
-
-
-def identify(
-    estimation: DriveLog,
-    validation: DriveLog,
-    base: VehicleParams,
-    options: FitOptions | None = None,
-    relaxation: float = 0.0,
-    hold: str = "foh",
-    horizon: int = DEFAULT_HORIZON,
-    control_period: float = CONTROL_PERIOD,
-    name: str | None = None,
-    meta: dict[str, Any] | None = None,
-    model: str = "single-track",
-) -> Identification:
-    """Fit on one log, validate on another.
-
-    Args:
-        estimation: the log to fit.
-        validation: the held-out log.
-        base: the parameter set to start from and to copy the fixed values of.
-        options: what to fit.
-        relaxation: tyre relaxation length σ [m] of the fitted model (0: the paper's model).
-        hold: δ between samples, ``foh`` or ``zoh``.
-        horizon: prediction horizon [steps of control_period].
-        control_period: the controllers' T_c [s].
-        name: name of the identified set; ``<base>-identified`` when None.
-        meta: description of the source, stored with the result.
-        model: the fitted model, ``single-track`` (the paper's) or ``roll`` (with body roll, its
-            parameters from ``base.body``); the identified set is the paper's model either way.
-
-    Returns:
-        The identified set with its fit and validation.
-    """
-    if hold not in HOLDS:
-        raise BadInput(f"hold: must be one of {', '.join(HOLDS)}, got {hold!r}")
-    base_model = model_params(base, model, relaxation)
-    options = replace(options or FitOptions(), hold=hold)
-    result = fit(estimation, base_model, options)
-    verdict = judge(result, estimation)
-    speed = float(np.mean(estimation.v))
-    lateral = replace(
-        base.lateral,
-        v=round(speed, 3),
-        **{n: float(result.value(n)) for n in ("c_f", "c_r", "I_z") if n in result.names},
-    )
-    vehicle = replace(
-        base,
-        name=name or f"{base.name}-identified",
-        lateral=lateral,
-        description=(
-            f"{base.description} Lateral stiffnesses identified by `testbed identify` at "
-            f"{speed:.3g} m/s from {estimation.source}. {verdict.line()}."
-        ).strip(),
-    )
-    # The held-out response of both sets, from the identified initial state estimate.
-    x0_val = np.array([validation.beta[0] if validation.beta is not None else 0.0, validation.r[0]])
-    sims = {
-        "identified": _sim_channels(result.params, validation, x0_val),
-        "base": _sim_channels(base_model, validation, x0_val),
-    }
-    prediction = {}
-    for label, params, sim in (
-        ("identified", result.params.lateral, sims["identified"]),
-        ("base", base.lateral, sims["base"]),
-    ):
-        beta_est = None if validation.beta is not None else sim["beta"]
-        prediction[label] = multistep_prediction(
-            validation, params, horizon, control_period, beta_est
-        )
-    return Identification(
-        vehicle=vehicle,
-        base=base,
-        fit=result,
-        verdict=verdict,
-        estimation=estimation,
-        validation=validation,
-        prediction=prediction,
-        sim_nrmse={k: _nrmse(s, validation) for k, s in sims.items()},
-        meta=dict(meta or {})
-        | {
-            "relaxation": relaxation,
-            "hold": hold,
-            "model": model,
-            "roll": asdict(base_model.roll) if base_model.roll is not None else None,
-        },
-    )
-
-
-def write_outputs(result: Identification, out: Path, plots: bool = True) -> Path:
-    """Write the result into ``out`` (created whole: a temp dir renamed at the end)."""
-    out = check_out_dir(out)
-    with atomic_dir(out) as tmp:
-        header = [
-            result.verdict.line(),
-            f"Identified by `testbed identify` from {result.estimation.source}",
-            f"validated on {result.validation.source}; see identification.json beside it.",
-        ]
-        (tmp / "identified.toml").write_text(parameter_set_toml(result.vehicle, result.fit, header))
-        (tmp / "identification.json").write_text(json.dumps(result.as_dict(), indent=2) + "\n")
-        (tmp / "report.txt").write_text(report_text(result) + "\n")
-        write_log(result.estimation, tmp / "estimation.csv")
-        write_log(result.validation, tmp / "validation.csv")
-        if plots:
-            x0 = np.array(
-                [
-                    result.validation.beta[0] if result.validation.beta is not None else 0.0,
-                    result.validation.r[0],
-                ]
-            )
-            base_model = model_params(
-                result.base,
-                result.meta.get("model", "single-track"),
-                result.fit.params.relaxation,
-            )
-            sims = {
-                "estimation": _sim_channels(result.fit.params, result.estimation, result.fit.x0),
-                "held-out": _sim_channels(result.fit.params, result.validation, x0),
-            }
-            for label, lg, xx in (
-                ("estimation", result.estimation, result.fit.x0),
-                ("held-out", result.validation, x0),
-            ):
-                for c, s in _sim_channels(base_model, lg, xx).items():
-                    sims[label][f"{c}_base"] = s
-            plot_fit(
-                tmp / "fit.png",
-                {"estimation": result.estimation, "held-out": result.validation},
-                sims,
-                f"{result.vehicle.name}: measured vs linear model",
-            )
-            plot_prediction(
-                tmp / "prediction.png",
-                result.prediction,
-                f"{result.vehicle.name}: held-out multi-step prediction error",
-            )
-    return out
-
-
-def report_text(result: Identification) -> str:
-    """The printed table of estimates, intervals and fit quality."""
-    f = result.fit
-    lines = [
-        f"identified {result.vehicle.name} from {result.estimation.source} "
-        f"({f.n_samples} samples, {result.estimation.duration:.1f} s, "
-        f"mean speed {np.mean(result.estimation.v):.3g} m/s); "
-        f"fitted outputs: {', '.join(f.outputs)}; "
-        f"tyre relaxation length in the model {result.fit.params.relaxation:g} m; "
-        f"model {_model_label(result.fit.params)}",
-        estimates_table(f, result.reference()),
-        quality_table(f, result.prediction, result.sim_nrmse),
-        result.verdict.line(),
-    ]
-    return "\n".join(lines)
-
-
-def _model_label(params: ModelParams) -> str:
-    roll = params.roll
-    if roll is None:
-        return "single-track"
-    return (
-        f"roll (h {roll.height:g} m, I_g {roll.inertia:.4g} kg m^2, K_phi {roll.stiffness:.4g} "
-        f"N m/rad, C_phi {roll.damping:.4g} N m s/rad)"
-    )
 
 
 def _parse_list(text: str, allowed: tuple[str, ...], flag: str) -> tuple[str, ...]:

@@ -9,7 +9,8 @@ Modules:
 * :mod:`.fit` — least squares on that response, confidence intervals;
 * :mod:`.validate` — multi-step prediction error over the delay horizon;
 * :mod:`.excite` — excitation signals and logs from the MuJoCo plant;
-* :mod:`.report` — the TOML parameter set, the table and the plots.
+* :mod:`.run` — one identification: fit on one log, validate on another (:func:`.run.identify`);
+* :mod:`.report` — the TOML parameter set, the table and the plots, the output directory.
 """
 
 __all__: list[str] = []

@@ -1,7 +1,13 @@
-"""Outputs of an identification: the TOML parameter set, the printed table, the plots."""
+"""Outputs of an identification: the TOML parameter set, the printed table, the plots.
+
+:func:`write_outputs` writes them all into an output directory (``identified.toml``,
+``identification.json``, ``report.txt``, the logs used, ``fit.png``, ``prediction.png``);
+:func:`report_text` is what ``testbed identify`` prints.
+"""
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import fields
 from pathlib import Path
@@ -9,8 +15,12 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from testbed.analysis.identification.data import write_log
 from testbed.analysis.identification.fit import UNITS, FitResult
+from testbed.analysis.identification.model import ModelParams
+from testbed.analysis.identification.run import Identification, model_params, sim_channels
 from testbed.config.params import LateralParams, VehicleParams
+from testbed.outputs import atomic_dir, check_out_dir
 from testbed.tables import text_table
 
 __all__ = [
@@ -20,6 +30,8 @@ __all__ = [
     "plot_fit",
     "plot_prediction",
     "quality_table",
+    "report_text",
+    "write_outputs",
 ]
 
 if TYPE_CHECKING:
@@ -197,3 +209,80 @@ def plot_prediction(path: Path, predictions: dict[str, Prediction], title: str) 
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def write_outputs(result: Identification, out: Path, plots: bool = True) -> Path:
+    """Write the result into ``out`` (created whole: a temp dir renamed at the end)."""
+    out = check_out_dir(out)
+    with atomic_dir(out) as tmp:
+        header = [
+            result.verdict.line(),
+            f"Identified by `testbed identify` from {result.estimation.source}",
+            f"validated on {result.validation.source}; see identification.json beside it.",
+        ]
+        (tmp / "identified.toml").write_text(parameter_set_toml(result.vehicle, result.fit, header))
+        (tmp / "identification.json").write_text(json.dumps(result.as_dict(), indent=2) + "\n")
+        (tmp / "report.txt").write_text(report_text(result) + "\n")
+        write_log(result.estimation, tmp / "estimation.csv")
+        write_log(result.validation, tmp / "validation.csv")
+        if plots:
+            x0 = np.array(
+                [
+                    result.validation.beta[0] if result.validation.beta is not None else 0.0,
+                    result.validation.r[0],
+                ]
+            )
+            base_model = model_params(
+                result.base,
+                result.meta.get("model", "single-track"),
+                result.fit.params.relaxation,
+            )
+            sims = {
+                "estimation": sim_channels(result.fit.params, result.estimation, result.fit.x0),
+                "held-out": sim_channels(result.fit.params, result.validation, x0),
+            }
+            for label, lg, xx in (
+                ("estimation", result.estimation, result.fit.x0),
+                ("held-out", result.validation, x0),
+            ):
+                for c, s in sim_channels(base_model, lg, xx).items():
+                    sims[label][f"{c}_base"] = s
+            plot_fit(
+                tmp / "fit.png",
+                {"estimation": result.estimation, "held-out": result.validation},
+                sims,
+                f"{result.vehicle.name}: measured vs linear model",
+            )
+            plot_prediction(
+                tmp / "prediction.png",
+                result.prediction,
+                f"{result.vehicle.name}: held-out multi-step prediction error",
+            )
+    return out
+
+
+def report_text(result: Identification) -> str:
+    """The printed table of estimates, intervals and fit quality."""
+    f = result.fit
+    lines = [
+        f"identified {result.vehicle.name} from {result.estimation.source} "
+        f"({f.n_samples} samples, {result.estimation.duration:.1f} s, "
+        f"mean speed {np.mean(result.estimation.v):.3g} m/s); "
+        f"fitted outputs: {', '.join(f.outputs)}; "
+        f"tyre relaxation length in the model {result.fit.params.relaxation:g} m; "
+        f"model {_model_label(result.fit.params)}",
+        estimates_table(f, result.reference()),
+        quality_table(f, result.prediction, result.sim_nrmse),
+        result.verdict.line(),
+    ]
+    return "\n".join(lines)
+
+
+def _model_label(params: ModelParams) -> str:
+    roll = params.roll
+    if roll is None:
+        return "single-track"
+    return (
+        f"roll (h {roll.height:g} m, I_g {roll.inertia:.4g} kg m^2, K_phi {roll.stiffness:.4g} "
+        f"N m/rad, C_phi {roll.damping:.4g} N m s/rad)"
+    )
