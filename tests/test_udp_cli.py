@@ -32,6 +32,32 @@ def test_bad_input_names_the_option(argv, names, capsys, tmp_path):
     assert not (tmp_path / "r").exists()
 
 
+@pytest.mark.parametrize(
+    ("argv", "names"),
+    [
+        (["vehicle", "paper-sim", "--seed", "-1"], "--seed"),
+        (["vehicle", "paper-sim", "--duration", "0"], "--duration"),
+        (["vehicle", "paper-sim", "--rerun", "some"], "--rerun"),
+        (["cloud", "paper-sim", "--connect", "127.0.0.1:1", "--connect-timeout", "0"], "--connect"),
+    ],
+)
+def test_the_shared_options_are_bounded_as_in_run(argv, names, capsys):
+    assert main(argv) == 2
+    last = capsys.readouterr().err.strip().splitlines()[-1]
+    assert f"argument {names}" in last, last
+
+
+@pytest.mark.parametrize(
+    ("argv", "rerun"),
+    [([], "all"), (["--rerun", "first"], "first"), (["--no-rerun"], "none")],
+)
+def test_the_vehicle_takes_the_recording_options_of_run(argv, rerun):
+    from testbed.cli import build_parser
+
+    for command in (["vehicle", "paper-sim"], ["run", "paper-sim", "--transport", "udp"]):
+        assert build_parser().parse_args([*command, *argv]).rerun == rerun
+
+
 def test_a_busy_port_is_bad_input(capsys, tmp_path):
     import socket
 

@@ -15,7 +15,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from controllers.factory import CONTROLLER_NAMES
+from testbed.cli import options
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -29,21 +29,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("scenario", metavar="SCENARIO", help="shipped scenario name or TOML path")
-    p.add_argument(
-        "--controller",
-        "-c",
-        metavar="NAME",
-        default=None,
-        help=f"one of {', '.join(CONTROLLER_NAMES)} (default: the scenario's first)",
-    )
+    options.add_controller(p)
     p.add_argument("--connect", required=True, metavar="HOST:PORT", help="the vehicle's address")
-    p.add_argument(
-        "--connect-timeout",
-        type=float,
-        default=60.0,
-        metavar="S",
-        help="how long to look for the vehicle [s] (default 60)",
-    )
+    options.add_connect_timeout(p)
     p.add_argument(
         "--log", type=Path, default=None, metavar="FILE", help="write the commands sent (CSV)"
     )

@@ -2,9 +2,11 @@
 
 ``--out``, ``--workers``, ``--scheduler``, ``--duration``, ``--seed``, ``--seeds``,
 ``--no-progress`` and the recording options (``--rerun``, ``--no-rerun``) behave the same in
-``run``, ``sweep`` and ``reproduce``. Their numbers are bounded as the same settings are in a
-scenario file (:mod:`testbed.config.schema`), so a value the file would refuse is refused on the
-command line too, at parse time, with exit code 2.
+``run``, ``sweep`` and ``reproduce``; ``--controller``, ``--plant`` and the real-time options
+(``--speedup``, ``--watchdog``, ``--connect-timeout``, …) the same in ``run --transport udp``,
+``vehicle`` and ``cloud``. Their numbers are bounded as the same settings are in a scenario file
+(:mod:`testbed.config.schema`), so a value the file would refuse is refused on the command line
+too, at parse time, with exit code 2.
 """
 
 from __future__ import annotations
@@ -19,11 +21,16 @@ from controllers.factory import CONTROLLER_NAMES
 from testbed.config.schema import DURATION_MAX, SEED_MAX, SEEDS_MAX
 
 __all__ = [
+    "CONNECT_TIMEOUT_MAX",
     "RECORDING_CHOICES",
     "WORKERS_MAX",
+    "add_connect_timeout",
+    "add_controller",
     "add_duration",
     "add_no_progress",
     "add_out",
+    "add_plant",
+    "add_realtime",
     "add_recording",
     "add_scheduler",
     "add_seed",
@@ -32,11 +39,13 @@ __all__ = [
     "controller_list",
     "float_in",
     "int_in",
+    "realtime_config",
     "recording",
     "worker_count",
 ]
 
 WORKERS_MAX = 1024  # local worker processes
+CONNECT_TIMEOUT_MAX = 86400.0  # [s]: a day
 RECORDING_CHOICES = ("all", "first", "none")
 
 
@@ -89,6 +98,26 @@ def controller_list(text: str) -> list[str]:
             "reference (package.module:Class, path/to/file.py:Class, a registered name)"
         )
     return list(dict.fromkeys(names))
+
+
+def add_controller(parser: argparse.ArgumentParser) -> None:
+    """``--controller REF``, ``-c``: one controller by name or reference (default: the first)."""
+    parser.add_argument(
+        "--controller",
+        "-c",
+        metavar="REF",
+        default=None,
+        help=f"one of {', '.join(CONTROLLER_NAMES)}, a name registered by an installed package "
+        "(testbed list), package.module:Class or path/to/file.py:Class (default: the scenario's "
+        "first)",
+    )
+
+
+def add_plant(parser: argparse.ArgumentParser) -> None:
+    """``--plant {linear,mujoco}``: override the scenario's plant kind."""
+    parser.add_argument(
+        "--plant", choices=("linear", "mujoco"), default=None, help="override the plant kind"
+    )
 
 
 def add_out(parser: argparse.ArgumentParser, default_help: str) -> None:
@@ -186,3 +215,81 @@ def add_recording(parser: argparse.ArgumentParser, default: str) -> None:
 def recording(args: argparse.Namespace) -> bool | str:
     """The parsed recording options as :func:`testbed.sim.sweep.run_sweep` takes them."""
     return {"all": True, "first": "first", "none": False}[args.rerun]
+
+
+def add_connect_timeout(parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
+    """``--connect-timeout S``: how long the vehicle or the cloud waits for the other side."""
+    from testbed.sim.realtime import RealtimeConfig
+
+    default = RealtimeConfig().connect_timeout
+    parser.add_argument(
+        "--connect-timeout",
+        type=float_in(0.0, CONNECT_TIMEOUT_MAX),
+        default=default,
+        metavar="S",
+        help=f"how long to wait for the other side, (0, {CONNECT_TIMEOUT_MAX:g}] s "
+        f"(default {default:g})",
+    )
+
+
+def add_realtime(parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
+    """The pacing and watchdog options of ``vehicle`` and ``run --transport udp``."""
+    from testbed.sim.realtime import RealtimeConfig
+
+    d = RealtimeConfig()
+    parser.add_argument(
+        "--speedup", type=float, default=d.speedup, help="run S times faster than real time"
+    )
+    parser.add_argument(
+        "--budget",
+        type=float,
+        default=d.budget,
+        help=f"fraction of a period the vehicle waits for its cycle's command (default {d.budget})",
+    )
+    parser.add_argument(
+        "--watchdog",
+        type=int,
+        default=d.watchdog_periods,
+        metavar="N",
+        help="periods without a valid command after which the link is lost "
+        f"(default {d.watchdog_periods})",
+    )
+    parser.add_argument(
+        "--fallback-rate",
+        type=float,
+        default=d.fallback_rate,
+        metavar="RAD_S",
+        help="rate at which the steering returns to straight once the link is lost "
+        f"(default {d.fallback_rate} rad/s)",
+    )
+    parser.add_argument(
+        "--give-up",
+        type=int,
+        default=d.give_up_periods,
+        metavar="N",
+        help=f"periods of lost link after which the run ends (default {d.give_up_periods})",
+    )
+    parser.add_argument(
+        "--rt-priority",
+        type=int,
+        default=0,
+        metavar="N",
+        help="run the paced cycles under SCHED_FIFO at priority N (1..99; needs root or "
+        "CAP_SYS_NICE); 0: the default scheduler (default)",
+    )
+    add_connect_timeout(parser)
+
+
+def realtime_config(args: argparse.Namespace):
+    """The :class:`testbed.sim.realtime.RealtimeConfig` of the parsed :func:`add_realtime`."""
+    from testbed.sim.realtime import RealtimeConfig
+
+    return RealtimeConfig(
+        speedup=args.speedup,
+        budget=args.budget,
+        watchdog_periods=args.watchdog,
+        fallback_rate=args.fallback_rate,
+        give_up_periods=args.give_up,
+        connect_timeout=args.connect_timeout,
+        rt_priority=args.rt_priority,
+    )

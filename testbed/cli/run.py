@@ -17,7 +17,6 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from controllers.factory import CONTROLLER_NAMES
 from testbed.cli import options
 from testbed.tables import text_table
 
@@ -52,15 +51,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "print the metrics.",
     )
     p.add_argument("scenario", metavar="SCENARIO", help="shipped scenario name or TOML path")
-    p.add_argument(
-        "--controller",
-        "-c",
-        metavar="REF",
-        default=None,
-        help=f"one of {', '.join(CONTROLLER_NAMES)}, a name registered by an installed package "
-        "(testbed list), package.module:Class or path/to/file.py:Class (default: the scenario's "
-        "first)",
-    )
+    options.add_controller(p)
     options.add_seed(p)
     options.add_out(p, "default: runs/<time>-<scenario>-<controller>-s<seed>")
     options.add_recording(p, default="all")
@@ -80,9 +71,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "camera, overlay of t, y_L and the delays",
     )
     options.add_duration(p)
-    p.add_argument(
-        "--plant", choices=("linear", "mujoco"), default=None, help="override the plant kind"
-    )
+    options.add_plant(p)
     p.add_argument(
         "--transport",
         choices=("sim", "udp"),
@@ -90,9 +79,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="sim: one process in simulated time (default); udp: the vehicle and the cloud as "
         "two processes on loopback UDP, paced to the wall clock (docs/realtime.md)",
     )
-    from testbed.cli.vehicle import add_realtime_options
-
-    add_realtime_options(p.add_argument_group("with --transport udp"))
+    options.add_realtime(p.add_argument_group("with --transport udp"))
     p.set_defaults(func=run)
 
 
@@ -193,16 +180,19 @@ def _watch(args: argparse.Namespace, scenario: Any, result: Any) -> int:
 
 
 def _run_udp(args: argparse.Namespace, scenario: Any, controller: str, seed: int) -> int:
-    from testbed.cli.vehicle import print_realtime_summary, realtime_config
+    from testbed.cli.vehicle import print_realtime_summary
     from testbed.errors import BadInput
     from testbed.sim.realtime_run import run_udp
 
-    if isinstance(seed, bool) or seed < 0:
-        raise BadInput(f"--seed: must be an integer >= 0, got {seed}")
     if args.spawn:
         raise BadInput("--spawn: not available with --transport udp; open the recording after")
     result = run_udp(
-        scenario, controller, seed, args.out, realtime_config(args), rerun=args.rerun != "none"
+        scenario,
+        controller,
+        seed,
+        args.out,
+        options.realtime_config(args),
+        rerun=args.rerun != "none",
     )
     print_realtime_summary(result.metrics, result.out_dir, scenario.name, seed)
     if result.metrics.get("cloud_error"):

@@ -11,91 +11,15 @@ writes a run directory like ``testbed run``'s plus transport.csv. Examples::
 
 from __future__ import annotations
 
-__all__ = [
-    "DEFAULT_LISTEN",
-    "add_realtime_options",
-    "print_realtime_summary",
-    "realtime_config",
-    "register",
-    "run",
-]
+__all__ = ["DEFAULT_LISTEN", "print_realtime_summary", "register", "run"]
 
 import argparse
 import sys
 from pathlib import Path
 
-from testbed.errors import BadInput
+from testbed.cli import options
 
 DEFAULT_LISTEN = "127.0.0.1:47600"
-
-
-def add_realtime_options(p: argparse.ArgumentParser) -> None:
-    """The pacing and watchdog options shared by ``vehicle`` and ``run --transport udp``."""
-    from testbed.sim.realtime import RealtimeConfig
-
-    d = RealtimeConfig()
-    p.add_argument(
-        "--speedup", type=float, default=d.speedup, help="run S times faster than real time"
-    )
-    p.add_argument(
-        "--budget",
-        type=float,
-        default=d.budget,
-        help=f"fraction of a period the vehicle waits for its cycle's command (default {d.budget})",
-    )
-    p.add_argument(
-        "--watchdog",
-        type=int,
-        default=d.watchdog_periods,
-        metavar="N",
-        help="periods without a valid command after which the link is lost "
-        f"(default {d.watchdog_periods})",
-    )
-    p.add_argument(
-        "--fallback-rate",
-        type=float,
-        default=d.fallback_rate,
-        metavar="RAD_S",
-        help="rate at which the steering returns to straight once the link is lost "
-        f"(default {d.fallback_rate} rad/s)",
-    )
-    p.add_argument(
-        "--give-up",
-        type=int,
-        default=d.give_up_periods,
-        metavar="N",
-        help=f"periods of lost link after which the run ends (default {d.give_up_periods})",
-    )
-    p.add_argument(
-        "--rt-priority",
-        type=int,
-        default=0,
-        metavar="N",
-        help="run the paced cycles under SCHED_FIFO at priority N (1..99; needs root or "
-        "CAP_SYS_NICE); 0: the default scheduler (default)",
-    )
-    p.add_argument(
-        "--connect-timeout",
-        type=float,
-        default=d.connect_timeout,
-        metavar="S",
-        help=f"how long to wait for the other side [s] (default {d.connect_timeout:g})",
-    )
-
-
-def realtime_config(args: argparse.Namespace):
-    """The :class:`RealtimeConfig` of the parsed options."""
-    from testbed.sim.realtime import RealtimeConfig
-
-    return RealtimeConfig(
-        speedup=args.speedup,
-        budget=args.budget,
-        watchdog_periods=args.watchdog,
-        fallback_rate=args.fallback_rate,
-        give_up_periods=args.give_up,
-        connect_timeout=args.connect_timeout,
-        rt_priority=args.rt_priority,
-    )
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -115,14 +39,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="HOST:PORT",
         help=f"address to bind (default {DEFAULT_LISTEN}; port 0 picks a free one)",
     )
-    p.add_argument("--seed", "-s", type=int, default=None, help="seed (default: the scenario's)")
-    p.add_argument("--out", type=Path, default=None, metavar="DIR", help="run directory")
-    p.add_argument("--no-rerun", action="store_true", help="do not write recording.rrd")
-    p.add_argument("--duration", type=float, default=None, help="override the duration [s]")
-    p.add_argument(
-        "--plant", choices=("linear", "mujoco"), default=None, help="override the plant kind"
-    )
-    add_realtime_options(p)
+    options.add_seed(p)
+    options.add_out(p, "default: runs/<time>-<scenario>-<controller>-s<seed>")
+    options.add_recording(p, default="all")
+    options.add_duration(p)
+    options.add_plant(p)
+    options.add_realtime(p)
     p.set_defaults(func=run)
 
 
@@ -134,14 +56,12 @@ def run(args: argparse.Namespace) -> int:
     from testbed.sim.realtime import check_realtime_scenario
     from testbed.sim.realtime_run import StopFlag, vehicle_to_directory
 
-    config = realtime_config(args)
+    config = options.realtime_config(args)
     host, port = parse_address(args.listen, "--listen")
     scenario = load_scenario(args.scenario)
     if args.duration is not None or args.plant is not None:
         scenario = scenario.with_overrides(duration=args.duration, plant_kind=args.plant)
     seed = scenario.seed if args.seed is None else args.seed
-    if isinstance(seed, bool) or seed < 0:
-        raise BadInput(f"--seed: must be an integer >= 0, got {seed}")
     check_realtime_scenario(scenario)
     if args.out is not None:
         check_run_target(args.out)
@@ -158,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
             plant = scenario.build_plant()
             print(f"listening on {endpoint.address[0]}:{endpoint.address[1]}", flush=True)
             result = vehicle_to_directory(
-                scenario, seed, endpoint, config, args.out, not args.no_rerun, flag, plant
+                scenario, seed, endpoint, config, args.out, args.rerun != "none", flag, plant
             )
         finally:
             endpoint.close()
