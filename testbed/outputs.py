@@ -5,8 +5,8 @@ default directory is named by time and what runs in it and never collides with a
 (:func:`default_dir`). An ``--out`` is checked before any work starts (:func:`check_out_dir`),
 so a path that cannot be written fails in milliseconds with exit code 2, not after the whole
 computation. Files and directories are written under a temporary name beside their target and
-renamed at the end (:func:`write_text`, :func:`write_file`, :func:`atomic_dir`): a reader sees
-the old version or the new, never half of one.
+renamed at the end (:func:`write_text`, :func:`write_file`, :func:`write_files`,
+:func:`atomic_dir`): a reader sees the old version or the new, never half of one.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import os
 import shutil
 import tempfile
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -31,6 +31,7 @@ __all__ = [
     "default_dir",
     "unused_path",
     "write_file",
+    "write_files",
     "write_text",
 ]
 
@@ -131,24 +132,42 @@ def check_out_file(path: str | os.PathLike[str], flag: str) -> Path:
     return p
 
 
-def write_file(path: str | os.PathLike[str], write: Callable[[Path], object]) -> Path:
-    """Write a file atomically: ``write(tmp)`` fills a temporary file, renamed to ``path``.
+def write_files(
+    writes: Mapping[str | os.PathLike[str], Callable[[Path], object]],
+) -> list[Path]:
+    """Write files atomically and together: each ``write(tmp)`` fills a temporary file.
 
-    The temporary file is beside ``path`` (same file system), with :data:`FILE_MODE`; it is
-    removed if ``write`` raises.
+    The temporary files are beside their targets (same file system), with :data:`FILE_MODE`
+    and the target's suffix (for writers that infer the format from it). They are renamed to
+    their targets once every one is written; if a ``write`` raises, none is renamed and all are
+    removed. Returns the targets, in order.
     """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, name = tempfile.mkstemp(prefix=f".{path.name}-", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
-    tmp = Path(name)
-    os.chmod(tmp, FILE_MODE)
+    done: list[tuple[Path, Path]] = []  # (temporary file, target)
     try:
-        write(tmp)
-        os.replace(tmp, path)
+        for target, write in writes.items():
+            path = Path(target)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            prefix = f".{path.name}-"
+            fd, name = tempfile.mkstemp(prefix=prefix, suffix=path.suffix, dir=path.parent)
+            os.close(fd)
+            tmp = Path(name)
+            done.append((tmp, path))
+            os.chmod(tmp, FILE_MODE)
+            write(tmp)
+        for tmp, path in done:
+            os.replace(tmp, path)
     finally:
-        tmp.unlink(missing_ok=True)
-    return path
+        for tmp, _ in done:
+            tmp.unlink(missing_ok=True)
+    return [path for _, path in done]
+
+
+def write_file(path: str | os.PathLike[str], write: Callable[[Path], object]) -> Path:
+    """Write one file atomically: ``write(tmp)`` fills a temporary file, renamed to ``path``.
+
+    See :func:`write_files`.
+    """
+    return write_files({path: write})[0]
 
 
 def write_text(path: str | os.PathLike[str], text: str) -> Path:

@@ -26,8 +26,7 @@ observer starts at Ẑ = Z̄ of it) and its stop at |y_L| > 5 m, so that with th
 from __future__ import annotations
 
 import csv
-import os
-import tempfile
+import io
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -38,6 +37,7 @@ import numpy as np
 from controllers.base import DelayBounds, LinearModelData
 from controllers.predictor_observer import PredictorObserver
 from controllers.stability import DelayRanges, Uncertainty, certify, predictor_scaling
+from testbed.outputs import write_files
 from testbed.plant.lateral_model import LateralModel
 from testbed.sim.loop import DIVERGENCE_LIMIT
 
@@ -495,12 +495,8 @@ def write_map(cells: list[MapCell], out: Path, title: str = "") -> tuple[Path, P
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    out.mkdir(parents=True, exist_ok=True)
     csv_path, png_path = out / "delay_map.csv", out / "delay_map.png"
-    # Both files are written under temporary names and renamed at the end: no half-written map.
-    tmp_dir = Path(tempfile.mkdtemp(prefix=".delay_map-", dir=out))
-    tmp_csv, tmp_png = tmp_dir / csv_path.name, tmp_dir / png_path.name
-    with tmp_csv.open("w", newline="") as fh:
+    with io.StringIO(newline="") as fh:
         w = csv.writer(fh)
         w.writerow(
             [
@@ -535,6 +531,7 @@ def write_map(cells: list[MapCell], out: Path, title: str = "") -> tuple[Path, P
                     "" if np.isnan(c.worst_rho) else f"{c.worst_rho:.6g}",
                 ]
             )
+        table = fh.getvalue()
     hos = sorted({c.h2_out for c in cells})
     his = sorted({c.h2_in for c in cells})
     grid = np.full((len(hos), len(his)), np.nan)
@@ -601,11 +598,16 @@ def write_map(cells: list[MapCell], out: Path, title: str = "") -> tuple[Path, P
     )
     fig.legend(handles=key, loc="lower center", ncol=len(key), fontsize=7, frameon=False)
     fig.tight_layout(rect=(0, 0.06, 1, 1))
-    fig.savefig(tmp_png, dpi=300)
-    plt.close(fig)
-    os.replace(tmp_csv, csv_path)
-    os.replace(tmp_png, png_path)
-    tmp_dir.rmdir()
+    # Both files are renamed into place once both are written: no half-written map.
+    try:
+        write_files(
+            {
+                csv_path: lambda tmp: tmp.write_text(table, newline=""),
+                png_path: lambda tmp: fig.savefig(tmp, dpi=300),
+            }
+        )
+    finally:
+        plt.close(fig)
     return csv_path, png_path
 
 

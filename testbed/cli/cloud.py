@@ -44,9 +44,12 @@ def run(args: argparse.Namespace) -> int:
 
     from testbed.config import load_scenario
     from testbed.network.udp.endpoint import parse_address
+    from testbed.outputs import check_out_file, write_text
     from testbed.sim.cloud import run_cloud
 
     address = parse_address(args.connect, "--connect")
+    if args.log is not None:
+        check_out_file(args.log, "--log")
     scenario = load_scenario(args.scenario)
     name = args.controller or scenario.controllers[0]
     stopped: list[int] = []
@@ -54,11 +57,8 @@ def run(args: argparse.Namespace) -> int:
         signal.signal(s, lambda signum, _f: stopped.append(signum))
     result = run_cloud(scenario, name, address, args.connect_timeout, stop=lambda: bool(stopped))
     if args.log is not None:
-        args.log.parent.mkdir(parents=True, exist_ok=True)
-        with args.log.open("w") as fh:
-            fh.write("step,steer\n")
-            for k, u in sorted(result.commands.items()):
-                fh.write(f"{k},{u!r}\n")
+        rows = "".join(f"{k},{u!r}\n" for k, u in sorted(result.commands.items()))
+        write_text(args.log, "step,steer\n" + rows)
     ignored = ", ".join(f"{k} {v}" for k, v in sorted(result.ignored.items())) or "none"
     print(f"{name}: {len(result.commands)} commands sent to {args.connect}; ignored: {ignored}")
     if args.log is not None:

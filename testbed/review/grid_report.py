@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from testbed.outputs import write_text
 from testbed.review.report import colour, save_figure
 from testbed.tables import markdown_table
 
@@ -146,8 +147,8 @@ def write_grid_report(
     keys = list(next(iter(values.values())))
     frame = grid_frame(summary, values)
     paths = {"csv": out / "grid.csv", "md": out / "grid.md", "png": out / "grid.png"}
-    frame.to_csv(paths["csv"], index=False)
+    write_text(paths["csv"], frame.to_csv(index=False))
     table = grid_table(frame, keys)
-    paths["md"].write_text("# Grid sweep\n\n" + _markdown(table.drop(columns="scenario")))
+    write_text(paths["md"], "# Grid sweep\n\n" + _markdown(table.drop(columns="scenario")))
     save_figure(grid_figure(frame, keys), paths["png"])  # closes the figure
     return paths

@@ -62,6 +62,7 @@ import rerun.blueprint as rrb
 from rerun.chunk import RrdReader
 
 from testbed.config.params import VehicleParams, load_vehicle
+from testbed.outputs import write_file
 from testbed.plant.lateral_model import STATE_NAMES_4
 from testbed.plant.road import ReferencePath
 from testbed.review.car import car_geometry, car_poses
@@ -793,9 +794,8 @@ def write_recording(
         " · ".join(str(meta[k]) for k in ("scenario", "controller") if meta.get(k) is not None)
         + f" · seed {meta.get('seed', 0)}"
     )
-    # Rerun creates the file itself (with the usual permissions); the name is private to us.
-    tmp = out_file.with_name(f".{out_file.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
-    try:
+
+    def write(tmp: Path) -> None:
         # No properties: they carry the wall-clock start time, which would differ per file.
         rec = rr.RecordingStream(
             application_id, recording_id=recording_id(runlog, application_id), send_properties=False
@@ -808,10 +808,8 @@ def write_recording(
         _log_text(rec, runlog, times, metrics, scenario)
         rec.flush()
         rec.disconnect()
-        os.replace(tmp, out_file)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return out_file
+
+    return write_file(out_file, write)
 
 
 def read_recording_summary(file: Path | str) -> dict[str, int]:

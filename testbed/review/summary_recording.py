@@ -20,6 +20,7 @@ import pandas as pd
 import rerun as rr
 import rerun.blueprint as rrb
 
+from testbed.outputs import write_file
 from testbed.review.style import VIEWER_BACKGROUND, contrast_ratio
 
 __all__ = ["CONTROLLER_HUES", "series_color", "write_summary_recording"]
@@ -123,8 +124,8 @@ def write_summary_recording(
         rrb.TimePanel(state="collapsed", timeline="sim_time", play_state="following"),
     )
     target = out / "summary.rrd"
-    tmp = out / f".summary.rrd.{os.getpid()}.tmp"
-    try:
+
+    def write(tmp: Path) -> None:
         rec = rr.RecordingStream(
             "testbed-sweep", recording_id=f"sweep-{out.name}", send_properties=False
         )
@@ -148,7 +149,5 @@ def write_summary_recording(
                 )
         rec.flush()
         rec.disconnect()
-        os.replace(tmp, target)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return target
+
+    return write_file(target, write)

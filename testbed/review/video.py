@@ -26,6 +26,8 @@ from typing import Any
 
 import numpy as np
 
+from testbed.outputs import write_file
+
 __all__ = ["VideoStats", "gl_problem", "render_video", "select_gl", "watch"]
 
 _MARKING = (0.95, 0.95, 0.95, 1.0)
@@ -293,7 +295,6 @@ def render_video(
         f"{meta.get('scenario', '')} · {meta.get('controller', '')} · seed {meta.get('seed', 0)}"
     )
     fps = 1.0 / replay.dt
-    tmp = out_file.with_name(f".{out_file.stem}.{os.getpid()}.tmp{out_file.suffix}")
     try:
         renderer = mujoco.Renderer(replay.model, height, width)
     except Exception as exc:
@@ -301,12 +302,13 @@ def render_video(
             f"no offscreen OpenGL context (MUJOCO_GL={os.environ.get('MUJOCO_GL', '')}): {exc}"
         ) from None
     cam = mujoco.MjvCamera()
-    heading = float(replay.yaw[replay.joints.steps[0]]) if n else 0.0
-    writer = imageio_ffmpeg.write_frames(
-        str(tmp), (width, height), fps=fps, codec="libx264", pix_fmt_out="yuv420p",
-        quality=7, macro_block_size=2, ffmpeg_log_level="error",
-    )  # fmt: skip
-    try:
+
+    def write(tmp: Path) -> None:
+        heading = float(replay.yaw[replay.joints.steps[0]]) if n else 0.0
+        writer = imageio_ffmpeg.write_frames(
+            str(tmp), (width, height), fps=fps, codec="libx264", pix_fmt_out="yuv420p",
+            quality=7, macro_block_size=2, ffmpeg_log_level="error",
+        )  # fmt: skip
         writer.send(None)
         for i in range(n):
             replay.pose(i)
@@ -319,10 +321,11 @@ def render_video(
             frame = _overlay(renderer.render(), replay, i, title)
             writer.send(np.ascontiguousarray(frame))
         writer.close()
-        os.replace(tmp, out_file)
+
+    try:
+        write_file(out_file, write)
     finally:
         renderer.close()
-        tmp.unlink(missing_ok=True)
     return VideoStats(out_file, n, fps, time.perf_counter() - t0)
 
 
