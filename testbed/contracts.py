@@ -43,7 +43,7 @@ from controllers.registry import ControllerReferenceError, construct, parse_refe
 from testbed.config import Scenario, load_scenario
 from testbed.errors import BadInput
 from testbed.sim.loop import RunLog, run_closed_loop
-from testbed.tables import text_table
+from testbed.tabular import text_table
 
 __all__ = ["CHECKS", "CheckResult", "ContractReport", "check_controller"]
 

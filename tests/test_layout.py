@@ -18,14 +18,14 @@ ROOT = Path(__file__).resolve().parent.parent
 
 # What each stage may import besides itself, third-party packages, ``testbed.errors``,
 # ``testbed.outputs`` (where results are written: every stage that writes files uses it) and
-# ``testbed.tables`` (the tables printed and written: every stage that shows one uses it).
+# ``testbed.tabular`` (the tables printed and written: every stage that shows one uses it).
 # ``config.params`` is the parameter sets, below the plant; ``config`` the scenario, above it.
 ALLOWED: dict[str, set[str]] = {
     "controllers": set(),
     "testbed": set(),
     "errors": set(),
     "outputs": set(),
-    "tables": set(),
+    "tabular": set(),
     "config.params": set(),
     "plant": {"config.params"},
     "network": set(),
@@ -92,7 +92,7 @@ def violations(root: Path = ROOT) -> list[str]:
         own = stage(module)
         for target in project_imports(file):
             other = stage(target)
-            shared = ("testbed.errors", "testbed.outputs", "testbed.tables")
+            shared = ("testbed.errors", "testbed.outputs", "testbed.tabular")
             if target.startswith(shared) and own != "controllers":
                 continue
             excepted = any(rel == f and f"{target}.".startswith(f"{m}.") for f, m in EXCEPTIONS)

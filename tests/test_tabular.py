@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from testbed.tables import column_alignment, markdown_table, text_table
+from testbed.tabular import column_alignment, markdown_table, text_table
 
 
 def test_numbers_right_text_left_with_a_rule_under_the_header():

@@ -29,7 +29,7 @@ import pandas as pd
 
 from testbed.errors import BadInput
 from testbed.outputs import write_file, write_text
-from testbed.tables import markdown_table
+from testbed.tabular import markdown_table
 
 # (experiment, scenario, controllers) — the paper's two experiments.
 EXPERIMENTS: tuple[tuple[str, str, tuple[str, ...]], ...] = (

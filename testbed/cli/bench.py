@@ -12,7 +12,7 @@ from pathlib import Path
 from testbed.bench.core import BenchRow
 from testbed.errors import BadInput
 from testbed.outputs import check_out_file, write_text
-from testbed.tables import text_table
+from testbed.tabular import text_table
 
 __all__ = ["register", "run"]
 

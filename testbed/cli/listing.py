@@ -6,7 +6,7 @@ import argparse
 
 from controllers.factory import CONTROLLER_NAMES
 from controllers.registry import ENTRY_POINT_GROUP, registered_controllers
-from testbed.tables import text_table
+from testbed.tabular import text_table
 
 __all__ = ["register", "run"]
 

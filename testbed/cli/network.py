@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from testbed.errors import BadInput
-from testbed.tables import text_table
+from testbed.tabular import text_table
 
 __all__ = ["register", "run_fit", "run_stats", "series_of"]
 

@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from testbed.cli import options
-from testbed.tables import text_table
+from testbed.tabular import text_table
 
 __all__ = ["register", "run"]
 

@@ -22,7 +22,7 @@ from scipy import special, stats
 from testbed.errors import BadInput
 from testbed.network import delays as dm
 from testbed.network.loss import burst_lengths
-from testbed.tables import text_table
+from testbed.tabular import text_table
 
 __all__ = ["Fit", "fit_delays", "fit_loss", "fit_snippet", "plot", "summarize"]
 

@@ -21,7 +21,7 @@ import pandas as pd
 
 from testbed.outputs import write_text
 from testbed.review.report import colour, save_figure
-from testbed.tables import markdown_table
+from testbed.tabular import markdown_table
 
 __all__ = ["GRID_METRICS", "grid_frame", "grid_table", "write_grid_report"]
 

@@ -25,7 +25,7 @@ from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
 from testbed.outputs import write_file
 from testbed.plant.road import ReferencePath
-from testbed.tables import markdown_table, text_table
+from testbed.tabular import markdown_table, text_table
 
 __all__ = [
     "CONTROLLER_COLOURS",

@@ -21,7 +21,7 @@ from testbed.analysis.identification.model import ModelParams
 from testbed.analysis.identification.run import Identification, model_params, sim_channels
 from testbed.config.params import LateralParams, VehicleParams
 from testbed.outputs import atomic_dir, check_out_dir
-from testbed.tables import text_table
+from testbed.tabular import text_table
 
 __all__ = [
     "LATERAL_COMMENTS",
