@@ -145,6 +145,14 @@ def test_controllers_load_no_testbed_module_and_no_mujoco():
     assert [m for m in loaded if m == "testbed" or m.startswith(("testbed.", "mujoco"))] == []
 
 
+@pytest.mark.parametrize("module", ["testbed.config", "testbed.config.schema", "testbed.cli.run"])
+def test_the_scenario_and_the_commands_load_no_mujoco_until_a_plant_is_built(module):
+    # MuJoCo reads MUJOCO_GL once, when first imported: `testbed run --video` sets it after the
+    # command's module is imported and before any plant is built.
+    loaded = _loaded_by(module)
+    assert [m for m in loaded if m == "mujoco" or m.startswith("mujoco.")] == []
+
+
 @pytest.mark.parametrize("module", ["testbed.sim.sweep", "testbed.sim.experiment"])
 def test_the_simulation_draws_no_figures(module):
     loaded = _loaded_by(module)

@@ -22,7 +22,9 @@ print(json.dumps({"problem": gl_problem()}))
 """
 
 
-def _gl_problem() -> str | None:
+def _gl_backend() -> tuple[str | None, str]:
+    """The first offscreen backend that works here (None if none does), and why not."""
+    problem = ""
     for backend in ("egl", "osmesa"):
         env = {**os.environ, "MUJOCO_GL": backend}
         done = subprocess.run(
@@ -32,26 +34,29 @@ def _gl_problem() -> str | None:
         if done.returncode == 0:
             problem = json.loads(done.stdout.strip().splitlines()[-1])["problem"]
             if problem is None:
-                return None
+                return backend, ""
         else:
             problem = done.stderr.strip().splitlines()[-1] if done.stderr.strip() else "crashed"
-    return problem
+    return None, problem
 
 
 @pytest.fixture(scope="module")
 def gl() -> str:
-    problem = _gl_problem()
-    if problem is not None:
+    backend, problem = _gl_backend()
+    if backend is None:
         pytest.skip(f"no offscreen OpenGL context here ({problem}); .ci/run installs EGL/OSMesa")
-    return "egl"
+    return backend
 
 
 def test_testbed_run_writes_a_video_of_the_suv(gl: str, tmp_path: Path) -> None:
     out = tmp_path / "run"
     video = tmp_path / "car.mp4"
-    env = {**os.environ, "MUJOCO_GL": gl}
+    # With EGL working, as a user runs it: MUJOCO_GL unset (the command chooses EGL itself).
+    env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}
+    if gl != "egl":
+        env["MUJOCO_GL"] = gl
     done = subprocess.run(
-        [sys.executable, "-m", "testbed.cli", "run", "linear-sim", "-c", "lqr", "--duration",
+        [sys.executable, "-m", "testbed.cli", "run", "paper-sim", "-c", "lqr", "--duration",
          "1.0", "--out", str(out), "--no-rerun", "--video", str(video)],
         capture_output=True, text=True, env=env, timeout=300,
     )  # fmt: skip
