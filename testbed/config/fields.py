@@ -10,6 +10,7 @@ grammar of its own (a network channel). Each ``read_*`` is a ``toml_field(parse=
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -50,32 +51,35 @@ def _ref_file(value: str, base: Path | None) -> str | Path:
     return value
 
 
-def read_vehicle(value: Any, where: str, context: FieldContext) -> VehicleParams:
-    """A vehicle set: a shipped name, a TOML path or an inline table."""
+def _read_set(
+    value: Any,
+    where: str,
+    context: FieldContext,
+    what: str,
+    load: Callable[[str | Path], Any],
+    from_dict: Callable[[dict[str, Any], str], Any],
+) -> Any:
+    """A parameter set by shipped name, TOML path (from the file's directory) or inline table."""
     if isinstance(value, str):
         try:
-            return load_vehicle(_ref_file(value, context.base))
+            return load(_ref_file(value, context.base))
         except ValueError as exc:
             raise BadInput(f"{where}: {exc}") from None
     if isinstance(value, dict):
-        return vehicle_from_dict(value, where)
+        return from_dict(value, where)
     raise BadInput(
-        f"{where}: must be a vehicle set name, a TOML path or an inline table, got {value!r}"
+        f"{where}: must be a {what} set name, a TOML path or an inline table, got {value!r}"
     )
+
+
+def read_vehicle(value: Any, where: str, context: FieldContext) -> VehicleParams:
+    """A vehicle set: a shipped name, a TOML path or an inline table."""
+    return _read_set(value, where, context, "vehicle", load_vehicle, vehicle_from_dict)
 
 
 def read_gains(value: Any, where: str, context: FieldContext) -> GainSet:
     """A gain set: a shipped name, a TOML path or an inline table."""
-    if isinstance(value, str):
-        try:
-            return load_gains(_ref_file(value, context.base))
-        except ValueError as exc:
-            raise BadInput(f"{where}: {exc}") from None
-    if isinstance(value, dict):
-        return gains_from_dict(value, where)
-    raise BadInput(
-        f"{where}: must be a gain set name, a TOML path or an inline table, got {value!r}"
-    )
+    return _read_set(value, where, context, "gain", load_gains, gains_from_dict)
 
 
 def gains_table(g: GainSet) -> dict[str, Any]:

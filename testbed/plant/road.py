@@ -204,6 +204,28 @@ def lane_change(
     return ReferencePath(x, y, name="lane-change")
 
 
+def _raised_cosines(
+    segments: list[tuple[float, float]], total: float, ds: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """A centre line y(x) from 0, moving to each segment's y over its length by a raised cosine.
+
+    Args:
+        segments: (length [m], y at its end [m]) in order; y stays at the last after them.
+        total: total path length along x [m].
+        ds: sample spacing [m].
+    """
+    x = np.arange(0.0, total + ds, ds)
+    y = np.zeros_like(x)
+    x0 = y0 = 0.0
+    for seg_len, y1 in segments:
+        xi = np.clip((x - x0) / seg_len, 0.0, 1.0)
+        mask = x >= x0
+        y[mask] = (y0 + 0.5 * (y1 - y0) * (1.0 - np.cos(np.pi * xi)))[mask]
+        x0 += seg_len
+        y0 = y1
+    return x, y
+
+
 def iso_double_lane_change(total: float = 250.0, ds: float = 0.05) -> ReferencePath:
     """The ISO 3888-1 double lane change as a smooth centre line.
 
@@ -219,16 +241,7 @@ def iso_double_lane_change(total: float = 250.0, ds: float = 0.05) -> ReferenceP
     x_entry = 40.0  # straight run-up before the entry lane's end
     offset = 3.5
     segments = [(x_entry, 0.0), (30.0, offset), (25.0, offset), (25.0, 0.0)]
-    x = np.arange(0.0, total + ds, ds)
-    y = np.zeros_like(x)
-    x0 = 0.0
-    y0 = 0.0
-    for seg_len, y1 in segments:
-        xi = np.clip((x - x0) / seg_len, 0.0, 1.0)
-        mask = x >= x0
-        y[mask] = (y0 + 0.5 * (y1 - y0) * (1.0 - np.cos(np.pi * xi)))[mask]
-        x0 += seg_len
-        y0 = y1
+    x, y = _raised_cosines(segments, total, ds)
     return ReferencePath(x, y, name="iso-dlc")
 
 
@@ -251,15 +264,7 @@ def iso_obstacle_avoidance(
     offset = 0.5 * (1.1 * vehicle_width + 0.25) + 1.0 + 0.5 * (vehicle_width + 1.0)
     run_up = 40.0 + 12.0  # straight run-up, then the entry lane
     segments = [(run_up, 0.0), (13.5, offset), (11.0, offset), (12.5, 0.0)]
-    x = np.arange(0.0, total + ds, ds)
-    y = np.zeros_like(x)
-    x0 = y0 = 0.0
-    for seg_len, y1 in segments:
-        xi = np.clip((x - x0) / seg_len, 0.0, 1.0)
-        mask = x >= x0
-        y[mask] = (y0 + 0.5 * (y1 - y0) * (1.0 - np.cos(np.pi * xi)))[mask]
-        x0 += seg_len
-        y0 = y1
+    x, y = _raised_cosines(segments, total, ds)
     return ReferencePath(x, y, name="iso-3888-2")
 
 
