@@ -46,7 +46,7 @@ from testbed.cli.options import float_in, int_in
 from testbed.config.params import GainSet, LateralParams, load_gains, load_vehicle
 from testbed.config.schema import DELAY_MAX, DURATION_MAX, LAWS, SEEDS_MAX, SPEED_MAX
 from testbed.errors import BadInput
-from testbed.outputs import check_out_dir, default_dir
+from testbed.outputs import check_out_dir, default_dir, write_text
 from testbed.plant.lateral_model import LateralModel
 
 __all__ = ["register"]
@@ -346,10 +346,12 @@ def certificate_dict(prob: Problem, cert: Certificate, multipliers: str) -> dict
 
 
 def out_dir(args: argparse.Namespace, prob: Problem, what: str) -> Path:
-    """``--out`` or a new directory under runs/ (never one that exists already), created."""
-    d = Path(args.out) if args.out is not None else default_dir(what, prob.name)
-    d.mkdir(parents=True, exist_ok=True)
-    return d
+    """``--out`` or a new directory under runs/ (never one that exists already).
+
+    Not created here: the atomic writes of :mod:`testbed.outputs` create it with its first file,
+    so that work that fails or is interrupted leaves no empty directory behind.
+    """
+    return Path(args.out) if args.out is not None else default_dir(what, prob.name)
 
 
 def check_out(args: argparse.Namespace) -> None:
@@ -503,7 +505,6 @@ def _switched(args: argparse.Namespace, prob: Problem, K: np.ndarray) -> int:
     from controllers.stability.switched_lmi import certify_switched
     from controllers.stability.worst import worst_sequence
 
-    d = out_dir(args, prob, "certify")
     loop, labels = switched_problem(prob, K, args.speed_band, args.formulation)
     n_p = 1 if args.lyapunov == "common" else len(loop.matrices)
     print(
@@ -556,7 +557,8 @@ def _switched(args: argparse.Namespace, prob: Problem, K: np.ndarray) -> int:
             + ("" if len(labels) == 1 else f"; plant {labels[w.plant]}")
             + f" ({w.n_products} products, {w.seconds:.1f} s)"
         )
-    (d / "certificate.json").write_text(json.dumps(record, indent=2))
+    d = out_dir(args, prob, "certify")
+    write_text(d / "certificate.json", json.dumps(record, indent=2))
     print(
         f"wrote {d / 'certificate.json'} ({cert.seconds:.1f} s, {cert.n_solves} LMI solves, "
         f"N = {cert.n_states}, {cert.n_modes} modes; {b.describe()})"
@@ -576,8 +578,8 @@ def _main(args: argparse.Namespace) -> int:
         raise BadInput("worst, speed-band: need --method switched")
     cert = run_certificate(prob, args.multipliers, K=K)
     d = out_dir(args, prob, "certify")
-    (d / "certificate.json").write_text(
-        json.dumps(certificate_dict(prob, cert, args.multipliers), indent=2)
+    write_text(
+        d / "certificate.json", json.dumps(certificate_dict(prob, cert, args.multipliers), indent=2)
     )
     print(cert.summary())
     print(f"wrote {d / 'certificate.json'} ({cert.seconds:.2f} s, {cert.n_solves} LMI solves)")

@@ -41,6 +41,7 @@ from testbed.cli.certify import (
 from testbed.cli.options import int_in
 from testbed.config.schema import DELAY_MAX
 from testbed.errors import BadInput
+from testbed.outputs import write_files, write_text
 
 __all__ = ["register"]
 
@@ -110,7 +111,7 @@ def _main(args: argparse.Namespace) -> int:
         if rd.design is None:
             print(f"no certified design even for the given bounds; tried {rd.tried}")
             d = out_dir(args, prob, "design")
-            (d / "range.json").write_text(json.dumps(extra, indent=2))
+            write_text(d / "range.json", json.dumps(extra, indent=2))
             print(f"wrote {d / 'range.json'}")
             return 1
         des, b = rd.design, rd.bounds
@@ -128,9 +129,7 @@ def _main(args: argparse.Namespace) -> int:
     d = out_dir(args, prob, "design")
     cert = des.certificate
     rec = certificate_dict(replace(prob, bounds=b), cert, "identity")
-    (d / "certificate.json").write_text(
-        json.dumps(rec | {"ccl_history": list(des.history)} | extra, indent=2)
-    )
+    cert_text = json.dumps(rec | {"ccl_history": list(des.history)} | extra, indent=2)
     text = gains_toml(
         f"design-{prob.name}",
         f"CCL design for {b.describe()}, "
@@ -140,9 +139,15 @@ def _main(args: argparse.Namespace) -> int:
         des.K,
         des.L,
     )
-    (d / "gains.toml").write_text(text)
+    # Renamed into place together: the certificate always describes the gains beside it.
+    write_files(
+        {
+            d / "certificate.json": lambda tmp: tmp.write_text(cert_text),
+            d / "gains.toml": lambda tmp: tmp.write_text(text),
+        }
+    )
     print(f"CCL: {des.iterations} iterations; {cert.summary()}")
-    print(f"wrote {d / 'gains.toml'}")
+    print(f"wrote {d / 'gains.toml'} and {d / 'certificate.json'}")
     return 0 if cert.certified else 1
 
 

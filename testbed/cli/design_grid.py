@@ -33,6 +33,7 @@ from testbed.cli.certify import Problem, certificate_dict, out_dir
 from testbed.config.params import GainSet
 from testbed.config.schedule import GainSchedule
 from testbed.errors import BadInput
+from testbed.outputs import write_files
 
 __all__ = ["parse_speeds", "recipe_gains", "run_grid"]
 
@@ -133,8 +134,14 @@ def run_grid(args: argparse.Namespace, prob: Problem) -> int:
         input_bounds=b.input,
     )
     d = out_dir(args, prob, "schedule")
-    (d / "schedule.toml").write_text(tomli_w.dumps(schedule.to_dict()))
-    (d / "certificate.json").write_text(json.dumps({"points": records}, indent=2, default=str))
+    schedule_text = tomli_w.dumps(schedule.to_dict())
+    cert_text = json.dumps({"points": records}, indent=2, default=str)
+    write_files(
+        {
+            d / "schedule.toml": lambda tmp: tmp.write_text(schedule_text),
+            d / "certificate.json": lambda tmp: tmp.write_text(cert_text),
+        }
+    )
     print(f"{sum(certified)} of {len(speeds)} grid points certified")
     print(f"wrote {d / 'schedule.toml'} and {d / 'certificate.json'}")
     return 0 if all(certified) else 1

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from testbed.errors import BadInput
+from testbed.outputs import write_files, write_text
 from testbed.tabular import text_table
 
 __all__ = ["register", "run_fit", "run_stats", "series_of"]
@@ -141,16 +142,16 @@ def run_stats(args: argparse.Namespace) -> int:
     name, series = series_of(args.target, args.packets, args.seed)
     rows = {k: summarize(d) for k, (_, d) in series.items()}
     out = _out_dir(args.out, "stats", name)
-    out.mkdir(parents=True, exist_ok=True)
     table = pd.DataFrame(rows)
-    table.to_csv(out / "stats.csv", index_label="statistic")
     keys = list(next(iter(rows.values())))
     cells = [[key, *(_fmt(key, r[key]) for r in rows.values())] for key in keys]
     print(text_table(cells, header=["", *rows], rule=False))
+    # The table and the figures are renamed into place together, once all are drawn.
+    writes = {out / "stats.csv": lambda tmp: table.to_csv(tmp, index_label="statistic")}
     for k, (t, d) in series.items():
-        plot(
-            t, d, f"{name}: {k}" + (" (synthetic)" if "synthetic" in name else ""), out / f"{k}.png"
-        )
+        title = f"{name}: {k}" + (" (synthetic)" if "synthetic" in name else "")
+        writes[out / f"{k}.png"] = lambda tmp, t=t, d=d, title=title: plot(t, d, title, tmp)
+    write_files(writes)
     pngs = ", ".join(f"{k}.png" for k in series)
     print(f"statistics: {out}/stats.csv, figures: {out}/{{{pngs}}}")
     return 0
@@ -167,8 +168,7 @@ def run_fit(args: argparse.Namespace) -> int:
     fits = fit_delays(tr.delay)
     snippet = fit_snippet(tr.delay, args.trace, fits, args.direction)
     out = _out_dir(args.out, "fit", Path(args.trace).stem)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "fit.toml").write_text(snippet)
+    write_text(out / "fit.toml", snippet)
     print(snippet, end="")
     print(f"snippet written: {out}/fit.toml (paste it into a scenario's [network] section)")
     return 0
