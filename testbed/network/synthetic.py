@@ -18,6 +18,7 @@ import numpy as np
 
 from testbed.network import delays as dm
 from testbed.network.loss import GilbertElliott
+from testbed.outputs import write_text
 
 __all__ = ["CELLULAR_TRACE", "cellular_model", "make_cellular_trace"]
 
@@ -54,9 +55,7 @@ def make_cellular_trace(path: Path = CELLULAR_TRACE) -> Path:
     for k in range(n):
         cell = "" if lost[k] else f"{delay[k]:.6f}"
         lines.append(f"{k * PERIOD:.3f},{cell}")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text("\n".join(lines) + "\n")
-    return path
+    return write_text(path, "\n".join(lines) + "\n")
 
 
 if __name__ == "__main__":
