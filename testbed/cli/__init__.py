@@ -132,7 +132,7 @@ def _error_log(args: argparse.Namespace, exc: BaseException) -> Path | None:
     The log goes into the command's output directory when it exists (``error.log``), else into
     ``runs/errors/<time>-<command>.log``.
     """
-    from testbed.outputs import RUNS_DIR, unused_path
+    from testbed.outputs import RUNS_DIR, unused_path, write_text
 
     text = "".join(traceback.format_exception(exc))
     text = f"testbed {' '.join(sys.argv[1:])}\n\n{text}"
@@ -144,9 +144,7 @@ def _error_log(args: argparse.Namespace, exc: BaseException) -> Path | None:
     candidates.append(unused_path(RUNS_DIR / "errors" / f"{stamp}-{args.command}.log"))
     for path in candidates:
         try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_text(text)
-            return path
+            return write_text(path, text)
         except OSError:
             continue
     return None
