@@ -20,6 +20,7 @@ import time
 import traceback
 from importlib import metadata
 from pathlib import Path
+from typing import NoReturn
 
 from testbed.errors import BadInput, Terminated
 
@@ -56,9 +57,20 @@ def plain_help(doc: str | None) -> str:
     return text.replace("\\\\\n", "\\\n")
 
 
+class Parser(argparse.ArgumentParser):
+    """An argument parser whose refusal is one line on stderr (exit code 2), not the usage text.
+
+    Its sub-command parsers are of this class too (argparse makes them of the parent's class).
+    """
+
+    def error(self, message: str) -> NoReturn:
+        """Print ``<prog>: error: <message>`` and where the help is; exit with code 2."""
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     """The argument parser; with ``only``, just that command's module is imported."""
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="testbed",
         description="Cloud control of a connected vehicle under network delay: "
         "MuJoCo SUV plant, network emulator, delay-compensating controllers.",
