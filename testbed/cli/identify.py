@@ -42,13 +42,13 @@ from testbed.analysis.identification.data import (
 )
 from testbed.analysis.identification.excite import Excitation, mujoco_logs
 from testbed.analysis.identification.fit import FREE_PARAMETERS, OUTPUTS, FitOptions
-from testbed.analysis.identification.model import HOLDS
+from testbed.analysis.identification.model import HOLDS, ROLL_KEYS
 from testbed.analysis.identification.report import report_text, write_outputs
 from testbed.analysis.identification.run import MODELS, identify, model_params
 from testbed.analysis.identification.validate import CONTROL_PERIOD, DEFAULT_HORIZON
-from testbed.cli.options import float_in
+from testbed.cli.options import float_in, int_in
 from testbed.config.params import load_vehicle
-from testbed.config.schema import SPEED_MAX
+from testbed.config.schema import SEED_MAX, SPEED_MAX
 from testbed.errors import BadInput
 from testbed.outputs import check_out_dir, default_dir
 from testbed.plant.base import SensorNoise
@@ -58,10 +58,24 @@ __all__ = ["main", "register", "run"]
 
 def _parse_list(text: str, allowed: tuple[str, ...], flag: str) -> tuple[str, ...]:
     items = tuple(s.strip() for s in text.split(",") if s.strip())
+    if not items:
+        raise BadInput(f"{flag}: name at least one; allowed: {', '.join(allowed)}")
     for item in items:
         if item not in allowed:
             raise BadInput(f"{flag}: unknown name {item!r}; allowed: {', '.join(allowed)}")
+    if len(set(items)) != len(items):
+        raise BadInput(f"{flag}: a name given twice in {text!r}; give each once")
     return items
+
+
+def _check_roll(free: tuple[str, ...], model: str) -> None:
+    """Roll parameters can be fitted only in the model with roll (before any work)."""
+    roll = sorted(ROLL_KEYS & set(free))
+    if roll and model != "roll":
+        raise BadInput(
+            f"--fit: {', '.join(roll)}: only with the roll model; allowed: --model roll, "
+            "or no roll parameter"
+        )
 
 
 def _parse_noise(text: str) -> SensorNoise:
@@ -92,6 +106,13 @@ def _split(log: DriveLog, holdout: float) -> tuple[DriveLog, DriveLog]:
     )
 
 
+MIN_SPEED = 0.5  # [m/s]: below it the lateral model cannot be identified (excite.mujoco_logs)
+AMPLITUDE_MAX = 0.2  # [rad] of the excitation (excite.Excitation)
+# The manoeuvre's scale: at 0.3 the held-out manoeuvre is 2.4 s (the validation needs 2 s); at 100
+# the drive is 50 minutes of simulated time.
+DURATION_SCALE = (0.3, 100.0)
+RELAXATION_MAX = 10.0  # [m]: tyre relaxation lengths are tenths of a metre
+
 COLUMNS_HELP = "; ".join(
     f"{c} [{UNITS[c]}]" + ("" if c in REQUIRED_COLUMNS else " (optional)")
     for c in REQUIRED_COLUMNS + OPTIONAL_COLUMNS
@@ -118,12 +139,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--log", type=Path, help="CSV / Parquet log of a car (else: the MuJoCo plant)")
     p.add_argument("--validation", type=Path, help="held-out log (with --log)")
     p.add_argument(
-        "--holdout", type=float, default=0.3, help="held-out fraction of --log without --validation"
+        "--holdout",
+        type=float_in(0.05, 0.7, low_open=False),
+        default=0.3,
+        help="held-out fraction of --log without --validation, in [0.05, 0.7]",
     )
     p.add_argument(
         "--speed",
-        type=float_in(0.0, SPEED_MAX),
-        help=f"MuJoCo: speed (0, {SPEED_MAX:g}] m/s; default the set's v",
+        type=float_in(MIN_SPEED, SPEED_MAX),
+        help=f"MuJoCo: speed ({MIN_SPEED:g}, {SPEED_MAX:g}] m/s; default the set's v",
     )
     p.add_argument(
         "--noise",
@@ -136,11 +160,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         choices=("magic-formula", "native"),
         help="MuJoCo: tyre forces from the Magic Formula (default) or MuJoCo's own friction",
     )
-    p.add_argument("--amplitude", type=float, help="MuJoCo: steering amplitude [rad]")
     p.add_argument(
-        "--duration-scale", type=float, default=1.0, help="MuJoCo: scale the manoeuvre durations"
+        "--amplitude",
+        type=float_in(0.0, AMPLITUDE_MAX),
+        help=f"MuJoCo: steering amplitude (0, {AMPLITUDE_MAX:g}] rad",
     )
-    p.add_argument("--seed", type=int, default=0, help="MuJoCo: PRBS and noise seed")
+    p.add_argument(
+        "--duration-scale",
+        type=float_in(*DURATION_SCALE, low_open=False),
+        default=1.0,
+        help="MuJoCo: scale the manoeuvre durations, in [{:g}, {:g}]".format(*DURATION_SCALE),
+    )
+    p.add_argument(
+        "--seed", type=int_in(0, SEED_MAX), default=0, help="MuJoCo: PRBS and noise seed, >= 0"
+    )
     p.add_argument(
         "--fit",
         default="c_f,c_r",
@@ -152,8 +185,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--relaxation",
-        type=float,
-        help="tyre relaxation length in the model [m]; default: MuJoCo the plant's, log 0",
+        type=float_in(0.0, RELAXATION_MAX, low_open=False),
+        help=f"tyre relaxation length in the model, [0, {RELAXATION_MAX:g}] m; default: MuJoCo "
+        "the plant's, log 0",
     )
     p.add_argument(
         "--model",
@@ -165,8 +199,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         ),
     )
     p.add_argument("--hold", default="foh", choices=HOLDS, help="δ between log samples")
-    p.add_argument("--horizon", type=int, default=DEFAULT_HORIZON, help="prediction [steps]")
-    p.add_argument("--control-period", type=float, default=CONTROL_PERIOD, help="T_c [s]")
+    p.add_argument(
+        "--horizon", type=int_in(1), default=DEFAULT_HORIZON, help="prediction [steps], >= 1"
+    )
+    p.add_argument(
+        "--control-period",
+        type=float_in(0.0, 1.0),
+        default=CONTROL_PERIOD,
+        help="T_c, (0, 1] s",
+    )
     p.add_argument("--name", help="name of the identified set")
     p.add_argument("--out", type=Path, help="output directory (default: a new one in runs/)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
@@ -184,7 +225,7 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise BadInput(f"--vehicle: {exc}") from None
     free = _parse_list(args.fit, FREE_PARAMETERS, "--fit")
-    outputs = _parse_list(args.outputs, OUTPUTS, "--outputs") if args.outputs else None
+    outputs = _parse_list(args.outputs, OUTPUTS, "--outputs") if args.outputs is not None else None
     if not (math.isfinite(args.control_period) and args.control_period > 0):
         raise BadInput(f"--control-period: must be > 0 s, got {args.control_period}")
     if args.log is not None:
@@ -195,6 +236,7 @@ def run(args: argparse.Namespace) -> int:
             est, val = _split(log, args.holdout)
         relaxation = args.relaxation if args.relaxation is not None else 0.0
         model = args.model or "single-track"
+        _check_roll(free, model)
         if args.speed is not None:
             raise BadInput(
                 "--speed: applies to the MuJoCo source only; a log carries its own speed (column v)"
@@ -209,6 +251,7 @@ def run(args: argparse.Namespace) -> int:
             raise BadInput(f"--duration-scale: must be > 0, got {args.duration_scale}")
         # The SUV rolls (roll mode ≈ 1.4 Hz on the CS55, inside the excitation band).
         model = args.model or "roll"
+        _check_roll(free, model)
         model_params(base, model)  # a set whose roll cannot be derived fails before driving
         exc = Excitation(amplitude=args.amplitude, seed=args.seed).scaled(args.duration_scale)
         est, val, meta = mujoco_logs(

@@ -24,6 +24,7 @@ from scipy.optimize import least_squares
 
 from testbed.analysis.identification.data import DriveLog
 from testbed.analysis.identification.model import HOLDS, MIN_LAG, ROLL_KEYS, ModelParams, simulate
+from testbed.errors import BadInput
 
 __all__ = ["FREE_PARAMETERS", "OUTPUTS", "UNITS", "Z95", "FitOptions", "FitResult", "fit"]
 
@@ -218,12 +219,12 @@ def fit(log: DriveLog, base: ModelParams, options: FitOptions | None = None) -> 
         The estimates with their intervals and the fit quality.
 
     Raises:
-        ValueError: when a requested output channel is not in the log, or a roll parameter is
+        BadInput: when a requested output channel is not in the log, or a roll parameter is
             free in a model without roll.
     """
     options = options or FitOptions()
     if base.roll is None and ROLL_KEYS & set(options.free):
-        raise ValueError(
+        raise BadInput(
             f"fit: {', '.join(sorted(ROLL_KEYS & set(options.free)))}: only with the roll model "
             "(--model roll)"
         )
@@ -231,7 +232,7 @@ def fit(log: DriveLog, base: ModelParams, options: FitOptions | None = None) -> 
     outputs = options.outputs if options.outputs is not None else available
     for name in outputs:
         if getattr(log, name) is None:
-            raise ValueError(
+            raise BadInput(
                 f"{log.source}: column {name!r}: requested as a fitted output but not in the "
                 f"log; the log has {', '.join(log.columns)}"
             )

@@ -25,6 +25,7 @@ import numpy as np
 
 from testbed.analysis.identification.data import DriveLog
 from testbed.config.params import LateralParams
+from testbed.errors import BadInput
 from testbed.plant.lateral_model import STATE_NAMES_4, LateralModel
 
 __all__ = [
@@ -138,6 +139,9 @@ def multistep_prediction(
 
     Returns:
         The errors per step and state.
+
+    Raises:
+        BadInput: the log is too short for the horizon.
     """
     if horizon < 1:
         raise ValueError(f"horizon: must be >= 1 step, got {horizon}")
@@ -150,9 +154,10 @@ def multistep_prediction(
     n = x.shape[1]
     n_starts = len(grid) - horizon
     if n_starts < 10:
-        raise ValueError(
+        raise BadInput(
             f"{log.source}: too short to validate: {len(grid)} steps of {dt} s for a "
-            f"{horizon}-step horizon; need at least {horizon + 10}"
+            f"{horizon}-step horizon; need at least {horizon + 10} (a longer log, or a shorter "
+            "--horizon)"
         )
     err = np.zeros((horizon, n_starts, n))
     vbin = np.round(v[:n_starts] / SPEED_BIN).astype(np.int64)
