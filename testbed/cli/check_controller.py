@@ -53,9 +53,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         help='a constructor option (VALUE read as TOML: 0.5, true, "text", [1, 2]; '
         "else as a string); repeatable; replaces the scenario's [controller.options]",
     )
-    p.add_argument("--seed", type=int, default=0, help="seed of the closed-loop runs")
+    p.add_argument("--seed", type=int, default=0, help="seed of the closed-loop runs, >= 0")
     p.add_argument(
-        "--duration", type=float, default=None, help="simulated time of each run [s] (max 10 s)"
+        "--duration",
+        type=float,
+        default=None,
+        metavar="S",
+        help="simulated time of each run [s] (default: the scenario's, at most 10 s)",
     )
     p.set_defaults(func=run)
 
@@ -79,8 +83,15 @@ def parse_options(items: list[str]) -> dict[str, Any] | None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the checks and print the report; 0 when all pass, 1 otherwise."""
+    from testbed.config.schema import DURATION_MAX, SEED_MAX
     from testbed.contracts import check_controller
 
+    if not 0 <= args.seed <= SEED_MAX:
+        raise BadInput(f"--seed: must be an integer in [0, {SEED_MAX}], got {args.seed}")
+    if args.duration is not None and not 0 < args.duration <= DURATION_MAX:
+        raise BadInput(
+            f"--duration: must be a number in (0, {DURATION_MAX:g}] s, got {args.duration}"
+        )
     report = check_controller(
         args.controller,
         args.scenario,
