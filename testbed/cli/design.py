@@ -73,6 +73,19 @@ def _main(args: argparse.Namespace) -> int:
         raise BadInput(f"--iterations: must be >= 1, got {args.iterations}")
     if not (0 < args.beta <= 1):
         raise BadInput(f"--beta: must be a decay rate in (0, 1], got {args.beta}")
+    # Options that would be ignored are refused: the user meant something else.
+    if args.recipe is not None and args.speeds is None:
+        raise BadInput("--recipe: goes with --speeds (a gain schedule); allowed: both or neither")
+    if args.speeds is not None and args.objective == "range":
+        raise BadInput(
+            "--objective range: a gain schedule (--speeds) designs for the given bounds; "
+            "allowed: --objective decay with --speeds"
+        )
+    if (args.h2_max is not None) != (args.objective == "range"):
+        raise BadInput(
+            "--h2-max: goes with --objective range (the largest h2 tried [steps]); "
+            "allowed: both or neither"
+        )
     prob = problem_from_args(args)
     if args.multipliers != "identity":
         raise BadInput("multipliers: the design uses Lemma 1 as printed; allowed: identity")
@@ -84,8 +97,6 @@ def _main(args: argparse.Namespace) -> int:
     ccl = {"beta": args.beta, "K0": prob.gains.K, "L0": prob.gains.L, "max_iter": args.iterations}
     extra: dict = {}
     if args.objective == "range":
-        if args.h2_max is None:
-            raise BadInput("h2-max: --objective range needs --h2-max H (largest h2 tried)")
         start = (prob.bounds.input if args.axis == "in" else prob.bounds.output).high
         if args.h2_max < start:
             raise BadInput(
