@@ -43,11 +43,17 @@ def run(args: argparse.Namespace) -> int:
     import signal
 
     from testbed.config import load_scenario
+    from testbed.errors import BadInput
     from testbed.network.udp.endpoint import parse_address
     from testbed.outputs import check_out_file, write_text
     from testbed.sim.cloud import run_cloud
 
     address = parse_address(args.connect, "--connect")
+    if address[1] == 0:
+        raise BadInput(
+            f"--connect {args.connect!r}: port 0 is no address to connect to; allowed: the "
+            "vehicle's port, 1..65535"
+        )
     if args.log is not None:
         check_out_file(args.log, "--log")
     scenario = load_scenario(args.scenario)
