@@ -97,10 +97,11 @@ class RealtimeConfig:
             raise BadInput(f"--speedup: must be in [0.01, 1000], got {self.speedup}")
         if not (0.0 < self.budget <= 0.9):
             raise BadInput(f"--budget: must be in (0, 0.9] of a period, got {self.budget}")
-        for name in ("watchdog_periods", "give_up_periods"):
+        # Named by the options that set them (cli/options.py add_realtime).
+        for name, flag in (("watchdog_periods", "--watchdog"), ("give_up_periods", "--give-up")):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise BadInput(f"--{name.replace('_', '-')}: must be an integer >= 1, got {value}")
+                raise BadInput(f"{flag}: must be an integer >= 1 [periods], got {value}")
         if not (np.isfinite(self.fallback_rate) and self.fallback_rate > 0):
             raise BadInput(f"--fallback-rate: must be > 0 rad/s, got {self.fallback_rate}")
         if isinstance(self.rt_priority, bool) or self.rt_priority not in range(100):
