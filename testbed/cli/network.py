@@ -15,6 +15,7 @@ and ``receive_time`` (docs/network.md).
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -72,6 +73,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _no_action(p: argparse.ArgumentParser) -> int:
     p.print_help()
+    print(f"{p.prog}: error: name an action; allowed: stats, fit", file=sys.stderr)
     return 2
 
 
@@ -104,6 +106,8 @@ def series_of(target: str, packets: int, seed: int | None) -> tuple[str, dict[st
 
     if isinstance(packets, bool) or packets < 10 or packets > 10_000_000:
         raise BadInput(f"--packets: must be in [10, 10000000], got {packets}")
+    if seed is not None and seed < 0:
+        raise BadInput(f"--seed: must be an integer >= 0, got {seed}")
     s = load_scenario(target)
     seed = s.seed if seed is None else seed
     out = {}
