@@ -99,10 +99,12 @@ def run(args: argparse.Namespace) -> int:
     """Run the scenario; 0 when the run completed (diverged or not), 1 when it failed."""
     from testbed.config import load_scenario
     from testbed.errors import BadInput
+    from testbed.outputs import check_out_file
 
     if args.video is not None:
         if args.video.suffix.lower() != ".mp4":
             raise BadInput(f"--video {args.video}: must name an .mp4 file")
+        check_out_file(args.video, "--video")  # not a directory, not under a file, writable
         if not args.video.parent.is_dir():
             raise BadInput(f"--video {args.video}: directory {args.video.parent} does not exist")
         from testbed.review.video import select_gl
