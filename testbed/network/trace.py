@@ -57,12 +57,12 @@ class Trace:
         if dec.size:
             raise BadInput(
                 f"{where}: row {dec[0] + 2}, column send_time: decreases "
-                f"({t[dec[0] + 1]!r} after {t[dec[0]]!r}); send times must be non-decreasing"
+                f"({t[dec[0] + 1]:g} after {t[dec[0]]:g}); send times must be non-decreasing"
             )
         neg = np.flatnonzero(d < 0)
         if neg.size:
             raise BadInput(
-                f"{where}: row {neg[0] + 1}, column delay: must be >= 0, got {d[neg[0]]!r}"
+                f"{where}: row {neg[0] + 1}, column delay: must be >= 0, got {d[neg[0]]:g}"
             )
         inf = np.flatnonzero(np.isinf(d))
         if inf.size:
@@ -150,7 +150,7 @@ def load_trace(path: str | Path) -> Trace:
         if neg.size:
             raise BadInput(
                 f"{where}: row {neg[0] + 1}, column receive_time: before send_time "
-                f"(a negative delay of {delay[neg[0]]!r} s)"
+                f"(a negative delay of {delay[neg[0]]:g} s)"
             )
     return Trace(send, delay, where)
 

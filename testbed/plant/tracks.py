@@ -68,7 +68,7 @@ def read_waypoints(file: Path | str) -> tuple[np.ndarray, np.ndarray]:
         if bad.size:
             raise BadInput(
                 f"{file}: row {bad[0] + 1} (after the header), column {column}: "
-                f"{frame[column].iloc[bad[0]]!r} is not a finite number"
+                f"{str(frame[column].iloc[bad[0]])!r} is not a finite number"
             )
         values[column] = numbers
     x, y = values["x"], values["y"]
