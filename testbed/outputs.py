@@ -29,6 +29,7 @@ __all__ = [
     "check_out_dir",
     "check_out_file",
     "default_dir",
+    "removed_if_left_empty",
     "unused_path",
     "write_file",
     "write_files",
@@ -201,4 +202,24 @@ def atomic_dir(target: str | os.PathLike[str]) -> Iterator[Path]:
             tmp.rename(target)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+@contextmanager
+def removed_if_left_empty(path: str | os.PathLike[str]) -> Iterator[Path]:
+    """Yields ``path``; if the block raises, removes the directories it created and left empty.
+
+    For commands that fill a directory over a long time (a sweep, resumable): work that fails
+    before it wrote anything leaves no empty directory behind, neither ``path`` nor the parents
+    made for it (``runs/``). A directory that existed before, or holds anything, is kept.
+    """
+    path = Path(path).absolute()
+    anc = _nearest_existing(path)
+    try:
+        yield path
+    except BaseException:
+        p = path
+        while p != anc and p.is_dir() and not any(p.iterdir()):
+            p.rmdir()
+            p = p.parent
         raise

@@ -41,6 +41,7 @@ __all__ = [
     "int_in",
     "realtime_config",
     "recording",
+    "scheduler_address",
     "worker_count",
 ]
 
@@ -143,10 +144,27 @@ def worker_count(args: argparse.Namespace) -> int:
     return args.workers if args.workers is not None else (os.cpu_count() or 1)
 
 
+def scheduler_address(text: str) -> str:
+    """An argparse type: a Dask scheduler address, ``[tcp://]HOST:PORT`` (not connected to)."""
+    from distributed.comm.addressing import get_address_host_port
+
+    allowed = "allowed: tcp://HOST:PORT, e.g. tcp://10.0.0.5:8786"
+    try:
+        host, port = get_address_host_port(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"{text!r}: {exc}; {allowed}") from None
+    if not host or not 1 <= port <= 65535:
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: needs a host and a port in 1..65535; {allowed}"
+        )
+    return text
+
+
 def add_scheduler(parser: argparse.ArgumentParser) -> None:
     """``--scheduler ADDRESS``: a Dask scheduler instead of local processes."""
     parser.add_argument(
         "--scheduler",
+        type=scheduler_address,
         default=None,
         metavar="ADDRESS",
         help="Dask scheduler address (tcp://host:8786) instead of local processes; its workers "

@@ -11,7 +11,7 @@ from pathlib import Path
 
 from testbed.analysis.reproduction import DEFAULT_SEEDS, reproduce
 from testbed.cli import options
-from testbed.outputs import check_out_dir, default_dir
+from testbed.outputs import check_out_dir, default_dir, removed_if_left_empty
 
 __all__ = ["register", "run"]
 
@@ -76,18 +76,19 @@ def run(args: argparse.Namespace) -> int:
         check_out_dir(args.docs, "--docs", accept=lambda _: True)
     out = args.out or default_dir("reproduce", "paper")
     command = _command_line(args)
-    result = reproduce(
-        out,
-        seeds=args.seeds,
-        docs=args.docs,
-        workers=options.worker_count(args),
-        scheduler=args.scheduler,
-        rerun=options.recording(args),
-        duration=args.duration,
-        plant=args.plant,
-        progress=not args.no_progress,
-        command=command,
-    )
+    with removed_if_left_empty(out):
+        result = reproduce(
+            out,
+            seeds=args.seeds,
+            docs=args.docs,
+            workers=options.worker_count(args),
+            scheduler=args.scheduler,
+            rerun=options.recording(args),
+            duration=args.duration,
+            plant=args.plant,
+            progress=not args.no_progress,
+            command=command,
+        )
     print(report.table_text(report.summary_table(result.summary)))
     print()
     for claim in result.claims:

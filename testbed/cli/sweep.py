@@ -7,7 +7,7 @@ import sys
 
 from testbed.cli import options
 from testbed.errors import BadInput
-from testbed.outputs import check_out_dir, default_dir
+from testbed.outputs import check_out_dir, default_dir, removed_if_left_empty
 
 __all__ = ["register", "run"]
 
@@ -79,16 +79,17 @@ def run(args: argparse.Namespace) -> int:
         scenarios = [s.with_overrides(duration=args.duration) for s in scenarios]
     label = points[0].scenario.name.rsplit(".g", 1)[0] + "-grid" if points else None
     out = args.out or default_dir("sweep", label or "+".join(s.name for s in scenarios))
-    summary = run_sweep(
-        scenarios,
-        args.controllers,
-        args.seeds,
-        out,
-        workers=options.worker_count(args),
-        scheduler=args.scheduler,
-        rerun=options.recording(args),
-        progress=not args.no_progress,
-    )
+    with removed_if_left_empty(out):
+        summary = run_sweep(
+            scenarios,
+            args.controllers,
+            args.seeds,
+            out,
+            workers=options.worker_count(args),
+            scheduler=args.scheduler,
+            rerun=options.recording(args),
+            progress=not args.no_progress,
+        )
     written = write_reports(summary, out, {s.name: s for s in scenarios}, fmt=args.format)
     print(report.table_text(report.summary_table(summary)))
     if points:

@@ -401,7 +401,14 @@ def _execute_dask(
     """Run jobs on the Dask cluster at ``scheduler``, calling ``on_row`` as each finishes."""
     from distributed import Client, as_completed
 
-    with Client(scheduler) as client:
+    try:
+        client = Client(scheduler)
+    except OSError as exc:  # nothing answers at the address the user gave
+        raise BadInput(
+            f"--scheduler {scheduler}: cannot connect ({exc}); allowed: the address of a running "
+            "Dask scheduler"
+        ) from None
+    with client:
         n_workers = max(len(client.scheduler_info().get("workers", {})), 1)
         limit = 2 * n_workers
         pending = iter(range(len(jobs)))
