@@ -6,7 +6,7 @@ import stat
 
 import pytest
 
-from testbed.outputs import FILE_MODE, write_file, write_files
+from testbed.outputs import FILE_MODE, removed_if_left_empty, write_file, write_files
 
 
 def test_files_written_together_are_renamed_together(tmp_path):
@@ -37,3 +37,21 @@ def test_a_failing_writer_replaces_nothing_and_leaves_no_temporary_file(tmp_path
     assert a.read_text() == "old" and not b.exists()
     assert [p.name for p in tmp_path.iterdir()] == ["a.txt"]
     assert write_file(b, lambda tmp: tmp.write_text("one")) == b and b.read_text() == "one"
+
+
+def test_a_failure_removes_only_the_empty_directories_it_made(tmp_path):
+    target = tmp_path / "runs" / "sweep"
+    with pytest.raises(KeyboardInterrupt), removed_if_left_empty(target):
+        target.mkdir(parents=True)
+        raise KeyboardInterrupt
+    assert list(tmp_path.iterdir()) == []  # the sweep directory and runs/ made for it
+    with pytest.raises(ValueError), removed_if_left_empty(target):
+        target.mkdir(parents=True)
+        (target / "run").mkdir()
+        raise ValueError
+    assert (target / "run").is_dir()  # something was written: kept
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(ValueError), removed_if_left_empty(empty):
+        raise ValueError
+    assert empty.is_dir()  # it was there before
