@@ -81,4 +81,5 @@ def run(args: argparse.Namespace) -> int:
     print(_format(rows))
     if args.json:
         write_text(args.json, json.dumps([r.__dict__ for r in rows], indent=2))
+        print(f"wrote {args.json}")
     return 0

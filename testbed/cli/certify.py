@@ -439,6 +439,7 @@ def _map(args: argparse.Namespace, prob: Problem, K: np.ndarray) -> int:
             f"replaying its delays, the fast simulator agrees seed by seed in {same}/{len(cells)}"
         )
     print(f"wrote {csv_path} and {png_path}")
+    print(f"open the map with: xdg-open {png_path}")
     return 1 if unsound or sw_unsound else 0
 
 

@@ -159,6 +159,7 @@ def _main(args: argparse.Namespace) -> int:
     )
     print(f"CCL: {des.iterations} iterations; {cert.summary()}")
     print(f"wrote {d / 'gains.toml'} and {d / 'certificate.json'}")
+    print(f'use the gains in a scenario: [controller] gains = "{(d / "gains.toml").resolve()}"')
     return 0 if cert.certified else 1
 
 

@@ -144,4 +144,6 @@ def run_grid(args: argparse.Namespace, prob: Problem) -> int:
     )
     print(f"{sum(certified)} of {len(speeds)} grid points certified")
     print(f"wrote {d / 'schedule.toml'} and {d / 'certificate.json'}")
+    schedule_path = (d / "schedule.toml").resolve()
+    print(f'use the schedule in a scenario: [controller] schedule = "{schedule_path}"')
     return 0 if all(certified) else 1

@@ -279,7 +279,12 @@ def run(args: argparse.Namespace) -> int:
     out = args.out or default_dir("identify", f"{base.name}-{label}")
     write_outputs(result, out, plots=not args.no_plots)
     print(report_text(result))
-    print(f"wrote {out}/identified.toml")
+    print(f"wrote {out}/identified.toml (report.txt and identification.json beside it)")
+    if not args.no_plots:
+        print(f"open the fit with: xdg-open {out}/fit.png (and prediction.png)")
+    print(
+        f'use the set in a scenario: [controller] model = "{(out / "identified.toml").resolve()}"'
+    )
     if not result.verdict.ok:
         print(f"testbed identify: {result.verdict.line()}", file=sys.stderr)
         return 1

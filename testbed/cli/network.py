@@ -158,6 +158,7 @@ def run_stats(args: argparse.Namespace) -> int:
     write_files(writes)
     pngs = ", ".join(f"{k}.png" for k in series)
     print(f"statistics: {out}/stats.csv, figures: {out}/{{{pngs}}}")
+    print(f"open the figures with: xdg-open {out}/{next(iter(series))}.png")
     return 0
 
 

@@ -94,6 +94,11 @@ def run(args: argparse.Namespace) -> int:
     for claim in result.claims:
         print(claim.line())
     print(f"\nwall time {result.wall_s:.1f} s; report: {out / 'reproduction.md'}")
+    figures = sorted((Path(out) / "figures").glob("*.png"))
+    if figures:
+        print(f"figures: {out / 'figures'} (open one with: xdg-open {figures[0]})")
+    if (Path(out) / "summary.rrd").is_file():
+        print(f"open every run's y_L and ψ_L with: testbed view {out}")
     if args.docs is not None:
         print(f"written: {Path(args.docs) / 'reproduction.md'} and {Path(args.docs) / 'figures'}")
     failed = int((result.summary["status"] == "error").sum())

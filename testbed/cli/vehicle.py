@@ -115,3 +115,5 @@ def print_realtime_summary(metrics: dict, out_dir: Path, scenario: str, seed: in
     if m.get("stop_reason"):
         print(f"stopped: {m['stop_reason']}")
     print(f"wrote {out_dir} (transport.csv: per-step wall-clock delays)")
+    if (out_dir / "recording.rrd").is_file():
+        print(f"open the recording with: testbed view {out_dir}")
