@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from testbed.errors import BadInput
+from testbed.outputs import write_file
 
 __all__ = [
     "MIN_DURATION",
@@ -226,11 +227,9 @@ def load_log(path: str | Path) -> DriveLog:
 
 
 def write_log(log: DriveLog, path: str | Path) -> Path:
-    """Write a log as CSV or Parquet (by suffix), with the documented column names."""
+    """Write a log as CSV or Parquet (by suffix), with the documented column names, atomically."""
     path = Path(path)
     frame = log.to_frame()
     if path.suffix.lower() in (".parquet", ".pq"):
-        frame.to_parquet(path, index=False)
-    else:
-        frame.to_csv(path, index=False, float_format="%.9g")
-    return path
+        return write_file(path, lambda tmp: frame.to_parquet(tmp, index=False))
+    return write_file(path, lambda tmp: frame.to_csv(tmp, index=False, float_format="%.9g"))
