@@ -67,6 +67,22 @@ def _nearest_existing(path: Path) -> Path:
     return p
 
 
+def _probe(directory: Path, path: Path, flag: str) -> None:
+    """Something can be created in ``directory``: a probe directory made and removed at once.
+
+    ``os.access`` alone is not enough: root passes it everywhere, a read-only file system and
+    ``/proc`` or ``/sys`` refuse what it allows.
+    """
+    try:
+        os.rmdir(tempfile.mkdtemp(prefix=".testbed-probe-", dir=directory))
+    except OSError as exc:
+        why = exc.strerror or type(exc).__name__
+        raise BadInput(
+            f"{flag} {path}: nothing can be created in {directory} ({why}); allowed: a path in a "
+            "writable directory"
+        ) from None
+
+
 def _check_creatable(path: Path, flag: str) -> None:
     """``path`` can be created: its nearest existing ancestor is a writable directory."""
     for part in (path.name, *(p.name for p in path.parents)):
@@ -79,6 +95,7 @@ def _check_creatable(path: Path, flag: str) -> None:
         )
     if not os.access(anc, os.W_OK | os.X_OK):
         raise BadInput(f"{flag} {path}: {anc} is not writable")
+    _probe(anc, path, flag)
 
 
 def check_out_dir(
@@ -106,6 +123,7 @@ def check_out_dir(
             raise BadInput(f"{flag} {p}: exists and is not a directory; allowed: a directory")
         if not os.access(p, os.W_OK | os.X_OK):
             raise BadInput(f"{flag} {p}: directory is not writable")
+        _probe(p, p, flag)
         if any(p.iterdir()) and not (accept is not None and accept(p)):
             raise BadInput(
                 f"{flag} {p}: a non-empty directory that is not a {kind} directory; "
@@ -128,6 +146,7 @@ def check_out_file(path: str | os.PathLike[str], flag: str) -> Path:
     if p.exists():
         if not os.access(p, os.W_OK):
             raise BadInput(f"{flag} {p}: file is not writable")
+        _probe(p.absolute().parent, p, flag)  # the new version is renamed into place there
         return p
     _check_creatable(p, flag)
     return p
