@@ -143,6 +143,12 @@ CASES = [
     (["network", "stats", "text.csv", "--out", "a-file/x"], "a-file is a file"),
     (["network", "fit", "header.csv"], "header.csv: the trace has no rows"),
     (["network", "fit", "header.csv", "--out", "a-file"], "--out a-file: exists and is not"),
+    # outputs where nothing can be created, whoever runs the tests (root passes os.access)
+    (["certify", "paper-sim", "--out", "/proc/testbed-out"], "--out /proc/testbed-out: "),
+    (["run", "linear-sim", "--out", "/proc/testbed-out"], "--out /proc/testbed-out: "),
+    (["sweep", "linear-sim", "--out", "/proc/testbed-out"], "--out /proc/testbed-out: "),
+    (["network", "fit", "text.csv", "--out", "/proc/testbed-out"], "--out /proc/testbed-out: "),
+    (["bench", "--json", "/proc/testbed.json"], "--json /proc/testbed.json: "),
     # vehicle and cloud (before anything binds or connects)
     (["vehicle", "paper-sim", "--listen", "bogus"], "--listen 'bogus': expected HOST:PORT"),
     (["vehicle", "paper-sim", "--budget", "2"], "--budget: must be in (0, 0.9]"),
