@@ -130,6 +130,8 @@ def load_trace(path: str | Path) -> Trace:
         ) from None
     except (pd.errors.ParserError, UnicodeDecodeError) as exc:
         raise BadInput(f"{where}: not a readable CSV ({exc})") from None
+    except OSError as exc:
+        raise BadInput(f"{where}: cannot read: {exc.strerror or exc}") from None
     frame.columns = [str(c).strip() for c in frame.columns]
     if "send_time" not in frame.columns or not (
         "delay" in frame.columns or "receive_time" in frame.columns
