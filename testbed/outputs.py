@@ -60,6 +60,17 @@ def default_dir(kind: str, label: str) -> Path:
     return unused_path(RUNS_DIR / f"{stamp}-{kind}-{label[:80]}")
 
 
+def _exists(path: Path, flag: str) -> bool:
+    """Whether ``path`` exists; BadInput when it cannot be looked at (a parent not searchable)."""
+    try:
+        return path.exists()
+    except OSError as exc:
+        raise BadInput(
+            f"{flag} {path}: cannot be looked at ({exc.strerror or exc}); allowed: a path in a "
+            "directory you can write"
+        ) from None
+
+
 def _nearest_existing(path: Path) -> Path:
     p = path.absolute()
     while not p.exists() and p != p.parent:
@@ -118,7 +129,7 @@ def check_out_dir(
             than a file name may be, or is a non-empty directory that ``accept`` refuses.
     """
     p = Path(path)
-    if p.exists():
+    if _exists(p, flag):
         if not p.is_dir():
             raise BadInput(f"{flag} {p}: exists and is not a directory; allowed: a directory")
         if not os.access(p, os.W_OK | os.X_OK):
@@ -141,9 +152,10 @@ def check_out_file(path: str | os.PathLike[str], flag: str) -> Path:
         BadInput: the path is a directory, lies under a file or is not writable.
     """
     p = Path(path)
+    exists = _exists(p, flag)
     if p.is_dir():
         raise BadInput(f"{flag} {p}: is a directory; allowed: a file path")
-    if p.exists():
+    if exists:
         if not os.access(p, os.W_OK):
             raise BadInput(f"{flag} {p}: file is not writable")
         _probe(p.absolute().parent, p, flag)  # the new version is renamed into place there

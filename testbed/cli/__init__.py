@@ -150,8 +150,11 @@ def _error_log(args: argparse.Namespace, exc: BaseException) -> Path | None:
     text = f"testbed {' '.join(sys.argv[1:])}\n\n{text}"
     out = getattr(args, "out", None)
     candidates = []
-    if out is not None and Path(out).is_dir():
-        candidates.append(Path(out) / "error.log")
+    try:
+        if out is not None and Path(out).is_dir():
+            candidates.append(Path(out) / "error.log")
+    except OSError:  # an --out that cannot be looked at: the log goes to runs/errors/
+        pass
     stamp = time.strftime("%Y%m%d-%H%M%S")
     candidates.append(unused_path(RUNS_DIR / "errors" / f"{stamp}-{args.command}.log"))
     for path in candidates:
