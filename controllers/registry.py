@@ -195,7 +195,13 @@ def registered_controllers() -> list[RegisteredController]:
 
 def _load_file(ref: ControllerRef) -> Any:
     path = Path(ref.target)
-    if not path.is_file():
+    try:
+        found = path.is_file()
+    except OSError as exc:  # a directory on the way that cannot be searched
+        raise ControllerReferenceError(
+            f"controller {ref.ref!r}: file {path} cannot be looked at ({exc.strerror or exc})"
+        ) from None
+    if not found:
         raise ControllerReferenceError(f"controller {ref.ref!r}: file {path} not found")
     digest = hashlib.sha1(str(path).encode()).hexdigest()[:10]
     stem = re.sub(r"\W", "_", path.stem)
