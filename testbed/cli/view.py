@@ -36,6 +36,12 @@ def recording_of(target: Path) -> Path:
     """
     from testbed.errors import BadInput
 
+    try:
+        target.stat()
+    except FileNotFoundError:
+        pass  # said below
+    except OSError as exc:
+        raise BadInput(f"{target}: cannot be looked at ({exc.strerror or exc})") from None
     if target.is_file():
         if target.suffix != ".rrd":
             raise BadInput(f"{target}: not a Rerun recording (.rrd)")
@@ -53,9 +59,9 @@ def recording_of(target: Path) -> Path:
 
 def run(args: argparse.Namespace) -> int:
     """Open the viewer; 0 when it started, 1 when it could not (the reason is printed)."""
+    rrd = recording_of(args.target)  # before the viewer's modules load: a bad target fails fast
     from testbed.review.recording import spawn_viewer
 
-    rrd = recording_of(args.target)
     if spawn_viewer(rrd):
         print(f"opened the Rerun viewer on {rrd}")
         return 0
