@@ -8,6 +8,7 @@ once the command's modules are imported.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -196,3 +197,29 @@ def test_a_scheduler_that_does_not_answer_leaves_no_sweep_directory(inputs, caps
     argv = ["sweep", "linear-sim", "--seeds", "1", "--duration", "1"]
     argv += ["--scheduler", "tcp://127.0.0.1:1", "--no-progress"]
     _refused(argv, "--scheduler tcp://127.0.0.1:1: cannot connect", inputs, capsys)
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root reads and searches every file")
+@pytest.mark.parametrize(
+    ("argv", "named"),
+    [
+        (["run", "locked/s.toml"], "cannot read: Permission denied"),
+        (["network", "stats", "locked/t.csv"], "cannot read: Permission denied"),
+        (["run", "linear-sim", "--out", "sealed/x"], "--out sealed/x: cannot be looked at"),
+        (["bench", "--json", "sealed/x.json"], "--json sealed/x.json: cannot be looked at"),
+        (["run", "linear-sim", "-c", "sealed/c.py:C"], "cannot be looked at"),
+        (["view", "sealed/x"], "sealed/x: cannot be looked at"),
+    ],
+)
+def test_unreadable_inputs_and_unsearchable_outputs(argv, named, inputs, capsys):
+    locked, sealed = inputs / "locked", inputs / "sealed"
+    locked.mkdir()
+    (locked / "s.toml").write_text(GOOD)
+    (locked / "t.csv").write_text("send_time,delay\n0,0.1\n")
+    for f in locked.iterdir():
+        f.chmod(0)
+    sealed.mkdir(mode=0)
+    try:
+        _refused(argv, named, inputs, capsys)
+    finally:
+        sealed.chmod(0o755)
