@@ -5,9 +5,12 @@ joint spectral radius; a value above 1 is a delay sequence under which the loop 
 is
 
 1. exhaustive over every period p <= ``period`` (words up to rotation: the first letter is the
-   smallest), with branch and bound: in a norm ‖·‖ where every mode has ‖M_i‖ <= b, a prefix Π of
-   length l cannot lead to a product of length L with ρ^{1/L} above the best found when
-   (‖Π‖ b^{L-l})^{1/L} is not; the norm is the certificate's ‖·‖_P when one is given;
+   smallest), with branch and bound (Gripenberg's, with a relative tolerance δ): in a norm ‖·‖
+   (the certificate's ‖·‖_P when one is given), a prefix Π of length l with first letter a
+   cannot lead to a product of length L with ρ^{1/L} above best·(1 + δ) when
+   (‖Π‖ b_a^{L-l})^{1/L} is not, b_a = max_{c >= a} ‖M_c‖ (the letters to come are >= a);
+   δ = 0 is exact. max_i ‖M_i‖ is itself an upper bound on the joint spectral radius: once it is
+   within δ of the best found, the bracket is closed and the search stops;
 2. local search for longer periods up to ``local_period``: from the best word tiled to the length
    and from random words, change one letter at a time while ρ^{1/p} grows.
 
@@ -34,10 +37,20 @@ class WorstSequence:
         rho: ρ(product)^{1/p} of the sequence: the joint spectral radius is at least this.
         sequence: the (d^O, d^I) pairs of one period, in the order they act.
         plant: index of the plant it was found for.
-        exhaustive_period: every period up to this one was searched exhaustively.
+        exhaustive_period: every period up to this one is covered by the exhaustive search: no
+            sequence of such a period has ρ^{1/p} above ``rho``·(1 + ``tol``).
         local_period: longest period tried by local search (0: none).
         n_products: products whose spectral radius was computed.
         seconds: wall time [s].
+        tol: the relative tolerance δ of the exhaustive search (0: exact, up to a float slack
+            of 1e-12).
+        upper: an upper bound on the joint spectral radius, the largest ‖M_i‖ in the norm the
+            search prunes with (‖·‖_P: the certificate's β without its float margin).
+        bracket_closed: ``upper`` <= ``rho``·(1 + ``tol``): the joint spectral radius is in
+            [``rho``, ``upper``], so no sequence of any period does better than ``upper``.
+        searched_period: the longest period whose products were formed; below
+            ``exhaustive_period`` when the search stopped early (the bracket closed, or the bound
+            pruned every longer word).
     """
 
     rho: float
@@ -47,6 +60,55 @@ class WorstSequence:
     local_period: int
     n_products: int
     seconds: float
+    tol: float = 0.0
+    upper: float = float("inf")
+    bracket_closed: bool = False
+    searched_period: int = 0
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.tol) and self.tol >= 0):
+            raise ValueError(f"tol: must be a finite number >= 0, got {self.tol!r}")
+        if not self.rho <= self.upper:
+            raise ValueError(f"upper: must be >= rho = {self.rho!r}, got {self.upper!r}")
+        if not 0 <= self.searched_period <= self.exhaustive_period:
+            raise ValueError(
+                f"searched_period: must be in [0, {self.exhaustive_period}], "
+                f"got {self.searched_period!r}"
+            )
+
+    @property
+    def search(self) -> str:
+        """What the exhaustive part established: ``exhaustive``, ``within tol``, ``bracket closed``.
+
+        ``exhaustive``: no sequence of period <= ``exhaustive_period`` beats ``rho`` (up to 1e-12);
+        ``within tol``: none beats ``rho``·(1 + ``tol``); ``bracket closed``: the joint spectral
+        radius itself is at most ``upper`` <= ``rho``·(1 + ``tol``) (any period).
+        """
+        if self.bracket_closed:
+            return "bracket closed"
+        return "exhaustive" if self.tol <= _FLOAT_SLACK else "within tol"
+
+    def claim(self) -> str:
+        """One line saying what the search established, for the command's output."""
+        p = self.exhaustive_period
+        gap = self.upper / self.rho - 1.0
+        if self.bracket_closed:
+            stop = (
+                f"search stopped after period {self.searched_period}"
+                if self.searched_period < p
+                else f"exhaustive to period {p}"
+            )
+            return (
+                f"bracket closed: the joint spectral radius is in [{self.rho:.6f}, "
+                f"{self.upper:.6f}] (relative width {gap:.1e} <= tol {self.tol:.0e}), so no "
+                f"sequence of any period has rho^(1/p) above {self.upper:.6f}; {stop}"
+            )
+        if self.search == "exhaustive":
+            return f"exhaustive to period {p}: no sequence of period <= {p} does better"
+        return (
+            f"exhaustive to period {p} within tol {self.tol:.0e}: no sequence of period <= {p} "
+            f"has rho^(1/p) above {self.rho:.6f} x (1 + {self.tol:.0e})"
+        )
 
     @property
     def period(self) -> int:
@@ -60,51 +122,90 @@ class WorstSequence:
         return " ".join(pairs[:limit]) + more
 
 
+_FLOAT_SLACK = 1e-12  # relative: a bound within this of the best prunes (float rounding)
+
+
 def _radius(products: np.ndarray) -> np.ndarray:
     return np.abs(np.linalg.eigvals(products)).max(axis=-1)
 
 
-def _exhaustive(T: np.ndarray, period: int, best: float, best_word: tuple[int, ...]):
-    """Branch and bound over words up to ``period`` letters in the (transformed) modes T."""
+def _exhaustive(
+    T: np.ndarray, period: int, best: float, best_word: tuple[int, ...], tol: float
+) -> tuple[float, tuple[int, ...], int, int]:
+    """Branch and bound over words up to ``period`` letters in the (transformed) modes T.
+
+    A prefix is pruned when no extension of it up to ``period`` letters can have ρ^{1/L} above
+    best·(1 + tol); the search stops as soon as max_i ‖T_i‖ (an upper bound on the joint
+    spectral radius) is itself within that slack of the best found.
+
+    Returns:
+        The best ρ^{1/L} and its word, the number of spectral radii computed, and the longest
+        word length whose products were formed (below ``period`` when it stopped early).
+    """
     m = T.shape[0]
-    b = float(np.linalg.norm(T, 2, axis=(1, 2)).max())
-    n_eval = 0
+    ln_norm = np.log(np.linalg.norm(T, 2, axis=(1, 2)))
+    slack = max(float(np.log1p(tol)), _FLOAT_SLACK)
+    # A word's letters are >= its first (one rotation per necklace): after a first letter a the
+    # letters to come are bounded by the largest ‖T_c‖ over c >= a.
+    ext = np.maximum.accumulate(ln_norm[::-1])[::-1]
+    n_eval, searched = 0, 1
 
-    def bounded(norms: np.ndarray, length: int) -> np.ndarray:
-        """Prefixes whose extensions may still beat ``best`` at some length <= period."""
-        keep = np.zeros(len(norms), dtype=bool)
-        with np.errstate(divide="ignore"):
-            ln = np.log(np.maximum(norms, 1e-300))
-        for L in range(length + 1, period + 1):
-            keep |= (ln + (L - length) * np.log(b)) / L > np.log(best) + 1e-12
-        return keep
+    def beats(ln_bound: np.ndarray) -> np.ndarray:
+        return ln_bound > np.log(best) + slack
 
-    # frontier: words (k, l) and their products Π = T_{w_l} ⋯ T_{w_1} (k, N, N)
+    # frontier: words (k, l), their products Π = T_{w_l} ⋯ T_{w_1} (k, N, N) and a bound on
+    # ln ‖Π‖ (the exact norm is computed only for prefixes the bound alone does not prune)
     words = np.arange(m)[:, None]
     prods = T.copy()
+    ln_prod = ln_norm.copy()
+    exact = True
     chunk = 4096
     for length in range(2, period + 1):
-        keep = bounded(np.linalg.norm(prods, 2, axis=(1, 2)), length - 1)
-        words, prods = words[keep], prods[keep]
+        if ext[0] <= np.log(best) + slack:
+            break  # max ‖T_i‖ <= best·(1 + tol): nothing longer can do better
+        prefix = length - 1
+
+        def promising(ln_p: np.ndarray, first: np.ndarray, prefix: int = prefix) -> np.ndarray:
+            # (ln ‖Π‖ + (L - l) e) / L is monotone in L: the ends of (l, period] suffice
+            e = ext[first]
+            return beats(
+                np.maximum((ln_p + e) / (prefix + 1), (ln_p + (period - prefix) * e) / period)
+            )
+
+        keep = promising(ln_prod, words[:, 0])
+        words, prods, ln_prod = words[keep], prods[keep], ln_prod[keep]
+        if not exact:
+            ln_prod = np.log(np.linalg.norm(prods, 2, axis=(1, 2)))
+            keep = promising(ln_prod, words[:, 0])
+            words, prods, ln_prod = words[keep], prods[keep], ln_prod[keep]
+        if len(words) == 0:
+            break
+        searched = length
         last = length == period
-        new_w, new_p = [], []
+        new_w, new_p, new_ln = [], [], []
         for c in range(m):  # append letter c >= the first letter (one rotation per necklace)
             parents = np.flatnonzero(words[:, 0] <= c)
             for s in range(0, len(parents), chunk):
                 sel = parents[s : s + chunk]
                 kids = T[c] @ prods[sel]
-                r = _radius(kids) ** (1.0 / length)
-                n_eval += len(kids)
-                j = int(np.argmax(r))
-                if r[j] > best:
-                    best, best_word = float(r[j]), (*(int(w) for w in words[sel[j]]), c)
+                ln_kid = ln_norm[c] + ln_prod[sel]  # ρ(kid) <= ‖T_c‖ ‖Π‖
+                need = np.flatnonzero(beats(ln_kid / length))
+                if len(need):
+                    r = _radius(kids[need]) ** (1.0 / length)
+                    n_eval += len(need)
+                    j = int(np.argmax(r))
+                    if r[j] > best:
+                        best = float(r[j])
+                        best_word = (*(int(w) for w in words[sel[need[j]]]), c)
                 if not last:  # the last level is only evaluated, never stored
                     new_w.append(np.hstack([words[sel], np.full((len(sel), 1), c)]))
                     new_p.append(kids)
+                    new_ln.append(ln_kid)
         if last or not new_w:
             break
-        words, prods = np.vstack(new_w), np.concatenate(new_p)
-    return best, best_word, n_eval
+        words, prods, ln_prod = np.vstack(new_w), np.concatenate(new_p), np.concatenate(new_ln)
+        exact = False
+    return best, best_word, n_eval, searched
 
 
 def _primitive(word: tuple[int, ...]) -> tuple[int, ...]:
@@ -154,6 +255,7 @@ def worst_sequence(
     restarts: int = 4,
     P: np.ndarray | None = None,
     seed: int = 0,
+    tol: float = 0.0,
 ) -> WorstSequence:
     """Search delay sequences for the largest ρ(product)^{1/p}.
 
@@ -165,18 +267,29 @@ def worst_sequence(
         P: (N, N) a Lyapunov matrix (e.g. a certificate's) whose norm prunes the exhaustive search;
             default the identity.
         seed: seed of the random starts.
+        tol: relative tolerance δ of the exhaustive search: a prefix is pruned when no extension
+            of it can have ρ^{1/p} above best·(1 + δ), and the search stops when max_i ‖M_i‖
+            (in that norm, an upper bound on the joint spectral radius) is within it of the best;
+            0 is exact.
 
     Returns:
-        The worst sequence found.
+        The worst sequence found, with what the search established (:attr:`WorstSequence.search`).
 
     Raises:
-        ValueError: for a period < 1, a local period below zero, or restarts < 0.
+        ValueError: for a period < 1, a local period below zero, restarts < 0, or a tolerance
+            that is not a finite number >= 0.
     """
     for name, value, low in (("period", period, 1), ("local_period", local_period, 0)):
         if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < low:
             raise ValueError(f"{name}: must be an integer >= {low}, got {value!r}")
     if isinstance(restarts, bool) or not isinstance(restarts, int) or restarts < 0:
         raise ValueError(f"restarts: must be an integer >= 0, got {restarts!r}")
+    if (
+        isinstance(tol, bool)
+        or not isinstance(tol, int | float)
+        or not (np.isfinite(tol) and tol >= 0)
+    ):
+        raise ValueError(f"tol: must be a finite number >= 0, got {tol!r}")
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
     if P is None:
@@ -185,15 +298,17 @@ def worst_sequence(
         R = np.linalg.cholesky(0.5 * (P + P.T)).T  # ‖ξ‖_P = ‖R ξ‖
         Rinv = np.linalg.inv(R)
     overall = (-1.0, (), 0)
-    n_eval = 0
+    n_eval, upper, searched = 0, 0.0, 0
     for plant in sorted(set(loop.plant_index)):
         idx = np.array([i for i, p in enumerate(loop.plant_index) if p == plant])
         T = np.einsum("ij,mjk,kl->mil", R, loop.matrices[idx], Rinv)
+        upper = max(upper, float(np.linalg.norm(T, 2, axis=(1, 2)).max()))
         r1 = _radius(T)
         n_eval += len(T)
         j = int(np.argmax(r1))
-        best, word, k = _exhaustive(T, period, float(r1[j]), (j,))
+        best, word, k, depth = _exhaustive(T, period, float(r1[j]), (j,), float(tol))
         n_eval += k
+        searched = max(searched, depth)
         for p in range(period + 1, local_period + 1):
             starts = [np.resize(np.array(word), p)]
             starts += [rng.integers(0, len(T), size=p) for _ in range(restarts)]
@@ -206,6 +321,8 @@ def worst_sequence(
             overall = (best, tuple(int(idx[w]) for w in word), plant)
     rho, word, plant = overall
     word = _primitive(word)
+    upper = max(upper, rho)  # ρ(M)^{1/p} <= ‖M‖; equal up to rounding at most
+    slack = max(float(np.log1p(tol)), _FLOAT_SLACK)
     return WorstSequence(
         rho=float(rho),
         sequence=tuple(loop.modes[w] for w in word),
@@ -214,4 +331,8 @@ def worst_sequence(
         local_period=int(max(local_period, 0) if local_period > period else 0),
         n_products=int(n_eval),
         seconds=time.perf_counter() - t0,
+        tol=float(tol),
+        upper=upper,
+        bracket_closed=bool(np.log(upper) <= np.log(rho) + slack),
+        searched_period=int(searched),
     )
