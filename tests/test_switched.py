@@ -153,6 +153,74 @@ def test_soundness_on_a_grid():
     assert all(seen.values()), seen
 
 
+def _random_loop(seed: int, m: int = 5, n: int = 4, spread: float = 0.25):
+    """m random n × n modes near a common symmetric matrix, largest ρ(M_i) = 1."""
+    *_, ctl = _heavy_lqr_loop(1, 2)
+    rng = np.random.default_rng(seed)
+    Q, _ = np.linalg.qr(rng.normal(size=(n, n)))
+    D = np.diag(rng.uniform(-1, 1, n))
+    M = np.array([Q @ (D + spread * rng.normal(size=(n, n))) @ Q.T for _ in range(m)])
+    M /= np.abs(np.linalg.eigvals(M)).max()
+    modes = tuple((i, 0) for i in range(m))
+    return dataclasses.replace(
+        switched_loop(ctl), matrices=M, modes=modes, plant_index=(0,) * m
+    ), rng
+
+
+def _brute_force(M: np.ndarray, period: int) -> float:
+    """max ρ(product)^{1/L} over every word of length L <= period."""
+    import itertools
+
+    best = 0.0
+    for L in range(1, period + 1):
+        for word in itertools.product(range(len(M)), repeat=L):
+            X = np.eye(M.shape[1])
+            for i in word:
+                X = M[i] @ X
+            best = max(best, float(np.abs(np.linalg.eigvals(X)).max()) ** (1 / L))
+    return best
+
+
+def _rho_of(loop, sequence) -> float:
+    X = np.eye(loop.size)
+    for pair in sequence:
+        X = loop.matrices[loop.mode_of(*pair)] @ X
+    return float(np.abs(np.linalg.eigvals(X)).max()) ** (1 / len(sequence))
+
+
+def test_exhaustive_search_is_brute_force_and_tolerance_within_delta():
+    """tol 0 finds the brute-force maximum; tol δ finds it to within δ, and says so."""
+    seen = {"pruned below exact": False, "bracket closed": False, "within tol": False}
+    for seed in range(6):
+        loop, rng = _random_loop(seed)
+        brute = _brute_force(loop.matrices, 5)
+        A = rng.normal(size=(loop.size, loop.size))
+        for P in (None, np.eye(loop.size) + 0.1 * A @ A.T):  # any norm prunes soundly
+            exact = worst_sequence(loop, period=5, P=P)
+            assert exact.search == "exhaustive" and exact.searched_period == 5
+            assert abs(exact.rho / brute - 1) < 1e-12
+            for tol in (0.01, 0.05, 0.2):
+                w = worst_sequence(loop, period=5, P=P, tol=tol)
+                assert brute / (1 + tol) <= w.rho * (1 + 1e-12) and w.rho <= brute * (1 + 1e-12)
+                assert abs(_rho_of(loop, w.sequence) / w.rho - 1) < 1e-9
+                assert w.tol == tol and w.n_products <= exact.n_products
+                assert w.upper >= brute * (1 - 1e-12)  # an upper bound on the JSR
+                if w.bracket_closed:
+                    assert w.upper <= w.rho * (1 + tol) and "bracket closed" in w.claim()
+                else:
+                    assert w.search == "within tol" and f"within tol {tol:.0e}" in w.claim()
+                seen[w.search] = True
+                seen["pruned below exact"] |= w.rho < exact.rho * (1 - 1e-9)
+    assert all(seen.values()), seen
+
+
+def test_tolerance_is_validated():
+    loop, _ = _random_loop(0)
+    for bad in (-1e-3, float("nan"), float("inf"), True):
+        with pytest.raises(ValueError, match="tol"):
+            worst_sequence(loop, period=2, tol=bad)
+
+
 def test_destabilising_sequence_is_shown(tmp_path, capsys):
     argv = ["certify", "--vehicle", "hatchback", "--gains", "paper-sim", "--speed", "5"]
     argv += ["--states", "4", "--output-delay", "1", "2", "--input-delay", "1", "4"]
