@@ -232,6 +232,12 @@ def test_destabilising_sequence_is_shown(tmp_path, capsys):
     data = json.loads((tmp_path / "certificate.json").read_text())
     assert data["certified"] is False and data["worst"]["rho"] > 1
     assert all(1 <= o <= 2 and 1 <= i <= 4 for o, i in data["worst"]["sequence"])
+    assert data["worst"]["search"] == "within tol" and "within tol 1e-04" in out
+    assert main([*argv, "--worst-tol", "0"]) == 0  # exact: the same sequence here
+    out = capsys.readouterr().out
+    exact = json.loads((tmp_path / "certificate.json").read_text())["worst"]
+    assert exact["search"] == "exhaustive" and exact["tol"] == 0
+    assert exact["rho"] == data["worst"]["rho"] and "exhaustive to period 3: no sequence" in out
 
 
 def test_mode_dependent_and_robust_variants():
@@ -261,6 +267,13 @@ def test_paper_sim_certified_by_switched_method(tmp_path, capsys):
     assert data["spectral_radius"] < data["beta"] < 0.996 and data["max_eig"] < 0
     assert data["worst"]["rho"] <= data["beta"]
     assert f"proven <= {data['beta']:.5f}, found >= {data['worst']['rho']:.5f}" in out
+    # β is within the default --worst-tol (1e-4) of the constant pairs: the bracket is closed.
+    w = data["worst"]
+    assert w["search"] == "bracket closed" and w["bracket_closed"] and w["tol"] == 1e-4
+    assert w["rho"] <= w["upper"] <= data["beta"] <= w["rho"] * (1 + 1e-4)
+    assert w["searched_period"] == 1 and w["exhaustive_period"] == 2
+    assert "bracket closed: the joint spectral radius is in [" in out
+    assert "search stopped after period 1" in out
 
 
 def test_bad_input_exit_2(tmp_path, capsys):
@@ -269,6 +282,8 @@ def test_bad_input_exit_2(tmp_path, capsys):
     assert "period" in capsys.readouterr().err
     assert main([*base, "--method", "switched", "--speed-band", "1.5"]) == 2
     assert "speed-band" in capsys.readouterr().err
+    assert main([*base, "--method", "switched", "--worst-tol", "-1e-3"]) == 2
+    assert "worst-tol" in capsys.readouterr().err
     assert main([*base, "--worst"]) == 2
     assert "--method switched" in capsys.readouterr().err
     assert main([*base, "--method", "fancy"]) == 2

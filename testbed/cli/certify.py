@@ -17,8 +17,10 @@ a quadratic Lyapunov function common to every delay pair (``--lyapunov mode-depe
 pair) bounds the decay under every delay sequence in the bounds. With ``--uncertainty`` (and
 ``--speed-band``) the plant takes the vertices of the box c_f, c_r ± band, v ± speed band and its
 centre, and one P must hold for all of them. ``--worst`` searches the delay sequences for the
-slowest decay (exhaustive to ``--period``, local search to ``--local-period``) and prints
-"proven <= beta, found >= rho" with the sequence. See docs/certificate.md.
+slowest decay (exhaustive to ``--period`` within the relative tolerance ``--worst-tol``, local
+search to ``--local-period``) and prints "proven <= beta, found >= rho" with the sequence and what
+the search established (exhaustive, within the tolerance, or the bracket closed). See
+docs/certificate.md.
 
 Writes ``certificate.json`` (verdict, β, margin, reason, μ_i per d^O; for ``switched`` the size of
 the system and the worst sequence) to ``--out DIR``.
@@ -540,6 +542,7 @@ def _switched(args: argparse.Namespace, prob: Problem, K: np.ndarray) -> int:
             period=args.period,
             local_period=args.local_period,
             P=None if cert.P is None or len(cert.P) != 1 else cert.P[0],
+            tol=args.worst_tol,
         )
         record["worst"] = {
             "rho": w.rho,
@@ -549,6 +552,11 @@ def _switched(args: argparse.Namespace, prob: Problem, K: np.ndarray) -> int:
             "local_period": w.local_period,
             "n_products": w.n_products,
             "seconds": w.seconds,
+            "search": w.search,
+            "tol": w.tol,
+            "upper": w.upper,
+            "bracket_closed": w.bracket_closed,
+            "searched_period": w.searched_period,
         }
         proven = f"proven <= {cert.beta:.5f}" if cert.certified else "not proven"
         verdict = "grows" if w.rho > 1 else "decays"
@@ -556,7 +564,7 @@ def _switched(args: argparse.Namespace, prob: Problem, K: np.ndarray) -> int:
             f"{proven}, found >= {w.rho:.5f} (the loop {verdict} under this sequence): "
             f"period {w.period} [(d^O,d^I) per step] {w.describe()}"
             + ("" if len(labels) == 1 else f"; plant {labels[w.plant]}")
-            + f" ({w.n_products} products, {w.seconds:.1f} s)"
+            + f" ({w.n_products} products, {w.seconds:.1f} s); {w.claim()}"
         )
     d = out_dir(args, prob, "certify")
     write_text(d / "certificate.json", json.dumps(record, indent=2))
@@ -667,6 +675,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         type=int_in(1, 10),
         default=6,
         help="--worst: exhaustive search up to this period",
+    )
+    p.add_argument(
+        "--worst-tol",
+        type=float_in(0.0, 0.1, low_open=False),
+        default=1e-4,
+        help="--worst: relative tolerance of the exhaustive search: a branch is cut when it "
+        "cannot beat the best found by more than this, and the search stops once the bracket "
+        "[found, max ||M_i||_P] is this narrow (0: exact; docs/certificate.md)",
     )
     p.add_argument(
         "--local-period",
