@@ -104,7 +104,12 @@ def _switched_rows(model: LateralModel, g, quick: bool) -> list[BenchRow]:
     cert = certify_switched(loop)
     t_cert = time.perf_counter() - t0
     period = 4 if quick else 6
-    w = worst_sequence(loop, period=period, P=None if cert.P is None else cert.P[0])
+    tol = 1e-4  # the command's default --worst-tol
+    w = worst_sequence(loop, period=period, P=None if cert.P is None else cert.P[0], tol=tol)
+    found = {
+        "bracket closed": f"bracket closed after period {w.searched_period}",
+        "within tol": f"exhaustive within tol {tol:.0e}",
+    }.get(w.search, "exhaustive")
     return [
         BenchRow(
             f"switched-loop certificate, paper-sim bounds (N = {cert.n_states}, "
@@ -116,7 +121,7 @@ def _switched_rows(model: LateralModel, g, quick: bool) -> list[BenchRow]:
             "testbed certify paper-sim --method switched",
         ),
         BenchRow(
-            f"worst delay sequence, exhaustive to period {period} ({w.n_products} products)",
+            f"worst delay sequence to period {period}: {found} ({w.n_products} products)",
             w.seconds,
             "s",
             "< 10 s" if period == 6 else "",
