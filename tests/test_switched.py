@@ -208,7 +208,7 @@ def test_exhaustive_search_is_brute_force_and_tolerance_within_delta():
                 if w.bracket_closed:
                     assert w.upper <= w.rho * (1 + tol) and "bracket closed" in w.claim()
                 else:
-                    assert w.search == "within tol" and f"within tol {tol:.0e}" in w.claim()
+                    assert w.search == "within tol" and f"within tol {tol:.3g}" in w.claim()
                 seen[w.search] = True
                 seen["pruned below exact"] |= w.rho < exact.rho * (1 - 1e-9)
     assert all(seen.values()), seen
@@ -232,7 +232,7 @@ def test_destabilising_sequence_is_shown(tmp_path, capsys):
     data = json.loads((tmp_path / "certificate.json").read_text())
     assert data["certified"] is False and data["worst"]["rho"] > 1
     assert all(1 <= o <= 2 and 1 <= i <= 4 for o, i in data["worst"]["sequence"])
-    assert data["worst"]["search"] == "within tol" and "within tol 1e-04" in out
+    assert data["worst"]["search"] == "within tol" and "within tol 0.0001" in out
     assert main([*argv, "--worst-tol", "0"]) == 0  # exact: the same sequence here
     out = capsys.readouterr().out
     exact = json.loads((tmp_path / "certificate.json").read_text())["worst"]
@@ -273,7 +273,7 @@ def test_paper_sim_certified_by_switched_method(tmp_path, capsys):
     assert w["rho"] <= w["upper"] <= data["beta"] <= w["rho"] * (1 + 1e-4)
     assert w["searched_period"] == 1 and w["exhaustive_period"] == 2
     assert "bracket closed: the joint spectral radius is in [" in out
-    assert "search stopped after period 1" in out
+    assert "the exhaustive search stopped after period 1" in out
 
 
 def test_bad_input_exit_2(tmp_path, capsys):

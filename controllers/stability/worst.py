@@ -90,25 +90,29 @@ class WorstSequence:
 
     def claim(self) -> str:
         """One line saying what the search established, for the command's output."""
-        p = self.exhaustive_period
-        gap = self.upper / self.rho - 1.0
+        p, tol = self.exhaustive_period, f"{max(self.tol, _FLOAT_SLACK):.3g}"
         if self.bracket_closed:
+            gap = self.upper / self.rho - 1.0
             stop = (
-                f"search stopped after period {self.searched_period}"
+                f"the exhaustive search stopped after period {self.searched_period}"
                 if self.searched_period < p
                 else f"exhaustive to period {p}"
             )
-            return (
+            text = (
                 f"bracket closed: the joint spectral radius is in [{self.rho:.6f}, "
-                f"{self.upper:.6f}] (relative width {gap:.1e} <= tol {self.tol:.0e}), so no "
-                f"sequence of any period has rho^(1/p) above {self.upper:.6f}; {stop}"
+                f"{self.upper:.6f}] (relative width {gap:.1e} <= tol {tol}), so no sequence of "
+                f"any period has rho^(1/p) above {self.upper:.6f}; {stop}"
             )
-        if self.search == "exhaustive":
-            return f"exhaustive to period {p}: no sequence of period <= {p} does better"
-        return (
-            f"exhaustive to period {p} within tol {self.tol:.0e}: no sequence of period <= {p} "
-            f"has rho^(1/p) above {self.rho:.6f} x (1 + {self.tol:.0e})"
-        )
+        elif self.search == "exhaustive":
+            text = f"exhaustive to period {p}: no sequence of period <= {p} does better"
+        else:
+            text = (
+                f"exhaustive to period {p} within tol {tol}: no sequence of period <= {p} has "
+                f"rho^(1/p) above {self.rho:.6f} x (1 + {tol})"
+            )
+        if self.local_period:
+            text += f"; local search for periods {p + 1} to {self.local_period}"
+        return text
 
     @property
     def period(self) -> int:

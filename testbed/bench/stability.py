@@ -108,7 +108,7 @@ def _switched_rows(model: LateralModel, g, quick: bool) -> list[BenchRow]:
     w = worst_sequence(loop, period=period, P=None if cert.P is None else cert.P[0], tol=tol)
     found = {
         "bracket closed": f"bracket closed after period {w.searched_period}",
-        "within tol": f"exhaustive within tol {tol:.0e}",
+        "within tol": f"exhaustive within tol {tol:.3g}",
     }.get(w.search, "exhaustive")
     return [
         BenchRow(
