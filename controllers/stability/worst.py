@@ -92,7 +92,7 @@ class WorstSequence:
         """One line saying what the search established, for the command's output."""
         p, tol = self.exhaustive_period, f"{max(self.tol, _FLOAT_SLACK):.3g}"
         if self.bracket_closed:
-            gap = self.upper / self.rho - 1.0
+            gap = self.upper / self.rho - 1.0 if self.rho > 0 else 0.0  # 0: nilpotent modes
             stop = (
                 f"the exhaustive search stopped after period {self.searched_period}"
                 if self.searched_period < p
@@ -129,6 +129,11 @@ class WorstSequence:
 _FLOAT_SLACK = 1e-12  # relative: a bound within this of the best prunes (float rounding)
 
 
+def _ln(x: np.ndarray | float) -> np.ndarray:
+    """The natural logarithm, 0 (a nilpotent product) taken as 1e-300 rather than -inf."""
+    return np.log(np.maximum(x, 1e-300))
+
+
 def _radius(products: np.ndarray) -> np.ndarray:
     return np.abs(np.linalg.eigvals(products)).max(axis=-1)
 
@@ -147,7 +152,7 @@ def _exhaustive(
         word length whose products were formed (below ``period`` when it stopped early).
     """
     m = T.shape[0]
-    ln_norm = np.log(np.linalg.norm(T, 2, axis=(1, 2)))
+    ln_norm = _ln(np.linalg.norm(T, 2, axis=(1, 2)))
     slack = max(float(np.log1p(tol)), _FLOAT_SLACK)
     # A word's letters are >= its first (one rotation per necklace): after a first letter a the
     # letters to come are bounded by the largest ‖T_c‖ over c >= a.
@@ -155,7 +160,7 @@ def _exhaustive(
     n_eval, searched = 0, 1
 
     def beats(ln_bound: np.ndarray) -> np.ndarray:
-        return ln_bound > np.log(best) + slack
+        return ln_bound > _ln(best) + slack
 
     # frontier: words (k, l), their products Π = T_{w_l} ⋯ T_{w_1} (k, N, N) and a bound on
     # ln ‖Π‖ (the exact norm is computed only for prefixes the bound alone does not prune)
@@ -165,7 +170,7 @@ def _exhaustive(
     exact = True
     chunk = 4096
     for length in range(2, period + 1):
-        if ext[0] <= np.log(best) + slack:
+        if ext[0] <= _ln(best) + slack:
             break  # max ‖T_i‖ <= best·(1 + tol): nothing longer can do better
         prefix = length - 1
 
@@ -179,7 +184,7 @@ def _exhaustive(
         keep = promising(ln_prod, words[:, 0])
         words, prods, ln_prod = words[keep], prods[keep], ln_prod[keep]
         if not exact:
-            ln_prod = np.log(np.linalg.norm(prods, 2, axis=(1, 2)))
+            ln_prod = _ln(np.linalg.norm(prods, 2, axis=(1, 2)))
             keep = promising(ln_prod, words[:, 0])
             words, prods, ln_prod = words[keep], prods[keep], ln_prod[keep]
         if len(words) == 0:
@@ -325,7 +330,7 @@ def worst_sequence(
             overall = (best, tuple(int(idx[w]) for w in word), plant)
     rho, word, plant = overall
     word = _primitive(word)
-    upper = max(upper, rho)  # ρ(M)^{1/p} <= ‖M‖; equal up to rounding at most
+    upper = max(upper, rho)  # ρ^{1/p} <= max ‖M_i‖ exactly; this only guards the rounding
     slack = max(float(np.log1p(tol)), _FLOAT_SLACK)
     return WorstSequence(
         rho=float(rho),
@@ -337,6 +342,6 @@ def worst_sequence(
         seconds=time.perf_counter() - t0,
         tol=float(tol),
         upper=upper,
-        bracket_closed=bool(np.log(upper) <= np.log(rho) + slack),
+        bracket_closed=bool(_ln(upper) <= _ln(rho) + slack),
         searched_period=int(searched),
     )
