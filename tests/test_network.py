@@ -121,3 +121,31 @@ def test_bad_channel_settings_name_the_field():
         ChannelConfig(DelayModel.constant(1), loss=float("nan"))
     with pytest.raises(ValueError, match="rule: must be 'freshest' or 'delay-line'"):
         ChannelConfig(DelayModel.constant(1), rule="fifo")
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_held_stamps_are_the_running_newest_arrival(seed):
+    from testbed.network.channel import _held_stamps
+
+    rng = np.random.default_rng(seed)
+    copies, n = 1 + seed % 2, int(rng.integers(1, 400))
+    grid_len = n * int(rng.integers(1, 6))
+    grid = rng.integers(0, grid_len + grid_len // 2, (copies, n))
+    grid[rng.random((copies, n)) < 0.2 * seed] = grid_len  # lost (all of them for seed 5)
+    grid = np.minimum(grid, grid_len)
+    newest = np.full(grid_len, -1, dtype=np.int64)
+    inside = grid < grid_len
+    np.maximum.at(newest, grid[inside], np.broadcast_to(np.arange(n), grid.shape)[inside])
+    held = _held_stamps(grid, grid_len)
+    assert held.dtype == np.int64
+    np.testing.assert_array_equal(held, np.maximum.accumulate(newest))
+
+
+def test_log_marks_used_only_what_was_delivered():
+    ch = Channel(ChannelConfig(DelayModel.uniform(0, 3)), 100, np.random.default_rng(0))
+    for k in range(40):
+        ch.send(k, float(k))
+        ch.deliver(k)
+    log = ch.log()
+    assert len(log) == 40 and log.used.any()
+    assert (log.arrival_step[log.used] < 40).all()

@@ -66,6 +66,7 @@ APPLY_MODES = ("tick", "arrival")
 # An arrival this close to a grid instant (in grid steps) counts as at it: k·T_c + d·T_c in
 # floating point must land on step k + d.
 _GRID_TOL = 1e-6
+_NUMBER = (float, int)  # a payload written through the 1-D view
 
 
 @dataclass(frozen=True)
@@ -234,6 +235,25 @@ def delay_bounds_steps(config: ChannelConfig, dt: float) -> tuple[int, float]:
     return int(max(low, 0)), (math.ceil(hi / dt - _GRID_TOL) if math.isfinite(hi) else math.inf)
 
 
+def _held_stamps(grid: np.ndarray, grid_len: int) -> np.ndarray:
+    """The stamp held at each grid instant (grid_len,) int64, -1 before the first arrival.
+
+    ``grid`` (copies, n) holds the grid instant each copy of stamps 0 … n-1 is taken at
+    (``grid_len`` if never). The stamp held at j is the largest s taken at or before j, which
+    is the number of stamps s with m_s <= j, less one, where m_s is the earliest instant any
+    stamp >= s is taken (m is non-decreasing): a run-length expansion of m, one pass over the
+    grid.
+    """
+    m = np.minimum.accumulate(grid.min(axis=0)[::-1])[::-1]
+    m = m[m < grid_len]
+    if m.size == 0:
+        return np.full(grid_len, -1, dtype=np.int64)
+    ends = np.flatnonzero(np.diff(m))  # the last stamp of each run of equal m
+    starts = np.concatenate([m[:1], m[ends + 1]])
+    held = np.concatenate([[-1], ends, [m.size - 1]]).astype(np.int64)
+    return np.repeat(held, np.diff(np.concatenate([[0], starts, [grid_len]])))
+
+
 class Channel:
     """A packet channel: delay, loss, duplication and the receiver's rule.
 
@@ -266,11 +286,24 @@ class Channel:
         self.config = config
         self.n_steps = n_steps
         self.payload = np.zeros((n_steps, payload_size))
+        # A payload of one number is written through a 1-D view: a scalar store into a row of
+        # a 2-D array costs several times more, and send() runs once per packet.
+        self._slot = self.payload[:, 0] if payload_size == 1 else None
         self.rule = config.rule
         self.timed = config.timed
         self.held = -1  # stamp of the packet held, -1 before the first arrival
         self._sent = 0
+        self._delivered = 0  # steps delivered so far
         self.used = np.zeros(n_steps, dtype=bool)
+        # When everything is known up front: the stamp held at each grid instant, and the same
+        # per tick as Python ints (sub = 1) or as rows of the grid and their last stamp (sub > 1),
+        # so that deliver() and deliver_period() only look up.
+        self._sub = 1
+        self._held_grid: np.ndarray | None = None
+        self._held_at: list[int] | None = None
+        self._held_rows: np.ndarray | None = None
+        self._held_last: list[int] = []
+        self._send_timed = False  # send() buckets the packet (a measured compute time)
         if self.timed:
             if dt is None or not dt > 0:
                 raise ValueError("dt: a channel on the time axis needs the control period")
@@ -286,17 +319,21 @@ class Channel:
     def _init_rule(self) -> None:
         n_steps = self.n_steps
         if self.rule == "freshest":
-            # Packets bucketed by arrival step: at step k only the newest arrival can matter.
-            self._newest_arriving = np.full(n_steps, -1, dtype=np.int64)
+            # Packets bucketed by arrival step: at step k only the newest arrival can matter,
+            # and the stamp held is the newest arrived so far.
+            newest = np.full(n_steps, -1, dtype=np.int64)
             stamps = np.flatnonzero(~self.lost)
             inside = stamps[self.arrival[stamps] < n_steps]
-            np.maximum.at(self._newest_arriving, self.arrival[inside], inside)
+            np.maximum.at(newest, self.arrival[inside], inside)
+            self._held_grid = np.maximum.accumulate(newest)
+            self._held_at = self._held_grid.tolist()
         else:
             # The delay belongs to the read at step k: it reads the sample stamped k - d_k.
             read = np.arange(n_steps, dtype=np.int64) - self.delay
             ok = read >= 0
             ok[ok] &= ~self.lost[read[ok]]
             self._read = np.where(ok, read, -1)
+            self._read_at = self._read.tolist()
             self.arrival = np.full(n_steps, -1, dtype=np.int64)
 
     # -- the time axis -----------------------------------------------------------------------
@@ -331,16 +368,18 @@ class Channel:
         self.copy_delay, self.copy_lost = delay, lost
         self.send_time = np.arange(n) * dt + compute
         self.arrival_time = np.where(lost, np.nan, self.send_time + delay)
-        grid_len = n * self._sub
+        self._grid_len = grid_len = n * self._sub
         self._grid = np.full((copies, n), grid_len, dtype=np.int64)
-        self._newest = np.full(grid_len, -1, dtype=np.int64)
-        self._tick_max = np.full(n, -1, dtype=np.int64)
-        self._hold_row = np.full(self._sub, -1, dtype=np.int64)
         self._used_at = np.full(n, -1, dtype=np.int64)
         # For the log: the delay of the packet's first copy (what was drawn for it).
         self.delay = delay[0]
         self.lost = lost.all(axis=0)
         self._measured = cfg.compute == "measured"
+        if self._measured and self.rule == "freshest":
+            # Bucketed as sent: the newest stamp arriving at each grid instant and per period.
+            self._newest = np.full(grid_len, -1, dtype=np.int64)
+            self._tick_max = np.full(n, -1, dtype=np.int64)
+            self._hold_row = np.full(self._sub, -1, dtype=np.int64)
         if self.rule == "delay-line":
             steps = np.ceil(np.nan_to_num(delay[0], nan=0.0) / dt - _GRID_TOL).astype(np.int64)
             self._steps = steps
@@ -349,21 +388,32 @@ class Channel:
             self._init_rule()
             self.delay = delay[0]
             return
-        self._held_grid: np.ndarray | None = None
-        self._delivered = 0  # periods delivered so far
+        self._send_timed = self._measured
         if not self._measured:
-            self._bucket(np.arange(n))
             # Everything is known up front: the stamp held at every grid instant, at once.
-            self._held_grid = np.maximum.accumulate(self._newest)
+            self._held_grid = _held_stamps(self._place(np.arange(n)), grid_len)
+            if self._sub == 1:
+                self._held_at = self._held_grid.tolist()
+            else:
+                self._held_rows = self._held_grid.reshape(n, self._sub)
+                self._held_last = self._held_rows[:, -1].tolist()
 
-    def _bucket(self, stamps: np.ndarray) -> None:
-        """Put the packets ``stamps`` into the receiver's grid by arrival."""
+    def _place(self, stamps: np.ndarray) -> np.ndarray:
+        """The grid instant each copy of the packets ``stamps`` is taken at (copies, m).
+
+        Lost copies, and those arriving after the run, are at the grid's length.
+        """
         a = self.arrival_time[:, stamps]
         ok = np.isfinite(a)
-        g = np.full(a.shape, self._newest.size, dtype=np.int64)
+        g = np.full(a.shape, self._grid_len, dtype=np.int64)
         g[ok] = np.ceil(a[ok] / self._h - _GRID_TOL).astype(np.int64)
         self._grid[:, stamps] = g
-        inside = g < self._newest.size
+        return g
+
+    def _bucket(self, stamps: np.ndarray) -> None:
+        """Put the packets ``stamps`` into the receiver's grid by arrival (sent one by one)."""
+        g = self._place(stamps)
+        inside = g < self._grid_len
         stamp_grid = np.broadcast_to(stamps, g.shape)
         np.maximum.at(self._newest, g[inside], stamp_grid[inside])
         # The newest stamp arriving in each control period (the fast path of deliver_period).
@@ -382,9 +432,13 @@ class Channel:
         """
         if k != self._sent:
             raise ValueError(f"send: packets must be sent in order, expected step {self._sent}")
-        self.payload[k] = payload
-        self._sent += 1
-        if self.timed and self._measured and self.rule == "freshest":
+        slot = self._slot
+        if slot is not None and isinstance(payload, _NUMBER):
+            slot[k] = payload
+        else:
+            self.payload[k] = payload
+        self._sent = k + 1
+        if self._send_timed:
             self.compute[k] = extra_delay
             self.send_time[k] = k * self._dt + extra_delay
             self.arrival_time[:, k] = np.where(
@@ -397,31 +451,26 @@ class Channel:
 
         Called once per step, after ``send(k, ...)``, so that a 0-step delay arrives at once.
         """
+        held_at = self._held_at
+        if held_at is not None:  # known up front
+            self.held = held = held_at[k]
+            self._delivered = k + 1
+            return held
         if self.rule == "delay-line":
-            read = self._read[k]
+            read = self._read_at[k]
             if read >= 0:
-                self.held = int(read)
+                self.held = read
                 if not self.used[read]:
                     self.used[read] = True
                     self.arrival[read] = k
             return self.held
-        if self.timed:
-            if self._sub != 1:
-                return int(self.deliver_period(k)[0])
-            if self._held_grid is not None:
-                self.held = int(self._held_grid[k])
-                self._delivered = k + 1
-                return self.held
-            newest = self._newest[k]
-            if newest > self.held:
-                self.held = int(newest)
-                self.used[newest] = True
-                self._used_at[newest] = k
-            return self.held
-        newest = self._newest_arriving[k]
+        if self._sub != 1:
+            return int(self.deliver_period(k)[0])
+        newest = int(self._newest[k])
         if newest > self.held:
-            self.held = int(newest)
+            self.held = newest
             self.used[newest] = True
+            self._used_at[newest] = k
         return self.held
 
     def deliver_period(self, k: int) -> np.ndarray:
@@ -431,13 +480,13 @@ class Channel:
         grid is the physics steps with ``apply = "arrival"``, the ticks otherwise). The array
         returned may be reused by the next call: copy it to keep it.
         """
+        rows = self._held_rows
+        if rows is not None:  # known up front
+            self.held = self._held_last[k]
+            self._delivered = k + 1
+            return rows[k]
         if not self.timed or self._sub == 1 or self.rule == "delay-line":
             return np.full(1, self.deliver(k), dtype=np.int64)
-        if self._held_grid is not None:
-            row = self._held_grid[k * self._sub : (k + 1) * self._sub]
-            self.held = int(row[-1])
-            self._delivered = k + 1
-            return row
         if self._tick_max[k] <= self.held:  # nothing newer arrives in this period
             if self._hold_row[0] != self.held:
                 self._hold_row.fill(self.held)
@@ -455,14 +504,15 @@ class Channel:
         return held
 
     def _mark_used(self) -> None:
-        """``used`` and the instant each stamp was taken, from the held stamps so far."""
+        """``used`` (and the instant each stamp was taken), from the held stamps so far."""
         grid = self._held_grid[: self._delivered * self._sub]  # type: ignore[index]
         change = np.flatnonzero(np.diff(grid, prepend=-1) != 0)
         change = change[grid[change] >= 0]
         self.used[:] = False
         self.used[grid[change]] = True
-        self._used_at[:] = -1
-        self._used_at[grid[change]] = change
+        if self.timed:
+            self._used_at[:] = -1
+            self._used_at[grid[change]] = change
 
     def effective_delay(self, k: int) -> int:
         """``k - stamp(held)``, or -1 while nothing has arrived."""
@@ -482,6 +532,8 @@ class Channel:
         arrived within the run after a newer packet: the freshest-packet rule dropped it).
         """
         n = self._sent
+        if self._held_grid is not None:
+            self._mark_used()
         if not self.timed or self.rule == "delay-line":
             return pd.DataFrame(
                 {
@@ -492,8 +544,6 @@ class Channel:
                     "used": self.used[:n],
                 }
             )
-        if self._held_grid is not None:
-            self._mark_used()
         copies = self.copy_delay.shape[0]
         frames = []
         end = self.n_steps * self._sub
