@@ -274,3 +274,12 @@ def test_every_kind_round_trips_through_its_table(tmp_path):
         a = Channel(config, 50, np.random.default_rng(0), dt=DT, substeps=25)
         b = Channel(again, 50, np.random.default_rng(0), dt=DT, substeps=25)
         np.testing.assert_array_equal(a.copy_delay, b.copy_delay)
+
+
+@pytest.mark.parametrize(
+    ("shape", "scale", "loc"), [(2.0, 0.01, 0.0), (0.7, 0.05, 0.05), (9.0, 0.002, 0.02)]
+)
+def test_gamma_quantiles_are_scipys_bit_for_bit(shape, scale, loc):
+    u = np.concatenate([[0.0, 1.0, 1e-300, 1 - 1e-16], np.random.default_rng(1).random(20_000)])
+    expected = stats.gamma(shape, loc=loc, scale=scale).ppf(u)
+    assert dm.Gamma(shape, scale, loc).ppf(u).tobytes() == expected.tobytes()

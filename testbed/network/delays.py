@@ -35,9 +35,11 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
-from scipy import special, stats
 
 from testbed.errors import BadInput
+
+# scipy is imported where it is used: ``testbed network stats`` and the simulation's start-up
+# need these classes but not scipy.stats (about a second to import).
 
 __all__ = [
     "AR1",
@@ -118,6 +120,8 @@ class Constant(Marginal):
 
     def scipy(self) -> Any:
         """The frozen ``scipy.stats`` distribution [s]."""
+        from scipy import stats
+
         return stats.uniform(self.value, 0.0)
 
     def ppf(self, u: np.ndarray) -> np.ndarray:
@@ -153,6 +157,8 @@ class Uniform(Marginal):
 
     def scipy(self) -> Any:
         """The frozen ``scipy.stats`` distribution [s]."""
+        from scipy import stats
+
         return stats.uniform(self.low, self.high - self.low)
 
     def ppf(self, u: np.ndarray) -> np.ndarray:
@@ -192,12 +198,16 @@ class TruncatedNormal(Marginal):
         if not high > self.low:
             raise BadInput(f"high: must be > low ({self.low}), got {self.high!r}")
         object.__setattr__(self, "high", high)
+        from scipy import special
+
         a, b = (self.low - self.mean) / self.std, (high - self.mean) / self.std
         if special.ndtr(b) - special.ndtr(a) < 1e-12:
             raise BadInput("mean, std: [low, high] holds no probability of this normal")
 
     def scipy(self) -> Any:
         """The frozen ``scipy.stats`` distribution [s]."""
+        from scipy import stats
+
         a, b = (self.low - self.mean) / self.std, (self.high - self.mean) / self.std
         return stats.truncnorm(a, b, loc=self.mean, scale=self.std)
 
@@ -205,6 +215,8 @@ class TruncatedNormal(Marginal):
         """Inverse CDF [s] at probabilities ``u``."""
         # Φ⁻¹ on the truncated probability range, computed directly (scipy's truncnorm.ppf is
         # a hundred times slower and this is the sampling path).
+        from scipy import special
+
         a, b = (self.low - self.mean) / self.std, (self.high - self.mean) / self.std
         lo, hi = special.ndtr(a), special.ndtr(b)
         z = special.ndtri(lo + (hi - lo) * np.asarray(u))
@@ -239,7 +251,16 @@ class Gamma(Marginal):
 
     def scipy(self) -> Any:
         """The frozen ``scipy.stats`` distribution [s]."""
+        from scipy import stats
+
         return stats.gamma(self.shape, loc=self.loc, scale=self.scale)
+
+    def ppf(self, u: np.ndarray) -> np.ndarray:
+        """Inverse CDF [s] at probabilities ``u``."""
+        from scipy import special
+
+        # What scipy's gamma.ppf computes, without its argument handling (the AR(1) path).
+        return special.gammaincinv(self.shape, np.asarray(u, dtype=float)) * self.scale + self.loc
 
     def sample(self, rng: np.random.Generator, n: int) -> np.ndarray:
         """``n`` successive delays [s] (n,)."""
@@ -268,6 +289,8 @@ class LogNormal(Marginal):
 
     def scipy(self) -> Any:
         """The frozen ``scipy.stats`` distribution [s]."""
+        from scipy import stats
+
         return stats.lognorm(self.sigma, loc=self.loc, scale=math.exp(self.mu))
 
     def sample(self, rng: np.random.Generator, n: int) -> np.ndarray:
@@ -300,6 +323,8 @@ class ShiftedPareto(Marginal):
 
     def scipy(self) -> Any:
         """The frozen ``scipy.stats`` distribution [s]."""
+        from scipy import stats
+
         return stats.lomax(self.shape, loc=self.loc, scale=self.scale)
 
     def sample(self, rng: np.random.Generator, n: int) -> np.ndarray:
@@ -348,6 +373,8 @@ class Empirical(Marginal):
 
     def scipy(self) -> Any:
         """The frozen ``scipy.stats`` distribution [s]."""
+        from scipy import stats
+
         return stats.rv_histogram(np.histogram(self.samples, bins="auto"), density=False)
 
     def ppf(self, u: np.ndarray) -> np.ndarray:
@@ -474,6 +501,8 @@ class AR1:
 
     def sample(self, rng: np.random.Generator, n: int) -> np.ndarray:
         """``n`` successive delays [s] (n,)."""
+        from scipy import special
+
         return self.marginal.ppf(special.ndtr(self.scores(rng, n)))
 
     @property
