@@ -170,3 +170,42 @@ def test_network_stats_of_a_scenario(tmp_path, capsys):
 def test_trace_class_refuses_decreasing_times_in_code():
     with pytest.raises(BadInput, match="decreases"):
         Trace(np.array([0.0, 1.0, 0.5]), np.array([0.1, 0.1, 0.1]))
+
+
+def test_envelope_holds_every_packet_and_counts_the_losses():
+    from testbed.network.stats import _envelope
+
+    rng = np.random.default_rng(4)
+    n = 10_007
+    d = rng.gamma(2.0, 0.02, n)
+    d[rng.random(n) < 0.05] = np.nan
+    d[1000:1100] = np.nan  # whole columns lost
+    t = np.arange(n) * DT
+    per, env = _envelope(t, d, 1200)
+    assert per == 9 and env["min"].size == -(-n // per)
+    col = np.arange(n) // per
+    ok = ~np.isnan(d)
+    assert np.all(d[ok] >= env["min"][col[ok]]) and np.all(d[ok] <= env["max"][col[ok]])
+    assert np.nanmin(env["min"]) == np.nanmin(d) and np.nanmax(env["max"]) == np.nanmax(d)
+    lost = np.bincount(col, weights=~ok) / np.bincount(col)
+    np.testing.assert_allclose(env["lost"], lost)
+    inside = np.isfinite(env["median"])
+    medians = [np.nanmedian(d[col == c]) for c in np.flatnonzero(inside)]
+    np.testing.assert_allclose(env["median"][inside], medians)
+    assert np.isnan(env["median"][~inside]).all() and (env["lost"][~inside] == 1).all()
+
+
+@pytest.mark.parametrize(
+    "delay",
+    [
+        np.full(50, np.nan),  # everything lost
+        np.array([0.05]),
+        np.full(200, 0.04),  # constant: no autocorrelation
+        np.tile([0.2, 0.25, 0.3, np.nan], 500),  # whole control steps, losses
+    ],
+)
+def test_plot_draws_degenerate_sequences(tmp_path, delay):
+    from testbed.network.stats import plot
+
+    plot(np.arange(delay.size) * DT, delay, "edge", tmp_path / "p.png")
+    assert (tmp_path / "p.png").stat().st_size > 10_000

@@ -17,7 +17,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy import special, stats
 
 from testbed.errors import BadInput
 from testbed.network import delays as dm
@@ -114,6 +113,7 @@ def _profile(dist: Any, x: np.ndarray) -> tuple[float, tuple[float, ...]]:
     The location is searched in [max(0, min − 3 (median − min)), min) (at the minimum itself
     the likelihood of most shifted models degenerates); returns (loc, (shape, scale)).
     """
+    from scipy import stats
     from scipy.optimize import minimize_scalar
 
     lo_x, med = float(x.min()), float(np.median(x))
@@ -135,6 +135,8 @@ def _profile(dist: Any, x: np.ndarray) -> tuple[float, tuple[float, ...]]:
 
 
 def _candidates(x: np.ndarray) -> list[tuple[Any, int]]:
+    from scipy import stats
+
     out: list[tuple[Any, int]] = []
     out.append((dm.Uniform(float(x.min()), float(x.max())), 2))
     if x.std() > 0:
@@ -158,6 +160,8 @@ def fit_delays(delay: np.ndarray, max_samples: int = 200_000) -> list[Fit]:
     Raises:
         BadInput: when fewer than 10 delays were received.
     """
+    from scipy import stats
+
     d = np.asarray(delay, dtype=float)
     x = d[~np.isnan(d)]
     if x.size < 10:
@@ -178,6 +182,8 @@ def fit_delays(delay: np.ndarray, max_samples: int = 200_000) -> list[Fit]:
 
 def score_lag1(delay: np.ndarray, fit: Fit) -> float:
     """Lag-1 autocorrelation of the normal scores Φ⁻¹(F(d)) of the received delays."""
+    from scipy import special
+
     d = np.asarray(delay, dtype=float)
     x = d[~np.isnan(d)]
     u = np.clip(fit.model.scipy().cdf(x), 1e-9, 1 - 1e-9)
@@ -255,49 +261,208 @@ def fit_snippet(delay: np.ndarray, source: str, fits: list[Fit], direction: str 
     return "\n".join(lines) + "\n"
 
 
-def plot(send_time: np.ndarray, delay: np.ndarray, title: str, path: Path) -> None:
-    """A PNG: the delay histogram (log count) and the delay over time, losses marked."""
-    import matplotlib
+# Columns of the delay-over-time panel: about one per pixel of its width at the figure's dpi.
+_COLUMNS = 1200
+_MAX_LAG = 100  # lags of the autocorrelation panel [packets]
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+
+def _envelope(t: np.ndarray, d: np.ndarray, columns: int) -> tuple[int, dict[str, np.ndarray]]:
+    """The packets in at most ``columns`` runs of ``per`` consecutive packets (the last shorter).
+
+    Returns ``per`` and, per run: ``t0`` and ``t1`` its first and last send time, ``min``,
+    ``median`` and ``max`` of its received delays (NaN where it lost all) and ``lost``, the
+    fraction of its packets lost.
+    """
+    n = d.size
+    per = -(-n // columns)
+    cols = -(-n // per)
+    block = np.full(cols * per, np.nan)
+    block[:n] = d
+    srt = np.sort(block.reshape(cols, per), axis=1)  # NaN sorts last: received delays first
+    got = np.count_nonzero(~np.isnan(srt), axis=1)
+    count = np.full(cols, per)
+    count[-1] = n - (cols - 1) * per
+    rows, first = np.arange(cols), np.arange(cols) * per
+    some = got > 0
+    lo, hi = np.maximum((got - 1) // 2, 0), got // 2
+    return per, {
+        "t0": t[first],
+        "t1": t[first + count - 1],
+        "min": np.where(some, srt[:, 0], np.nan),
+        "median": np.where(some, 0.5 * (srt[rows, lo] + srt[rows, hi]), np.nan),
+        "max": np.where(some, srt[rows, np.maximum(got - 1, 0)], np.nan),
+        "lost": (count - got) / count,
+    }
+
+
+_SUPERSCRIPT = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
+
+
+def _log_y(ax: Any) -> None:
+    """A log y axis labelled 10ⁿ in plain text, no minor ticks (both cost most of a draw)."""
+    from matplotlib.ticker import FuncFormatter, NullLocator
+
+    def label(v: float, _pos: int) -> str:
+        e = round(math.log10(v)) if v > 0 else 0
+        return f"10{str(e).translate(_SUPERSCRIPT)}" if v > 0 and math.isclose(v, 10.0**e) else ""
+
+    ax.set_yscale("log")
+    ax.yaxis.set_major_formatter(FuncFormatter(label))
+    ax.yaxis.set_minor_locator(NullLocator())
+
+
+def _few_values(r: np.ndarray, most: int = 64) -> tuple[np.ndarray, np.ndarray] | None:
+    """(values, counts) when ``r`` takes at most ``most`` distinct values, else None."""
+    if np.unique(r[:: max(1, r.size // 20_000)]).size > most:
+        return None
+    values, counts = np.unique(r, return_counts=True)
+    return (values, counts) if values.size <= most else None
+
+
+def _acf(r: np.ndarray, max_lag: int) -> np.ndarray:
+    """Sample autocorrelation of ``r`` at lags 0 … max_lag (the biased estimator)."""
+    x = r - r.mean()
+    var = float(np.einsum("i,i->", x, x))
+    if var == 0 or x.size < 3:
+        return np.full(max_lag + 1, np.nan)
+    # einsum, not dot: a multi-threaded BLAS dot is many times slower on a loaded machine.
+    lagged = [float(np.einsum("i,i->", x[:-k], x[k:])) for k in range(1, max_lag + 1)]
+    return np.array([var, *lagged]) / var
+
+
+def plot(send_time: np.ndarray, delay: np.ndarray, title: str, path: Path) -> None:
+    """A PNG of a delay sequence [s] in send order (NaN = lost) for a control engineer.
+
+    Top: the delay over time as a min–max envelope and median per pixel column (every packet
+    is inside the envelope, however long the trace), the p99 of the whole sequence, and the
+    fraction lost per column below it. Bottom: the histogram (log count) and the tail
+    P(delay > x) with p50 / p95 / p99 / max; the autocorrelation of the received delays in send
+    order with the ±1.96/√n band of white noise; the lengths of the loss bursts.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
     t = np.asarray(send_time, dtype=float)
     d = np.asarray(delay, dtype=float)
     lost = np.isnan(d)
     r = d[~lost]
-    fig, (ax_h, ax_t) = plt.subplots(1, 2, figsize=(12, 4.2), width_ratios=[1, 2])
+    s = summarize(d)
+    ms = 1e3
+    fig = Figure(figsize=(14, 7.6), dpi=100)
+    FigureCanvasAgg(fig)
+    outer = fig.add_gridspec(
+        2, 1, height_ratios=[3.9, 3.0], hspace=0.3, left=0.05, right=0.99, bottom=0.08, top=0.89
+    )
+    top = outer[0].subgridspec(2, 1, height_ratios=[3.0, 0.8], hspace=0.08)
+    bottom = outer[1].subgridspec(1, 4, wspace=0.28)
+    ax_t = fig.add_subplot(top[0])
+    ax_l = fig.add_subplot(top[1], sharex=ax_t)
+    ax_h, ax_c, ax_a, ax_b = (fig.add_subplot(bottom[i]) for i in range(4))
+    pct = [(f"p{q}", s[f"p{q}"], style) for q, style in ((50, "-"), (95, "--"), (99, ":"))]
+    pct.append(("max", s["max"], "-."))
+
     if r.size:
-        ax_h.hist(r * 1e3, bins=min(200, max(20, int(np.sqrt(r.size)))), color="tab:blue")
-        for q, style in ((50, "-"), (95, "--"), (99, ":")):
-            v = np.percentile(r, q) * 1e3
-            ax_h.axvline(v, color="k", ls=style, lw=1, label=f"p{q} {v:.1f} ms")
-        ax_h.set_yscale("log")
-        ax_h.legend(fontsize=8)
-    ax_h.set_xlabel("delay [ms]")
-    ax_h.set_ylabel("packets")
-    ax_h.set_title("histogram")
-    # At most ~10 000 points: a long trace is drawn as every k-th packet plus each bin's max.
-    step = max(1, t.size // 10_000)
-    ax_t.plot(t[::step][~lost[::step]], d[::step][~lost[::step]] * 1e3, ".", ms=1.5,
-              color="tab:blue", label="delay")  # fmt: skip
-    if step > 1 and r.size:
-        n_bins = t.size // step
-        edges = np.linspace(0, t.size, n_bins + 1).astype(int)
-        peak = np.maximum.reduceat(np.nan_to_num(d, nan=-np.inf), edges[:-1])
-        ok = np.isfinite(peak)
-        ax_t.plot(t[edges[:-1]][ok], peak[ok] * 1e3, "-", lw=0.6, color="tab:red", label="bin max")
-    if lost.any():
-        y0 = (np.nanmin(d) if r.size else 0.0) * 1e3
-        t_lost = t[lost][:: max(1, int(lost.sum()) // 2000)]  # at most ~2000 marks
-        ax_t.plot(t_lost, np.full(t_lost.size, y0), "|", ms=6, color="tab:orange", label="lost")
-    ax_t.set_xlabel("send time [s]")
+        per, env = _envelope(t, d, _COLUMNS)
+        mid = 0.5 * (env["t0"] + env["t1"])
+        if per == 1:  # a packet per column: the delays themselves
+            ax_t.plot(mid, env["median"] * ms, ".-", lw=0.7, ms=2, color="tab:blue", label="delay")
+        else:
+            ax_t.fill_between(
+                mid,
+                env["min"] * ms,
+                env["max"] * ms,
+                color="tab:blue",
+                alpha=0.35,
+                lw=0,
+                label=f"min–max per column ({per} packets)",
+            )
+            ax_t.plot(mid, env["median"] * ms, "-", lw=0.7, color="tab:blue", label="median")
+        ax_t.axhline(s["p99"] * ms, color="k", ls=":", lw=0.8, label=f"p99 {s['p99'] * ms:.1f} ms")
+        ax_t.legend(
+            fontsize=8,
+            loc="lower right",
+            bbox_to_anchor=(1.0, 1.0),
+            ncols=3,
+            frameon=False,
+            borderaxespad=0.2,
+        )
+        ax_l.fill_between(mid, env["lost"] * 100, step="mid", color="tab:orange", lw=0)
     ax_t.set_ylabel("delay [ms]")
-    ax_t.set_title("over time")
-    ax_t.legend(fontsize=8, loc="upper right")
-    fig.suptitle(title, fontsize=10)
-    # A fixed layout: tight_layout measures every tick label and costs seconds on long traces.
-    fig.subplots_adjust(left=0.06, right=0.99, bottom=0.12, top=0.86, wspace=0.18)
+    ax_t.set_title(y=1.0, label="delay over time", fontsize=10, loc="left")
+    ax_t.tick_params(labelbottom=False)
+    ax_l.set_ylabel("lost [%]")
+    ax_l.set_xlabel("send time [s]")
+    ax_l.set_ylim(bottom=0)
+
+    if r.size:
+        values = _few_values(r)
+        if values is not None:  # e.g. whole control steps: a bar per value
+            ax_h.vlines(values[0] * ms, 0.7, values[1], color="tab:blue", lw=4)
+        else:
+            counts, edges = np.histogram(r * ms, bins=min(200, max(20, int(np.sqrt(r.size)))))
+            ax_h.stairs(counts, edges, fill=True, color="tab:blue")
+        _log_y(ax_h)
+        ax_h.set_ylim(bottom=0.7)
+        fine, fedges = np.histogram(r * ms, bins=2000)
+        tail = 1.0 - np.cumsum(fine) / r.size
+        keep = tail > 0
+        ax_c.step(fedges[1:][keep], tail[keep], where="post", color="tab:blue", lw=1)
+        _log_y(ax_c)
+        ax_c.set_ylim(bottom=min(0.5 / r.size, 0.1), top=1.0)
+        for label, v, style in pct:
+            for ax in (ax_h, ax_c):
+                ax.axvline(v * ms, color="k", ls=style, lw=0.9, label=f"{label} {v * ms:.1f} ms")
+        ax_c.legend(fontsize=7, loc="upper right")
+    for ax, name in ((ax_h, "histogram"), (ax_c, "tail: P(delay > x)")):
+        ax.set_xlabel("delay [ms]")
+        ax.set_title(y=1.0, label=name, fontsize=10)
+    ax_h.set_ylabel("packets")
+
+    lags = min(_MAX_LAG, max(r.size // 4, 1))
+    if r.size >= 3:
+        acf = _acf(r, lags)
+        ax_a.vlines(np.arange(lags + 1), 0, acf, color="tab:blue", lw=1.2)
+        band = 1.96 / np.sqrt(r.size)
+        ax_a.axhspan(-band, band, color="0.85", lw=0, label="±1.96/√n")
+        ax_a.axhline(0, color="k", lw=0.6)
+        ax_a.legend(fontsize=7, loc="upper right")
+    gap = float(np.median(np.diff(t))) if t.size > 1 else 0.0
+    ax_a.set_xlabel(f"lag [packets{f', {gap * ms:.3g} ms each' if gap > 0 else ''}]")
+    ax_a.set_title(y=1.0, label=f"autocorrelation (lag 1: {s['lag1']:.4f})", fontsize=10)
+
+    bursts = burst_lengths(lost)
+    if bursts.size:
+        hist = np.bincount(bursts)
+        length = np.flatnonzero(hist)
+        ax_b.vlines(length, 0.7, hist[length], color="tab:orange", lw=3)
+        _log_y(ax_b)
+        ax_b.set_ylim(bottom=0.7)
+        ax_b.set_xlim(0, max(10, int(bursts.max()) + 1))
+        longest = int(bursts.max())
+        ax_b.text(
+            0.97,
+            0.95,
+            f"{bursts.size} bursts, mean {bursts.mean():.2f}\n"
+            f"longest {longest}" + (f" ({longest * gap:.3g} s)" if gap > 0 else ""),
+            transform=ax_b.transAxes,
+            ha="right",
+            va="top",
+            fontsize=8,
+        )
+    else:
+        ax_b.text(0.5, 0.5, "no packet lost", transform=ax_b.transAxes, ha="center")
+    ax_b.set_xlabel("loss burst [packets]")
+    ax_b.set_ylabel("bursts")
+    ax_b.set_title(y=1.0, label=f"loss bursts (loss {s['loss_rate'] * 100:.2f} %)", fontsize=10)
+
+    head = f"{int(s['packets'])} packets, {int(s['received'])} received"
+    if r.size:
+        head += (
+            f"; mean {s['mean'] * ms:.1f} ms, "
+            + ", ".join(f"{label} {v * ms:.1f}" for label, v, _ in pct)
+            + " ms"
+        )
+    fig.suptitle(f"{title}\n{head}", fontsize=10)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    # zlib level 1: a file about 8 % larger than at the default level, written faster.
+    fig.savefig(path, pil_kwargs={"compress_level": 1})
