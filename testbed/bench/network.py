@@ -3,12 +3,15 @@
 * the cost of a channel per packet (drawing, sending and delivering, all included) for the
   integer-step uniform model, a gamma delay in seconds with Gilbert–Elliott loss, and an AR(1)
   Markov-modulated model delivered per physics step (``apply = "arrival"``);
-* loading a 10^6-row trace, and ``testbed network stats`` on it (statistics and PNG);
+* loading a 10^6-row trace, and the command ``testbed network stats`` on it, run as the user
+  runs it (a fresh process: its imports, the table, stats.csv and the PNG);
 * a closed loop over a trace against the same loop over a uniform model in seconds (ratio).
 """
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -92,30 +95,35 @@ def rows(quick: bool = False) -> list[BenchRow]:
 
 
 def _trace_rows(root: Path, quick: bool) -> list[BenchRow]:
-    from testbed.network.stats import plot, summarize
     from testbed.network.trace import load_trace
 
     n = 1_000_000
+    runs = 1 if quick else 3
     path = root / "trace.csv"
     _write_trace(path, n)
     load = float("inf")
-    for _ in range(1 if quick else 3):
+    for _ in range(runs):
         t0 = time.perf_counter()
-        tr = load_trace(path)
+        load_trace(path)
         load = min(load, time.perf_counter() - t0)
-    t0 = time.perf_counter()
-    summarize(tr.delay)
-    plot(tr.send_time, tr.delay, "bench", root / "trace.png")
-    st = time.perf_counter() - t0
+    out = root / "stats"
+    cmd = [sys.executable, "-m", "testbed.cli", "network", "stats", str(path), "--out", str(out)]
+    stats = float("inf")
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        subprocess.run(cmd, check=True, capture_output=True)
+        stats = min(stats, time.perf_counter() - t0)
     return [
-        BenchRow("load a 10^6-row trace", load, "s", "< 1 s", load < 1.0, "load_trace"),
         BenchRow(
-            "network stats on a 10^6-row trace",
-            st,
+            "load a 10^6-row trace", load, "s", "< 1 s", load < 1.0, f"load_trace, best of {runs}"
+        ),
+        BenchRow(
+            "`testbed network stats` on a 10^6-row trace",
+            stats,
             "s",
             "< 2 s",
-            st < 2.0,
-            "summarize + plot (the work of `testbed network stats`)",
+            stats < 2.0,
+            f"the command in a fresh process (imports, table, stats.csv, PNG), best of {runs}",
         ),
     ]
 
