@@ -377,9 +377,11 @@ class Channel:
         self._measured = cfg.compute == "measured"
         if self._measured and self.rule == "freshest":
             # Bucketed as sent: the newest stamp arriving at each grid instant and per period.
+            self._delay_at, self._lost_at = delay.tolist(), lost.tolist()
             self._newest = np.full(grid_len, -1, dtype=np.int64)
             self._tick_max = np.full(n, -1, dtype=np.int64)
             self._hold_row = np.full(self._sub, -1, dtype=np.int64)
+            self._row = np.full(self._sub, -1, dtype=np.int64)
         if self.rule == "delay-line":
             steps = np.ceil(np.nan_to_num(delay[0], nan=0.0) / dt - _GRID_TOL).astype(np.int64)
             self._steps = steps
@@ -410,14 +412,29 @@ class Channel:
         self._grid[:, stamps] = g
         return g
 
-    def _bucket(self, stamps: np.ndarray) -> None:
-        """Put the packets ``stamps`` into the receiver's grid by arrival (sent one by one)."""
-        g = self._place(stamps)
-        inside = g < self._grid_len
-        stamp_grid = np.broadcast_to(stamps, g.shape)
-        np.maximum.at(self._newest, g[inside], stamp_grid[inside])
-        # The newest stamp arriving in each control period (the fast path of deliver_period).
-        np.maximum.at(self._tick_max, g[inside] // self._sub, stamp_grid[inside])
+    def _take(self, k: int, send_time: float) -> None:
+        """Put packet ``k``, sent at ``send_time`` [s], into the receiver's grid (one by one).
+
+        The arithmetic is :meth:`_place`'s, on Python floats: the same instants.
+        """
+        end = self._grid_len
+        for c in range(self.copy_delay.shape[0]):
+            g = end
+            if self._lost_at[c][k]:
+                self.arrival_time[c, k] = math.nan
+            else:
+                a = send_time + self._delay_at[c][k]
+                self.arrival_time[c, k] = a
+                if math.isfinite(a):
+                    g = math.ceil(a / self._h - _GRID_TOL)
+            self._grid[c, k] = g
+            if g < end:
+                if k > self._newest[g]:
+                    self._newest[g] = k
+                # The newest stamp arriving in each control period (the fast path of
+                # deliver_period).
+                if k > self._tick_max[g // self._sub]:
+                    self._tick_max[g // self._sub] = k
 
     # -- sending and receiving -----------------------------------------------------------------
 
@@ -440,11 +457,8 @@ class Channel:
         self._sent = k + 1
         if self._send_timed:
             self.compute[k] = extra_delay
-            self.send_time[k] = k * self._dt + extra_delay
-            self.arrival_time[:, k] = np.where(
-                self.copy_lost[:, k], np.nan, self.send_time[k] + self.copy_delay[:, k]
-            )
-            self._bucket(np.array([k]))
+            self.send_time[k] = send_time = float(k * self._dt + extra_delay)
+            self._take(k, send_time)
 
     def deliver(self, k: int) -> int:
         """Deliver everything arriving by step ``k``'s tick; return the stamp held (-1 if none).
@@ -491,17 +505,18 @@ class Channel:
             if self._hold_row[0] != self.held:
                 self._hold_row.fill(self.held)
             return self._hold_row
-        seg = self._newest[k * self._sub : (k + 1) * self._sub]
-        held = np.maximum.accumulate(np.maximum(seg, self.held))
-        new = np.flatnonzero(held[1:] != held[:-1]) + 1
-        if held[0] != self.held and held[0] >= 0:
-            new = np.concatenate([[0], new])
-        for j in new:
-            stamp = int(held[j])
-            self.used[stamp] = True
-            self._used_at[stamp] = k * self._sub + int(j)
-        self.held = int(held[-1])
-        return held
+        # A few physics steps: a running maximum over Python ints beats numpy's per-call cost.
+        first = k * self._sub
+        held, row = self.held, []
+        for j, stamp in enumerate(self._newest[first : first + self._sub].tolist()):
+            if stamp > held:
+                held = stamp
+                self.used[stamp] = True
+                self._used_at[stamp] = first + j
+            row.append(held)
+        self.held = held
+        self._row[:] = row
+        return self._row
 
     def _mark_used(self) -> None:
         """``used`` (and the instant each stamp was taken), from the held stamps so far."""
