@@ -26,11 +26,21 @@ from testbed.tabular import text_table
 __all__ = ["Fit", "fit_delays", "fit_loss", "fit_snippet", "plot", "summarize"]
 
 
-def _lag1(x: np.ndarray) -> float:
+def _lag1(x: np.ndarray, dot: Any = np.dot) -> float:
     if x.size < 3 or np.std(x) == 0:
         return math.nan
     a, b = x[:-1] - x.mean(), x[1:] - x.mean()
-    return float(np.dot(a, b) / np.dot(a, a))
+    return float(dot(a, b) / dot(a, a))
+
+
+def _dot(a: np.ndarray, b: np.ndarray) -> float:
+    """A dot product without BLAS, for the figure.
+
+    A multi-threaded BLAS call wakes threads that then spin, which on a loaded machine costs
+    more than the whole figure. The result may differ from BLAS's in the last bits, so the
+    statistics keep np.dot.
+    """
+    return float(np.einsum("i,i->", a, b))
 
 
 def summarize(delay: np.ndarray) -> dict[str, float]:
@@ -322,12 +332,10 @@ def _few_values(r: np.ndarray, most: int = 64) -> tuple[np.ndarray, np.ndarray] 
 def _acf(r: np.ndarray, max_lag: int) -> np.ndarray:
     """Sample autocorrelation of ``r`` at lags 0 … max_lag (the biased estimator)."""
     x = r - r.mean()
-    var = float(np.einsum("i,i->", x, x))
+    var = _dot(x, x)
     if var == 0 or x.size < 3:
         return np.full(max_lag + 1, np.nan)
-    # einsum, not dot: a multi-threaded BLAS dot is many times slower on a loaded machine.
-    lagged = [float(np.einsum("i,i->", x[:-k], x[k:])) for k in range(1, max_lag + 1)]
-    return np.array([var, *lagged]) / var
+    return np.array([var, *(_dot(x[:-k], x[k:]) for k in range(1, max_lag + 1))]) / var
 
 
 def plot(send_time: np.ndarray, delay: np.ndarray, title: str, path: Path) -> None:
@@ -346,7 +354,11 @@ def plot(send_time: np.ndarray, delay: np.ndarray, title: str, path: Path) -> No
     d = np.asarray(delay, dtype=float)
     lost = np.isnan(d)
     r = d[~lost]
-    s = summarize(d)
+    # The figures the panels print, as summarize() computes them (lag 1 without BLAS).
+    s = {"packets": d.size, "received": r.size, "loss_rate": float(lost.mean()) if d.size else 0.0}
+    if r.size:
+        s.update(zip(("p50", "p95", "p99"), np.percentile(r, [50, 95, 99]), strict=True))
+        s.update(mean=float(r.mean()), max=float(r.max()))
     ms = 1e3
     fig = Figure(figsize=(14, 7.6), dpi=100)
     FigureCanvasAgg(fig)
@@ -358,8 +370,8 @@ def plot(send_time: np.ndarray, delay: np.ndarray, title: str, path: Path) -> No
     ax_t = fig.add_subplot(top[0])
     ax_l = fig.add_subplot(top[1], sharex=ax_t)
     ax_h, ax_c, ax_a, ax_b = (fig.add_subplot(bottom[i]) for i in range(4))
-    pct = [(f"p{q}", s[f"p{q}"], style) for q, style in ((50, "-"), (95, "--"), (99, ":"))]
-    pct.append(("max", s["max"], "-."))
+    styles = (("p50", "-"), ("p95", "--"), ("p99", ":"), ("max", "-."))
+    pct = [(label, s[label], style) for label, style in styles] if r.size else []
 
     if r.size:
         per, env = _envelope(t, d, _COLUMNS)
@@ -428,7 +440,7 @@ def plot(send_time: np.ndarray, delay: np.ndarray, title: str, path: Path) -> No
         ax_a.legend(fontsize=7, loc="upper right")
     gap = float(np.median(np.diff(t))) if t.size > 1 else 0.0
     ax_a.set_xlabel(f"lag [packets{f', {gap * ms:.3g} ms each' if gap > 0 else ''}]")
-    ax_a.set_title(y=1.0, label=f"autocorrelation (lag 1: {s['lag1']:.4f})", fontsize=10)
+    ax_a.set_title(y=1.0, label=f"autocorrelation (lag 1: {_lag1(r, _dot):.4f})", fontsize=10)
 
     bursts = burst_lengths(lost)
     if bursts.size:
