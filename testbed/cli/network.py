@@ -2,8 +2,9 @@
 
 ``testbed network stats TRACE|SCENARIO`` prints packets, loss rate, mean loss-burst length,
 mean, p50 / p95 / p99 / max delay and the lag-1 autocorrelation, and writes ``stats.csv`` and a
-PNG per series (histogram and time series). A scenario's channels are drawn for ``--packets``
-packets from the scenario's seed (the downlink's delay includes its compute time).
+PNG per series (delay over time with loss, histogram, tail, autocorrelation, loss bursts). A
+scenario's channels are drawn for ``--packets`` packets from the scenario's seed (the
+downlink's delay includes its compute time).
 
 ``testbed network fit TRACE`` fits the delay models by maximum likelihood, ranks them by AIC and
 writes ``fit.toml``: a ``[network.uplink]`` table to paste into a scenario.
@@ -39,7 +40,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "stats",
         help="delay statistics and a PNG of a trace or of a scenario's channels",
         description="Statistics of a delay trace (CSV) or of a scenario's two channels: table "
-        "on stdout, stats.csv and one PNG per series (histogram and time series).",
+        "on stdout, stats.csv and one PNG per series (delay over time with loss, histogram, tail, "
+        "autocorrelation, loss bursts).",
     )
     st.add_argument("target", metavar="TRACE|SCENARIO", help="trace CSV, scenario TOML or name")
     st.add_argument(
