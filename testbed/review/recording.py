@@ -145,6 +145,30 @@ def recording_id(runlog: RunLog, application_id: str = "testbed") -> str:
     return f"{controller}-seed{meta.get('seed', 0)}-{digest}"
 
 
+class _Run:
+    """A RunLog's columns as NumPy arrays, each read from the frame once.
+
+    Selecting columns of a DataFrame costs far more than the arithmetic done on them here.
+    """
+
+    def __init__(self, runlog: RunLog) -> None:
+        df = runlog.frame
+        self.meta = runlog.meta
+        self.n = len(df)
+        self.columns = list(df.columns)
+        self._arrays = {c: df[c].to_numpy() for c in self.columns}
+        self.xy = np.column_stack([self.f("pos_x"), self.f("pos_y")])
+        self.yaw = self.f("yaw")
+
+    def f(self, column: str) -> np.ndarray:
+        """A column as float64."""
+        return self._arrays[column].astype(float, copy=False)
+
+    def i(self, column: str) -> np.ndarray:
+        """A column as int64."""
+        return self._arrays[column].astype(np.int64, copy=False)
+
+
 def _series(step: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Drop non-finite samples; keep the steps in increasing order."""
     keep = np.isfinite(values)
@@ -152,23 +176,20 @@ def _series(step: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarra
     return step[keep][order], values[keep][order]
 
 
-def _scalar_series(
-    runlog: RunLog, metrics: dict[str, Any] | None = None
-) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+def _scalar_series(run: _Run, events: list[Event]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Every scalar entity → (steps (n,), values (n,)), only those with a finite sample."""
-    df = runlog.frame
-    n = len(df)
+    n = run.n
     step = np.arange(n, dtype=np.int64)
-    cmd_stamp = df["cmd_stamp"].to_numpy(dtype=np.int64)
-    applied_at = df["cmd_applied_step"].to_numpy(dtype=np.int64)
+    cmd_stamp = run.i("cmd_stamp")
+    applied_at = run.i("cmd_applied_step")
     used = (cmd_stamp >= 0) & (cmd_stamp < n)
     reached = (applied_at >= 0) & (applied_at < n)
     out: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     ends = np.array([0, n - 1], dtype=np.int64)
     for s in STATE_NAMES_4:
-        actual = df[s].to_numpy(dtype=float)
-        meas = df[f"meas_{s}"].to_numpy(dtype=float)
-        pred = df[f"pred_{s}"].to_numpy(dtype=float)
+        actual = run.f(s)
+        meas = run.f(f"meas_{s}")
+        pred = run.f(f"pred_{s}")
         out[f"states/{s}/actual"] = _series(step, actual)
         out[f"states/{s}/delayed"] = _series(step[used], meas[cmd_stamp[used]])
         out[f"states/{s}/predicted"] = _series(applied_at[reached], pred[reached])
@@ -177,20 +198,19 @@ def _scalar_series(
         if s in ("y_L", "psi_L"):
             # Offset and heading are errors to the path: the reference is zero.
             out[f"states/{s}/reference"] = (np.unique(ends), np.zeros(len(np.unique(ends))))
-    events = run_events(runlog.meta, n, metrics)
     if events:
-        y = df["y_L"].to_numpy(dtype=float)
+        y = run.f("y_L")
         ev = np.array(sorted({e.step for e in events}), dtype=np.int64)
         values = np.where(np.isfinite(y[ev]), y[ev], 0.0)
         out["states/y_L/events"] = (ev, values)
     for name in ("d_O", "d_I"):
-        d = df[name].to_numpy(dtype=float)
+        d = run.f(name)
         out[f"delays/{name}"] = _series(step, np.where(d >= 0, d, np.nan))
     for name in ("u_cmd", "u_applied", "steer"):
-        out[f"steering/{name}"] = _series(step, df[name].to_numpy(dtype=float))
-    for column in df.columns:
+        out[f"steering/{name}"] = _series(step, run.f(name))
+    for column in run.columns:
         if column.startswith("tel_"):
-            out[f"telemetry/{column[4:]}"] = _series(step, df[column].to_numpy(dtype=float))
+            out[f"telemetry/{column[4:]}"] = _series(step, run.f(column))
     return {k: v for k, v in out.items() if len(v[0]) > 0}
 
 
@@ -336,9 +356,18 @@ def blueprint_layout(runlog: RunLog, metrics: dict[str, Any] | None = None) -> d
         state on each time line, ``Delays [steps]`` and ``Steering [rad]``; a view is left out
         when none of its series has a finite sample.
     """
-    logged = set(_scalar_series(runlog, metrics))
-    layout: dict[str, list[str]] = {WORLD_VIEW: _world_entities(runlog), RUN_PANEL: ["run/info"]}
-    if run_events(runlog.meta, len(runlog.frame), metrics):
+    run = _Run(runlog)
+    events = run_events(run.meta, run.n, metrics)
+    return _layout(run, events, _scalar_series(run, events))
+
+
+def _layout(
+    run: _Run, events: list[Event], series: dict[str, tuple[np.ndarray, np.ndarray]]
+) -> dict[str, list[str]]:
+    """:func:`blueprint_layout` of a run whose events and scalar series are known."""
+    logged = set(series)
+    layout: dict[str, list[str]] = {WORLD_VIEW: _world_entities(run), RUN_PANEL: ["run/info"]}
+    if events:
         layout[EVENTS_VIEW] = ["events"]
     for s in ("y_L", "psi_L", "r", "beta"):
         for prefix, title in (("states", "Actuator time"), ("controller", "Controller time")):
@@ -364,20 +393,14 @@ def blueprint_layout(runlog: RunLog, metrics: dict[str, Any] | None = None) -> d
     return layout
 
 
-def _pose(runlog: RunLog) -> tuple[np.ndarray, np.ndarray]:
-    """World CG positions (n, 2) [m] and yaw (n,) [rad]."""
-    df = runlog.frame
-    return df[["pos_x", "pos_y"]].to_numpy(dtype=float), df["yaw"].to_numpy(dtype=float)
-
-
-def _world_entities(runlog: RunLog) -> list[str]:
+def _world_entities(run: _Run) -> list[str]:
     """The world entities a run logs (paths the World view shows)."""
-    xy, yaw = _pose(runlog)
+    xy, yaw = run.xy, run.yaw
     ok = np.all(np.isfinite(xy), axis=1) & np.isfinite(yaw)
     entities = ["world/road/**", "world/reference"]
     if np.any(ok):
         entities += ["world/car/**", "world/preview/**", "world/trajectory"]
-    entities += [f"world/ghost/{kind}/**" for kind in _ghost_states(runlog)]
+    entities += [f"world/ghost/{kind}/**" for kind in _ghost_states(run)]
     return entities
 
 
@@ -401,9 +424,9 @@ def _y_ranges(
     return out
 
 
-def _start(runlog: RunLog) -> tuple[float, float, float]:
+def _start(run: _Run) -> tuple[float, float, float]:
     """The first finite pose (x, y, yaw), where the eye starts."""
-    xy, yaw = _pose(runlog)
+    xy, yaw = run.xy, run.yaw
     ok = np.flatnonzero(np.all(np.isfinite(xy), axis=1) & np.isfinite(yaw))
     if len(ok) == 0:
         return (0.0, 0.0, 0.0)
@@ -462,19 +485,18 @@ def _log_shapes(
         rec.log(f"{entity}/{kind}es" if kind == "box" else f"{entity}/{kind}s", arch, static=True)
 
 
-def _ghost_states(runlog: RunLog) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+def _ghost_states(run: _Run) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """Per ghost (``delayed``, ``predicted``): steps (m,), stations' steps (m,), states (m, 2).
 
     At step j the delayed ghost is the measurement behind the command applied at j, placed at
     the station the car had when it was measured; the predicted ghost is the prediction made
     for step j, placed at the car's station at j. States are (ψ_L, y_L).
     """
-    df = runlog.frame
-    n = len(df)
-    stamp = df["cmd_stamp"].to_numpy(dtype=np.int64)
-    applied = df["cmd_applied_step"].to_numpy(dtype=np.int64)
-    meas = df[["meas_psi_L", "meas_y_L"]].to_numpy(dtype=float)
-    pred = df[["pred_psi_L", "pred_y_L"]].to_numpy(dtype=float)
+    n = run.n
+    stamp = run.i("cmd_stamp")
+    applied = run.i("cmd_applied_step")
+    meas = np.column_stack([run.f("meas_psi_L"), run.f("meas_y_L")])
+    pred = np.column_stack([run.f("pred_psi_L"), run.f("pred_y_L")])
     out = {}
     j = np.flatnonzero((stamp >= 0) & (stamp < n))
     j = j[np.all(np.isfinite(meas[stamp[j]]), axis=1)]
@@ -498,15 +520,24 @@ def ghost_poses(
         path: its reference path.
         preview: the preview distance l_s [m] of the vehicle.
     """
-    xy, _ = _pose(runlog)
-    s = stations(path, xy)
+    run = _Run(runlog)
+    return _ghost_poses(run, stations(path, run.xy), path, preview)
+
+
+def _ghost_poses(
+    run: _Run, s: np.ndarray, path: ReferencePath, preview: float
+) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """:func:`ghost_poses`, given the stations ``s`` (n,) [m] of the run's positions."""
     out = {}
-    for kind, (steps, at, states) in _ghost_states(runlog).items():
+    for kind, (steps, at, states) in _ghost_states(run).items():
         station = s[at]
         ok = np.isfinite(station)
         pos, yaw = state_pose(path, station[ok], states[ok, 0], states[ok, 1], preview)
         out[kind] = (steps[ok], pos, yaw)
     return out
+
+
+_TRAIL_RECENT, _TRAIL_PICKS = 40, 60
 
 
 def _trajectory_trail(xy: np.ndarray) -> tuple[np.ndarray, list[int]]:
@@ -515,27 +546,39 @@ def _trajectory_trail(xy: np.ndarray) -> tuple[np.ndarray, list[int]]:
     Returns:
         (m, 3) points of every step's trail one after the other, and each trail's length.
     """
-    n = len(xy)
-    rows, lengths = [], []
-    for i in range(n):
-        older = max(i + 1 - 40, 0)
-        picks = np.linspace(0, older - 1, min(older, 60)).astype(int) if older else []
-        idx = np.concatenate([np.asarray(picks, dtype=int), np.arange(older, i + 1)])
-        rows.append(idx)
-        lengths.append(len(idx))
-    return _xyz(xy[np.concatenate(rows)], 0.03), lengths
+    i = np.arange(len(xy))
+    older = np.maximum(i + 1 - _TRAIL_RECENT, 0)  # positions before the last 40
+    picks = np.minimum(older, _TRAIL_PICKS)
+    recent = i + 1 - older
+    lengths = picks + recent
+    start = np.cumsum(lengths) - lengths
+    idx = np.empty(int(lengths.sum()), dtype=np.int64)
+    # Per trail, as np.linspace(0, older - 1, picks).astype(int) computes it: k * step, the
+    # last sample exactly older - 1.
+    row, k = _ragged(picks)
+    num, stop = picks[row], older[row] - 1
+    step = stop / np.maximum(num - 1, 1)
+    idx[start[row] + k] = np.where(k == num - 1, stop, k * step).astype(int)
+    row, k = _ragged(recent)
+    idx[start[row] + picks[row] + k] = older[row] + k
+    return _xyz(xy[idx], 0.03), lengths.tolist()
+
+
+def _ragged(counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For rows of ``counts`` (n,) items: each item's row and its place in the row."""
+    row = np.repeat(np.arange(len(counts)), counts)
+    return row, np.arange(len(row)) - np.repeat(np.cumsum(counts) - counts, counts)
 
 
 def _log_world(
     rec: rr.RecordingStream,
-    runlog: RunLog,
+    run: _Run,
     path: ReferencePath,
     vehicle: VehicleParams,
     times: np.ndarray,
 ) -> None:
-    xy, yaw = _pose(runlog)
-    df = runlog.frame
-    dt = float(runlog.meta.get("dt") or (times[1] - times[0] if len(times) > 1 else 0.05))
+    xy, yaw = run.xy, run.yaw
+    dt = float(run.meta.get("dt") or (times[1] - times[0] if len(times) > 1 else 0.05))
     # The road, over the driven range only.
     scene = road_scene(path, xy)
     for name, ribbons, color, z in (
@@ -584,9 +627,7 @@ def _log_world(
         return
     # The car: the MuJoCo model's visual geoms, each body posed per step.
     geo = car_geometry(vehicle)
-    poses = car_poses(
-        vehicle, xy, yaw, df["r"].to_numpy(dtype=float), df["steer"].to_numpy(dtype=float), dt
-    )
+    poses = car_poses(vehicle, xy, yaw, run.f("r"), run.f("steer"), dt)
     index = _index(poses.steps, times)
     for b, body in enumerate(geo.bodies):
         entity = f"world/car/{body}"
@@ -600,7 +641,8 @@ def _log_world(
         _log_shapes(rec, entity, geo.geoms[body])
     # Ghosts: the whole car at rest, see-through, at the delayed and predicted states.
     ghost = _rest_geoms(vehicle, dt)
-    for kind, (steps, pos, gyaw) in ghost_poses(runlog, path, vehicle.lateral.l_s).items():
+    ghosts = _ghost_poses(run, stations(path, xy), path, vehicle.lateral.l_s)
+    for kind, (steps, pos, gyaw) in ghosts.items():
         entity = f"world/ghost/{kind}"
         translation = np.column_stack([pos, np.full(len(pos), vehicle.body.cg_height)])
         half = gyaw / 2
@@ -730,13 +772,13 @@ def _log_series(
 
 def _log_text(
     rec: rr.RecordingStream,
-    runlog: RunLog,
+    meta: dict[str, Any],
+    events: list[Event],
     times: np.ndarray,
     metrics: dict[str, Any] | None,
     scenario: Any,
-) -> list[Event]:
-    events = run_events(runlog.meta, len(runlog.frame), metrics)
-    text = run_panel_markdown(runlog.meta, metrics, scenario, events)
+) -> None:
+    text = run_panel_markdown(meta, metrics, scenario, events)
     rec.log("run/info", rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN), static=True)
     if events:
         steps = np.array([e.step for e in events], dtype=np.int64)
@@ -747,7 +789,6 @@ def _log_text(
                 text=[e.text for e in events], level=[e.level for e in events]
             ),
         )
-    return events
 
 
 def write_recording(
@@ -786,10 +827,13 @@ def write_recording(
     if not out_file.parent.is_dir():
         raise ValueError(f"{out_file}: directory {out_file.parent} does not exist")
     vehicle = vehicle if vehicle is not None else load_vehicle("cs55")
-    times = runlog.frame["time"].to_numpy(dtype=float)
-    series = _scalar_series(runlog, metrics)
-    layout = blueprint_layout(runlog, metrics)
-    meta = runlog.meta
+    run = _Run(runlog)
+    times = run.f("time")
+    events = run_events(run.meta, run.n, metrics)
+    series = _scalar_series(run, events)
+    layout = _layout(run, events, series)
+    blueprint = _blueprint(layout, run.n, _start(run), _y_ranges(layout, series))
+    meta = run.meta
     name = (
         " · ".join(str(meta[k]) for k in ("scenario", "controller") if meta.get(k) is not None)
         + f" · seed {meta.get('seed', 0)}"
@@ -800,12 +844,11 @@ def write_recording(
         rec = rr.RecordingStream(
             application_id, recording_id=recording_id(runlog, application_id), send_properties=False
         )
-        blueprint = _blueprint(layout, len(runlog.frame), _start(runlog), _y_ranges(layout, series))
         rec.save(tmp, default_blueprint=blueprint)
         rec.send_recording_name(name)
-        _log_world(rec, runlog, path, vehicle, times)
+        _log_world(rec, run, path, vehicle, times)
         _log_series(rec, series, times)
-        _log_text(rec, runlog, times, metrics, scenario)
+        _log_text(rec, meta, events, times, metrics, scenario)
         rec.flush()
         rec.disconnect()
 
