@@ -201,11 +201,13 @@ def car_poses(
     data = mujoco.MjData(model)
     joints = car_joints(vehicle, xy, yaw, yaw_rate, steer, dt, model)
     n = len(joints.steps)
-    position = np.empty((n, len(geo.bodies), 3))
-    quaternion = np.empty((n, len(geo.bodies), 4))
-    for i in range(n):
-        data.qpos[:] = joints.qpos[i]
+    # Only MuJoCo's forward kinematics per step; the bodies are picked out once at the end.
+    xpos = np.empty((n, model.nbody, 3))
+    xquat = np.empty((n, model.nbody, 4))
+    for i, qpos in enumerate(joints.qpos):
+        data.qpos[:] = qpos
         mujoco.mj_kinematics(model, data)
-        position[i] = data.xpos[geo.body_ids]
-        quaternion[i] = data.xquat[geo.body_ids][:, [1, 2, 3, 0]]
-    return CarPoses(joints.steps, position, quaternion, joints.roll)
+        xpos[i] = data.xpos
+        xquat[i] = data.xquat
+    ids = geo.body_ids
+    return CarPoses(joints.steps, xpos[:, ids], xquat[:, ids][..., [1, 2, 3, 0]], joints.roll)

@@ -45,6 +45,7 @@ content (``rerun rrd compare`` passes) but not byte for byte.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -234,17 +235,20 @@ WORLD_VIEW = "World"
 MAIN_PLOT = f"Actuator time: {STATE_LABELS['y_L']}"
 
 
-def _time_series_view(
-    title: str, contents: list[str], n_steps: int, y_range: tuple[float, float] | None = None
-) -> Any:
+def _time_axis(n_steps: int) -> Any:
     # Every plot spans the whole run on the step time line and zooms with the others.
-    axis = rrb.TimeAxis(
+    return rrb.TimeAxis(
         link=rrb.components.LinkAxis.LinkToGlobal,
         view_range=rrb.TimeRange(
             start=rrb.TimeRangeBoundary.absolute(seq=0),
             end=rrb.TimeRangeBoundary.absolute(seq=max(n_steps - 1, 1)),
         ),
     )
+
+
+def _time_series_view(
+    title: str, contents: list[str], axis: Any, y_range: tuple[float, float] | None = None
+) -> Any:
     # The y axis spans what the plant did: a prediction that blows up (a diverged run) would
     # otherwise squash the true state into a flat line.
     axis_y = rrb.ScalarAxis(range=y_range) if y_range is not None else None
@@ -303,6 +307,7 @@ def _blueprint(
     steering; the controller's time line; side panels collapsed, time axes linked.
     """
     views: dict[str, Any] = {}
+    axis = _time_axis(n_steps)  # the same for every plot: built once
     for title, contents in layout.items():
         if title == WORLD_VIEW:
             views[title] = _world_view(contents, start)
@@ -315,7 +320,7 @@ def _blueprint(
                 rrb.TextLogView(name=title, origin="/", contents=contents), title
             )
         else:
-            views[title] = _time_series_view(title, contents, n_steps, (ranges or {}).get(title))
+            views[title] = _time_series_view(title, contents, axis, (ranges or {}).get(title))
     left_parts = [views[WORLD_VIEW]] + [views[t] for t in (RUN_PANEL, EVENTS_VIEW) if t in views]
     left_shares = [5, 4, 2][: len(left_parts)]
     left = _with_id(rrb.Vertical(*left_parts, row_shares=left_shares), "left")
@@ -708,28 +713,32 @@ def _rest_geoms(vehicle: VehicleParams, dt: float) -> list:
     for b, body in enumerate(geo.bodies):
         origin = rest.position[0, b] - lift
         q_body = rest.quaternion[0, b][[3, 0, 1, 2]]  # w-first
-        for name, kind, size, pos, quat, rgba in geo.geoms[body]:
-            out.append((name, kind, size, origin + _rotate(q_body, pos), _qmul(q_body, quat), rgba))
+        geoms = geo.geoms[body]
+        pos = origin + _rotate(q_body, np.array([g[3] for g in geoms]))
+        quat = _qmul(q_body, np.array([g[4] for g in geoms]))
+        for (name, kind, size, _, _, rgba), p, q in zip(geoms, pos, quat, strict=True):
+            out.append((name, kind, size, p, q, rgba))
     return out
 
 
 def _rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """A vector rotated by a w-first unit quaternion."""
+    """Vectors (…, 3) rotated by a w-first unit quaternion (4,)."""
     w, u = q[0], q[1:]
     return v + 2.0 * np.cross(u, np.cross(u, v) + w * v)
 
 
 def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """The product of w-first quaternions a b."""
+    """The products a b of w-first quaternions: a (4,), b (…, 4)."""
     w1, x1, y1, z1 = a
-    w2, x2, y2, z2 = b
-    return np.array(
+    w2, x2, y2, z2 = (b[..., k] for k in range(4))
+    return np.stack(
         [
             w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
             w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
             w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
             w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-        ]
+        ],
+        axis=-1,
     )
 
 
@@ -741,33 +750,37 @@ def _index(steps: np.ndarray, times: np.ndarray) -> list[rr.TimeColumn]:
     ]
 
 
+@functools.lru_cache(maxsize=256)
+def _series_style(kind: str, controller_time: bool) -> Any:
+    """The static style of a series entity ``…/<kind>`` (built once: it is a constant)."""
+    meaning, label = SERIES_STYLE.get(kind, ("actual", kind))
+    if controller_time:
+        label = f"{label} (at step k)"
+    color = COLORS[meaning]
+    if kind in ("d_O", "d_I"):
+        # A delay is an integer per step: points, not a line jumping between values; two
+        # marker shapes so that equal delays stay visible.
+        marker, size = ("circle", 2.0) if kind == "d_O" else ("plus", 4.0)
+        return rr.SeriesPoints(colors=color, names=label, markers=marker, marker_sizes=size)
+    if kind == "events":
+        return rr.SeriesPoints(colors=color, names=label, markers="cross", marker_sizes=8.0)
+    if kind == "reference":
+        return rr.SeriesLines(colors=color, names=label, widths=1.0)
+    width = 2.0 if kind == "actual" or kind == "steer" else 1.5
+    return rr.SeriesLines(colors=color, names=label, widths=width)
+
+
 def _log_series(
     rec: rr.RecordingStream, series: dict[str, tuple[np.ndarray, np.ndarray]], times: np.ndarray
 ) -> None:
+    every = np.arange(len(times), dtype=np.int64)
+    every_index = _index(every, times)
     for entity, (steps, values) in series.items():
         kind = entity.rsplit("/", 1)[-1]
-        meaning, label = SERIES_STYLE.get(kind, ("actual", kind))
-        if entity.startswith("controller/"):
-            label = f"{label} (at step k)"
-        color = COLORS[meaning]
-        if kind in ("d_O", "d_I"):
-            # A delay is an integer per step: points, not a line jumping between values; two
-            # marker shapes so that equal delays stay visible.
-            marker, size = ("circle", 2.0) if kind == "d_O" else ("plus", 4.0)
-            style: Any = rr.SeriesPoints(
-                colors=color, names=label, markers=marker, marker_sizes=size
-            )
-        elif kind == "events":
-            style = rr.SeriesPoints(colors=color, names=label, markers="cross", marker_sizes=8.0)
-        elif kind == "reference":
-            style = rr.SeriesLines(colors=color, names=label, widths=1.0)
-        else:
-            width = 2.0 if kind == "actual" or kind == "steer" else 1.5
-            style = rr.SeriesLines(colors=color, names=label, widths=width)
-        rec.log(entity, style, static=True)
-        rec.send_columns(
-            entity, indexes=_index(steps, times), columns=rr.Scalars.columns(scalars=values)
-        )
+        rec.log(entity, _series_style(kind, entity.startswith("controller/")), static=True)
+        # Most series have a sample at every step: their time columns are built once.
+        index = every_index if np.array_equal(steps, every) else _index(steps, times)
+        rec.send_columns(entity, indexes=index, columns=rr.Scalars.columns(scalars=values))
 
 
 def _log_text(

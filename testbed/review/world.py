@@ -12,7 +12,9 @@
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -71,19 +73,31 @@ def _near(points: np.ndarray, anchors: np.ndarray, radius: float) -> np.ndarray:
     return np.isfinite(dist)
 
 
+# A path's samples do not change after it is made: its tree is built once per path.
+_TREES: weakref.WeakKeyDictionary[ReferencePath, Any] = weakref.WeakKeyDictionary()
+
+
+def _path_tree(path: ReferencePath) -> Any:
+    """The k-d tree of the path's samples (``scipy.spatial.cKDTree``)."""
+    tree = _TREES.get(path)
+    if tree is None:
+        from scipy.spatial import cKDTree
+
+        tree = _TREES[path] = cKDTree(np.column_stack([path.x, path.y]))
+    return tree
+
+
 def project_stations(path: ReferencePath, points: np.ndarray) -> np.ndarray:
     """(n,) arc length of the projections of points (n, 2) on the path [m] (NaN if not finite).
 
     The nearest sample refined along its tangent, as :meth:`ReferencePath.project` does.
     """
-    from scipy.spatial import cKDTree
-
     points = np.asarray(points, dtype=float)
     out = np.full(len(points), np.nan)
     ok = np.all(np.isfinite(points), axis=1)
     if not np.any(ok):
         return out
-    _, i = cKDTree(np.column_stack([path.x, path.y])).query(points[ok])
+    _, i = _path_tree(path).query(points[ok])
     h = path.heading[i]
     along = (points[ok, 0] - path.x[i]) * np.cos(h) + (points[ok, 1] - path.y[i]) * np.sin(h)
     out[ok] = np.clip(path.s[i] + along, 0.0, path.s[-1])
@@ -137,9 +151,11 @@ def road_scene(path: ReferencePath, xy: np.ndarray, reach: float = 25.0) -> Road
     markings = path.lane_markings()
     scene = RoadScene()
     clipped: dict[str, np.ndarray] = {}
-    for key, line in sorted(markings.items()):
-        pts, s = _resample(np.asarray(line, dtype=float))
-        near = _near(pts, anchors, reach)
+    lines = {k: _resample(np.asarray(line, dtype=float)) for k, line in sorted(markings.items())}
+    # One query of every marking's points: the anchors' tree is built once.
+    every = _near(np.vstack([pts for pts, _ in lines.values()]), anchors, reach)
+    ends = np.cumsum([len(pts) for pts, _ in lines.values()])
+    for (key, (pts, s)), near in zip(lines.items(), np.split(every, ends[:-1]), strict=True):
         for a, b in _runs(near):
             if b - a < 2:
                 continue
