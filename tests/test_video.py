@@ -93,3 +93,45 @@ np.save({str(tmp_path / "frame.npy")!r}, img)
     # The overlay's dark panel at the top left, with light text on it.
     panel = img[2:60, 2:90].reshape(-1, 3).astype(int)
     assert np.median(panel.sum(axis=1)) < 200 and np.max(panel.sum(axis=1)) > 500
+
+
+def test_overlay_is_drawn_from_static_parts_and_the_text_of_each_frame() -> None:
+    from types import SimpleNamespace
+
+    from testbed.review.video import _Overlay
+
+    n = 40
+    k = np.arange(n, dtype=float)
+    columns = {
+        "time": 0.05 * k,
+        "y_L": 0.5 * np.sin(k / 6),
+        "pred_y_L": 0.5 * np.sin(k / 6 + 0.1),
+        "d_O": np.full(n, 5.0),
+        "d_I": np.where(k % 2 == 0, 3.0, -1.0),
+        "cmd_applied_step": k + 3,
+    }
+    replay = SimpleNamespace(columns=columns, joints=SimpleNamespace(steps=np.arange(n)))
+    overlay = _Overlay(replay, "scenario · controller · seed 0", 320, 180)
+    frames = {}
+    for i in (5, 30):
+        frame = np.full((180, 320, 3), 128, dtype=np.uint8)
+        overlay.draw(frame, i)
+        frames[i] = frame.astype(int)
+    (panel_rows, panel_cols), (chart_rows, chart_cols) = (part[0] for part in overlay.static)
+    for frame in frames.values():
+        # The panels darken what is under them; the text on them is light; the rest is as
+        # rendered.
+        for rows, cols in ((panel_rows, panel_cols), (chart_rows, chart_cols)):
+            box = frame[rows, cols].sum(axis=2)
+            assert np.median(box) < 3 * 128 * 0.5 and box.max() > 600
+        outside = frame.copy()
+        outside[panel_rows, panel_cols] = outside[chart_rows, chart_cols] = 128
+        assert np.all(outside == 128)
+    # The title and the chart's curves are the same in every frame; the time, the delays
+    # and the time cursor change.
+    title_rows = slice(0, overlay.pad + overlay.line_h)
+    assert np.array_equal(frames[5][title_rows, panel_cols], frames[30][title_rows, panel_cols])
+    assert not np.array_equal(frames[5][panel_rows, panel_cols], frames[30][panel_rows, panel_cols])
+    for i, frame in frames.items():
+        x = chart_cols.start + int(i / (n - 1) * overlay.cw)
+        assert frame[chart_rows, x].sum(axis=1).min() > 3 * 150

@@ -112,29 +112,36 @@ def _road_boxes(path: Any, xy: np.ndarray) -> np.ndarray:
     return np.array(rows) if rows else np.zeros((0, 8))
 
 
-def _add_boxes(scene: Any, boxes: np.ndarray, centre: np.ndarray) -> None:
-    import mujoco
+class _RoadBoxes:
+    """The road's boxes (:func:`_road_boxes`) as MuJoCo wants them, converted once."""
 
-    # Shadow maps and reflections cost most of a software-rendered frame (0.7 s of 1 s at
-    # 960x540 under llvmpipe, measured); the road's markings give depth enough.
-    scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
-    scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
-    near = np.hypot(boxes[:, 0] - centre[0], boxes[:, 1] - centre[1]) < _NEAR
-    for row in boxes[near]:
-        if scene.ngeom >= scene.maxgeom:
-            return
-        c, s = math.cos(row[6]), math.sin(row[6])
-        mat = np.array([c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0])
-        rgba = np.array(_GRASS if row[7] else _MARKING, dtype=np.float32)
-        mujoco.mjv_initGeom(
-            scene.geoms[scene.ngeom],
-            mujoco.mjtGeom.mjGEOM_BOX,
-            np.array(row[3:6]),
-            np.array(row[0:3]),
-            mat,
-            rgba,
-        )
-        scene.ngeom += 1
+    def __init__(self, boxes: np.ndarray) -> None:
+        self.centre = np.ascontiguousarray(boxes[:, 0:3])
+        self.size = np.ascontiguousarray(boxes[:, 3:6])
+        c, s = np.cos(boxes[:, 6]), np.sin(boxes[:, 6])
+        zero, one = np.zeros(len(boxes)), np.ones(len(boxes))
+        self.mat = np.column_stack([c, -s, zero, s, c, zero, zero, zero, one])
+        self.rgba = np.where(
+            boxes[:, 7:8] > 0, np.array(_GRASS, np.float32), np.array(_MARKING, np.float32)
+        ).astype(np.float32)
+
+    def add(self, scene: Any, centre: np.ndarray) -> None:
+        """Add the boxes within :data:`_NEAR` of ``centre`` (2,) to a scene's extra geoms."""
+        import mujoco
+
+        # Shadow maps and reflections cost most of a software-rendered frame (0.7 s of 1 s at
+        # 960x540 under llvmpipe, measured); the road's markings give depth enough.
+        scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+        scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
+        d = self.centre[:, :2] - centre
+        near = np.flatnonzero(np.hypot(d[:, 0], d[:, 1]) < _NEAR)
+        box = mujoco.mjtGeom.mjGEOM_BOX
+        for j in near[: max(scene.maxgeom - scene.ngeom, 0)]:
+            mujoco.mjv_initGeom(
+                scene.geoms[scene.ngeom], box, self.size[j], self.centre[j], self.mat[j],
+                self.rgba[j],
+            )  # fmt: skip
+            scene.ngeom += 1
 
 
 class _Replay:
@@ -149,7 +156,10 @@ class _Replay:
         self.model = suv.build_model(vehicle, path=path)
         self.data = mujoco.MjData(self.model)
         df = runlog.frame
-        self.frame = df
+        self.columns = {
+            c: df[c].to_numpy(dtype=float)
+            for c in ("time", "y_L", "pred_y_L", "d_O", "d_I", "cmd_applied_step")
+        }
         xy = df[["pos_x", "pos_y"]].to_numpy(dtype=float)
         yaw = df["yaw"].to_numpy(dtype=float)
         self.dt = float(runlog.meta.get("dt") or 0.05)
@@ -158,7 +168,7 @@ class _Replay:
             self.model,
         )  # fmt: skip
         self.xy, self.yaw = xy, yaw
-        self.boxes = _road_boxes(path, xy)
+        self.boxes = _RoadBoxes(_road_boxes(path, xy))
         self.option = mujoco.MjvOption()
         self.option.geomgroup[1] = 0  # the scene's straight markings: replaced by the road's
         self.option.geomgroup[3] = 0  # the tyres' contact ellipsoids
@@ -193,61 +203,143 @@ def _font(size: int) -> Any:
         return ImageFont.load_default()
 
 
-def _overlay(image: np.ndarray, replay: _Replay, i: int, title: str) -> np.ndarray:
+class _Overlay:
+    """The overlay of every frame: a panel with the time, y_L and the delays, and a strip chart.
+
+    What does not change from frame to frame (the panels, the title, the chart's curves and
+    caption) is drawn once, by Pillow, on a black and on a white copy of its box: drawing blends
+    linearly with what is under it, so that box of a frame becomes ``frame * k / 255 + c`` (c the
+    black copy, k the white one less it), a few NumPy operations. Only the changing text and
+    the chart's time cursor are drawn per frame.
+    """
+
+    def __init__(self, replay: _Replay, title: str, width: int, height: int) -> None:
+        from testbed.review.style import COLORS
+
+        cols = replay.columns
+        self.replay = replay
+        w, h = width, height
+        self.big, small = _font(max(14, h // 28)), _font(max(12, h // 36))
+        self.pad = pad = 10
+        self.line_h = line_h = int(self.big.size * 1.3) if hasattr(self.big, "size") else 22
+        self.colors = [COLORS["actual"], COLORS["d_O"], COLORS["d_I"]]
+        # The panel, top left: the title, then four lines that change.
+        self.panel = (0, 0, int(w * 0.3), pad * 2 + line_h * 5)
+
+        def panel(draw: Any) -> None:
+            draw.rectangle(self._local(self.panel, self.panel), fill=(0, 0, 0, 150))
+            draw.text((pad, pad), title, fill=(235, 235, 235, 255), font=self.big)
+
+        # The strip chart of y_L over the whole run, bottom right.
+        y_all, pred = cols["y_L"], cols["pred_y_L"]
+        cw, ch = int(w * 0.34), int(h * 0.2)
+        x0, y0 = w - cw - pad, h - ch - pad
+        self.chart = (x0, y0, x0 + cw, y0 + ch)
+        finite = y_all[np.isfinite(y_all)]
+        span = max(float(np.max(np.abs(finite))) if finite.size else 1.0, 0.05) * 1.1
+        self.n = n = max(len(y_all) - 1, 1)
+        self.cw = cw
+
+        def to_px(k: np.ndarray, v: np.ndarray) -> list[tuple[float, float]]:
+            return list(zip(k / n * cw, ch / 2 - v / span * ch / 2, strict=True))
+
+        def chart(draw: Any) -> None:
+            draw.rectangle((0, 0, cw, ch), fill=(0, 0, 0, 150))
+            zero = to_px(np.array([0, n]), np.zeros(2))
+            draw.line(zero, fill=(*COLORS["reference"], 255), width=1)
+            applied = cols["cmd_applied_step"]
+            ok = (applied >= 0) & np.isfinite(pred)
+            if np.count_nonzero(ok) > 1:
+                order = np.argsort(applied[ok])
+                draw.line(to_px(applied[ok][order], pred[ok][order]),
+                          fill=(*COLORS["predicted"], 255))  # fmt: skip
+            good = np.isfinite(y_all)
+            ks = np.arange(len(y_all))
+            draw.line(to_px(ks[good], y_all[good]), fill=(*COLORS["actual"], 255), width=2)
+            draw.text(
+                (6, 4),
+                f"y_L [m] (white), predicted (blue), ±{span:.2f} m",
+                fill=(220, 220, 220, 255),
+                font=small,
+            )
+
+        self.static = [
+            (self._slices(box, w, h), *_blend_terms(box, draw))
+            for box, draw in ((self.panel, panel), (self.chart, chart))
+        ]
+
+    @staticmethod
+    def _local(box: tuple[int, int, int, int], origin: tuple[int, ...]) -> tuple[int, ...]:
+        return (box[0] - origin[0], box[1] - origin[1], box[2] - origin[0], box[3] - origin[1])
+
+    @staticmethod
+    def _slices(box: tuple[int, int, int, int], w: int, h: int) -> tuple[slice, slice]:
+        # Pillow's rectangles include their last row and column.
+        return slice(box[1], min(box[3] + 1, h)), slice(box[0], min(box[2] + 1, w))
+
+    def draw(self, frame: np.ndarray, i: int) -> None:
+        """Draw the overlay of frame ``i`` on ``frame`` (height, width, 3) uint8, in place."""
+        from PIL import Image, ImageDraw
+
+        for (rows, cols), k, c in self.static:
+            box = frame[rows, cols]
+            box[:] = (box * k[: box.shape[0], : box.shape[1]] + 127) // 255 + c[
+                : box.shape[0], : box.shape[1]
+            ]
+        v = self.replay.columns
+        step = int(self.replay.joints.steps[i])
+        d_o, d_i = int(v["d_O"][step]), int(v["d_I"][step])
+        lines = [
+            (f"t = {v['time'][step]:.2f} s", (235, 235, 235)),
+            (f"y_L = {float(v['y_L'][step]):+.3f} m", self.colors[0]),
+            (f"d^O = {d_o if d_o >= 0 else '-'} steps", self.colors[1]),
+            (f"d^I = {d_i if d_i >= 0 else '-'} steps", self.colors[2]),
+        ]
+        rows, cols = self.static[0][0]
+        img = Image.fromarray(frame[rows, cols])
+        draw = ImageDraw.Draw(img, "RGBA")
+        for k, (text, color) in enumerate(lines, start=1):
+            draw.text((self.pad, self.pad + k * self.line_h), text, fill=(*color, 255),
+                      font=self.big)  # fmt: skip
+        frame[rows, cols] = np.asarray(img)
+        # The time cursor: a see-through white line across the chart.
+        rows, cols = self.static[1][0]
+        x = int(step / self.n * self.cw) + cols.start  # Pillow truncates, as it drew it
+        if x < frame.shape[1]:
+            line = frame[rows, x]
+            line[:] = (line.astype(np.uint16) * 95 + 255 * 160 + 127) // 255
+
+
+def _blend_terms(box: tuple[int, int, int, int], draw: Any) -> tuple[np.ndarray, np.ndarray]:
+    """(k, c) (rows, cols, 3) uint16 of what ``draw`` does to a box: ``frame * k / 255 + c``."""
     from PIL import Image, ImageDraw
 
-    from testbed.review.style import COLORS
+    size = (box[2] - box[0] + 1, box[3] - box[1] + 1)
+    drawn = []
+    for base in (0, 255):
+        img = Image.new("RGB", size, (base, base, base))
+        draw(ImageDraw.Draw(img, "RGBA"))
+        drawn.append(np.asarray(img).astype(np.int32))
+    black, white = drawn
+    k = np.clip(white - black, 0, 255).astype(np.uint16)
+    return k, black.astype(np.uint16)
 
-    df = replay.frame
-    step = int(replay.joints.steps[i])
-    img = Image.fromarray(image)
-    draw = ImageDraw.Draw(img, "RGBA")
-    w, h = img.size
-    big, small = _font(max(14, h // 28)), _font(max(12, h // 36))
-    y_l = float(df["y_L"].iloc[step])
-    d_o, d_i = int(df["d_O"].iloc[step]), int(df["d_I"].iloc[step])
-    lines = [
-        (title, (235, 235, 235)),
-        (f"t = {df['time'].iloc[step]:.2f} s", (235, 235, 235)),
-        (f"y_L = {y_l:+.3f} m", COLORS["actual"]),
-        (f"d^O = {d_o if d_o >= 0 else '-'} steps", COLORS["d_O"]),
-        (f"d^I = {d_i if d_i >= 0 else '-'} steps", COLORS["d_I"]),
-    ]
-    pad, line_h = 10, int(big.size * 1.3) if hasattr(big, "size") else 22
-    draw.rectangle((0, 0, int(w * 0.3), pad * 2 + line_h * len(lines)), fill=(0, 0, 0, 150))
-    for k, (text, color) in enumerate(lines):
-        draw.text((pad, pad + k * line_h), text, fill=(*color, 255), font=big)
-    # A strip chart of y_L over the whole run with the time cursor, bottom right.
-    y_all = df["y_L"].to_numpy(dtype=float)
-    pred = df["pred_y_L"].to_numpy(dtype=float)
-    cw, ch = int(w * 0.34), int(h * 0.2)
-    x0, y0 = w - cw - pad, h - ch - pad
-    draw.rectangle((x0, y0, x0 + cw, y0 + ch), fill=(0, 0, 0, 150))
-    finite = y_all[np.isfinite(y_all)]
-    span = max(float(np.max(np.abs(finite))) if finite.size else 1.0, 0.05) * 1.1
-    n = max(len(y_all) - 1, 1)
 
-    def to_px(k: np.ndarray, v: np.ndarray) -> list[tuple[float, float]]:
-        return list(zip(x0 + k / n * cw, y0 + ch / 2 - v / span * ch / 2, strict=True))
+def _title(meta: dict[str, Any]) -> str:
+    return f"{meta.get('scenario', '')} · {meta.get('controller', '')} · seed {meta.get('seed', 0)}"
 
-    ks = np.arange(len(y_all))
-    draw.line(to_px(np.array([0, n]), np.zeros(2)), fill=(*COLORS["reference"], 255), width=1)
-    applied = df["cmd_applied_step"].to_numpy()
-    ok = (applied >= 0) & np.isfinite(pred)
-    if np.count_nonzero(ok) > 1:
-        order = np.argsort(applied[ok])
-        draw.line(to_px(applied[ok][order], pred[ok][order]), fill=(*COLORS["predicted"], 255))
-    good = np.isfinite(y_all)
-    draw.line(to_px(ks[good], y_all[good]), fill=(*COLORS["actual"], 255), width=2)
-    cx = x0 + step / n * cw
-    draw.line([(cx, y0), (cx, y0 + ch)], fill=(255, 255, 255, 160), width=1)
-    draw.text(
-        (x0 + 6, y0 + 4),
-        f"y_L [m] (white), predicted (blue), ±{span:.2f} m",
-        fill=(220, 220, 220, 255),
-        font=small,
-    )
-    return np.asarray(img)
+
+def _renderer(replay: _Replay, width: int, height: int, samples: int) -> Any:
+    """An offscreen renderer of the replay's scene with ``samples`` per pixel of anti-aliasing."""
+    import mujoco
+
+    replay.model.vis.quality.offsamples = samples
+    try:
+        return mujoco.Renderer(replay.model, height, width)
+    except Exception as exc:
+        raise RuntimeError(
+            f"no offscreen OpenGL context (MUJOCO_GL={os.environ.get('MUJOCO_GL', '')}): {exc}"
+        ) from None
 
 
 def render_video(
@@ -258,8 +350,13 @@ def render_video(
     width: int = 960,
     height: int = 540,
     max_frames: int | None = None,
+    samples: int = 0,
 ) -> VideoStats:
     """Render a run to an MP4, one frame per control step (real time).
+
+    One renderer, scene, overlay and frame buffer serve every frame: per frame the car is posed,
+    the scene updated, rendered into the buffer, the overlay's changing text drawn on it and
+    the buffer written to ffmpeg's pipe as it is (H.264, x264's ``veryfast`` preset, yuv420p).
 
     Args:
         runlog: the run (:class:`testbed.sim.loop.RunLog`).
@@ -270,9 +367,12 @@ def render_video(
         width: frame width [px] (≤ 1280, the scene's offscreen buffer).
         height: frame height [px] (≤ 720).
         max_frames: render only the first frames (tests).
+        samples: multisample anti-aliasing per pixel, 0 to 16 (0: none; 4 smooths the edges
+            but makes a software-rendered frame, llvmpipe, about three times as slow).
 
     Raises:
-        ValueError: for a directory that does not exist or a frame larger than the buffer.
+        ValueError: for a directory that does not exist, a frame larger than the buffer or
+            samples out of range.
         RuntimeError: when no OpenGL context can be made (the reason is in the message).
     """
     import imageio_ffmpeg
@@ -283,6 +383,8 @@ def render_video(
         raise ValueError(f"{out_file}: directory {out_file.parent} does not exist")
     if not (16 <= width <= 1280 and 16 <= height <= 720) or width % 2 or height % 2:
         raise ValueError(f"video size: {width}x{height}; allowed: even, up to 1280x720")
+    if not 0 <= samples <= 16:
+        raise ValueError(f"samples: {samples}; allowed: 0 to 16")
     t0 = time.perf_counter()
     replay = _Replay(runlog, path, vehicle)
     n = (
@@ -290,24 +392,19 @@ def render_video(
         if max_frames is None
         else min(max_frames, len(replay.joints.steps))
     )
-    meta = runlog.meta
-    title = (
-        f"{meta.get('scenario', '')} · {meta.get('controller', '')} · seed {meta.get('seed', 0)}"
-    )
     fps = 1.0 / replay.dt
-    try:
-        renderer = mujoco.Renderer(replay.model, height, width)
-    except Exception as exc:
-        raise RuntimeError(
-            f"no offscreen OpenGL context (MUJOCO_GL={os.environ.get('MUJOCO_GL', '')}): {exc}"
-        ) from None
+    renderer = _renderer(replay, width, height, samples)
+    overlay = _Overlay(replay, _title(runlog.meta), width, height)
     cam = mujoco.MjvCamera()
+    frame = np.empty((height, width, 3), dtype=np.uint8)
 
     def write(tmp: Path) -> None:
         heading = float(replay.yaw[replay.joints.steps[0]]) if n else 0.0
         writer = imageio_ffmpeg.write_frames(
             str(tmp), (width, height), fps=fps, codec="libx264", pix_fmt_out="yuv420p",
             quality=7, macro_block_size=2, ffmpeg_log_level="error",
+            # A sixth of the default preset's encoding time at about the same size (measured).
+            output_params=["-preset", "veryfast"],
         )  # fmt: skip
         writer.send(None)
         for i in range(n):
@@ -317,9 +414,10 @@ def render_video(
             heading += (float(replay.yaw[step]) - heading) * min(1.0, replay.dt / 0.5)
             _chase_camera(cam, replay.xy[step], heading)
             renderer.update_scene(replay.data, camera=cam, scene_option=replay.option)
-            _add_boxes(renderer.scene, replay.boxes, replay.xy[step])
-            frame = _overlay(renderer.render(), replay, i, title)
-            writer.send(np.ascontiguousarray(frame))
+            replay.boxes.add(renderer.scene, replay.xy[step])
+            renderer.render(out=frame)
+            overlay.draw(frame, i)
+            writer.send(frame)
         writer.close()
 
     try:
@@ -330,27 +428,31 @@ def render_video(
 
 
 def first_frame(
-    runlog: Any, path: Any, vehicle: Any, step: int, width: int = 960, height: int = 540
+    runlog: Any,
+    path: Any,
+    vehicle: Any,
+    step: int,
+    width: int = 960,
+    height: int = 540,
+    samples: int = 0,
 ) -> np.ndarray:
-    """One rendered and overlaid frame (height, width, 3) at ``step``, for docs and tests."""
+    """One frame (height, width, 3) at ``step`` as :func:`render_video` draws it (docs, tests)."""
     import mujoco
 
     replay = _Replay(runlog, path, vehicle)
     i = int(np.searchsorted(replay.joints.steps, step))
     i = min(i, len(replay.joints.steps) - 1)
-    with mujoco.Renderer(replay.model, height, width) as renderer:
+    renderer = _renderer(replay, width, height, samples)
+    with renderer:
         heading = float(replay.yaw[replay.joints.steps[i]])
         cam = mujoco.MjvCamera()
         replay.pose(i)
         _chase_camera(cam, replay.xy[replay.joints.steps[i]], heading)
         renderer.update_scene(replay.data, camera=cam, scene_option=replay.option)
-        _add_boxes(renderer.scene, replay.boxes, replay.xy[replay.joints.steps[i]])
+        replay.boxes.add(renderer.scene, replay.xy[replay.joints.steps[i]])
         image = renderer.render()
-    meta = runlog.meta
-    title = (
-        f"{meta.get('scenario', '')} · {meta.get('controller', '')} · seed {meta.get('seed', 0)}"
-    )
-    return _overlay(image, replay, i, title)
+    _Overlay(replay, _title(runlog.meta), width, height).draw(image, i)
+    return image
 
 
 def watch(runlog: Any, path: Any, vehicle: Any, speed: float = 1.0) -> str | None:
@@ -389,7 +491,7 @@ def watch(runlog: Any, path: Any, vehicle: Any, speed: float = 1.0) -> str | Non
             with viewer.lock():
                 replay.pose(i)
                 viewer.user_scn.ngeom = 0
-                _add_boxes(viewer.user_scn, replay.boxes, replay.xy[replay.joints.steps[i]])
+                replay.boxes.add(viewer.user_scn, replay.xy[replay.joints.steps[i]])
             viewer.sync()
             wait = start + (i + 1) * replay.dt / speed - time.perf_counter()
             if wait > 0:
