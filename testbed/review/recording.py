@@ -451,6 +451,16 @@ def _xyz(points: np.ndarray, z: float) -> np.ndarray:
     return np.column_stack([points[:, 0], points[:, 1], np.full(len(points), z)])
 
 
+def _strips(lines: list[np.ndarray], z: float) -> Any:
+    """Polylines (m, 2) at height ``z`` for LineStrips3D.
+
+    One (n, m, 3) array when all are as long (Rerun converts it in one go), else one per line.
+    """
+    if len({len(p) for p in lines}) == 1:
+        return _xyz(np.concatenate(lines), z).reshape(len(lines), -1, 3)
+    return [_xyz(p, z) for p in lines]
+
+
 def _rgba(rgba: np.ndarray, alpha: int | None = None) -> np.ndarray:
     out = np.round(np.asarray(rgba) * 255).astype(np.uint8)
     if alpha is not None:
@@ -462,13 +472,15 @@ def _wxyz_to_xyzw(q: np.ndarray) -> np.ndarray:
     return np.asarray(q)[..., [1, 2, 3, 0]]
 
 
-def _log_shapes(
-    rec: rr.RecordingStream,
-    entity: str,
-    geoms: list,
-    color: tuple[int, int, int, int] | None = None,
-) -> None:
-    """Static boxes and cylinders of one body, in its frame (``color`` overrides theirs)."""
+def _shapes(
+    geoms: list, color: tuple[int, int, int, int] | None = None
+) -> tuple[tuple[str, Any], ...]:
+    """Static boxes and cylinders of one body, in its frame (``color`` overrides theirs).
+
+    Returns:
+        (entity leaf ``boxes`` / ``cylinders``, archetype) of each kind the body has.
+    """
+    out = []
     for kind in ("box", "cylinder"):
         part = [g for g in geoms if g[1] == kind]
         if not part:
@@ -487,7 +499,28 @@ def _log_shapes(
                 lengths=2 * size[:, 1], radii=size[:, 0], centers=centers, quaternions=quats,
                 colors=colors, fill_mode="solid",
             )  # fmt: skip
-        rec.log(f"{entity}/{kind}es" if kind == "box" else f"{entity}/{kind}s", arch, static=True)
+        out.append(("boxes" if kind == "box" else "cylinders", arch))
+    return tuple(out)
+
+
+# The car's shapes are a function of the parameter set alone: built once per set, as its
+# MuJoCo model is compiled once (car_geometry).
+@functools.lru_cache(maxsize=8)
+def _car_shapes(vehicle: VehicleParams) -> tuple[tuple[str, tuple[tuple[str, Any], ...]], ...]:
+    """Per body with visual geoms: (body name, its :func:`_shapes`)."""
+    geo = car_geometry(vehicle)
+    return tuple((body, _shapes(geo.geoms[body])) for body in geo.bodies)
+
+
+@functools.lru_cache(maxsize=16)
+def _ghost_shapes(vehicle: VehicleParams, kind: str) -> tuple[tuple[str, Any], ...]:
+    """The shapes of a ghost car (``delayed``, ``predicted``): the car at rest, see-through."""
+    return _shapes(_rest_geoms(vehicle), (*COLORS[kind], GHOST_ALPHA))
+
+
+def _log_shapes(rec: rr.RecordingStream, entity: str, shapes: tuple[tuple[str, Any], ...]) -> None:
+    for leaf, arch in shapes:
+        rec.log(f"{entity}/{leaf}", arch, static=True)
 
 
 def _ghost_states(run: _Run) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
@@ -604,19 +637,19 @@ def _log_world(
     if scene.solid:
         rec.log(
             "world/road/edges",
-            rr.LineStrips3D([_xyz(p, 0.01) for p in scene.solid], colors=WORLD_COLORS["marking"],
-                            radii=0.08),
+            rr.LineStrips3D(_strips(scene.solid, 0.01), colors=WORLD_COLORS["marking"], radii=0.08),
             static=True,
         )  # fmt: skip
     if scene.dashes:
         rec.log(
             "world/road/lanes",
-            rr.LineStrips3D([_xyz(p, 0.01) for p in scene.dashes], colors=WORLD_COLORS["marking"],
+            rr.LineStrips3D(_strips(scene.dashes, 0.01), colors=WORLD_COLORS["marking"],
                             radii=0.06),
             static=True,
         )  # fmt: skip
     anchors = driven_anchors(path, xy)
-    s_lo, s_hi = np.nanmin(stations(path, anchors)), np.nanmax(stations(path, anchors))
+    s_anchors = stations(path, anchors)
+    s_lo, s_hi = np.nanmin(s_anchors), np.nanmax(s_anchors)
     ref = (path.s >= s_lo - 1.0) & (path.s <= s_hi + 1.0)
     if np.count_nonzero(ref) >= 2:
         ref_xy = np.column_stack([path.x[ref], path.y[ref]])[
@@ -634,6 +667,7 @@ def _log_world(
     geo = car_geometry(vehicle)
     poses = car_poses(vehicle, xy, yaw, run.f("r"), run.f("steer"), dt)
     index = _index(poses.steps, times)
+    shapes = dict(_car_shapes(vehicle))
     for b, body in enumerate(geo.bodies):
         entity = f"world/car/{body}"
         rec.send_columns(
@@ -643,9 +677,8 @@ def _log_world(
                 translation=poses.position[:, b], quaternion=poses.quaternion[:, b]
             ),
         )
-        _log_shapes(rec, entity, geo.geoms[body])
+        _log_shapes(rec, entity, shapes[body])
     # Ghosts: the whole car at rest, see-through, at the delayed and predicted states.
-    ghost = _rest_geoms(vehicle, dt)
     ghosts = _ghost_poses(run, stations(path, xy), path, vehicle.lateral.l_s)
     for kind, (steps, pos, gyaw) in ghosts.items():
         entity = f"world/ghost/{kind}"
@@ -658,7 +691,7 @@ def _log_world(
             indexes=_index(steps, times),
             columns=rr.Transform3D.columns(translation=translation, quaternion=quat),
         )
-        _log_shapes(rec, entity, ghost, (*COLORS[kind], GHOST_ALPHA))
+        _log_shapes(rec, entity, _ghost_shapes(vehicle, kind))
     # The preview point and y_L, its offset from the path: an arrow from the point to its
     # foot on the reference.
     steps = np.flatnonzero(ok)
@@ -702,12 +735,11 @@ def _log_world(
     )
 
 
-def _rest_geoms(vehicle: VehicleParams, dt: float) -> list:
+def _rest_geoms(vehicle: VehicleParams) -> list:
     """Every visual geom of the car at rest, in the chassis frame (for the ghosts)."""
-    from testbed.review.car import car_geometry as geometry
-
-    geo = geometry(vehicle)
-    rest = car_poses(vehicle, np.zeros((1, 2)), np.zeros(1), np.zeros(1), np.zeros(1), dt)
+    geo = car_geometry(vehicle)
+    # One pose, at rest: no speed, so the control period does not matter.
+    rest = car_poses(vehicle, np.zeros((1, 2)), np.zeros(1), np.zeros(1), np.zeros(1), 1.0)
     out = []
     lift = np.array([0.0, 0.0, vehicle.body.cg_height])
     for b, body in enumerate(geo.bodies):
