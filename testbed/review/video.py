@@ -34,6 +34,10 @@ _MARKING = (0.95, 0.95, 0.95, 1.0)
 _GRASS = (0.30, 0.45, 0.22, 1.0)
 _LINE_HALF_WIDTH = {"solid": 0.1, "dash": 0.075}
 _NEAR = 90.0  # [m] road drawn around the car in a frame
+# x264's preset. ffmpeg encodes beside the renderer on the same cores: ultrafast takes under half
+# the CPU of veryfast (a quarter of the default, medium) at 960x540, for 2.6 times the file size
+# (about 7 MB for 20 s), measured.
+_PRESET = "ultrafast"
 
 
 def select_gl(backend: str = "egl") -> str:
@@ -334,6 +338,9 @@ def _renderer(replay: _Replay, width: int, height: int, samples: int) -> Any:
     import mujoco
 
     replay.model.vis.quality.offsamples = samples
+    # An offscreen buffer of the frame's size: a larger one is cleared every frame for nothing
+    # (a sixth of llvmpipe's render time at 960x540 in a 1280x720 buffer, measured).
+    replay.model.vis.global_.offwidth, replay.model.vis.global_.offheight = width, height
     try:
         return mujoco.Renderer(replay.model, height, width)
     except Exception as exc:
@@ -356,7 +363,7 @@ def render_video(
 
     One renderer, scene, overlay and frame buffer serve every frame: per frame the car is posed,
     the scene updated, rendered into the buffer, the overlay's changing text drawn on it and
-    the buffer written to ffmpeg's pipe as it is (H.264, x264's ``veryfast`` preset, yuv420p).
+    the buffer written to ffmpeg's pipe as it is (H.264, x264's ``ultrafast`` preset, yuv420p).
 
     Args:
         runlog: the run (:class:`testbed.sim.loop.RunLog`).
@@ -403,8 +410,7 @@ def render_video(
         writer = imageio_ffmpeg.write_frames(
             str(tmp), (width, height), fps=fps, codec="libx264", pix_fmt_out="yuv420p",
             quality=7, macro_block_size=2, ffmpeg_log_level="error",
-            # A sixth of the default preset's encoding time at about the same size (measured).
-            output_params=["-preset", "veryfast"],
+            output_params=["-preset", _PRESET],
         )  # fmt: skip
         writer.send(None)
         for i in range(n):
