@@ -50,12 +50,15 @@ def bench_write(runlog: RunLog, path: ReferencePath, repeat: int = 7) -> list[Be
     Returns:
         Write time [ms] and file size [KiB] of a recording with the car's geometry, its ghosts
         and the road (goals for 400 steps: under 100 ms, under 2 MiB). The car's MuJoCo model
-        is compiled once per parameter set and cached, so the first write is not counted.
+        and its shapes are built once per parameter set and cached (as for every run of a
+        sweep), so the first write is not counted; its time is in the row's ``how``.
     """
     times = []
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "recording.rrd"
-        write_recording(runlog, path, out)  # compiles and caches the car's model
+        t0 = time.perf_counter()
+        write_recording(runlog, path, out)  # compiles and caches the car's model and shapes
+        first = 1e3 * (time.perf_counter() - t0)
         for _ in range(repeat):
             t0 = time.perf_counter()
             write_recording(runlog, path, out)
@@ -63,7 +66,10 @@ def bench_write(runlog: RunLog, path: ReferencePath, repeat: int = 7) -> list[Be
         size = out.stat().st_size
     ms = 1e3 * float(np.median(times))
     n = len(runlog.frame)
-    how = f"median of {repeat} write_recording calls, {n}-step run, car geometry and road"
+    how = (
+        f"median of {repeat} write_recording calls, {n}-step run, car geometry and road "
+        f"(the first call, {first:.0f} ms, builds the car's model: not counted)"
+    )
     kib = size / 1024
     return [
         BenchRow(f"recording write ({n} steps)", ms, "ms", "< 100 ms", ms < 100.0, how),
