@@ -666,7 +666,7 @@ def _log_world(
     # The car: the MuJoCo model's visual geoms, each body posed per step.
     geo = car_geometry(vehicle)
     poses = car_poses(vehicle, xy, yaw, run.f("r"), run.f("steer"), dt)
-    index = _index(poses.steps, times)
+    car_index = index = _index(poses.steps, times)
     shapes = dict(_car_shapes(vehicle))
     for b, body in enumerate(geo.bodies):
         entity = f"world/car/{body}"
@@ -695,10 +695,12 @@ def _log_world(
     # The preview point and y_L, its offset from the path: an arrow from the point to its
     # foot on the reference.
     steps = np.flatnonzero(ok)
+    # The steps with a finite pose are the car's: their time columns are built once.
+    ok_index = car_index if np.array_equal(steps, poses.steps) else _index(steps, times)
     point, foot = preview_points(path, xy[ok], yaw[ok], vehicle.lateral.l_s)
     have = np.all(np.isfinite(foot), axis=1)
     if np.any(have):
-        index = _index(steps[have], times)
+        index = ok_index if np.all(have) else _index(steps[have], times)
         rec.send_columns(
             "world/preview/y_L",
             indexes=index,
@@ -725,7 +727,7 @@ def _log_world(
     trail, lengths = _trajectory_trail(xy[ok])
     rec.send_columns(
         "world/trajectory",
-        indexes=_index(steps, times),
+        indexes=ok_index,
         columns=rr.Points3D.columns(positions=trail).partition(lengths),
     )
     rec.log(
@@ -894,8 +896,7 @@ def write_recording(
         _log_world(rec, run, path, vehicle, times)
         _log_series(rec, series, times)
         _log_text(rec, meta, events, times, metrics, scenario)
-        rec.flush()
-        rec.disconnect()
+        rec.disconnect()  # sends what is pending to the file and closes it
 
     return write_file(out_file, write)
 
