@@ -231,7 +231,7 @@ class _Overlay:
         self.panel = (0, 0, int(w * 0.3), pad * 2 + line_h * 5)
 
         def panel(draw: Any) -> None:
-            draw.rectangle(self._local(self.panel, self.panel), fill=(0, 0, 0, 150))
+            draw.rectangle((0, 0, self.panel[2], self.panel[3]), fill=(0, 0, 0, 150))
             draw.text((pad, pad), title, fill=(235, 235, 235, 255), font=self.big)
 
         # The strip chart of y_L over the whole run, bottom right.
@@ -271,10 +271,6 @@ class _Overlay:
             (self._slices(box, w, h), *_blend_terms(box, draw))
             for box, draw in ((self.panel, panel), (self.chart, chart))
         ]
-
-    @staticmethod
-    def _local(box: tuple[int, int, int, int], origin: tuple[int, ...]) -> tuple[int, ...]:
-        return (box[0] - origin[0], box[1] - origin[1], box[2] - origin[0], box[3] - origin[1])
 
     @staticmethod
     def _slices(box: tuple[int, int, int, int], w: int, h: int) -> tuple[slice, slice]:
