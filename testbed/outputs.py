@@ -26,6 +26,7 @@ __all__ = [
     "RUNS_DIR",
     "TMP_MARK",
     "atomic_dir",
+    "check_default_dir",
     "check_out_dir",
     "check_out_file",
     "default_dir",
@@ -57,7 +58,20 @@ def default_dir(kind: str, label: str) -> Path:
     to 80 characters so that the name stays a valid file name.
     """
     stamp = time.strftime("%Y%m%d-%H%M%S")
-    return unused_path(RUNS_DIR / f"{stamp}-{kind}-{label[:80]}")
+    return check_default_dir(unused_path(RUNS_DIR / f"{stamp}-{kind}-{label[:80]}"))
+
+
+def check_default_dir(path: Path) -> Path:
+    """Check, before any work, that a default output directory (no ``--out``) can be made.
+
+    Raises:
+        BadInput: naming it as the default and saying that ``--out`` chooses another.
+    """
+    try:
+        _check_creatable(path, "the default output directory")
+    except BadInput as exc:
+        raise BadInput(f"{exc}, or one given with --out DIR") from None
+    return path
 
 
 def _exists(path: Path, flag: str) -> bool:

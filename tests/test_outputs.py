@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import stat
+from pathlib import Path
 
 import pytest
 
@@ -55,3 +56,13 @@ def test_a_failure_removes_only_the_empty_directories_it_made(tmp_path):
     with pytest.raises(ValueError), removed_if_left_empty(empty):
         raise ValueError
     assert empty.is_dir()  # it was there before
+
+
+@pytest.mark.skipif(not Path("/proc/self").is_dir(), reason="needs /proc (Linux)")
+def test_a_default_output_directory_that_cannot_be_made_is_refused_naming_out(monkeypatch):
+    from testbed.errors import BadInput
+    from testbed.outputs import default_dir
+
+    monkeypatch.chdir("/proc")  # nothing can be created there, not even by root
+    with pytest.raises(BadInput, match=r"the default output directory runs/.*--out DIR"):
+        default_dir("sweep", "x")

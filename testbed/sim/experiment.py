@@ -34,7 +34,7 @@ import pandas as pd
 from controllers.registry import ControllerReferenceError, parse_reference
 from testbed.config import Scenario, load_scenario
 from testbed.errors import BadInput
-from testbed.outputs import RUNS_DIR, atomic_dir, check_out_dir, unused_path
+from testbed.outputs import RUNS_DIR, atomic_dir, check_default_dir, check_out_dir, unused_path
 from testbed.sim.loop import RunLog, run_closed_loop
 from testbed.sim.metrics import compute_metrics
 from testbed.sim.speed import SpeedSetup
@@ -73,7 +73,9 @@ class RunResult:
 def default_run_dir(scenario: Scenario, controller_name: str, seed: int) -> Path:
     """``runs/<YYYYmmdd-HHMMSS>-<scenario>-<controller>-s<seed>`` (relative to the cwd)."""
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
-    return unused_path(RUNS_DIR / f"{stamp}-{scenario.name}-{controller_name}-s{seed}")
+    return check_default_dir(
+        unused_path(RUNS_DIR / f"{stamp}-{scenario.name}-{controller_name}-s{seed}")
+    )
 
 
 def accept_run_dir(path: Path) -> bool:
