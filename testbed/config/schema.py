@@ -756,28 +756,19 @@ class Scenario:
             )
         from testbed.plant.mujoco.plant import MujocoPlant  # imported here: MuJoCo is heavy
 
+        # With a profile the vehicle starts at the plan's first speed; a cloud speed controller
+        # drives it through the drive/brake actuator instead of the plant's speed hold.
         plan, sc = self.speed_plan, self.speed
-        if plan is not None:
-            return MujocoPlant(
-                vehicle=p.vehicle,
-                path=self.path,
-                speed=float(plan.v[0]),
-                noise=self.noise,
-                initial=self.initial,
-                control_period=dt,
-                physics_step=p.physics_step,
-                tyre_mode=p.tyre,
-                drive=None if sc.control == "vehicle" else sc.drive,
-            )
         return MujocoPlant(
             vehicle=p.vehicle,
             path=self.path,
-            speed=p.speed,
+            speed=p.speed if plan is None else float(plan.v[0]),
             noise=self.noise,
             initial=self.initial,
             control_period=dt,
             physics_step=p.physics_step,
             tyre_mode=p.tyre,
+            drive=None if plan is None or sc.control == "vehicle" else sc.drive,
         )
 
     def controller_setup(self) -> ControllerSetup:
