@@ -44,6 +44,9 @@ __all__ = [
     "DelayBounds",
     "GainMatrices",
     "LinearModelData",
+    "RoadPreview",
+    "SpeedData",
+    "VehicleData",
     "gain_row",
 ]
 
@@ -154,6 +157,161 @@ class GainMatrices:
         object.__setattr__(self, "L", ell)
 
 
+def _read_only(values: object, name: str, shape: tuple[int, ...] | None = None) -> np.ndarray:
+    arr = np.array(values, dtype=float)
+    if shape is not None and arr.shape != shape:
+        raise ValueError(f"{name}: must have shape {shape}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name}: every entry must be finite")
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True)
+class VehicleData:
+    """The controlled vehicle as the cloud knows it (its parameter set).
+
+    Sign conventions (the paper's model, and every column of a run): x forward, y left, z up;
+    yaw ψ and the yaw rate r positive counter-clockwise seen from above; a positive steering
+    command u turns the front wheels, and the car, to the left. ``y_L`` is the car's lateral
+    offset from the path at the preview point (``preview_distance`` ahead of the CG), positive
+    when the car is left of the path (ẏ_L = v β + l_s r + v ψ_L); ``psi_L`` is the car's
+    heading minus the path's (ψ̇_L = r − v ρ). So a car left of its path (y_L > 0) is brought
+    back by a negative u: every shipped gain has a negative y_L entry. The world pose
+    ``pos_x, pos_y`` is the centre of gravity's.
+
+    Attributes:
+        l_f: CG to front axle [m].
+        l_r: CG to rear axle [m].
+        preview_distance: l_s, ahead of the CG, where ``y_L`` is measured [m].
+        mass: total mass [kg].
+        yaw_inertia: I_z about the CG [kg m^2].
+        c_f: front-axle cornering stiffness [N/rad] (both wheels).
+        c_r: rear-axle cornering stiffness [N/rad] (both wheels).
+        steer_max: the road-wheel angle's limit [rad] (None: not known).
+        steer_rate_max: the steering actuator's rate limit at the road wheel [rad/s] (None:
+            not known).
+    """
+
+    l_f: float
+    l_r: float
+    preview_distance: float
+    mass: float
+    yaw_inertia: float
+    c_f: float
+    c_r: float
+    steer_max: float | None = None
+    steer_rate_max: float | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("l_f", "l_r", "mass", "yaw_inertia", "c_f", "c_r"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and 0 < value < float("inf")):
+                raise ValueError(f"{name}: must be a number > 0, got {value!r}")
+        if not 0 <= self.preview_distance < float("inf"):
+            raise ValueError(f"preview_distance: must be >= 0 m, got {self.preview_distance!r}")
+        for name in ("steer_max", "steer_rate_max"):
+            value = getattr(self, name)
+            if value is not None and not 0 < value < float("inf"):
+                raise ValueError(f"{name}: must be > 0 or None, got {value!r}")
+
+    @property
+    def wheelbase(self) -> float:
+        """l_f + l_r [m]."""
+        return self.l_f + self.l_r
+
+
+@dataclass(frozen=True)
+class SpeedData:
+    """The vehicle's speed as planned, known to the cloud in advance.
+
+    Attributes:
+        speed: the scenario's speed, the one the nominal model is sampled at [m/s].
+        plan: (n_steps,) the planned speed at each control step [m/s]; None when the speed is
+            held constant at ``speed``.
+        fade: (v_off, v_on) [m/s] of the steering's fade at low speed (controllers.fade): no
+            steering below v_off, full steering above v_on; None for the default.
+    """
+
+    speed: float
+    plan: np.ndarray | None = None
+    fade: tuple[float, float] | None = None
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.speed < float("inf"):
+            raise ValueError(f"speed: must be >= 0 m/s, got {self.speed!r}")
+        if self.plan is not None:
+            plan = _read_only(self.plan, "plan")
+            if plan.ndim != 1:
+                raise ValueError(f"plan: must be one speed per step, got shape {plan.shape}")
+            object.__setattr__(self, "plan", plan)
+
+    def at(self, k: int) -> float:
+        """The planned speed at step k [m/s] (the last one past the plan's end)."""
+        if self.plan is None:
+            return self.speed
+        return float(self.plan[min(k, len(self.plan) - 1)])
+
+
+@dataclass(frozen=True)
+class RoadPreview:
+    """The reference path ahead of the vehicle, sampled along its arc length.
+
+    The samples cover the stations the run plans to drive (from the start station) plus
+    ``horizon`` metres. Past the last sample the last curvature and heading are held and the
+    path goes on straight along that heading; a circuit's stations keep growing over its laps
+    (the samples follow it round).
+
+    Attributes:
+        spacing: ds between samples [m].
+        start: the arc length s of sample 0 [m] (the vehicle's start station).
+        horizon: how far past the planned end of the run the samples reach [m].
+        x: (n,) the path's world x at s = start + i·ds [m].
+        y: (n,) world y [m].
+        heading: (n,) the path's heading [rad], unwrapped.
+        curvature: (n,) curvature [1/m], positive turning left.
+    """
+
+    spacing: float
+    start: float
+    horizon: float
+    x: np.ndarray
+    y: np.ndarray
+    heading: np.ndarray
+    curvature: np.ndarray
+
+    def __post_init__(self) -> None:
+        if not 0 < self.spacing < float("inf"):
+            raise ValueError(f"spacing: must be > 0 m, got {self.spacing!r}")
+        n = np.asarray(self.x).size
+        if n < 2:
+            raise ValueError("x: the preview needs at least 2 samples")
+        for name in ("x", "y", "heading", "curvature"):
+            object.__setattr__(self, name, _read_only(getattr(self, name), name, (n,)))
+
+    @property
+    def stations(self) -> np.ndarray:
+        """(n,) the samples' arc lengths [m]."""
+        return self.start + self.spacing * np.arange(self.x.size)
+
+    def curvature_at(self, s: np.ndarray | float) -> np.ndarray:
+        """Curvature [1/m] at arc length(s) ``s`` [m] (linear between samples)."""
+        return np.interp(s, self.stations, self.curvature)
+
+    def pose_at(self, s: float) -> tuple[float, float, float]:
+        """The path's world (x [m], y [m], heading [rad]) at arc length ``s`` [m]."""
+        st = self.stations
+        heading = float(np.interp(s, st, self.heading))
+        if s <= st[-1]:
+            return float(np.interp(s, st, self.x)), float(np.interp(s, st, self.y)), heading
+        ahead = s - st[-1]  # past the samples: straight on
+        return (
+            float(self.x[-1] + ahead * np.cos(self.heading[-1])),
+            float(self.y[-1] + ahead * np.sin(self.heading[-1])),
+            heading,
+        )
+
+
 @dataclass(frozen=True)
 class ControllerSetup:
     """Everything a controller is given at construction (the construction contract).
@@ -167,6 +325,13 @@ class ControllerSetup:
         gains: the scenario's gain set.
         u_max: the scenario's steering saturation [rad], None for none.
         state_names: (n,) names of the states, e.g. ``("beta", "r", "psi_L", "y_L")``.
+        vehicle: the vehicle's geometry, mass, tyres and steering limits (None when the setup
+            is built in code without one).
+        speed: the speed and its plan (None: not given).
+        road: the road ahead (None: not given; the curvature per step still comes at reset).
+        index: the vehicle's index in its fleet (0 for a single vehicle).
+        schedule: for a controller scheduled across speed, one (speed [m/s], model, gains)
+            per grid speed, slowest first; empty otherwise.
     """
 
     model: LinearModelData
@@ -176,6 +341,11 @@ class ControllerSetup:
     gains: GainMatrices
     u_max: float | None = None
     state_names: tuple[str, ...] = ("beta", "r", "psi_L", "y_L")
+    vehicle: VehicleData | None = None
+    speed: SpeedData | None = None
+    road: RoadPreview | None = None
+    index: int = 0
+    schedule: tuple[tuple[float, LinearModelData, GainMatrices], ...] = ()
 
     def __post_init__(self) -> None:
         if not isinstance(self.model, LinearModelData):
@@ -190,6 +360,15 @@ class ControllerSetup:
             raise ValueError(f"gains: must be a GainMatrices for {self.model.n} states")
         if len(self.state_names) != self.model.n:
             raise ValueError(f"state_names: must name {self.model.n} states")
+        for name, kind in (("vehicle", VehicleData), ("speed", SpeedData), ("road", RoadPreview)):
+            value = getattr(self, name)
+            if value is not None and not isinstance(value, kind):
+                raise ValueError(f"{name}: must be a {kind.__name__} or None")
+        if isinstance(self.index, bool) or not isinstance(self.index, int) or self.index < 0:
+            raise ValueError(f"index: must be an integer >= 0, got {self.index!r}")
+        speeds = [point[0] for point in self.schedule]
+        if speeds != sorted(set(speeds)):
+            raise ValueError("schedule: the grid speeds must be distinct and increasing")
 
     @property
     def n_states(self) -> int:
@@ -229,6 +408,18 @@ class Controller(ABC):
     name: str = "controller"
     needs_oracle: bool = False
     telemetry_names: tuple[str, ...] = ()
+
+    @classmethod
+    def _designed(cls, *args: object, **kwargs: object) -> Controller:
+        """An instance built by the class's ``_design`` from matrices instead of a setup.
+
+        The built-in controllers are built from a :class:`ControllerSetup` like any other
+        (``Class(setup, **options)``); analysis code that holds bare matrices uses their
+        ``from_*`` class methods, which come here.
+        """
+        obj = cls.__new__(cls)
+        obj._design(*args, **kwargs)  # type: ignore[attr-defined]
+        return obj
 
     def __init__(self, n_states: int) -> None:
         self.n_states = n_states

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
-from controllers.base import Controller, LinearModelData, gain_row
+from controllers.base import Controller, ControllerSetup, LinearModelData, gain_row
 
 __all__ = ["LQRController", "dlqr_gain"]
 
@@ -40,13 +40,25 @@ class LQRController(Controller):
     """State feedback on the delayed measurement, u = K y.
 
     Args:
-        gain: (1, n) or (n,) gain K.
-        u_max: steering saturation [rad] (None: unsaturated).
+        setup: its gain is ``setup.gains.K_lqr``, its saturation ``setup.u_max``.
     """
 
     name = "lqr"
 
-    def __init__(self, gain: np.ndarray, u_max: float | None = None) -> None:
+    def __init__(self, setup: ControllerSetup) -> None:
+        self._design(setup.gains.K_lqr, setup.u_max)
+
+    @classmethod
+    def from_gain(cls, gain: np.ndarray, u_max: float | None = None) -> LQRController:
+        """The LQR of a bare gain.
+
+        Args:
+            gain: (1, n) or (n,) gain K.
+            u_max: steering saturation [rad] (None: unsaturated).
+        """
+        return cls._designed(gain, u_max)  # type: ignore[return-value]
+
+    def _design(self, gain: np.ndarray, u_max: float | None) -> None:
         k = np.asarray(gain, dtype=float).reshape(-1)
         super().__init__(k.size)
         self.K = gain_row(gain, k.size)

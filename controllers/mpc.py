@@ -34,7 +34,7 @@ import numpy as np
 import osqp
 from scipy import sparse
 
-from controllers.base import Controller, DelayBounds, LinearModelData
+from controllers.base import Controller, ControllerSetup, DelayBounds, LinearModelData
 
 __all__ = ["DelayAwareMPC", "MPCConfig", "MPCController"]
 
@@ -95,8 +95,8 @@ class MPCController(Controller):
     """The paper's MPC on the delayed measurement.
 
     Args:
-        model: the nominal discrete model.
-        config: the design parameters.
+        setup: its model is ``setup.model``.
+        mpc: the design parameters (the scenario's ``[controller.mpc]``; Table 3 by default).
         backend: ``osqp`` (the condensed QP in a persistent OSQP solver) or ``cvxpy`` (the
             DPP-parametrised cvxpy problem solved with OSQP through cvxpy).
     """
@@ -105,9 +105,27 @@ class MPCController(Controller):
 
     def __init__(
         self,
+        setup: ControllerSetup,
+        mpc: MPCConfig | None = None,
+        backend: Literal["osqp", "cvxpy"] = "osqp",
+    ) -> None:
+        self._design(setup.model, mpc, backend)
+
+    @classmethod
+    def from_model(
+        cls,
         model: LinearModelData,
         config: MPCConfig | None = None,
         backend: Literal["osqp", "cvxpy"] = "osqp",
+    ) -> MPCController:
+        """The MPC of a bare model (arguments as for the constructor)."""
+        return cls._designed(model, config, backend)  # type: ignore[return-value]
+
+    def _design(
+        self,
+        model: LinearModelData,
+        config: MPCConfig | None,
+        backend: Literal["osqp", "cvxpy"],
     ) -> None:
         n = model.n
         super().__init__(n)
@@ -217,11 +235,10 @@ class DelayAwareMPC(MPCController):
     """MPC from the delayed measurement propagated over d^O + h̄ with the logged inputs.
 
     Args:
-        model: the nominal discrete model.
-        input_bounds: [h1^I, h2^I]; the prediction assumes the mid-range delay h̄.
-        config: the design parameters.
-        max_output_delay: largest d^O to precompute for (a staler packet is propagated as if
-            it were this old).
+        setup: its model is ``setup.model``; the prediction assumes the mid-range delay h̄ of
+            ``setup.input_bounds`` and is precomputed up to d^O = h2^O of
+            ``setup.output_bounds`` (a staler packet is propagated as if it were that old).
+        mpc: the design parameters, as for :class:`MPCController`.
         backend: as for :class:`MPCController`.
     """
 
@@ -229,13 +246,34 @@ class DelayAwareMPC(MPCController):
 
     def __init__(
         self,
+        setup: ControllerSetup,
+        mpc: MPCConfig | None = None,
+        backend: Literal["osqp", "cvxpy"] = "osqp",
+    ) -> None:
+        max_output_delay = max(setup.output_bounds.high, 1)
+        self._design(setup.model, setup.input_bounds, mpc, max_output_delay, backend)
+
+    @classmethod
+    def from_model(  # type: ignore[override]
+        cls,
         model: LinearModelData,
         input_bounds: DelayBounds,
         config: MPCConfig | None = None,
         max_output_delay: int = 20,
         backend: Literal["osqp", "cvxpy"] = "osqp",
+    ) -> DelayAwareMPC:
+        """The delay-aware MPC of a bare model and input-delay bounds."""
+        return cls._designed(model, input_bounds, config, max_output_delay, backend)  # type: ignore[return-value]
+
+    def _design(  # type: ignore[override]
+        self,
+        model: LinearModelData,
+        input_bounds: DelayBounds,
+        config: MPCConfig | None,
+        max_output_delay: int,
+        backend: Literal["osqp", "cvxpy"],
     ) -> None:
-        super().__init__(model, config, backend)
+        super()._design(model, config, backend)
         self.h_bar = input_bounds.mean
         a, b, p = model.A, model.B, model.P
         self._d_max = max_output_delay

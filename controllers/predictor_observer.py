@@ -74,7 +74,7 @@ from typing import Literal
 
 import numpy as np
 
-from controllers.base import Controller, DelayBounds, LinearModelData, gain_row
+from controllers.base import Controller, ControllerSetup, DelayBounds, LinearModelData, gain_row
 
 __all__ = [
     "FORMULATIONS",
@@ -91,6 +91,10 @@ FORMULATIONS = ("paper", "state")
 
 class PredictorObserver(Controller):
     """The proposed predictor-observer controller: output delay measured, input delay bounded.
+
+    Built as ``PredictorObserver(setup, law=..., formulation=...)`` from a
+    :class:`~controllers.base.ControllerSetup` (its model, gains K and L, told bounds and
+    ``u_max``), or from bare matrices by :meth:`from_gains`, whose arguments are these:
 
     Args:
         model: the nominal discrete model (A, B, P).
@@ -122,6 +126,25 @@ class PredictorObserver(Controller):
 
     def __init__(
         self,
+        setup: ControllerSetup,
+        law: ControlLaw = "s-inverse",
+        formulation: Formulation = "state",
+    ) -> None:
+        g = setup.gains
+        self._design(
+            setup.model,
+            g.K,
+            g.L,
+            setup.output_bounds,
+            setup.input_bounds,
+            law,
+            setup.u_max,
+            formulation,
+        )
+
+    @classmethod
+    def from_gains(
+        cls,
         model: LinearModelData,
         K: np.ndarray,
         L: np.ndarray,
@@ -130,6 +153,22 @@ class PredictorObserver(Controller):
         law: ControlLaw = "s-inverse",
         u_max: float | None = None,
         formulation: Formulation = "state",
+    ) -> PredictorObserver:
+        """The controller of bare matrices (the arguments of the class docstring)."""
+        return cls._designed(  # type: ignore[return-value]
+            model, K, L, output_bounds, input_bounds, law, u_max, formulation
+        )
+
+    def _design(
+        self,
+        model: LinearModelData,
+        K: np.ndarray,
+        L: np.ndarray,
+        output_bounds: DelayBounds,
+        input_bounds: DelayBounds,
+        law: ControlLaw,
+        u_max: float | None,
+        formulation: Formulation,
     ) -> None:
         n = model.n
         super().__init__(n)

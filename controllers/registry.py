@@ -2,7 +2,8 @@
 
 Wherever a controller name is accepted, a reference to a user's own controller is accepted too:
 
-* a built-in name (:data:`controllers.factory.CONTROLLER_NAMES`);
+* a built-in name (:data:`BUILTIN_CONTROLLERS`: each names a class of this package, built by
+  the same contract and the same code as every other reference);
 * ``package.module:ClassName`` — imported like any module (it must be importable);
 * ``path/to/file.py:ClassName`` — the file is loaded as a module of its own (relative paths are
   taken from the scenario file's directory, or the working directory on the command line);
@@ -13,8 +14,8 @@ Wherever a controller name is accepted, a reference to a user's own controller i
 made absolute) without importing anything; :func:`load_class` imports it and checks that it is a
 :class:`~controllers.base.Controller` subclass; :func:`construct` builds it by the construction
 contract of :mod:`controllers.base` (``Class(setup, **options)``), refusing options the
-constructor does not name. Every problem is a :class:`ControllerReferenceError` with one line
-naming the reference and what is wrong.
+constructor does not name; :func:`build` does all three. Every problem is a
+:class:`ControllerReferenceError` with one line naming the reference and what is wrong.
 
 A run directory and a report name a controller by its *label* (:attr:`ControllerRef.label`): the
 built-in or registered name, or the class name of a module or file reference; the full reference
@@ -35,14 +36,17 @@ from pathlib import Path
 from typing import Any, Literal
 
 from controllers.base import TELEMETRY_NAME, Controller, ControllerSetup
-from controllers.factory import CONTROLLER_NAMES
 
 __all__ = [
+    "BUILTIN_CONTROLLERS",
+    "CONTROLLER_NAMES",
     "ENTRY_POINT_GROUP",
+    "SCHEDULED_CONTROLLERS",
     "ControllerRef",
     "ControllerReferenceError",
     "RegisteredController",
     "accepted_options",
+    "build_controller",
     "construct",
     "load_class",
     "parse_reference",
@@ -51,6 +55,21 @@ __all__ = [
 ]
 
 ENTRY_POINT_GROUP = "testbed.controllers"
+
+# The package's own controllers: name → the class, as a plug-in's entry point names its class.
+BUILTIN_CONTROLLERS: dict[str, str] = {
+    "lqr": "controllers.lqr:LQRController",
+    "mpc": "controllers.mpc:MPCController",
+    "mpc-delay-aware": "controllers.mpc:DelayAwareMPC",
+    "gonzalez": "controllers.predictor_observer:GonzalezController",
+    "proposed": "controllers.predictor_observer:PredictorObserver",
+}
+CONTROLLER_NAMES = tuple(BUILTIN_CONTROLLERS)
+# With a gain schedule these built-ins are the speed-scheduled classes (controllers.scheduled).
+SCHEDULED_CONTROLLERS: dict[str, str] = {
+    "lqr": "controllers.scheduled:ScheduledLQR",
+    "proposed": "controllers.scheduled:ScheduledPredictorObserver",
+}
 RefKind = Literal["builtin", "module", "file", "entry-point"]
 
 _IDENT = r"[A-Za-z_][A-Za-z0-9_]*"
@@ -76,9 +95,9 @@ class ControllerRef:
         ref: the canonical reference: a built-in or registered name, ``package.module:Class``,
             or ``/absolute/path/file.py:Class``.
         kind: ``builtin``, ``module``, ``file`` or ``entry-point``.
-        target: what is imported (module name or file path; "" for a built-in).
-        attribute: the class's name inside it (dotted for a nested class; "" for a built-in or a
-            registered name).
+        target: what is imported (module name or file path; "" for a registered name).
+        attribute: the class's name inside it (dotted for a nested class; "" for a registered
+            name).
     """
 
     ref: str
@@ -132,8 +151,9 @@ def parse_reference(text: object, base: Path | str | None = None) -> ControllerR
             f"controller: must be a non-empty string; allowed: {ALLOWED}"
         )
     text = text.strip()
-    if text in CONTROLLER_NAMES:
-        return ControllerRef(text, "builtin")
+    if text in BUILTIN_CONTROLLERS:
+        module, _, attribute = BUILTIN_CONTROLLERS[text].partition(":")
+        return ControllerRef(text, "builtin", module, attribute)
     if ":" not in text:
         if not _NAME_RE.match(text):
             raise ControllerReferenceError(
@@ -253,10 +273,6 @@ def load_class(ref: ControllerRef) -> type[Controller]:
         ControllerReferenceError: unimportable module or file, missing class, a class that is
             not a Controller subclass or is abstract, an unknown registered name.
     """
-    if ref.is_builtin:
-        raise ControllerReferenceError(
-            f"controller {ref.ref!r}: a built-in, built by controllers.factory.make_controller"
-        )
     if ref.kind == "entry-point":
         eps = _entry_points()
         if ref.ref not in eps:
@@ -274,7 +290,7 @@ def load_class(ref: ControllerRef) -> type[Controller]:
             ) from None
         where = eps[ref.ref].value
     else:
-        module = _load_file(ref) if ref.kind == "file" else _load_module(ref)
+        module = _load_file(ref) if ref.kind == "file" else _load_module(ref)  # built-ins too
         obj = module
         for part in ref.attribute.split("."):
             if not hasattr(obj, part):
@@ -383,3 +399,28 @@ def construct(
             f"model has {setup.n_states} states (call super().__init__(setup.n_states))"
         )
     return controller
+
+
+def build_controller(
+    reference: str | ControllerRef,
+    setup: ControllerSetup,
+    options: dict[str, Any] | None = None,
+    label: str | None = None,
+) -> Controller:
+    """A controller by name or reference: parsed, imported and built by the contract.
+
+    The one way every controller is made, the package's own as well as a user's.
+
+    Args:
+        reference: a built-in or registered name, ``package.module:Class`` or
+            ``path/to/file.py:Class`` (relative to the working directory), or a parsed one.
+        setup: what the controller is given.
+        options: keyword options for its constructor (checked against its signature).
+        label: its name in messages (default: the reference's label).
+
+    Raises:
+        ControllerReferenceError: any problem, in one line (see :func:`load_class` and
+            :func:`construct`).
+    """
+    ref = reference if isinstance(reference, ControllerRef) else parse_reference(reference)
+    return construct(load_class(ref), setup, dict(options or {}), label or ref.label)

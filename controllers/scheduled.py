@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from controllers.base import Controller, gain_row
+from controllers.base import Controller, ControllerSetup, gain_row
 from controllers.fade import DEFAULT_FADE, check_fade, fade_factor
 from controllers.predictor_observer import PredictorObserver
 
@@ -55,6 +55,19 @@ def locate(grid: np.ndarray, v: float) -> tuple[int, float]:
     j = min(max(j, 0), len(grid) - 2)
     w = (v - grid[j]) / (grid[j + 1] - grid[j])
     return j, min(max(w, 0.0), 1.0)
+
+
+def _grid(setup: ControllerSetup) -> tuple[np.ndarray, list]:
+    """The grid speeds and gain sets of a setup's schedule; ValueError without one."""
+    if not setup.schedule:
+        raise ValueError("schedule: a scheduled controller needs a gain schedule ([controller])")
+    return np.array([v for v, _, _ in setup.schedule]), [g for _, _, g in setup.schedule]
+
+
+def _fade(setup: ControllerSetup) -> tuple[float, float]:
+    if setup.speed is None or setup.speed.fade is None:
+        return DEFAULT_FADE
+    return setup.speed.fade
 
 
 class _SpeedScheduled(Controller):
@@ -84,6 +97,9 @@ class _SpeedScheduled(Controller):
 class ScheduledLQR(_SpeedScheduled):
     """u = K(v) y, K interpolated on the grid at the measured speed, faded at low speed.
 
+    Built from a setup with a ``schedule`` (each grid point's ``K_lqr``; ``u_max``; the fade of
+    ``setup.speed``), or from bare arrays by :meth:`from_grid`, whose arguments are these:
+
     Args:
         speeds: (m,) grid speeds [m/s], increasing.
         gains: (m, n) the LQR gain of each grid point.
@@ -93,12 +109,27 @@ class ScheduledLQR(_SpeedScheduled):
 
     name = "lqr"
 
-    def __init__(
-        self,
+    def __init__(self, setup: ControllerSetup) -> None:
+        speeds, gains = _grid(setup)
+        self._design(speeds, np.array([g.K_lqr for g in gains]), setup.u_max, _fade(setup))
+
+    @classmethod
+    def from_grid(
+        cls,
         speeds: np.ndarray,
         gains: np.ndarray,
         u_max: float | None = None,
         fade: tuple[float, float] = DEFAULT_FADE,
+    ) -> ScheduledLQR:
+        """The scheduled LQR of bare arrays (the arguments of the class docstring)."""
+        return cls._designed(speeds, gains, u_max, fade)  # type: ignore[return-value]
+
+    def _design(
+        self,
+        speeds: np.ndarray,
+        gains: np.ndarray,
+        u_max: float | None,
+        fade: tuple[float, float],
     ) -> None:
         k = np.array(gains, dtype=float)
         n = k.shape[-1]
@@ -138,11 +169,38 @@ class ScheduledPredictorObserver(_SpeedScheduled):
 
     name = "proposed"
 
-    def __init__(
-        self,
+    def __init__(self, setup: ControllerSetup, law: str = "s-inverse") -> None:
+        speeds, gains = _grid(setup)
+        designs = [
+            PredictorObserver.from_gains(
+                model,
+                g.K,
+                g.L,
+                setup.output_bounds,
+                setup.input_bounds,
+                law=law,  # type: ignore[arg-type]
+                u_max=setup.u_max,
+                formulation="state",
+            )
+            for (_, model, _), g in zip(setup.schedule, gains, strict=True)
+        ]
+        self._design(speeds, designs, _fade(setup))
+
+    @classmethod
+    def from_designs(
+        cls,
         speeds: np.ndarray,
         designs: list[PredictorObserver],
         fade: tuple[float, float] = DEFAULT_FADE,
+    ) -> ScheduledPredictorObserver:
+        """The scheduled controller of designs made elsewhere (the class docstring's)."""
+        return cls._designed(speeds, designs, fade)  # type: ignore[return-value]
+
+    def _design(
+        self,
+        speeds: np.ndarray,
+        designs: list[PredictorObserver],
+        fade: tuple[float, float],
     ) -> None:
         if not designs:
             raise ValueError("designs: need one predictor-observer per grid speed")

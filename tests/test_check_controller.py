@@ -6,8 +6,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from controllers.factory import CONTROLLER_NAMES
-from controllers.registry import registered_controllers
+from controllers.registry import CONTROLLER_NAMES, registered_controllers
 from testbed.cli import main
 from testbed.contracts import CHECKS, check_controller
 

@@ -11,7 +11,10 @@ import pytest
 import tomli_w
 
 from controllers.registry import (
+    BUILTIN_CONTROLLERS,
     ControllerReferenceError,
+    accepted_options,
+    build_controller,
     load_class,
     parse_reference,
     unique_labels,
@@ -285,3 +288,30 @@ def test_the_bench_copy_of_lqr_is_the_built_in_by_another_route(tmp_path):
     names = [r.name for r in rows(quick=True)]
     assert "external copy of lqr / built-in lqr, linear-plant run" in names
     assert "resolve a controller reference (file.py:Class, cold)" in names
+
+
+@pytest.mark.parametrize("name", sorted(BUILTIN_CONTROLLERS))
+def test_every_built_in_is_built_by_the_plug_in_path_and_steers_as_by_its_name(name, tmp_path):
+    # The registry's class reference of a built-in, given as a user gives `package.module:Class`,
+    # is the same controller as the name: the same class and the same commands on one input.
+    sc = load_scenario("paper-sim")
+    setup = sc.controller_setup()
+    options = {"law": sc.controller.law, "formulation": sc.controller.formulation}
+    options["mpc"] = sc.controller.mpc
+    by_name = sc.build_controller(name)
+    names, _, _ = accepted_options(type(by_name))
+    by_ref = build_controller(
+        BUILTIN_CONTROLLERS[name], setup, {k: v for k, v in options.items() if k in names}
+    )
+    assert type(by_ref) is type(by_name)
+    n_steps = 30
+    curvature = np.full(n_steps, 0.002)
+    rng = np.random.default_rng(0)
+    for c in (by_name, by_ref):
+        c.reset(n_steps, curvature)
+        if getattr(c, "needs_oracle", False):  # gonzalez: the applied inputs, as the loop gives
+            c.attach_oracle(np.zeros(n_steps))
+    for k in range(n_steps):
+        y = rng.normal(0.0, [0.01, 0.02, 0.02, 0.3])
+        stamp = k - 5 if k >= 5 else -1
+        assert by_ref.step(k, y, stamp) == by_name.step(k, y, stamp)

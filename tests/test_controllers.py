@@ -1,10 +1,11 @@
 import numpy as np
 import pytest
 
-from controllers import DelayBounds, LinearModelData, make_controller
+from controllers import ControllerSetup, DelayBounds, GainMatrices, LinearModelData
 from controllers.lqr import LQRController, dlqr_gain
 from controllers.mpc import MPCConfig, MPCController
 from controllers.predictor_observer import PredictorObserver
+from controllers.registry import build_controller
 from testbed.config.params import load_gains, load_vehicle
 from testbed.plant.lateral_model import LateralModel
 
@@ -15,9 +16,15 @@ def sim():
     return model, load_gains("paper-sim")
 
 
+def _setup(model, g, output=(4, 7), input=(3, 5)):
+    return ControllerSetup(
+        model, 0.05, DelayBounds(*output), DelayBounds(*input), GainMatrices(g.K_lqr, g.K, g.L)
+    )
+
+
 def test_s_inverse_law_keeps_the_eigenvalues_of_a_plus_bk(sim):
     model, g = sim
-    c = PredictorObserver(
+    c = PredictorObserver.from_gains(
         model, g.K, g.L, DelayBounds(4, 7), DelayBounds(3, 5), formulation="paper"
     )
     a_f = model.A + np.outer(c.F, c.KS)
@@ -30,7 +37,7 @@ def test_s_inverse_law_keeps_the_eigenvalues_of_a_plus_bk(sim):
 
 def test_literal_law_is_the_unstable_pitfall_of_the_notes(sim):
     model, g = sim
-    c = PredictorObserver(
+    c = PredictorObserver.from_gains(
         model, g.K, g.L, DelayBounds(4, 7), DelayBounds(3, 5), law="literal", formulation="paper"
     )
     rho = np.max(np.abs(np.linalg.eigvals(model.A + np.outer(c.F, c.KS))))
@@ -48,7 +55,7 @@ def test_dlqr_gain_solves_the_riccati_equation(sim):
 
 def test_mpc_respects_the_input_bound_and_steers_back(sim):
     model, _ = sim
-    mpc = MPCController(model)
+    mpc = MPCController.from_model(model)
     mpc.reset(10)
     u_far = mpc.step(0, np.array([0.0, 0.0, 0.0, 20.0]), 0)  # 20 m left of the path
     assert u_far == pytest.approx(-0.2, abs=1e-4)
@@ -60,7 +67,7 @@ def test_mpc_respects_the_input_bound_and_steers_back(sim):
 def test_controllers_output_zero_until_the_first_packet(sim):
     model, g = sim
     for name in ("lqr", "mpc", "mpc-delay-aware", "proposed"):
-        c = make_controller(name, model, g.K_lqr, g.K, g.L, DelayBounds(4, 7), DelayBounds(3, 5))
+        c = build_controller(name, _setup(model, g))
         c.reset(5)
         assert c.step(0, np.zeros(4), -1) == 0.0
         assert c.output_delay == -1
@@ -68,7 +75,7 @@ def test_controllers_output_zero_until_the_first_packet(sim):
 
 def test_gonzalez_refuses_to_run_without_its_oracle(sim):
     model, g = sim
-    c = make_controller("gonzalez", model, g.K_lqr, g.K, g.L, DelayBounds(4, 7), DelayBounds(3, 5))
+    c = build_controller("gonzalez", _setup(model, g))
     c.reset(5)
     with pytest.raises(RuntimeError, match="attach_oracle"):
         c.step(0, np.zeros(4), 0)
@@ -76,7 +83,7 @@ def test_gonzalez_refuses_to_run_without_its_oracle(sim):
 
 def test_stale_packet_beyond_h2_is_not_used_for_correction(sim):
     model, g = sim
-    c = PredictorObserver(
+    c = PredictorObserver.from_gains(
         model, g.K, g.L, DelayBounds(4, 7), DelayBounds(3, 3), formulation="paper"
     )
     c.reset(40)
@@ -92,15 +99,17 @@ def test_stale_packet_beyond_h2_is_not_used_for_correction(sim):
 @pytest.mark.parametrize(
     ("build", "match"),
     [
-        (lambda m, g: LQRController(np.zeros(3)).__class__(np.zeros((2, 2))), "K: must have shape"),
+        (lambda m, g: LQRController.from_gain(np.zeros((2, 2))), "K: must have shape"),
         (
-            lambda m, g: PredictorObserver(
+            lambda m, g: PredictorObserver.from_gains(
                 m, g.K[:, :3], g.L, DelayBounds(4, 7), DelayBounds(3, 5)
             ),
             r"K: must have shape \(1, 4\)",
         ),
         (
-            lambda m, g: PredictorObserver(m, g.K, g.L[:3], DelayBounds(4, 7), DelayBounds(3, 5)),
+            lambda m, g: PredictorObserver.from_gains(
+                m, g.K, g.L[:3], DelayBounds(4, 7), DelayBounds(3, 5)
+            ),
             r"L: must be a finite \(4, 4\) matrix",
         ),
         (lambda m, g: DelayBounds(5, 3), "need h1 <= h2"),
@@ -113,10 +122,8 @@ def test_stale_packet_beyond_h2_is_not_used_for_correction(sim):
             "A: every entry",
         ),
         (
-            lambda m, g: make_controller(
-                "pid", m, g.K_lqr, g.K, g.L, DelayBounds(1, 1), DelayBounds(1, 1)
-            ),
-            "controller: unknown name 'pid'; allowed: lqr, mpc",
+            lambda m, g: build_controller("pid", _setup(m, g)),
+            "controller: unknown controller 'pid'; allowed: lqr, mpc",
         ),
     ],
 )
@@ -128,7 +135,10 @@ def test_bad_controller_input_names_the_field(sim, build, match):
 
 def test_condensed_osqp_backend_agrees_with_the_cvxpy_problem(sim):
     model, _ = sim
-    fast, reference = MPCController(model), MPCController(model, backend="cvxpy")
+    fast, reference = (
+        MPCController.from_model(model),
+        MPCController.from_model(model, backend="cvxpy"),
+    )
     n = 120
     rho = np.random.default_rng(1).normal(0.0, 0.02, n)
     fast.reset(n, rho)
@@ -159,7 +169,7 @@ def test_mpc_plan_minimises_the_cost_of_a_plain_forward_simulation(sim):
         return total
 
     rng = np.random.default_rng(4)
-    mpc = MPCController(model, cfg)
+    mpc = MPCController.from_model(model, cfg)
     for trial in range(8):
         x0 = rng.normal(0.0, [0.05, 0.05, 0.1, 2.0 if trial % 2 else 0.3])
         rho = rng.normal(0.0, 0.02, cfg.prediction_horizon)

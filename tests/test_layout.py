@@ -141,7 +141,10 @@ def _loaded_by(module: str) -> list[str]:
 
 
 def test_controllers_load_no_testbed_module_and_no_mujoco():
-    loaded = _loaded_by("controllers, controllers.stability, controllers.factory")
+    loaded = _loaded_by(
+        "controllers, controllers.stability, controllers.registry, controllers.lqr, "
+        "controllers.mpc, controllers.predictor_observer, controllers.scheduled"
+    )
     assert [m for m in loaded if m == "testbed" or m.startswith(("testbed.", "mujoco"))] == []
 
 

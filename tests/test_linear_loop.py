@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from controllers import DelayBounds, LinearModelData, make_controller
+from controllers import ControllerSetup, DelayBounds, GainMatrices, LinearModelData
+from controllers.registry import build_controller
 from testbed.config.params import load_gains, load_vehicle
 from testbed.network.channel import ChannelConfig, DelayModel
 from testbed.plant.base import InitialCondition, SensorNoise
@@ -43,15 +44,14 @@ def _run(
         InitialCondition(offset=1.0),
         preview_distance=p.l_s,
     )
-    controller = make_controller(
-        name,
+    setup = ControllerSetup(
         LinearModelData.of(nominal),
-        g.K_lqr,
-        g.K,
-        g.L,
+        nominal.dt,
         bounds_out or DelayBounds(*uplink.bounds),
         bounds_in or DelayBounds(*downlink.bounds),
+        GainMatrices(g.K_lqr, g.K, g.L),
     )
+    controller = build_controller(name, setup)
     return run_closed_loop(
         plant,
         controller,

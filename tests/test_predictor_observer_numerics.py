@@ -40,7 +40,7 @@ def _run(vehicle, name, up, down, formulation, n_steps=600, noise=None, seed=0, 
         InitialCondition(offset=1.0),
         preview_distance=p.l_s,
     )
-    controller = CLASSES[name](
+    controller = CLASSES[name].from_gains(
         LinearModelData.of(nominal),
         g.K,
         g.L,
@@ -193,7 +193,7 @@ def test_the_documented_linear_system_is_what_a_step_computes(name, formulation)
     # with a packet beyond h2^O (open loop) in the middle.
     model = LinearModelData.of(LateralModel.from_params(load_vehicle("hatchback").lateral))
     g = load_gains("paper-sim")
-    c = CLASSES[name](
+    c = CLASSES[name].from_gains(
         model, g.K, g.L, DelayBounds(4, 7), DelayBounds(0, 5), formulation=formulation
     )
     n_steps, rng = 60, np.random.default_rng(1)

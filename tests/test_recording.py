@@ -12,8 +12,8 @@ import pyarrow as pa
 import pytest
 from rerun.chunk import RrdReader
 
-from controllers.base import DelayBounds, LinearModelData
-from controllers.factory import make_controller
+from controllers.base import ControllerSetup, DelayBounds, GainMatrices, LinearModelData
+from controllers.registry import build_controller
 from testbed.bench.recording import bench_write
 from testbed.config.params import load_gains, load_vehicle
 from testbed.network.channel import ChannelConfig, DelayModel
@@ -51,15 +51,14 @@ def _run(
     gains = load_gains("paper-sim" if n_states == 4 else "paper-field")
     model = LateralModel.from_params(vehicle.lateral, n_states=n_states)
     plant = LinearPlant(model, PATH, SensorNoise(), InitialCondition(1.0), vehicle.lateral.l_s)
-    ctrl = make_controller(
-        controller,
+    setup = ControllerSetup(
         LinearModelData.of(model),
-        gains.K_lqr * gain_scale,
-        gains.K,
-        gains.L,
+        model.dt,
         DelayBounds(4, 7),
         DelayBounds(3, 5),
+        GainMatrices(gains.K_lqr * gain_scale, gains.K, gains.L),
     )
+    ctrl = build_controller(controller, setup)
     return run_closed_loop(
         plant,
         ctrl,

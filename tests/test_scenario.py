@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import tomli_w
 
-from controllers.factory import CONTROLLER_NAMES
+from controllers.registry import CONTROLLER_NAMES
 from testbed.config import (
     Scenario,
     load_scenario,

@@ -153,7 +153,7 @@ def test_a_schedule_of_one_repeated_design_gives_the_fixed_controllers_commands(
     g = sc.controller.gains
 
     def design(m):
-        return PredictorObserver(
+        return PredictorObserver.from_gains(
             m,
             g.K,
             g.L,
@@ -164,7 +164,9 @@ def test_a_schedule_of_one_repeated_design_gives_the_fixed_controllers_commands(
 
     fixed = design(model)
     other = LinearModelData.of(LateralModel.from_params(sc.plant.vehicle.lateral, 0.05, v=9.0))
-    sched = ScheduledPredictorObserver(np.array([5.0, 9.0]), [design(model), design(other)])
+    sched = ScheduledPredictorObserver.from_designs(
+        np.array([5.0, 9.0]), [design(model), design(other)]
+    )
     rng = np.random.default_rng(0)
     curv = 0.01 * np.sin(np.arange(200) / 20)
     fixed.reset(200, curv)

@@ -101,7 +101,9 @@ def test_switched_system_reproduces_the_loop(kind, formulation, scale, reduce, s
 
 def test_state_size_is_what_the_loop_reads():
     g = load_gains("paper-sim")
-    ctl = PredictorObserver(LinearModelData.of(_model()), g.K, g.L, BOUNDS.output, BOUNDS.input)
+    ctl = PredictorObserver.from_gains(
+        LinearModelData.of(_model()), g.K, g.L, BOUNDS.output, BOUNDS.input
+    )
     assert switched_loop(ctl).size == 2 * 4 + 7 + 5  # x, ε history, Ẑ, command history
     assert switched_loop(ctl, [(ctl.model.A, ctl.model.B)]).size == 2 * 4 + 2 * 7 + 5
     assert len(switched_loop(ctl).matrices) == 4 * 3
@@ -115,7 +117,13 @@ def _heavy_lqr_loop(h2_out, h2_in, model=None):
     g = load_gains("paper-sim")
     K = dlqr_gain(LinearModelData.of(model), np.array([0.0, 0.0, 1.0, 100.0]), 1.0)[None, :]
     b = DelayRanges(DelayBounds(1, h2_out), DelayBounds(1, h2_in))
-    return model, K, g.L, b, PredictorObserver(LinearModelData.of(model), K, g.L, b.output, b.input)
+    return (
+        model,
+        K,
+        g.L,
+        b,
+        PredictorObserver.from_gains(LinearModelData.of(model), K, g.L, b.output, b.input),
+    )
 
 
 def test_soundness_on_a_grid():

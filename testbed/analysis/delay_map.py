@@ -108,7 +108,7 @@ def _state_matrices(
     rows 1… the observer model's ½ B (u(k−h1) + u(k−h2)) on it).
     """
     n = A.shape[0]
-    ctl = PredictorObserver(
+    ctl = PredictorObserver.from_gains(
         LinearModelData(A, B.reshape(n), np.zeros(n)), K, L, bounds.output, bounds.input,
         law=law, formulation="state",  # type: ignore[arg-type]
     )  # fmt: skip
@@ -312,7 +312,7 @@ def simulate_loop(
     div, mean_y, final, d_o, d_i = [], [], [], [], []
     for i, pm in enumerate(plants):
         plant = LinearPlant(pm, straight(total=length), SensorNoise((0.0,) * 4), InitialCondition())
-        ctl = PredictorObserver(
+        ctl = PredictorObserver.from_gains(
             LinearModelData.of(model), K, L, bounds.output, bounds.input, law=ctl_law,
             formulation=formulation,  # type: ignore[arg-type]
         )  # fmt: skip
@@ -473,7 +473,7 @@ def _switched_cell(
     from controllers.stability.worst import worst_sequence
 
     n = A.shape[0]
-    ctl = PredictorObserver(
+    ctl = PredictorObserver.from_gains(
         LinearModelData(A, np.reshape(B, n), np.zeros(n)),
         K,
         L,

@@ -6,8 +6,9 @@ import time
 
 import numpy as np
 
-from controllers import DelayBounds, LinearModelData, make_controller
+from controllers import ControllerSetup, DelayBounds, GainMatrices, LinearModelData
 from controllers.mpc import MPCController
+from controllers.registry import build_controller
 from testbed.bench.core import BenchRow, median_time
 from testbed.config.params import load_gains, load_vehicle
 from testbed.network.channel import ChannelConfig, DelayModel
@@ -41,12 +42,14 @@ def _controller_step_time(
     model = LinearModelData.of(LateralModel.from_params(p))
     n_steps = repeat + 200
     if name == "mpc (cvxpy backend)":
-        c = MPCController(model, backend="cvxpy")
+        c = MPCController.from_model(model, backend="cvxpy")
     else:
-        c = make_controller(
-            name, model, g.K_lqr, g.K, g.L, DelayBounds(*output_bounds),
-            DelayBounds(*input_bounds), formulation=formulation,  # type: ignore[arg-type]
+        setup = ControllerSetup(
+            model, 0.05, DelayBounds(*output_bounds), DelayBounds(*input_bounds),
+            GainMatrices(g.K_lqr, g.K, g.L),
         )  # fmt: skip
+        options = {"formulation": formulation} if name in ("proposed", "gonzalez") else {}
+        c = build_controller(name, setup, options)
     c.reset(n_steps, np.linspace(0.0, 0.02, n_steps))
     if c.needs_oracle:
         c.attach_oracle(np.linspace(-0.01, 0.01, n_steps))
@@ -71,10 +74,11 @@ def _linear_run_time(repeat: int = 5) -> float:
     times = []
     for seed in range(repeat):
         plant = LinearPlant(model, path, SensorNoise(), InitialCondition(1.0), p.l_s)
-        c = make_controller(
-            "proposed", LinearModelData.of(model), g.K_lqr, g.K, g.L,
-            DelayBounds(4, 7), DelayBounds(3, 5),
+        setup = ControllerSetup(
+            LinearModelData.of(model), 0.05, DelayBounds(4, 7), DelayBounds(3, 5),
+            GainMatrices(g.K_lqr, g.K, g.L),
         )  # fmt: skip
+        c = build_controller("proposed", setup)
         t0 = time.perf_counter()
         run_closed_loop(
             plant, c, ChannelConfig(DelayModel.uniform(4, 7), rule="delay-line"),

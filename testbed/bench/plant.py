@@ -54,7 +54,8 @@ def _open_loop(plant: MujocoPlant, n_periods: int) -> float:
 
 def _closed_loop(plant: MujocoPlant, n_periods: int) -> tuple[float, int]:
     """Wall time [s] and control steps run of a closed-loop run of the proposed controller."""
-    from controllers import DelayBounds, LinearModelData, make_controller
+    from controllers import ControllerSetup, DelayBounds, GainMatrices, LinearModelData
+    from controllers.registry import build_controller
     from testbed.config.params import load_gains
     from testbed.network.channel import ChannelConfig, DelayModel
     from testbed.plant.lateral_model import LateralModel
@@ -63,9 +64,11 @@ def _closed_loop(plant: MujocoPlant, n_periods: int) -> tuple[float, int]:
     lat = plant.vehicle.lateral
     gains = load_gains("paper-sim")
     model = LinearModelData.of(LateralModel.from_params(lat, plant.dt, plant.speed))
-    controller = make_controller(
-        "proposed", model, gains.K_lqr, gains.K, gains.L, DelayBounds(4, 7), DelayBounds(3, 5)
-    )
+    setup = ControllerSetup(
+        model, plant.dt, DelayBounds(4, 7), DelayBounds(3, 5),
+        GainMatrices(gains.K_lqr, gains.K, gains.L),
+    )  # fmt: skip
+    controller = build_controller("proposed", setup)
     up = ChannelConfig(DelayModel.uniform(4, 7), rule="delay-line")
     down = ChannelConfig(DelayModel.uniform(3, 5), rule="delay-line")
     t0 = time.perf_counter()

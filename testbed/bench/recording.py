@@ -8,7 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from controllers import DelayBounds, LinearModelData, make_controller
+from controllers import ControllerSetup, DelayBounds, GainMatrices, LinearModelData
+from controllers.registry import build_controller
 from testbed.bench.core import BenchRow
 from testbed.config.params import load_gains, load_vehicle
 from testbed.network.channel import ChannelConfig, DelayModel
@@ -28,10 +29,11 @@ def rows(quick: bool = False) -> list[BenchRow]:
     model = LateralModel.from_params(vehicle.lateral)
     path = lane_change()
     plant = LinearPlant(model, path, SensorNoise(), InitialCondition(1.0), vehicle.lateral.l_s)
-    controller = make_controller(
-        "proposed", LinearModelData.of(model), gains.K_lqr, gains.K, gains.L,
-        DelayBounds(4, 7), DelayBounds(3, 5),
+    setup = ControllerSetup(
+        LinearModelData.of(model), model.dt, DelayBounds(4, 7), DelayBounds(3, 5),
+        GainMatrices(gains.K_lqr, gains.K, gains.L),
     )  # fmt: skip
+    controller = build_controller("proposed", setup)
     log = run_closed_loop(
         plant, controller, ChannelConfig(DelayModel.uniform(4, 7), rule="delay-line"),
         ChannelConfig(DelayModel.uniform(3, 5), rule="delay-line"), 400, seed=0,

@@ -32,14 +32,11 @@ class {COPY_CLASS}(LQRController):
     """The built-in LQR's code, loaded from a file, built by the construction contract."""
 
     name = "lqr-copy"
-
-    def __init__(self, setup, **options):
-        super().__init__(setup.gains.K_lqr, u_max=setup.u_max)
 '''
 
 
 def external_lqr_source() -> str:
-    """The source of ``controllers/lqr.py`` with a constructor by the contract appended."""
+    """The source of ``controllers/lqr.py`` with a subclass of its contract class appended."""
     return inspect.getsource(controllers.lqr) + _ADAPTER
 
 

@@ -96,7 +96,7 @@ def _switched_rows(model: LateralModel, g, quick: bool) -> list[BenchRow]:
     from controllers.stability.switched_lmi import certify_switched
     from controllers.stability.worst import worst_sequence
 
-    ctl = PredictorObserver(
+    ctl = PredictorObserver.from_gains(
         LinearModelData.of(model), g.K, g.L, DelayBounds(4, 7), DelayBounds(3, 5)
     )
     t0 = time.perf_counter()

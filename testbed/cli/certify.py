@@ -489,7 +489,7 @@ def switched_problem(
     from controllers.stability.switched import switched_loop
 
     m = prob.model
-    ctl = PredictorObserver(
+    ctl = PredictorObserver.from_gains(
         LinearModelData.of(m),
         K,
         prob.gains.L,

@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from controllers.factory import CONTROLLER_NAMES
-from controllers.registry import ENTRY_POINT_GROUP, registered_controllers
+from controllers.registry import CONTROLLER_NAMES, ENTRY_POINT_GROUP, registered_controllers
 from testbed.tabular import text_table
 
 __all__ = ["register", "run"]

@@ -17,7 +17,7 @@ import os
 from collections.abc import Callable
 from pathlib import Path
 
-from controllers.factory import CONTROLLER_NAMES
+from controllers.registry import CONTROLLER_NAMES
 from testbed.config.schema import DURATION_MAX, SEED_MAX, SEEDS_MAX
 
 __all__ = [

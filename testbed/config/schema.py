@@ -128,21 +128,24 @@ from controllers.base import (
     DelayBounds,
     GainMatrices,
     LinearModelData,
+    RoadPreview,
+    SpeedData,
+    VehicleData,
 )
-from controllers.factory import CONTROLLER_NAMES, make_controller
 from controllers.fade import DEFAULT_FADE, check_fade
 from controllers.longitudinal import SpeedController, make_speed_controller
 from controllers.mpc import MPCConfig
-from controllers.predictor_observer import PredictorObserver
 from controllers.registry import (
+    CONTROLLER_NAMES,
+    SCHEDULED_CONTROLLERS,
     ControllerRef,
     ControllerReferenceError,
-    construct,
+    accepted_options,
+    build_controller,
     load_class,
     parse_reference,
     unique_labels,
 )
-from controllers.scheduled import ScheduledLQR, ScheduledPredictorObserver
 from testbed.config.fields import (
     bounds_list,
     gains_table,
@@ -488,7 +491,7 @@ class Scenario:
         seed: default seed of ``testbed run``.
         seeds: default number of seeds of sweeps and ``testbed reproduce``.
         controllers: the controllers the scenario compares (names of
-            :data:`controllers.factory.CONTROLLER_NAMES`).
+            :data:`controllers.registry.CONTROLLER_NAMES`).
         plant: the ``[plant]`` table.
         road: the ``[road]`` table.
         noise: the sensor noise.
@@ -623,10 +626,18 @@ class Scenario:
         if self.controller.formulation == "paper" and {"proposed", "gonzalez"} & set(
             self.controllers
         ):
+            from controllers.predictor_observer import PredictorObserver
+
             try:
-                self.build_controller("proposed")
+                PredictorObserver(
+                    self.controller_setup(), law=self.controller.law, formulation="paper"
+                )
             except ValueError as exc:
-                raise BadInput(f"controller.{exc}") from None
+                raise BadInput(
+                    str(exc).removeprefix("formulation: "),
+                    key=("controller", "formulation"),
+                    source=self.source or self.name,
+                ) from None
         # A user's road is built now: a bad waypoint file or an undrivable curve is bad input.
         if self.road.segments or self.road.path.endswith(".csv"):
             self.check_road()
@@ -772,9 +783,26 @@ class Scenario:
         )
 
     def controller_setup(self) -> ControllerSetup:
-        """What a controller given by reference is built with (controllers.base contract)."""
+        """What every controller is built with (the controllers.base contract)."""
         c, g = self.controller, self.controller.gains
         model = self.controller_model()
+        lat, body = c.model.lateral, c.model.body
+        plan = self.speed_plan
+        sched = c.schedule
+        schedule = ()
+        if sched is not None:
+            schedule = tuple(
+                (
+                    float(v),
+                    LinearModelData.of(
+                        LateralModel.from_params(
+                            lat, dt=self.network.control_period, v=v, n_states=c.n_states
+                        )
+                    ),
+                    GainMatrices(p.K_lqr, p.K, p.L, sched.name),
+                )
+                for v, p in zip(sched.speeds, sched.points, strict=True)
+            )
         return ControllerSetup(
             model=LinearModelData.of(model),
             control_period=self.network.control_period,
@@ -783,6 +811,46 @@ class Scenario:
             gains=GainMatrices(g.K_lqr, g.K, g.L, g.name),
             u_max=c.u_max,
             state_names=tuple(model.state_names),
+            vehicle=VehicleData(
+                l_f=lat.l_f,
+                l_r=lat.l_r,
+                preview_distance=lat.l_s,
+                mass=lat.m,
+                yaw_inertia=lat.I_z,
+                c_f=lat.c_f,
+                c_r=lat.c_r,
+                steer_max=body.steer_max,
+                steer_rate_max=body.steer_rate_max,
+            ),
+            speed=SpeedData(
+                self.plant.speed,
+                None if plan is None else plan.v[: self.n_steps],
+                tuple(self.speed.fade),
+            ),
+            road=self.road_preview(),
+            schedule=schedule,
+        )
+
+    def road_preview(self, spacing: float = 0.25, horizon: float = 50.0) -> RoadPreview:
+        """The road ahead as the controllers are given it, over the run's planned distance.
+
+        Args:
+            spacing: ds between samples [m].
+            horizon: how far past the run's planned end the samples reach [m].
+        """
+        path = self.path
+        plan = self.speed_plan
+        distance = self.plant.speed * self.duration if plan is None else float(plan.s[-1])
+        start = self.road.initial_s
+        s = start + spacing * np.arange(math.ceil((distance + horizon) / spacing) + 1)
+        return RoadPreview(
+            spacing=spacing,
+            start=start,
+            horizon=horizon,
+            x=np.interp(s, path.s, path.x),
+            y=np.interp(s, path.s, path.y),
+            heading=np.interp(s, path.s, path.heading),
+            curvature=path.curvature_at(s),
         )
 
     def controller_labels(self) -> dict[str, str]:
@@ -806,67 +874,35 @@ class Scenario:
     def build_controller(self, name: str) -> Controller:
         """A fresh controller by name or reference, with the scenario's model, gains, bounds.
 
-        With a gain schedule, ``lqr`` and ``proposed`` are the speed-scheduled ones
-        (:mod:`controllers.scheduled`); the other controllers keep the fixed gains and model.
+        Every controller, built-in or a user's, is built the same way: ``Class(setup,
+        **options)`` (controllers.registry.build_controller). A built-in is given the
+        ``[controller]`` keys its constructor names (``law``, ``formulation``, ``mpc``); a
+        user's class the ``[controller.options]`` table. With a gain schedule, ``lqr`` and
+        ``proposed`` are the speed-scheduled classes (:mod:`controllers.scheduled`); the other
+        controllers keep the fixed gains and model.
 
         Raises:
             BadInput: an unknown name, a reference that cannot be loaded, an option its class
                 does not take, or a constructor that raises (its message shown).
         """
-        sched = self.controller.schedule
-        if sched is not None and name in ("lqr", "proposed"):
-            return self._build_scheduled(name, sched)
         where = self.source or self.name
         try:
             ref = parse_reference(name)
-            if not ref.is_builtin:
-                cls = load_class(ref)
-                return construct(
-                    cls, self.controller_setup(), self.controller_options(ref), ref.label
-                )
+            if ref.is_builtin and self.controller.schedule is not None:
+                ref = parse_reference(SCHEDULED_CONTROLLERS.get(ref.ref, ref.ref))
+                ref = ControllerRef(name, "builtin", ref.target, ref.attribute)
+            options = self._builtin_options() if ref.is_builtin else self.controller_options(ref)
+            if ref.is_builtin:  # each takes the keys its constructor names
+                names, _, _ = accepted_options(load_class(ref))
+                options = {k: v for k, v in options.items() if k in names}
+            return build_controller(ref, self.controller_setup(), options, ref.label)
         except ControllerReferenceError as exc:
             raise BadInput(f"{where}: {exc}") from None
-        c = self.controller
-        g = c.gains
-        return make_controller(
-            name,
-            LinearModelData.of(self.controller_model()),
-            g.K_lqr,
-            g.K,
-            g.L,
-            c.output_bounds,
-            c.input_bounds,
-            mpc=c.mpc,
-            law=c.law,  # type: ignore[arg-type]
-            u_max=c.u_max,
-            formulation=c.formulation,  # type: ignore[arg-type]
-        )
 
-    def _build_scheduled(self, name: str, sched: GainSchedule) -> Controller:
+    def _builtin_options(self) -> dict[str, Any]:
+        """The ``[controller]`` keys the built-in controllers take as constructor options."""
         c = self.controller
-        fade = self.speed.fade
-        speeds = np.array(sched.speeds)
-        if name == "lqr":
-            gains = np.array([p.K_lqr[0] for p in sched.points])
-            return ScheduledLQR(speeds, gains, u_max=c.u_max, fade=fade)
-        designs = []
-        for v, p in zip(sched.speeds, sched.points, strict=True):
-            model = LateralModel.from_params(
-                c.model.lateral, dt=self.network.control_period, v=v, n_states=c.n_states
-            )
-            designs.append(
-                PredictorObserver(
-                    LinearModelData.of(model),
-                    p.K,
-                    p.L,
-                    c.output_bounds,
-                    c.input_bounds,
-                    law=c.law,  # type: ignore[arg-type]
-                    u_max=c.u_max,
-                    formulation="state",
-                )
-            )
-        return ScheduledPredictorObserver(speeds, designs, fade=fade)
+        return {"law": c.law, "formulation": c.formulation, "mpc": c.mpc}
 
     def with_overrides(
         self,

@@ -188,7 +188,7 @@ def run_scenario(
 
     Args:
         scenario: a :class:`Scenario`, or a shipped scenario name / TOML path.
-        controller_name: one of :data:`controllers.factory.CONTROLLER_NAMES`, or a reference
+        controller_name: one of :data:`controllers.registry.CONTROLLER_NAMES`, or a reference
             (``package.module:Class``, ``path/to/file.py:Class`` relative to the working
             directory, or a name registered under the entry-point group
             ``testbed.controllers``).
