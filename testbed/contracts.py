@@ -17,6 +17,9 @@ skipped):
     ``prediction`` stays (n,), ``output_delay`` an integer, telemetry values real numbers.
 ``finite-output``
     finite measurements give finite commands, in every step of that run.
+``tracks``
+    that run follows the road: it does not diverge (|y_L| or |ψ_L| past the scenario's
+    divergence limit, a non-finite state), on the check scenario named in the line.
 ``determinism``
     two fresh instances, same seed: the same commands, bit for bit.
 ``nan-measurement``
@@ -53,6 +56,7 @@ CHECKS = (
     "first-steps",
     "step-types",
     "finite-output",
+    "tracks",
     "determinism",
     "nan-measurement",
     "step-time",
@@ -331,8 +335,17 @@ def check_controller(
                 f"step {bad[0]}: command {u[bad[0]]} for a finite measurement",
             )
         else:
-            extra = f" (run stopped: {log.meta['stop_reason']})" if log.diverged else ""
-            put("finite-output", True, f"{len(u)} finite commands{extra}")
+            put("finite-output", True, f"{len(u)} finite commands")
+        where = f"{scenario.name} (linear plant)"
+        if log.diverged:
+            put("tracks", False, f"{where}: run stopped, {log.meta['stop_reason']}")
+        else:
+            y_l = np.abs(log.frame["y_L"].to_numpy())
+            put(
+                "tracks",
+                True,
+                f"{where}: {len(y_l)} steps, |y_L| mean {y_l.mean():.3f} m, max {y_l.max():.3f} m",
+            )
         _, log2 = _run(scenario, build(), seed)
         if log2 is None:
             put("determinism", False, "the second run raised")

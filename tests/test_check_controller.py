@@ -40,6 +40,11 @@ class NonDeterministic(_Base):
         return self.command(y, stamp) + 1e-3 * np.random.default_rng().standard_normal()
 
 
+class SteersOff(_Base):
+    def step(self, k, y, stamp):
+        return 0.1  # full left, whatever it sees: the car leaves the road
+
+
 class RaisesFirst(_Base):
     def step(self, k, y, stamp):
         raise ZeroDivisionError("no packet yet")
@@ -67,6 +72,7 @@ def test_every_shipped_controller_passes(name):
         ("WrongType", "step-types", "returned ndarray"),
         ("NaNOutput", "finite-output", "command nan"),
         ("NonDeterministic", "determinism", "different commands from step"),
+        ("SteersOff", "tracks", "linear-sim (linear plant): run stopped, |y_L|"),
         ("RaisesFirst", "first-steps", "ZeroDivisionError: no packet yet"),
     ],
 )

@@ -50,6 +50,7 @@ def _run(
         bounds_out or DelayBounds(*uplink.bounds),
         bounds_in or DelayBounds(*downlink.bounds),
         GainMatrices(g.K_lqr, g.K, g.L),
+        state_names=tuple(nominal.state_names),
     )
     controller = build_controller(name, setup)
     return run_closed_loop(
