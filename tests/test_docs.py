@@ -8,7 +8,10 @@ import math
 import re
 from pathlib import Path
 
+import pytest
+
 from testbed.contracts import check_controller
+from testbed.sim.sweep import run_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -27,9 +30,39 @@ def test_the_readmes_closed_loop_example_runs_and_tracks():
     assert diverged == "False"
 
 
-def test_the_extending_guides_controller_passes_the_contract_checks(tmp_path):
-    (block,) = _python_blocks(ROOT / "docs/extending.md")
-    module = tmp_path / "preview_pd.py"
+def _example(name: str, tmp_path: Path) -> Path:
+    """The guide's example file ``name``: the python block whose first line is ``# name``."""
+    (block,) = [
+        b for b in _python_blocks(ROOT / "docs/extending.md") if b.startswith(f"# {name}\n")
+    ]
+    module = tmp_path / name
     module.write_text(block)
-    report = check_controller(f"{module}:PreviewPD", duration=4.0)
+    return module
+
+
+@pytest.mark.parametrize(
+    ("name", "cls"), [("preview_pd.py", "PreviewPD"), ("pure_pursuit.py", "PurePursuit")]
+)
+def test_the_extending_guides_controllers_pass_the_contract_checks(tmp_path, name, cls):
+    module = _example(name, tmp_path)
+    report = check_controller(f"{module}:{cls}", duration=4.0)
     assert report.ok, report
+    assert "tracks" in str(report)
+
+
+def test_the_extending_guides_pd_tracks_paper_sim_no_worse_than_mpc(tmp_path):
+    """The guide's claim: 10 seeds, none diverged, median mean |y_L| at most mpc's."""
+    module = _example("preview_pd.py", tmp_path)
+    summary = run_sweep(
+        ["paper-sim"],
+        [f"{module}:PreviewPD", "mpc"],
+        10,
+        tmp_path / "sweep",
+        workers=1,
+        progress=False,
+    )
+    by = summary.groupby("controller")
+    assert not by.get_group("PreviewPD")["diverged"].any()
+    pd_median = by.get_group("PreviewPD")["mean_abs_y_L"].median()
+    assert pd_median <= by.get_group("mpc")["mean_abs_y_L"].median()
+    assert pd_median < 0.2  # the guide says 0.119 m
