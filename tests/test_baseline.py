@@ -23,3 +23,8 @@ def test_the_comparison_sees_a_moved_number():
     lines = shipped_numbers.compare([(name, metrics, moved)], rtol=1e-12)
     assert any("linear-sim/lqr/s0: column y_L row" in line for line in lines)
     assert any("in the baseline but not run" in line for line in lines)
+    dropped = {k: v for k, v in metrics.items() if k != "mean_abs_y_L"}
+    added = dict(columns, new_column=columns["y_L"])
+    lines = shipped_numbers.compare([(name, {**dropped, "new_key": 1}, added)], rtol=1e-12)
+    assert any("metric mean_abs_y_L only in the baseline" in line for line in lines)
+    assert not any("new_key" in line or "new_column" in line for line in lines)

@@ -11,6 +11,9 @@ Usage::
     python tests/baseline/shipped_numbers.py check    # compare exactly (on the recording machine)
     python tests/baseline/shipped_numbers.py check --rtol 1e-12
 
+A check compares the baseline's keys and columns; one a newer build adds is new output, not
+a moved number, and is not a difference.
+
 ``tests/test_baseline.py`` runs the check within 1e-12 relative, so that another CPU's last bit
 does not fail the suite.
 """
@@ -121,18 +124,17 @@ def compare(results, rtol: float = 0.0, path: Path = BASELINE) -> list[str]:
             problems.append(f"{name}: not in the baseline")
             continue
         want = want_metrics[name]
-        for k in sorted(set(want) | set(metrics)):
-            if k not in metrics or k not in want:
-                problems.append(
-                    f"{name}: metric {k} only in the {'baseline' if k in want else 'run'}"
-                )
+        # A metric or column the build adds is new output, not a moved number: only the
+        # baseline's own must be there and equal.
+        for k in sorted(want):
+            if k not in metrics:
+                problems.append(f"{name}: metric {k} only in the baseline")
             elif not _compare_value(metrics[k], want[k], rtol):
                 problems.append(f"{name}: metric {k} = {metrics[k]!r}, baseline {want[k]!r}")
         wcols = want_columns.get(name, {})
-        for col in sorted(set(wcols) | set(columns)):
-            if col not in columns or col not in wcols:
-                where = "baseline" if col in wcols else "run"
-                problems.append(f"{name}: column {col} only in the {where}")
+        for col in sorted(wcols):
+            if col not in columns:
+                problems.append(f"{name}: column {col} only in the baseline")
                 continue
             a, b = columns[col], wcols[col]
             if a.shape != b.shape:
