@@ -194,10 +194,13 @@ def test_ctrl_c_early_in_a_sweep_is_quiet_and_leaves_nothing(tmp_path):
         _wait_for_workers(proc, 1, named="forkserver")  # the fork server is starting
         os.killpg(proc.pid, signal.SIGINT)  # what a terminal sends: the whole process group
         proc.wait(timeout=60)
+        assert _gone(proc.pid) == []
+        # Read only once every process of the sweep is gone: a worker forked by the fork
+        # server after the sweep ended would print its traceback late.
         err = _stderr(tmp_path)
         assert "Traceback" not in err, err
+        assert err.strip().splitlines()[-1] == "testbed sweep: interrupted", err
         assert proc.returncode == 130
-        assert _gone(proc.pid) == []
     finally:
         for pid in _session(proc.pid):
             os.kill(pid, signal.SIGKILL)

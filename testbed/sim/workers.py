@@ -96,6 +96,27 @@ def _sigint_ignored() -> Iterator[None]:
         signal.signal(signal.SIGINT, old)
 
 
+@contextmanager
+def _sigint_deferred() -> Iterator[None]:
+    """Within the block, Ctrl-C is held back and raised as KeyboardInterrupt at its end.
+
+    While the pool starts, the parent has handed the fork server process data that names the
+    pool's semaphores; an interrupt then would unlink them before the children read it, and
+    each child would print a FileNotFoundError traceback. The start takes about a second.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+    old = signal.signal(signal.SIGINT, lambda signum, frame: caught.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+    if caught:
+        raise KeyboardInterrupt
+
+
 def _raise_terminated(signum: int, frame: object) -> None:
     raise Terminated(f"signal {signum}")
 
@@ -157,10 +178,11 @@ def worker_pool(
         try:
             # Every worker forked now, not on demand: a worker forked while the sweep ends
             # would find the pool's queues gone (a traceback from the fork server).
-            launch = getattr(pool, "_launch_processes", None)
-            if launch is not None:
-                launch()
-            check = pool.submit(probe, list(imports))
+            with _sigint_deferred():
+                launch = getattr(pool, "_launch_processes", None)
+                if launch is not None:
+                    launch()
+                check = pool.submit(probe, list(imports))
         except BaseException:
             _stop(pool)
             raise
