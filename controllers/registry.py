@@ -51,6 +51,7 @@ __all__ = [
     "load_class",
     "parse_reference",
     "registered_controllers",
+    "source_digest",
     "unique_labels",
 ]
 
@@ -223,7 +224,14 @@ def _load_file(ref: ControllerRef) -> Any:
         ) from None
     if not found:
         raise ControllerReferenceError(f"controller {ref.ref!r}: file {path} not found")
-    digest = hashlib.sha1(str(path).encode()).hexdigest()[:10]
+    try:
+        content = path.read_bytes()
+    except OSError as exc:
+        raise ControllerReferenceError(
+            f"controller {ref.ref!r}: file {path} cannot be read ({exc.strerror or exc})"
+        ) from None
+    # Named by path and content: a file edited since it was loaded is loaded anew.
+    digest = hashlib.sha1(str(path).encode() + b"\0" + content).hexdigest()[:10]
     stem = re.sub(r"\W", "_", path.stem)
     name = f"_testbed_controller_{stem}_{digest}"
     if name in sys.modules:
@@ -317,6 +325,20 @@ def load_class(ref: ControllerRef) -> type[Controller]:
             f"controller {ref.ref!r}: {obj.__name__} is abstract; it must define {missing}"
         )
     return obj
+
+
+def source_digest(cls: type) -> str:
+    """The SHA-256 of the file that defines ``cls``, as it is on disk now (16 hex digits).
+
+    A sweep resumes a stored run only when its controller's file still has this digest: a
+    reference can name another file's class of the same name, or a file edited since.
+    Returns "" for a class without a source file.
+    """
+    try:
+        path = inspect.getsourcefile(cls) or inspect.getfile(cls)
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
+    except (TypeError, OSError):
+        return ""
 
 
 def accepted_options(cls: type[Controller]) -> tuple[set[str], set[str], bool]:

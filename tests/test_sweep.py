@@ -98,6 +98,41 @@ def test_resume_skips_complete_runs_and_reruns_changed_scenarios(swept, tiny):
     assert sweep.completed_row(dataclasses.replace(same, rerun=False)) is not None
 
 
+_CONST = """
+from controllers.base import Controller
+
+
+class Const(Controller):
+    def __init__(self, setup, **options):
+        super().__init__(setup.n_states)
+
+    def step(self, k, y, stamp):
+        return {u}
+"""
+
+
+def test_resume_runs_again_another_file_of_the_same_class_name_or_an_edited_file(tiny, tmp_path):
+    for name, u in (("a", "0.0"), ("b", "0.01")):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "ctl.py").write_text(_CONST.format(u=u))
+    a, b = f"{tmp_path}/a/ctl.py:Const", f"{tmp_path}/b/ctl.py:Const"
+    out = tmp_path / "sweep"
+    first = sweep.run_sweep([tiny], [a], 1, out, workers=1, progress=False)
+    second = sweep.run_sweep([tiny], [b], 1, out, workers=1, progress=False)
+    assert not second["resumed"].any()  # b's class has a's name, not a's results
+    assert second["mean_abs_y_L"][0] != first["mean_abs_y_L"][0]
+    metrics = json.loads((Path(second["run_dir"][0]) / "metrics.json").read_text())
+    assert metrics["controller_ref"] == b
+    assert sweep.run_sweep([tiny], [b], 1, out, workers=1, progress=False)["resumed"].all()
+    (tmp_path / "b" / "ctl.py").write_text(_CONST.format(u="0.02"))  # edited since
+    third = sweep.run_sweep([tiny], [b], 1, out, workers=1, progress=False)
+    assert not third["resumed"].any()
+    assert third["mean_abs_u_cmd"][0] == pytest.approx(0.02)  # the edited code ran
+    # One sweep with both: two labels, two directories.
+    both = sweep.run_sweep([tiny], [a, b], 1, tmp_path / "both", workers=1, progress=False)
+    assert both["controller"].nunique() == 2 and both["run_dir"].nunique() == 2
+
+
 def test_a_failing_run_is_recorded_and_the_sweep_goes_on(tiny, tmp_path):
     out = tmp_path / "s"
     # A file where seed 1's run directory should go: that run cannot be written.

@@ -6,7 +6,8 @@ A run directory (docs/architecture.md §7) holds:
   and this run's controller (its full reference) first in ``controllers``;
 * ``timeseries.csv`` — the RunLog frame, one row per control step;
 * ``metrics.json`` — :func:`testbed.sim.metrics.compute_metrics` plus the run's identity
-  (``scenario``, ``controller`` (its label), ``controller_ref`` (the full reference), ``seed``,
+  (``scenario``, ``controller`` (its label), ``controller_ref`` (the full reference),
+  ``controller_source_sha256`` (the digest of the file defining its class), ``seed``,
   ``plant``), ``status`` (``ok``, ``diverged`` or
   ``error``), ``error`` (the exception, if any), ``recording`` (written / skipped / failed) and
   ``wall_time_s``;
@@ -31,7 +32,12 @@ from typing import Any
 
 import pandas as pd
 
-from controllers.registry import ControllerReferenceError, parse_reference
+from controllers.registry import (
+    ControllerReferenceError,
+    load_class,
+    parse_reference,
+    source_digest,
+)
 from testbed.config import Scenario, load_scenario
 from testbed.errors import BadInput
 from testbed.outputs import RUNS_DIR, atomic_dir, check_default_dir, check_out_dir, unused_path
@@ -107,6 +113,11 @@ def controller_reference(controller: str) -> tuple[str, str]:
     except ControllerReferenceError as exc:
         raise BadInput(str(exc)) from None
     return ref.ref, ref.label
+
+
+def controller_source(ref: str) -> str:
+    """The digest of the file that defines a canonical reference's class ("" if it has none)."""
+    return source_digest(load_class(parse_reference(ref)))
 
 
 def simulate(
@@ -227,6 +238,7 @@ def run_scenario(
         "scenario": scenario.name,
         "controller": label,
         "controller_ref": ref,
+        "controller_source_sha256": controller_source(ref),
         "seed": int(seed),
         "plant": scenario.plant.kind,
     }

@@ -218,8 +218,9 @@ def completed_row(job: Job) -> dict[str, Any] | None:
     """The summary row of a job whose run directory is complete, else None.
 
     Complete: ``metrics.json`` and the per-step table (``timeseries.csv`` or ``.parquet``) are
-    there, the stored resolved scenario is the job's (seed aside), and ``recording.rrd`` too
-    when the job asks for one.
+    there, the stored resolved scenario is the job's (seed aside), the stored controller is the
+    job's reference with its source file's digest unchanged, and ``recording.rrd`` too when the
+    job asks for one.
     """
     run_dir = Path(job.run_dir)
     metrics_path = run_dir / "metrics.json"
@@ -233,7 +234,26 @@ def completed_row(job: Job) -> dict[str, Any] | None:
         metrics = json.loads(metrics_path.read_text())
     except (OSError, json.JSONDecodeError):
         return None
+    if not _same_controller(metrics, job.controller):
+        return None
     return _row(job, metrics, resumed=True)
+
+
+def _same_controller(metrics: Mapping[str, Any], ref: str) -> bool:
+    """Whether a stored run's controller is this reference's, its file's content unchanged.
+
+    Two files can define classes of one name (one label, one directory), and a file can be
+    edited between two sweeps: only the same reference with the same source digest resumes.
+    """
+    from testbed.sim.experiment import controller_source
+
+    if metrics.get("controller_ref", metrics.get("controller")) != ref:
+        return False
+    stored = metrics.get("controller_source_sha256")
+    try:
+        return stored is not None and stored == controller_source(ref)
+    except Exception:  # the reference no longer loads: nothing to resume against
+        return False
 
 
 class Progress:
