@@ -88,6 +88,24 @@ def _linear_run_time(repeat: int = 5) -> float:
     return float(np.median(times))
 
 
+def _linear_plant_step_time(repeat: int = 30) -> float:
+    """Median over runs of one control step of the linear plant alone: measure, step, pose [s]."""
+    p = load_vehicle("hatchback").lateral
+    plant = LinearPlant(
+        LateralModel.from_params(p), lane_change(), SensorNoise(), InitialCondition(1.0), p.l_s
+    )
+    per_step = []
+    for seed in range(repeat):
+        plant.reset(seed)
+        t0 = time.perf_counter()
+        for _ in range(400):
+            plant.measure()
+            plant.step(0.01)
+            plant.pose()
+        per_step.append((time.perf_counter() - t0) / 400)
+    return float(np.median(per_step))
+
+
 def rows(quick: bool = False) -> list[BenchRow]:
     """Median controller step per controller (paper-sim setting) and a 20 s linear run."""
     out = []
@@ -120,6 +138,17 @@ def rows(quick: bool = False) -> list[BenchRow]:
                 f"median of {repeat} steps, hatchback Table 2, d^O in [30,40], d^I in [30,40]",
             )
         )
+    us = _linear_plant_step_time(5 if quick else 30) * 1e6
+    out.append(
+        BenchRow(
+            "linear plant: one control step",
+            us,
+            "us",
+            "<= 5 us",
+            us <= 5.0,
+            "median over runs of 400 x (measure, step, pose), hatchback, lane change",
+        )
+    )
     ms = _linear_run_time(2 if quick else 5) * 1e3
     out.append(
         BenchRow(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -47,6 +48,8 @@ class LinearPlant:
         self._u = 0.0
         self._rng = np.random.default_rng(0)
         self._warning: str | None = None
+        self._A, self._B, self._P = self.model.A, self.model.B, self.model.P
+        self._rho = np.zeros(0)  # the path's curvature at each step's station, filled ahead
         self.reset(0)
 
     def reset(self, seed: int) -> None:
@@ -84,12 +87,27 @@ class LinearPlant:
 
     def step(self, steering: float) -> None:
         """Advance one control period; steering is applied as it is (no actuator lag)."""
-        rho = float(self.path.curvature_at(self.station()))
-        self._u = float(steering)
-        self._x = self.model.A @ self._x + self.model.B * self._u + self.model.P * rho
-        self._k += 1
-        if self._warning is None and not np.all(np.isfinite(self._x)):
+        k = self._k
+        if k >= len(self._rho):
+            self._curvature_ahead(k)
+        u = float(steering)
+        self._u = u
+        x = self._A @ self._x  # the same operations in the same order as A x + B u + P ρ
+        x += self._B * u
+        x += self._P * self._rho[k]
+        self._x = x
+        self._k = k + 1
+        # The sum of four numbers is finite exactly when each is (or it overflows: then the
+        # full check decides).
+        if self._warning is None and not math.isfinite(x.sum()) and not np.isfinite(x).all():
             self._warning = f"non-finite state at step {self._k}"
+
+    def _curvature_ahead(self, k: int) -> None:
+        """The curvature at the stations of steps up to twice ``k`` (at least 512 steps)."""
+        n = max(512, 2 * k)
+        # Each station as station() computes it: s + (v · k) · dt, element by element.
+        stations = self.initial.s + self.speed * np.arange(n, dtype=float) * self.dt
+        self._rho = np.asarray(self.path.curvature_at(stations), dtype=float)
 
     @property
     def steering_applied(self) -> float:
