@@ -25,7 +25,6 @@ import math
 from abc import ABC, abstractmethod
 
 import numpy as np
-import osqp
 from scipy import sparse
 
 from controllers.base import DelayBounds
@@ -202,6 +201,8 @@ class SpeedMPC(SpeedController):
         self._phi, self._gamma, self._diff = phi, gamma, diff
         self._weights = (q, r, rd)
         self._a_mat, self._b_vec = a_mat, b_vec
+        import osqp  # imported where it is used: loading a scenario needs no solver
+
         self._osqp = osqp.OSQP()
         self._osqp.setup(
             P=sparse.csc_matrix(np.triu(hess)),

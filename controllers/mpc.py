@@ -29,9 +29,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
-import cvxpy as cp
 import numpy as np
-import osqp
 from scipy import sparse
 
 from controllers.base import Controller, ControllerSetup, DelayBounds, LinearModelData
@@ -156,17 +154,20 @@ class MPCController(Controller):
         for j in range(n_p):
             blocking[j, min(j, n_c - 1)] = 1.0
         w = np.tile(np.asarray(cfg.output_weights), n_p)
-        self._x0 = cp.Parameter(n, name="x0")
-        self._rho = cp.Parameter(n_p, name="rho")
-        self._u = cp.Variable(n_c, name="u")
-        wx = np.diag(w)
-        states = (
-            wx @ phi @ self._x0 + wx @ gamma_rho @ self._rho + (wx @ gamma @ blocking) @ self._u
-        )
-        cost = cp.sum_squares(states) + cfg.input_weight**2 * cp.sum_squares(blocking @ self._u)
-        self._problem = cp.Problem(cp.Minimize(cost), [cp.abs(self._u) <= cfg.u_max])
-        if not self._problem.is_dpp():
-            raise RuntimeError("mpc: problem is not DPP")
+        if self.backend == "cvxpy":
+            import cvxpy as cp  # only this backend needs it (about 0.8 s to import)
+
+            self._x0 = cp.Parameter(n, name="x0")
+            self._rho = cp.Parameter(n_p, name="rho")
+            self._u = cp.Variable(n_c, name="u")
+            wx = np.diag(w)
+            states = (
+                wx @ phi @ self._x0 + wx @ gamma_rho @ self._rho + (wx @ gamma @ blocking) @ self._u
+            )
+            cost = cp.sum_squares(states) + cfg.input_weight**2 * cp.sum_squares(blocking @ self._u)
+            self._problem = cp.Problem(cp.Minimize(cost), [cp.abs(self._u) <= cfg.u_max])
+            if not self._problem.is_dpp():
+                raise RuntimeError("mpc: problem is not DPP")
         self._n_p = n_p
         # The same QP condensed: cost = uᵀ (GᵀW²G + w_u² TᵀT) u + 2 (W²G)ᵀ (Φ x0 + Γ_ρ ρ) u + c.
         g = gamma @ blocking
@@ -174,6 +175,8 @@ class MPCController(Controller):
         hess = 2.0 * (g.T @ w2 @ g + cfg.input_weight**2 * blocking.T @ blocking)
         self._q_x = 2.0 * g.T @ w2 @ phi
         self._q_rho = 2.0 * g.T @ w2 @ gamma_rho
+        import osqp  # imported where it is used: loading a scenario needs neither solver
+
         self._osqp = osqp.OSQP()
         self._osqp.setup(
             P=sparse.csc_matrix(np.triu(hess)),
@@ -203,6 +206,8 @@ class MPCController(Controller):
             result = self._osqp.solve(raise_error=False)
             u = result.x if result.info.status_val in (1, 2) else None
         else:
+            import cvxpy as cp
+
             self._x0.value = x0
             self._rho.value = rho
             try:

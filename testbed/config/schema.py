@@ -170,14 +170,13 @@ from testbed.network.channel import ChannelConfig, DelayModel, delay_bounds_step
 from testbed.network.clock import ClockConfig
 from testbed.network.spec import DELAY_KINDS, channel_to_dict
 from testbed.network.trace import TraceReplay
-from testbed.plant.base import InitialCondition, Plant, SensorNoise
+from testbed.plant.base import TYRE_MODES, InitialCondition, Plant, SensorNoise, TyreMode
 from testbed.plant.lateral_model import LateralModel
 from testbed.plant.linear import LinearPlant
 from testbed.plant.mujoco.actuators import DriveBrake
 from testbed.plant.road import PATHS, ReferencePath, make_path
 from testbed.plant.speed_profile import SpeedPlan, SpeedProfile
 from testbed.plant.tracks import path_from_segments, path_from_waypoints, read_waypoints
-from testbed.plant.tyre import TYRE_MODES, TyreMode
 
 __all__ = [
     "DELAY_KINDS",

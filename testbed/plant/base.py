@@ -10,13 +10,27 @@ plant (:mod:`testbed.plant.linear`) and on the MuJoCo plant (:mod:`testbed.plant
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import Literal, Protocol, get_args, runtime_checkable
 
 import numpy as np
 
 from testbed.plant.road import ReferencePath
 
-__all__ = ["DEFAULT_NOISE_STD", "InitialCondition", "Plant", "SensorNoise"]
+__all__ = [
+    "DEFAULT_NOISE_STD",
+    "TYRE_MODES",
+    "InitialCondition",
+    "Plant",
+    "SensorNoise",
+    "TyreMode",
+]
+
+# How the MuJoCo plant makes the tangential tyre forces: testbed.plant.tyre's Magic Formula, or
+# MuJoCo's own contact friction (kept for comparison: its force does not depend on slip angle).
+# Declared here, not in the tyre module, so that reading a scenario does not compile the tyre
+# kernels.
+TyreMode = Literal["magic-formula", "native"]
+TYRE_MODES: tuple[str, ...] = get_args(TyreMode)
 
 # Sensor accuracy, 1σ, of a dual-antenna RTK-GNSS/INS as used on test vehicles: position
 # 0.02 m, heading 0.1° (0.0017 rad), yaw rate 0.1°/s (0.0017 rad/s); side-slip from GNSS

@@ -30,10 +30,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import astuple, dataclass, fields
-from typing import Literal, get_args
 
 import numba
 import numpy as np
+
+from testbed.plant.base import TYRE_MODES, TyreMode
 
 __all__ = [
     "N_PARAMS",
@@ -52,10 +53,6 @@ __all__ = [
     "wheel_step",
 ]
 
-# How the tangential tyre forces are made: the Magic Formula of this module, or MuJoCo's own
-# contact friction (kept for comparison: its force does not depend on slip angle).
-TyreMode = Literal["magic-formula", "native"]
-TYRE_MODES: tuple[str, ...] = get_args(TyreMode)
 
 # Column order of a parameter row (see TyreParams).
 N_PARAMS = 17
