@@ -88,10 +88,39 @@ def rows(quick: bool = False) -> list[BenchRow]:
                 f"Channel(...) + send/deliver x {n}, best of 3",
             )
         )
+    out.append(_cell_row(quick))
     with tempfile.TemporaryDirectory(prefix="bench-network-") as tmp:
         out.extend(_trace_rows(Path(tmp), quick))
     out.append(_loop_ratio(quick))
     return out
+
+
+def _cell_row(quick: bool) -> BenchRow:
+    """A shared cell at N = 50 vehicles (20 packets/s each) and Poisson background."""
+    from testbed.network.cell import Background, CellConfig, SharedCell
+
+    n_vehicles, period, size = 50, 0.05, 120
+    rate = 2 * n_vehicles * 8 * size / period  # the fleet alone loads it to 0.5
+    config = CellConfig(rate, limit_packets=200, background=Background(0.3 * rate, 1200))
+    windows = 400 if quick else 4000
+    phases = (np.arange(n_vehicles) + 0.5) / n_vehicles * period
+    sizes = np.full(n_vehicles, size)
+    best = float("inf")
+    for seed in range(3):
+        cell = SharedCell(config, np.random.default_rng(seed))
+        t0 = time.perf_counter()
+        for w in range(windows):
+            cell.transmit(w * period + phases, sizes, (w + 1) * period)
+        best = min(best, (time.perf_counter() - t0) / cell.stats.sent)
+    us = best * 1e6
+    return BenchRow(
+        "shared cell per packet: N = 50, background 30 %",
+        us,
+        "us",
+        "<= 2 us",
+        us <= 2.0,
+        f"SharedCell.transmit x {windows} periods, fleet at 50 % of the rate, best of 3",
+    )
 
 
 def _trace_rows(root: Path, quick: bool) -> list[BenchRow]:
