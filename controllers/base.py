@@ -258,9 +258,12 @@ class RoadPreview:
     """The reference path ahead of the vehicle, sampled along its arc length.
 
     The samples cover the stations the run plans to drive (from the start station) plus
-    ``horizon`` metres. Past the last sample the last curvature and heading are held and the
-    path goes on straight along that heading; a circuit's stations keep growing over its laps
-    (the samples follow it round).
+    ``horizon`` metres. On an open road, past the last sample the last curvature and heading
+    are held and the path goes on straight along that heading. On a circuit (``lap_length``
+    set) the stations keep growing lap after lap (the arc length driven since the start,
+    never reset at the seam), the samples cover at least one whole lap, and a station past
+    the samples wraps: it reads the same place one or more laps earlier (the heading turned
+    by the lap's whole turn, 2π for a loop driven anticlockwise).
 
     Attributes:
         spacing: ds between samples [m].
@@ -270,6 +273,7 @@ class RoadPreview:
         y: (n,) world y [m].
         heading: (n,) the path's heading [rad], unwrapped.
         curvature: (n,) curvature [1/m], positive turning left.
+        lap_length: a circuit's arc length per lap [m]; None for an open road.
     """
 
     spacing: float
@@ -279,6 +283,7 @@ class RoadPreview:
     y: np.ndarray
     heading: np.ndarray
     curvature: np.ndarray
+    lap_length: float | None = None
 
     def __post_init__(self) -> None:
         if not 0 < self.spacing < float("inf"):
@@ -288,19 +293,52 @@ class RoadPreview:
             raise ValueError("x: the preview needs at least 2 samples")
         for name in ("x", "y", "heading", "curvature"):
             object.__setattr__(self, name, _read_only(getattr(self, name), name, (n,)))
+        lap = self.lap_length
+        if lap is not None:
+            if not 0 < lap < float("inf"):
+                raise ValueError(f"lap_length: must be > 0 m or None, got {lap!r}")
+            if self.spacing * (n - 1) < lap:
+                raise ValueError(
+                    f"x: a circuit's preview covers at least one lap ({lap:g} m), "
+                    f"got {self.spacing * (n - 1):g} m"
+                )
+
+    @property
+    def closed(self) -> bool:
+        """Whether the road is a circuit."""
+        return self.lap_length is not None
 
     @property
     def stations(self) -> np.ndarray:
         """(n,) the samples' arc lengths [m]."""
         return self.start + self.spacing * np.arange(self.x.size)
 
+    def _laps_back(self, s: np.ndarray | float) -> np.ndarray | float:
+        """Whole laps to take off station(s) ``s`` to land within the samples (0 if open)."""
+        if self.lap_length is None:
+            return np.zeros_like(s, dtype=float) if np.ndim(s) else 0.0
+        last = self.start + self.spacing * (self.x.size - 1)
+        return np.maximum(np.ceil((np.asarray(s, dtype=float) - last) / self.lap_length), 0.0)
+
+    def _lap_turn(self) -> float:
+        """The heading's turn over one lap [rad] (a circuit)."""
+        assert self.lap_length is not None
+        st = self.stations
+        return float(np.interp(self.start + self.lap_length, st, self.heading) - self.heading[0])
+
     def curvature_at(self, s: np.ndarray | float) -> np.ndarray:
         """Curvature [1/m] at arc length(s) ``s`` [m] (linear between samples)."""
-        return np.interp(s, self.stations, self.curvature)
+        back = self._laps_back(s)
+        lap = self.lap_length or 0.0
+        return np.interp(np.asarray(s, dtype=float) - back * lap, self.stations, self.curvature)
 
     def pose_at(self, s: float) -> tuple[float, float, float]:
         """The path's world (x [m], y [m], heading [rad]) at arc length ``s`` [m]."""
         st = self.stations
+        if self.lap_length is not None and s > st[-1]:
+            back = float(self._laps_back(s))
+            x, y, heading = self.pose_at(s - back * self.lap_length)
+            return x, y, heading + back * self._lap_turn()
         heading = float(np.interp(s, st, self.heading))
         if s <= st[-1]:
             return float(np.interp(s, st, self.x)), float(np.interp(s, st, self.y)), heading

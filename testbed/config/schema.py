@@ -26,6 +26,8 @@ channels, the controllers and the gains they run with. Shipped scenarios live in
                                 # (columns x, y [m], waypoints; testbed.plant.tracks)
     # segments = [{ kind = "straight", length = 30 }, { kind = "clothoid", length = 20,
     #              curvature = 0.02 }, { kind = "arc", length = 40, curvature = 0.02 }]
+    # closed = true             # a CSV circuit, driven lap after lap (default: when its last
+                                # waypoint is its first)
     initial_offset = 1.0        # [m] CG offset from the path, positive left
     initial_heading = 0.0       # [rad] heading relative to the path
     initial_s = 0.0             # [m] arc length of the start
@@ -176,7 +178,12 @@ from testbed.plant.linear import LinearPlant
 from testbed.plant.mujoco.actuators import DriveBrake
 from testbed.plant.road import PATHS, ReferencePath, make_path
 from testbed.plant.speed_profile import SpeedPlan, SpeedProfile
-from testbed.plant.tracks import path_from_segments, path_from_waypoints, read_waypoints
+from testbed.plant.tracks import (
+    path_from_segments,
+    path_from_waypoints,
+    read_segments,
+    read_waypoints,
+)
 
 __all__ = [
     "DELAY_KINDS",
@@ -263,14 +270,20 @@ class RoadConfig:
         initial_heading: heading relative to the path at the start [rad].
         initial_s: arc length of the start along the path [m].
         segments: the path as pieces ``{kind, length, curvature}`` (straight, arc, clothoid),
-            instead of ``path``; empty for none.
+            instead of ``path``; empty for none (an empty list in a file is refused).
+        closed: for a waypoint CSV, whether it is a circuit (its last waypoint joined to its
+            first, driven lap after lap); None (the key left out): a circuit when its last
+            waypoint is its first.
     """
 
     path: str = field(default="", metadata=toml_field(parse=read_road_path))
     initial_offset: float = 1.0
     initial_heading: float = 0.0
     initial_s: float = 0.0
-    segments: tuple[dict[str, Any], ...] = ()
+    segments: tuple[dict[str, Any], ...] = field(
+        default=(), metadata=toml_field(parse=read_segments)
+    )
+    closed: bool | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "segments", tuple(self.segments))
@@ -283,6 +296,11 @@ class RoadConfig:
             raise BadInput(
                 f"path: got {self.path!r}; allowed: {', '.join(PATHS)}, a CSV file of waypoints "
                 "(columns x, y) or segments = [...]"
+            )
+        if self.closed is not None and not self.path.endswith(".csv"):
+            raise BadInput(
+                f'closed: only for a waypoint CSV (path = "….csv"), not for '
+                f"{'segments' if self.segments else repr(self.path)}"
             )
         _finite(self.initial_offset, "initial_offset")
         if abs(self.initial_offset) > 4.0:
@@ -706,7 +724,7 @@ class Scenario:
             csv = Path(road.path)
             stat = csv.stat() if csv.is_file() else None
             key = (stat.st_mtime_ns, stat.st_size) if stat else None
-            return _waypoint_path(road.path, key, total)
+            return _waypoint_path(road.path, key, total, road.closed)
         return make_path(road.path, total=total)
 
     def check_road(self) -> None:
@@ -725,13 +743,17 @@ class Scenario:
         grip = body.mu * 9.81 / speed**2
         limit = min(steer, grip)
         path = self.path
-        i = int(np.argmax(np.abs(path.curvature)))
-        kappa = float(path.curvature[i])
-        if abs(kappa) > limit:
+        i, kappa = path.sharpest()
+        if not abs(kappa) <= limit:
             which = self.road.path or "segments"
+            sharp = (
+                f"curvature {kappa:.3g} 1/m"
+                if math.isfinite(kappa)
+                else "an infinite curvature (the path turns back on itself)"
+            )
             raise BadInput(
-                f"road.{'segments' if self.road.segments else 'path'}: {which}: curvature "
-                f"{kappa:.3g} 1/m at s = {path.s[i]:.1f} m is beyond what the vehicle can drive: "
+                f"road.{'segments' if self.road.segments else 'path'}: {which}: {sharp} "
+                f"at s = {path.s[i]:.1f} m is beyond what the vehicle can drive: "
                 f"at most {limit:.3g} 1/m (steering {body.steer_max:g} rad on a "
                 f"{lat.wheelbase:g} m wheelbase: {steer:.3g} 1/m; grip mu g at {speed:g} m/s: "
                 f"{grip:.3g} 1/m)"
@@ -833,6 +855,9 @@ class Scenario:
     def road_preview(self, spacing: float = 0.25, horizon: float = 50.0) -> RoadPreview:
         """The road ahead as the controllers are given it, over the run's planned distance.
 
+        On a circuit the samples run on lap after lap (and cover one lap at least), and the
+        preview knows the lap's length (``RoadPreview.lap_length``).
+
         Args:
             spacing: ds between samples [m].
             horizon: how far past the run's planned end the samples reach [m].
@@ -841,7 +866,10 @@ class Scenario:
         plan = self.speed_plan
         distance = self.plant.speed * self.duration if plan is None else float(plan.s[-1])
         start = self.road.initial_s
-        s = start + spacing * np.arange(math.ceil((distance + horizon) / spacing) + 1)
+        reach = distance + horizon
+        if path.lap_length is not None:
+            reach = max(reach, path.lap_length)
+        s = start + spacing * np.arange(math.ceil(reach / spacing) + 1)
         return RoadPreview(
             spacing=spacing,
             start=start,
@@ -850,6 +878,7 @@ class Scenario:
             y=np.interp(s, path.s, path.y),
             heading=np.interp(s, path.s, path.heading),
             curvature=path.curvature_at(s),
+            lap_length=path.lap_length,
         )
 
     def controller_labels(self) -> dict[str, str]:
@@ -981,10 +1010,15 @@ class Scenario:
 
 
 @lru_cache(maxsize=16)
-def _waypoint_path(file: str, _stamp: tuple[int, int] | None, total: float) -> ReferencePath:
+def _waypoint_path(
+    file: str, _stamp: tuple[int, int] | None, total: float, closed: bool | None
+) -> ReferencePath:
     """A waypoint file's path, fitted once per file version and length (the fit takes ~0.5 s)."""
     x, y = read_waypoints(file)
-    return path_from_waypoints(x, y, name=Path(file).stem, total=total)
+    try:
+        return path_from_waypoints(x, y, name=Path(file).stem, total=total, closed=closed)
+    except ValueError as exc:
+        raise BadInput(f"road.path: {file}: {exc}") from None
 
 
 @lru_cache(maxsize=16)

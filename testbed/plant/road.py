@@ -13,11 +13,16 @@ for a step to ±(W/2)(π/L)², which a real lane-change plan also has.
 The shipped paths change lanes on a straight road: their markings are the twin carriageway's,
 straight along x. A user's path (:mod:`testbed.plant.tracks`: waypoints or segments) is the
 centre of its lane, and its markings follow it (``markings="follow"``).
+
+A circuit is sampled lap after lap: its stations run on across the seam (the arc length driven
+since the start), :meth:`ReferencePath.wrap` gives the station within the lap and
+:meth:`ReferencePath.lap_of` the laps completed; :func:`lap_metrics` counts a run's laps.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -31,6 +36,7 @@ __all__ = [
     "iso_double_lane_change",
     "iso_obstacle_avoidance",
     "lane_change",
+    "lap_metrics",
     "make_path",
     "straight",
 ]
@@ -69,10 +75,17 @@ class ReferencePath:
         markings: ``road`` — the path runs on a straight twin four-lane road along x (it
             changes lanes on it); ``follow`` — the path is the centre of its lane and the
             markings of its carriageway follow it.
+        lap_samples: for a circuit, the samples of one lap: sample ``k · lap_samples`` is the
+            seam of lap k (the samples repeat lap after lap); None for an open path.
     """
 
     def __init__(
-        self, x: np.ndarray, y: np.ndarray, name: str = "path", markings: str = "road"
+        self,
+        x: np.ndarray,
+        y: np.ndarray,
+        name: str = "path",
+        markings: str = "road",
+        lap_samples: int | None = None,
     ) -> None:
         if markings not in ("road", "follow"):
             raise ValueError(f"markings: got {markings!r}; allowed: road, follow")
@@ -81,8 +94,21 @@ class ReferencePath:
         y = np.asarray(y, dtype=float)
         if x.shape != y.shape or x.ndim != 1 or len(x) < 3:
             raise ValueError("x, y: must be 1-D arrays of equal length >= 3")
-        dx, dy = np.gradient(x), np.gradient(y)
-        ddx, ddy = np.gradient(dx), np.gradient(dy)
+        if lap_samples is not None:
+            laps, rest = divmod(len(x) - 1, lap_samples) if lap_samples >= 3 else (0, 1)
+            lap = slice(0, lap_samples)
+            if laps < 1 or rest or np.any(np.tile(x[lap], laps) != x[:-1]) or x[-1] != x[0]:
+                raise ValueError(
+                    "lap_samples: a circuit's samples are one lap of at least 3 repeated, then "
+                    "its first sample again"
+                )
+            if np.any(np.tile(y[lap], laps) != y[:-1]) or y[-1] != y[0]:
+                raise ValueError("lap_samples: y does not repeat lap after lap")
+            dx, dy = _periodic_gradient(x), _periodic_gradient(y)
+            ddx, ddy = _periodic_gradient(dx), _periodic_gradient(dy)
+        else:
+            dx, dy = np.gradient(x), np.gradient(y)
+            ddx, ddy = np.gradient(dx), np.gradient(dy)
         seg = np.hypot(np.diff(x), np.diff(y))
         if np.any(seg <= 0):
             raise ValueError("x, y: consecutive samples must be distinct")
@@ -91,13 +117,49 @@ class ReferencePath:
         self.y = y
         self.s = np.concatenate([[0.0], np.cumsum(seg)])
         self.heading = np.unwrap(np.arctan2(dy, dx))
-        self.curvature = (dx * ddy - dy * ddx) / np.power(dx * dx + dy * dy, 1.5)
+        with np.errstate(divide="ignore", invalid="ignore"):  # a standstill: NaN, see sharpest
+            self.curvature = (dx * ddy - dy * ddx) / np.power(dx * dx + dy * dy, 1.5)
         self._ds = float(np.mean(seg))
+        self.lap_samples = lap_samples
+        self.lap_length = None if lap_samples is None else float(self.s[lap_samples])
 
     @property
     def length(self) -> float:
         """Total arc length [m]."""
         return float(self.s[-1])
+
+    @property
+    def closed(self) -> bool:
+        """Whether the path is a circuit."""
+        return self.lap_length is not None
+
+    def wrap(self, s: np.ndarray | float) -> np.ndarray | float:
+        """Station(s) ``s`` [m] within the lap, in [0, lap length); ``s`` itself if open."""
+        return s if self.lap_length is None else np.mod(s, self.lap_length)
+
+    def lap_of(self, s: np.ndarray | float) -> np.ndarray | int:
+        """Laps completed at station(s) ``s`` [m] (0 on the first lap; 0 if open)."""
+        if self.lap_length is None:
+            return np.zeros_like(s, dtype=int) if np.ndim(s) else 0
+        laps = np.floor_divide(s, self.lap_length).astype(int)
+        return laps if np.ndim(s) else int(laps)
+
+    def sharpest(self) -> tuple[int, float]:
+        """(sample index, curvature [1/m]) of the sharpest turn, for a drivability check.
+
+        The curvature of a sample, or the turn of the heading between two samples over their
+        spacing where that is sharper: a path that turns back on itself has a heading step of
+        about π there (its formula's curvature may be 0 or NaN). A non-finite curvature counts
+        as infinitely sharp (NaN is never within a limit).
+        """
+        kappa = np.abs(self.curvature)
+        kappa = np.where(np.isfinite(kappa), kappa, np.inf)
+        turn = np.abs(np.diff(self.heading)) / np.diff(self.s)
+        turn = np.where(np.isfinite(turn), turn, np.inf)
+        i, j = int(np.argmax(kappa)), int(np.argmax(turn))
+        if turn[j] > kappa[i]:
+            return j, float(np.copysign(turn[j], self.heading[j + 1] - self.heading[j]))
+        return i, float(self.curvature[i]) if np.isfinite(kappa[i]) else float("inf")
 
     def curvature_at(self, s: np.ndarray | float) -> np.ndarray:
         """Curvature [1/m] at arc length(s) ``s`` (held at the ends)."""
@@ -117,10 +179,10 @@ class ReferencePath:
             px: the point's x [m].
             py: the point's y [m].
             hint: sample index to search around (the previous projection); the whole path is
-                searched when None.
+                searched when None (a circuit's first lap: its station is within that lap).
         """
         if hint is None:
-            lo, hi = 0, len(self.x)
+            lo, hi = 0, len(self.x) if self.lap_samples is None else self.lap_samples + 1
         else:
             # A window of ±10 m around the hint is plenty for one control period.
             w = int(10.0 / self._ds) + 2
@@ -141,6 +203,25 @@ class ReferencePath:
             heading=float(np.interp(s, self.s, self.heading)),
             curvature=float(np.interp(s, self.s, self.curvature)),
         )
+
+    def track_stations(self, pos_x: np.ndarray, pos_y: np.ndarray) -> np.ndarray:
+        """(n,) stations [m] of a track's points, each projection searched near the last.
+
+        So a circuit's stations run on across the seam lap after lap (the first point's is
+        within the first lap). NaN from the first point that is not finite on.
+
+        Args:
+            pos_x: (n,) world x of the points, in driving order [m].
+            pos_y: (n,) world y [m].
+        """
+        out = np.full(len(pos_x), np.nan)
+        hint = None
+        for k, (px, py) in enumerate(zip(pos_x, pos_y, strict=True)):
+            if not (np.isfinite(px) and np.isfinite(py)):
+                break
+            projection = self.project(float(px), float(py), hint)
+            hint, out[k] = projection.index, projection.s
+        return out
 
     def lane_markings(self) -> dict[str, np.ndarray]:
         """Polylines (M, 2) of the road's markings, for drawing.
@@ -169,7 +250,8 @@ class ReferencePath:
 
     def _following_markings(self) -> dict[str, np.ndarray]:
         step = max(round(1.0 / self._ds), 1)  # a vertex about every metre
-        idx = np.unique(np.concatenate([np.arange(0, len(self.x), step), [len(self.x) - 1]]))
+        last = len(self.x) - 1 if self.lap_samples is None else self.lap_samples  # one lap
+        idx = np.unique(np.concatenate([np.arange(0, last, step), [last]]))
         x, y, h = self.x[idx], self.y[idx], self.heading[idx]
         normal = np.column_stack([-np.sin(h), np.cos(h)])
         lines: dict[str, np.ndarray] = {}
@@ -178,6 +260,40 @@ class ReferencePath:
             kind = "edge" if j in (0, LANES_PER_CARRIAGEWAY) else "lane"
             lines[f"right/{kind}_{j}"] = np.column_stack([x, y]) + offset * normal
         return lines
+
+
+def _periodic_gradient(v: np.ndarray) -> np.ndarray:
+    """Central differences of samples whose last is their first, across that seam too."""
+    core = v[:-1]
+    d = 0.5 * (np.roll(core, -1) - np.roll(core, 1))
+    return np.append(d, d[0])
+
+
+def lap_metrics(path: ReferencePath, pos_x: np.ndarray, pos_y: np.ndarray) -> dict[str, Any]:
+    """A run's laps on a circuit, from its CG track.
+
+    Args:
+        path: a circuit (:attr:`ReferencePath.closed`).
+        pos_x: (n,) the CG's world x per control step [m].
+        pos_y: (n,) its y [m].
+
+    Returns:
+        ``laps``: the seams the CG crossed (an int; a start on the seam is not a crossing);
+        ``lap_length`` [m]; ``lap_station``: the CG's last station within its lap [m] (None
+        when no position is finite).
+    """
+    if not path.closed:
+        raise ValueError("lap_metrics: the path is not a circuit")
+    stations = path.track_stations(pos_x, pos_y)
+    stations = stations[np.isfinite(stations)]
+    if stations.size == 0:
+        return {"laps": 0, "lap_length": path.lap_length, "lap_station": None}
+    laps = int(path.lap_of(stations[-1])) - int(path.lap_of(stations[0]))
+    return {
+        "laps": laps,
+        "lap_length": path.lap_length,
+        "lap_station": float(path.wrap(stations[-1])),
+    }
 
 
 def lane_change(

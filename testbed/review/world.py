@@ -83,14 +83,16 @@ def _path_tree(path: ReferencePath) -> Any:
     if tree is None:
         from scipy.spatial import cKDTree
 
-        tree = _TREES[path] = cKDTree(np.column_stack([path.x, path.y]))
+        n = len(path.x) if path.lap_samples is None else path.lap_samples  # a circuit: a lap
+        tree = _TREES[path] = cKDTree(np.column_stack([path.x[:n], path.y[:n]]))
     return tree
 
 
 def project_stations(path: ReferencePath, points: np.ndarray) -> np.ndarray:
     """(n,) arc length of the projections of points (n, 2) on the path [m] (NaN if not finite).
 
-    The nearest sample refined along its tangent, as :meth:`ReferencePath.project` does.
+    The nearest sample refined along its tangent, as :meth:`ReferencePath.project` does. On a
+    circuit the stations are within the first lap (a place is the same on every lap).
     """
     points = np.asarray(points, dtype=float)
     out = np.full(len(points), np.nan)

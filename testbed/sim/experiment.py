@@ -41,6 +41,7 @@ from controllers.registry import (
 from testbed.config import Scenario, load_scenario
 from testbed.errors import BadInput
 from testbed.outputs import RUNS_DIR, atomic_dir, check_default_dir, check_out_dir, unused_path
+from testbed.plant.road import lap_metrics
 from testbed.sim.loop import RunLog, run_closed_loop
 from testbed.sim.metrics import compute_metrics
 from testbed.sim.speed import SpeedSetup
@@ -243,6 +244,8 @@ def run_scenario(
         "plant": scenario.plant.kind,
     }
     metrics.update(compute_metrics(log))
+    if scenario.path.closed and len(log.frame):
+        metrics.update(lap_metrics(scenario.path, log.frame["pos_x"], log.frame["pos_y"]))
     if error is not None:
         metrics["diverged"] = True
         metrics["status"] = "error"

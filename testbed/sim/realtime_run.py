@@ -24,6 +24,7 @@ from typing import Any
 from testbed.config import Scenario
 from testbed.errors import BadInput
 from testbed.network.udp.endpoint import VehicleEndpoint
+from testbed.plant.road import lap_metrics
 from testbed.sim.experiment import RunResult, check_run_target, default_run_dir, write_run_directory
 from testbed.sim.metrics import compute_metrics
 from testbed.sim.realtime import RealtimeConfig, check_realtime_scenario, run_vehicle
@@ -99,6 +100,9 @@ def vehicle_to_directory(
     if controller_name:  # a cloud started here, by reference; an outside cloud has only a name
         metrics["controller_ref"] = controller_name
     metrics.update(compute_metrics(run.runlog))
+    frame = run.runlog.frame
+    if scenario.path.closed and len(frame):
+        metrics.update(lap_metrics(scenario.path, frame["pos_x"], frame["pos_y"]))
     if run.status == "failed":
         metrics["status"] = "failed"
     else:
