@@ -263,7 +263,7 @@ class RoadPreview:
     set) the stations keep growing lap after lap (the arc length driven since the start,
     never reset at the seam), the samples cover at least one whole lap, and a station past
     the samples wraps: it reads the same place one or more laps earlier (the heading turned
-    by the lap's whole turn, 2π for a loop driven anticlockwise).
+    by the lap's whole turn: 2π for a loop driven anticlockwise, 0 for a figure of eight).
 
     Attributes:
         spacing: ds between samples [m].
@@ -321,10 +321,11 @@ class RoadPreview:
         return np.maximum(np.ceil((np.asarray(s, dtype=float) - last) / self.lap_length), 0.0)
 
     def _lap_turn(self) -> float:
-        """The heading's turn over one lap [rad] (a circuit)."""
+        """The heading's turn over one lap [rad]: a whole number of turns on a closed road."""
         assert self.lap_length is not None
         st = self.stations
-        return float(np.interp(self.start + self.lap_length, st, self.heading) - self.heading[0])
+        turn = float(np.interp(self.start + self.lap_length, st, self.heading) - self.heading[0])
+        return 2.0 * np.pi * round(turn / (2.0 * np.pi))
 
     def curvature_at(self, s: np.ndarray | float) -> np.ndarray:
         """Curvature [1/m] at arc length(s) ``s`` [m] (linear between samples)."""

@@ -761,9 +761,14 @@ class Scenario:
 
     @property
     def initial(self) -> InitialCondition:
-        """Initial offset, heading and station."""
+        """Initial offset, heading and station (on a circuit, the station within its lap)."""
         r = self.road
-        return InitialCondition(r.initial_offset, r.initial_heading, r.initial_s)
+        return InitialCondition(r.initial_offset, r.initial_heading, self.start_station)
+
+    @property
+    def start_station(self) -> float:
+        """``road.initial_s`` [m]; on a circuit, taken within the lap (modulo its length)."""
+        return float(self.path.wrap(self.road.initial_s))
 
     # -- builders ------------------------------------------------------------------------------
 
@@ -865,7 +870,7 @@ class Scenario:
         path = self.path
         plan = self.speed_plan
         distance = self.plant.speed * self.duration if plan is None else float(plan.s[-1])
-        start = self.road.initial_s
+        start = self.start_station
         reach = distance + horizon
         if path.lap_length is not None:
             reach = max(reach, path.lap_length)

@@ -46,8 +46,9 @@ __all__ = [
 MIN_WAYPOINTS = 5
 SEGMENT_KINDS = ("straight", "arc", "clothoid")
 CLOSURE_TOLERANCE = 1e-6  # [m] a last waypoint this close to the first closes the path
-# The periodic fit's cross-validation is an n x n eigenproblem: ~1 s at this size.
-MAX_CIRCUIT_WAYPOINTS = 2500
+# The periodic fit's cross-validation is a dense n x n eigenproblem, O(n³): about 1 s at
+# this size on one core.
+MAX_CIRCUIT_WAYPOINTS = 1000
 _DS = 0.05  # [m] sample spacing of the dense path
 
 
@@ -114,26 +115,31 @@ def is_closed(x: np.ndarray, y: np.ndarray) -> bool:
 
 
 def periodic_smoothing_spline(t: np.ndarray, values: np.ndarray, period: float) -> Any:
-    """The periodic cubic smoothing spline of ``values`` at sites ``t``, λ by GCV.
+    """The periodic cubic smoothing spline of ``values`` at sites ``t``, λ by GCV per column.
 
     It minimises Σ (vᵢ − f(tᵢ))² + λ ∫ f''² over periodic cubic splines with knots at the
     sites (Reinsch's form: with R the cyclic tridiagonal matrix of the knot spacings and Qᵀ
     the cyclic second difference, the penalty is fᵀ K f with K = Q R⁻¹ Qᵀ, so the fitted
     values are (I + λK)⁻¹ v); λ minimises Wahba's generalised cross-validation score, which
-    the eigenvectors of K give in closed form for every λ. The spline itself is the periodic
-    cubic interpolant of the fitted values.
+    the eigenvectors of K give in closed form for every λ (one eigendecomposition, O(n³),
+    serves every column). The spline itself is the periodic cubic interpolant of the fitted
+    values.
 
     Args:
         t: (n,) strictly increasing sites, ``t[0] = 0``, ``t[-1] < period``.
-        values: (n,) data at the sites.
+        values: (n,) or (n, m) data at the sites (each column fitted with its own λ).
         period: the period, > ``t[-1]``.
 
     Returns:
-        a :class:`scipy.interpolate.CubicSpline` (periodic, extrapolated periodically).
+        a :class:`scipy.interpolate.CubicSpline` (periodic, extrapolated periodically; its
+        values have the shape of a row of ``values``).
     """
     from scipy.interpolate import CubicSpline
+    from scipy.linalg import solve
     from scipy.optimize import minimize_scalar
 
+    values = np.asarray(values, dtype=float)
+    columns = values.reshape(len(t), -1)
     n = len(t)
     h = np.diff(np.append(t, period))  # h[i] = t[i+1] - t[i], cyclic
     h_prev = np.roll(h, 1)
@@ -146,25 +152,29 @@ def periodic_smoothing_spline(t: np.ndarray, values: np.ndarray, period: float) 
     Qt[rows, (rows + 1) % n] += 1.0 / h
     Qt[rows, rows] -= 1.0 / h + 1.0 / h_prev
     Qt[rows, (rows - 1) % n] += 1.0 / h_prev
-    K = Qt.T @ np.linalg.solve(R, Qt)
+    K = Qt.T @ solve(R, Qt, assume_a="pos")
     eig, vectors = np.linalg.eigh(0.5 * (K + K.T))
     eig = np.clip(eig, 0.0, None)
-    z2 = (vectors.T @ values) ** 2
     scale = float(np.median(eig[eig > 0])) if np.any(eig > 0) else 1.0
+    projected = vectors.T @ columns
+    fitted = np.empty_like(columns)
+    for c in range(columns.shape[1]):
+        z2 = projected[:, c] ** 2
 
-    def gcv(log_lam: float) -> float:
-        shrink = (10.0**log_lam / scale) * eig
-        damp = shrink / (1.0 + shrink)  # the eigenvalues of I − A(λ)
-        return n * float(np.sum(damp**2 * z2)) / float(np.sum(damp)) ** 2
+        def gcv(log_lam: float, z2: np.ndarray = z2) -> float:
+            shrink = (10.0**log_lam / scale) * eig
+            damp = shrink / (1.0 + shrink)  # the eigenvalues of I − A(λ)
+            return n * float(np.sum(damp**2 * z2)) / float(np.sum(damp)) ** 2
 
-    grid = np.linspace(-8.0, 8.0, 33)
-    best = grid[int(np.argmin([gcv(g) for g in grid]))]
-    found = minimize_scalar(gcv, bounds=(best - 0.5, best + 0.5), method="bounded")
-    lam = 10.0**found.x / scale
-    fitted = vectors @ (vectors.T @ values / (1.0 + lam * eig))
+        grid = np.linspace(-8.0, 8.0, 33)
+        best = grid[int(np.argmin([gcv(g) for g in grid]))]
+        found = minimize_scalar(gcv, bounds=(best - 0.5, best + 0.5), method="bounded")
+        lam = 10.0**found.x / scale
+        fitted[:, c] = vectors @ (projected[:, c] / (1.0 + lam * eig))
+    fitted = fitted.reshape(values.shape)
     return CubicSpline(
         np.append(t, period),
-        np.append(fitted, fitted[0]),
+        np.concatenate([fitted, fitted[:1]]),
         bc_type="periodic",
         extrapolate="periodic",
     )
@@ -188,11 +198,9 @@ def _circuit(x: np.ndarray, y: np.ndarray, total: float, ds: float) -> tuple[np.
     step = np.hypot(np.diff(x, append=x[0]), np.diff(y, append=y[0]))
     chord = np.concatenate([[0.0], np.cumsum(step[:-1])])
     period = float(np.sum(step))
-    sx = periodic_smoothing_spline(chord, x, period)
-    sy = periodic_smoothing_spline(chord, y, period)
+    spline = periodic_smoothing_spline(chord, np.column_stack([x, y]), period)
     per_lap = max(round(period / ds), 8)
-    u = np.arange(per_lap) * (period / per_lap)
-    lap_x, lap_y = sx(u), sy(u)
+    lap_x, lap_y = spline(np.arange(per_lap) * (period / per_lap)).T
     lap_length = float(
         np.sum(np.hypot(np.diff(lap_x, append=lap_x[0]), np.diff(lap_y, append=lap_y[0])))
     )

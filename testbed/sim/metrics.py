@@ -32,6 +32,9 @@ With a speed profile (docs/speed.md; the frame then has ``v``, ``v_ref``, ``a_x`
   band of :data:`SPEED_BANDS` (None where no step does);
 * ``min_speed`` [m/s].
 
+On a circuit (docs/extending.md, Circuits) the run adds ``laps``, ``lap_length`` [m] and
+``lap_station`` [m] (:func:`testbed.plant.road.lap_metrics`, from the CG's track).
+
 Values are plain Python numbers (JSON-ready); undefined ones are None, never NaN.
 """
 
