@@ -13,6 +13,7 @@ of a run that drives two laps:
 
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -67,12 +68,15 @@ def _seam_jumps(path: ReferencePath) -> np.ndarray:
 
 
 @pytest.mark.parametrize("base", ["linear-sim", "paper-sim"])  # linear plant, MuJoCo
-def test_an_asymmetric_circuit_with_its_seam_on_a_curve_runs_two_laps_smoothly(tmp_path, base):
+def test_an_asymmetric_circuit_with_its_seam_on_a_curve_runs_two_laps_smoothly(
+    tmp_path, capsys, base
+):
     f = _scenario(tmp_path, base, {"path": str(_egg(tmp_path)), "initial_offset": 0.5},
                   duration=36.0)  # fmt: skip
     out = tmp_path / "run"
     assert main(["run", str(f), "-c", "proposed", "--out", str(out), "--no-rerun"]) == 0
     metrics = json.loads((out / "metrics.json").read_text())
+    assert re.search(r"^laps +2$", capsys.readouterr().out, re.M)
     scenario = load_scenario(f)
     path = scenario.path
     assert path.closed and metrics["lap_length"] == pytest.approx(path.lap_length)

@@ -35,6 +35,8 @@ _SHOWN = (
     ("speed_error_mean", "m/s", "{:.3f}"),
     ("speed_error_max", "m/s", "{:.3f}"),
     ("jerk_rms", "m/s^3", "{:.2f}"),
+    ("laps", "", "{}"),
+    ("lap_length", "m", "{:.1f}"),
     ("n_steps", "", "{}"),
     ("diverged", "", "{}"),
     ("status", "", "{}"),
