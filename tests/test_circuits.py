@@ -81,6 +81,7 @@ def test_an_asymmetric_circuit_with_its_seam_on_a_curve_runs_two_laps_smoothly(
     path = scenario.path
     assert path.closed and metrics["lap_length"] == pytest.approx(path.lap_length)
     assert 70.0 < path.lap_length < 80.0  # the egg's perimeter, about 76.6 m
+    assert path.curvature[0] > 0.08  # the seam is on a curve (radius about 11 m)
     assert metrics["status"] == "ok" and metrics["laps"] == 2, metrics
     # The path at every lap boundary it holds (the run's two, and the spare laps beyond).
     jumps = _seam_jumps(path)
@@ -149,6 +150,7 @@ def test_closed_says_which_csv_is_a_circuit(tmp_path, capsys):
     assert not load_scenario(f).path.closed
     assert main(["run", str(f), "--out", str(tmp_path / "open"), "--no-rerun"]) == 0
     assert "laps" not in json.loads((tmp_path / "open" / "metrics.json").read_text())
+    assert load_scenario(tmp_path / "open" / "scenario.toml").road.closed is False  # kept
     # A loop with a gap, closed on request: the gap is joined.
     frame = pd.read_csv(egg).iloc[:-1]
     frame.to_csv(tmp_path / "gap.csv", index=False)
