@@ -220,3 +220,11 @@ def test_a_start_past_the_first_lap_is_taken_within_the_lap(tmp_path):
     plant = scenario.build_plant()
     where = scenario.path.pose_at(90.0, scenario.road.initial_offset)  # the same place
     assert plant.pose()[:2] == pytest.approx(where[:2], abs=1e-9)
+
+
+@pytest.mark.parametrize("radius", [25.0, 60.0])
+def test_a_circle_as_a_circuit_has_curvature_one_over_r_all_round(radius):
+    th = np.append(np.arange(0.0, 2 * np.pi * radius, 2.0) / radius, 0.0)  # closed, every 2 m
+    path = path_from_waypoints(radius * np.cos(th), radius * np.sin(th), total=500.0)
+    assert path.lap_length == pytest.approx(2 * np.pi * radius, rel=1e-6)
+    np.testing.assert_allclose(path.curvature, 1.0 / radius, rtol=1e-3)  # docs: 0.06 %
