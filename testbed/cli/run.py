@@ -134,7 +134,9 @@ def run(args: argparse.Namespace) -> int:
     if m.get("stop_reason"):
         print(f"stopped: {m['stop_reason']}")
     if m.get("error"):
-        print(f"error: {m['error']}", file=sys.stderr)
+        log = result.out_dir / "error.log"
+        where = f" (more in {log})" if log.is_file() else ""
+        print(f"error: {m['error']}{where}", file=sys.stderr)
     if m.get("recording", "").startswith(("failed", "skipped: testbed")):
         print(f"recording: {m['recording']}", file=sys.stderr)
     print(f"wrote {result.out_dir}")

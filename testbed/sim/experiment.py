@@ -11,13 +11,17 @@ A run directory (docs/architecture.md §7) holds:
   ``plant``), ``status`` (``ok``, ``diverged`` or
   ``error``), ``error`` (the exception, if any), ``recording`` (written / skipped / failed) and
   ``wall_time_s``;
-* ``recording.rrd`` — the Rerun recording, unless ``rerun=False``.
+* ``recording.rrd`` — the Rerun recording, unless ``rerun=False``;
+* ``error.log`` — with ``status = "error"``: the reason, and the traceback of an exception.
 
 The directory is written under a temporary name beside its target and renamed at the end, so a
-run directory is complete or absent. A plant or solver failure during the run is caught and
-recorded (``status = "error"``, ``diverged`` True); bad input (an invalid scenario, an unknown
-controller, a reference that cannot be loaded or built) raises :class:`testbed.errors.BadInput`
-before anything is written.
+run directory is complete or absent. A run that fails part-way keeps what it ran: an exception
+in a control step (the controller's, the plant's; :class:`testbed.sim.failure.RunError`) or a
+plant failure leaves the timeseries of the steps run, the failing one included, and
+``status = "error"`` with ``error`` naming the exception, the step and the user's file and
+line (``diverged`` True). Bad input (an invalid scenario, an unknown controller, a reference
+that cannot be loaded or built) raises :class:`testbed.errors.BadInput` before anything is
+written.
 """
 
 from __future__ import annotations
@@ -42,8 +46,10 @@ from testbed.config import Scenario, load_scenario
 from testbed.errors import BadInput
 from testbed.outputs import RUNS_DIR, atomic_dir, check_default_dir, check_out_dir, unused_path
 from testbed.plant.road import lap_metrics
-from testbed.sim.loop import RunLog, run_closed_loop
+from testbed.sim.failure import RunError, failure_report
+from testbed.sim.loop import run_closed_loop
 from testbed.sim.metrics import compute_metrics
+from testbed.sim.recorder import RunLog, empty_frame
 from testbed.sim.speed import SpeedSetup
 
 __all__ = [
@@ -90,8 +96,8 @@ def accept_run_dir(path: Path) -> bool:
     return (path / "metrics.json").is_file()
 
 
-def _empty_log(scenario: Scenario, controller_name: str, seed: int) -> RunLog:
-    cols = ["step", "time", "beta", "r", "psi_L", "y_L", "d_O", "d_I", "controller_us"]
+def _empty_log(scenario: Scenario, controller_name: str, seed: int, report: str) -> RunLog:
+    """The log of a run that failed before its first step (``report``: its ``error.log``)."""
     meta = {
         "scenario": scenario.name,
         "controller": controller_name,
@@ -100,7 +106,7 @@ def _empty_log(scenario: Scenario, controller_name: str, seed: int) -> RunLog:
         "n_steps": 0,
         "diverged": True,
     }
-    return RunLog(pd.DataFrame({c: [] for c in cols}), meta)
+    return RunLog(empty_frame(), meta, error_report=report)
 
 
 def controller_reference(controller: str) -> tuple[str, str]:
@@ -142,7 +148,7 @@ def simulate(
     try:
         plant = scenario.build_plant()
     except Exception as exc:  # a MuJoCo compile failure must not end a sweep
-        return _empty_log(scenario, label, seed), _describe(exc)
+        return _failed_before_start(scenario, label, seed, exc, "building the plant")
     told_o, told_i = scenario.controller.output_bounds, scenario.controller.input_bounds
     meta: dict[str, Any] = {
         "scenario": scenario.name,
@@ -173,18 +179,29 @@ def simulate(
             speed=speed,
             clock=scenario.network.clock,
         )
-    except Exception as exc:  # plant or solver failure: recorded, never fatal to a sweep
-        return _empty_log(scenario, label, seed), _describe(exc)
+    except RunError as exc:  # a step raised: the steps run so far are kept
+        return exc.runlog, str(exc)
+    except Exception as exc:  # the set-up of the run (a controller's reset …) raised
+        return _failed_before_start(scenario, label, seed, exc, "setting up the run")
     if log.meta.get("plant_failed"):
         # The plant broke down (MuJoCo reset its state): the numbers after it measure nothing.
         return log, f"plant failure: {log.meta['plant_warning']}"
     return log, None
 
 
+def _failed_before_start(
+    scenario: Scenario, label: str, seed: int, exc: BaseException, doing: str
+) -> tuple[RunLog, str]:
+    message = f"{_describe(exc)} ({doing})"
+    report = failure_report(message, exc, f"{label}, seed {seed}: failed before step 0")
+    return _empty_log(scenario, label, seed, report), message
+
+
 def _describe(exc: BaseException) -> str:
     tb = traceback.extract_tb(exc.__traceback__)
-    where = f" at {Path(tb[-1].filename).name}:{tb[-1].lineno}" if tb else ""
-    return f"{type(exc).__name__}: {exc}{where}"
+    where = f" at {tb[-1].filename}:{tb[-1].lineno}" if tb else ""
+    first = str(exc).splitlines()[0] if str(exc) else ""
+    return f"{type(exc).__name__}: {first}{where}"
 
 
 def run_scenario(
@@ -288,6 +305,10 @@ def write_run_directory(
         log.frame.to_csv(tmp / "timeseries.csv", index=False)
         for name, table in (extra or {}).items():
             table.to_csv(tmp / f"{name}.csv", index=False)
+        if metrics.get("status") == "error":
+            report = log.error_report or f"{metrics.get('error') or 'error'}\n"
+            head = f"{scenario.name} / {metrics.get('controller_ref') or ''} / seed "
+            (tmp / "error.log").write_text(f"{head}{metrics.get('seed')}\n{report}")
         metrics["recording"] = _write_recording(scenario, log, tmp, rerun, metrics)
         metrics["wall_time_s"] = time.perf_counter() - t0
         with (tmp / "metrics.json").open("w") as fh:

@@ -22,64 +22,21 @@ travels with the steering command in the same downlink packet.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-import pandas as pd
 
-from controllers.base import TELEMETRY_NAME, Controller
+from controllers.base import Controller
 from testbed.network.channel import Channel, ChannelConfig
 from testbed.network.clock import ClockConfig
 from testbed.plant.base import Plant
-from testbed.plant.lateral_model import STATE_NAMES_4
+from testbed.sim.failure import RunError, check_command, failure_message, failure_report
+from testbed.sim.recorder import Recorder, RunLog
 from testbed.sim.speed import SpeedSetup
 
-__all__ = ["DIVERGENCE_LIMIT", "RunLog", "assemble_frame", "run_closed_loop"]
+__all__ = ["DIVERGENCE_LIMIT", "RunError", "RunLog", "run_closed_loop"]
 
 DIVERGENCE_LIMIT = 5.0  # [m] |y_L| beyond this is a lost vehicle, not a tracking error
-
-
-@dataclass(frozen=True)
-class RunLog:
-    """The record of one closed-loop run.
-
-    Attributes:
-        frame: one row per control step; columns ``step``, ``time`` [s], the true state
-            ``beta, r, psi_L, y_L``, the measurement the controller used ``meas_*`` with its
-            stamp ``meas_stamp`` and delay ``d_O`` [steps], the controller's prediction for
-            the actuation instant ``pred_*``, the true delay ``d_O_true`` [steps] (``d_O`` is
-            what the controller read from the stamp; they differ by the clock offset), the
-            command ``u_cmd`` [rad], the applied command
-            ``u_applied`` [rad] with its stamp ``cmd_stamp`` and delay ``d_I`` [steps], the
-            step ``cmd_applied_step`` at which this step's command first reached the actuator
-            (-1 if never; with ``apply = "arrival"`` the command at the period's first physics
-            step, the packet log has the instants within the period), the road-wheel angle
-            after the actuator ``steer`` [rad], the planned
-            ``curvature`` [1/m], the world pose ``pos_x, pos_y`` [m], ``yaw`` [rad], and
-            ``controller_us``, the wall time of the controller's step [µs]; then one column
-            ``tel_<name>`` per name of the controller's ``telemetry_names`` (NaN where it
-            published none).
-        meta: scenario, controller, seed, diverged, divergence step, plant warning, …
-        uplink: the uplink's packet log (see :meth:`testbed.network.channel.Channel.log`).
-        downlink: the downlink's packet log.
-    """
-
-    frame: pd.DataFrame
-    meta: dict[str, Any] = field(default_factory=dict)
-    uplink: pd.DataFrame | None = None
-    downlink: pd.DataFrame | None = None
-
-    def to_pandas(self) -> pd.DataFrame:
-        """The per-step frame, with ``meta`` in ``attrs``."""
-        df = self.frame.copy()
-        df.attrs.update(self.meta)
-        return df
-
-    @property
-    def diverged(self) -> bool:
-        """Whether the run stopped on divergence or a numerical failure."""
-        return bool(self.meta.get("diverged", False))
 
 
 # A controller that overflows (long delays, absurd gains) is detected below as a non-finite
@@ -157,89 +114,127 @@ def run_closed_loop(
     applied_inputs = np.zeros(n_steps)
     if controller.needs_oracle:
         controller.attach_oracle(applied_inputs)
-
-    true = np.full((n_steps, 4), np.nan)
-    meas = np.full((n_steps, 4), np.nan)
-    pred = np.full((n_steps, 4), np.nan)
-    pose = np.full((n_steps, 3), np.nan)
-    ints = np.full((n_steps, 5), -1, dtype=np.int64)  # meas_stamp, d_O, cmd_stamp, d_I, d_O_true
-    floats = np.full((n_steps, 4), np.nan)  # u_cmd, u_applied, steer, controller_us
+    rec = Recorder(
+        n_steps,
+        dt,
+        curvature,
+        controller.telemetry_names,
+        None if speed is None else (lon.v_ref, lon.a_ref),
+    )
+    if speed is not None:
+        lon.record(rec)
+    # The recorder's columns as locals: one store per value and step.
+    true, meas, pred, pose, tel = rec.true, rec.meas, rec.pred, rec.pose, rec.tel
+    meas_stamp, d_o, d_o_true, cmd_stamp, d_i = (
+        rec.meas_stamp, rec.d_O, rec.d_O_true, rec.cmd_stamp, rec.d_I,
+    )  # fmt: skip
+    u_cmd, u_applied_col, steer, controller_us = (
+        rec.u_cmd, rec.u_applied, rec.steer, rec.controller_us,
+    )  # fmt: skip
+    tel_names = rec.telemetry_names
     wall = time.perf_counter
-    tel_names = tuple(controller.telemetry_names)
-    bad = [t for t in tel_names if not TELEMETRY_NAME.match(str(t))]
-    if bad or len(set(tel_names)) != len(tel_names):
-        raise ValueError(f"telemetry_names: must be distinct identifiers, got {list(tel_names)}")
-    tel = np.full((n_steps, len(tel_names)), np.nan)
     diverged = failed = False
     stop_reason = ""
     last = n_steps
-    for k in range(n_steps):
-        x = plant.state()
-        true[k] = x
-        pose[k] = plant.pose()
-        if speed is None:
-            up.send(k, plant.measure())
-        else:
-            up.send(k, np.concatenate([plant.measure(), plant.measure_longitudinal()]))
-        stamp = up.deliver(k)
-        y = up.payload[stamp, idx] if stamp >= 0 else np.zeros(len(idx))
-        told = stamp
-        if clock is not None and stamp >= 0:
-            # The stamp is in the vehicle's clock: the cloud reads the age off its own.
-            told = min(k, max(0, stamp - clock.steps_ahead(stamp * dt, dt)))
-        t0 = wall()
-        if speed is None:
-            u = controller.step(k, y, told)
-        else:
-            u, accel = lon.step(k, y, up.payload[stamp, 4:6] if stamp >= 0 else None, told)
-        floats[k, 3] = (wall() - t0) * 1e6
-        pred[k, idx] = controller.prediction
-        if tel_names:
-            published = controller.telemetry
-            for j, name in enumerate(tel_names):
-                tel[k, j] = published.get(name, np.nan)
-        extra = floats[k, 3] * 1e-6 if measured else 0.0
-        down.send(k, u if speed is None else (u, accel), extra)
-        if by_arrival:
-            held = down.deliver_period(k)
-            commands = np.where(held >= 0, down.payload[np.maximum(held, 0), 0], 0.0)
-            cmd = int(held[0])
-            u_applied = float(commands[0])
-            applied_inputs[k] = u_applied
-            plant.step_commands(commands)  # type: ignore[attr-defined]
-        else:
-            cmd = down.deliver(k)
-            u_applied = float(down.payload[cmd, 0]) if cmd >= 0 else 0.0
-            applied_inputs[k] = u_applied
+    k = 0
+    try:
+        for k in range(n_steps):
+            x = plant.state()
+            true[k] = x
+            pose[k] = plant.pose()
             if speed is None:
-                plant.step(u_applied)
+                up.send(k, plant.measure())
             else:
-                a_applied = float(down.payload[cmd, 1]) if cmd >= 0 else 0.0
-                lon.actuate(plant, k, u_applied, a_applied, accel)
-        if stamp >= 0:
-            meas[k] = up.payload[stamp, :4]
-        d_true = k - stamp if stamp >= 0 else -1
-        ints[k] = (stamp, k - told if stamp >= 0 else -1, cmd, k - cmd if cmd >= 0 else -1, d_true)
-        floats[k, :3] = (u, u_applied, plant.steering_applied)
-        if not (np.all(np.isfinite(x)) and np.isfinite(u)):
-            diverged, stop_reason, last = True, f"non-finite value at step {k}", k + 1
-            break
-        if abs(x[3]) > divergence_limit:
-            diverged, last = True, k + 1
-            stop_reason = f"|y_L| > {divergence_limit} m at step {k}"
-            break
-        if plant.failed:
-            diverged, stop_reason, last, failed = True, str(plant.warning), k + 1, True
-            break
-        if plant.warning is not None and "non-finite" in plant.warning:
-            diverged, stop_reason, last = True, plant.warning, k + 1
-            break
+                up.send(k, np.concatenate([plant.measure(), plant.measure_longitudinal()]))
+            stamp = up.deliver(k)
+            y = up.payload[stamp, idx] if stamp >= 0 else np.zeros(len(idx))
+            told = stamp
+            if clock is not None and stamp >= 0:
+                # The stamp is in the vehicle's clock: the cloud reads the age off its own.
+                told = min(k, max(0, stamp - clock.steps_ahead(stamp * dt, dt)))
+            if stamp >= 0:
+                meas[k] = up.payload[stamp, :4]
+                meas_stamp[k], d_o[k], d_o_true[k] = stamp, k - told, k - stamp
+            t0 = wall()
+            if speed is None:
+                u = controller.step(k, y, told)
+                if not isinstance(u, float):
+                    u = check_command(u, controller, k)
+            else:
+                u, accel = lon.step(k, y, up.payload[stamp, 4:6] if stamp >= 0 else None, told)
+            us = (wall() - t0) * 1e6
+            controller_us[k] = us
+            u_cmd[k] = u
+            pred[k, idx] = controller.prediction
+            if tel_names:
+                published = controller.telemetry
+                for j, name in enumerate(tel_names):
+                    tel[k, j] = published.get(name, np.nan)
+            extra = us * 1e-6 if measured else 0.0
+            down.send(k, u if speed is None else (u, accel), extra)
+            if by_arrival:
+                held = down.deliver_period(k)
+                commands = np.where(held >= 0, down.payload[np.maximum(held, 0), 0], 0.0)
+                cmd = int(held[0])
+                u_applied = float(commands[0])
+                applied_inputs[k] = u_applied
+                plant.step_commands(commands)  # type: ignore[attr-defined]
+            else:
+                cmd = down.deliver(k)
+                u_applied = float(down.payload[cmd, 0]) if cmd >= 0 else 0.0
+                applied_inputs[k] = u_applied
+                if speed is None:
+                    plant.step(u_applied)
+                else:
+                    a_applied = float(down.payload[cmd, 1]) if cmd >= 0 else 0.0
+                    lon.actuate(plant, k, u_applied, a_applied, accel)
+            if cmd >= 0:
+                cmd_stamp[k], d_i[k] = cmd, k - cmd
+            u_applied_col[k] = u_applied
+            steer[k] = plant.steering_applied
+            if not (np.all(np.isfinite(x)) and np.isfinite(u)):
+                diverged, stop_reason, last = True, f"non-finite value at step {k}", k + 1
+                break
+            if abs(x[3]) > divergence_limit:
+                diverged, last = True, k + 1
+                stop_reason = f"|y_L| > {divergence_limit} m at step {k}"
+                break
+            if plant.failed:
+                diverged, stop_reason, last, failed = True, str(plant.warning), k + 1, True
+                break
+            if plant.warning is not None and "non-finite" in plant.warning:
+                diverged, stop_reason, last = True, plant.warning, k + 1
+                break
+    except Exception as exc:
+        owners = (controller, plant, None if speed is None else speed.controller)
+        message, where = failure_message(exc, k, owners)
+        info = _info(
+            controller, seed, dt, n_steps, k + 1, True, f"error at step {k}", plant, idx, meta
+        )
+        info.update(error=message, error_step=k)
+        context = f"{info['controller']}, seed {seed}: failed at step {k} of {n_steps}"
+        report = failure_report(message, exc, context)
+        log = RunLog(rec.frame(k + 1), info, up.log(), down.log(), report)
+        raise RunError(message, log, k, where) from exc
 
-    telemetry = {name: tel[:, j] for j, name in enumerate(tel_names)}
-    frame = assemble_frame(true, meas, pred, pose, ints, floats, curvature, dt, last, telemetry)
-    if speed is not None:
-        for name, column in lon.columns(last).items():
-            frame[name] = column
+    info = _info(controller, seed, dt, n_steps, last, diverged, stop_reason, plant, idx, meta)
+    info["plant_failed"] = failed
+    return RunLog(rec.frame(last), info, up.log(), down.log())
+
+
+def _info(
+    controller: Controller,
+    seed: int,
+    dt: float,
+    n_steps: int,
+    last: int,
+    diverged: bool,
+    stop_reason: str,
+    plant: Plant,
+    idx: np.ndarray,
+    meta: dict[str, Any] | None,
+) -> dict[str, Any]:
+    """The RunLog's metadata."""
     info = {
         "controller": controller.name,
         "seed": int(seed),
@@ -249,73 +244,8 @@ def run_closed_loop(
         "diverged": diverged,
         "stop_reason": stop_reason,
         "plant_warning": plant.warning or "",
-        "plant_failed": failed,
+        "plant_failed": False,
         "state_indices": [int(i) for i in idx],
     }
     info.update(meta or {})
-    return RunLog(frame, info, up.log(), down.log())
-
-
-def assemble_frame(
-    true: np.ndarray,
-    meas: np.ndarray,
-    pred: np.ndarray,
-    pose: np.ndarray,
-    ints: np.ndarray,
-    floats: np.ndarray,
-    curvature: np.ndarray,
-    dt: float,
-    last: int,
-    telemetry: dict[str, np.ndarray] | None = None,
-) -> pd.DataFrame:
-    """The RunLog frame from the loop's per-step arrays (the first ``last`` rows).
-
-    Args:
-        true: (n, 4) true state [β, r, ψ_L, y_L].
-        meas: (n, 4) the measurement the controller used.
-        pred: (n, 4) the controller's prediction for the actuation instant.
-        pose: (n, 3) world pose x [m], y [m], yaw [rad].
-        ints: (n, 4) meas_stamp, d_O, cmd_stamp, d_I [steps] (-1: none), optionally a fifth
-            column d_O_true (differs from d_O under a clock offset).
-        floats: (n, 4) u_cmd [rad], u_applied [rad], steer [rad], controller_us [µs].
-        curvature: (n,) the planned curvature [1/m].
-        dt: control period [s].
-        last: number of steps run.
-        telemetry: the controller's telemetry, name → (n,) values (NaN where none), as
-            columns ``tel_<name>``.
-    """
-    # The first step at which each command was applied (a delay-line read can return to an
-    # older command later: only its first application counts).
-    cmd_applied_step = np.full(len(true), -1, dtype=np.int64)
-    stamps = ints[:last, 2]
-    applied = np.flatnonzero(stamps >= 0)
-    first_stamps, first_index = np.unique(stamps[applied], return_index=True)
-    cmd_applied_step[first_stamps] = applied[first_index]
-    columns: dict[str, np.ndarray] = {
-        "step": np.arange(last),
-        "time": np.arange(last) * dt,
-    }
-    for j, name in enumerate(STATE_NAMES_4):
-        columns[name] = true[:last, j]
-    for j, name in enumerate(STATE_NAMES_4):
-        columns[f"meas_{name}"] = meas[:last, j]
-    columns["meas_stamp"] = ints[:last, 0]
-    columns["d_O"] = ints[:last, 1]
-    # Without a clock offset (or a fifth column) the controller's d^O is the true one.
-    columns["d_O_true"] = ints[:last, 4] if ints.shape[1] > 4 else ints[:last, 1]
-    for j, name in enumerate(STATE_NAMES_4):
-        columns[f"pred_{name}"] = pred[:last, j]
-    columns["u_cmd"] = floats[:last, 0]
-    columns["u_applied"] = floats[:last, 1]
-    columns["cmd_stamp"] = ints[:last, 2]
-    columns["d_I"] = ints[:last, 3]
-    columns["cmd_applied_step"] = cmd_applied_step[:last]
-    columns["steer"] = floats[:last, 2]
-    columns["curvature"] = curvature[:last]
-    columns["pos_x"] = pose[:last, 0]
-    columns["pos_y"] = pose[:last, 1]
-    columns["yaw"] = pose[:last, 2]
-    columns["controller_us"] = floats[:last, 3]
-    for name, values in (telemetry or {}).items():
-        columns[f"tel_{name}"] = values[:last]
-    return pd.DataFrame(columns)
+    return info

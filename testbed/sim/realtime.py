@@ -37,7 +37,7 @@ from testbed.config import Scenario
 from testbed.network.channel import Channel
 from testbed.network.udp import protocol as P
 from testbed.network.udp.endpoint import REJECT_REASONS, VehicleEndpoint
-from testbed.sim.loop import RunLog, assemble_frame
+from testbed.sim.recorder import Recorder, RunLog
 
 __all__ = ["RealtimeConfig", "RealtimeRun", "check_realtime_scenario", "run_vehicle"]
 
@@ -167,11 +167,7 @@ def run_vehicle(
     period_ns = round(dt / config.speedup * 1e9)
     budget_ns = int(period_ns * config.budget)
 
-    true = np.full((n, 4), np.nan)
-    meas = np.full((n, 4), np.nan)
-    pose = np.full((n, 3), np.nan)
-    ints = np.full((n, 4), -1, dtype=np.int64)
-    floats = np.full((n, 4), np.nan)
+    rec = Recorder(n, dt, curvature)
     late_ns = np.zeros(n, dtype=np.int64)
     sent_ns = np.zeros(n, dtype=np.int64)
     info: dict[str, Any] = {"stop_reason": "", "diverged": False}
@@ -201,8 +197,8 @@ def run_vehicle(
                 info["stop_reason"], status = reason, "failed"
                 break
             x = plant.state()
-            true[k] = x
-            pose[k] = plant.pose()
+            rec.true[k] = x
+            rec.pose[k] = plant.pose()
             up.send(k, plant.measure())
             stamp = up.deliver(k)
             y = up.payload[stamp] if stamp >= 0 else np.zeros(4)
@@ -238,9 +234,11 @@ def run_vehicle(
                 u_applied = float(down.payload[held, 0]) if cmd >= 0 else 0.0
             plant.step(u_applied)
             if stamp >= 0:
-                meas[k] = up.payload[stamp]
-            ints[k] = (stamp, k - stamp if stamp >= 0 else -1, cmd, k - cmd if cmd >= 0 else -1)
-            floats[k, 1:3] = (u_applied, plant.steering_applied)
+                rec.meas[k] = up.payload[stamp]
+                rec.meas_stamp[k], rec.d_O[k], rec.d_O_true[k] = stamp, k - stamp, k - stamp
+            if cmd >= 0:
+                rec.cmd_stamp[k], rec.d_I[k] = cmd, k - cmd
+            rec.u_applied[k], rec.steer[k] = u_applied, plant.steering_applied
             last = k + 1
             if not np.all(np.isfinite(x)):
                 info.update(diverged=True, stop_reason=f"non-finite value at step {k}")
@@ -268,12 +266,11 @@ def run_vehicle(
             status = "failed"
             info["stop_reason"] = info["stop_reason"] or f"loss of link at step {lost_at}"
 
-    pred = np.full((n, 4), np.nan)
     if ledger is not None:
-        floats[:, 0] = ledger.steer
-        floats[:, 3] = ledger.controller_us
-        pred[:] = ledger.prediction
-    frame = assemble_frame(true, meas, pred, pose, ints, floats, curvature, dt, last)
+        rec.set("u_cmd", ledger.steer)
+        rec.set("controller_us", ledger.controller_us)
+        rec.pred[:] = ledger.prediction
+    frame = rec.frame(last)
     told_o, told_i = scenario.controller.output_bounds, scenario.controller.input_bounds
     meta = {
         "scenario": scenario.name,

@@ -26,6 +26,8 @@ from controllers.base import Controller
 from controllers.fade import DEFAULT_FADE, check_fade, fade_factor
 from controllers.longitudinal import SpeedController
 from testbed.plant.speed_profile import SpeedPlan
+from testbed.sim.failure import check_command
+from testbed.sim.recorder import Recorder
 
 __all__ = ["SpeedSetup"]
 
@@ -73,7 +75,11 @@ class _SpeedRun:
             controller.set_speed_plan(self.v_ref)  # type: ignore[attr-defined]
         if setup.controller is not None:
             setup.controller.reset(n_steps, self.v_ref, self.a_ref)
-        self.log = np.full((n_steps, 6), np.nan)  # v, a_x, meas_v, a_cmd, a_applied, fade
+
+    def record(self, rec: Recorder) -> None:
+        """Keep the speed columns in ``rec`` (made with this run's ``v_ref``, ``a_ref``)."""
+        self._lon, self._meas_v = rec.lon, rec.meas_v
+        self._a_cmd, self._a_applied, self._fade = rec.a_cmd, rec.a_applied, rec.steer_fade
 
     def step(
         self, k: int, y: np.ndarray, lon: np.ndarray | None, stamp: int
@@ -81,16 +87,23 @@ class _SpeedRun:
         """(steering [rad], acceleration demand [m/s^2]) of step k from the freshest packet."""
         v_meas = float(lon[0]) if lon is not None else float(self.v_ref[0])
         a_meas = float(lon[1]) if lon is not None else 0.0
-        self.log[k, :2] = self.plant.longitudinal()
-        self.log[k, 2] = v_meas if lon is not None else np.nan
+        self._lon[k] = self.plant.longitudinal()
+        if lon is not None:
+            self._meas_v[k] = v_meas
         if self.scheduled:
             self.lateral.observe_speed(v_meas)  # type: ignore[attr-defined]
         u = self.lateral.step(k, y, stamp)
+        if not isinstance(u, float):
+            u = check_command(u, self.lateral, k)
         fade = 1.0 if self.fades_itself else fade_factor(v_meas, self.setup.fade)
         u *= fade
         speed = self.setup.controller
-        accel = speed.step(k, v_meas, a_meas, stamp) if speed is not None else math.nan
-        self.log[k, 3], self.log[k, 5] = accel, fade
+        accel = math.nan
+        if speed is not None:
+            accel = speed.step(k, v_meas, a_meas, stamp)
+            if not isinstance(accel, float):
+                accel = check_command(accel, speed, k, what="the acceleration demand [m/s^2]")
+        self._a_cmd[k], self._fade[k] = accel, fade
         return u, accel
 
     def actuate(self, plant: Any, k: int, steering: float, accel: float, _demand: float) -> None:
@@ -99,19 +112,5 @@ class _SpeedRun:
             plant.set_speed_target(float(self.v_ref[min(k + 1, len(self.v_ref) - 1)]))
             plant.step(steering)
         else:
-            self.log[k, 4] = accel
+            self._a_applied[k] = accel
             plant.step(steering, accel)
-
-    def columns(self, last: int) -> dict[str, np.ndarray]:
-        """The speed columns of the RunLog frame, for the first ``last`` steps."""
-        lg = self.log[:last]
-        return {
-            "v": lg[:, 0],
-            "a_x": lg[:, 1],
-            "v_ref": self.v_ref[:last],
-            "a_ref": self.a_ref[:last],
-            "meas_v": lg[:, 2],
-            "a_cmd": lg[:, 3],
-            "a_applied": lg[:, 4],
-            "steer_fade": lg[:, 5],
-        }
