@@ -77,7 +77,8 @@ from testbed.review.world import (
     state_pose,
     stations,
 )
-from testbed.sim.loop import RunLog
+from testbed.sim.recorder import RunLog, column_names
+from testbed.sim.recorder import column as declared_column
 
 __all__ = [
     "REQUIRED_COLUMNS",
@@ -91,7 +92,8 @@ __all__ = [
     "write_recording",
 ]
 
-STATE_LABELS = {"beta": "β [rad]", "r": "r [rad/s]", "psi_L": "ψ_L [rad]", "y_L": "y_L [m]"}
+_SYMBOLS = {"beta": "β", "r": "r", "psi_L": "ψ_L", "y_L": "y_L"}
+STATE_LABELS = {s: f"{_SYMBOLS[s]} [{declared_column(s).unit}]" for s in STATE_NAMES_4}
 # Entity leaf → (colour meaning, legend label).
 SERIES_STYLE: dict[str, tuple[str, str]] = {
     "actual": ("actual", "actual"),
@@ -106,22 +108,25 @@ SERIES_STYLE: dict[str, tuple[str, str]] = {
     "steer": ("actual", "road-wheel angle"),
 }
 SERIES_COLORS = {leaf: COLORS[meaning] for leaf, (meaning, _) in SERIES_STYLE.items()}
-REQUIRED_COLUMNS = (
-    "step",
-    "time",
-    *STATE_NAMES_4,
-    *(f"meas_{s}" for s in STATE_NAMES_4),
-    *(f"pred_{s}" for s in STATE_NAMES_4),
-    "d_O",
-    "d_I",
-    "u_cmd",
-    "u_applied",
-    "steer",
-    "cmd_stamp",
-    "cmd_applied_step",
-    "pos_x",
-    "pos_y",
-    "yaw",
+# The recorder's columns the recording reads (a name the recorder does not declare fails here).
+REQUIRED_COLUMNS = column_names(
+    (
+        "step",
+        "time",
+        *STATE_NAMES_4,
+        *(f"meas_{s}" for s in STATE_NAMES_4),
+        *(f"pred_{s}" for s in STATE_NAMES_4),
+        "d_O",
+        "d_I",
+        "u_cmd",
+        "u_applied",
+        "steer",
+        "cmd_stamp",
+        "cmd_applied_step",
+        "pos_x",
+        "pos_y",
+        "yaw",
+    )
 )
 # A fixed namespace so that blueprint ids are the same on every machine and run.
 _ID_NAMESPACE = uuid.UUID("5b0f6a52-43d1-4c1e-9a8e-7d5a2b1c9e30")

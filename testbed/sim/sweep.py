@@ -51,6 +51,7 @@ from controllers.registry import (
 from testbed.config import Scenario, load_scenario
 from testbed.errors import BadInput
 from testbed.outputs import TMP_MARK, check_out_dir, write_text
+from testbed.sim.recorder import read_timeseries
 from testbed.sim.workers import PRELOAD, worker_pool
 
 SUMMARY_KEYS = ("scenario", "controller", "seed", "status", "error", "resumed", "wall_s", "run_dir")
@@ -560,14 +561,6 @@ def _summary_frame(rows: Sequence[dict[str, Any]]) -> pd.DataFrame:
     # Identity columns and the run's identity inside metrics.json are the same; keep one copy.
     rest = [c for c in rest if c not in ("wall_time_s",)]
     return df[[*SUMMARY_KEYS[:5], *metric_cols, *rest, *SUMMARY_KEYS[5:]]]
-
-
-def read_timeseries(run_dir: str | os.PathLike[str], columns: Sequence[str]) -> pd.DataFrame:
-    """The listed columns of a run directory's per-step table (CSV or Parquet)."""
-    run_dir = Path(run_dir)
-    if (run_dir / "timeseries.parquet").is_file():
-        return pd.read_parquet(run_dir / "timeseries.parquet", columns=list(columns))
-    return pd.read_csv(run_dir / "timeseries.csv", usecols=list(columns))
 
 
 def run_sweep(
