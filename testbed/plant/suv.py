@@ -28,6 +28,7 @@ import numpy as np
 
 from testbed.config.params import ASSETS, VehicleParams
 from testbed.plant.road import ReferencePath
+from testbed.plant.suv_shape import CORNERS, corner_positions
 from testbed.plant.suv_visual import visual_geoms
 from testbed.plant.tyre import TyreMode
 
@@ -48,7 +49,6 @@ __all__ = [
 
 SUV_DIR = ASSETS / "suv"
 SCENE_XML = SUV_DIR / "scene.xml"
-CORNERS = ("fl", "fr", "rl", "rr")
 GRAVITY = 9.81  # [m/s^2], MuJoCo's default |g|
 
 
@@ -113,15 +113,7 @@ def layout(vehicle: VehicleParams) -> Layout:
     if body.cg_height <= body.wheel_radius * 4 * m_corner / lat.m:
         raise ValueError(f"body.cg_height: {body.cg_height} m is too low for the wheel radius")
     r, w = body.wheel_radius, body.wheel_width
-    z_w = r - body.cg_height
-    corner_pos = np.array(
-        [
-            [lat.l_f, body.track_front / 2, z_w],
-            [lat.l_f, -body.track_front / 2, z_w],
-            [-lat.l_r, body.track_rear / 2, z_w],
-            [-lat.l_r, -body.track_rear / 2, z_w],
-        ]
-    )
+    corner_pos = corner_positions(vehicle)
     # The chassis CG balances the unsprung masses so that the vehicle CG is at the origin.
     chassis_com = -m_corner * corner_pos.sum(axis=0) / m_chassis
     m_k, m_w = _KNUCKLE_SHARE * m_corner, (1 - _KNUCKLE_SHARE) * m_corner

@@ -508,8 +508,8 @@ def _shapes(
     return tuple(out)
 
 
-# The car's shapes are a function of the parameter set alone: built once per set, as its
-# MuJoCo model is compiled once (car_geometry).
+# The car's shapes are a function of the parameter set alone (testbed.plant.suv_shape, no
+# physics model compiled): built once per set.
 @functools.lru_cache(maxsize=8)
 def _car_shapes(vehicle: VehicleParams) -> tuple[tuple[str, tuple[tuple[str, Any], ...]], ...]:
     """Per body with visual geoms: (body name, its :func:`_shapes`)."""
