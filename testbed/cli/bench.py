@@ -18,6 +18,7 @@ __all__ = ["register", "run"]
 
 # (topic, module): each module exposes rows(quick: bool) -> list[BenchRow].
 TOPICS = (
+    ("loop", "testbed.bench.loop"),
     ("controllers", "testbed.bench.controllers"),
     ("references", "testbed.bench.references"),
     ("plant", "testbed.bench.plant"),
