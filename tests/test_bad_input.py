@@ -77,7 +77,7 @@ CASES = [
     (["run", "linear-sim", "--transport", "udp", "--watchdog", "0"], "--watchdog: must be"),
     (["run", "linear-sim", "--transport", "udp", "--give-up", "0"], "--give-up: must be"),
     # sweep and reproduce
-    (["sweep", "linear-sim", "--grid", "nosuch.key=1,2"], "--grid nosuch.key: no such key"),
+    (["sweep", "linear-sim", "--grid", "nosuch.key=1,2"], "--grid nosuch.key=1: nosuch: unknown"),
     (["sweep", "linear-sim", "--scheduler", "notanaddress"], "argument --scheduler"),
     (["sweep", "linear-sim", "--scheduler", "tcp://host:0"], "port in 1..65535"),
     (["sweep", "linear-sim", "--format", "jpg"], "argument --format: invalid choice"),
@@ -88,7 +88,7 @@ CASES = [
     (["view", "a-file"], "a-file: not a Rerun recording (.rrd)"),
     (["check-controller", "controller.py:Missing"], "has no attribute 'Missing'"),
     (["check-controller", "proposed", "--scenario", "nope"], "no such scenario"),
-    (["check-controller", "proposed", "--option", "noeq"], "--option 'noeq': must be KEY=VALUE"),
+    (["check-controller", "proposed", "--set", "noeq"], "--set noeq: must be KEY=VALUE"),
     (["check-controller", "proposed", "--seed", "-1"], "--seed: must be an integer in [0,"),
     (["check-controller", "proposed", "--duration", "nan"], "--duration: must be a number in"),
     (["bench", "--only", "bogus"], "--only: unknown topic 'bogus'; allowed"),

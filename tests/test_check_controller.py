@@ -100,11 +100,14 @@ def test_check_controller_bad_reference_is_exit_2(tmp_path, capsys):
     assert main(["check-controller", "no_such_module_q:X"]) == 2
     err = capsys.readouterr().err.strip()
     assert "no module named 'no_such_module_q'" in err and len(err.splitlines()) == 1
-    assert main(["check-controller", "smith", "--option", "gain=K_bad"]) == 2
+    assert main(["check-controller", "smith", "--set", "controller.options.gain=K_bad"]) == 2
     err = capsys.readouterr().err.strip()
     assert "gain: got 'K_bad'; allowed: K_lqr, K" in err
-    assert main(["check-controller", "smith", "--option", "horizon=3"]) == 2
-    assert "controller.options.horizon" in capsys.readouterr().err
+    assert err.startswith("testbed check-controller: error: --set controller.options.gain=K_bad:")
+    assert main(["check-controller", "smith", "--set", "controller.options.horizon=3"]) == 2
+    err = capsys.readouterr().err
+    assert "--set controller.options.horizon=3: controller.options.horizon: not an option" in err
+    assert ".toml" not in err  # the option is named, not the shipped scenario file
 
 
 def test_the_example_package_is_listed_checked_and_sweeps_beside_proposed(tmp_path, capsys):

@@ -44,7 +44,7 @@ import numpy as np
 from controllers.base import DelayBounds
 from controllers.stability import Certificate, DelayRanges, Uncertainty, certify
 from testbed.cli import plain_help
-from testbed.cli.options import float_in, int_in
+from testbed.cli.options import add_set, float_in, int_in
 from testbed.config.params import GainSet, LateralParams, load_gains, load_vehicle
 from testbed.config.schema import DELAY_MAX, DURATION_MAX, LAWS, SEEDS_MAX, SPEED_MAX
 from testbed.errors import BadInput
@@ -137,6 +137,7 @@ def stiffness_directions(
 def add_problem_arguments(parser: argparse.ArgumentParser) -> None:
     """Options shared by ``certify`` and ``design``."""
     parser.add_argument("scenario", nargs="?", help="shipped scenario name or TOML path")
+    add_set(parser)
     parser.add_argument("--vehicle", default=None, help="vehicle set (hatchback, cs55 or path)")
     parser.add_argument("--gains", default=None, help="gain set (paper-sim, paper-field or path)")
     parser.add_argument("--speed", type=float_in(0.0, SPEED_MAX), default=None, help="speed [m/s]")
@@ -201,10 +202,15 @@ def problem_from_args(args: argparse.Namespace) -> Problem:
         None,
     )
     name = "explicit"
+    if args.settings and not args.scenario:
+        raise BadInput(
+            f"--set {args.settings[0]}: sets a key of a scenario; give a SCENARIO "
+            "(or the option of the same name: --vehicle, --gains, --speed, ...)"
+        )
     if args.scenario:
         from testbed.config import load_scenario
 
-        sc = load_scenario(args.scenario)
+        sc = load_scenario(args.scenario, args.settings)
         name = sc.name
         lateral, speed, n_states, dt, gains = (
             sc.controller.model.lateral,

@@ -1,9 +1,10 @@
-"""``testbed check-controller REF``: the controller contract, exercised on the linear plant.
+r"""``testbed check-controller REF``: the controller contract, exercised on the linear plant.
 
 Examples::
 
     testbed check-controller ./my_controller.py:MyController
-    testbed check-controller my_pkg.module:MyController --scenario paper-sim --option gain=0.5
+    testbed check-controller my_pkg.module:MyController --scenario paper-sim \
+        --set controller.options.gain=0.5
     testbed check-controller proposed
 
 The checks (testbed.contracts): the controller builds, resets, its steps before any packet are
@@ -16,12 +17,11 @@ reference that cannot be loaded or built.
 from __future__ import annotations
 
 import argparse
-import tomllib
-from typing import Any
 
+from testbed.cli import options
 from testbed.errors import BadInput
 
-__all__ = ["parse_options", "register", "run"]
+__all__ = ["register", "run"]
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -43,16 +43,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--scenario",
         default="linear-sim",
         help="scenario whose model, gains, delays and options the controller gets "
-        "(default: linear-sim; always on its linear plant)",
+        "(default: linear-sim; always on its linear plant); --set controller.options.KEY=VALUE "
+        "gives the controller a constructor option",
     )
-    p.add_argument(
-        "--option",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help='a constructor option (VALUE read as TOML: 0.5, true, "text", [1, 2]; '
-        "else as a string); repeatable; replaces the scenario's [controller.options]",
-    )
+    options.add_set(p)  # controller.options.KEY=VALUE: a constructor option
     p.add_argument("--seed", type=int, default=0, help="seed of the closed-loop runs, >= 0")
     p.add_argument(
         "--duration",
@@ -62,23 +56,6 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="simulated time of each run [s] (default: the scenario's, at most 10 s)",
     )
     p.set_defaults(func=run)
-
-
-def parse_options(items: list[str]) -> dict[str, Any] | None:
-    """``KEY=VALUE`` items → options (values read as TOML, else strings); None for none."""
-    if not items:
-        return None
-    out: dict[str, Any] = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        key = key.strip()
-        if not sep or not key.isidentifier():
-            raise BadInput(f"--option {item!r}: must be KEY=VALUE with KEY a Python name")
-        try:
-            out[key] = tomllib.loads(f"v = {value}")["v"]
-        except tomllib.TOMLDecodeError:
-            out[key] = value
-    return out
 
 
 def run(args: argparse.Namespace) -> int:
@@ -92,10 +69,11 @@ def run(args: argparse.Namespace) -> int:
         raise BadInput(
             f"--duration: must be a number in (0, {DURATION_MAX:g}] s, got {args.duration}"
         )
+    from testbed.config import load_scenario
+
     report = check_controller(
         args.controller,
-        args.scenario,
-        options=parse_options(args.option),
+        load_scenario(args.scenario, args.settings),
         seed=args.seed,
         duration=args.duration,
     )

@@ -1,5 +1,7 @@
 """The options several commands share, defined once: the same name, meaning and bounds everywhere.
 
+``--set KEY=VALUE`` sets a scenario key in every command that reads a scenario (``run``,
+``sweep``, ``certify``, ``design``, ``check-controller``).
 ``--out``, ``--workers``, ``--scheduler``, ``--duration``, ``--seed``, ``--seeds``,
 ``--no-progress`` and the recording options (``--rerun``, ``--no-rerun``) behave the same in
 ``run``, ``sweep`` and ``reproduce``; ``--controller``, ``--plant`` and the real-time options
@@ -35,6 +37,7 @@ __all__ = [
     "add_scheduler",
     "add_seed",
     "add_seeds",
+    "add_set",
     "add_workers",
     "controller_list",
     "float_in",
@@ -99,6 +102,25 @@ def controller_list(text: str) -> list[str]:
             "reference (package.module:Class, path/to/file.py:Class, a registered name)"
         )
     return list(dict.fromkeys(names))
+
+
+def add_set(parser: argparse.ArgumentParser) -> None:
+    """``--set KEY=VALUE`` (repeatable): a scenario key set from the command line.
+
+    Kept as text here; :func:`testbed.config.load_scenario` reads it, so a bad key or value is
+    bad input naming ``--set`` and the key.
+    """
+    parser.add_argument(
+        "--set",
+        dest="settings",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="set a key of the scenario file (repeatable), e.g. plant.speed=7 or "
+        "controller.output_bounds=[4,8]; VALUE is a TOML literal, a bare word a string; any key "
+        "of the schema, also one the file leaves at its default; the run's scenario.toml "
+        "records it",
+    )
 
 
 def add_controller(parser: argparse.ArgumentParser) -> None:

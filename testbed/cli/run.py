@@ -8,6 +8,7 @@ Examples::
     testbed run paper-sim --controller proposed --video proposed.mp4
     testbed run paper-sim --controller proposed --viewer
     testbed run paper-sim --controller ./my_controller.py:MyController
+    testbed run paper-sim --set plant.speed=7 --set controller.output_bounds=[4,8]
 """
 
 from __future__ import annotations
@@ -74,6 +75,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     options.add_duration(p)
     options.add_plant(p)
+    options.add_set(p)
     p.add_argument(
         "--transport",
         choices=("sim", "udp"),
@@ -116,7 +118,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.out is not None:
         check_run_target(args.out)
-    scenario = load_scenario(args.scenario)
+    scenario = load_scenario(args.scenario, args.settings)
     if args.duration is not None or args.plant is not None:
         scenario = scenario.with_overrides(duration=args.duration, plant_kind=args.plant)
     controller = args.controller or scenario.controllers[0]

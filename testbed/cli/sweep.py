@@ -39,6 +39,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     options.add_recording(p, default="all")
     options.add_duration(p)
     options.add_no_progress(p)
+    options.add_set(p)
     p.add_argument(
         "--format",
         choices=("png", "pdf", "svg"),
@@ -51,7 +52,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=[],
         metavar="KEY=V1,V2,...",
         help="sweep a key of the scenario file over values (repeatable: every combination; one "
-        "scenario only), e.g. network.uplink.delay.high=5,7,9; adds grid.csv, grid.md, grid.png",
+        "scenario only), e.g. network.uplink.delay.high=5,7,9; any key --set takes, not the same "
+        "key as a --set; adds grid.csv, grid.md, grid.png",
     )
     p.set_defaults(func=run)
 
@@ -71,10 +73,10 @@ def run(args: argparse.Namespace) -> int:
 
         if len(args.scenarios) != 1:
             raise BadInput(f"--grid: sweeps one scenario, got {len(args.scenarios)}")
-        points = expand_grid(args.scenarios[0], args.grid)
+        points = expand_grid(args.scenarios[0], args.grid, args.settings)
         scenarios = [p.scenario for p in points]
     else:
-        scenarios = [load_scenario(s) for s in args.scenarios]
+        scenarios = [load_scenario(s, args.settings) for s in args.scenarios]
     if args.duration is not None:
         scenarios = [s.with_overrides(duration=args.duration) for s in scenarios]
     label = points[0].scenario.name.rsplit(".g", 1)[0] + "-grid" if points else None

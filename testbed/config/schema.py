@@ -517,6 +517,9 @@ class Scenario:
         divergence_limit: |y_L| [m] beyond which a run stops, flagged diverged.
         speed: the ``[speed]`` table.
         source: the file the scenario was read from ("" when built in code); for messages.
+        settings: the keys set from the command line, ``(key, "--set KEY=VALUE")`` each, so
+            that an error found later (a controller option its class does not take) names the
+            option, not the file.
     """
 
     name: str
@@ -535,16 +538,20 @@ class Scenario:
     divergence_limit: float = 5.0
     speed: SpeedConfig = field(default_factory=SpeedConfig, metadata=toml_field(dump=_speed_table))
     source: str = field(default="", compare=False, metadata=toml_field(skip=True))
+    settings: tuple[tuple[str, str], ...] = field(
+        default=(), compare=False, metadata=toml_field(skip=True)
+    )
 
     def __post_init__(self) -> None:
         if (
             not isinstance(self.name, str)
             or not _NAME_RE.match(self.name)
             or len(self.name) > NAME_MAX
+            or self.name in (".", "..")
         ):
             raise BadInput(
-                f"name: must be at most {NAME_MAX} letters, digits, '_', '.', '-' (it names run "
-                f"directories), got {self.name!r}"
+                f"name: must be at most {NAME_MAX} letters, digits, '_', '.', '-' and a plain "
+                f"file name, not '.' or '..' (it names run directories), got {self.name!r}"
             )
         if not isinstance(self.description, str):
             raise BadInput("description: must be a string")
@@ -918,7 +925,6 @@ class Scenario:
             BadInput: an unknown name, a reference that cannot be loaded, an option its class
                 does not take, or a constructor that raises (its message shown).
         """
-        where = self.source or self.name
         try:
             ref = parse_reference(name)
             if ref.is_builtin and self.controller.schedule is not None:
@@ -930,7 +936,25 @@ class Scenario:
                 options = {k: v for k, v in options.items() if k in names}
             return build_controller(ref, self.controller_setup(), options, ref.label)
         except ControllerReferenceError as exc:
-            raise BadInput(f"{where}: {exc}") from None
+            raise BadInput(f"{self._origin_of(str(exc))}: {exc}") from None
+
+    def _origin_of(self, message: str) -> str:
+        """What an error building a controller names: a ``--set`` that caused it, or the file.
+
+        The setting whose key the message starts with (``controller.options.gain: ...``); for a
+        constructor that raised, the settings of what constructors are given (the options, the
+        built-ins' ``law``, ``formulation``, ``mpc``); else the scenario's file.
+        """
+        head = message.split(":", 1)[0].strip()
+        named = [src for key, src in self.settings if head == key or head.startswith(key + ".")]
+        if not named and "(setup, **options) raised" in message:
+            given = ("controller.options", "controller.law", "controller.formulation")
+            named = [
+                src
+                for key, src in self.settings
+                if key.startswith(("controller.mpc", *given)) or key in ("controller", *given)
+            ]
+        return ", ".join(named) if named else (self.source or self.name)
 
     def _builtin_options(self) -> dict[str, Any]:
         """The ``[controller]`` keys the built-in controllers take as constructor options."""

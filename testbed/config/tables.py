@@ -30,6 +30,7 @@ from testbed.errors import BadInput
 
 __all__ = [
     "FieldContext",
+    "field_spec",
     "from_table",
     "is_number",
     "table_keys",
@@ -52,6 +53,14 @@ class _FieldSpec:
     dump: Dump | None
     flatten: Mapping[str, str] | None  # nested field -> key, for a table flattened into this one
     required: bool
+
+    @property
+    def table_class(self) -> type | None:
+        """The dataclass of a field read as a plain table of its fields (None for others)."""
+        if self.parse is not None:
+            return None
+        kinds = [a for a in typing.get_args(self.kind) if a is not type(None)] or [self.kind]
+        return kinds[0] if dataclasses.is_dataclass(kinds[0]) else None
 
 
 def toml_field(
@@ -147,12 +156,22 @@ def _flat_keys(spec: _FieldSpec) -> dict[str, _FieldSpec]:
     return out
 
 
+def _table_specs(cls: type) -> dict[str, _FieldSpec]:
+    """TOML key -> field spec of every key a table of ``cls`` allows (flattened ones included)."""
+    out: dict[str, _FieldSpec] = {}
+    for spec in _specs(cls):
+        out.update(_flat_keys(spec) if spec.flatten is not None else {spec.key: spec})
+    return out
+
+
 def table_keys(cls: type) -> tuple[str, ...]:
     """The keys a table of ``cls`` allows, sorted."""
-    keys: set[str] = set()
-    for spec in _specs(cls):
-        keys.update(_flat_keys(spec) if spec.flatten is not None else {spec.key})
-    return tuple(sorted(keys))
+    return tuple(sorted(_table_specs(cls)))
+
+
+def field_spec(cls: type, key: str) -> _FieldSpec | None:
+    """How the key ``key`` of a table of ``cls`` is read (None: the table has no such key)."""
+    return _table_specs(cls).get(key)
 
 
 def _join(where: str, key: str) -> str:
@@ -215,6 +234,10 @@ def _read_fields(
 def _construct(cls: type, kwargs: dict[str, Any], where: str) -> Any:
     try:
         return cls(**kwargs)
+    except BadInput as exc:
+        if exc.source is not None:  # it names its file and its whole key already
+            raise
+        raise BadInput(_join(where, str(exc))) from None
     except ValueError as exc:
         raise BadInput(_join(where, str(exc))) from None
 

@@ -2,29 +2,38 @@
 
 ``testbed sweep SCENARIO --grid KEY=V1,V2,... [--grid ...]`` runs every combination of the
 values (the Cartesian product of the grids). A key is a dotted path into the scenario file
-(``network.uplink.delay.high``, ``network.downlink.loss``, ``plant.speed``, ``duration``); a
-value is read as TOML (``0.1``, ``7``, ``"arrival"``, ``true``) and, failing that, as a bare
-string. Each combination is the scenario *file* with those keys set, validated like any scenario
-file, so keys the file leaves to their defaults (the told bounds, for one) follow the swept
-value as they would if the user had edited the file. Each point is named
+(``network.uplink.delay.high``, ``network.downlink.loss``, ``plant.speed``, ``duration``), the
+key syntax of ``--set`` (:mod:`testbed.config.overrides`): any key of the schema, also one the
+file leaves at its default (``network.uplink.duplicate``, ``controller.u_max``). A value is read
+as TOML (``0.1``, ``7``, ``"arrival"``, ``true``) and, failing that, as a bare string. Each
+combination is the scenario *file* with those keys set (after the ``--set`` ones), validated
+like any scenario file, so keys the file leaves to their defaults (the told bounds, for one)
+follow the swept value as they would if the user had edited the file. Each point is named
 ``<scenario>.g<index>`` (its values are columns of the summary).
 """
 
 from __future__ import annotations
 
-import copy
 import itertools
 import math
-import tomllib
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from testbed.config import Scenario
-from testbed.config.io import resolve_scenario_path, scenario_from_dict
+from testbed.config.io import read_scenario_document, scenario_from_file
+from testbed.config.overrides import (
+    Assignment,
+    assignment,
+    check_disjoint,
+    parse_assignments,
+)
 from testbed.errors import BadInput
 
-__all__ = ["GridPoint", "expand_grid", "parse_grid"]
+__all__ = ["GRID_MAX", "GridPoint", "expand_grid", "parse_grid"]
+
+GRID_MAX = 10_000  # combinations of one grid sweep
 
 
 @dataclass(frozen=True)
@@ -40,31 +49,30 @@ class GridPoint:
     values: dict[str, Any]
 
 
-def _value(text: str) -> Any:
-    try:
-        return tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
-        return text
-
-
 def parse_grid(specs: list[str]) -> list[tuple[str, list[Any]]]:
     """``["KEY=V1,V2", ...]`` → [(key, [values])], checked for shape (not for keys).
 
     Raises:
         BadInput: a spec without ``=``, an empty key or value list, a key given twice.
     """
-    out: list[tuple[str, list[Any]]] = []
+    return [(key, [a.value for a in items]) for key, items in _grid_assignments(specs)]
+
+
+def _grid_assignments(specs: list[str]) -> list[tuple[str, list[Assignment]]]:
+    """``["KEY=V1,V2", ...]`` → [(key, [one assignment per value])]."""
+    out: list[tuple[str, list[Assignment]]] = []
     for spec in specs:
         key, sep, values = spec.partition("=")
         key = key.strip()
         if not sep or not key:
             raise BadInput(f"--grid {spec!r}: must be KEY=V1,V2,... (e.g. plant.speed=5,10)")
+        parse_assignments([f"{key}=0"], "--grid")  # the key's shape
         items = [v.strip() for v in _split(values)]
         if not items or any(not v for v in items):
             raise BadInput(f"--grid {key}: needs a comma-separated list of values, got {values!r}")
         if any(key == k for k, _ in out):
             raise BadInput(f"--grid {key}: given twice; give each key once")
-        out.append((key, [_value(v) for v in items]))
+        out.append((key, [assignment(key, v, "--grid") for v in items]))
     return out
 
 
@@ -89,69 +97,31 @@ def _split(text: str) -> list[str]:
     return parts
 
 
-def _set(doc: dict[str, Any], key: str, value: Any, resolved: dict[str, Any]) -> None:
-    parts = key.split(".")
-    node, known = doc, resolved
-    for i, part in enumerate(parts):
-        last = i == len(parts) - 1
-        in_doc = isinstance(node, dict) and part in node
-        in_resolved = isinstance(known, dict) and part in known
-        if not isinstance(node, dict):
-            raise BadInput(f"--grid {key}: {'.'.join(parts[:i])} is not a table")
-        if last:
-            if not (in_doc or in_resolved):
-                raise BadInput(_missing(key, parts[:i], node, known))
-            node[part] = value
-            return
-        if not in_doc:
-            if not in_resolved:
-                raise BadInput(_missing(key, parts[:i], node, known))
-            child = known[part]
-            node[part] = copy.deepcopy(child) if isinstance(child, dict) else {}
-        node = node[part]
-        known = known.get(part, {}) if isinstance(known, dict) else {}
-
-
-def _missing(key: str, prefix: list[str], node: Any, known: Any) -> str:
-    where = ".".join(prefix) or "the scenario"
-    keys = sorted(
-        set(node if isinstance(node, dict) else {}) | set(known if isinstance(known, dict) else {})
-    )
-    return f"--grid {key}: no such key in {where}; keys there: {', '.join(keys)}"
-
-
-def expand_grid(scenario: str | Path, specs: list[str]) -> list[GridPoint]:
+def expand_grid(
+    scenario: str | Path, specs: list[str], settings: Sequence[str] = ()
+) -> list[GridPoint]:
     """Every combination of the grids applied to the scenario file, validated.
 
     Args:
         scenario: a shipped scenario name or a TOML path.
         specs: the ``--grid`` arguments.
+        settings: the ``--set`` arguments, applied before the grid's keys.
 
     Raises:
-        BadInput: a malformed spec, a key the scenario does not have, or a value the scenario
-            refuses (the message names the key).
+        BadInput: a malformed spec, a key the schema does not have, a key in both ``--set`` and
+            ``--grid``, or a value the scenario refuses (naming the option, the key and the
+            value).
     """
-    path = resolve_scenario_path(scenario)
-    with path.open("rb") as fh:
-        doc = tomllib.load(fh)
-    base = scenario_from_dict(doc, str(path), base=path.resolve().parent)
-    grids = parse_grid(specs)
-    if math.prod(len(v) for _, v in grids) > 10_000:
-        raise BadInput("--grid: more than 10000 combinations; sweep fewer values")
-    resolved = base.to_dict()
+    sets = parse_assignments(settings, "--set")
+    grids = _grid_assignments(specs)
+    check_disjoint(sets, [items[0] for _, items in grids])
+    if math.prod(len(v) for _, v in grids) > GRID_MAX:
+        raise BadInput(f"--grid: more than {GRID_MAX} combinations; sweep fewer values")
+    path, doc = read_scenario_document(scenario)
+    base = scenario_from_file(path, doc, sets)
     points = []
-    for index, combo in enumerate(itertools.product(*(v for _, v in grids))):
-        d = copy.deepcopy(doc)
-        values = {}
-        for (key, _), value in zip(grids, combo, strict=True):
-            _set(d, key, value, resolved)
-            values[key] = value
-        d["name"] = f"{base.name}.g{index}"
-        try:
-            s = scenario_from_dict(d, str(path), base=path.resolve().parent)
-        except ValueError as exc:
-            shown = ", ".join(f"{k}={v!r}" for k, v in values.items())
-            msg = str(exc).removeprefix(f"{path}: ")
-            raise BadInput(f"--grid {shown}: {path}: {msg}") from None
-        points.append(GridPoint(s, values))
+    for index, combo in enumerate(itertools.product(*(items for _, items in grids))):
+        name = Assignment("name", f"{base.name}.g{index}", f"name={base.name}.g{index}", "--grid")
+        s = scenario_from_file(path, doc, [*sets, *combo, name])
+        points.append(GridPoint(s, {a.key: a.value for a in combo}))
     return points
