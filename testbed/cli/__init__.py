@@ -30,6 +30,7 @@ COMMANDS: tuple[tuple[str, str, str], ...] = (
     ("sweep", "testbed.cli.sweep", "many runs in parallel (local processes or Dask)"),
     ("reproduce", "testbed.cli.reproduce", "re-run the paper's experiments"),
     ("list", "testbed.cli.listing", "list shipped scenarios, controllers, parameter sets"),
+    ("scenario", "testbed.cli.scenario", "show or copy a shipped scenario's file"),
     ("view", "testbed.cli.view", "open a run or a sweep in the Rerun viewer"),
     ("check-controller", "testbed.cli.check_controller", "check a controller's contract"),
     ("bench", "testbed.cli.bench", "performance figures as a table"),

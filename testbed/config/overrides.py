@@ -229,11 +229,12 @@ def apply_assignments(
     def with_first(n: int) -> dict[str, Any]:
         out = copy.deepcopy(doc)
         for a in assignments[:n]:
-            _assign(out, a, resolved)
+            _assign(out, a, resolved)  # a key through a value that is no table: its own error
         return out
 
+    full = with_first(len(assignments))
     try:
-        return read(with_first(len(assignments)))
+        return read(full)
     except BadInput as exc:
         error = exc
     read(doc)  # the file alone is bad: its own error, naming the file

@@ -22,7 +22,6 @@ A schedule file (``assets/schedules/*.toml``, or any TOML path) is written by
 from __future__ import annotations
 
 import itertools
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -30,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from controllers.base import DelayBounds
-from testbed.config.params import ASSETS, GainSet
+from testbed.config.params import ASSETS, GainSet, read_toml
 from testbed.errors import BadInput
 
 __all__ = ["SCHEDULES_DIR", "GainSchedule", "load_schedule", "schedule_from_dict"]
@@ -197,11 +196,9 @@ def load_schedule(name_or_path: str | Path) -> GainSchedule:
                 f"{name_or_path}: no such file or shipped schedule; shipped schedules are "
                 f"{', '.join(known) or '(none)'}"
             )
-    if not path.exists():
-        raise BadInput(f"{path}: file not found")
-    try:
-        with path.open("rb") as fh:
-            data = tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        raise BadInput(f"{path}: not valid TOML: {exc}") from None
-    return schedule_from_dict(data, str(path))
+    if path.is_dir():
+        raise BadInput(
+            f"{path}: is a directory; allowed: a schedule TOML file (the format of "
+            "assets/schedules/*.toml) or a shipped schedule's name"
+        )
+    return schedule_from_dict(read_toml(path), str(path))
