@@ -250,3 +250,13 @@ def test_scenario_copy_rewrites_a_users_relative_references(tmp_path, capsys):
     assert doc["plant"]["vehicle"] == str((src / "car.toml").resolve())
     assert "# a straight line" in dest.read_text()
     assert load_scenario(dest) == load_scenario(src / "sc.toml")
+
+
+def test_a_run_directory_never_leaves_the_sweep_directory(tmp_path):
+    from testbed.errors import BadInput
+    from testbed.sim.sweep import run_dir_for
+
+    assert run_dir_for(tmp_path, "a.g1", "lqr", 3) == tmp_path / "a.g1" / "lqr" / "seed-3"
+    for scenario, label in [("..", "lqr"), (".", "lqr"), ("a", ".."), ("a", "x/../../y")]:
+        with pytest.raises(BadInput, match="must be a plain file name"):
+            run_dir_for(tmp_path, scenario, label, 0)

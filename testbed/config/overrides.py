@@ -35,6 +35,7 @@ __all__ = [
     "assignment",
     "check_disjoint",
     "parse_assignments",
+    "split_top_level",
     "toml_value",
 ]
 
@@ -70,11 +71,43 @@ class Assignment:
 
 
 def toml_value(text: str) -> Any:
-    """``text`` read as a TOML literal; text that is none is the string itself."""
+    """``text`` read as a TOML literal; text that is none is the string itself.
+
+    A list that is no TOML literal is read item by item, so that bare words in it are strings
+    too (``[lqr, mpc]`` is ``["lqr", "mpc"]``).
+    """
     try:
         return tomllib.loads(f"v = {text}")["v"]
     except tomllib.TOMLDecodeError:
-        return text.strip()
+        pass
+    text = text.strip()
+    if text.startswith("[") and text.endswith("]"):
+        inner = text[1:-1].strip()
+        items = [item.strip() for item in split_top_level(inner)] if inner else []
+        if all(items):
+            return [toml_value(item) for item in items]
+    return text
+
+
+def split_top_level(text: str) -> list[str]:
+    """Split ``text`` on the commas outside brackets and quotes (a value may be a list)."""
+    parts, depth, quote, cur = [], 0, "", []
+    for ch in text:
+        if quote:
+            quote = "" if ch == quote else quote
+        elif ch in "\"'":
+            quote = ch
+        elif ch in "[{":
+            depth += 1
+        elif ch in "]}":
+            depth -= 1
+        elif ch == "," and depth == 0:
+            parts.append("".join(cur))
+            cur = []
+            continue
+        cur.append(ch)
+    parts.append("".join(cur))
+    return parts
 
 
 def _from_cwd(value: Any, cwd: Path) -> Any:

@@ -28,6 +28,7 @@ from testbed.config.overrides import (
     assignment,
     check_disjoint,
     parse_assignments,
+    split_top_level,
 )
 from testbed.errors import BadInput
 
@@ -67,34 +68,13 @@ def _grid_assignments(specs: list[str]) -> list[tuple[str, list[Assignment]]]:
         if not sep or not key:
             raise BadInput(f"--grid {spec!r}: must be KEY=V1,V2,... (e.g. plant.speed=5,10)")
         parse_assignments([f"{key}=0"], "--grid")  # the key's shape
-        items = [v.strip() for v in _split(values)]
+        items = [v.strip() for v in split_top_level(values)]
         if not items or any(not v for v in items):
             raise BadInput(f"--grid {key}: needs a comma-separated list of values, got {values!r}")
         if any(key == k for k, _ in out):
             raise BadInput(f"--grid {key}: given twice; give each key once")
         out.append((key, [assignment(key, v, "--grid") for v in items]))
     return out
-
-
-def _split(text: str) -> list[str]:
-    """Split on commas outside brackets and quotes (a value may be a TOML list or table)."""
-    parts, depth, quote, cur = [], 0, "", []
-    for ch in text:
-        if quote:
-            quote = "" if ch == quote else quote
-        elif ch in "\"'":
-            quote = ch
-        elif ch in "[{":
-            depth += 1
-        elif ch in "]}":
-            depth -= 1
-        elif ch == "," and depth == 0:
-            parts.append("".join(cur))
-            cur = []
-            continue
-        cur.append(ch)
-    parts.append("".join(cur))
-    return parts
 
 
 def expand_grid(

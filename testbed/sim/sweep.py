@@ -140,7 +140,18 @@ def remove_leftovers(out: Path) -> list[Path]:
 
 
 def run_dir_for(out_dir: str | os.PathLike[str], scenario: str, controller: str, seed: int) -> Path:
-    """The run directory of one run inside a sweep directory."""
+    """The run directory of one run inside a sweep directory.
+
+    Raises:
+        BadInput: a scenario name or controller label that is not a plain file name (``..``,
+            ``a/b``): its run would be written outside the sweep directory, or over another's.
+    """
+    for what, part in (("scenario name", scenario), ("controller label", controller)):
+        if part in ("", ".", "..") or "/" in part or "\\" in part:
+            raise BadInput(
+                f"{what} {part!r}: must be a plain file name (it names the run's directory "
+                f"inside {out_dir}); allowed: letters, digits, '_', '.', '-', not '.' or '..'"
+            )
     return Path(out_dir) / scenario / controller / f"seed-{seed}"
 
 
