@@ -260,3 +260,30 @@ def test_a_run_directory_never_leaves_the_sweep_directory(tmp_path):
     for scenario, label in [("..", "lqr"), (".", "lqr"), ("a", ".."), ("a", "x/../../y")]:
         with pytest.raises(BadInput, match="must be a plain file name"):
             run_dir_for(tmp_path, scenario, label, 0)
+
+
+@pytest.mark.parametrize(
+    ("argv", "expect"),
+    [
+        (
+            ["run", "linear-sim", "--set", "duration=3", "--duration", "2"],
+            "--set duration=3: --duration sets the same key; give one of them",
+        ),
+        (["run", "linear-sim", "--set", "plant.kind=linear", "--plant", "mujoco"], "--plant"),
+        (["sweep", "linear-sim", "--set", "seeds=2", "--seeds", "3"], "--set seeds=2: --seeds"),
+        (
+            ["sweep", "linear-sim", "--set", "controllers=[lqr]", "--controllers", "mpc"],
+            "--set controllers=[lqr]: --controllers sets the same key",
+        ),
+    ],
+)
+def test_a_set_and_an_option_of_the_same_key_is_exit_2(tmp_path, capsys, argv, expect):
+    out = tmp_path / "o"
+    assert main([*argv, "--out", str(out)]) == 2
+    assert expect in _err(capsys)
+    assert not out.exists()
+
+
+def test_name_and_description_are_text_not_paths():
+    s = load_scenario("linear-sim", ["description=see notes.csv", "name=try.toml"])
+    assert s.name == "try.toml" and s.description == "see notes.csv"

@@ -118,7 +118,18 @@ def run(args: argparse.Namespace) -> int:
 
     if args.out is not None:
         check_run_target(args.out)
-    scenario = load_scenario(args.scenario, args.settings)
+    from testbed.config.overrides import check_options, parse_assignments
+
+    settings = parse_assignments(args.settings, "--set")
+    check_options(
+        settings,
+        {
+            "duration": "--duration" if args.duration is not None else None,
+            "plant.kind": "--plant" if args.plant is not None else None,
+            "seed": "--seed" if args.seed is not None else None,
+        },
+    )
+    scenario = load_scenario(args.scenario, settings)
     if args.duration is not None or args.plant is not None:
         scenario = scenario.with_overrides(duration=args.duration, plant_kind=args.plant)
     controller = args.controller or scenario.controllers[0]

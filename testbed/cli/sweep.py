@@ -67,6 +67,16 @@ def run(args: argparse.Namespace) -> int:
 
     if args.out is not None:
         check_out_dir(args.out, accept=accept_sweep_dir, kind="sweep")
+    from testbed.config.overrides import check_options, parse_assignments
+
+    check_options(
+        parse_assignments(args.settings, "--set"),
+        {
+            "duration": "--duration" if args.duration is not None else None,
+            "seeds": "--seeds" if args.seeds is not None else None,
+            "controllers": "--controllers" if args.controllers is not None else None,
+        },
+    )
     points = []
     if args.grid:
         from testbed.sim.grid import expand_grid

@@ -34,10 +34,13 @@ __all__ = [
     "apply_assignments",
     "assignment",
     "check_disjoint",
+    "check_options",
     "parse_assignments",
     "split_top_level",
     "toml_value",
 ]
+
+_TEXT_KEYS = ("name", "description")  # text, never a file to find
 
 # A value that names a file: a TOML set, a CSV (road, trace), a controller file (``f.py:Class``).
 _FILE_RE = re.compile(r"^[^:]+\.(toml|csv|py)(:[A-Za-z_][\w.]*)?$")
@@ -125,7 +128,9 @@ def _from_cwd(value: Any, cwd: Path) -> Any:
 
 def assignment(key: str, text: str, option: str, cwd: Path | None = None) -> Assignment:
     """One assignment of ``key`` to the TOML literal ``text`` (relative paths from ``cwd``)."""
-    value = _from_cwd(toml_value(text), cwd or Path.cwd())
+    value = toml_value(text)
+    if key not in _TEXT_KEYS:
+        value = _from_cwd(value, cwd or Path.cwd())
     return Assignment(key, value, f"{key}={text.strip()}", option)
 
 
@@ -159,6 +164,25 @@ def parse_assignments(items: Sequence[str], option: str = "--set") -> list[Assig
             raise BadInput("the key is given twice; give each key once", source=f"{option} {key}")
         out.append(assignment(key, value, option))
     return out
+
+
+def check_options(assignments: Sequence[Assignment], given: dict[str, str | None]) -> None:
+    """Refuse a ``--set`` of a key a command-line option of its own also sets.
+
+    Args:
+        assignments: the ``--set`` assignments.
+        given: key → the option that sets it (``{"duration": "--duration"}``), None when that
+            option was not given.
+
+    Raises:
+        BadInput: naming both (which one would hold?).
+    """
+    for a in assignments:
+        option = given.get(a.key)
+        if option is not None:
+            raise BadInput(
+                f"{option} sets the same key; give one of them", source=f"{a.option} {a.text}"
+            )
 
 
 def check_disjoint(first: Sequence[Assignment], second: Sequence[Assignment]) -> None:
