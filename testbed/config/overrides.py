@@ -139,7 +139,7 @@ def _check_key(key: str, item: str, option: str) -> None:
     if not key or any(not p.strip() or p != p.strip() for p in parts):
         raise BadInput(
             "must be KEY=VALUE with KEY a dotted scenario key (e.g. plant.speed=7; "
-            "testbed scenario show NAME shows a scenario's keys)",
+            "testbed scenario show NAME --resolved shows every key)",
             source=f"{option} {item}",
         )
 
