@@ -28,8 +28,11 @@ def test_grid_sets_keys_the_file_leaves_to_defaults():
 @pytest.mark.parametrize(
     ("spec", "expect"),
     [
-        ("network.uplink.dealy.high=3,4", r"--grid network.uplink.dealy.high=3: network.uplink"
-         r".dealy: unknown key; allowed keys are apply, compute, delay, duplicate, loss, rule"),
+        (
+            "network.uplink.dealy.high=3,4",
+            r"--grid network.uplink.dealy.high=3: network.uplink"
+            r".dealy: unknown key; allowed keys are apply, compute, delay, duplicate, loss, rule",
+        ),
         ("plant.sped=5", "--grid plant.sped=5: plant.sped: unknown key; allowed keys are kind"),
         ("network.uplink.loss=0.1,1.5", "network.uplink.loss: must be a probability"),
         ("plant.speed", "must be KEY=V1,V2"),

@@ -22,6 +22,7 @@ __all__ = [
     "InitialCondition",
     "Plant",
     "SensorNoise",
+    "SpeedPlant",
     "TyreMode",
 ]
 
@@ -99,6 +100,11 @@ class Plant(Protocol):
     speed: float
     path: ReferencePath
 
+    @property
+    def substeps(self) -> int:
+        """Integration steps per control period, each with a command of its own (1: one hold)."""
+        ...
+
     def reset(self, seed: int) -> None:
         """Return to the initial condition; reseed the sensor noise."""
         ...
@@ -123,6 +129,13 @@ class Plant(Protocol):
         """Advance one control period with ``steering`` [rad] commanded at the actuator."""
         ...
 
+    def step_commands(self, commands: np.ndarray) -> None:
+        """Advance one control period with a demand [rad] per substep, (substeps,).
+
+        What a command arriving within the period does (``apply = "arrival"``).
+        """
+        ...
+
     @property
     def steering_applied(self) -> float:
         """Road-wheel steering angle after the steering actuator's dynamics [rad]."""
@@ -139,4 +152,25 @@ class Plant(Protocol):
 
         ``warning`` says when and why.
         """
+        ...
+
+
+@runtime_checkable
+class SpeedPlant(Plant, Protocol):
+    """A plant whose speed follows a plan (docs/speed.md): what the speed stages call."""
+
+    def longitudinal(self) -> np.ndarray:
+        """True [v [m/s], a_x [m/s^2]] (2,)."""
+        ...
+
+    def measure_longitudinal(self) -> np.ndarray:
+        """Measured [v, a_x] (2,) as the sensor samples them now."""
+        ...
+
+    def set_speed_target(self, speed: float) -> None:
+        """Move the on-board speed hold's target to ``speed`` [m/s]."""
+        ...
+
+    def step(self, steering: float, accel: float | None = None) -> None:
+        """Advance one control period; ``accel`` [m/s^2] drives the drive/brake actuator."""
         ...

@@ -102,6 +102,12 @@ class LinearPlant:
         if self._warning is None and not math.isfinite(x.sum()) and not np.isfinite(x).all():
             self._warning = f"non-finite state at step {self._k}"
 
+    substeps = 1  # one zero-order-hold command per control period
+
+    def step_commands(self, commands: np.ndarray) -> None:
+        """Advance one control period with the demand of its one (sub)step (``commands[0]``)."""
+        self.step(float(commands[0]))
+
     def _curvature_ahead(self, k: int) -> None:
         """The curvature at the stations of steps up to twice ``k`` (at least 512 steps)."""
         n = max(512, 2 * k)

@@ -18,13 +18,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
 from controllers.base import Controller
 from controllers.fade import DEFAULT_FADE, check_fade, fade_factor
 from controllers.longitudinal import SpeedController
+from testbed.plant.base import SpeedPlant
 from testbed.plant.speed_profile import SpeedPlan
 from testbed.sim.failure import check_command
 from testbed.sim.recorder import Recorder
@@ -56,7 +56,7 @@ class SpeedSetup:
         if self.plan.n_steps > 1 and abs(self.plan.t[1] - self.plan.t[0] - dt) > 1e-9:
             raise ValueError(f"speed plan: step {self.plan.t[1] - self.plan.t[0]} s, not {dt} s")
 
-    def start(self, controller: Controller, n_steps: int, plant: Any) -> _SpeedRun:
+    def start(self, controller: Controller, n_steps: int, plant: SpeedPlant) -> _SpeedRun:
         """Prepare one run's speed side (the lateral controller must be reset already)."""
         return _SpeedRun(self, controller, n_steps, plant)
 
@@ -64,7 +64,7 @@ class SpeedSetup:
 class _SpeedRun:
     """One run's speed side: the cloud's half of a step, the actuation, the logged columns."""
 
-    def __init__(self, setup: SpeedSetup, controller: Controller, n_steps: int, plant: Any):
+    def __init__(self, setup: SpeedSetup, controller: Controller, n_steps: int, plant: SpeedPlant):
         self.setup, self.lateral, self.plant = setup, controller, plant
         plan = setup.plan
         self.v_ref = np.asarray(plan.v[:n_steps])
@@ -106,7 +106,9 @@ class _SpeedRun:
         self._a_cmd[k], self._fade[k] = accel, fade
         return u, accel
 
-    def actuate(self, plant: Any, k: int, steering: float, accel: float, _demand: float) -> None:
+    def actuate(
+        self, plant: SpeedPlant, k: int, steering: float, accel: float, _demand: float
+    ) -> None:
         """Advance the plant one period with the applied commands."""
         if self.setup.controller is None:
             plant.set_speed_target(float(self.v_ref[min(k + 1, len(self.v_ref) - 1)]))
