@@ -15,9 +15,13 @@ estimates c_f, c_r (and on request I_z, a steering
 lag, a dead time, a steering offset, a tyre relaxation length, the roll stiffness, damping and
 inertia) by least squares on the linear model's simulated response, with 95 % intervals from
 the Jacobian. The fitted model (``--model``) is the paper's single-track model or the 3-DOF
-single-track model with body roll, its roll parameters from the base set's ``[body]`` (default
-for the MuJoCo source, whose SUV rolls); the identified set carries only the paper's model's
-parameters either way, so the controllers stay on the paper's model. The validation
+single-track model with body roll, its roll parameters from the base set's ``[body]``, with or
+without a tyre relaxation length (``--relaxation``). The MuJoCo source assumes the plant's
+physics (roll, σ_α = 0.4 m); for a log, what is not given is chosen from the log: the candidate
+of {single-track, roll} × {no relaxation, 0.4 m} that explains it best
+(:mod:`~testbed.analysis.identification.choose`), and the report says which and why. The
+identified set carries only the paper's model's parameters either way, so the controllers stay
+on the paper's model. The validation
 (:mod:`testbed.analysis.identification.validate`) is the multi-step prediction error over the delay
 horizon. Output directory (``--out``, default a new one in ``runs/``): ``identified.toml`` (a
 parameter set a scenario can name as ``[controller] model``), ``identification.json``,
@@ -33,6 +37,13 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from testbed.analysis.identification.choose import (
+    TYPICAL_RELAXATION,
+    ModelChoice,
+    assumed_model,
+    choose_model,
+    describe_model,
+)
 from testbed.analysis.identification.data import (
     OPTIONAL_COLUMNS,
     REQUIRED_COLUMNS,
@@ -47,7 +58,7 @@ from testbed.analysis.identification.report import report_text, write_outputs
 from testbed.analysis.identification.run import MODELS, identify, model_params
 from testbed.analysis.identification.validate import CONTROL_PERIOD, DEFAULT_HORIZON
 from testbed.cli.options import float_in, int_in
-from testbed.config.params import load_vehicle
+from testbed.config.params import VehicleParams, load_vehicle
 from testbed.config.schema import SEED_MAX, SPEED_MAX
 from testbed.errors import BadInput
 from testbed.outputs import check_out_dir, default_dir
@@ -68,10 +79,10 @@ def _parse_list(text: str, allowed: tuple[str, ...], flag: str) -> tuple[str, ..
     return items
 
 
-def _check_roll(free: tuple[str, ...], model: str) -> None:
+def _check_roll(free: tuple[str, ...], model: str | None) -> None:
     """Roll parameters can be fitted only in the model with roll (before any work)."""
     roll = sorted(ROLL_KEYS & set(free))
-    if roll and model != "roll":
+    if roll and model not in ("roll", None):
         raise BadInput(
             f"--fit: {', '.join(roll)}: only with the roll model; allowed: --model roll, "
             "or no roll parameter"
@@ -187,7 +198,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--relaxation",
         type=float_in(0.0, RELAXATION_MAX, low_open=False),
         help=f"tyre relaxation length in the model, [0, {RELAXATION_MAX:g}] m; default: MuJoCo "
-        "the plant's, log 0",
+        f"the plant's ({TYPICAL_RELAXATION:g}), log: 0 or {TYPICAL_RELAXATION:g}, whichever "
+        "explains the log better (see the report)",
     )
     p.add_argument(
         "--model",
@@ -195,7 +207,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help=(
             "fitted model: the paper's single-track model, or with body roll about a roll axis "
             "at the ground (roll stiffness, damping, inertia and CG height from the set's "
-            "[body]); default: MuJoCo roll, log single-track"
+            "[body]); default: MuJoCo roll, log: whichever explains the log better (see the "
+            "report)"
         ),
     )
     p.add_argument("--hold", default="foh", choices=HOLDS, help="δ between log samples")
@@ -234,15 +247,16 @@ def run(args: argparse.Namespace) -> int:
             est, val = log, load_log(args.validation)
         else:
             est, val = _split(log, args.holdout)
-        relaxation = args.relaxation if args.relaxation is not None else 0.0
-        model = args.model or "single-track"
-        _check_roll(free, model)
+        _check_roll(free, args.model)
         if args.speed is not None:
             raise BadInput(
                 "--speed: applies to the MuJoCo source only; a log carries its own speed (column v)"
             )
         meta: dict[str, Any] = {"source": "log", "log": str(args.log)}
         label = args.log.stem
+        options = FitOptions(free=free, outputs=outputs, hold=args.hold)
+        # What the log does not say is chosen from it: the candidate that explains it best.
+        choice = choose_model(est, base, options, args.model, args.relaxation)
     else:
         from testbed.plant.tyre import TyreParams
 
@@ -262,19 +276,19 @@ def run(args: argparse.Namespace) -> int:
         if outputs is None:
             outputs = ("r",)
         label = f"mujoco-{speed:g}"
-    options = FitOptions(free=free, outputs=outputs)
+        options = FitOptions(free=free, outputs=outputs, hold=args.hold)
+        choice = _plant_choice(est, base, options, args.model, args.relaxation, model, relaxation)
     result = identify(
         est,
         val,
         base,
         options,
-        relaxation=relaxation,
         hold=args.hold,
         horizon=args.horizon,
         control_period=args.control_period,
         name=args.name,
         meta=meta,
-        model=model,
+        choice=choice,
     )
     out = args.out or default_dir("identify", f"{base.name}-{label}")
     write_outputs(result, out, plots=not args.no_plots)
@@ -289,6 +303,34 @@ def run(args: argparse.Namespace) -> int:
         print(f"testbed identify: {result.verdict.line()}", file=sys.stderr)
         return 1
     return 0
+
+
+def _plant_choice(
+    est: DriveLog,
+    base: VehicleParams,
+    options: FitOptions,
+    given_model: str | None,
+    given_relaxation: float | None,
+    model: str,
+    relaxation: float,
+) -> ModelChoice:
+    """The MuJoCo source's model: the plant's physics unless given, the candidates beside it."""
+    if given_model is None and given_relaxation is None:
+        reason = (
+            f"{describe_model(model, relaxation)}: the MuJoCo plant's physics (its SUV body "
+            f"rolls on its suspension, its tyres relax over σ_α = {relaxation:g} m)"
+        )
+        by = "plant"
+    else:
+        given = [f"--model {given_model}" if given_model else "", ""]
+        if given_relaxation is not None:
+            given[1] = f"--relaxation {given_relaxation:g}"
+        reason = (
+            f"{describe_model(model, relaxation)}: {' and '.join(g for g in given if g)} given, "
+            "the rest the MuJoCo plant's physics"
+        )
+        by = "options"
+    return assumed_model(est, base, options, model, relaxation, by, reason)  # type: ignore[arg-type]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -25,7 +25,9 @@ from testbed.tabular import text_table
 
 __all__ = [
     "LATERAL_COMMENTS",
+    "candidates_table",
     "estimates_table",
+    "model_text",
     "parameter_set_toml",
     "plot_fit",
     "plot_prediction",
@@ -35,6 +37,7 @@ __all__ = [
 ]
 
 if TYPE_CHECKING:
+    from testbed.analysis.identification.choose import ModelChoice
     from testbed.analysis.identification.data import DriveLog
     from testbed.analysis.identification.validate import Prediction
 
@@ -271,11 +274,61 @@ def report_text(result: Identification) -> str:
         f"fitted outputs: {', '.join(f.outputs)}; "
         f"tyre relaxation length in the model {result.fit.params.relaxation:g} m; "
         f"model {_model_label(result.fit.params)}",
+        *model_text(result),
         estimates_table(f, result.reference()),
         quality_table(f, result.prediction, result.sim_nrmse),
         result.verdict.line(),
     ]
     return "\n".join(lines)
+
+
+def candidates_table(choice: ModelChoice, base: dict[str, float]) -> str:
+    """The candidate models fitted to the log: score, estimates against the base set, residuals."""
+    if not choice.candidates:
+        return ""
+    first = choice.candidates[0].fit
+    names = [n for n in first.names if n in base]
+    header = ["candidate", "-2 log L", *(f"{n} vs base" for n in names)]
+    header += [f"NRMSE {'/'.join(first.outputs)}", f"lag-1 {'/'.join(first.outputs)}", ""]
+    rows = []
+    assumed, best = choice.assumed, choice.best
+    for c in choice.candidates:
+        mark = "assumed" if c is assumed else ""
+        if c is best and c is not assumed:
+            mark = "recommended"
+        rows.append(
+            [
+                c.label,
+                f"{c.score:.0f}",
+                *(f"{100 * (c.fit.value(n) / base[n] - 1):+.1f} %" for n in names),
+                " / ".join(f"{c.fit.nrmse[o]:.3f}" for o in c.fit.outputs),
+                " / ".join(f"{c.fit.whiteness[o]:+.2f}" for o in c.fit.outputs),
+                mark,
+            ]
+        )
+    return text_table(rows, header, align="lr" + "r" * len(names) + "rrl", indent="  ")
+
+
+def model_text(result: Identification) -> list[str]:
+    """Which model was assumed and why; the candidates fitted beside it; the σ check."""
+    choice = result.choice
+    if choice is None:
+        return [f"model assumed: {_model_label(result.fit.params)} (given)"]
+    lines = [f"model assumed: {choice.reason}"]
+    better = choice.better_candidate()
+    if better is not None:
+        lines.append(
+            f"  the log is explained far better by {better.label}: see the verdict's likely cause"
+        )
+    if choice.candidates:
+        lines.append(
+            "candidate models fitted to the same log (same free parameters and outputs; lower "
+            "-2 log L explains it better):"
+        )
+        lines.append(candidates_table(choice, result.base_values()))
+    if result.relaxation_check is not None:
+        lines.append(result.relaxation_check.line())
+    return lines
 
 
 def _model_label(params: ModelParams) -> str:

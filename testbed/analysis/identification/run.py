@@ -9,7 +9,7 @@ set. :mod:`.report` writes and prints the result.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -25,6 +25,9 @@ from testbed.analysis.identification.validate import (
 from testbed.analysis.identification.verdict import Verdict, judge
 from testbed.config.params import VehicleParams
 from testbed.errors import BadInput
+
+if TYPE_CHECKING:
+    from testbed.analysis.identification.choose import ModelChoice, RelaxationCheck
 
 __all__ = ["MODELS", "Identification", "identify", "model_params", "sim_channels"]
 MODELS = ("single-track", "roll")
@@ -61,6 +64,10 @@ class Identification:
         prediction: multi-step prediction on the held-out log, ``identified`` and ``base``.
         sim_nrmse: output-error NRMSE per channel on the held-out log, identified and base.
         meta: source description (MuJoCo settings, or the log's file).
+        choice: the model assumed, why, and the candidate models fitted beside it (None when
+            the caller gave the model without candidates).
+        relaxation_check: the assumed model fitted once more with σ free (None without an
+            assumed relaxation length).
     """
 
     vehicle: VehicleParams
@@ -72,11 +79,18 @@ class Identification:
     prediction: dict[str, Prediction]
     sim_nrmse: dict[str, dict[str, float]]
     meta: dict[str, Any] = field(default_factory=dict)
+    choice: ModelChoice | None = None
+    relaxation_check: RelaxationCheck | None = None
 
     def reference(self) -> dict[str, float]:
         """The base set's values of the free lateral parameters (the tyre model's, for MuJoCo)."""
         lat = self.base.lateral
         return {n: getattr(lat, n) for n in ("c_f", "c_r", "I_z") if n in self.fit.names}
+
+    def base_values(self) -> dict[str, float]:
+        """The base set's c_f, c_r, I_z (what the candidates' changes are relative to)."""
+        lat = self.base.lateral
+        return {n: float(getattr(lat, n)) for n in ("c_f", "c_r", "I_z")}
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready summary."""
@@ -87,6 +101,12 @@ class Identification:
             "identified": self.vehicle.name,
             "verdict": self.verdict.as_dict(),
             "meta": self.meta,
+            "model_choice": (
+                self.choice.as_dict(self.base_values()) if self.choice is not None else None
+            ),
+            "relaxation_check": (
+                asdict(self.relaxation_check) if self.relaxation_check is not None else None
+            ),
             "estimates": {
                 n: {
                     "value": float(f.estimate[i]),
@@ -146,6 +166,7 @@ def identify(
     name: str | None = None,
     meta: dict[str, Any] | None = None,
     model: str = "single-track",
+    choice: ModelChoice | None = None,
 ) -> Identification:
     """Fit on one log, validate on another.
 
@@ -162,16 +183,26 @@ def identify(
         meta: description of the source, stored with the result.
         model: the fitted model, ``single-track`` (the paper's) or ``roll`` (with body roll, its
             parameters from ``base.body``); the identified set is the paper's model either way.
+        choice: the model choice (:mod:`.choose`); when given, its model and relaxation length
+            replace ``model`` and ``relaxation``, the verdict may name the model as the cause,
+            and an assumed relaxation length is checked by a fit with σ free.
 
     Returns:
         The identified set with its fit and validation.
     """
+    from testbed.analysis.identification.choose import relaxation_check
+
     if hold not in HOLDS:
         raise BadInput(f"hold: must be one of {', '.join(HOLDS)}, got {hold!r}")
+    if choice is not None:
+        model, relaxation = choice.model, choice.relaxation
     base_model = model_params(base, model, relaxation)
     options = replace(options or FitOptions(), hold=hold)
     result = fit(estimation, base_model, options)
-    verdict = judge(result, estimation)
+    verdict = judge(result, estimation, choice)
+    check = (
+        relaxation_check(estimation, base, options, choice, result) if choice is not None else None
+    )
     speed = float(np.mean(estimation.v))
     lateral = replace(
         base.lateral,
@@ -211,6 +242,8 @@ def identify(
         validation=validation,
         prediction=prediction,
         sim_nrmse={k: _nrmse(s, validation) for k, s in sims.items()},
+        choice=choice,
+        relaxation_check=check,
         meta=dict(meta or {})
         | {
             "relaxation": relaxation,
