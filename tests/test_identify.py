@@ -319,3 +319,152 @@ def test_cli_on_a_parquet_log(tmp_path: Path) -> None:
     ident = tomllib.loads((out / "identified.toml").read_text())
     cs55 = load_vehicle("cs55").lateral
     assert abs(ident["lateral"]["c_r"] / cs55.c_r - 1) < 0.03
+
+
+# --- A log's model: chosen from the log, the same as the in-process identification's ---------
+
+
+@pytest.fixture(scope="module")
+def cs55_slow(tmp_path_factory) -> Path:
+    """``testbed identify`` of the MuJoCo CS55 at 3.5 m/s: its own estimation.csv.
+
+    The manoeuvre at 0.45 of its length (10 s), to keep the tests fast; the issue's full-length
+    log gives the same picture (docs/identification.md).
+    """
+    out = tmp_path_factory.mktemp("cs55-3.5") / "mujoco"
+    args = ["identify", "--vehicle", "cs55", "--speed", "3.5", "--duration-scale", "0.45"]
+    args += ["--out", str(out), "--no-plots"]
+    assert cli_main(args) == 0
+    return out
+
+
+def _identified(out: Path) -> tuple[dict[str, float], dict]:
+    data = json.loads((out / "identification.json").read_text())
+    est = data["estimates"]
+    return {n: est[n]["value"] / est[n]["reference"] - 1 for n in ("c_f", "c_r")}, data
+
+
+def _identify_log(log: Path, out: Path, *extra: str) -> int:
+    return cli_main(["identify", "--log", str(log), "--out", str(out), "--no-plots", *extra])
+
+
+def test_log_defaults_match_the_in_process_identification_of_the_same_log(
+    cs55_slow: Path, tmp_path: Path
+) -> None:
+    # The issue's case: the command's own log, fitted with `--log` and nothing else. The old
+    # default (single-track, no relaxation) put c_r at −64 % against −5.1 % in-process.
+    out = tmp_path / "log"
+    assert _identify_log(cs55_slow / "estimation.csv", out) == 0
+    inproc, mujoco = _identified(cs55_slow)
+    errors, data = _identified(out)
+    for n in ("c_f", "c_r"):
+        assert abs(errors[n] - inproc[n]) < 0.01, (errors, inproc)
+    # The model the log recommends, and why, in the report and the JSON.
+    choice = data["model_choice"]
+    assert (choice["model"], choice["relaxation"], choice["chosen_by"]) == ("roll", 0.4, "log")
+    assert len(choice["candidates"]) == 4 and choice["candidates"][0]["model"] == "roll"
+    report = (out / "report.txt").read_text()
+    assert "model assumed: roll, relaxation 0.4 m: chosen from the log at its mean speed 3.5" in (
+        report
+    )
+    assert "check: with the relaxation length fitted too" in report
+    assert data["verdict"]["status"] == "identified"
+    # The in-process run says its own reason: the plant's physics.
+    assert mujoco["model_choice"]["chosen_by"] == "plant"
+    assert "the MuJoCo plant's physics" in (cs55_slow / "report.txt").read_text()
+    # Fitted on the very rows the in-process run fitted (its validation log held out), the log
+    # path gives its numbers to a fraction of a point (0.2 here, 0.07 on the full-length log:
+    # the log path fits β too, the in-process one r only).
+    same = tmp_path / "same"
+    assert _identify_log(cs55_slow / "estimation.csv", same, "--validation",
+                         str(cs55_slow / "validation.csv")) == 0  # fmt: skip
+    errors, _ = _identified(same)
+    for n in ("c_f", "c_r"):
+        assert abs(errors[n] - inproc[n]) < 0.004, (errors, inproc)
+
+
+def test_a_given_model_the_log_contradicts_is_refused_naming_the_better_one(
+    cs55_slow: Path, tmp_path: Path, capsys
+) -> None:
+    out = tmp_path / "paper"
+    code = _identify_log(
+        cs55_slow / "estimation.csv", out, "--model", "single-track", "--relaxation", "0"
+    )
+    assert code == 1
+    err = capsys.readouterr().err
+    # c_r lands near −64 %, far from its 0.02× search bound: not "at a bound" but a model error.
+    assert "AT A BOUND" not in err and "NOT IDENTIFIABLE" in err and "coloured residual" in err
+    assert (
+        "likely cause: model: single-track, no tyre relaxation assumed (given by --model / "
+        "--relaxation), but roll, relaxation 0.4 m explains the log far better"
+    ) in err
+    _, data = _identified(out)
+    assert data["verdict"]["status"] == "not-identifiable"
+    assert "given by --model and --relaxation" in data["model_choice"]["reason"]
+
+
+def test_a_log_of_the_papers_model_chooses_the_papers_model() -> None:
+    from testbed.analysis.identification.choose import choose_model
+
+    log = synthetic_log("cs55", 12.0, duration=10.0)
+    choice = choose_model(log, load_vehicle("cs55"), FitOptions())
+    assert (choice.model, choice.relaxation) == ("single-track", 0.0), choice.reason
+    assert choice.best is choice.assumed and choice.better_candidate() is None
+    # The others leave the dynamics they add in a coloured residual.
+    assert all(max(c.fit.whiteness.values()) > 0.5 for c in choice.candidates[1:])
+
+
+def test_a_bound_from_a_column_in_other_units_names_the_units(tmp_path: Path, capsys) -> None:
+    log = synthetic_log("hatchback", 10.0, duration=8.0)
+    path = write_log(replace(log, r=np.degrees(log.r), beta=None), tmp_path / "degs.csv")
+    assert _identify_log(path, tmp_path / "o") == 1
+    err = capsys.readouterr().err
+    assert "AT A BOUND" in err
+    assert "likely cause: units: column 'r' reaches" in err and "in deg/s?" in err
+    # With a column in other units, no model explains the log: the units are the cause.
+    assert "likely cause: model" not in err and "; model:" not in err
+
+
+def test_a_log_with_hardly_any_steering_names_the_excitation(tmp_path: Path, capsys) -> None:
+    # The hatchback's response to steering 0.3 % of the usual size, under the usual sensor
+    # noise: the steering varies by 1.2e-4 rad (std), the stiffnesses are lost in the noise.
+    log = synthetic_log("hatchback", 10.0, duration=12.0, noise=False)
+    rng = np.random.default_rng(0)
+    k = 0.003
+    faint = replace(
+        log,
+        delta=k * log.delta,
+        beta=k * log.beta + DEFAULT_NOISE_STD[0] * rng.standard_normal(log.n),
+        r=k * log.r + DEFAULT_NOISE_STD[1] * rng.standard_normal(log.n),
+        psi=None,
+        y=None,
+    )
+    path = write_log(faint, tmp_path / "faint.csv")
+    assert _identify_log(path, tmp_path / "o", "--vehicle", "hatchback") == 1
+    err = capsys.readouterr().err
+    assert "NOT IDENTIFIABLE: c_f: standard error" in err
+    assert "likely cause: excitation: the steering varies by 0.00012 rad (std) only" in err
+    assert "units:" not in err and "model:" not in err
+
+
+def test_a_roll_model_the_set_cannot_give_is_refused_before_any_fit(tmp_path: Path, capsys) -> None:
+    text = (Path(__file__).parents[1] / "assets/vehicles/hatchback.toml").read_text()
+    odd = tmp_path / "odd.toml"
+    odd.write_text(
+        text.replace("roll_stiffness_front_share = 0.6", "roll_stiffness_front_share = 0.99")
+    )
+    log = write_log(synthetic_log("hatchback", 10.0, duration=8.0), tmp_path / "log.csv")
+    for extra, flag in (
+        (["--model", "roll"], "--model roll"),
+        (["--fit", "c_f,c_r,roll_stiffness"], "--fit roll_stiffness"),
+    ):
+        out = tmp_path / "o"
+        assert _identify_log(log, out, "--vehicle", str(odd), *extra) == 2
+        err = capsys.readouterr().err
+        assert f"{flag}: the roll model needs a [body]" in err
+        assert "body.roll_stiffness_front_share: 0.99" in err and not out.exists()
+    # Without either, the log is fitted by the single-track candidates, and the report says why
+    # there is no roll candidate.
+    assert _identify_log(log, tmp_path / "st", "--vehicle", str(odd)) == 0
+    report = (tmp_path / "st" / "report.txt").read_text()
+    assert "no roll candidate (" in report and "[body] gives no roll model" in report

@@ -122,6 +122,7 @@ class ModelChoice:
         reason: one sentence: which model and why.
         candidates: every candidate fitted, best first (empty when none was fitted).
         speed: the log's mean speed [m/s].
+        options: what the candidates were fitted with (free parameters, outputs, hold).
     """
 
     model: str
@@ -130,6 +131,7 @@ class ModelChoice:
     reason: str
     candidates: tuple[Candidate, ...] = ()
     speed: float = float("nan")
+    options: FitOptions | None = None
 
     @property
     def best(self) -> Candidate | None:
@@ -234,7 +236,8 @@ def assumed_model(
 ) -> ModelChoice:
     """A model given (by the options or the source), with the candidates fitted beside it."""
     candidates = fit_candidates(log, base, options, ((model, relaxation),))
-    return ModelChoice(model, relaxation, chosen_by, reason, candidates, float(np.mean(log.v)))
+    speed = float(np.mean(log.v))
+    return ModelChoice(model, relaxation, chosen_by, reason, candidates, speed, options)
 
 
 def choose_model(
@@ -256,6 +259,7 @@ def choose_model(
     Returns:
         The model assumed, the candidates and one sentence saying why.
     """
+    _check_roll_possible(base, options, model)
     if model is not None and relaxation is not None:
         reason = f"{describe_model(model, relaxation)}: given by --model and --relaxation"
         return assumed_model(log, base, options, model, relaxation, "options", reason)
@@ -294,11 +298,44 @@ def choose_model(
             f" (-2 log L {best.score - runner.score:+.0f} against {runner.label}"
             f"; {_nrmse_text(best)} against {_nrmse_text(runner)})"
         )
+    if not any(c.model == "roll" for c in candidates):
+        given.append(f"no roll candidate ({_roll_unavailable(base)})")
     reason = (
         f"{best.label}: chosen from the log at its mean speed {speed:.3g} m/s ({lag}): {why}"
         + (f"; {', '.join(given)}" if given else "")
     )
-    return ModelChoice(best.model, best.relaxation, "log", reason, candidates, speed)
+    return ModelChoice(best.model, best.relaxation, "log", reason, candidates, speed, options)
+
+
+def _check_roll_possible(base: VehicleParams, options: FitOptions, model: str | None) -> None:
+    """A roll model asked for (by --model or a roll parameter in --fit) that the set cannot give.
+
+    Raises:
+        BadInput: naming the option and the ``[body]`` key, before any fit.
+    """
+    from testbed.analysis.identification.model import RollParams
+
+    roll_free = sorted(ROLL_KEYS & set(options.free))
+    if model != "roll" and not roll_free:
+        return
+    try:
+        RollParams.from_vehicle(base)
+    except ValueError as exc:
+        flag = "--model roll" if model == "roll" else f"--fit {', '.join(roll_free)}"
+        raise BadInput(
+            f"{flag}: the roll model needs a [body] it can be derived from; {base.name}: {exc}"
+        ) from None
+
+
+def _roll_unavailable(base: VehicleParams) -> str:
+    """Why the roll model is not among the candidates for ``base``."""
+    from testbed.analysis.identification.model import RollParams
+
+    try:
+        RollParams.from_vehicle(base)
+    except ValueError as exc:
+        return f"{base.name}'s [body] gives no roll model: {exc}"
+    return "--model single-track given"
 
 
 def _nrmse_text(c: Candidate) -> str:

@@ -198,7 +198,11 @@ def identify(
         model, relaxation = choice.model, choice.relaxation
     base_model = model_params(base, model, relaxation)
     options = replace(options or FitOptions(), hold=hold)
-    result = fit(estimation, base_model, options)
+    assumed = choice.assumed if choice is not None else None
+    if assumed is not None and choice.options == options:
+        result = assumed.fit  # fitted already, as a candidate, with these very options
+    else:
+        result = fit(estimation, base_model, options)
     verdict = judge(result, estimation, choice)
     check = (
         relaxation_check(estimation, base, options, choice, result) if choice is not None else None

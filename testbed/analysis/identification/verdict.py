@@ -102,7 +102,7 @@ def likely_causes(
         choice: the model assumed and the candidates fitted, for the model causes.
     """
     causes = list(_unit_causes(log))
-    if fit is not None:
+    if fit is not None and not causes:  # with a column in other units no model fits
         causes += model_causes(fit, choice)
     causes += _excitation_causes(log)
     return tuple(causes)
@@ -142,12 +142,22 @@ def model_causes(fit: FitResult, choice: ModelChoice | None) -> tuple[str, ...]:
     coloured = _coloured(fit)
     if not coloured:
         return ()
-    tried = f" with every candidate ({len(choice.candidates)} fitted)" if choice else ""
+    candidates = choice.candidates if choice is not None else ()
+    every = bool(candidates) and all(_coloured(c.fit) for c in candidates)
+    tried = f" with each of the {len(candidates)} candidate models" if every else ""
+    fixes = [
+        "a steering lag or dead time between the logged δ and the road wheels (--fit "
+        "c_f,c_r,lag or dead_time)"
+    ]
+    if "relaxation" not in fit.names:
+        fixes.append(
+            "a tyre relaxation length other than the one assumed (--fit c_f,c_r,relaxation)"
+        )
+    if not any(c.model == "roll" for c in candidates) and fit.params.roll is None:
+        fixes.append("body roll (--model roll, with the car's [body] in --vehicle)")
     return (
         f"model: the residual is coloured{tried} (lag-1 {_lag1_text(fit)}): the car has "
-        "dynamics the model lacks — a steering lag or dead time between the logged δ and the "
-        "road wheels (--fit c_f,c_r,lag or dead_time), a tyre relaxation length other than the "
-        "one assumed (--fit c_f,c_r,relaxation), body roll (--model roll with the car's [body])",
+        f"dynamics the model lacks — {'; '.join(fixes)}",
     )
 
 
