@@ -5,7 +5,8 @@ over the same compiled model, from the same initial state, for the same number o
 Against it are timed (a) the plant alone, ``step()`` and ``measure()`` once per control period
 with a fixed steering command, and (b) a full 20 s closed-loop run (``run_closed_loop``, the
 proposed controller, the paper's simulation delays) on the plant. Each variant is repeated and
-the fastest repetition kept, which is the figure least disturbed by other load on the machine.
+the fastest repetition kept, which is the figure least disturbed by other load on the machine;
+times are the thread's CPU time, so that other processes on a shared machine count less.
 """
 
 from __future__ import annotations
@@ -21,10 +22,11 @@ from testbed.plant.base import InitialCondition, SensorNoise
 from testbed.plant.mujoco.plant import MujocoPlant
 from testbed.plant.road import lane_change
 
-__all__ = ["RATIO_TARGET", "RUN_SECONDS", "main", "rows"]
+__all__ = ["LOOP_RATIO_TARGET", "RATIO_TARGET", "RUN_SECONDS", "main", "rows"]
 
 RUN_SECONDS = 20.0
 RATIO_TARGET = 1.5
+LOOP_RATIO_TARGET = 1.08  # the loop's share of a MuJoCo run: closed loop over the plant's own
 
 
 def _plant(name: str = "hatchback", speed: float = 5.0) -> MujocoPlant:
@@ -37,23 +39,35 @@ def _bare(plant: MujocoPlant, n_physics: int) -> float:
     """Wall time [s] of ``n_physics`` bare MuJoCo steps from the plant's reset state."""
     plant.reset(0)
     data = copy.copy(plant.data)
-    t0 = time.perf_counter()
+    t0 = time.thread_time()
     mujoco.mj_step(plant.model, data, nstep=n_physics)
-    return time.perf_counter() - t0
+    return time.thread_time() - t0
 
 
 def _open_loop(plant: MujocoPlant, n_periods: int) -> float:
     """Wall time [s] of ``n_periods`` control periods of the plant with a fixed command."""
     plant.reset(0)
-    t0 = time.perf_counter()
+    t0 = time.thread_time()
     for _ in range(n_periods):
         plant.step(0.01)
         plant.measure()
-    return time.perf_counter() - t0
+    return time.thread_time() - t0
 
 
-def _closed_loop(plant: MujocoPlant, n_periods: int) -> tuple[float, int]:
-    """Wall time [s] and control steps run of a closed-loop run of the proposed controller."""
+def _replay(plant: MujocoPlant, commands) -> float:
+    """Wall time [s] of the plant alone driven by the commands a closed loop applied."""
+    plant.reset(0)
+    t0 = time.thread_time()
+    for u in commands:
+        plant.state()
+        plant.pose()
+        plant.measure()
+        plant.step(u)
+    return time.thread_time() - t0
+
+
+def _closed_loop(plant: MujocoPlant, n_periods: int) -> tuple[float, int, list[float]]:
+    """Wall time [s], control steps run and the applied steering of a run of ``proposed``."""
     from controllers import ControllerSetup, DelayBounds, GainMatrices, LinearModelData
     from controllers.registry import build_controller
     from testbed.config.params import load_gains
@@ -71,9 +85,9 @@ def _closed_loop(plant: MujocoPlant, n_periods: int) -> tuple[float, int]:
     controller = build_controller("proposed", setup)
     up = ChannelConfig(DelayModel.uniform(4, 7), rule="delay-line")
     down = ChannelConfig(DelayModel.uniform(3, 5), rule="delay-line")
-    t0 = time.perf_counter()
+    t0 = time.thread_time()
     log = run_closed_loop(plant, controller, up, down, n_periods, seed=0)
-    return time.perf_counter() - t0, len(log.frame)
+    return time.thread_time() - t0, len(log.frame), log.frame["u_applied"].tolist()
 
 
 def rows(quick: bool = False) -> list[BenchRow]:
@@ -86,13 +100,14 @@ def rows(quick: bool = False) -> list[BenchRow]:
     n_periods = round(RUN_SECONDS / plant.dt)
     n_physics = n_periods * plant.timing.substeps
     repeat = 2 if quick else 5
-    bare, open_loop, closed, closed_steps = [], [], [], n_periods
+    bare, open_loop, closed, replay, closed_steps = [], [], [], [], n_periods
     # Interleaved repetitions, so that a burst of load elsewhere hits all variants alike.
     for _ in range(repeat):
         bare.append(_bare(plant, n_physics))
         open_loop.append(_open_loop(plant, n_periods))
-        wall, closed_steps = _closed_loop(plant, n_periods)
+        wall, closed_steps, applied = _closed_loop(plant, n_periods)
         closed.append(wall)
+        replay.append(_replay(plant, applied))
     bare_us = min(bare) / n_physics * 1e6
     plant_us = min(open_loop) / n_physics * 1e6
     closed_us = min(closed) / (closed_steps * plant.timing.substeps) * 1e6
@@ -127,6 +142,15 @@ def rows(quick: bool = False) -> list[BenchRow]:
             f"<= {RATIO_TARGET:g} x",
             ratio_closed <= RATIO_TARGET,
             f"run_closed_loop, proposed, d^O in [4,7], d^I in [3,5], {closed_steps} steps; {how}",
+        ),
+        BenchRow(
+            "plant: 20 s closed loop / the plant's own open loop",
+            min(closed) / min(replay),
+            "x",
+            f"<= {LOOP_RATIO_TARGET:g} x",
+            min(closed) / min(replay) <= LOOP_RATIO_TARGET,
+            "the open loop replays the closed loop's applied steering (the same physics steps) "
+            "with the sensor's calls: what loop, channels and controller add",
         ),
         BenchRow(
             "plant: real-time factor, 20 s closed loop",

@@ -29,6 +29,7 @@ TOPICS = (
     ("network", "testbed.bench.network"),
     ("realtime", "testbed.bench.realtime"),
     ("speed", "testbed.bench.speed"),
+    ("startup", "testbed.bench.startup"),
 )
 
 
