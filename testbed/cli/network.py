@@ -6,8 +6,11 @@ PNG per series (delay over time with loss, histogram, tail, autocorrelation, los
 scenario's channels are drawn for ``--packets`` packets from the scenario's seed (the
 downlink's delay includes its compute time).
 
-``testbed network fit TRACE`` fits the delay models by maximum likelihood, ranks them by AIC and
-writes ``fit.toml``: a ``[network.uplink]`` table to paste into a scenario.
+``testbed network fit TRACE`` fits the delay models by maximum likelihood (single
+distributions, two-component mixtures, two-state Markov-modulated), ranks them by AIC, prints
+each one's p50 / p95 / p99, lag-1 autocorrelation and KS distance beside the trace's, and writes
+``fit.toml``: a ``[network.uplink]`` (or ``downlink``) table that replaces the scenario's own,
+with told bounds suggested given ``--control-period`` or ``--scenario``.
 
 A trace is a CSV with ``send_time`` and ``delay`` [s] (empty or NaN = lost), or ``send_time``
 and ``receive_time`` (docs/network.md).
@@ -55,18 +58,42 @@ def register(sub: argparse._SubParsersAction) -> None:
     st.set_defaults(func=run_stats)
     ft = actions.add_parser(
         "fit",
-        help="maximum-likelihood fits of the delay models to a trace, as a [network] snippet",
+        help="maximum-likelihood fits of the delay models to a trace, as a replacement table",
         description="Fit the delay models (uniform, truncated normal, gamma, lognormal, "
-        "shifted Pareto) to a trace's received delays by maximum likelihood, rank them by AIC, "
-        "and write fit.toml: a [network.<direction>] table a scenario can paste (with an AR(1) "
-        "correlation and Gilbert loss when the trace shows them).",
+        "shifted Pareto; two-component mixtures and two-state Markov-modulated models of "
+        "lognormals and of gammas) to a trace's received delays by maximum likelihood, rank them "
+        "by AIC, print each one's p50/p95/p99, lag-1 autocorrelation and KS distance beside the "
+        "trace's, and write fit.toml: a [network.<direction>] table that replaces the scenario's "
+        "own (with an AR(1) correlation and Gilbert loss when the trace shows them). Given "
+        "--control-period or --scenario, it also suggests the bounds the controllers are told.",
     )
     ft.add_argument("trace", metavar="TRACE", help="trace CSV")
     ft.add_argument(
         "--direction",
         choices=("uplink", "downlink"),
         default="uplink",
-        help="which table the snippet fills (default uplink)",
+        help="which table the snippet replaces (default uplink)",
+    )
+    told = ft.add_mutually_exclusive_group()
+    told.add_argument(
+        "--control-period",
+        type=float,
+        default=None,
+        metavar="T",
+        help="control period [s]: suggest the told bounds [h1, h2] in steps",
+    )
+    told.add_argument(
+        "--scenario",
+        default=None,
+        help="the scenario the table goes into: its control period for the told bounds, and "
+        "its table's rule / apply / duplicate / compute kept in the replacement",
+    )
+    ft.add_argument(
+        "--told-quantile",
+        type=float,
+        default=0.99,
+        metavar="Q",
+        help="the model's quantile h2 covers (default 0.99)",
     )
     ft.add_argument("--out", type=Path, default=None, help="output directory (default under runs/)")
     ft.set_defaults(func=run_fit)
@@ -165,17 +192,46 @@ def run_stats(args: argparse.Namespace) -> int:
 
 
 def run_fit(args: argparse.Namespace) -> int:
-    """Fit, print the ranking and the snippet, write fit.toml."""
-    from testbed.network.stats import fit_delays, fit_snippet
+    """Fit, print the comparison and the replacement table, write fit.toml."""
+    import math
+    import tomllib
+
+    from testbed.network.spec import channel_from_dict, channel_to_dict
+    from testbed.network.stats import fit_delays, fit_snippet, told_bounds
     from testbed.network.trace import load_trace
 
+    period = args.control_period
+    if period is not None and not (math.isfinite(period) and 0 < period <= 10):
+        raise BadInput(f"--control-period: must be a number of seconds in (0, 10], got {period}")
+    q = args.told_quantile
+    if not (math.isfinite(q) and 0.5 <= q < 1):
+        raise BadInput(f"--told-quantile: must be a number in [0.5, 1), got {q}")
     if args.out is not None:
         _out_dir(args.out, "fit", "")
+    keep, base = None, None
+    if args.scenario is not None:
+        from testbed.config import load_scenario
+
+        scenario = load_scenario(args.scenario)
+        period = scenario.network.control_period
+        table = channel_to_dict(getattr(scenario.network, args.direction))
+        keep = {k: v for k, v in table.items() if k not in ("delay", "loss")}
+        base = Path(scenario.source).parent if getattr(scenario, "source", "") else None
     tr = load_trace(args.trace)
-    fits = fit_delays(tr.delay)
-    snippet = fit_snippet(tr.delay, args.trace, fits, args.direction)
+    fits = fit_delays(tr.delay, where=args.trace)
+    snippet = fit_snippet(tr.delay, args.trace, fits, args.direction, keep=keep)
+    if period is not None:
+        # The printed table, read as a scenario reads it: the bounds are of what will run.
+        where = f"network.{args.direction}"
+        table = tomllib.loads(snippet)["network"][args.direction]
+        config = channel_from_dict(table, where, period, base)
+        _, lines = told_bounds(tr.delay, fits[0], config, args.direction, period, q)
+        snippet = fit_snippet(tr.delay, args.trace, fits, args.direction, keep=keep, bounds=lines)
     out = _out_dir(args.out, "fit", Path(args.trace).stem)
     write_text(out / "fit.toml", snippet)
     print(snippet, end="")
-    print(f"snippet written: {out}/fit.toml (paste it into a scenario's [network] section)")
+    print(
+        f"snippet written: {out}/fit.toml (it replaces the scenario's whole "
+        f"[network.{args.direction}] table)"
+    )
     return 0

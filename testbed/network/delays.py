@@ -21,6 +21,9 @@ Combinators:
   table, so the marginal itself changes (its spread shrinks by √((1−ρ)/(1+ρ)) for the uniform
   jitter: a 90 % correlation leaves 23 % of the asked-for jitter) — what is called correlation
   there is a smoothing with a distorted distribution, not a correlation with the stated law;
+* :class:`Mixture` — each packet's delay drawn from one of several distributions, chosen
+  independently per packet with fixed weights (a body and a tail; also the marginal of a
+  :class:`MarkovModulated` model in its stationary state);
 * :class:`MarkovModulated` — a two-state (good / bad) Markov chain per packet, p = P(good →
   bad), r = P(bad → good), each state with its own delay model (a congested cell, a handover).
 
@@ -51,6 +54,7 @@ __all__ = [
     "LogNormal",
     "Marginal",
     "MarkovModulated",
+    "Mixture",
     "ShiftedPareto",
     "StepDelay",
     "Sum",
@@ -399,6 +403,109 @@ class Empirical(Marginal):
         if self.file:
             return {"kind": "empirical", "file": self.file, "column": self.column}
         return {"kind": "empirical", "samples": [float(x) for x in self.samples]}
+
+
+class _MixtureDist:
+    """The few methods of a frozen ``scipy.stats`` distribution a :class:`Mixture` needs."""
+
+    def __init__(self, mix: Mixture) -> None:
+        self.mix = mix
+        self.parts = [c.scipy() for c in mix.components]
+
+    def pdf(self, x: np.ndarray) -> np.ndarray:
+        """Density [1/s] at ``x`` [s]."""
+        return sum(w * d.pdf(x) for w, d in zip(self.mix.weights, self.parts, strict=True))
+
+    def logpdf(self, x: np.ndarray) -> np.ndarray:
+        """Log density at ``x`` [s] (log-sum-exp over the components)."""
+        from scipy.special import logsumexp
+
+        with np.errstate(divide="ignore"):
+            terms = [math.log(w) + d.logpdf(x) for w, d in zip(self.mix.weights, self.parts,
+                                                               strict=True)]  # fmt: skip
+        return logsumexp(np.stack(terms), axis=0)
+
+    def cdf(self, x: np.ndarray) -> np.ndarray:
+        """CDF at ``x`` [s]."""
+        return sum(w * d.cdf(x) for w, d in zip(self.mix.weights, self.parts, strict=True))
+
+    def ppf(self, u: np.ndarray) -> np.ndarray:
+        """Inverse CDF [s] at probabilities ``u``."""
+        return self.mix.ppf(u)
+
+    def support(self) -> tuple[float, float]:
+        """The support [s]."""
+        return self.mix.bounds
+
+
+@dataclass(frozen=True)
+class Mixture(Marginal):
+    """A finite mixture: each delay drawn from component i with probability ``weights[i]``.
+
+    Attributes:
+        components: the distributions (each a :class:`Marginal`, seconds).
+        weights: their probabilities, > 0, summing to 1 (within 1e-4; re-normalised).
+    """
+
+    components: tuple[Any, ...]
+    weights: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        comps, weights = tuple(self.components), tuple(self.weights)
+        if not comps:
+            raise BadInput("components: a 'mixture' delay needs at least one component")
+        if len(weights) != len(comps):
+            raise BadInput(f"weights: one per component ({len(comps)}), got {len(weights)}")
+        for i, c in enumerate(comps):
+            if not isinstance(c, Marginal) or isinstance(c, Empirical):
+                raise BadInput(
+                    f"components[{i}]: must be a distribution in seconds (constant, uniform, "
+                    "normal, gamma, lognormal, pareto, mixture)"
+                )
+        w = [_check(x, f"weights[{i}]", strict=True) for i, x in enumerate(weights)]
+        if abs(sum(w) - 1.0) > 1e-4:
+            raise BadInput(f"weights: must sum to 1, got {sum(w):g}")
+        total = sum(w)
+        object.__setattr__(self, "components", comps)
+        object.__setattr__(self, "weights", tuple(x / total for x in w))
+
+    def scipy(self) -> Any:
+        """A distribution object with ``pdf``, ``logpdf``, ``cdf``, ``ppf`` and ``support``."""
+        return _MixtureDist(self)
+
+    def ppf(self, u: np.ndarray) -> np.ndarray:
+        """Inverse CDF [s] at probabilities ``u`` (bisection between the components' own)."""
+        u = np.asarray(u, dtype=float)
+        qs = np.stack([np.asarray(c.ppf(u), dtype=float) for c in self.components])
+        lo, hi = qs.min(axis=0), qs.max(axis=0)
+        cdf = self.scipy().cdf
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            below = cdf(mid) < u
+            lo, hi = np.where(below, mid, lo), np.where(below, hi, mid)
+            if np.all(hi - lo <= 1e-12 * np.maximum(np.abs(hi), 1.0)):
+                break
+        return 0.5 * (lo + hi)
+
+    def sample(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        """``n`` independent delays [s] (n,): a component per packet, then its draws."""
+        which = rng.choice(len(self.components), size=n, p=np.asarray(self.weights))
+        out = np.empty(n)
+        for i, c in enumerate(self.components):
+            mask = which == i
+            out[mask] = c.sample(rng, int(mask.sum()))
+        return out
+
+    @property
+    def bounds(self) -> tuple[float, float]:
+        """(smallest, largest) delay [s]."""
+        b = [c.bounds for c in self.components]
+        return min(x[0] for x in b), max(x[1] for x in b)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The TOML table (seconds)."""
+        return {"kind": "mixture", "weights": list(self.weights),
+                "components": [c.to_dict() for c in self.components]}  # fmt: skip
 
 
 @dataclass(frozen=True)

@@ -14,6 +14,7 @@ The shapes (see docs/network.md for the whole list)::
     delay = { kind = "empirical", file = "delays.csv", column = "delay" }
     delay = { kind = "ar1", rho = 0.9, marginal = { kind = "gamma", ... } }
     delay = { kind = "markov", p = 0.01, r = 0.1, good = { ... }, bad = { ... } }
+    delay = { kind = "mixture", weights = [0.9, 0.1], components = [{ ... }, { ... }] }
     delay = { kind = "trace", file = "trace.csv", offset = 0.0, loop = true }
 
 Any distribution takes ``floor`` and ``cap`` [same unit] (clipping). ``unit`` is ``"steps"``
@@ -63,7 +64,7 @@ _PARAMS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
 }
 # Parameters that are times (converted with the unit); the rest are shapes.
 _TIMES = {"value", "low", "high", "mean", "std", "scale", "loc", "floor", "cap"}
-DELAY_KINDS = (*_PARAMS, "empirical", "sum", "ar1", "markov", "trace")
+DELAY_KINDS = (*_PARAMS, "empirical", "mixture", "sum", "ar1", "markov", "trace")
 _LEGACY = ("constant", "uniform", "sum")
 
 
@@ -177,6 +178,30 @@ def delay_from_dict(
             )
         except ValueError as exc:
             raise _rewhere(exc, where) from None
+    if kind == "mixture":
+        _keys(value, where, {"kind", "weights", "components"} | clip)
+        comps, weights = value.get("components"), value.get("weights")
+        if not isinstance(comps, list) or not comps:
+            raise BadInput(f"{where}.components: a 'mixture' delay needs a non-empty list")
+        if not isinstance(weights, list) or len(weights) != len(comps):
+            raise BadInput(
+                f"{where}.weights: a list of {len(comps)} probabilities, one per component"
+            )
+        models = []
+        for i, c in enumerate(comps):
+            m = delay_from_dict(c, f"{where}.components[{i}]", dt, base)
+            if not isinstance(m, dm.Marginal) or isinstance(m, dm.Empirical):
+                raise BadInput(
+                    f"{where}.components[{i}]: must be a distribution in seconds (unit = 's'; "
+                    "constant, uniform, normal, gamma, lognormal, pareto or mixture)"
+                )
+            models.append(m)
+        try:
+            w = [_number(x, f"{where}.weights[{i}]") for i, x in enumerate(weights)]
+            model = dm.Mixture(tuple(models), tuple(w))
+        except ValueError as exc:
+            raise _rewhere(exc, where) from None
+        return _clipped(model, value, where, 1.0)
     if kind == "empirical":
         _keys(value, where, {"kind", "file", "column", "samples", "unit"} | clip)
         try:

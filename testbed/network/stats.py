@@ -23,11 +23,11 @@ from testbed.network import delays as dm
 from testbed.network.loss import burst_lengths
 from testbed.tabular import text_table
 
-__all__ = ["Fit", "fit_delays", "fit_loss", "fit_snippet", "plot", "summarize"]
+__all__ = ["Fit", "fit_delays", "fit_loss", "fit_snippet", "plot", "summarize", "told_bounds"]
 
 
 def _lag1(x: np.ndarray, dot: Any = np.dot) -> float:
-    if x.size < 3 or np.std(x) == 0:
+    if x.size < 3 or np.ptp(x) == 0:  # a constant has no autocorrelation
         return math.nan
     a, b = x[:-1] - x.mean(), x[1:] - x.mean()
     return float(dot(a, b) / dot(a, a))
@@ -74,14 +74,16 @@ def summarize(delay: np.ndarray) -> dict[str, float]:
 
 @dataclass(frozen=True)
 class Fit:
-    """One fitted model.
+    """One fitted candidate.
 
     Attributes:
-        model: the fitted delay model (a :class:`testbed.network.delays.Marginal`).
-        loglik: its log-likelihood on the data.
-        aic: 2 k − 2 loglik (smaller is better).
-        ks: the Kolmogorov–Smirnov distance between the data and the model.
+        model: the fitted delay model, as printed (rebuilt from its rounded TOML table).
+        loglik: log-likelihood of the received delays in send order (NaN for a constant).
+        aic: 2 k − 2 loglik (smaller is better; NaN for a constant).
+        ks: the Kolmogorov–Smirnov distance between the delays and the model's marginal.
         n_params: number of fitted parameters k.
+        quantiles: the model's p50, p95 and p99 [s] (of its marginal, exact).
+        lag1: the lag-1 autocorrelation of the model's delays (from a seeded draw).
     """
 
     model: Any
@@ -89,11 +91,29 @@ class Fit:
     aic: float
     ks: float
     n_params: int
+    quantiles: tuple[float, float, float] = (math.nan, math.nan, math.nan)
+    lag1: float = math.nan
 
     @property
     def kind(self) -> str:
         """The model's kind (its ``to_dict()['kind']``)."""
         return str(self.model.to_dict()["kind"])
+
+    @property
+    def label(self) -> str:
+        """A short name: the kind, with what it wraps (``ar1 lognormal``)."""
+        return _label(self.model.to_dict())
+
+
+def _label(d: dict[str, Any]) -> str:
+    kind = d["kind"]
+    if kind == "ar1":
+        return f"ar1 {_label(d['marginal'])}"
+    if kind == "markov":
+        return f"markov {_label(d['good'])}/{_label(d['bad'])}"
+    if kind == "mixture":
+        return "mixture " + "+".join(_label(c) for c in d["components"])
+    return str(kind)
 
 
 def _lomax_fit(y: np.ndarray) -> tuple[float, float, float]:
@@ -117,11 +137,14 @@ def _lomax_fit(y: np.ndarray) -> tuple[float, float, float]:
     return n / float(np.sum(np.log1p(y / lam))), 0.0, lam
 
 
-def _profile(dist: Any, x: np.ndarray) -> tuple[float, tuple[float, ...]]:
+def _profile(dist: Any, x: np.ndarray) -> tuple[float, tuple[float, ...]] | None:
     """MLE of a shifted model: the location by profile likelihood, the rest by scipy's MLE.
 
-    The location is searched in [max(0, min − 3 (median − min)), min) (at the minimum itself
-    the likelihood of most shifted models degenerates); returns (loc, (shape, scale)).
+    The location is searched in [max(0, min − 3 (median − min)), min − δ]: at the minimum itself
+    the likelihood of most shifted models degenerates, and so it does just below a minimum
+    many delays share (delays written to the millisecond, or in whole steps), so δ is at least
+    half the smallest step between distinct delays. Returns (loc, (shape, scale)), or None when
+    that leaves no location >= 0 (a delay of 0 s or one step above it).
     """
     from scipy import stats
     from scipy.optimize import minimize_scalar
@@ -137,35 +160,251 @@ def _profile(dist: Any, x: np.ndarray) -> tuple[float, tuple[float, ...]]:
             ll = float(np.sum(dist.logpdf(data - loc, shape, 0.0, scale)))
         return (-ll if math.isfinite(ll) else math.inf), (float(shape), float(scale))
 
-    low, high = max(0.0, lo_x - 3 * span), lo_x - 1e-6 * span
+    distinct = np.unique(x[:: max(1, x.size // 50_000)])
+    step = float(np.min(np.diff(distinct))) if distinct.size > 1 else 0.0
+    high = lo_x - max(1e-6 * span, 0.5 * step)
+    if high < 0:  # delays of 0 s: no floor >= 0 below them
+        return None
+    low = min(max(0.0, lo_x - 3 * span), high)
     res = minimize_scalar(lambda v: fit_at(v, sub)[0], bounds=(low, high), method="bounded",
                           options={"xatol": 1e-4 * span, "maxiter": 40})  # fmt: skip
     loc = float(res.x)
     return loc, fit_at(loc, x)[1]
 
 
-def _candidates(x: np.ndarray) -> list[tuple[Any, int]]:
+# --- two-component families: a shared floor (loc), each component its own shape --------------
+# y = delay − loc > 0. Weighted maximum likelihood of each component, in closed form for the
+# lognormal (the normal of log y) and by Newton's method on the shape for the gamma.
+
+
+def _family_logpdf(
+    family: str, y: np.ndarray, ly: np.ndarray, theta: tuple[float, float]
+) -> np.ndarray:
+    """Log density of y > 0 (``ly`` = log y) under one component."""
+    from scipy import special
+
+    if family == "lognormal":
+        mu, sigma = theta
+        c = -math.log(sigma) - 0.5 * math.log(2 * math.pi)
+        return c - ly - (ly - mu) ** 2 / (2 * sigma**2)
+    a, scale = theta
+    return (a - 1) * ly - y / scale - float(special.gammaln(a)) - a * math.log(scale)
+
+
+def _family_fit(family: str, y: np.ndarray, ly: np.ndarray, w: np.ndarray) -> tuple[float, float]:
+    """Weighted MLE of one component (weights ``w`` >= 0) on y > 0 (``ly`` = log y).
+
+    The sums are :func:`_dot` (no BLAS): an EM makes thousands of them.
+    """
+    from scipy import special
+
+    sw = max(float(w.sum()), 1e-300)
+    if family == "lognormal":
+        mu = float(_dot(w, ly) / sw)
+        sigma = math.sqrt(max(float(_dot(w, ly * ly) / sw) - mu * mu, 1e-12))
+        return mu, max(sigma, 1e-4)
+    m = float(_dot(w, y) / sw)
+    s = max(math.log(m) - float(_dot(w, ly) / sw), 1e-9)
+    a = (3 - s + math.sqrt((s - 3) ** 2 + 24 * s)) / (12 * s)  # the usual start, then Newton
+    for _ in range(20):
+        f = math.log(a) - float(special.digamma(a)) - s
+        a_new = a - f / (1 / a - float(special.polygamma(1, a)))
+        a = a_new if a_new > 0 else a / 2
+        if abs(f) < 1e-12:
+            break
+    a = min(a, 1e6)
+    return a, m / a
+
+
+def _family_model(family: str, theta: tuple[float, float], loc: float) -> Any:
+    if family == "lognormal":
+        return dm.LogNormal(theta[0], theta[1], loc)
+    return dm.Gamma(theta[0], theta[1], loc)
+
+
+def _family_median(family: str, theta: tuple[float, float]) -> float:
+    return math.exp(theta[0]) if family == "lognormal" else theta[0] * theta[1]
+
+
+_EM_ITERATIONS = 200
+_EM_TOL = 1e-7  # [log-likelihood per delay] the change that ends an EM
+
+
+def _mixture_em(family: str, y: np.ndarray) -> tuple[Any, float, np.ndarray]:
+    """Two-component EM from a split at the 85th percentile: ((w, θ_low, θ_high), loglik, resp)."""
+    ly = np.log(y)
+    high = (y > np.quantile(y, 0.85)).astype(float)
+    resp = np.stack([1.0 - high, high], axis=1)
+    prev = -math.inf
+    for _ in range(_EM_ITERATIONS):
+        w = np.clip(resp.mean(axis=0), 1e-6, 1.0)
+        thetas = [_family_fit(family, y, ly, resp[:, k]) for k in range(2)]
+        a = math.log(w[0]) + _family_logpdf(family, y, ly, thetas[0])
+        b = math.log(w[1]) + _family_logpdf(family, y, ly, thetas[1])
+        top = np.maximum(a, b)
+        total = top + np.log(np.exp(a - top) + np.exp(b - top))
+        ll = float(total.sum())
+        resp = np.stack([np.exp(a - total), np.exp(b - total)], axis=1)
+        if ll - prev < _EM_TOL * y.size:
+            break
+        prev = ll
+    if _family_median(family, thetas[1]) < _family_median(family, thetas[0]):
+        thetas, w, resp = thetas[::-1], w[::-1], resp[:, ::-1]
+    return (float(w[1]), thetas[0], thetas[1]), ll, resp
+
+
+def _markov_em(
+    family: str, y: np.ndarray, start: tuple[float, Any, Any], resp: np.ndarray
+) -> tuple[tuple[float, float, Any, Any], float]:
+    """Baum–Welch of the two-state chain, started from the mixture's states.
+
+    Returns ((p, r, θ_good, θ_bad), loglik of the sequence).
+    """
+    from testbed.network.regimes import forward_backward
+
+    ly = np.log(y)
+    bad = resp[:, 1] > 0.5
+    prev_s, next_s = bad[:-1], bad[1:]
+    p = float(np.clip(np.sum(~prev_s & next_s) / max(np.sum(~prev_s), 1), 1e-3, 0.5))
+    r = float(np.clip(np.sum(prev_s & ~next_s) / max(np.sum(prev_s), 1), 1e-3, 0.5))
+    thetas = [start[1], start[2]]
+    prev = -math.inf
+    for _ in range(_EM_ITERATIONS):
+        logb = np.stack([_family_logpdf(family, y, ly, t) for t in thetas], axis=1)
+        post, trans, ll = forward_backward(logb, p, r)
+        if ll - prev < _EM_TOL * y.size:
+            break
+        prev = ll
+        thetas = [_family_fit(family, y, ly, post[:, k]) for k in range(2)]
+        p = float(np.clip(trans[0, 1] / max(trans[0].sum(), 1e-300), 1e-6, 1 - 1e-6))
+        r = float(np.clip(trans[1, 0] / max(trans[1].sum(), 1e-300), 1e-6, 1 - 1e-6))
+    logb = np.stack([_family_logpdf(family, y, ly, t) for t in thetas], axis=1)
+    ll = forward_backward(logb, p, r)[2]
+    if _family_median(family, thetas[1]) < _family_median(family, thetas[0]):
+        thetas, p, r = thetas[::-1], r, p
+    return (p, r, thetas[0], thetas[1]), ll
+
+
+def _copula_loglik(x: np.ndarray, marginal: Any) -> tuple[float, float]:
+    """(ρ, the AR(1) Gaussian copula's log-likelihood term) of ``x`` in order under a marginal.
+
+    ρ is the lag-1 autocorrelation of the normal scores z = Φ⁻¹(F(x)); the term is
+    Σ_t log N(z_t; ρ z_{t−1}, 1 − ρ²) − log N(z_t; 0, 1) over t ≥ 2 (0 when ρ is not in
+    [0.1, 1)).
+    """
+    from scipy import special
+
+    with np.errstate(all="ignore"):
+        u = np.clip(marginal.scipy().cdf(x), 1e-9, 1 - 1e-9)
+    z = special.ndtri(u)
+    rho = _lag1(z, _dot)
+    if not (math.isfinite(rho) and 0.1 <= rho < 1):
+        return math.nan, 0.0
+    rho = round(rho, 4)
+    e = z[1:] - rho * z[:-1]
+    one = 1 - rho**2
+    term = float(np.sum(-0.5 * math.log(one) - e**2 / (2 * one) + z[1:] ** 2 / 2))
+    return rho, term
+
+
+def _round(value: Any) -> Any:
+    if isinstance(value, float):
+        return float(f"{value:.6g}")
+    if isinstance(value, dict):
+        return {k: _round(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_round(v) for v in value]
+    return value
+
+
+def _rebuilt(model: Any) -> Any:
+    """The model read back from its rounded TOML table: what the printed snippet runs."""
+    from testbed.network.spec import delay_from_dict
+
+    return delay_from_dict(_round(model.to_dict()), "fit", 1.0)
+
+
+def _marginal(model: Any) -> Any:
+    """The distribution of one delay of a model (a Markov chain's in its stationary state)."""
+    if isinstance(model, dm.AR1):
+        return model.marginal
+    if isinstance(model, dm.MarkovModulated):
+        bad = model.p / (model.p + model.r)
+        return dm.Mixture((model.good, model.bad), (1 - bad, bad))
+    return model
+
+
+def _candidates(x: np.ndarray) -> list[tuple[Any, int, float]]:
+    """(model, k, log-likelihood of x in order) of every candidate."""
     from scipy import stats
 
-    out: list[tuple[Any, int]] = []
-    out.append((dm.Uniform(float(x.min()), float(x.max())), 2))
-    if x.std() > 0:
-        out.append((dm.TruncatedNormal(float(x.mean()), float(x.std())), 2))
-        loc, (a, scale) = _profile(stats.gamma, x)
-        out.append((dm.Gamma(a, scale, loc), 3))
-        loc, (s, scale) = _profile(stats.lognorm, x)
-        out.append((dm.LogNormal(math.log(scale), s, loc), 3))
-        loc, (c, scale) = _profile(stats.lomax, x)
-        out.append((dm.ShiftedPareto(c, scale, loc), 3))
+    out: list[tuple[Any, int, float]] = []
+
+    def iid(model: Any, k: int) -> None:
+        with np.errstate(all="ignore"):
+            ll = float(np.sum(model.scipy().logpdf(x)))
+        if not math.isfinite(ll):
+            return
+        rho, term = _copula_loglik(x, model)
+        if math.isfinite(rho):
+            out.append((dm.AR1(model, rho), k + 1, ll + term))
+        else:
+            out.append((model, k, ll))
+
+    iid(dm.Uniform(float(x.min()), float(x.max())), 2)
+    iid(dm.TruncatedNormal(float(x.mean()), float(x.std())), 2)
+    locs = {}
+    for name, dist in (
+        ("gamma", stats.gamma),
+        ("lognormal", stats.lognorm),
+        ("pareto", stats.lomax),
+    ):
+        got = _profile(dist, x)
+        if got is None:  # delays of 0 s: the shifted models do not apply
+            return out
+        loc, (shape, scale) = got
+        locs[name] = loc
+        if name == "gamma":
+            iid(dm.Gamma(shape, scale, loc), 3)
+        elif name == "lognormal":
+            iid(dm.LogNormal(math.log(scale), shape, loc), 3)
+        else:
+            iid(dm.ShiftedPareto(shape, scale, loc), 3)
+    if x.size < 20:  # two components of their own need more than a handful of delays
+        return out
+    for family in ("lognormal", "gamma"):
+        y = x - locs[family]
+        if np.any(y <= 0):
+            continue
+        (w, lo, hi), _, resp = _mixture_em(family, y)
+        comps = (_family_model(family, lo, locs[family]), _family_model(family, hi, locs[family]))
+        iid(dm.Mixture(comps, (1 - w, w)), 6)
+        (p, r, good, bad), ll = _markov_em(family, y, (w, lo, hi), resp)
+        model = dm.MarkovModulated(
+            _family_model(family, good, locs[family]), _family_model(family, bad, locs[family]),
+            p, r,
+        )  # fmt: skip
+        if math.isfinite(ll):
+            out.append((model, 7, ll))
     return out
 
 
-def fit_delays(delay: np.ndarray, max_samples: int = 200_000) -> list[Fit]:
-    """Maximum-likelihood fits of the delay models, best (smallest AIC) first.
+def fit_delays(delay: np.ndarray, max_samples: int = 200_000, where: str = "") -> list[Fit]:
+    """Maximum-likelihood fits of the candidate delay models, best (smallest AIC) first.
 
-    The location of the shifted models (gamma, lognormal, Pareto) is found by profile
-    likelihood below the smallest delay; the other parameters are the MLE at each location.
-    Above ``max_samples`` delays the fit uses an evenly spaced subsample.
+    The candidates: uniform, truncated normal, gamma, lognormal and shifted Pareto; two-component
+    mixtures of lognormals and of gammas (a shared floor); and two-state Markov-modulated models
+    of the same pairs (Baum–Welch). Each i.i.d. candidate whose normal scores have a lag-1
+    autocorrelation ρ ≥ 0.1 is taken as an ``ar1`` model with that ρ (its likelihood includes the
+    Gaussian copula's term). The location of the shifted models is found by profile likelihood
+    below the smallest delay. A trace whose received delays are all equal gets the one
+    ``constant`` model. Above ``max_samples`` received delays the fit uses the first
+    ``max_samples`` (in order: the correlation needs it).
+
+    Args:
+        delay: the delays [s] in send order, NaN for a lost packet.
+        max_samples: the most delays fitted.
+        where: the trace's file, for messages.
 
     Raises:
         BadInput: when fewer than 10 delays were received.
@@ -175,29 +414,25 @@ def fit_delays(delay: np.ndarray, max_samples: int = 200_000) -> list[Fit]:
     d = np.asarray(delay, dtype=float)
     x = d[~np.isnan(d)]
     if x.size < 10:
-        raise BadInput(f"a fit needs at least 10 received delays, got {x.size}")
-    if x.size > max_samples:
-        x = x[:: math.ceil(x.size / max_samples)]
+        raise BadInput(
+            f"{where or 'trace'}: a fit needs at least 10 received delays, got {x.size}; "
+            "allowed: a trace with 10 or more received packets"
+        )
+    x = x[:max_samples]
+    if np.all(x == x[0]):
+        model = dm.Constant(float(x[0]))
+        q = (model.value,) * 3
+        return [Fit(model, math.nan, math.nan, 0.0, 1, q, math.nan)]
     fits = []
-    for model, k in _candidates(x):
-        dist = model.scipy()
+    for raw, k, ll in _candidates(x):
+        model = _rebuilt(raw)
+        marginal = _marginal(model)
         with np.errstate(all="ignore"):
-            ll = float(np.sum(dist.logpdf(x)))
-        if not math.isfinite(ll):
-            continue
-        ks = float(stats.kstest(x, dist.cdf).statistic)
-        fits.append(Fit(model, ll, 2 * k - 2 * ll, ks, k))
+            ks = float(stats.kstest(x, marginal.scipy().cdf).statistic)
+            q = tuple(float(v) for v in marginal.ppf(np.array([0.5, 0.95, 0.99])))
+        draw = model.sample(np.random.default_rng(0), 50_000)
+        fits.append(Fit(model, ll, 2 * k - 2 * ll, ks, k, q, _lag1(draw, _dot)))  # type: ignore[arg-type]
     return sorted(fits, key=lambda f: f.aic)
-
-
-def score_lag1(delay: np.ndarray, fit: Fit) -> float:
-    """Lag-1 autocorrelation of the normal scores Φ⁻¹(F(d)) of the received delays."""
-    from scipy import special
-
-    d = np.asarray(delay, dtype=float)
-    x = d[~np.isnan(d)]
-    u = np.clip(fit.model.scipy().cdf(x), 1e-9, 1 - 1e-9)
-    return _lag1(special.ndtri(u))
 
 
 def fit_loss(delay: np.ndarray) -> dict[str, Any] | float:
@@ -239,36 +474,127 @@ def _inline(d: dict[str, Any]) -> str:
     return "{ " + ", ".join(f"{k} = {_value(v)}" for k, v in d.items()) + " }"
 
 
-def _rounded(model: Any) -> dict[str, Any]:
-    d = model.to_dict()
-    return {k: (float(f"{v:.6g}") if isinstance(v, float) else v) for k, v in d.items()}
+def fit_snippet(
+    delay: np.ndarray,
+    source: str,
+    fits: list[Fit],
+    direction: str = "uplink",
+    *,
+    keep: dict[str, Any] | None = None,
+    bounds: tuple[str, ...] = (),
+) -> str:
+    """The ranking beside the trace, and the best model as a replacement ``[network.<direction>]``.
 
+    Args:
+        delay: the trace's delays [s] in send order (NaN = lost).
+        source: the trace's file (named in the first line).
+        fits: :func:`fit_delays`' result, best first.
+        direction: ``uplink`` or ``downlink``.
+        keep: the table's other keys to keep (``rule``, ``apply``, ``duplicate``, ``compute``
+            of a scenario's table); ``rule = "freshest"`` when None.
+        bounds: comment lines that suggest told bounds (see :func:`told_bounds`).
 
-def fit_snippet(delay: np.ndarray, source: str, fits: list[Fit], direction: str = "uplink") -> str:
-    """The ranking as a pasteable ``[network.<direction>]`` table (best model active)."""
+    Returns:
+        The TOML text: the comparison and any warning as comments, the table, the other
+        candidates as commented ``delay =`` lines.
+    """
+    s = summarize(delay)
     best = fits[0]
-    rho = score_lag1(delay, best)
+
+    def ms(v: float) -> str:
+        return f"{v * 1e3:.1f}" if math.isfinite(v) else "—"
+
+    def num(v: float, fmt: str) -> str:
+        return format(v, fmt) if math.isfinite(v) else "—"
+
+    rows = [
+        ("trace", "", "", "", *(ms(s[k]) for k in ("p50", "p95", "p99")), num(s["lag1"], ".3f"))
+    ]
+    for f in fits:
+        rows.append((f.label, str(f.n_params), num(f.aic, ".6g"), f"{f.ks:.4f}",
+                     *(ms(q) for q in f.quantiles), num(f.lag1, ".3f")))  # fmt: skip
     lines = [
-        f"# testbed network fit {source}: maximum-likelihood fits ranked by AIC (best first).",
+        f"# testbed network fit {source}: {int(s['received'])} received delays of "
+        f"{int(s['packets'])} packets.",
+        "# Candidates ranked by AIC (best first; the likelihood of the delays in send order, so "
+        "ar1 and markov",
+        "# count their correlation); p50/p95/p99 [ms] of each model's marginal, lag1 of its "
+        "draws, KS distance to the trace:",
         text_table(
-            [(f.kind, f"{f.aic:.6g}", f"{f.ks:.4f}") for f in fits],
-            header=("kind", "AIC", "KS distance"),
+            rows,
+            header=("model", "k", "AIC", "KS", "p50", "p95", "p99", "lag1"),
             rule=False,
             indent="#   ",
         ),
     ]
-    lines.append(f"# lag-1 autocorrelation of the best fit's normal scores: {rho:.3f}")
-    lines.append(f"[network.{direction}]")
-    delay_table = _rounded(best.model)
-    if math.isfinite(rho) and abs(rho) >= 0.1 and 0 <= rho < 1:
-        delay_table = {"kind": "ar1", "rho": round(rho, 4), "marginal": delay_table}
-    lines.append(f"delay = {_inline(delay_table)}")
+    miss = (best.quantiles[2] - s["p99"]) / s["p99"] if s["p99"] > 0 else 0.0
+    if abs(miss) > 0.2:
+        near = min(fits, key=lambda f: abs(f.quantiles[2] - s["p99"]))
+        lines.append(
+            f"# warning: the best model's p99 ({ms(best.quantiles[2])} ms) misses the trace's "
+            f"({ms(s['p99'])} ms) by {miss * 100:+.0f} % (more than 20 %): its tail is "
+            f"{'lighter' if miss < 0 else 'heavier'} than measured; closest in p99: "
+            f"{near.label} ({ms(near.quantiles[2])} ms), its line below."
+        )
+    lines += [
+        f"# This REPLACES the scenario's whole [network.{direction}] table: delete that table and "
+        "paste this one",
+        "# in its place (TOML refuses a table declared twice)."
+        + (" Its rule, apply, duplicate and compute are the scenario's own." if keep else ""),
+        f"[network.{direction}]",
+        f"delay = {_inline(_round(best.model.to_dict()))}",
+    ]
     loss = fit_loss(delay)
     lines.append(f"loss = {_inline(loss) if isinstance(loss, dict) else loss}")
-    lines.append('rule = "freshest"')
+    for key, value in (keep if keep else {"rule": "freshest"}).items():
+        lines.append(f"{key} = {_value(value)}")
+    if len(fits) > 1:
+        lines.append("# The other candidates, best first (each a `delay =` line of this table):")
     for f in fits[1:]:
-        lines.append(f"# delay = {_inline(_rounded(f.model))}")
+        lines.append(f"# delay = {_inline(_round(f.model.to_dict()))}")
+    lines += list(bounds)
     return "\n".join(lines) + "\n"
+
+
+def told_bounds(
+    delay: np.ndarray, fit: Fit, config: Any, direction: str, period: float, quantile: float
+) -> tuple[tuple[int, int], list[str]]:
+    """Told bounds [h1, h2] [steps] for a fitted channel, and the comment lines that say them.
+
+    h1 is the channel's smallest delay in steps (its floor; floor rather than ceiling with
+    ``apply = "arrival"``); h2 is the model's ``quantile`` divided by the control period, rounded
+    up, and at most the schema's largest delay.
+
+    Args:
+        delay: the trace's delays [s] (NaN = lost).
+        fit: the fitted model.
+        config: the :class:`~testbed.network.channel.ChannelConfig` of the printed table.
+        direction: ``uplink`` (``output_bounds``) or ``downlink`` (``input_bounds``).
+        period: the control period T_c [s].
+        quantile: the model's quantile h2 covers, in [0.5, 1).
+    """
+    from testbed.config.schema import DELAY_MAX
+    from testbed.network.channel import delay_bounds_steps
+
+    h1, _ = delay_bounds_steps(config, period)
+    q = float(np.asarray(_marginal(fit.model).ppf(np.array([quantile])))[0])
+    if config.compute is not None and not isinstance(config.compute, str):
+        q += float(np.asarray(_marginal(config.compute).ppf(np.array([quantile])))[0])
+    h2 = min(max(math.ceil(q / period - 1e-9), h1), DELAY_MAX)
+    d = np.asarray(delay, dtype=float)
+    r = d[~np.isnan(d)]
+    over = float(np.mean(np.ceil(r / period - 1e-9) > h2)) if r.size else 0.0
+    key = "output_bounds" if direction == "uplink" else "input_bounds"
+    unbounded = not math.isfinite(fit.model.bounds[1])
+    pct = f"p{quantile * 100:g}"
+    return (h1, h2), [
+        f"# Told bounds at T_c = {period:g} s: set {key} = [{h1}, {h2}] in the scenario's "
+        "[controller] table"
+        + (" (the model is unbounded, so the scenario must state them)." if unbounded else "."),
+        f"# h1 = the model's floor in steps; h2 = the model's {pct} ({q * 1e3:.1f} ms) / T_c, "
+        f"rounded up{' (capped at ' + str(DELAY_MAX) + ')' if h2 == DELAY_MAX else ''}; "
+        f"the trace's delays exceed h2 on {over * 100:.2f} % of its received packets.",
+    ]
 
 
 # Columns of the delay-over-time panel: about one per pixel of its width at the figure's dpi.

@@ -3,8 +3,14 @@
 A trace is a CSV file with a header and either the columns ``send_time`` and ``delay``, or
 ``send_time`` and ``receive_time``, all in seconds (other columns are ignored). An empty cell or
 NaN in ``delay`` / ``receive_time`` marks a lost packet; send times must be finite and
-non-decreasing; delays must be >= 0. Lines starting with ``#`` are comments (the shipped
-synthetic trace says so in its first line).
+non-decreasing; delays must be >= 0 and at most :data:`MAX_DELAY` (an hour: no control loop
+is designed around more, and a larger value is a unit mistake). Lines starting with ``#`` are
+comments (the shipped synthetic trace says so in its first line); text after a ``#`` is one.
+
+Every row has as many fields as the header. The one exception is the spreadsheet export: a
+trailing comma on every row (an empty last field beyond the header's) is read as written, the
+empty column ignored. Any other ragged row is refused naming the file, the row and its line
+(pandas would otherwise take the first column as the index and shift the columns).
 
 Replay (:class:`TraceReplay`): the packet a channel sends at time t (from the start of the run)
 gets the delay of the trace's last packet sent at or before ``first + offset + t`` (the trace
@@ -25,7 +31,9 @@ import numpy as np
 
 from testbed.errors import BadInput
 
-__all__ = ["Trace", "TraceReplay", "load_trace"]
+__all__ = ["MAX_DELAY", "Trace", "TraceReplay", "load_trace"]
+
+MAX_DELAY = 3600.0  # [s] the largest delay a trace may hold
 
 
 @dataclass(frozen=True, eq=False)
@@ -67,6 +75,13 @@ class Trace:
         inf = np.flatnonzero(np.isinf(d))
         if inf.size:
             raise BadInput(f"{where}: row {inf[0] + 1}, column delay: must be finite or empty")
+        big = np.flatnonzero(d > MAX_DELAY)
+        if big.size:
+            raise BadInput(
+                f"{where}: row {big[0] + 1}, column delay: {d[big[0]]:g} s is above the largest "
+                f"delay a trace may hold, {MAX_DELAY:g} s; allowed: delays in [0, {MAX_DELAY:g}] s "
+                "(in seconds, not milliseconds), empty for a lost packet"
+            )
         object.__setattr__(self, "send_time", t)
         object.__setattr__(self, "delay", d)
 
@@ -109,13 +124,95 @@ def _column(frame: Any, name: str, where: str) -> np.ndarray:
     return values
 
 
+def _fields(raw: bytes) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
+    """Per line the CSV reader keeps: (line number, field count, last field empty), and the header.
+
+    The lines are those pandas reads with ``comment="#"``: text from a ``#`` on is dropped and
+    lines left blank are skipped. The first kept line is the header (its text is returned); the
+    arrays are of the data lines after it (line numbers from 1, counted in the file). Without a
+    quote character the counting is vectorised; with one, each line is split by :mod:`csv`.
+    """
+    if b'"' in raw:
+        import csv
+
+        kept: list[tuple[int, int, bool]] = []
+        header = ""
+        for no, line in enumerate(raw.decode("utf-8", errors="replace").splitlines(), 1):
+            line = line.split("#", 1)[0]
+            if not line.strip():
+                continue
+            cells = next(csv.reader([line]))
+            if not header:
+                header = line
+                continue
+            kept.append((no, len(cells), not cells[-1].strip()))
+        rows = np.array(kept, dtype=np.int64).reshape(-1, 3)
+        return rows[:, 0], rows[:, 1], rows[:, 2].astype(bool), header
+    if not raw.strip():
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, bool), ""
+    a = np.frombuffer(raw, dtype=np.uint8)
+    nl = np.flatnonzero(a == 10)
+    starts = np.concatenate(([0], nl + 1))
+    ends = np.concatenate((nl, [a.size]))
+    ends[(ends > starts) & (a[np.maximum(ends - 1, 0)] == 13)] -= 1  # CRLF line ends
+    hashes = np.flatnonzero(a == 35)
+    if hashes.size:  # a line ends at its first '#'
+        line_of = np.searchsorted(starts, hashes, side="right") - 1
+        first = np.unique(line_of, return_index=True)
+        ends[first[0]] = np.minimum(ends[first[0]], hashes[first[1]])
+    commas = np.flatnonzero(a == 44)
+    n = np.searchsorted(commas, ends) - np.searchsorted(commas, starts) + 1
+    last = np.full(starts.size, 32, dtype=np.uint8)  # each line's last character, ' ' if none
+    some = ends > starts
+    last[some] = a[ends[some] - 1]
+    # Lines ending in white space (or empty): their last character that is not, one by one.
+    for i in np.flatnonzero(np.isin(last, (32, 9, 13))):
+        text = raw[starts[i] : ends[i]].rstrip()
+        last[i] = text[-1] if text else 0
+    lines = np.flatnonzero(last != 0)
+    if lines.size == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, bool), ""
+    last_char = last[lines]
+    h = lines[0]
+    header = raw[starts[h] : ends[h]].decode("utf-8", errors="replace")
+    return lines[1:] + 1, n[lines[1:]], last_char[1:] == 44, header
+
+
+def _check_ragged(raw: bytes, where: str) -> bool:
+    """Refuse ragged rows; True when every data row has one trailing empty field (see module)."""
+    line, n, empty_last, header = _fields(raw)
+    if n.size == 0:
+        return False
+    names = [c.strip().strip('"') for c in header.split(",")]
+    width = len(names)
+    trailing = bool(n[0] == width + 1 and empty_last[0])
+    want = width + 1 if trailing else width
+    bad = (n != want) | (~empty_last if trailing else False)
+    if not np.any(bad):
+        return trailing
+    i = int(np.flatnonzero(bad)[0])
+    got = f"row {i + 1} (line {line[i]}) has {n[i]} field{'s' if n[i] != 1 else ''}"
+    if trailing:
+        got += f" where the rows above it end in an empty one ({want} fields, a trailing comma)"
+    else:
+        got += f", the header has {width} ({', '.join(names)})"
+    raise BadInput(
+        f"{where}: {got}; allowed: every row with the header's fields, or all of them with one "
+        "trailing comma (a spreadsheet export)"
+    )
+
+
 def load_trace(path: str | Path) -> Trace:
     """Read a trace CSV (see the module docstring).
 
     Raises:
-        BadInput: a missing file or column, an empty trace, a text cell, a NaN, infinite or
-            decreasing send time, a negative delay — naming the file, row and column.
+        BadInput: a missing file or column, an empty trace, a ragged row, a text cell, a NaN,
+            infinite or decreasing send time, a negative or too large delay — naming the file,
+            row and column.
     """
+    import io
+    import warnings
+
     import pandas as pd
 
     p = Path(path)
@@ -123,15 +220,23 @@ def load_trace(path: str | Path) -> Trace:
     if not p.is_file():
         raise BadInput(f"{where}: trace file not found")
     try:
-        frame = pd.read_csv(p, engine="c", comment="#")
+        raw = p.read_bytes()
+    except OSError as exc:
+        raise BadInput(f"{where}: cannot read: {exc.strerror or exc}") from None
+    trailing = _check_ragged(raw, where)
+    try:
+        # index_col=False: a trailing comma on every row is an empty column, not an index.
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", pd.errors.ParserWarning)
+            frame = pd.read_csv(
+                io.BytesIO(raw), engine="c", comment="#", index_col=False if trailing else None
+            )
     except pd.errors.EmptyDataError:
         raise BadInput(
             f"{where}: the trace is empty (need a header and at least one row)"
         ) from None
     except (pd.errors.ParserError, UnicodeDecodeError) as exc:
         raise BadInput(f"{where}: not a readable CSV ({exc})") from None
-    except OSError as exc:
-        raise BadInput(f"{where}: cannot read: {exc.strerror or exc}") from None
     frame.columns = [str(c).strip() for c in frame.columns]
     if "send_time" not in frame.columns or not (
         "delay" in frame.columns or "receive_time" in frame.columns
@@ -153,6 +258,13 @@ def load_trace(path: str | Path) -> Trace:
             raise BadInput(
                 f"{where}: row {neg[0] + 1}, column receive_time: before send_time "
                 f"(a negative delay of {delay[neg[0]]:g} s)"
+            )
+        big = np.flatnonzero(delay > MAX_DELAY)
+        if big.size:
+            raise BadInput(
+                f"{where}: row {big[0] + 1}, column receive_time: {delay[big[0]]:g} s after "
+                f"send_time, above the largest delay a trace may hold, {MAX_DELAY:g} s; "
+                f"allowed: receive_time - send_time in [0, {MAX_DELAY:g}] s"
             )
     return Trace(send, delay, where)
 
