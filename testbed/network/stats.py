@@ -2,11 +2,13 @@
 
 :func:`summarize` gives the figures of ``testbed network stats``: packets, loss rate, mean
 loss-burst length, mean, p50 / p95 / p99 / max delay, lag-1 autocorrelation of successive
-received delays. :func:`fit_delays` fits the distributions of :mod:`testbed.network.delays` by
-maximum likelihood and ranks them by AIC; :func:`fit_snippet` writes the ranking as a
-``[network.uplink]`` TOML table a scenario can paste (the best model active, the others as
+received delays. :func:`fit_delays` fits the distributions of :mod:`testbed.network.delays`,
+two-component mixtures and two-state Markov-modulated models by maximum likelihood and ranks them
+by AIC; :func:`fit_snippet` writes the ranking beside the trace's quantiles and lag-1 and the
+best model as a ``[network.uplink]`` TOML table that replaces a scenario's own (the others as
 comments), with an AR(1) correlation when the fitted scores are correlated and the loss as
-Bernoulli or Gilbert–Elliott (simple Gilbert: 1-h = 1, 1-k = 0) when losses come in bursts.
+Bernoulli or Gilbert–Elliott (simple Gilbert: 1-h = 1, 1-k = 0) when losses come in bursts;
+:func:`told_bounds` suggests the bounds the controllers are told.
 """
 
 from __future__ import annotations
