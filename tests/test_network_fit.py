@@ -331,3 +331,41 @@ def test_fit_keeps_a_channel_config_loadable_for_every_candidate():
     x = dm.Gamma(2.0, 0.01, 0.02).sample(np.random.default_rng(3), 3000)
     for f in fit_delays(x):
         channel_from_dict({"delay": f.model.to_dict()}, "network.uplink", DT)
+
+
+def test_a_trace_ending_in_loss_is_no_channel_that_loses_every_packet(tmp_path, capsys):
+    # Twelve arrivals, then the link drops for good: no burst is seen to end (r would be 0, a
+    # model that loses everything after its first loss, which the scenario then refuses).
+    f = _trace(tmp_path / "drop.csv", [f"{0.04 + 0.002 * k:.3f}" for k in range(12)] + [""] * 1000)
+    out = tmp_path / "o"
+    assert main(["network", "fit", str(f), "--control-period", "0.05", "--out", str(out)]) == 0
+    text = (out / "fit.toml").read_text()
+    table = tomllib.loads(text)["network"]["uplink"]
+    assert table["loss"] == 0.0
+    assert "only losses are its last 1000 packets" in text
+    channel_from_dict(table, "network.uplink", DT)
+    capsys.readouterr()
+    # Losses that do end are still fitted as bursts: runs of 4 every 20 packets, the last run
+    # (7, the trace's end) censored: r = 9 ended runs / 42 lost packets followed by another.
+    g = _trace(tmp_path / "bursts.csv", (["0.05"] * 16 + [""] * 4) * 10 + [""] * 3)
+    assert main(["network", "fit", str(g), "--out", str(tmp_path / "g")]) == 0
+    loss = tomllib.loads((tmp_path / "g" / "fit.toml").read_text())["network"]["uplink"]["loss"]
+    assert loss["kind"] == "gilbert-elliott" and loss["r"] == pytest.approx(9 / 42, abs=1e-6)
+    assert "only losses" not in capsys.readouterr().out
+
+
+def test_fit_warns_through_the_command_when_the_best_misses_the_p99(tmp_path, capsys):
+    # One packet stamped 0 s among twenty of 50 ms: the floor models do not apply, and the best
+    # (a truncated normal) puts its p99 far above the trace's.
+    f = _trace(tmp_path / "glitch.csv", ["0"] + ["0.05"] * 20)
+    assert main(["network", "fit", str(f), "--out", str(tmp_path / "o")]) == 0
+    out = capsys.readouterr().out
+    p99 = float(np.percentile(load_trace(f).received, 99))
+    best = delay_from_dict(
+        tomllib.loads(out.split("snippet written")[0])["network"]["uplink"]["delay"], "d", DT
+    )
+    q99 = float(best.ppf(np.array([0.99]))[0])
+    assert abs(q99 - p99) > 0.2 * p99
+    miss = round((q99 - p99) / p99 * 100)
+    assert f"# warning: the best model's p99 ({q99 * 1e3:.1f} ms) misses the trace's " in out
+    assert f"({p99 * 1e3:.1f} ms) by {miss:+d} % (more than 20 %)" in out

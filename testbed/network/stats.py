@@ -25,7 +25,16 @@ from testbed.network import delays as dm
 from testbed.network.loss import burst_lengths
 from testbed.tabular import text_table
 
-__all__ = ["Fit", "fit_delays", "fit_loss", "fit_snippet", "plot", "summarize", "told_bounds"]
+__all__ = [
+    "Fit",
+    "fit_delays",
+    "fit_loss",
+    "fit_snippet",
+    "lost_tail",
+    "plot",
+    "summarize",
+    "told_bounds",
+]
 
 
 def _lag1(x: np.ndarray, dot: Any = np.dot) -> float:
@@ -437,17 +446,29 @@ def fit_delays(delay: np.ndarray, max_samples: int = 200_000, where: str = "") -
     return sorted(fits, key=lambda f: f.aic)
 
 
+def lost_tail(delay: np.ndarray) -> int:
+    """How many packets at the end of a trace are lost in a row (0 when the last arrived)."""
+    lost = np.isnan(np.asarray(delay, dtype=float))
+    arrived = np.flatnonzero(~lost)
+    return int(lost.size - 1 - arrived[-1]) if arrived.size else int(lost.size)
+
+
 def fit_loss(delay: np.ndarray) -> dict[str, Any] | float:
     """Loss as a Bernoulli rate, or a simple Gilbert model when the losses are bursty.
 
     Gilbert (1-h = 1, 1-k = 0) maximum likelihood: p = #(received → lost) / #received,
     r = #(lost → received) / #lost, over successive packets. Bernoulli when the mean burst is
-    within 10 % of the Bernoulli one, 1 / (1 − rate).
+    within 10 % of the Bernoulli one, 1 / (1 − rate). When the only losses are the run the trace
+    ends in (:func:`lost_tail`), no burst was seen to end (r would be 0, a channel that loses
+    every packet from its first loss on): that run is the end of the measurement, and the loss
+    is 0.
     """
     lost = np.isnan(np.asarray(delay, dtype=float))
     rate = float(lost.mean())
     if rate == 0 or rate == 1 or lost.size < 3:
         return round(rate, 6)
+    if lost_tail(delay) == lost.sum():
+        return 0.0
     bursts = burst_lengths(lost)
     if bursts.mean() <= 1.1 / (1 - rate):
         return round(rate, 6)
@@ -537,6 +558,12 @@ def fit_snippet(
             f"({ms(s['p99'])} ms) by {miss * 100:+.0f} % (more than 20 %): its tail is "
             f"{'lighter' if miss < 0 else 'heavier'} than measured; closest in p99: "
             f"{near.label} ({ms(near.quantiles[2])} ms), its line below."
+        )
+    tail = lost_tail(delay)
+    if tail and tail == int(s["packets"] - s["received"]):
+        lines.append(
+            f"# loss: the trace's only losses are its last {tail} packets, a run no received "
+            "packet ends: the end of the measurement, not a burst of the channel, so loss = 0.0."
         )
     lines += [
         f"# This REPLACES the scenario's whole [network.{direction}] table: delete that table and "
