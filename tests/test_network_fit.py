@@ -369,3 +369,32 @@ def test_fit_warns_through_the_command_when_the_best_misses_the_p99(tmp_path, ca
     miss = round((q99 - p99) / p99 * 100)
     assert f"# warning: the best model's p99 ({q99 * 1e3:.1f} ms) misses the trace's " in out
     assert f"({p99 * 1e3:.1f} ms) by {miss:+d} % (more than 20 %)" in out
+
+
+def test_empirical_draws_from_a_trailing_comma_export_as_written(tmp_path, capsys):
+    delays = [f"{0.03 + 0.001 * k:.3f}" for k in range(20)]
+    plain = _trace(tmp_path / "plain.csv", delays)
+    export = _trace(tmp_path / "export.csv", delays)
+    # The header as the user wrote it, every data row with a spreadsheet's trailing comma.
+    lines = export.read_text().splitlines()
+    export.write_text("\n".join([lines[0]] + [line + "," for line in lines[1:]]) + "\n")
+    got = [
+        delay_from_dict({"kind": "empirical", "file": str(f)}, "network.uplink.delay", DT)
+        for f in (plain, export)
+    ]
+    np.testing.assert_array_equal(got[1].samples, got[0].samples)
+    np.testing.assert_array_equal(got[0].samples, [float(d) for d in delays])
+    # In a scenario, a ragged row of its trace is refused before the run, nothing written.
+    bad = tmp_path / "bad.csv"
+    bad.write_text("send_time,delay\n0.00,0.05,7\n0.05,0.05\n")
+    text = (SCENARIOS_DIR / "linear-sim.toml").read_text()
+    text = text.replace(
+        'delay = { kind = "uniform", low = 4, high = 7 }',
+        f'delay = {{ kind = "empirical", file = "{bad}" }}\nloss = 0.0',
+    )
+    scenario = tmp_path / "s.toml"
+    scenario.write_text(text)
+    out = tmp_path / "run"
+    err = _refused(["run", str(scenario), "-c", "proposed", "--out", str(out)], capsys,
+                   f"{scenario}: {bad}: row 1 (line 2) has 3 fields")  # fmt: skip
+    assert "allowed:" in err and not out.exists()

@@ -40,7 +40,7 @@ from testbed.errors import BadInput
 from testbed.network import delays as dm
 from testbed.network.channel import APPLY_MODES, ChannelConfig, DelayModel
 from testbed.network.loss import GilbertElliott
-from testbed.network.trace import TraceReplay, load_trace
+from testbed.network.trace import TraceReplay, load_trace, read_csv_as_written
 
 __all__ = [
     "CHANNEL_KEYS",
@@ -280,13 +280,15 @@ def _empirical_file(t: dict[str, Any], where: str, base: Path | None, scale: flo
 
     if not path.is_file():
         raise BadInput(f"{where}.file: {path}: file not found")
-    head = pd.read_csv(path, nrows=0).columns
-    if column == "delay" and "delay" not in head and "receive_time" in head:
+    # Read as a trace is: a spreadsheet's trailing commas do not shift the columns.
+    frame = read_csv_as_written(path)
+    head = frame.columns
+    if column == "delay" and "send_time" in head and ("delay" in head or "receive_time" in head):
         samples = load_trace(path).received
     else:
         if column not in head:
             raise BadInput(f"{path}: missing column {column!r}; found {', '.join(head)}")
-        values = pd.to_numeric(pd.read_csv(path)[column], errors="coerce").to_numpy(float)
+        values = pd.to_numeric(frame[column], errors="coerce").to_numpy(float)
         samples = values[~np.isnan(values)]
     return dm.Empirical(samples * scale, file=str(path.resolve()), column=column)
 

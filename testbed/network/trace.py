@@ -31,7 +31,7 @@ import numpy as np
 
 from testbed.errors import BadInput
 
-__all__ = ["MAX_DELAY", "Trace", "TraceReplay", "load_trace"]
+__all__ = ["MAX_DELAY", "Trace", "TraceReplay", "load_trace", "read_csv_as_written"]
 
 MAX_DELAY = 3600.0  # [s] the largest delay a trace may hold
 
@@ -202,25 +202,23 @@ def _check_ragged(raw: bytes, where: str) -> bool:
     )
 
 
-def load_trace(path: str | Path) -> Trace:
-    """Read a trace CSV (see the module docstring).
+def read_csv_as_written(path: Path) -> Any:
+    """A trace-like CSV as a DataFrame, its columns as its header names them (stripped).
+
+    A trailing comma on every row is an empty column, not an index; any other ragged row is
+    refused (see the module docstring).
 
     Raises:
-        BadInput: a missing file or column, an empty trace, a ragged row, a text cell, a NaN,
-            infinite or decreasing send time, a negative or too large delay — naming the file,
-            row and column.
+        BadInput: an unreadable or empty file, or a ragged row, naming the file (and row).
     """
     import io
     import warnings
 
     import pandas as pd
 
-    p = Path(path)
-    where = str(p)
-    if not p.is_file():
-        raise BadInput(f"{where}: trace file not found")
+    where = str(path)
     try:
-        raw = p.read_bytes()
+        raw = path.read_bytes()
     except OSError as exc:
         raise BadInput(f"{where}: cannot read: {exc.strerror or exc}") from None
     trailing = _check_ragged(raw, where)
@@ -238,6 +236,22 @@ def load_trace(path: str | Path) -> Trace:
     except (pd.errors.ParserError, UnicodeDecodeError) as exc:
         raise BadInput(f"{where}: not a readable CSV ({exc})") from None
     frame.columns = [str(c).strip() for c in frame.columns]
+    return frame
+
+
+def load_trace(path: str | Path) -> Trace:
+    """Read a trace CSV (see the module docstring).
+
+    Raises:
+        BadInput: a missing file or column, an empty trace, a ragged row, a text cell, a NaN,
+            infinite or decreasing send time, a negative or too large delay — naming the file,
+            row and column.
+    """
+    p = Path(path)
+    where = str(p)
+    if not p.is_file():
+        raise BadInput(f"{where}: trace file not found")
+    frame = read_csv_as_written(p)
     if "send_time" not in frame.columns or not (
         "delay" in frame.columns or "receive_time" in frame.columns
     ):
