@@ -299,16 +299,24 @@ def test_constant_trace_fits_a_constant_and_logs_nothing(tmp_path, monkeypatch, 
     assert "Traceback" not in capsys.readouterr().err
 
 
-def test_huge_delays_are_refused_naming_the_row_and_nothing_is_left(tmp_path, capsys):
-    f = _trace(tmp_path / "huge.csv", ["0.05", "0.06", "1e300", "0.05"])
+@pytest.mark.parametrize("action", ["stats", "fit"])
+def test_huge_delays_are_refused_naming_the_row_and_nothing_is_left(
+    tmp_path, monkeypatch, capsys, action
+):
+    monkeypatch.chdir(tmp_path)
+    f = _trace(tmp_path / "huge.csv", ["0.05", "0.06", "1e300"] + ["0.05"] * 10)
     out = tmp_path / "out"
-    _refused(["network", "stats", str(f), "--out", str(out)], capsys, str(f), "row 3, column delay",
+    _refused(["network", action, str(f), "--out", str(out)], capsys, str(f), "row 3, column delay",
              "above the largest delay a trace may hold, 3600 s")  # fmt: skip
-    assert not out.exists() and not (tmp_path / "runs").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["huge.csv"]  # no out, no runs/errors
     f2 = tmp_path / "recv.csv"
-    f2.write_text("send_time,receive_time\n0,0.1\n1,1e300\n")
-    _refused(["network", "stats", str(f2), "--out", str(out)], capsys, "row 2, column receive_time")
+    f2.write_text("send_time,receive_time\n" + "".join(f"{k},{k + 0.1}\n" for k in range(12))
+                  + "12,1e300\n")  # fmt: skip
+    _refused(["network", action, str(f2), "--out", str(out)], capsys, "row 13, column receive_time")
     assert not out.exists()
+    # The documented maximum itself is a delay a trace may hold.
+    _trace(f, ["0.05", "0.06", "3600"] + ["0.05"] * 10)
+    assert main(["network", action, str(f), "--out", str(out)]) == 0
 
 
 def test_fit_on_five_rows_names_the_file_and_what_is_allowed(tmp_path, capsys):
