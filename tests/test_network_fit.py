@@ -377,6 +377,10 @@ def test_fit_warns_through_the_command_when_the_best_misses_the_p99(tmp_path, ca
     miss = round((q99 - p99) / p99 * 100)
     assert f"# warning: the best model's p99 ({q99 * 1e3:.1f} ms) misses the trace's " in out
     assert f"({p99 * 1e3:.1f} ms) by {miss:+d} % (more than 20 %)" in out
+    # Without a control period, the unbounded model's table says the scenario must state bounds.
+    assert not np.isfinite(best.bounds[1])
+    assert "the model is unbounded, so the scenario must state output_bounds" in out
+    assert "--control-period T or --scenario NAME suggests them" in out
 
 
 def test_empirical_draws_from_a_trailing_comma_export_as_written(tmp_path, capsys):

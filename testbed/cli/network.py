@@ -220,7 +220,14 @@ def run_fit(args: argparse.Namespace) -> int:
     tr = load_trace(args.trace)
     fits = fit_delays(tr.delay, where=args.trace)
     snippet = fit_snippet(tr.delay, args.trace, fits, args.direction, keep=keep)
-    if period is not None:
+    if period is None and not math.isfinite(fits[0].model.bounds[1]):
+        key = "output_bounds" if args.direction == "uplink" else "input_bounds"
+        hint = (
+            f"# Told bounds: the model is unbounded, so the scenario must state {key} in its "
+            "[controller] table; --control-period T or --scenario NAME suggests them.",
+        )
+        snippet = fit_snippet(tr.delay, args.trace, fits, args.direction, keep=keep, bounds=hint)
+    elif period is not None:
         # The printed table, read as a scenario reads it: the bounds are of what will run.
         where = f"network.{args.direction}"
         table = tomllib.loads(snippet)["network"][args.direction]
