@@ -168,7 +168,7 @@ from testbed.config.params import (
 from testbed.config.schedule import GainSchedule
 from testbed.config.tables import is_number, to_table, toml_field
 from testbed.errors import BadInput
-from testbed.network.channel import ChannelConfig, DelayModel, delay_bounds_steps
+from testbed.network.channel import DELAY_MAX, ChannelConfig, DelayModel, delay_bounds_steps
 from testbed.network.clock import ClockConfig
 from testbed.network.spec import DELAY_KINDS, channel_to_dict
 from testbed.network.trace import TraceReplay
@@ -211,7 +211,6 @@ NAME_MAX = 100  # characters of a scenario name (it names run directories)
 DURATION_MAX = 3600.0  # [s] of one run
 SEED_MAX = 2**63 - 1  # the largest integer a TOML file (scenario.toml) holds
 SEEDS_MAX = 10_000  # seeds of a sweep
-DELAY_MAX = 200  # [steps] largest delay of a channel, and of the bounds a controller is told
 HORIZON_MAX = 200  # [steps] MPC prediction horizon
 SPEED_MAX = 60.0  # [m/s] of the vehicle
 # The path is built this much longer than the nominal distance of a run, so a vehicle that runs

@@ -50,6 +50,7 @@ from testbed.network.trace import TraceReplay
 
 __all__ = [
     "APPLY_MODES",
+    "DELAY_MAX",
     "ApplyMode",
     "Channel",
     "ChannelConfig",
@@ -63,6 +64,7 @@ DelayKind = Literal["constant", "uniform", "sum"]
 ReceiverRule = Literal["freshest", "delay-line"]
 ApplyMode = Literal["tick", "arrival"]
 APPLY_MODES = ("tick", "arrival")
+DELAY_MAX = 200  # [steps] largest delay of a channel, and of the bounds a controller is told
 # An arrival this close to a grid instant (in grid steps) counts as at it: k·T_c + d·T_c in
 # floating point must land on step k + d.
 _GRID_TOL = 1e-6

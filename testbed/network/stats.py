@@ -602,8 +602,7 @@ def told_bounds(
         period: the control period T_c [s].
         quantile: the model's quantile h2 covers, in [0.5, 1).
     """
-    from testbed.config.schema import DELAY_MAX
-    from testbed.network.channel import delay_bounds_steps
+    from testbed.network.channel import DELAY_MAX, delay_bounds_steps
 
     h1, _ = delay_bounds_steps(config, period)
     q = float(np.asarray(_marginal(fit.model).ppf(np.array([quantile])))[0])
