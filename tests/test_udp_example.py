@@ -1,8 +1,10 @@
-"""The plain-socket example controller (no testbed import) drives the vehicle."""
+"""The plain-socket example controller (no testbed import) drives the vehicle over version 2."""
 
 from __future__ import annotations
 
 import json
+import os
+import secrets
 import subprocess
 import sys
 from pathlib import Path
@@ -13,25 +15,34 @@ EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "plain_socket_contr
 def test_the_example_imports_nothing_of_the_testbed():
     source = EXAMPLE.read_text()
     imports = [line for line in source.splitlines() if line.startswith(("import", "from"))]
-    assert imports == ["import socket", "import struct", "import sys", "import zlib"]
+    assert imports == [
+        "import hashlib", "import hmac", "import os", "import socket", "import struct",
+        "import sys",
+    ]  # fmt: skip
 
 
 def test_plain_socket_controller_drives_the_lane_change(tmp_path):
-    """Must show: the example drives the vehicle through the lane change without diverging."""
+    """Must show: the example drives the lane change over protocol version 2."""
     out = tmp_path / "run"
+    key_file = tmp_path / "link.key"
+    key = secrets.token_hex(32)
+    key_file.write_text(key + "\n")
+    key_file.chmod(0o600)
+    env = {k: v for k, v in os.environ.items() if k != "TESTBED_UDP_KEY"}
     vehicle = subprocess.Popen(
         [sys.executable, "-m", "testbed.cli", "vehicle", "paper-sim-near-zero",
          "--listen", "127.0.0.1:0", "--speedup", "4", "--duration", "14", "--no-rerun",
-         "--out", str(out), "--connect-timeout", "20"],
-        stdout=subprocess.PIPE, text=True,
+         "--out", str(out), "--connect-timeout", "20", "--key-file", str(key_file)],
+        stdout=subprocess.PIPE, text=True, env=env,
     )  # fmt: skip
     try:
         first = vehicle.stdout.readline()
         assert first.startswith("listening on "), first
         address = first.split()[-1]
         ctl = subprocess.run(
-            [sys.executable, str(EXAMPLE), address], capture_output=True, text=True, timeout=25
-        )
+            [sys.executable, str(EXAMPLE), address],
+            capture_output=True, text=True, timeout=25, env={**env, "TESTBED_UDP_KEY": key},
+        )  # fmt: skip
         assert ctl.returncode == 0, ctl.stderr
         assert "280 commands sent" in ctl.stdout
         assert vehicle.wait(timeout=20) == 0
@@ -44,4 +55,6 @@ def test_plain_socket_controller_drives_the_lane_change(tmp_path):
     # Through the lane change (25 m to 55 m at 5 m/s) and back on the new lane.
     assert m["max_abs_y_L"] <= 1.0 + 1e-9  # never further off than the 1 m start
     assert m["mean_abs_y_L"] < 0.3
-    assert m["rejected_total"] == 0 and m["commands_never"] == 0
+    assert m["rejected_total"] == 0, {k: v for k, v in m.items() if k.startswith("rejected")}
+    assert m["commands_never"] == 0
+    assert m["protocol_version"] == 2 and m["authenticated"] and m["end_reason"] == "completed"

@@ -5,6 +5,11 @@ Connects to a vehicle (``testbed vehicle``), answers every measurement with a co
 
     testbed cloud paper-sim --controller proposed --connect 127.0.0.1:47600
     testbed cloud paper-sim -c mpc --connect 127.0.0.1:47600 --log runs/commands.csv
+    TESTBED_UDP_KEY=... testbed cloud paper-sim --connect 10.0.0.2:47600
+    testbed cloud paper-sim --connect 10.0.0.2:47600 --key-file link.key
+
+With a key (``--key-file`` or ``TESTBED_UDP_KEY``) the link speaks protocol version 2, every
+datagram authenticated; the vehicle must hold the same key.
 """
 
 from __future__ import annotations
@@ -16,6 +21,7 @@ import sys
 from pathlib import Path
 
 from testbed.cli import options
+from testbed.errors import BadInput
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -28,10 +34,15 @@ def register(sub: argparse._SubParsersAction) -> None:
         description=plain_help(__doc__),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("scenario", metavar="SCENARIO", help="shipped scenario name or TOML path")
+    p.add_argument(
+        "scenario",
+        metavar="SCENARIO",
+        help="shipped scenario name or TOML path; - reads the TOML document from standard input",
+    )
     options.add_controller(p)
     p.add_argument("--connect", required=True, metavar="HOST:PORT", help="the vehicle's address")
     options.add_connect_timeout(p)
+    options.add_key(p)
     p.add_argument(
         "--log", type=Path, default=None, metavar="FILE", help="write the commands sent (CSV)"
     )
@@ -42,9 +53,10 @@ def run(args: argparse.Namespace) -> int:
     """Serve one run; 0 when the vehicle ended it, 1 otherwise."""
     import signal
 
-    from testbed.config import load_scenario
     from testbed.errors import BadInput
+    from testbed.network.udp import protocol as P
     from testbed.network.udp.endpoint import parse_address
+    from testbed.network.udp.keys import load_key
     from testbed.outputs import check_out_file, write_text
     from testbed.sim.cloud import run_cloud
 
@@ -56,12 +68,15 @@ def run(args: argparse.Namespace) -> int:
         )
     if args.log is not None:
         check_out_file(args.log, "--log")
-    scenario = load_scenario(args.scenario)
+    key = load_key(args.key_file)
+    scenario = _scenario(args.scenario)
     name = args.controller or scenario.controllers[0]
     stopped: list[int] = []
     for s in (signal.SIGINT, signal.SIGTERM):
         signal.signal(s, lambda signum, _f: stopped.append(signum))
-    result = run_cloud(scenario, name, address, args.connect_timeout, stop=lambda: bool(stopped))
+    result = run_cloud(
+        scenario, name, address, args.connect_timeout, stop=lambda: bool(stopped), key=key
+    )
     if args.log is not None:
         rows = "".join(f"{k},{u!r}\n" for k, u in sorted(result.commands.items()))
         write_text(args.log, "step,steer\n" + rows)
@@ -69,8 +84,34 @@ def run(args: argparse.Namespace) -> int:
     print(f"{name}: {len(result.commands)} commands sent to {args.connect}; ignored: {ignored}")
     if args.log is not None:
         print(f"wrote {args.log}")
+    if result.error:
+        print(f"testbed cloud: {result.reason}", file=sys.stderr)
+        print(result.traceback.rstrip(), file=sys.stderr)
+        return 1
     if not result.ended:
         reason = "interrupted" if stopped else result.reason
         print(f"testbed cloud: stopped before the vehicle ended the run: {reason}", file=sys.stderr)
         return 1
+    end = result.end
+    if end is not None and end.reason != 0:
+        what = P.END_REASONS.get(end.reason, f"reason {end.reason}")
+        why = f": {end.why}" if end.why else ""
+        print(f"the vehicle ended the run early at step {end.steps} ({what}){why}")
     return 0
+
+
+def _scenario(name: str):
+    """The scenario by name or path; ``-``: a TOML document on standard input."""
+    from testbed.config import load_scenario
+
+    if name != "-":
+        return load_scenario(name)
+    import tomllib
+
+    from testbed.config import scenario_from_dict
+
+    try:
+        data = tomllib.loads(sys.stdin.read())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise BadInput(f"<stdin>: not a TOML document ({exc})") from None
+    return scenario_from_dict(data, "<stdin>", base=Path.cwd())

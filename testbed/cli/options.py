@@ -29,6 +29,7 @@ __all__ = [
     "add_connect_timeout",
     "add_controller",
     "add_duration",
+    "add_key",
     "add_no_progress",
     "add_out",
     "add_plant",
@@ -269,6 +270,19 @@ def add_connect_timeout(parser: argparse.ArgumentParser | argparse._ArgumentGrou
         metavar="S",
         help=f"how long to wait for the other side, (0, {CONNECT_TIMEOUT_MAX:g}] s "
         f"(default {default:g})",
+    )
+
+
+def add_key(parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
+    """``--key-file FILE``: the link's pre-shared key (else ``TESTBED_UDP_KEY``, else none)."""
+    parser.add_argument(
+        "--key-file",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="the link's pre-shared key (protocol version 2: every datagram authenticated), a "
+        "file only its owner can read; default: the environment variable TESTBED_UDP_KEY; "
+        "without either, protocol version 1 (unauthenticated, loopback only)",
     )
 
 

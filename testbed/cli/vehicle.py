@@ -39,6 +39,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="HOST:PORT",
         help=f"address to bind (default {DEFAULT_LISTEN}; port 0 picks a free one)",
     )
+    options.add_key(p)
+    p.add_argument(
+        "--insecure",
+        action="store_true",
+        help="listen beyond loopback without a key (protocol version 1: anyone who reaches the "
+        "port can steer the car); recorded in the run's metrics",
+    )
     options.add_seed(p)
     options.add_out(p, "default: runs/<time>-<scenario>-<controller>-s<seed>")
     options.add_recording(p, default="all")
@@ -49,15 +56,17 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Serve one run; 0 when it completed (diverged or not), 1 when it failed."""
+    """Serve one run; 0 when it ran to its end (diverged, late or not), 1 when it failed."""
     from testbed.config import load_scenario
     from testbed.network.udp.endpoint import VehicleEndpoint, parse_address
+    from testbed.network.udp.keys import load_key
     from testbed.sim.experiment import check_run_target
     from testbed.sim.realtime import check_realtime_scenario
     from testbed.sim.realtime_run import StopFlag, vehicle_to_directory
 
     config = options.realtime_config(args)
     host, port = parse_address(args.listen, "--listen")
+    key = load_key(args.key_file)
     scenario = load_scenario(args.scenario)
     if args.duration is not None or args.plant is not None:
         scenario = scenario.with_overrides(duration=args.duration, plant_kind=args.plant)
@@ -67,12 +76,12 @@ def run(args: argparse.Namespace) -> int:
         check_run_target(args.out)
     flag = StopFlag()
     with flag.installed():
-        endpoint = VehicleEndpoint(host, port)
+        endpoint = VehicleEndpoint(host, port, key, insecure=args.insecure)
         try:
-            if not endpoint.loopback:
+            if endpoint.insecure:
                 print(
-                    f"warning: listening on {host}, not loopback: any host that reaches it can "
-                    "send datagrams (they are checked, not authenticated)",
+                    f"warning: listening on {host} without a key (--insecure): any host that "
+                    "reaches it can steer the car (datagrams are checked, not authenticated)",
                     file=sys.stderr,
                 )
             plant = scenario.build_plant()
@@ -83,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
         finally:
             endpoint.close()
     print_realtime_summary(result.metrics, result.out_dir, scenario.name, seed)
-    return 1 if result.metrics["status"] == "failed" else 0
+    return 1 if result.metrics["status"] in ("failed", "error") else 0
 
 
 def print_realtime_summary(metrics: dict, out_dir: Path, scenario: str, seed: int) -> None:
@@ -114,6 +123,14 @@ def print_realtime_summary(metrics: dict, out_dir: Path, scenario: str, seed: in
     )
     if m.get("stop_reason"):
         print(f"stopped: {m['stop_reason']}")
+    if m.get("status") == "late":
+        print(
+            f"warning: {m['ticks_late']} ticks started more than {m['ticks_late_limit_ms']:.3g} ms "
+            "late (status 'late'): the vehicle did not keep its clock",
+            file=sys.stderr,
+        )
+    if m.get("error"):
+        print(f"error: {m['error']}", file=sys.stderr)
     print(f"wrote {out_dir} (transport.csv: per-step wall-clock delays)")
     if (out_dir / "recording.rrd").is_file():
         print(f"open the recording with: testbed view {out_dir}")

@@ -58,6 +58,7 @@ __all__ = [
     "check_run_target",
     "default_run_dir",
     "run_scenario",
+    "safe_name",
     "simulate",
     "write_run_directory",
 ]
@@ -84,11 +85,26 @@ class RunResult:
 
 
 def default_run_dir(scenario: Scenario, controller_name: str, seed: int) -> Path:
-    """``runs/<YYYYmmdd-HHMMSS>-<scenario>-<controller>-s<seed>`` (relative to the cwd)."""
+    """``runs/<YYYYmmdd-HHMMSS>-<scenario>-<controller>-s<seed>`` (relative to the cwd).
+
+    The controller's name is made a plain part of a file name (:func:`safe_name`): a name a
+    remote cloud chose never leads the directory out of ``runs/`` or below another.
+    """
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
-    return check_default_dir(
-        unused_path(RUNS_DIR / f"{stamp}-{scenario.name}-{controller_name}-s{seed}")
-    )
+    name = f"{stamp}-{safe_name(scenario.name)}-{safe_name(controller_name)}-s{seed}"
+    return check_default_dir(unused_path(RUNS_DIR / name))
+
+
+def safe_name(text: str, limit: int = 48) -> str:
+    """``text`` as a plain file-name part: letters, digits, ``.``, ``_``, ``+``, ``-`` only.
+
+    Any other character (``/``, a backslash, NUL, spaces, …) becomes ``-``; leading dots and dashes
+    are dropped (no ``..``, no hidden or option-like name); at most ``limit`` characters;
+    ``unknown`` when nothing is left.
+    """
+    kept = "".join(c if (c.isascii() and c.isalnum()) or c in "._+-" else "-" for c in text)
+    kept = kept.lstrip(".-")[:limit].rstrip(".-")
+    return kept or "unknown"
 
 
 def accept_run_dir(path: Path) -> bool:
@@ -287,6 +303,7 @@ def write_run_directory(
     rerun: bool,
     t0: float,
     extra: dict[str, pd.DataFrame] | None = None,
+    error_log: str = "",
 ) -> None:
     """Write a run directory: complete under its name, or absent.
 
@@ -298,6 +315,7 @@ def write_run_directory(
         rerun: also write ``recording.rrd``.
         t0: ``time.perf_counter()`` at the start of the run, for ``wall_time_s``.
         extra: more tables, written as ``<name>.csv``.
+        error_log: the text of ``error.log`` (none when empty).
     """
     with atomic_dir(target) as tmp:
         ref = str(metrics.get("controller_ref") or "")
@@ -305,7 +323,9 @@ def write_run_directory(
         log.frame.to_csv(tmp / "timeseries.csv", index=False)
         for name, table in (extra or {}).items():
             table.to_csv(tmp / f"{name}.csv", index=False)
-        if metrics.get("status") == "error":
+        if error_log:  # the run's own account of its failure (e.g. the cloud's log over UDP)
+            (tmp / "error.log").write_text(error_log)
+        elif metrics.get("status") == "error":
             report = log.error_report or f"{metrics.get('error') or 'error'}\n"
             head = f"{scenario.name} / {metrics.get('controller_ref') or ''} / seed "
             (tmp / "error.log").write_text(f"{head}{metrics.get('seed')}\n{report}")

@@ -41,6 +41,10 @@ from testbed.sim.recorder import Recorder, RunLog
 
 __all__ = ["RealtimeConfig", "RealtimeRun", "check_realtime_scenario", "run_vehicle"]
 
+# A run whose ticks started more than a period late more often than this share of its steps
+# (and more than once) is marked late: a stray preemption is not, a flood that stalls it is.
+_LATE_SHARE = 0.01
+
 
 def check_realtime_scenario(scenario: Scenario) -> None:
     """:class:`BadInput` for a scenario the real-time transport cannot run yet."""
@@ -122,7 +126,10 @@ class RealtimeRun:
             ``rtt_ms``, ``cloud_ms``, ``lag_steps`` (the cycles the command k arrived after
             its own, -1 never).
         metrics: the transport's metrics (see :func:`transport_metrics`).
-        status: ``ok``, or ``failed`` (loss of link, interrupted, no cloud).
+        status: ``ok``; ``late`` (it ran, but more than 1 % of its ticks, and more than one,
+            started more than a period after their schedule, ``ticks_late``); ``failed`` (loss of link, interrupted, no
+            cloud);
+            ``error`` (the cloud said its controller failed, ``error``).
     """
 
     runlog: RunLog
@@ -182,6 +189,7 @@ def run_vehicle(
         clock = time.monotonic_ns
         t0 = clock() + period_ns  # one period of lead-in after READY
         lost_at, losses, in_loss = -1, 0, False
+        end_reason = P.EndReason.ENDED_EARLY
         ramp = config.fallback_rate * dt  # [rad] per cycle
         u_applied = 0.0
         restore = _raise_priority(config.rt_priority, info)
@@ -195,6 +203,13 @@ def run_vehicle(
             reason = stop()
             if reason:
                 info["stop_reason"], status = reason, "failed"
+                end_reason = P.EndReason.ENDED_EARLY
+                break
+            if endpoint.fault is not None:
+                fault = endpoint.fault
+                info["stop_reason"] = f"the cloud's controller failed at step {fault.step}"
+                info["error"], status = fault.error, "error"
+                end_reason = P.EndReason.CLOUD_FAULT
                 break
             x = plant.state()
             rec.true[k] = x
@@ -208,6 +223,7 @@ def run_vehicle(
                 P.encode_measurement(
                     endpoint.session, k, int(sent_ns[k]), stamp, y, float(plant.speed),
                     float("nan"), float(plant.station()), preview[k : k + P.PREVIEW_LEN],
+                    endpoint.sealer,
                 )
             )  # fmt: skip
             endpoint.poll((sent_ns[k] + budget_ns) * 1e-9, want=k)
@@ -227,7 +243,7 @@ def run_vehicle(
                     info["stop_reason"] = (
                         f"loss of link: no valid command since step {ledger.last_rx_cycle}"
                     )
-                    status = "failed"
+                    status, end_reason = "failed", P.EndReason.LINK_LOST
                     break
             else:
                 in_loss = False
@@ -240,6 +256,13 @@ def run_vehicle(
                 rec.cmd_stamp[k], rec.d_I[k] = cmd, k - cmd
             rec.u_applied[k], rec.steer[k] = u_applied, plant.steering_applied
             last = k + 1
+            end_reason = P.EndReason.DIVERGED
+            if endpoint.no_command_step >= 0:
+                # The controller's verdict, as the simulated loop gives it for a NaN command.
+                step = endpoint.no_command_step
+                info.update(diverged=True, stop_reason=f"non-finite value at step {step}")
+                end_reason = P.EndReason.NO_FINITE_COMMAND
+                break
             if not np.all(np.isfinite(x)):
                 info.update(diverged=True, stop_reason=f"non-finite value at step {k}")
                 break
@@ -259,12 +282,23 @@ def run_vehicle(
         restore()
         # Commands still in flight for the last steps are taken before the end is announced.
         endpoint.poll(time.monotonic() + 2 * period_ns * 1e-9)
-        for _ in range(3):
-            endpoint.send(P.encode_end(endpoint.session, last, 0 if status == "ok" else 1))
-        info.update(link_lost=lost_at >= 0, link_lost_step=lost_at, link_losses=losses)
-        if lost_at >= 0:
+        if lost_at >= 0 and status == "ok":
             status = "failed"
             info["stop_reason"] = info["stop_reason"] or f"loss of link at step {lost_at}"
+            if last == n:
+                end_reason = P.EndReason.LINK_LOST
+        if last == n and status == "ok" and not info["diverged"]:
+            end_reason = P.EndReason.COMPLETED
+        end = P.encode_end(endpoint.session, last, end_reason, info["stop_reason"], endpoint.sealer)
+        for _ in range(3):
+            endpoint.send(end)
+        info.update(link_lost=lost_at >= 0, link_lost_step=lost_at, link_losses=losses)
+        info["end_reason"] = P.END_REASONS[int(end_reason)]
+        late_limit = period_ns
+        info["ticks_late"] = int(np.sum(late_ns[:last] > late_limit))
+        info["ticks_late_limit_ms"] = late_limit * 1e-6
+        if info["ticks_late"] > max(1, _LATE_SHARE * last) and status == "ok":
+            status = "late"  # it ran, but not on the clock it was asked to keep
 
     if ledger is not None:
         rec.set("u_cmd", ledger.steer)
@@ -284,6 +318,7 @@ def run_vehicle(
         "stop_reason": info["stop_reason"],
         "plant_warning": plant.warning or "",
         "plant_failed": bool(info.get("plant_failed", False)),
+        "error": info.get("error", ""),
         "state_indices": list(scenario.controller_model().state_indices),
         "told_output_bounds": [told_o.low, told_o.high],
         "told_input_bounds": [told_i.low, told_i.high],
@@ -370,8 +405,13 @@ def transport_metrics(
     ``commands_missed_cycle`` (arrived after their own cycle), ``commands_never`` (never
     arrived), ``commands_stale``; ``rejected_<reason>`` for every reason and
     ``rejected_total``; ``link_lost``, ``link_lost_step``, ``link_losses``;
+    ``ticks_late``, the ticks that started more than ``ticks_late_limit_ms`` (one wall
+    period) after their schedule; ``end_reason``, the END reason sent (``completed``,
+    ``ended_early``, ``diverged``, ``no_finite_command``, ``link_lost``, ``cloud_fault``);
     ``vehicle_cpu_percent``, the vehicle process's CPU time over the paced cycles per wall
-    time [% of one core]; ``scheduling`` (``default`` or ``SCHED_FIFO <priority>``).
+    time [% of one core]; ``scheduling`` (``default`` or ``SCHED_FIFO <priority>``);
+    ``protocol_version`` (2 with a key, 1 without), ``authenticated``, ``insecure`` (listening
+    beyond loopback without a key, ``--insecure``), ``welcomes_sent``.
     """
     m: dict[str, Any] = {
         "transport": "udp",
@@ -400,6 +440,13 @@ def transport_metrics(
     m["link_lost"] = bool(info.get("link_lost", False))
     m["link_lost_step"] = int(info.get("link_lost_step", -1))
     m["link_losses"] = int(info.get("link_losses", 0))
+    m["ticks_late"] = int(info.get("ticks_late", 0))
+    m["ticks_late_limit_ms"] = info.get("ticks_late_limit_ms")
+    m["end_reason"] = info.get("end_reason", "")
     m["vehicle_cpu_percent"] = info.get("vehicle_cpu_percent")
     m["scheduling"] = info.get("scheduling", "default")
+    m["protocol_version"] = endpoint.version
+    m["authenticated"] = endpoint.key is not None
+    m["insecure"] = bool(endpoint.insecure)
+    m["welcomes_sent"] = int(endpoint.welcomes)
     return m
