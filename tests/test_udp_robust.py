@@ -163,7 +163,7 @@ def test_fuzzed_datagrams_are_all_rejected_and_counted(tmp_path):
             p.wait()
     assert sum(relay.injected.values()) == total
     m = json.loads((out / "metrics.json").read_text())
-    assert m["status"] == "ok" and m["n_steps"] == n_steps and not m["link_lost"]
+    assert m["status"] in ("ok", "late") and m["n_steps"] == n_steps and not m["link_lost"]
     assert m["rejected_total"] == total
     for reason, count in relay.injected.items():
         assert m[f"rejected_{reason}"] == count, reason

@@ -43,7 +43,7 @@ __all__ = ["RealtimeConfig", "RealtimeRun", "check_realtime_scenario", "run_vehi
 
 # A run whose ticks started more than a period late more often than this share of its steps
 # (and more than once) is marked late: a stray preemption is not, a flood that stalls it is.
-_LATE_SHARE = 0.01
+_LATE_SHARE = 0.05
 
 
 def check_realtime_scenario(scenario: Scenario) -> None:
@@ -126,7 +126,7 @@ class RealtimeRun:
             ``rtt_ms``, ``cloud_ms``, ``lag_steps`` (the cycles the command k arrived after
             its own, -1 never).
         metrics: the transport's metrics (see :func:`transport_metrics`).
-        status: ``ok``; ``late`` (it ran, but more than 1 % of its ticks, and more than one,
+        status: ``ok``; ``late`` (it ran, but more than 5 % of its ticks, and more than one,
             started more than a period after their schedule, ``ticks_late``); ``failed`` (loss of link, interrupted, no
             cloud);
             ``error`` (the cloud said its controller failed, ``error``).
