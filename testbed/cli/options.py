@@ -44,6 +44,7 @@ __all__ = [
     "float_in",
     "int_in",
     "realtime_config",
+    "realtime_given",
     "recording",
     "scheduler_address",
     "worker_count",
@@ -332,6 +333,23 @@ def add_realtime(parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> N
         "CAP_SYS_NICE); 0: the default scheduler (default)",
     )
     add_connect_timeout(parser)
+
+
+def realtime_given(args: argparse.Namespace) -> list[str]:
+    """The real-time options of :func:`add_realtime` given a value other than their default."""
+    from testbed.sim.realtime import RealtimeConfig
+
+    d = RealtimeConfig()
+    pairs = (
+        ("--speedup", args.speedup, d.speedup),
+        ("--budget", args.budget, d.budget),
+        ("--watchdog", args.watchdog, d.watchdog_periods),
+        ("--fallback-rate", args.fallback_rate, d.fallback_rate),
+        ("--give-up", args.give_up, d.give_up_periods),
+        ("--rt-priority", args.rt_priority, d.rt_priority),
+        ("--connect-timeout", args.connect_timeout, d.connect_timeout),
+    )
+    return [flag for flag, value, default in pairs if value != default]
 
 
 def realtime_config(args: argparse.Namespace):

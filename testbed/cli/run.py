@@ -134,6 +134,14 @@ def run(args: argparse.Namespace) -> int:
         scenario = scenario.with_overrides(duration=args.duration, plant_kind=args.plant)
     controller = args.controller or scenario.controllers[0]
     seed = scenario.seed if args.seed is None else args.seed
+    options.realtime_config(args)  # bad values are bad input with either transport
+    if args.transport != "udp":
+        given = options.realtime_given(args)
+        if given:
+            raise BadInput(
+                f"{given[0]}: a real-time option, only with --transport udp (the simulated "
+                "loop runs in simulated time)"
+            )
     if args.transport == "udp":
         if args.viewer or args.video is not None:
             raise BadInput("--viewer, --video: not available with --transport udp")

@@ -191,8 +191,12 @@ def main(argv: list[str] | None = None) -> int:
             "ip", "netns", "exec", pair.cloud_ns, *testbed, "cloud", args.scenario,
             "--controller", args.controller, "--connect", f"{pair.vehicle_ip}:{args.port}",
         ]  # fmt: skip
-        v = subprocess.Popen(vehicle)
-        c = subprocess.Popen(cloud, stdout=subprocess.DEVNULL)
+        # The veth address is not loopback: the link is keyed (a fresh key unless one is set).
+        from testbed.network.udp.keys import KEY_ENV, new_key
+
+        env = {**os.environ, KEY_ENV: os.environ.get(KEY_ENV) or new_key()}
+        v = subprocess.Popen(vehicle, env=env)
+        c = subprocess.Popen(cloud, stdout=subprocess.DEVNULL, env=env)
         try:
             code = v.wait()
             c.wait(timeout=15)
