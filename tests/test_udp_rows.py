@@ -356,8 +356,10 @@ def test_late_ticks_are_counted_and_in_the_status():
 
 def test_beyond_loopback_without_a_key_needs_insecure(tmp_path, capsys, monkeypatch):
     monkeypatch.delenv("TESTBED_UDP_KEY", raising=False)
-    argv = ["vehicle", "paper-sim-near-zero", "--listen", "0.0.0.0:0", "--no-rerun",
-            "--out", str(tmp_path / "o"), "--connect-timeout", "0.3", "--plant", "linear"]  # fmt: skip
+    argv = [
+        "vehicle", "paper-sim-near-zero", "--listen", "0.0.0.0:0", "--no-rerun",
+        "--out", str(tmp_path / "o"), "--connect-timeout", "0.3", "--plant", "linear",
+    ]  # fmt: skip
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert "--listen 0.0.0.0:0" in err and "--insecure" in err and "--key-file" in err

@@ -128,7 +128,8 @@ class RealtimeRun:
         metrics: the transport's metrics (see :func:`transport_metrics`).
         status: ``ok``; ``late`` (it ran, but more than 5 % of its ticks, and more than one,
             started more than a period after their schedule, ``ticks_late``); ``failed``
-            (loss of link, interrupted, no cloud); ``error`` (the cloud said its controller failed, ``error``).
+            (loss of link, interrupted, no cloud); ``error`` (the cloud said its controller
+            failed, ``error``).
     """
 
     runlog: RunLog
