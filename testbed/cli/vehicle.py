@@ -3,10 +3,13 @@
 The plant, the actuator and the scenario's emulated delays, paced to the wall clock at the
 control period (``--speedup S`` runs S times faster). It binds loopback unless told otherwise,
 waits for a cloud (``testbed cloud``, or any program speaking docs/protocol.md), runs, and
-writes a run directory like ``testbed run``'s plus transport.csv. Examples::
+writes a run directory like ``testbed run``'s plus transport.csv. With a key (``--key-file`` or
+TESTBED_UDP_KEY) only a cloud holding the same key is served (protocol version 2); without one
+the link is unauthenticated (version 1), loopback only unless ``--insecure``. Examples::
 
     testbed vehicle paper-sim --listen 127.0.0.1:47600
     testbed vehicle paper-sim --listen 127.0.0.1:47600 --speedup 4 --out runs/rt1
+    testbed vehicle paper-sim --listen 10.0.0.2:47600 --key-file link.key
 """
 
 from __future__ import annotations

@@ -1,12 +1,16 @@
 """The cloud: any controller the testbed knows, over the wire (``docs/protocol.md``).
 
-The cloud sends HELLO to the vehicle until WELCOME comes back, resets its controller with the
+The cloud sends HELLO to the vehicle until a WELCOME that answers it comes back (with a key,
+protocol version 2: tagged, echoing the HELLO's nonce), resets its controller with the
 plan the welcome describes (the scenario's path at ``station0 + speed · T_c · k``, the same
 plan the simulated loop hands it), answers READY, and then computes one command per
 measurement: ``controller.step(k, y, stamp)`` with the measurement's step k and stamp, exactly
 as in the simulated loop. A measurement that skips steps (lost on a real link) first steps the
 controller through the skipped ones with the packet held before, as the freshest-packet rule
-does; an older or repeated one is ignored. The run ends with END from the vehicle.
+does; an older or repeated one is ignored. The run ends with END from the vehicle. With a key
+every datagram from the vehicle is checked (tag, session, counter) before it is used. A
+controller that returns a non-finite command sends "no finite command"; one that raises sends
+FAULT, and the run ends.
 """
 
 from __future__ import annotations
@@ -106,6 +110,10 @@ def run_cloud(
         welcome = _handshake(sock, hello, nonce, link, connect_timeout, stop, result)
         if welcome is None:
             result.reason = result.reason or f"no vehicle answered within {connect_timeout:g} s"
+            if key is not None:
+                result.reason += " (a vehicle without this key does not answer a keyed HELLO)"
+            elif result.ignored["wrong_version"]:
+                result.reason += " (the vehicle speaks another protocol version: it has a key?)"
             return result
         session, w = welcome
         if abs(w.period - scenario.network.control_period) > 1e-12:

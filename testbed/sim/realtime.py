@@ -182,6 +182,13 @@ def run_vehicle(
     last = 0
     if not endpoint.handshake(welcome, config.connect_timeout, lambda: bool(stop())):
         reason = stop() or f"no cloud controller within {config.connect_timeout:g} s"
+        if not stop() and (
+            endpoint.rejected["wrong_version"] or endpoint.rejected["unauthenticated"]
+        ):
+            reason += (
+                "; datagrams of another protocol version or key came (a key on one side only, "
+                "or not the same key?)"
+            )
         info["stop_reason"], status = reason, "failed"
         ledger = endpoint.ledger
     else:

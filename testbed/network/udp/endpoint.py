@@ -1,12 +1,15 @@
 """The vehicle's UDP socket: bind, receive with a deadline, check every datagram, count rejects.
 
-The vehicle listens; the cloud sends HELLO, the vehicle answers WELCOME with a fresh session id,
-the cloud answers READY, and from then on the vehicle sends one MEASUREMENT per control step and
-the cloud one COMMAND per measurement (``docs/protocol.md``). Every datagram the vehicle receives
-is checked here, never trusted: format (:func:`testbed.network.udp.protocol.decode`), sender
-(the peer that said HELLO), session, and sequence (a command for a step already answered is a
-replay; one for a step the vehicle has not reached cannot be genuine). Each rejection is counted
-by its reason and the datagram dropped; nothing a datagram holds can raise.
+The vehicle listens; the cloud sends HELLO, the vehicle answers WELCOME with the session id and
+a challenge, the cloud answers READY over it, and from then on the vehicle sends one
+MEASUREMENT per control step and the cloud one COMMAND per measurement (``docs/protocol.md``).
+Every datagram the vehicle receives is checked here, never trusted, in the documented order:
+framing and seal (:func:`testbed.network.udp.protocol.open_frame`: the HMAC tag with a key,
+protocol version 2; the CRC-32 without, version 1), then session and peer (the address whose
+READY answered its challenge, the session id, the datagram counter against replays), then the
+kind (:func:`testbed.network.udp.protocol.parse`; a command for a step already answered is a
+replay, one for a step the vehicle has not reached cannot be genuine). Each rejection is
+counted by its reason and the datagram dropped; nothing a datagram holds can raise.
 """
 
 from __future__ import annotations
