@@ -32,6 +32,7 @@ from testbed.sim.experiment import (
     RunResult,
     check_run_target,
     controller_reference,
+    controller_source,
     default_run_dir,
     write_run_directory,
 )
@@ -113,6 +114,7 @@ def vehicle_to_directory(
     if controller_name:  # a cloud started here, by reference; an outside cloud has only a name
         ref, label = controller_reference(controller_name)
         metrics["controller_ref"] = ref
+        metrics["controller_source_sha256"] = controller_source(ref)
         metrics["controller"] = controller = label
     metrics.update(compute_metrics(run.runlog))
     frame = run.runlog.frame
