@@ -7,6 +7,7 @@ for ``testbed cloud`` where the test needs to say what no real controller would.
 from __future__ import annotations
 
 import json
+import math
 import os
 import secrets
 import signal
@@ -194,6 +195,29 @@ def test_a_nan_command_over_udp_has_the_in_process_verdict(work):
     assert over_udp["diverged"] and over_udp["status"] == "diverged"
     assert over_udp["end_reason"] == "no_finite_command" and over_udp["n_steps"] == 7
     assert over_udp["controller"] == in_process["controller"]
+    # run --transport udp keys its child with a key of its own: version 2 throughout.
+    assert over_udp["protocol_version"] == 2 and over_udp["authenticated"]
+
+
+def test_the_cloud_checks_what_the_vehicle_sends():
+    """The cloud takes only measurements tagged with the key, of its session, never twice."""
+    from testbed.sim.cloud import CloudResult, _Link
+
+    vehicle, link, result = P.Sealer(KEY), _Link(KEY), CloudResult()
+
+    def measurement(sealer: P.Sealer, session: int = 9) -> bytes:
+        return P.encode_measurement(session, 3, 0, 1, [0.0] * 4, 5.0, math.nan, 0.0,
+                                    [0.0] * P.PREVIEW_LEN, sealer)  # fmt: skip
+
+    good = measurement(vehicle)
+    assert link.open(good, 9, result).kind == P.Kind.MEASUREMENT
+    assert link.open(good, 9, result) is None  # replayed
+    assert link.open(measurement(P.Sealer(b"x" * 32)), 9, result) is None  # another key
+    assert link.open(measurement(vehicle, session=8), 9, result) is None  # another session
+    assert link.open(measurement(P.Sealer()), 9, result) is None  # version 1
+    assert result.ignored == {
+        "replayed": 1, "unauthenticated": 1, "wrong_session": 1, "wrong_version": 1,
+    }  # fmt: skip
 
 
 # -- row 5: the cloud's failure is in the run directory ------------------------------------
