@@ -6,10 +6,12 @@ are figures of that run's ``metrics.json``. The pacing is measured twice: under 
 scheduler, and under SCHED_FIFO (``--rt-priority 10``) where this process may ask for it, since
 on a loaded machine the default scheduler's wake-up latency dominates the jitter.
 
-Protocol version 2 adds three rows: what authentication costs per datagram (the tag made and
+Protocol version 2 adds four rows: what authentication costs per datagram (the tag made and
 checked), the pacing under a flood of datagrams with a wrong tag from a third process (50 000
-per second at a 25 ms wall-clock period, the rate it achieved printed beside it), and how long
-the cloud child of a ``run --transport udp`` outlives its parent killed with SIGKILL.
+per second at a 25 ms wall-clock period, the rate it achieved printed beside it), the same run
+without the flood for reference (on a loaded machine the scheduler, not the flood, is what
+makes ticks late), and how long the cloud child of a ``run --transport udp`` outlives its
+parent killed with SIGKILL.
 """
 
 from __future__ import annotations
@@ -63,6 +65,7 @@ def rows(quick: bool = False) -> list[BenchRow]:
                     )
                 )
     out.append(auth_cost_row(quick))
+    out.extend(flood_rows(quick, rate=0.0))  # what the machine's load alone gives
     out.extend(flood_rows(quick))
     out.extend(flood_rows(quick, priority=10))
     out.append(orphan_row())
@@ -121,7 +124,8 @@ def flood_rows(quick: bool = False, rate: float = 50_000.0, priority: int = 0) -
 
     Args:
         quick: a shorter run.
-        rate: the flood's datagrams per second.
+        rate: the flood's datagrams per second; 0 gives the reference row, the same run with
+            no third process at all.
         priority: the vehicle's ``--rt-priority`` (0: the default scheduler).
     """
     from testbed.config import load_scenario
@@ -142,26 +146,30 @@ def flood_rows(quick: bool = False, rate: float = 50_000.0, priority: int = 0) -
     )  # fmt: skip
     cloud.stdin.write(scenario.to_toml().encode())
     cloud.stdin.close()
-    flooder = subprocess.Popen(
-        [sys.executable, "-c", _FLOODER, host, str(port), str(rate), str(duration / speedup)],
-        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
-    )  # fmt: skip
+    flooder = None
+    if rate > 0:
+        flooder = subprocess.Popen(
+            [sys.executable, "-c", _FLOODER, host, str(port), str(rate), str(duration / speedup)],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+        )  # fmt: skip
     started = []
 
     def start_flood() -> str:
-        if not started:
+        if flooder is not None and not started:
             started.append(time.monotonic())
             flooder.stdin.write("go\n")
             flooder.stdin.flush()
         return ""
 
+    sent, seconds = 0.0, 0.0
     try:
         config = RealtimeConfig(speedup=speedup, rt_priority=priority)
         run = run_vehicle(scenario, 0, endpoint, config, start_flood)
-        sent, seconds = (float(x) for x in flooder.communicate(timeout=60)[0].split())
+        if flooder is not None:
+            sent, seconds = (float(x) for x in flooder.communicate(timeout=60)[0].split())
     finally:
         endpoint.close()
-        for p in (flooder, cloud):
+        for p in (q for q in (flooder, cloud) if q is not None):
             if p.poll() is None:
                 p.kill()
             p.wait()
@@ -172,10 +180,14 @@ def flood_rows(quick: bool = False, rate: float = 50_000.0, priority: int = 0) -
     p99 = m["pacing_late_ms_p99"]
     how = (
         f"paper-sim, T_c 50 ms at speedup {speedup:g} (25 ms wall), {duration:g} s, "
-        f"{m['scheduling']}; a third process sending wrong-tag datagrams at {rate:g}/s; counted "
-        f"{m['rejected_unauthenticated']} unauthenticated, ticks late {m['ticks_late']}"
+        f"{m['scheduling']}; "
+        + (f"a third process sending wrong-tag datagrams at {rate:g}/s; " if rate > 0 else "")
+        + f"counted {m['rejected_unauthenticated']} unauthenticated, ticks late {m['ticks_late']}"
     )
     label = "SCHED_FIFO: " if priority else ""
+    if rate <= 0:  # the reference: the same run on the same machine, no flood
+        value = float(p99) if p99 is not None else float("nan")
+        return [BenchRow(f"version 2, {label}pacing p99 without a flood", value, "ms", how=how)]
     return [
         BenchRow(
             f"version 2, {label}pacing p99 under a wrong-tag flood at {achieved:,.0f}/s achieved",
