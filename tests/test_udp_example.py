@@ -9,6 +9,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "plain_socket_controller.py"
 
 
@@ -16,9 +18,40 @@ def test_the_example_imports_nothing_of_the_testbed():
     source = EXAMPLE.read_text()
     imports = [line for line in source.splitlines() if line.startswith(("import", "from"))]
     assert imports == [
-        "import hashlib", "import hmac", "import os", "import socket", "import struct",
-        "import sys",
+        "import argparse", "import hashlib", "import hmac", "import os", "import socket",
+        "import struct", "import sys", "import tomllib",
     ]  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("text", "names"),
+    [
+        ("[lateral]\nl_f = 1.1\n", "lateral.l_r is None; allowed: a number > 0 [m]"),
+        ("[lateral]\nl_f = -1.1\nl_r = 1.25\n", "lateral.l_f is -1.1; allowed: a number > 0"),
+        ("[lateral\n", "cannot be read as a vehicle file"),
+    ],
+)
+def test_a_bad_vehicle_file_is_exit_2_naming_file_and_key(tmp_path, text, names):
+    """The wheelbase comes from the vehicle file; a bad one is refused before any datagram."""
+    vehicle = tmp_path / "car.toml"
+    vehicle.write_text(text)
+    env = {**os.environ, "TESTBED_UDP_KEY": secrets.token_hex(32)}
+    ctl = subprocess.run(
+        [sys.executable, str(EXAMPLE), "127.0.0.1:9", "--vehicle", str(vehicle)],
+        capture_output=True, text=True, timeout=20, env=env,
+    )  # fmt: skip
+    assert ctl.returncode == 2
+    lines = ctl.stderr.strip().splitlines()
+    assert len(lines) == 1, lines
+    assert lines[0].startswith(f"plain_socket_controller.py: --vehicle {vehicle}: ")
+    assert names in ctl.stderr and "Traceback" not in ctl.stderr
+
+
+def test_the_default_vehicle_file_gives_the_shipped_wheelbase():
+    """Without --vehicle, the hatchback's file in the checkout: l_f + l_r = 2.35 m."""
+    namespace = {"__file__": str(EXAMPLE), "__name__": "example"}
+    exec(compile(EXAMPLE.read_text(), str(EXAMPLE), "exec"), namespace)
+    assert namespace["read_wheelbase"](namespace["VEHICLE"]) == pytest.approx(2.35)
 
 
 def test_plain_socket_controller_drives_the_lane_change(tmp_path):
