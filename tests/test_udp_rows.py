@@ -333,6 +333,41 @@ def test_an_early_stop_is_said_in_the_end_with_its_reason():
     assert end.why == run.runlog.meta["stop_reason"] and end.why.startswith("|y_L| >")
 
 
+def test_a_welcome_answers_one_hello_and_binds_no_one():
+    """Row 8: queued HELLOs of two peers get one WELCOME each (their own nonce, a challenge
+    of their own address); the repeats are ignored, no WELCOME is sent unasked, nobody binds."""
+    endpoint = VehicleEndpoint(key=KEY)
+    peers = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2)]
+    nonces = [P.new_nonce() for _ in peers]
+    try:
+        for peer, nonce in zip(peers, nonces, strict=True):
+            hello = P.encode_hello("peer", nonce, P.Sealer(KEY))
+            for _ in range(5):  # queued before the vehicle looks: one answer each
+                peer.sendto(hello, endpoint.address)
+        time.sleep(0.1)
+        welcome = P.Welcome(40, P.PREVIEW_LEN, 0.05, 5.0, 0.0, 1.0)
+        assert not endpoint.handshake(welcome, 1.0, lambda: False)  # nobody sent READY
+        challenges = []
+        for peer, nonce in zip(peers, nonces, strict=True):
+            peer.setblocking(False)
+            got = []
+            while True:
+                try:
+                    got.append(P.decode(peer.recv(P.PACKET_SIZE + 1), KEY))
+                except BlockingIOError:
+                    break
+            assert len(got) == 1 and got[0].kind == P.Kind.WELCOME, got
+            assert got[0].session == endpoint.session and got[0].body.cloud_nonce == nonce
+            challenges.append(got[0].body.vehicle_nonce)
+    finally:
+        for peer in peers:
+            peer.close()
+        endpoint.close()
+    assert challenges[0] != challenges[1]
+    assert endpoint.welcomes == 2 and endpoint.ignored["hello"] == 8
+    assert not endpoint.ready and endpoint.peer is None and endpoint.rejected_total == 0
+
+
 def test_a_flood_is_handled_a_batch_at_a_time():
     """Row 3: past its deadline, the vehicle handles one batch and goes back to its clock."""
     endpoint = VehicleEndpoint(key=KEY)
