@@ -165,6 +165,8 @@ def test_fuzzed_datagrams_are_all_rejected_and_counted(tmp_path):
     m = json.loads((out / "metrics.json").read_text())
     assert m["status"] in ("ok", "late") and m["n_steps"] == n_steps and not m["link_lost"]
     assert m["rejected_total"] == total
+    # Version 1 stays accepted on loopback without a key, and the run says so.
+    assert m["protocol_version"] == 1 and not m["authenticated"] and not m["insecure"]
     for reason, count in relay.injected.items():
         assert m[f"rejected_{reason}"] == count, reason
     # The commands applied are those the controller computed, each for its own step.
