@@ -38,6 +38,19 @@ from testbed.network.channel import Channel
 from testbed.network.udp import protocol as P
 from testbed.network.udp.endpoint import REJECT_REASONS, VehicleEndpoint
 from testbed.sim.recorder import Recorder, RunLog
+from testbed.sim.stages import (
+    Downlink,
+    Outcome,
+    PlantStep,
+    Sensor,
+    Signals,
+    Stage,
+    StopRun,
+    Uplink,
+    VehicleLoop,
+    WatchdogActuator,
+    run_stages,
+)
 
 __all__ = ["RealtimeConfig", "RealtimeRun", "check_realtime_scenario", "run_vehicle"]
 
@@ -138,6 +151,95 @@ class RealtimeRun:
     status: str
 
 
+class _Session:
+    """What the stages of one real-time run share: the link, the clock, how the run ends."""
+
+    def __init__(self, endpoint: VehicleEndpoint, n: int, period_ns: int, budget_ns: int):
+        self.endpoint, self.period_ns, self.budget_ns = endpoint, period_ns, budget_ns
+        self.late_ns = np.zeros(n, dtype=np.int64)
+        self.sent_ns = np.zeros(n, dtype=np.int64)
+        self.t0 = 0
+        self.info: dict[str, Any] = {"stop_reason": "", "diverged": False}
+        self.end_reason = P.EndReason.ENDED_EARLY
+
+
+class _Pacer(Stage):
+    """Waits for the tick of step k; ends the run when asked to or when the cloud failed."""
+
+    def __init__(self, session: _Session, stop: Callable[[], str]) -> None:
+        self.session, self.stop = session, stop
+        self.clock = time.monotonic_ns
+
+    def step(self, k: int) -> None:
+        """Wait for t_k = t_0 + k T_c / S."""
+        session, clock = self.session, self.clock
+        endpoint = session.endpoint
+        tick = session.t0 + k * session.period_ns
+        endpoint.poll(tick * 1e-9)
+        while clock() < tick:  # select() may return a few µs early
+            pass
+        session.late_ns[k] = clock() - tick
+        reason = self.stop()
+        if reason:
+            raise StopRun(reason, ("failed", P.EndReason.ENDED_EARLY))
+        if endpoint.fault is not None:
+            fault = endpoint.fault
+            session.info["error"] = fault.error
+            reason = f"the cloud's controller failed at step {fault.step}"
+            raise StopRun(reason, ("error", P.EndReason.CLOUD_FAULT))
+
+
+class _UdpCloud(Stage):
+    """The cloud stage of a real-time run: the measurement out over UDP, the command back.
+
+    The vehicle sends MEASUREMENT k and waits for COMMAND k up to the budget; the freshest
+    command it holds (perhaps an earlier step's) is what enters the emulated downlink at k.
+    """
+
+    def __init__(self, session: _Session, plant: Any, signals: Signals, preview: np.ndarray):
+        self.session, self.plant, self.s, self.preview = session, plant, signals, preview
+        self.clock = time.monotonic_ns
+
+    def step(self, k: int) -> None:
+        """Send the measurement delivered at k, take the freshest command back."""
+        session, s, plant = self.session, self.s, self.plant
+        endpoint = session.endpoint
+        endpoint.step = k
+        session.sent_ns[k] = sent = self.clock()
+        endpoint.send(
+            P.encode_measurement(
+                endpoint.session, k, int(sent), s.stamp, s.y, float(plant.speed),
+                float("nan"), float(plant.station()), self.preview[k : k + P.PREVIEW_LEN],
+                endpoint.sealer,
+            )
+        )  # fmt: skip
+        endpoint.poll((sent + session.budget_ns) * 1e-9, want=k)
+        ledger = endpoint.ledger
+        f = ledger.freshest
+        s.u, s.u_step = (float(ledger.steer[f]), f) if f >= 0 else (0.0, -1)
+        endpoint.cycle = k + 1  # what arrives from now on enters the downlink next cycle
+        heard = ledger.last_rx_cycle
+        s.silent = k - heard if heard >= 0 else k + 1
+
+
+class _RealtimeVehicle(VehicleLoop):
+    """The vehicle's stop conditions over UDP: the cloud's verdict on a NaN command first."""
+
+    session: _Session
+
+    def stopped(self, k: int, u: float) -> Outcome | None:
+        """The outcome if the run must stop after step ``k``."""
+        session = self.session
+        session.end_reason = P.EndReason.DIVERGED
+        step = session.endpoint.no_command_step
+        if step >= 0:
+            # The controller's verdict, as the simulated loop gives it for a NaN command.
+            session.end_reason = P.EndReason.NO_FINITE_COMMAND
+            return Outcome(k + 1, True, f"non-finite value at step {step}")
+        # The command may be NaN only through the flag above: check the state and the plant.
+        return super().stopped(k, 0.0)
+
+
 def run_vehicle(
     scenario: Scenario,
     seed: int,
@@ -147,6 +249,10 @@ def run_vehicle(
     plant: Any = None,
 ) -> RealtimeRun:
     """Run the vehicle side of one real-time run.
+
+    The stages are the simulated loop's (:mod:`testbed.sim.stages`: sensor, emulated uplink,
+    emulated downlink, plant) with the cloud stage replaced by the UDP link, a pacer in front
+    and the watchdog's actuator.
 
     Args:
         scenario: the scenario (plant, emulated channels, duration).
@@ -172,12 +278,10 @@ def run_vehicle(
     preview = np.concatenate([curvature, np.full(P.PREVIEW_LEN, curvature[-1])])
     welcome = P.Welcome(n, P.PREVIEW_LEN, dt, float(plant.speed), float(station0), config.speedup)
     period_ns = round(dt / config.speedup * 1e9)
-    budget_ns = int(period_ns * config.budget)
+    session = _Session(endpoint, n, period_ns, int(period_ns * config.budget))
+    info = session.info
 
     rec = Recorder(n, dt, curvature)
-    late_ns = np.zeros(n, dtype=np.int64)
-    sent_ns = np.zeros(n, dtype=np.int64)
-    info: dict[str, Any] = {"stop_reason": "", "diverged": False}
     status = "ok"
     last = 0
     if not endpoint.handshake(welcome, config.connect_timeout, lambda: bool(stop())):
@@ -190,105 +294,49 @@ def run_vehicle(
                 "or not the same key?)"
             )
         info["stop_reason"], status = reason, "failed"
-        ledger = endpoint.ledger
     else:
+        s = Signals(4)
         ledger = endpoint.ledger
+        actuator = WatchdogActuator(
+            down, s, rec, config.watchdog_periods, config.give_up_periods,
+            config.fallback_rate * dt, lambda: ledger.last_rx_cycle,
+        )  # fmt: skip
+        stages = (
+            _Pacer(session, stop),
+            Sensor(plant, s, rec),
+            Uplink(up, s, rec, np.arange(4), dt),
+            _UdpCloud(session, plant, s, preview),
+            Downlink(down, s, with_step=True),
+            actuator,
+            PlantStep(plant, s, rec),
+        )
+        vehicle = _RealtimeVehicle(stages, s, plant, scenario.divergence_limit)
+        vehicle.session = session
         clock = time.monotonic_ns
-        t0 = clock() + period_ns  # one period of lead-in after READY
-        lost_at, losses, in_loss = -1, 0, False
-        end_reason = P.EndReason.ENDED_EARLY
-        ramp = config.fallback_rate * dt  # [rad] per cycle
-        u_applied = 0.0
+        session.t0 = t0 = clock() + period_ns  # one period of lead-in after READY
         restore = _raise_priority(config.rt_priority, info)
         cpu0 = time.process_time()
-        for k in range(n):
-            tick = t0 + k * period_ns
-            endpoint.poll(tick * 1e-9)
-            while clock() < tick:  # select() may return a few µs early
-                pass
-            late_ns[k] = clock() - tick
-            reason = stop()
-            if reason:
-                info["stop_reason"], status = reason, "failed"
-                end_reason = P.EndReason.ENDED_EARLY
-                break
-            if endpoint.fault is not None:
-                fault = endpoint.fault
-                info["stop_reason"] = f"the cloud's controller failed at step {fault.step}"
-                info["error"], status = fault.error, "error"
-                end_reason = P.EndReason.CLOUD_FAULT
-                break
-            x = plant.state()
-            rec.true[k] = x
-            rec.pose[k] = plant.pose()
-            up.send(k, plant.measure())
-            stamp = up.deliver(k)
-            y = up.payload[stamp] if stamp >= 0 else np.zeros(4)
-            endpoint.step = k
-            sent_ns[k] = clock()
-            endpoint.send(
-                P.encode_measurement(
-                    endpoint.session, k, int(sent_ns[k]), stamp, y, float(plant.speed),
-                    float("nan"), float(plant.station()), preview[k : k + P.PREVIEW_LEN],
-                    endpoint.sealer,
-                )
-            )  # fmt: skip
-            endpoint.poll((sent_ns[k] + budget_ns) * 1e-9, want=k)
-            f = ledger.freshest
-            down.send(k, (ledger.steer[f], f) if f >= 0 else (0.0, -1))
-            endpoint.cycle = k + 1  # what arrives from now on enters the downlink next cycle
-            held = down.deliver(k)
-            cmd = int(down.payload[held, 1]) if held >= 0 else -1
-            silent = k - ledger.last_rx_cycle if ledger.last_rx_cycle >= 0 else k + 1
-            if silent > config.watchdog_periods:
-                if not in_loss:
-                    in_loss, losses = True, losses + 1
-                    lost_at = k if lost_at < 0 else lost_at
-                # The demand held so far returns to straight at the fallback rate.
-                u_applied, cmd = float(np.sign(u_applied) * max(abs(u_applied) - ramp, 0.0)), -1
-                if silent > config.watchdog_periods + config.give_up_periods:
-                    info["stop_reason"] = (
-                        f"loss of link: no valid command since step {ledger.last_rx_cycle}"
-                    )
-                    status, end_reason = "failed", P.EndReason.LINK_LOST
-                    break
-            else:
-                in_loss = False
-                u_applied = float(down.payload[held, 0]) if cmd >= 0 else 0.0
-            plant.step(u_applied)
-            if stamp >= 0:
-                rec.meas[k] = up.payload[stamp]
-                rec.meas_stamp[k], rec.d_O[k], rec.d_O_true[k] = stamp, k - stamp, k - stamp
-            if cmd >= 0:
-                rec.cmd_stamp[k], rec.d_I[k] = cmd, k - cmd
-            rec.u_applied[k], rec.steer[k] = u_applied, plant.steering_applied
-            last = k + 1
-            end_reason = P.EndReason.DIVERGED
-            if endpoint.no_command_step >= 0:
-                # The controller's verdict, as the simulated loop gives it for a NaN command.
-                step = endpoint.no_command_step
-                info.update(diverged=True, stop_reason=f"non-finite value at step {step}")
-                end_reason = P.EndReason.NO_FINITE_COMMAND
-                break
-            if not np.all(np.isfinite(x)):
-                info.update(diverged=True, stop_reason=f"non-finite value at step {k}")
-                break
-            if abs(x[3]) > scenario.divergence_limit:
-                limit = scenario.divergence_limit
-                info.update(diverged=True, stop_reason=f"|y_L| > {limit} m at step {k}")
-                break
-            if plant.failed:
-                info.update(diverged=True, stop_reason=str(plant.warning), plant_failed=True)
-                break
-            if plant.warning is not None and "non-finite" in plant.warning:
-                info.update(diverged=True, stop_reason=plant.warning)
-                break
+        (outcome,) = run_stages([vehicle], n)
+        last = outcome.last
+        info["stop_reason"] = outcome.stop_reason
+        info["diverged"] = outcome.diverged
+        if outcome.failed:
+            info["plant_failed"] = True
+        if outcome.error is not None:
+            restore()
+            raise outcome.error
+        if outcome.stopped_by is not None:
+            # The pacer's stops say how the run ends; the watchdog's is a lost link.
+            tag = outcome.stopped_by.tag or ("failed", P.EndReason.LINK_LOST)
+            status, session.end_reason = tag
         wall = (clock() - t0) * 1e-9
         if wall > 0 and last > 0:
             info["vehicle_cpu_percent"] = 100.0 * (time.process_time() - cpu0) / wall
         restore()
+        end_reason = session.end_reason
         # Commands still in flight for the last steps are taken before the end is announced.
         endpoint.poll(time.monotonic() + 2 * period_ns * 1e-9)
+        lost_at = actuator.lost_at
         if lost_at >= 0 and status == "ok":
             status = "failed"
             info["stop_reason"] = info["stop_reason"] or f"loss of link at step {lost_at}"
@@ -299,14 +347,15 @@ def run_vehicle(
         end = P.encode_end(endpoint.session, last, end_reason, info["stop_reason"], endpoint.sealer)
         for _ in range(3):
             endpoint.send(end)
-        info.update(link_lost=lost_at >= 0, link_lost_step=lost_at, link_losses=losses)
+        info.update(link_lost=lost_at >= 0, link_lost_step=lost_at, link_losses=actuator.losses)
         info["end_reason"] = P.END_REASONS[int(end_reason)]
         late_limit = period_ns
-        info["ticks_late"] = int(np.sum(late_ns[:last] > late_limit))
+        info["ticks_late"] = int(np.sum(session.late_ns[:last] > late_limit))
         info["ticks_late_limit_ms"] = late_limit * 1e-6
         if info["ticks_late"] > max(1, _LATE_SHARE * last) and status == "ok":
             status = "late"  # it ran, but not on the clock it was asked to keep
 
+    ledger = endpoint.ledger
     if ledger is not None:
         rec.set("u_cmd", ledger.steer)
         rec.set("controller_us", ledger.controller_us)
@@ -330,7 +379,7 @@ def run_vehicle(
         "told_output_bounds": [told_o.low, told_o.high],
         "told_input_bounds": [told_i.low, told_i.high],
     }
-    transport = _transport_frame(last, late_ns, sent_ns, ledger)
+    transport = _transport_frame(last, session.late_ns, session.sent_ns, ledger)
     metrics = transport_metrics(transport, endpoint, config, info)
     return RealtimeRun(RunLog(frame, meta, up.log(), down.log()), transport, metrics, status)
 

@@ -53,6 +53,7 @@ __all__ = [
     "StopRun",
     "Uplink",
     "VehicleLoop",
+    "WatchdogActuator",
     "run_stages",
 ]
 
@@ -68,6 +69,9 @@ class Signals:
         y: the states the controller sees, from that measurement (zeros before the first).
         lon: [v, a_x] of that measurement (speed plans), None before the first.
         u: the steering command computed at k [rad].
+        u_step: the step whose measurement that command answers (k in process; over UDP the
+            cloud's freshest command may answer an earlier one; -1: none yet).
+        silent: control steps since the vehicle last received a valid command (0 in process).
         accel: the acceleration demand computed at k [m/s^2] (NaN without a speed controller).
         extra: compute time added to the command's downlink delay [s].
         cmd: the stamp of the command the actuator applies at k (-1: none yet).
@@ -86,10 +90,12 @@ class Signals:
         "held",
         "lon",
         "packet",
+        "silent",
         "stamp",
         "told",
         "u",
         "u_applied",
+        "u_step",
         "x",
         "y",
     )  # fmt: skip
@@ -97,7 +103,8 @@ class Signals:
     def __init__(self, n_seen: int) -> None:
         self.x = np.zeros(4)
         self.packet: np.ndarray = np.zeros(4)
-        self.stamp = self.told = self.cmd = -1
+        self.stamp = self.told = self.cmd = self.u_step = -1
+        self.silent = 0
         self.y = np.zeros(n_seen)
         self.lon: np.ndarray | None = None
         self.u = self.extra = self.u_applied = self.a_applied = 0.0
@@ -111,7 +118,16 @@ class StopRun(Exception):
 
     For what ends a run from outside the plant and the controller: an interruption, a lost
     link. The message is the run's stop reason.
+
+    Args:
+        reason: the run's stop reason.
+        tag: what the caller of :func:`run_stages` is told besides (its :class:`Outcome`'s
+            ``stopped_by``), e.g. the end reason a link announces.
     """
+
+    def __init__(self, reason: str, tag: Any = None) -> None:
+        super().__init__(reason)
+        self.tag = tag
 
 
 class Stage:
@@ -278,19 +294,28 @@ class Downlink(Stage):
         by_arrival: deliver at every physics step of the period (``apply = "arrival"``;
             the channel made with the plant's substeps), not only at the tick.
         with_accel: the packet carries the acceleration demand after the steering command.
+        with_step: the packet carries the step the command answers after the steering
+            command (:attr:`Signals.u_step`; over UDP, where that is not always k).
     """
 
     def __init__(
-        self, channel: Channel, signals: Signals, by_arrival: bool = False, with_accel: bool = False
+        self,
+        channel: Channel,
+        signals: Signals,
+        by_arrival: bool = False,
+        with_accel: bool = False,
+        with_step: bool = False,
     ) -> None:
-        self.channel, self.s, self.by_arrival, self.with_accel = (
-            channel, signals, by_arrival, with_accel,
-        )  # fmt: skip
+        self.channel, self.s, self.by_arrival = channel, signals, by_arrival
+        self.with_accel, self.with_step = with_accel, with_step
 
     def step(self, k: int) -> None:
         """Send at k, deliver at k."""
         down, s = self.channel, self.s
-        down.send(k, (s.u, s.accel) if self.with_accel else s.u, s.extra)
+        if self.with_step:
+            down.send(k, (s.u, s.u_step), s.extra)
+        else:
+            down.send(k, (s.u, s.accel) if self.with_accel else s.u, s.extra)
         if self.by_arrival:
             s.held = held = down.deliver_period(k)
             s.cmd = int(held[0])
@@ -341,6 +366,65 @@ class Actuator(Stage):
             self.cmd_stamp[k], self.d_i[k] = cmd, k - cmd
 
 
+class WatchdogActuator(Actuator):
+    """The vehicle's actuator when its commands come over a real link (docs/realtime.md).
+
+    The packet carries the step its command answers (:class:`Downlink` ``with_step``). After
+    ``watchdog_periods`` steps without a valid command the link is lost: the steering demand,
+    held until then, returns to straight at ``ramp`` per step; after ``give_up_periods`` more
+    the run ends (:class:`StopRun`).
+
+    Args:
+        channel: the downlink whose packets it reads.
+        signals: the vehicle's signals (:attr:`Signals.silent` says how long the link is quiet).
+        rec: the vehicle's recorder.
+        watchdog_periods: quiet steps after which the link is lost.
+        give_up_periods: steps of lost link after which the run ends.
+        ramp: how far the demand returns to straight per step [rad].
+        last_heard: returns the step the last valid command was received at (for the message).
+
+    Attributes:
+        lost_at: the first step the link was lost at (-1: never).
+        losses: how many times it was lost.
+    """
+
+    def __init__(
+        self,
+        channel: Channel,
+        signals: Signals,
+        rec: Recorder,
+        watchdog_periods: int,
+        give_up_periods: int,
+        ramp: float,
+        last_heard: Callable[[], int],
+    ) -> None:
+        super().__init__(channel, signals, rec, np.zeros(len(rec.u_applied)))
+        self.watchdog, self.give_up, self.ramp = watchdog_periods, give_up_periods, ramp
+        self.last_heard = last_heard
+        self.lost_at, self.losses, self.in_loss = -1, 0, False
+
+    def step(self, k: int) -> None:
+        """Apply at k, or fall back to straight when the link is lost."""
+        s, payload = self.s, self.payload
+        held = s.cmd
+        cmd = int(payload[held, 1]) if held >= 0 else -1
+        if s.silent > self.watchdog:
+            if not self.in_loss:
+                self.in_loss, self.losses = True, self.losses + 1
+                self.lost_at = k if self.lost_at < 0 else self.lost_at
+            # The demand held so far returns to straight at the fallback rate.
+            u = s.u_applied
+            u, cmd = float(np.sign(u) * max(abs(u) - self.ramp, 0.0)), -1
+            if s.silent > self.watchdog + self.give_up:
+                raise StopRun(f"loss of link: no valid command since step {self.last_heard()}")
+        else:
+            self.in_loss = False
+            u = float(payload[held, 0]) if cmd >= 0 else 0.0
+        s.u_applied = self.u_applied[k] = u
+        if cmd >= 0:
+            self.cmd_stamp[k], self.d_i[k] = cmd, k - cmd
+
+
 class PlantStep(Stage):
     """Integrates one control period with the applied commands.
 
@@ -386,6 +470,7 @@ class Outcome:
         stop_reason: why it stopped early ("" when it ran to the end).
         failed: the plant broke down (a void run).
         error: the exception a stage raised (the run stopped at step ``last - 1``).
+        stopped_by: the :class:`StopRun` a stage raised (the run stopped at step ``last``).
     """
 
     last: int
@@ -393,6 +478,7 @@ class Outcome:
     stop_reason: str = ""
     failed: bool = False
     error: BaseException | None = None
+    stopped_by: StopRun | None = None
 
 
 @dataclass
@@ -474,7 +560,7 @@ def run_stages(vehicles: Sequence[VehicleLoop], n_steps: int) -> list[Outcome]:
                 steps, whose = calls()
     except StopRun as stop:
         for i in live:
-            outcomes[i] = Outcome(k, stop_reason=str(stop))
+            outcomes[i] = Outcome(k, stop_reason=str(stop), stopped_by=stop)
         live = []
     except Exception as exc:
         for i in live:
