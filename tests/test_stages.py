@@ -108,3 +108,27 @@ def test_a_stage_ends_the_run_with_its_reason_and_the_steps_before():
     pd.testing.assert_frame_equal(
         _numbers(log.frame).drop(columns="cmd_applied_step"), kept, check_exact=True
     )
+
+
+class _Counter(Stage):
+    """A stage both vehicles share: it counts its calls and the vehicles that left."""
+
+    def __init__(self):
+        self.calls, self.left = [], []
+
+    def step(self, k):
+        self.calls.append(k)
+
+    def vehicle_stopped(self, index, k):
+        self.left.append((index, k))
+
+
+def test_a_shared_stage_runs_once_per_step_and_hears_of_a_vehicle_that_left():
+    lost = ("lqr", 1.0, DelayModel.uniform(10, 12), DelayModel.uniform(6, 8), 0)
+    shared = _Counter()
+    vehicles = [build_vehicle(*_vehicle(*c[:4]), N, seed=c[4]) for c in (lost, CASES[0])]
+    for v in vehicles:
+        v.loop.stages = (shared, *v.loop.stages)
+    logs = run_vehicles(vehicles, N)
+    stop = logs[0].meta["n_steps"] - 1
+    assert shared.calls == list(range(N)) and shared.left == [(0, stop)]

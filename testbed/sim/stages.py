@@ -131,10 +131,18 @@ class StopRun(Exception):
 
 
 class Stage:
-    """One part of a vehicle's control cycle; every hook does nothing by default."""
+    """One part of a vehicle's control cycle; every hook does nothing by default.
+
+    A stage shared by several vehicles (a cell, a server) is one object in each of their
+    lists; :func:`run_stages` calls its :meth:`step` once per control step, and tells it when
+    one of its vehicles leaves the run (:meth:`vehicle_stopped`).
+    """
 
     def step(self, k: int) -> None:
         """Do this stage's part of control step ``k``."""
+
+    def vehicle_stopped(self, index: int, k: int) -> None:
+        """Vehicle ``index`` (its position in the run) left the run after step ``k``."""
 
 
 class Sensor(Stage):
@@ -538,7 +546,13 @@ def run_stages(vehicles: Sequence[VehicleLoop], n_steps: int) -> list[Outcome]:
 
     def calls() -> tuple[list[Callable[[int], None]], list[int]]:
         depth = len(vehicles[live[0]].stages)
-        order = [(vehicles[i].stages[j].step, i) for j in range(depth) for i in live]
+        order, seen = [], set()
+        for j in range(depth):
+            for i in live:
+                stage = vehicles[i].stages[j]
+                if id(stage) not in seen:  # a shared stage runs once per step
+                    seen.add(id(stage))
+                    order.append((stage.step, i))
         return [c for c, _ in order], [i for _, i in order]
 
     steps, whose = calls()
@@ -554,6 +568,9 @@ def run_stages(vehicles: Sequence[VehicleLoop], n_steps: int) -> list[Outcome]:
                 if outcome is not None:
                     outcomes[i], ended = outcome, True
             if ended:
+                for i in [i for i in live if outcomes[i] is not None]:
+                    for stage in {id(st): st for st in vehicles[i].stages}.values():
+                        stage.vehicle_stopped(i, k)
                 live = [i for i in live if outcomes[i] is None]
                 if not live:
                     break
