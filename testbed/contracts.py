@@ -45,6 +45,7 @@ from controllers.base import Controller
 from controllers.registry import ControllerReferenceError, construct, parse_reference
 from testbed.config import Scenario, load_scenario
 from testbed.errors import BadInput
+from testbed.sim import build
 from testbed.sim.loop import RunLog, run_closed_loop
 from testbed.tabular import text_table
 
@@ -194,6 +195,7 @@ class _Probe(Controller):
 def _scenario_for(scenario: Scenario | str | Path, duration: float | None) -> Scenario:
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
+    build.check(scenario)
     duration = min(scenario.duration, DEFAULT_DURATION) if duration is None else duration
     return scenario.with_overrides(plant_kind="linear", duration=duration)
 
@@ -212,7 +214,7 @@ def _builder(
                 f"controller {controller.__name__}: not a subclass of controllers.base.Controller"
             )
         name = f"{controller.__module__}:{controller.__qualname__}"
-        setup = scenario.controller_setup()
+        setup = build.controller_setup(scenario)
 
         def build_class() -> Controller:
             try:
@@ -228,21 +230,21 @@ def _builder(
     if options is not None:
         config = dataclasses.replace(scenario.controller, options=dict(options))
         scenario = dataclasses.replace(scenario, controller=config)
-    return ref, lambda: scenario.build_controller(ref)
+    return ref, lambda: build.controller(scenario, ref)
 
 
 def _run(scenario: Scenario, controller: Controller, seed: int) -> tuple[_Probe, RunLog | None]:
     probe = _Probe(controller)
     try:
         log = run_closed_loop(
-            scenario.build_plant(),
+            build.plant(scenario),
             probe,
             scenario.network.uplink,
             scenario.network.downlink,
             scenario.n_steps,
             seed=seed,
             divergence_limit=scenario.divergence_limit,
-            state_indices=scenario.controller_model().state_indices,
+            state_indices=build.controller_model(scenario).state_indices,
         )
     except Exception as exc:
         probe.problem = probe.problem or f"the closed loop raised {_describe(exc)}"
@@ -276,18 +278,18 @@ def check_controller(
             option it does not take, a constructor that raises.
     """
     scenario = _scenario_for(scenario, duration)
-    name, build = _builder(controller, scenario, options)
+    name, make = _builder(controller, scenario, options)
     results: dict[str, CheckResult] = {}
 
     def put(check: str, ok: bool, detail: str) -> None:
         results[check] = CheckResult(check, "pass" if ok else "fail", detail)
 
-    first = build()
+    first = make()
     n, dt = scenario.controller.n_states, scenario.network.control_period
     put("construct", True, f"{type(first).__name__}, {n} states, dt = {dt:g} s")
     n_steps = scenario.n_steps
     stations = scenario.road.initial_s + scenario.plant.speed * dt * np.arange(n_steps)
-    curvature = np.asarray(scenario.path.curvature_at(stations), dtype=float)
+    curvature = np.asarray(build.road(scenario).curvature_at(stations), dtype=float)
     try:
         first.reset(n_steps, curvature)
         pred = np.asarray(first.prediction)
@@ -316,7 +318,7 @@ def check_controller(
                 f"step(0..{_FIRST_STEPS - 1}, stamp=-1) raised {_describe(exc)}",
             )
 
-    probe, log = _run(scenario, build(), seed)
+    probe, log = _run(scenario, make(), seed)
     if log is None:
         put("step-types", False, probe.problem)
     else:
@@ -346,7 +348,7 @@ def check_controller(
                 True,
                 f"{where}: {len(y_l)} steps, |y_L| mean {y_l.mean():.3f} m, max {y_l.max():.3f} m",
             )
-        _, log2 = _run(scenario, build(), seed)
+        _, log2 = _run(scenario, make(), seed)
         if log2 is None:
             put("determinism", False, "the second run raised")
         else:
@@ -368,7 +370,7 @@ def check_controller(
     else:
         step_us = float("nan")
 
-    results["nan-measurement"] = _nan_check(build(), scenario, n_steps, curvature)
+    results["nan-measurement"] = _nan_check(make(), scenario, n_steps, curvature)
     checks = tuple(
         results.get(c, CheckResult(c, "skip", "an earlier check failed")) for c in CHECKS
     )

@@ -25,6 +25,7 @@ from testbed.cli import main
 from testbed.config import load_scenario
 from testbed.plant.road import ReferencePath
 from testbed.plant.tracks import MAX_CIRCUIT_WAYPOINTS, path_from_waypoints
+from testbed.sim import build
 
 HEADING_JUMP = 1e-4  # [rad]
 CURVATURE_JUMP = 1e-3  # [1/m]
@@ -78,7 +79,7 @@ def test_an_asymmetric_circuit_with_its_seam_on_a_curve_runs_two_laps_smoothly(
     metrics = json.loads((out / "metrics.json").read_text())
     assert re.search(r"^laps +2$", capsys.readouterr().out, re.M)
     scenario = load_scenario(f)
-    path = scenario.path
+    path = build.road(scenario)
     assert path.closed and metrics["lap_length"] == pytest.approx(path.lap_length)
     assert 70.0 < path.lap_length < 80.0  # the egg's perimeter, about 76.6 m
     assert path.curvature[0] > 0.08  # the seam is on a curve (radius about 11 m)
@@ -124,8 +125,8 @@ def test_the_controllers_preview_wraps_on_a_circuit(tmp_path):
     f = _scenario(tmp_path, "linear-sim", {"path": str(_egg(tmp_path)), "initial_s": 10.0},
                   duration=10.0)  # fmt: skip
     scenario = load_scenario(f)
-    road = scenario.controller_setup().road
-    lap = scenario.path.lap_length
+    road = build.controller_setup(scenario).road
+    lap = build.road(scenario).lap_length
     assert road.closed and road.lap_length == pytest.approx(lap)
     last = road.stations[-1]
     assert last - road.start >= lap  # one lap at least, although the run drives 50 m
@@ -140,14 +141,16 @@ def test_the_controllers_preview_wraps_on_a_circuit(tmp_path):
         assert road.curvature_at(beyond) == pytest.approx(road.curvature_at(s), abs=1e-9)
     # Within the samples: the path's own, continued across the seam.
     s = np.array([lap - 0.1, lap + 0.1])
-    np.testing.assert_allclose(road.curvature_at(s), scenario.path.curvature_at(s), rtol=1e-3)
+    np.testing.assert_allclose(
+        road.curvature_at(s), build.road(scenario).curvature_at(s), rtol=1e-3
+    )
 
 
 def test_closed_says_which_csv_is_a_circuit(tmp_path, capsys):
     egg = _egg(tmp_path)
     # Open on request although the last waypoint is the first: no laps, its own ends.
     f = _scenario(tmp_path, "linear-sim", {"path": str(egg), "closed": False}, duration=5.0)
-    assert not load_scenario(f).path.closed
+    assert not build.road(load_scenario(f)).closed
     assert main(["run", str(f), "--out", str(tmp_path / "open"), "--no-rerun"]) == 0
     assert "laps" not in json.loads((tmp_path / "open" / "metrics.json").read_text())
     assert load_scenario(tmp_path / "open" / "scenario.toml").road.closed is False  # kept
@@ -155,9 +158,9 @@ def test_closed_says_which_csv_is_a_circuit(tmp_path, capsys):
     frame = pd.read_csv(egg).iloc[:-1]
     frame.to_csv(tmp_path / "gap.csv", index=False)
     f = _scenario(tmp_path, "linear-sim", {"path": "gap.csv", "closed": True})
-    path = load_scenario(f).path
+    path = build.road(load_scenario(f))
     assert path.closed and path.lap_length == pytest.approx(
-        load_scenario(_scenario(tmp_path, "linear-sim", {"path": str(egg)})).path.lap_length,
+        build.road(load_scenario(_scenario(tmp_path, "linear-sim", {"path": str(egg)}))).lap_length,
         rel=1e-3,
     )
     # Only a CSV can be a circuit.
@@ -214,11 +217,11 @@ def test_a_start_past_the_first_lap_is_taken_within_the_lap(tmp_path):
     f = _scenario(tmp_path, "linear-sim", {"path": str(_egg(tmp_path)), "initial_s": 90.0},
                   duration=5.0)  # fmt: skip
     scenario = load_scenario(f)
-    within = 90.0 - scenario.path.lap_length
-    assert scenario.initial.s == pytest.approx(within)
-    assert scenario.controller_setup().road.start == pytest.approx(within)
-    plant = scenario.build_plant()
-    where = scenario.path.pose_at(90.0, scenario.road.initial_offset)  # the same place
+    within = 90.0 - build.road(scenario).lap_length
+    assert build.initial(scenario).s == pytest.approx(within)
+    assert build.controller_setup(scenario).road.start == pytest.approx(within)
+    plant = build.plant(scenario)
+    where = build.road(scenario).pose_at(90.0, scenario.road.initial_offset)  # the same place
     assert plant.pose()[:2] == pytest.approx(where[:2], abs=1e-9)
 
 

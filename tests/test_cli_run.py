@@ -13,8 +13,9 @@ import tomli_w
 from rerun.chunk import RrdReader
 
 from testbed.cli import main
-from testbed.config import Scenario, load_scenario, shipped_scenarios
+from testbed.config import load_scenario, shipped_scenarios
 from testbed.plant.linear import LinearPlant
+from testbed.sim import build
 from testbed.sim.experiment import run_scenario
 from testbed.sim.loop import RunLog
 from testbed.sim.metrics import TIMING_KEYS
@@ -231,15 +232,15 @@ class _NaNPlant(LinearPlant):
             self._x = self._x * np.nan
 
 
-_original_build = Scenario.build_plant
+_original_build = build.plant
 
 
 def _with_plant(monkeypatch, cls):
-    def build(self):
-        p = _original_build(self)
+    def make(scenario):
+        p = _original_build(scenario)
         return cls(p.model, p.path, p.noise, p.initial, p.preview_distance)
 
-    monkeypatch.setattr(Scenario, "build_plant", build)
+    monkeypatch.setattr(build, "plant", make)
 
 
 def test_plant_exception_is_recorded_not_raised(tmp_path, monkeypatch):

@@ -22,6 +22,7 @@ from controllers.registry import (
 from testbed.cli import main
 from testbed.config import load_scenario
 from testbed.review.recording import read_blueprint_contents, read_recording_summary
+from testbed.sim import build
 from testbed.sim.experiment import run_scenario
 from testbed.sim.sweep import plan_jobs
 
@@ -226,7 +227,7 @@ def test_options_per_controller_by_label(user_dir, tmp_path):
     scenario = load_scenario(_short_scenario(tmp_path, options={"ScaledLQR": {"scale": 0.5}}))
     ref = parse_reference(f"{user_dir}/my_controllers.py:ScaledLQR")
     assert scenario.controller_options(ref) == {"scale": 0.5}
-    c = scenario.build_controller(ref.ref)
+    c = build.controller(scenario, ref.ref)
     np.testing.assert_allclose(c.K, 0.5 * scenario.controller.gains.K_lqr[0])
 
 
@@ -262,7 +263,8 @@ def test_registry_errors_name_the_problem(user_dir):
         )
         load_class(parse_reference(f"{user_dir}/abstract_one.py:A"))
     with pytest.raises(ValueError, match="controllers: unknown controller 'no-such-controller'"):
-        load_scenario("linear-sim").with_overrides(controllers=["no-such-controller"])
+        # A scenario is data: the reference is looked up where the run is built, before work.
+        build.check(load_scenario("linear-sim").with_overrides(controllers=["no-such-controller"]))
 
 
 def test_scenario_file_with_a_bad_reference_names_the_file(tmp_path, capsys):
@@ -295,10 +297,10 @@ def test_every_built_in_is_built_by_the_plug_in_path_and_steers_as_by_its_name(n
     # The registry's class reference of a built-in, given as a user gives `package.module:Class`,
     # is the same controller as the name: the same class and the same commands on one input.
     sc = load_scenario("paper-sim")
-    setup = sc.controller_setup()
+    setup = build.controller_setup(sc)
     options = {"law": sc.controller.law, "formulation": sc.controller.formulation}
     options["mpc"] = sc.controller.mpc
-    by_name = sc.build_controller(name)
+    by_name = build.controller(sc, name)
     names, _, _ = accepted_options(type(by_name))
     by_ref = build_controller(
         BUILTIN_CONTROLLERS[name], setup, {k: v for k, v in options.items() if k in names}

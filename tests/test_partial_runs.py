@@ -10,6 +10,7 @@ import pytest
 
 from testbed.cli import main
 from testbed.config import load_scenario
+from testbed.sim import build
 from testbed.sim.experiment import run_scenario
 from testbed.sim.failure import ContractViolation, RunError
 from testbed.sim.loop import run_closed_loop
@@ -96,10 +97,10 @@ def test_controller_raising_at_step_50_keeps_rows_0_to_50(plugins, tmp_path, cap
 
 def test_run_error_carries_the_partial_log(plugins):
     sc = _scenario()
-    controller = sc.build_controller(f"{plugins}:RaisesAt50")
+    controller = build.controller(sc, f"{plugins}:RaisesAt50")
     with pytest.raises(RunError) as info:
         run_closed_loop(
-            sc.build_plant(), controller, sc.network.uplink, sc.network.downlink, sc.n_steps
+            build.plant(sc), controller, sc.network.uplink, sc.network.downlink, sc.n_steps
         )
     exc = info.value
     assert exc.step == 50 and exc.where == f"{plugins}:{RAISE_LINE}"
@@ -125,7 +126,7 @@ def test_controller_returning_an_array_is_a_named_contract_violation(plugins, tm
 
 def test_contract_violation_type(plugins):
     sc = _scenario()
-    controller = sc.build_controller(f"{plugins}:ReturnsArray")
+    controller = build.controller(sc, f"{plugins}:ReturnsArray")
     with pytest.raises(RunError) as info:
-        run_closed_loop(sc.build_plant(), controller, sc.network.uplink, sc.network.downlink, 5)
+        run_closed_loop(build.plant(sc), controller, sc.network.uplink, sc.network.downlink, 5)
     assert isinstance(info.value.__cause__, ContractViolation)

@@ -19,6 +19,7 @@ from testbed.plant.base import InitialCondition, SensorNoise
 from testbed.plant.lateral_model import STATE_NAMES_4, LateralModel
 from testbed.plant.linear import LinearPlant
 from testbed.plant.road import lane_change
+from testbed.sim import build
 from testbed.sim.experiment import simulate
 from testbed.sim.loop import run_closed_loop
 
@@ -155,7 +156,7 @@ def test_the_oracle_is_exact_to_far_below_the_tolerances():
 
 def _paper_is_well_conditioned(sc):
     """The paper's round-off amplification ‖S⁻¹‖ max_i ‖A^{-i}‖ (i ≤ h2^I) below 1e3."""
-    a = sc.controller_model().A
+    a = build.controller_model(sc).A
     h1, h2 = sc.controller.input_bounds.low, sc.controller.input_bounds.high
     a_neg = [np.linalg.matrix_power(np.linalg.inv(a), i) for i in range(h2 + 1)]
     s_inv = np.linalg.inv(0.5 * (a_neg[h1] + a_neg[h2]))

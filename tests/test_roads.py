@@ -11,6 +11,7 @@ from testbed.cli import main
 from testbed.config import load_scenario
 from testbed.plant.road import PATHS, make_path
 from testbed.plant.tracks import path_from_segments, path_from_waypoints, read_waypoints
+from testbed.sim import build
 from testbed.sim.experiment import run_scenario
 
 
@@ -42,7 +43,7 @@ def _scenario_on(tmp_path: Path, base: str, road: dict, **top) -> Path:
 
 def test_the_shipped_lane_change_rebuilt_from_its_waypoints_gives_the_same_metrics(tmp_path):
     shipped = load_scenario("paper-sim").with_overrides(plant_kind="linear")
-    ref = shipped.path
+    ref = build.road(shipped)
     pd.DataFrame({"x": ref.x[::20], "y": ref.y[::20]}).to_csv(tmp_path / "lc.csv", index=False)
     rebuilt = load_scenario(_scenario_on(tmp_path, "paper-sim", {"path": "lc.csv"}))
     rebuilt = rebuilt.with_overrides(plant_kind="linear")
@@ -74,7 +75,7 @@ def test_segments_chain_straight_clothoid_arc_and_the_controllers_preview_them(t
     result = run_scenario(scenario, "proposed", seed=0, out_dir=tmp_path / "run")
     frame = result.runlog.frame
     stations = scenario.road.initial_s + scenario.plant.speed * frame["time"].to_numpy()
-    np.testing.assert_allclose(frame["curvature"], scenario.path.curvature_at(stations))
+    np.testing.assert_allclose(frame["curvature"], build.road(scenario).curvature_at(stations))
     assert frame["curvature"].max() == pytest.approx(0.02, rel=1e-3)
     assert result.ok
     stored = load_scenario(tmp_path / "run" / "scenario.toml")

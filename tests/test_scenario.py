@@ -15,6 +15,7 @@ from testbed.config import (
 )
 from testbed.plant.lateral_model import LateralModel
 from testbed.plant.linear import LinearPlant
+from testbed.sim import build
 
 EXPECTED = {
     "paper-sim",
@@ -42,7 +43,7 @@ def test_shipped_scenario_round_trips_through_its_resolved_toml(name, tmp_path):
     assert isinstance(doc["plant"]["vehicle"], dict)
     assert isinstance(doc["controller"]["gains"], dict)
     assert set(s.controllers) <= set(CONTROLLER_NAMES)
-    assert s.path.length >= s.road.initial_s + s.plant.speed * s.duration
+    assert build.road(s).length >= s.road.initial_s + s.plant.speed * s.duration
 
 
 def test_paper_scenarios_hold_the_papers_numbers():
@@ -58,7 +59,7 @@ def test_paper_scenarios_hold_the_papers_numbers():
     assert (sim.controller.output_bounds.low, sim.controller.output_bounds.high) == (4, 7)
     assert (sim.controller.input_bounds.low, sim.controller.input_bounds.high) == (3, 5)
     assert {"lqr", "mpc", "gonzalez", "proposed"} <= set(sim.controllers)
-    assert sim.initial.offset == 1.0 and sim.road.path == "lane-change"
+    assert sim.road.initial_offset == 1.0 and sim.road.path == "lane-change"
     near = load_scenario("paper-sim-near-zero")
     assert near.network.uplink.delay.bounds == near.network.downlink.delay.bounds == (1, 1)
     field = load_scenario("paper-field")
@@ -81,13 +82,13 @@ def test_paper_scenarios_hold_the_papers_numbers():
 
 def test_controller_model_and_builders():
     s = load_scenario("paper-field")
-    m = s.controller_model()
+    m = build.controller_model(s)
     ref = LateralModel.from_params(s.controller.model.lateral, dt=0.05, v=3.5, n_states=3)
     np.testing.assert_array_equal(m.A, ref.A)
     assert m.state_indices == (1, 2, 3)
     for name in CONTROLLER_NAMES:
-        assert s.build_controller(name).n_states == 3
-    lin = s.with_overrides(plant_kind="linear").build_plant()
+        assert build.controller(s, name).n_states == 3
+    lin = build.plant(s.with_overrides(plant_kind="linear"))
     assert isinstance(lin, LinearPlant) and lin.dt == 0.05 and lin.speed == 3.5
 
 
@@ -192,7 +193,7 @@ BAD = [
 def test_bad_scenario_names_file_key_and_allowed(tmp_path, what, edit, expect):
     f = _write(tmp_path, _edit(_doc(), *edit))
     with pytest.raises(ValueError) as info:
-        load_scenario(f)
+        build.check(load_scenario(f))  # as every command does before any work
     msg = str(info.value)
     assert msg.startswith(str(f)), msg
     for text in expect:
@@ -205,7 +206,7 @@ def test_paper_formulation_where_s_is_singular_in_float64_is_refused_by_name(tmp
     doc["controller"]["formulation"] = "paper"
     f = _write(tmp_path, doc)
     with pytest.raises(ValueError) as info:
-        load_scenario(f)
+        build.check(load_scenario(f))
     msg = str(info.value)
     assert msg.startswith(f"{f}: controller.formulation: 'paper' cannot be used"), msg
     assert "[30, 30]" in msg and "use formulation 'state'" in msg

@@ -15,6 +15,7 @@ from testbed.config import load_scenario
 from testbed.config.io import scenario_from_dict
 from testbed.errors import BadInput
 from testbed.plant.speed_profile import SpeedProfile
+from testbed.sim import build
 from testbed.sim.experiment import run_scenario
 
 # The bounds docs/speed.md states for the cloud speed PI under paper-sim's delays [m/s]: stop and
@@ -149,7 +150,7 @@ def test_a_schedule_of_one_repeated_design_gives_the_fixed_controllers_commands(
     from testbed.plant.lateral_model import LateralModel
 
     sc = load_scenario("paper-sim")
-    model = LinearModelData.of(sc.controller_model())
+    model = LinearModelData.of(build.controller_model(sc))
     g = sc.controller.gains
 
     def design(m):

@@ -75,10 +75,11 @@ import numpy as np, sys
 from testbed.review.video import first_frame, select_gl
 select_gl({gl!r})
 from testbed.config import load_scenario
+from testbed.sim import build
 from testbed.sim.experiment import run_scenario
 s = load_scenario("linear-sim").with_overrides(duration=1.0)
 r = run_scenario(s, "lqr", 0, write=False)
-img = first_frame(r.runlog, s.path, s.plant.vehicle, 10, 320, 180)
+img = first_frame(r.runlog, build.road(s), s.plant.vehicle, 10, 320, 180)
 np.save({str(tmp_path / "frame.npy")!r}, img)
 """
     done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,

@@ -29,6 +29,7 @@ import pandas as pd
 
 from testbed.errors import BadInput
 from testbed.outputs import write_file, write_text
+from testbed.sim import build
 from testbed.tabular import markdown_table
 
 # (experiment, scenario, controllers) — the paper's two experiments.
@@ -338,7 +339,7 @@ def _write_figures(summary: pd.DataFrame, scenarios: dict, fig_dir: Path) -> dic
                 for t in traces
             ]
             traj = fig_dir / f"reproduction-{exp}-trajectories.png"
-            refs = {main_name: scenarios[main_name].path}
+            refs = {main_name: build.road(scenarios[main_name])}
             report.plot_trajectories(traces, traj, refs, title=f"{title}: first seed (Fig. 6)")
             figures[f"{title}: driven paths and y_L(t), first seed (as Fig. 6)."] = (
                 f"figures/{traj.name}"

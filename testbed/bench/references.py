@@ -21,6 +21,7 @@ from controllers import registry
 from controllers.registry import load_class, parse_reference
 from testbed.bench.core import BenchRow
 from testbed.config import Scenario, load_scenario
+from testbed.sim import build
 from testbed.sim.loop import run_closed_loop
 
 __all__ = ["COPY_CLASS", "external_lqr_source", "rows"]
@@ -62,13 +63,13 @@ def _resolve_entry_point(name: str) -> float:
 
 
 def _run_time(scenario: Scenario, ref: str) -> float:
-    plant = scenario.build_plant()
-    controller = scenario.build_controller(ref)
+    plant = build.plant(scenario)
+    controller = build.controller(scenario, ref)
     net = scenario.network
     t0 = time.perf_counter()
     run_closed_loop(
         plant, controller, net.uplink, net.downlink, scenario.n_steps, seed=0,
-        state_indices=scenario.controller_model().state_indices,
+        state_indices=build.controller_model(scenario).state_indices,
     )  # fmt: skip
     return time.perf_counter() - t0
 

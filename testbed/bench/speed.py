@@ -15,6 +15,7 @@ import numpy as np
 
 from testbed.bench.core import BenchRow, median_time
 from testbed.config import load_scenario
+from testbed.sim import build
 from testbed.sim.loop import run_closed_loop
 from testbed.sim.speed import SpeedSetup
 
@@ -23,7 +24,7 @@ __all__ = ["rows"]
 
 def _scheduled_step_us(repeat: int) -> float:
     sc = load_scenario("speed-ramp-scheduled")
-    c = sc.build_controller("proposed")
+    c = build.controller(sc, "proposed")
     n_steps = repeat + 200
     c.reset(n_steps, np.linspace(0.0, 0.02, n_steps))
     speeds = np.linspace(5.0, 15.0, n_steps)
@@ -46,17 +47,17 @@ def _loop_times(scenarios: list, repeat: int) -> list[float]:
     """Median wall time of run_closed_loop per scenario; runs interleaved, plants built once."""
     setups = []
     for sc in scenarios:
-        plan = sc.speed_plan
-        speed = SpeedSetup(plan, sc.build_speed_controller(), sc.speed.fade)
-        setups.append((sc, sc.build_plant(), speed))
+        plan = build.speed_plan(sc)
+        speed = SpeedSetup(plan, build.speed_controller(sc), sc.speed.fade)
+        setups.append((sc, build.plant(sc), speed))
     times: list[list[float]] = [[] for _ in scenarios]
     for seed in range(repeat):
         for i, (sc, plant, speed) in enumerate(setups):
-            controller = sc.build_controller("proposed")
+            controller = build.controller(sc, "proposed")
             t0 = time.perf_counter()
             run_closed_loop(
                 plant, controller, sc.network.uplink, sc.network.downlink, sc.n_steps, seed=seed,
-                state_indices=sc.controller_model().state_indices, speed=speed,
+                state_indices=build.controller_model(sc).state_indices, speed=speed,
             )  # fmt: skip
             times[i].append(time.perf_counter() - t0)
     return [float(np.median(t)) for t in times]

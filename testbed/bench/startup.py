@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 from testbed.bench.core import BenchRow
+from testbed.sim import build
 
 __all__ = ["BUILD_TARGET_MS", "START_TARGET_S", "rows"]
 
@@ -29,8 +30,8 @@ def _load_and_build(name: str) -> float:
 
     t0 = time.perf_counter()
     scenario = load_scenario(name)
-    scenario.build_plant()
-    scenario.build_controller(scenario.controllers[0])
+    build.plant(scenario)
+    build.controller(scenario, scenario.controllers[0])
     return time.perf_counter() - t0
 
 
@@ -62,7 +63,7 @@ def rows(quick: bool = False) -> list[BenchRow]:
             "ms",
             f"<= {BUILD_TARGET_MS:g} ms",
             ms <= BUILD_TARGET_MS,
-            f"load_scenario + build_plant + build_controller, best of {repeat}",
+            f"load_scenario + build.check + build.plant + build.controller, best of {repeat}",
         )
         for name, ms in builds.items()
     ]

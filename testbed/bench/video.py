@@ -22,10 +22,11 @@ if problem:
     print(json.dumps({"problem": problem})); sys.exit(0)
 from testbed.config import load_scenario
 from testbed.sim.experiment import run_scenario
+from testbed.sim import build
 s = load_scenario("paper-sim").with_overrides(duration=float(sys.argv[1]))
 r = run_scenario(s, "proposed", 0, write=False)
 with tempfile.TemporaryDirectory() as tmp:
-    stats = render_video(r.runlog, s.path, s.plant.vehicle, Path(tmp) / "run.mp4")
+    stats = render_video(r.runlog, build.road(s), s.plant.vehicle, Path(tmp) / "run.mp4")
 print(json.dumps({"seconds": stats.seconds, "frames": stats.frames}))
 """
 

@@ -50,6 +50,7 @@ from testbed.config.schema import DELAY_MAX, DURATION_MAX, LAWS, SEEDS_MAX, SPEE
 from testbed.errors import BadInput
 from testbed.outputs import check_out_dir, default_dir, write_text
 from testbed.plant.lateral_model import LateralModel
+from testbed.sim import build
 
 __all__ = ["register"]
 
@@ -210,7 +211,7 @@ def problem_from_args(args: argparse.Namespace) -> Problem:
     if args.scenario:
         from testbed.config import load_scenario
 
-        sc = load_scenario(args.scenario, args.settings)
+        sc = build.check(load_scenario(args.scenario, args.settings))
         name = sc.name
         lateral, speed, n_states, dt, gains = (
             sc.controller.model.lateral,

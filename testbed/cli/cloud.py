@@ -22,6 +22,7 @@ from pathlib import Path
 
 from testbed.cli import options
 from testbed.errors import BadInput
+from testbed.sim import build
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -105,7 +106,7 @@ def _scenario(name: str):
     from testbed.config import load_scenario
 
     if name != "-":
-        return load_scenario(name)
+        return build.check(load_scenario(name))
     import tomllib
 
     from testbed.config import scenario_from_dict

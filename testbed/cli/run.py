@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from testbed.cli import options
+from testbed.sim import build
 from testbed.tabular import text_table
 
 __all__ = ["register", "run"]
@@ -129,7 +130,7 @@ def run(args: argparse.Namespace) -> int:
             "seed": "--seed" if args.seed is not None else None,
         },
     )
-    scenario = load_scenario(args.scenario, settings)
+    scenario = build.check(load_scenario(args.scenario, settings))
     if args.duration is not None or args.plant is not None:
         scenario = scenario.with_overrides(duration=args.duration, plant_kind=args.plant)
     controller = args.controller or scenario.controllers[0]
@@ -188,7 +189,7 @@ def _watch(args: argparse.Namespace, scenario: Any, result: Any) -> int:
     if args.video is not None:
         try:
             stats = video.render_video(
-                result.runlog, scenario.path, scenario.plant.vehicle, args.video
+                result.runlog, build.road(scenario), scenario.plant.vehicle, args.video
             )
         except RuntimeError as exc:
             print(f"--video: {exc}", file=sys.stderr)
@@ -199,7 +200,7 @@ def _watch(args: argparse.Namespace, scenario: Any, result: Any) -> int:
                 f"{stats.seconds:.1f} s)\nopen it with: xdg-open {stats.file}"
             )
     if args.viewer:
-        problem = video.watch(result.runlog, scenario.path, scenario.plant.vehicle)
+        problem = video.watch(result.runlog, build.road(scenario), scenario.plant.vehicle)
         if problem is not None:
             print(f"--viewer: {problem}", file=sys.stderr)
             status = 1

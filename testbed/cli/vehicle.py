@@ -21,6 +21,7 @@ import sys
 from pathlib import Path
 
 from testbed.cli import options
+from testbed.sim import build
 
 DEFAULT_LISTEN = "127.0.0.1:47600"
 
@@ -70,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
     config = options.realtime_config(args)
     host, port = parse_address(args.listen, "--listen")
     key = load_key(args.key_file)
-    scenario = load_scenario(args.scenario)
+    scenario = build.check(load_scenario(args.scenario))
     if args.duration is not None or args.plant is not None:
         scenario = scenario.with_overrides(duration=args.duration, plant_kind=args.plant)
     seed = scenario.seed if args.seed is None else args.seed
@@ -87,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
                     "reaches it can steer the car (datagrams are checked, not authenticated)",
                     file=sys.stderr,
                 )
-            plant = scenario.build_plant()
+            plant = build.plant(scenario)
             print(f"listening on {endpoint.address[0]}:{endpoint.address[1]}", flush=True)
             result = vehicle_to_directory(
                 scenario, seed, endpoint, config, args.out, args.rerun != "none", flag, plant

@@ -100,7 +100,7 @@ vehicle starts at the profile's first speed and follows the plan.
 A controller is a built-in name or a reference (controllers.registry): ``package.module:Class``,
 ``path/to/file.py:Class`` or a name registered under the entry-point group
 ``testbed.controllers``; the class follows the construction contract of controllers.base and
-gets :meth:`Scenario.controller_setup` and its ``[controller.options]``.
+gets :func:`testbed.sim.build.controller_setup` and its ``[controller.options]``.
 
 Relative paths inside a scenario file are taken relative to that file. The keys a table allows
 and their types are its dataclass's fields (:mod:`testbed.config.tables`; the fields holding a
@@ -118,33 +118,20 @@ import dataclasses
 import math
 import re
 from dataclasses import dataclass, field
-from functools import cached_property, lru_cache
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 
 from controllers.base import (
-    Controller,
-    ControllerSetup,
     DelayBounds,
-    GainMatrices,
-    LinearModelData,
-    RoadPreview,
-    SpeedData,
-    VehicleData,
 )
 from controllers.fade import DEFAULT_FADE, check_fade
-from controllers.longitudinal import SpeedController, make_speed_controller
 from controllers.mpc import MPCConfig
 from controllers.registry import (
     CONTROLLER_NAMES,
-    SCHEDULED_CONTROLLERS,
     ControllerRef,
     ControllerReferenceError,
-    accepted_options,
-    build_controller,
-    load_class,
     parse_reference,
     unique_labels,
 )
@@ -172,17 +159,12 @@ from testbed.network.channel import DELAY_MAX, ChannelConfig, DelayModel, delay_
 from testbed.network.clock import ClockConfig
 from testbed.network.spec import DELAY_KINDS, channel_to_dict
 from testbed.network.trace import TraceReplay
-from testbed.plant.base import TYRE_MODES, InitialCondition, Plant, SensorNoise, TyreMode
-from testbed.plant.lateral_model import LateralModel
-from testbed.plant.linear import LinearPlant
+from testbed.plant.base import TYRE_MODES, SensorNoise, TyreMode
 from testbed.plant.mujoco.actuators import DriveBrake
-from testbed.plant.road import PATHS, ReferencePath, make_path
-from testbed.plant.speed_profile import SpeedPlan, SpeedProfile
+from testbed.plant.road import PATHS
+from testbed.plant.speed_profile import SpeedProfile
 from testbed.plant.tracks import (
-    path_from_segments,
-    path_from_waypoints,
     read_segments,
-    read_waypoints,
 )
 
 __all__ = [
@@ -567,8 +549,6 @@ class Scenario:
         for c in controllers:
             try:
                 refs.append(parse_reference(c))
-                if not refs[-1].is_builtin:
-                    load_class(refs[-1])
             except ControllerReferenceError as exc:
                 raise BadInput(f"controllers: {_strip_key(exc)}") from None
         controllers = tuple(r.ref for r in refs)
@@ -645,25 +625,8 @@ class Scenario:
                 f"controller.output_bounds: h2^O = {told.high} is below the uplink's smallest "
                 f"delay {h1_up}, so no packet would ever be usable; allowed: h2^O >= {h1_up}"
             )
-        # The paper's formulation needs S = (A^-h1 + A^-h2)/2 invertible in float64.
-        if self.controller.formulation == "paper" and {"proposed", "gonzalez"} & set(
-            self.controllers
-        ):
-            from controllers.predictor_observer import PredictorObserver
-
-            try:
-                PredictorObserver(
-                    self.controller_setup(), law=self.controller.law, formulation="paper"
-                )
-            except ValueError as exc:
-                raise BadInput(
-                    str(exc).removeprefix("formulation: "),
-                    key=("controller", "formulation"),
-                    source=self.source or self.name,
-                ) from None
-        # A user's road is built now: a bad waypoint file or an undrivable curve is bad input.
-        if self.road.segments or self.road.path.endswith(".csv"):
-            self.check_road()
+        # What needs built objects (a user's road, a reference's class, the paper formulation's
+        # conditioning) is checked by testbed.sim.build.check, before any work.
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Scenario):
@@ -674,8 +637,9 @@ class Scenario:
         return hash(self.to_toml())
 
     def __getstate__(self) -> dict[str, Any]:
-        # The cached path is rebuilt on demand: sweeps ship scenarios to workers small.
-        return {k: v for k, v in self.__dict__.items() if k not in ("path", "speed_plan")}
+        # What testbed.sim.build keeps with a scenario is rebuilt on demand: sweeps ship
+        # scenarios to workers small.
+        return {k: v for k, v in self.__dict__.items() if not k.startswith("_")}
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
@@ -691,206 +655,6 @@ class Scenario:
     def profiled(self) -> bool:
         """Whether the speed follows a profile (a ``[speed]`` table with a profile)."""
         return self.speed.profile is not None
-
-    @cached_property
-    def speed_plan(self) -> SpeedPlan | None:
-        """The planned speed per control step, one more than the run's; None without profile."""
-        p = self.speed.profile
-        return None if p is None else p.plan(self.network.control_period, self.n_steps + 1)
-
-    def build_speed_controller(self) -> SpeedController | None:
-        """A fresh cloud speed controller; None when the plant holds the speed (or no profile)."""
-        sc = self.speed
-        if not self.profiled or sc.control == "vehicle":
-            return None
-        d = sc.drive
-        options = {"kp": sc.kp, "ki": sc.ki} if sc.control == "pi" else {}
-        return make_speed_controller(
-            sc.control,
-            self.network.control_period,
-            self.controller.input_bounds,
-            d.max_accel,
-            d.max_decel,
-            time_constant=d.time_constant,
-            **options,
-        )
-
-    @cached_property
-    def path(self) -> ReferencePath:
-        """The reference path, long enough for the run."""
-        plan = self.speed_plan
-        distance = self.plant.speed * self.duration if plan is None else float(plan.s[-1])
-        needed = self.road.initial_s + distance + _PATH_MARGIN
-        total = max(_PATH_MIN_LENGTH, float(math.ceil(needed)))
-        road = self.road
-        if road.segments:
-            pieces = tuple(tuple(sorted(p.items())) for p in road.segments)
-            return _segments_path(pieces, total)
-        if road.path.endswith(".csv"):
-            csv = Path(road.path)
-            stat = csv.stat() if csv.is_file() else None
-            key = (stat.st_mtime_ns, stat.st_size) if stat else None
-            return _waypoint_path(road.path, key, total, road.closed)
-        return make_path(road.path, total=total)
-
-    def check_road(self) -> None:
-        """Check that the vehicle can drive the road's curvature.
-
-        Raises:
-            BadInput: a curvature beyond the steering limit (tan δ_max / wheelbase) or the grip
-                at the scenario's speed (μ g / v²), naming where along the path.
-        """
-        lat, body = self.plant.vehicle.lateral, self.plant.vehicle.body
-        steer = math.tan(body.steer_max) / lat.wheelbase
-        speed = self.plant.speed
-        plan = self.speed_plan
-        if plan is not None:
-            speed = max(speed, float(np.max(plan.v)))
-        grip = body.mu * 9.81 / speed**2
-        limit = min(steer, grip)
-        path = self.path
-        i, kappa = path.sharpest()
-        if not abs(kappa) <= limit:
-            which = self.road.path or "segments"
-            sharp = (
-                f"curvature {kappa:.3g} 1/m"
-                if math.isfinite(kappa)
-                else "an infinite curvature (the path turns back on itself)"
-            )
-            raise BadInput(
-                f"road.{'segments' if self.road.segments else 'path'}: {which}: {sharp} "
-                f"at s = {path.s[i]:.1f} m is beyond what the vehicle can drive: "
-                f"at most {limit:.3g} 1/m (steering {body.steer_max:g} rad on a "
-                f"{lat.wheelbase:g} m wheelbase: {steer:.3g} 1/m; grip mu g at {speed:g} m/s: "
-                f"{grip:.3g} 1/m)"
-            )
-
-    @property
-    def initial(self) -> InitialCondition:
-        """Initial offset, heading and station (on a circuit, the station within its lap)."""
-        r = self.road
-        return InitialCondition(r.initial_offset, r.initial_heading, self.start_station)
-
-    @property
-    def start_station(self) -> float:
-        """``road.initial_s`` [m]; on a circuit, taken within the lap (modulo its length)."""
-        return float(self.path.wrap(self.road.initial_s))
-
-    # -- builders ------------------------------------------------------------------------------
-
-    def controller_model(self) -> LateralModel:
-        """The controllers' nominal discrete model: controller.model at plant.speed, T_c."""
-        c = self.controller
-        return LateralModel.from_params(
-            c.model.lateral, dt=self.network.control_period, v=self.plant.speed, n_states=c.n_states
-        )
-
-    def build_plant(self) -> Plant:
-        """A fresh plant of the scenario's kind (call ``reset(seed)`` before use)."""
-        p, dt = self.plant, self.network.control_period
-        if p.kind == "linear":
-            model = LateralModel.from_params(p.vehicle.lateral, dt=dt, v=p.speed, n_states=4)
-            return LinearPlant(
-                model=model,
-                path=self.path,
-                noise=self.noise,
-                initial=self.initial,
-                preview_distance=p.vehicle.lateral.l_s,
-            )
-        from testbed.plant.mujoco.plant import MujocoPlant  # imported here: MuJoCo is heavy
-
-        # With a profile the vehicle starts at the plan's first speed; a cloud speed controller
-        # drives it through the drive/brake actuator instead of the plant's speed hold.
-        plan, sc = self.speed_plan, self.speed
-        return MujocoPlant(
-            vehicle=p.vehicle,
-            path=self.path,
-            speed=p.speed if plan is None else float(plan.v[0]),
-            noise=self.noise,
-            initial=self.initial,
-            control_period=dt,
-            physics_step=p.physics_step,
-            tyre_mode=p.tyre,
-            drive=None if plan is None or sc.control == "vehicle" else sc.drive,
-        )
-
-    def controller_setup(self) -> ControllerSetup:
-        """What every controller is built with (the controllers.base contract)."""
-        c, g = self.controller, self.controller.gains
-        model = self.controller_model()
-        lat, body = c.model.lateral, c.model.body
-        plan = self.speed_plan
-        sched = c.schedule
-        schedule = ()
-        if sched is not None:
-            schedule = tuple(
-                (
-                    float(v),
-                    LinearModelData.of(
-                        LateralModel.from_params(
-                            lat, dt=self.network.control_period, v=v, n_states=c.n_states
-                        )
-                    ),
-                    GainMatrices(p.K_lqr, p.K, p.L, sched.name),
-                )
-                for v, p in zip(sched.speeds, sched.points, strict=True)
-            )
-        return ControllerSetup(
-            model=LinearModelData.of(model),
-            control_period=self.network.control_period,
-            output_bounds=c.output_bounds,
-            input_bounds=c.input_bounds,
-            gains=GainMatrices(g.K_lqr, g.K, g.L, g.name),
-            u_max=c.u_max,
-            state_names=tuple(model.state_names),
-            vehicle=VehicleData(
-                l_f=lat.l_f,
-                l_r=lat.l_r,
-                preview_distance=lat.l_s,
-                mass=lat.m,
-                yaw_inertia=lat.I_z,
-                c_f=lat.c_f,
-                c_r=lat.c_r,
-                steer_max=body.steer_max,
-                steer_rate_max=body.steer_rate_max,
-            ),
-            speed=SpeedData(
-                self.plant.speed,
-                None if plan is None else plan.v[: self.n_steps],
-                tuple(self.speed.fade),
-            ),
-            road=self.road_preview(),
-            schedule=schedule,
-        )
-
-    def road_preview(self, spacing: float = 0.25, horizon: float = 50.0) -> RoadPreview:
-        """The road ahead as the controllers are given it, over the run's planned distance.
-
-        On a circuit the samples run on lap after lap (and cover one lap at least), and the
-        preview knows the lap's length (``RoadPreview.lap_length``).
-
-        Args:
-            spacing: ds between samples [m].
-            horizon: how far past the run's planned end the samples reach [m].
-        """
-        path = self.path
-        plan = self.speed_plan
-        distance = self.plant.speed * self.duration if plan is None else float(plan.s[-1])
-        start = self.start_station
-        reach = distance + horizon
-        if path.lap_length is not None:
-            reach = max(reach, path.lap_length)
-        s = start + spacing * np.arange(math.ceil(reach / spacing) + 1)
-        return RoadPreview(
-            spacing=spacing,
-            start=start,
-            horizon=horizon,
-            x=np.interp(s, path.s, path.x),
-            y=np.interp(s, path.s, path.y),
-            heading=np.interp(s, path.s, path.heading),
-            curvature=path.curvature_at(s),
-            lap_length=path.lap_length,
-        )
 
     def controller_labels(self) -> dict[str, str]:
         """Reference → label of the scenario's controllers (distinct labels)."""
@@ -909,56 +673,6 @@ class Scenario:
         if isinstance(own, dict):
             shared.update(own)
         return shared
-
-    def build_controller(self, name: str) -> Controller:
-        """A fresh controller by name or reference, with the scenario's model, gains, bounds.
-
-        Every controller, built-in or a user's, is built the same way: ``Class(setup,
-        **options)`` (controllers.registry.build_controller). A built-in is given the
-        ``[controller]`` keys its constructor names (``law``, ``formulation``, ``mpc``); a
-        user's class the ``[controller.options]`` table. With a gain schedule, ``lqr`` and
-        ``proposed`` are the speed-scheduled classes (:mod:`controllers.scheduled`); the other
-        controllers keep the fixed gains and model.
-
-        Raises:
-            BadInput: an unknown name, a reference that cannot be loaded, an option its class
-                does not take, or a constructor that raises (its message shown).
-        """
-        try:
-            ref = parse_reference(name)
-            if ref.is_builtin and self.controller.schedule is not None:
-                ref = parse_reference(SCHEDULED_CONTROLLERS.get(ref.ref, ref.ref))
-                ref = ControllerRef(name, "builtin", ref.target, ref.attribute)
-            options = self._builtin_options() if ref.is_builtin else self.controller_options(ref)
-            if ref.is_builtin:  # each takes the keys its constructor names
-                names, _, _ = accepted_options(load_class(ref))
-                options = {k: v for k, v in options.items() if k in names}
-            return build_controller(ref, self.controller_setup(), options, ref.label)
-        except ControllerReferenceError as exc:
-            raise BadInput(f"{self._origin_of(str(exc))}: {exc}") from None
-
-    def _origin_of(self, message: str) -> str:
-        """What an error building a controller names: a ``--set`` that caused it, or the file.
-
-        The setting whose key the message starts with (``controller.options.gain: ...``); for a
-        constructor that raised, the settings of what constructors are given (the options, the
-        built-ins' ``law``, ``formulation``, ``mpc``); else the scenario's file.
-        """
-        head = message.split(":", 1)[0].strip()
-        named = [src for key, src in self.settings if head == key or head.startswith(key + ".")]
-        if not named and "(setup, **options) raised" in message:
-            given = ("controller.options", "controller.law", "controller.formulation")
-            named = [
-                src
-                for key, src in self.settings
-                if key.startswith(("controller.mpc", *given)) or key in ("controller", *given)
-            ]
-        return ", ".join(named) if named else (self.source or self.name)
-
-    def _builtin_options(self) -> dict[str, Any]:
-        """The ``[controller]`` keys the built-in controllers take as constructor options."""
-        c = self.controller
-        return {"law": c.law, "formulation": c.formulation, "mpc": c.mpc}
 
     def with_overrides(
         self,
@@ -1035,23 +749,6 @@ class Scenario:
 # ---------------------------------------------------------------------------------------------
 # Checks
 # ---------------------------------------------------------------------------------------------
-
-
-@lru_cache(maxsize=16)
-def _waypoint_path(
-    file: str, _stamp: tuple[int, int] | None, total: float, closed: bool | None
-) -> ReferencePath:
-    """A waypoint file's path, fitted once per file version and length (the fit takes ~0.5 s)."""
-    x, y = read_waypoints(file)
-    try:
-        return path_from_waypoints(x, y, name=Path(file).stem, total=total, closed=closed)
-    except ValueError as exc:
-        raise BadInput(f"road.path: {file}: {exc}") from None
-
-
-@lru_cache(maxsize=16)
-def _segments_path(pieces: tuple[tuple[tuple[str, Any], ...], ...], total: float) -> ReferencePath:
-    return path_from_segments([dict(p) for p in pieces], name="segments", total=total)
 
 
 def _strip_key(exc: Exception) -> str:

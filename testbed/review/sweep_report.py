@@ -17,6 +17,7 @@ from testbed.config import Scenario
 from testbed.outputs import write_text
 from testbed.review import report
 from testbed.review.report import Trace
+from testbed.sim import build
 from testbed.sim.sweep import read_timeseries
 
 __all__ = ["first_seed_traces", "write_reports"]
@@ -56,7 +57,7 @@ def write_reports(
         written["summary_rrd"] = rrd
     traces = first_seed_traces(summary)
     if traces:
-        refs = {name: sc.path for name, sc in (scenarios or {}).items()}
+        refs = {name: build.road(sc) for name, sc in (scenarios or {}).items()}
         written["trajectories"] = report.plot_trajectories(
             traces, out / f"trajectories.{fmt}", refs, title=title
         )

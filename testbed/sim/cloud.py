@@ -29,6 +29,7 @@ import numpy as np
 from testbed.config import Scenario
 from testbed.errors import BadInput
 from testbed.network.udp import protocol as P
+from testbed.sim import build
 
 __all__ = ["CloudResult", "run_cloud"]
 
@@ -88,7 +89,7 @@ def run_cloud(
     check_realtime_scenario(scenario)
     ref, label = controller_reference(controller_name)
     try:
-        controller = scenario.build_controller(ref)
+        controller = build.controller(scenario, ref)
     except ValueError as exc:  # the factory names what it knows
         raise BadInput(f"--controller {controller_name!r}: {exc}") from None
     if controller.needs_oracle:
@@ -96,7 +97,7 @@ def run_cloud(
             f"--controller {controller_name}: needs the inputs the actuator applied, which "
             "only the simulated loop can hand over; it cannot run over the wire"
         )
-    idx = np.array(scenario.controller_model().state_indices)
+    idx = np.array(build.controller_model(scenario).state_indices)
     result = CloudResult()
     link = _Link(key)
     family = socket.AF_INET6 if ":" in address[0] else socket.AF_INET
@@ -122,7 +123,7 @@ def run_cloud(
                 f"scenario {scenario.name!r} has {scenario.network.control_period} s"
             )
         stations = w.station0 + w.speed * w.period * np.arange(w.n_steps)
-        controller.reset(w.n_steps, np.asarray(scenario.path.curvature_at(stations), float))
+        controller.reset(w.n_steps, np.asarray(build.road(scenario).curvature_at(stations), float))
         ready = P.encode_ready(session, w.vehicle_nonce, nonce, label, link.sealer)
         _send(sock, ready)
         serve = _Serve(sock, controller, idx, w.n_steps, session, ready, link, result)

@@ -46,6 +46,7 @@ from testbed.config import Scenario, load_scenario
 from testbed.errors import BadInput
 from testbed.outputs import RUNS_DIR, atomic_dir, check_default_dir, check_out_dir, unused_path
 from testbed.plant.road import lap_metrics
+from testbed.sim import build
 from testbed.sim.failure import RunError, failure_report
 from testbed.sim.loop import run_closed_loop
 from testbed.sim.metrics import compute_metrics
@@ -160,9 +161,9 @@ def simulate(
     """
     ref, default_label = controller_reference(controller_name)
     label = label or default_label
-    controller = scenario.build_controller(ref)
+    controller = build.controller(scenario, ref)
     try:
-        plant = scenario.build_plant()
+        plant = build.plant(scenario)
     except Exception as exc:  # a MuJoCo compile failure must not end a sweep
         return _failed_before_start(scenario, label, seed, exc, "building the plant")
     told_o, told_i = scenario.controller.output_bounds, scenario.controller.input_bounds
@@ -175,11 +176,11 @@ def simulate(
     meta["controller"] = label
     if ref != label:
         meta["controller_ref"] = ref
-    plan = scenario.speed_plan
+    plan = build.speed_plan(scenario)
     speed = (
         None
         if plan is None
-        else SpeedSetup(plan, scenario.build_speed_controller(), scenario.speed.fade)
+        else SpeedSetup(plan, build.speed_controller(scenario), scenario.speed.fade)
     )
     try:
         log = run_closed_loop(
@@ -190,7 +191,7 @@ def simulate(
             scenario.n_steps,
             seed=seed,
             divergence_limit=scenario.divergence_limit,
-            state_indices=scenario.controller_model().state_indices,
+            state_indices=build.controller_model(scenario).state_indices,
             meta=meta,
             speed=speed,
             clock=scenario.network.clock,
@@ -256,6 +257,7 @@ def run_scenario(
     label = label or default_label
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
+    build.check(scenario)
     seed = scenario.seed if seed is None else seed
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise BadInput(f"seed: must be an integer >= 0, got {seed!r}")
@@ -277,8 +279,8 @@ def run_scenario(
         "plant": scenario.plant.kind,
     }
     metrics.update(compute_metrics(log))
-    if scenario.path.closed and len(log.frame):
-        metrics.update(lap_metrics(scenario.path, log.frame["pos_x"], log.frame["pos_y"]))
+    if build.road(scenario).closed and len(log.frame):
+        metrics.update(lap_metrics(build.road(scenario), log.frame["pos_x"], log.frame["pos_y"]))
     if error is not None:
         metrics["diverged"] = True
         metrics["status"] = "error"
@@ -375,7 +377,7 @@ def _write_recording(
     try:
         write_recording(
             log,
-            scenario.path,
+            build.road(scenario),
             out / "recording.rrd",
             scenario.plant.vehicle,
             metrics=metrics,

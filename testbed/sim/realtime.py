@@ -37,6 +37,7 @@ from testbed.config import Scenario
 from testbed.network.channel import Channel
 from testbed.network.udp import protocol as P
 from testbed.network.udp.endpoint import REJECT_REASONS, VehicleEndpoint
+from testbed.sim import build
 from testbed.sim.recorder import Recorder, RunLog
 from testbed.sim.stages import (
     Downlink,
@@ -63,7 +64,7 @@ def check_realtime_scenario(scenario: Scenario) -> None:
     """:class:`BadInput` for a scenario the real-time transport cannot run yet."""
     from testbed.errors import BadInput
 
-    if getattr(scenario, "speed_plan", None) is not None:
+    if scenario.profiled:
         raise BadInput(
             f"{scenario.name}: [speed]: a speed profile cannot run over UDP yet (the packet "
             "format has the fields, the vehicle and cloud do not use them); run it with "
@@ -266,7 +267,7 @@ def run_vehicle(
     check_realtime_scenario(scenario)
     n = scenario.n_steps
     dt = scenario.network.control_period
-    plant = plant if plant is not None else scenario.build_plant()
+    plant = plant if plant is not None else build.plant(scenario)
     noise_ss, up_ss, down_ss = np.random.SeedSequence(seed).spawn(3)
     plant.reset(int(noise_ss.generate_state(1)[0]))
     up = Channel(scenario.network.uplink, n, np.random.default_rng(up_ss), payload_size=4, dt=dt)
@@ -375,7 +376,7 @@ def run_vehicle(
         "plant_warning": plant.warning or "",
         "plant_failed": bool(info.get("plant_failed", False)),
         "error": info.get("error", ""),
-        "state_indices": list(scenario.controller_model().state_indices),
+        "state_indices": list(build.controller_model(scenario).state_indices),
         "told_output_bounds": [told_o.low, told_o.high],
         "told_input_bounds": [told_i.low, told_i.high],
     }

@@ -28,6 +28,7 @@ from testbed.errors import BadInput
 from testbed.network.udp.endpoint import VehicleEndpoint
 from testbed.network.udp.keys import KEY_ENV, new_key
 from testbed.plant.road import lap_metrics
+from testbed.sim import build
 from testbed.sim.experiment import (
     RunResult,
     check_run_target,
@@ -118,8 +119,8 @@ def vehicle_to_directory(
         metrics["controller"] = controller = label
     metrics.update(compute_metrics(run.runlog))
     frame = run.runlog.frame
-    if scenario.path.closed and len(frame):
-        metrics.update(lap_metrics(scenario.path, frame["pos_x"], frame["pos_y"]))
+    if build.road(scenario).closed and len(frame):
+        metrics.update(lap_metrics(build.road(scenario), frame["pos_x"], frame["pos_y"]))
     if run.status in ("failed", "error", "late"):
         metrics["status"] = run.status
     else:
@@ -162,7 +163,7 @@ def run_udp(
         check_run_target(Path(out_dir))
     check_realtime_scenario(scenario)
     ref, _label = controller_reference(controller_name)
-    if scenario.build_controller(ref).needs_oracle:
+    if build.controller(scenario, ref).needs_oracle:
         raise BadInput(
             f"--controller {controller_name}: needs the inputs the actuator applied, which only "
             "the simulated loop can hand over; it cannot run with --transport udp"
@@ -211,7 +212,7 @@ def run_udp(
 
         try:
             with flag.installed():
-                plant = scenario.build_plant()
+                plant = build.plant(scenario)
                 result = vehicle_to_directory(
                     scenario, seed, endpoint, config, out_dir, rerun, stop, plant, ref, after
                 )

@@ -51,6 +51,7 @@ from controllers.registry import (
 from testbed.config import Scenario, load_scenario
 from testbed.errors import BadInput
 from testbed.outputs import TMP_MARK, check_out_dir, write_text
+from testbed.sim import build
 from testbed.sim.recorder import read_timeseries
 from testbed.sim.workers import PRELOAD, worker_pool
 
@@ -489,7 +490,7 @@ def plan_jobs(
     """
     if rerun not in (True, False, "first"):
         raise BadInput(f"rerun: got {rerun!r}; allowed: True, False, 'first'")
-    loaded = [s if isinstance(s, Scenario) else load_scenario(s) for s in scenarios]
+    loaded = [build.check(s if isinstance(s, Scenario) else load_scenario(s)) for s in scenarios]
     if not loaded:
         raise BadInput("scenarios: name at least one scenario")
     names = [s.name for s in loaded]
@@ -549,7 +550,7 @@ def _controller_refs(scenario: Scenario, names: Sequence[str]) -> list[Controlle
         except ControllerReferenceError as exc:
             raise BadInput(f"controllers: {str(exc).removeprefix('controller: ')}") from None
         if not ref.is_builtin:
-            scenario.build_controller(ref.ref)  # a class that cannot be built fails here, once
+            build.controller(scenario, ref.ref)  # a class that cannot be built fails here, once
         refs.append(ref)
     return refs
 
