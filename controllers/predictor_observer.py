@@ -70,7 +70,7 @@ command is 0.
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Literal, get_args
 
 import numpy as np
 
@@ -85,8 +85,8 @@ __all__ = [
 ]
 
 ControlLaw = Literal["s-inverse", "literal"]
-Formulation = Literal["state", "paper"]
-FORMULATIONS = ("paper", "state")
+Formulation = Literal["paper", "state"]
+FORMULATIONS: tuple[str, ...] = get_args(Formulation)
 
 
 class PredictorObserver(Controller):
@@ -172,8 +172,8 @@ class PredictorObserver(Controller):
     ) -> None:
         n = model.n
         super().__init__(n)
-        if law not in ("s-inverse", "literal"):
-            raise ValueError(f"law: must be 's-inverse' or 'literal', got {law!r}")
+        if law not in get_args(ControlLaw):
+            raise ValueError(f"law: must be one of {', '.join(get_args(ControlLaw))}, got {law!r}")
         if formulation not in FORMULATIONS:
             raise ValueError(
                 f"formulation: must be one of {', '.join(FORMULATIONS)}, got {formulation!r}"

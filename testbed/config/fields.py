@@ -5,7 +5,9 @@ are the others: a value that names something to load (a vehicle or gain set by n
 inline table, a gain schedule, a controller reference, a waypoint file), or whose table has a
 grammar of its own (a network channel). Each ``read_*`` is a ``toml_field(parse=...)`` hook:
 ``read_x(value, where, context)``; each ``*_table`` / ``*_list`` is the matching ``dump``
-(a channel's is :func:`testbed.network.spec.channel_to_dict`).
+(a channel's is :func:`testbed.network.spec.channel_to_dict`). Their errors are at the key path
+``context.key``; an error of a value inside (a vehicle set's ``lateral.m``) has that path put
+before its own with :meth:`~testbed.errors.BadInput.within`.
 """
 
 from __future__ import annotations
@@ -63,12 +65,16 @@ def _read_set(
     if isinstance(value, str):
         try:
             return load(_ref_file(value, context.base))
-        except ValueError as exc:
-            raise BadInput(f"{where}: {exc}") from None
+        except BadInput as exc:  # it names the set's own file (or the missing name)
+            raise BadInput(str(exc), key=context.key) from None
     if isinstance(value, dict):
-        return from_dict(value, where)
+        try:
+            return from_dict(value, where)
+        except BadInput as exc:  # a key of the inline table: its path inside this one
+            raise BadInput(exc.detail, key=(*context.key, *exc.key)) from None
     raise BadInput(
-        f"{where}: must be a {what} set name, a TOML path or an inline table, got {value!r}"
+        f"must be a {what} set name, a TOML path or an inline table, got {value!r}",
+        key=context.key,
     )
 
 
@@ -95,15 +101,17 @@ def gains_table(g: GainSet) -> dict[str, Any]:
 
 def read_schedule(value: Any, where: str, context: FieldContext) -> GainSchedule:
     """A gain schedule: a shipped name, a TOML path or an inline table."""
-    try:
-        if isinstance(value, str):
+    if isinstance(value, str):
+        try:
             return load_schedule(_ref_file(value, context.base))
-        if isinstance(value, dict):
+        except BadInput as exc:  # it names the schedule's own file (or the missing name)
+            raise BadInput(str(exc), key=context.key) from None
+    if isinstance(value, dict):
+        try:
             return schedule_from_dict(value, where)
-    except ValueError as exc:
-        msg = str(exc)
-        raise BadInput(msg if msg.startswith(where) else f"{where}: {msg}") from None
-    raise BadInput(f"{where}: must be a schedule name, a TOML path or an inline table")
+        except BadInput as exc:  # a key of the inline table: its path inside this one
+            raise BadInput(exc.detail, key=(*context.key, *exc.key)) from None
+    raise BadInput("must be a schedule name, a TOML path or an inline table", key=context.key)
 
 
 def read_bounds(value: Any, where: str, context: FieldContext) -> DelayBounds:
@@ -113,11 +121,11 @@ def read_bounds(value: Any, where: str, context: FieldContext) -> DelayBounds:
         or len(value) != 2
         or not all(isinstance(v, int) and not isinstance(v, bool) for v in value)
     ):
-        raise BadInput(f"{where}: must be two integers [h1, h2] in steps, got {value!r}")
+        raise BadInput(f"must be two integers [h1, h2] in steps, got {value!r}", key=context.key)
     try:
         return DelayBounds(value[0], value[1])
     except ValueError as exc:
-        raise BadInput(f"{where}: {exc}") from None
+        raise BadInput(str(exc), key=context.key) from None
 
 
 def bounds_list(b: DelayBounds | None) -> list[int] | None:
@@ -133,20 +141,21 @@ def read_channel(value: Any, where: str, context: FieldContext) -> ChannelConfig
 def read_controllers(value: Any, where: str, context: FieldContext) -> tuple[str, ...]:
     """Controller names or references; a ``file.py`` path is taken relative to the file."""
     if not isinstance(value, list) or not all(isinstance(n, str) for n in value):
-        raise BadInput(f"{where}: must be a list of names, got {value!r}")
+        raise BadInput(f"must be a list of names, got {value!r}", key=context.key)
     refs = []
     for name in value:
         try:
             refs.append(parse_reference(name, context.base).ref)
         except ControllerReferenceError as exc:
-            raise BadInput(f"{where}: {str(exc).removeprefix('controller: ')}") from None
+            # controllers/ cannot raise BadInput; its messages name the key "controller".
+            raise BadInput(str(exc).removeprefix("controller: "), key=context.key) from None
     return tuple(refs)
 
 
 def read_road_path(value: Any, where: str, context: FieldContext) -> str:
     """A shipped path's name, or a waypoint CSV file (made absolute, from the file's directory)."""
     if not isinstance(value, str):
-        raise BadInput(f"{where}: must be a string, got {value!r}")
+        raise BadInput(f"must be a string, got {value!r}", key=context.key)
     if value.endswith(".csv"):
         csv = Path(value).expanduser()
         base = context.base

@@ -16,15 +16,14 @@ file, when loaded from one) and what is allowed.
 
 from __future__ import annotations
 
-import math
 import tomllib
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from testbed.config.tables import from_table
+from testbed.config.tables import check_fields, from_table, key
 from testbed.errors import BadInput
 
 __all__ = [
@@ -46,24 +45,7 @@ __all__ = [
 ASSETS = Path(__file__).resolve().parent.parent / "assets"
 VEHICLES_DIR = ASSETS / "vehicles"
 GAINS_DIR = ASSETS / "gains"
-
-
-def _check_positive(obj: object, names: tuple[str, ...]) -> None:
-    for name in names:
-        value = getattr(obj, name)
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise BadInput(f"{name}: must be a number, got {value!r}")
-        if not math.isfinite(value) or value <= 0:
-            raise BadInput(f"{name}: must be a finite number > 0, got {value!r}")
-
-
-def _check_nonnegative(obj: object, names: tuple[str, ...]) -> None:
-    for name in names:
-        value = getattr(obj, name)
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise BadInput(f"{name}: must be a number, got {value!r}")
-        if not math.isfinite(value) or value < 0:
-            raise BadInput(f"{name}: must be a finite number >= 0, got {value!r}")
+_POSITIVE = "(0, inf)"
 
 
 @dataclass(frozen=True)
@@ -81,18 +63,17 @@ class LateralParams:
         c_r: rear-axle cornering stiffness [N/rad] (both wheels together).
     """
 
-    l_f: float
-    l_r: float
-    l_s: float
-    m: float
-    I_z: float
-    v: float
-    c_f: float
-    c_r: float
+    l_f: float = key(unit="m", range=_POSITIVE, doc="CG to front axle")
+    l_r: float = key(unit="m", range=_POSITIVE, doc="CG to rear axle")
+    l_s: float = key(unit="m", range="[0, inf)", doc="preview distance ahead of the CG of y_L")
+    m: float = key(unit="kg", range=_POSITIVE, doc="total mass")
+    I_z: float = key(unit="kg m^2", range=_POSITIVE, doc="yaw moment of inertia about the CG")
+    v: float = key(unit="m/s", range=_POSITIVE, doc="the speed the set belongs to")
+    c_f: float = key(unit="N/rad", range=_POSITIVE, doc="front-axle cornering stiffness")
+    c_r: float = key(unit="N/rad", range=_POSITIVE, doc="rear-axle cornering stiffness")
 
     def __post_init__(self) -> None:
-        _check_positive(self, ("l_f", "l_r", "m", "I_z", "v", "c_f", "c_r"))
-        _check_nonnegative(self, ("l_s",))
+        check_fields(self)
 
     @property
     def wheelbase(self) -> float:
@@ -132,62 +113,66 @@ class BodyParams:
         height: body height [m].
     """
 
-    cg_height: float = 0.65
-    track_front: float = 1.58
-    track_rear: float = 1.58
-    wheel_radius: float = 0.35
-    wheel_width: float = 0.225
-    wheel_mass: float = 25.0
-    wheel_inertia: float = 1.2
-    suspension_frequency: float = 1.4
-    suspension_damping_ratio: float = 0.35
-    suspension_travel: float = 0.09
-    roll_gradient: float = 5.0
-    roll_stiffness_front_share: float = 0.6
-    mu: float = 0.9
-    steer_max: float = 0.6
-    steer_rate_max: float = 1.0
-    steer_time_constant: float = 0.05
-    steer_dead_time: float = 0.0
-    length: float = 4.5
-    width: float = 1.85
-    height: float = 1.7
+    cg_height: float = key(0.65, unit="m", range=_POSITIVE, doc="CG height at ride height")
+    track_front: float = key(1.58, unit="m", range=_POSITIVE, doc="front track width")
+    track_rear: float = key(1.58, unit="m", range=_POSITIVE, doc="rear track width")
+    wheel_radius: float = key(0.35, unit="m", range=_POSITIVE, doc="loaded tyre radius")
+    wheel_width: float = key(0.225, unit="m", range=_POSITIVE, doc="tyre section width")
+    wheel_mass: float = key(25.0, unit="kg", range=_POSITIVE, doc="one wheel with its hub")
+    wheel_inertia: float = key(1.2, unit="kg m^2", range=_POSITIVE, doc="spin inertia of one wheel")
+    suspension_frequency: float = key(
+        1.4, unit="Hz", range=_POSITIVE, doc="body heave natural frequency per corner"
+    )
+    suspension_damping_ratio: float = key(
+        0.35, range="(0, 5)", doc="damping ratio of each corner's damper"
+    )
+    suspension_travel: float = key(
+        0.09, unit="m", range=_POSITIVE, doc="bump/rebound travel each way"
+    )
+    # Road cars roll 3-10 deg/g; past 30 the small-angle roll derivation does not hold.
+    roll_gradient: float = key(
+        5.0, unit="deg/g", range="(0, 30]", doc="body roll per lateral acceleration, whole car"
+    )
+    roll_stiffness_front_share: float = key(
+        0.6, range="(0, 1)", doc="front axle's share of the roll stiffness"
+    )
+    mu: float = key(0.9, range=_POSITIVE, doc="tyre-road friction coefficient")
+    steer_max: float = key(
+        0.6, unit="rad", range=_POSITIVE, doc="largest road-wheel steering angle"
+    )
+    steer_rate_max: float = key(
+        1.0, unit="rad/s", range=_POSITIVE, doc="steering actuator rate limit at the road wheel"
+    )
+    steer_time_constant: float = key(
+        0.05, unit="s", range=_POSITIVE, doc="steering actuator first-order lag"
+    )
+    steer_dead_time: float = key(0.0, unit="s", range="[0, inf)", doc="steering actuator dead time")
+    length: float = key(4.5, unit="m", range=_POSITIVE, doc="body length (visual, recording)")
+    width: float = key(1.85, unit="m", range=_POSITIVE, doc="body width")
+    height: float = key(1.7, unit="m", range=_POSITIVE, doc="body height")
 
     def __post_init__(self) -> None:
-        names = tuple(f.name for f in fields(self) if f.name != "steer_dead_time")
-        _check_positive(self, names)
-        _check_nonnegative(self, ("steer_dead_time",))
-        if self.suspension_damping_ratio >= 5:
-            raise BadInput(
-                f"suspension_damping_ratio: must be in (0, 5), got {self.suspension_damping_ratio}"
-            )
-        # Road cars roll 3-10 deg/g; past 30 the small-angle roll derivation does not hold.
-        if self.roll_gradient > 30:
-            raise BadInput(f"roll_gradient: must be in (0, 30] deg/g, got {self.roll_gradient}")
-        if self.roll_stiffness_front_share >= 1:
-            raise BadInput(
-                "roll_stiffness_front_share: must be in (0, 1), "
-                f"got {self.roll_stiffness_front_share}"
-            )
+        check_fields(self)
 
 
 @dataclass(frozen=True)
 class VehicleParams:
     """A named vehicle parameter set: the linear model's values and the body's."""
 
-    name: str
-    lateral: LateralParams
-    body: BodyParams = field(default_factory=BodyParams)
-    description: str = ""
+    name: str = key(doc="the set's name (default: the file's stem)")
+    lateral: LateralParams = key(doc="the linear single-track model (Table 1 / Table 4)")
+    body: BodyParams = key(default_factory=BodyParams, doc="what the MuJoCo SUV needs beyond it")
+    description: str = key("", doc="where the set's numbers come from")
 
     def __post_init__(self) -> None:
         if not self.name:
-            raise BadInput("name: must be a non-empty string")
+            raise BadInput("must be a non-empty string", key=("name",))
         # The wheels must sit inside the body, and the CG between the axles.
         if self.body.length < self.lateral.wheelbase:
             raise BadInput(
-                f"body.length: must be >= wheelbase l_f + l_r = {self.lateral.wheelbase} m, "
-                f"got {self.body.length}"
+                f"must be >= wheelbase l_f + l_r = {self.lateral.wheelbase} m, "
+                f"got {self.body.length}",
+                key=("body", "length"),
             )
 
 
@@ -208,8 +193,8 @@ def vehicle_from_dict(data: dict[str, Any], source: str = "<dict>") -> VehiclePa
         data = {"name": Path(source).stem, **data}
     try:
         return from_table(VehicleParams, data)
-    except ValueError as exc:
-        raise BadInput(f"{source}: {exc}") from None
+    except BadInput as exc:
+        raise exc.from_source(source) from None
 
 
 def _resolve(name_or_path: str | Path, directory: Path) -> Path:
@@ -258,13 +243,13 @@ def _as_matrix(value: Any, name: str, shape: tuple[int, int]) -> np.ndarray:
     try:
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError):
-        raise BadInput(f"{name}: must be a numeric matrix of shape {shape}") from None
+        raise BadInput(f"must be a numeric matrix of shape {shape}", key=(name,)) from None
     if arr.ndim == 1 and shape[0] == 1:
         arr = arr[None, :]
     if arr.shape != shape:
-        raise BadInput(f"{name}: must have shape {shape}, got {arr.shape}")
+        raise BadInput(f"must have shape {shape}, got {arr.shape}", key=(name,))
     if not np.all(np.isfinite(arr)):
-        raise BadInput(f"{name}: every entry must be finite")
+        raise BadInput("every entry must be finite", key=(name,))
     arr.setflags(write=False)
     return arr
 
@@ -289,7 +274,7 @@ class GainSet:
 
     def __post_init__(self) -> None:
         if self.n_states not in (3, 4):
-            raise BadInput(f"n_states: must be 3 or 4, got {self.n_states!r}")
+            raise BadInput(f"must be 3 or 4, got {self.n_states!r}", key=("n_states",))
         n = self.n_states
         object.__setattr__(self, "K_lqr", _as_matrix(self.K_lqr, "K_lqr", (1, n)))
         object.__setattr__(self, "K", _as_matrix(self.K, "K", (1, n)))
@@ -304,11 +289,13 @@ def gains_from_dict(data: dict[str, Any], source: str = "<dict>") -> GainSet:
     unknown = sorted(set(data) - _GAIN_KEYS)
     if unknown:
         raise BadInput(
-            f"{source}: {unknown[0]}: unknown key; allowed keys are {', '.join(sorted(_GAIN_KEYS))}"
+            f"unknown key; allowed keys are {', '.join(sorted(_GAIN_KEYS))}",
+            key=(unknown[0],),
+            source=source,
         )
-    for key in ("n_states", "K_lqr", "K", "L"):
-        if key not in data:
-            raise BadInput(f"{source}: {key}: missing required key")
+    for name in ("n_states", "K_lqr", "K", "L"):
+        if name not in data:
+            raise BadInput("missing required key", key=(name,), source=source)
     try:
         return GainSet(
             n_states=data["n_states"],
@@ -317,8 +304,8 @@ def gains_from_dict(data: dict[str, Any], source: str = "<dict>") -> GainSet:
             L=data["L"],
             name=str(data.get("name", Path(source).stem)),
         )
-    except ValueError as exc:
-        raise BadInput(f"{source}: {exc}") from None
+    except BadInput as exc:
+        raise exc.from_source(source) from None
 
 
 def load_gains(name_or_path: str | Path) -> GainSet:

@@ -67,15 +67,17 @@ class GainSchedule:
     def __post_init__(self) -> None:
         speeds = tuple(float(v) for v in self.speeds)
         if len(speeds) < 2:
-            raise BadInput("point: a schedule needs at least two speeds")
+            raise BadInput("a schedule needs at least two speeds", key=("point",))
         if not all(np.isfinite(v) and v > 0 for v in speeds):
-            raise BadInput(f"point.speed: must be finite speeds > 0 m/s, got {list(speeds)}")
+            raise BadInput(
+                f"must be finite speeds > 0 m/s, got {list(speeds)}", key=("point", "speed")
+            )
         if any(b <= a for a, b in itertools.pairwise(speeds)):
-            raise BadInput(f"point.speed: must increase strictly, got {list(speeds)}")
+            raise BadInput(f"must increase strictly, got {list(speeds)}", key=("point", "speed"))
         if not (len(self.points) == len(self.certified) == len(self.decay) == len(speeds)):
-            raise BadInput("point: one gain set, verdict and decay per speed")
+            raise BadInput("one gain set, verdict and decay per speed", key=("point",))
         if len({p.n_states for p in self.points}) != 1:
-            raise BadInput("point: every point must have the same n_states")
+            raise BadInput("every point must have the same n_states", key=("point",))
         object.__setattr__(self, "speeds", speeds)
 
     @property
@@ -124,41 +126,47 @@ class GainSchedule:
 
 
 def schedule_from_dict(data: dict[str, Any], source: str = "<dict>") -> GainSchedule:
-    """Build a :class:`GainSchedule` from a parsed TOML document; ValueError naming the key."""
+    """Build a :class:`GainSchedule` from a parsed TOML document.
+
+    Raises:
+        BadInput: naming ``source`` (unless it names a file of its own) and the key.
+    """
     try:
         return _from_dict(data, source)
-    except ValueError as exc:
-        msg = str(exc)
-        raise BadInput(msg if msg.startswith(source) else f"{source}: {msg}") from None
+    except BadInput as exc:
+        raise exc.from_source(source) from None
 
 
 def _from_dict(data: dict[str, Any], source: str) -> GainSchedule:
     unknown = sorted(set(data) - _TOP)
     if unknown:
-        raise BadInput(f"{unknown[0]}: unknown key; allowed keys are {', '.join(sorted(_TOP))}")
+        raise BadInput(
+            f"unknown key; allowed keys are {', '.join(sorted(_TOP))}", key=(unknown[0],)
+        )
     for key in ("n_states", "point"):
         if key not in data:
-            raise BadInput(f"{key}: missing required key")
+            raise BadInput("missing required key", key=(key,))
     raw = data["point"]
     if not isinstance(raw, list) or not all(isinstance(p, dict) for p in raw):
-        raise BadInput("point: must be an array of tables [[point]]")
+        raise BadInput("must be an array of tables [[point]]", key=("point",))
     speeds, points, certified, decay = [], [], [], []
     for i, p in enumerate(raw):
+        here = f"point[{i}]"
         bad = sorted(set(p) - _POINT)
         if bad:
             raise BadInput(
-                f"point[{i}].{bad[0]}: unknown key; allowed keys are {', '.join(sorted(_POINT))}"
+                f"unknown key; allowed keys are {', '.join(sorted(_POINT))}", key=(here, bad[0])
             )
         for key in ("speed", "K_lqr", "K", "L"):
             if key not in p:
-                raise BadInput(f"point[{i}].{key}: missing required key")
+                raise BadInput("missing required key", key=(here, key))
         v = p["speed"]
         if isinstance(v, bool) or not isinstance(v, int | float):
-            raise BadInput(f"point[{i}].speed: must be a number, got {v!r}")
+            raise BadInput(f"must be a number, got {v!r}", key=(here, "speed"))
         try:
             g = GainSet(data["n_states"], p["K_lqr"], p["K"], p["L"], name=f"{v:g} m/s")
-        except ValueError as exc:
-            raise BadInput(f"point[{i}].{exc}") from None
+        except BadInput as exc:
+            raise exc.within(here) from None
         speeds.append(float(v))
         points.append(g)
         certified.append(bool(p.get("certified", False)))
@@ -168,11 +176,11 @@ def _from_dict(data: dict[str, Any], source: str) -> GainSchedule:
         if key in data:
             b = data[key]
             if not (isinstance(b, list) and len(b) == 2 and all(isinstance(x, int) for x in b)):
-                raise BadInput(f"{key}: must be two integers [h1, h2], got {b!r}")
+                raise BadInput(f"must be two integers [h1, h2], got {b!r}", key=(key,))
             try:
                 bounds[key] = DelayBounds(b[0], b[1])
             except ValueError as exc:
-                raise BadInput(f"{key}: {exc}") from None
+                raise BadInput(str(exc), key=(key,)) from None
     return GainSchedule(
         name=str(data.get("name", Path(source).stem)),
         description=str(data.get("description", "")),

@@ -119,7 +119,7 @@ import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 import numpy as np
 
@@ -128,6 +128,7 @@ from controllers.base import (
 )
 from controllers.fade import DEFAULT_FADE, check_fade
 from controllers.mpc import MPCConfig
+from controllers.predictor_observer import ControlLaw, Formulation
 from controllers.registry import (
     CONTROLLER_NAMES,
     ControllerRef,
@@ -153,13 +154,20 @@ from testbed.config.params import (
     load_vehicle,
 )
 from testbed.config.schedule import GainSchedule
-from testbed.config.tables import is_number, to_table, toml_field
+from testbed.config.tables import check_fields, key, keyed, to_table, toml_field
 from testbed.errors import BadInput
-from testbed.network.channel import DELAY_MAX, ChannelConfig, DelayModel, delay_bounds_steps
+from testbed.network.channel import (
+    DELAY_MAX,
+    ChannelConfig,
+    DelayModel,
+    ReceiverRule,
+    delay_bounds_steps,
+)
 from testbed.network.clock import ClockConfig
 from testbed.network.spec import DELAY_KINDS, channel_to_dict
 from testbed.network.trace import TraceReplay
-from testbed.plant.base import TYRE_MODES, SensorNoise, TyreMode
+from testbed.plant.base import SensorNoise, TyreMode
+from testbed.plant.lateral_model import StateCount
 from testbed.plant.mujoco.actuators import DriveBrake
 from testbed.plant.road import PATHS
 from testbed.plant.speed_profile import SpeedProfile
@@ -173,19 +181,26 @@ __all__ = [
     "LAWS",
     "PLANT_KINDS",
     "RULES",
+    "SPEED_CONTROLS",
     "ControllerConfig",
     "NetworkConfig",
     "PlantConfig",
     "PlantKind",
     "RoadConfig",
     "Scenario",
+    "SpeedConfig",
+    "SpeedControl",
 ]
 
 PlantKind = Literal["mujoco", "linear"]
-PLANT_KINDS = ("mujoco", "linear")
-LAWS = ("s-inverse", "literal")
-FORMULATIONS = ("paper", "state")
-RULES = ("freshest", "delay-line")
+# How the cloud's speed side works: the plant's own speed hold, or a controller over the network.
+SpeedControl = Literal["vehicle", "pi", "mpc"]
+# The allowed values of each, for listings and option choices (the Literal is the one list).
+PLANT_KINDS: tuple[str, ...] = get_args(PlantKind)
+SPEED_CONTROLS: tuple[str, ...] = get_args(SpeedControl)
+LAWS: tuple[str, ...] = get_args(ControlLaw)
+FORMULATIONS: tuple[str, ...] = get_args(Formulation)
+RULES: tuple[str, ...] = get_args(ReceiverRule)
 _NAME_RE = re.compile(r"^[A-Za-z0-9_.-]+$")
 # Bounds of the settings a command line can also give (testbed/cli/options.py checks its options
 # against the same numbers).
@@ -219,24 +234,22 @@ class PlantConfig:
         physics_step: MuJoCo time step [s].
     """
 
-    kind: PlantKind = "mujoco"
-    vehicle: VehicleParams = field(
+    kind: PlantKind = key("mujoco", doc="the MuJoCo SUV, or the paper's 4-state linear model")
+    vehicle: VehicleParams = key(
         default_factory=lambda: load_vehicle("hatchback"),
-        metadata=toml_field(parse=read_vehicle),
+        doc="the plant's vehicle set: a shipped name, a TOML path or an inline table",
+        parse=read_vehicle,
     )
-    speed: float = 5.0
-    tyre: TyreMode = "magic-formula"
-    physics_step: float = 0.002
+    speed: float = key(5.0, unit="m/s", range=f"(0, {SPEED_MAX:g}]", doc="longitudinal speed")
+    tyre: TyreMode = key("magic-formula", doc="tyre forces (MuJoCo plant only)")
+    physics_step: float = key(
+        0.002, unit="s", range="(0, 0.05]", doc="MuJoCo time step; T_c a whole multiple of it"
+    )
 
     def __post_init__(self) -> None:
-        if self.kind not in PLANT_KINDS:
-            raise BadInput(f"kind: got {self.kind!r}; allowed: {', '.join(PLANT_KINDS)}")
-        if self.tyre not in TYRE_MODES:
-            raise BadInput(f"tyre: got {self.tyre!r}; allowed: {', '.join(TYRE_MODES)}")
+        check_fields(self)
         if not isinstance(self.vehicle, VehicleParams):
-            raise BadInput("vehicle: must be a vehicle parameter set")
-        _positive(self.speed, "speed", upper=SPEED_MAX, unit="m/s")
-        _positive(self.physics_step, "physics_step", upper=0.05, unit="s")
+            raise BadInput("must be a vehicle parameter set", key=("vehicle",))
 
 
 @dataclass(frozen=True)
@@ -257,16 +270,27 @@ class RoadConfig:
             waypoint is its first.
     """
 
-    path: str = field(default="", metadata=toml_field(parse=read_road_path))
-    initial_offset: float = 1.0
-    initial_heading: float = 0.0
-    initial_s: float = 0.0
-    segments: tuple[dict[str, Any], ...] = field(
-        default=(), metadata=toml_field(parse=read_segments)
+    path: str = key(
+        "",
+        doc=f"a shipped path ({', '.join(PATHS)}) or a waypoint CSV (x, y [m])",
+        parse=read_road_path,
     )
-    closed: bool | None = None
+    initial_offset: float = key(
+        1.0, unit="m", range="[-4, 4]", doc="CG offset from the path at the start, positive left"
+    )
+    initial_heading: float = key(
+        0.0, unit="rad", range="[-0.5, 0.5]", doc="heading relative to the path at the start"
+    )
+    initial_s: float = key(0.0, unit="m", range="[0, inf)", doc="arc length of the start")
+    segments: tuple[dict[str, Any], ...] = key(
+        (), doc="the path as straight / arc / clothoid pieces, instead of path", parse=read_segments
+    )
+    closed: bool | None = key(
+        None, doc="a waypoint CSV is a circuit (default: its last waypoint is its first)"
+    )
 
     def __post_init__(self) -> None:
+        check_fields(self)
         object.__setattr__(self, "segments", tuple(self.segments))
         if self.segments:
             if self.path:
@@ -283,21 +307,6 @@ class RoadConfig:
                 f'closed: only for a waypoint CSV (path = "….csv"), not for '
                 f"{'segments' if self.segments else repr(self.path)}"
             )
-        _finite(self.initial_offset, "initial_offset")
-        if abs(self.initial_offset) > 4.0:
-            raise BadInput(
-                f"initial_offset: must be within ±4 m (one lane either way), "
-                f"got {self.initial_offset}"
-            )
-        _finite(self.initial_heading, "initial_heading")
-        if abs(self.initial_heading) > 0.5:
-            raise BadInput(f"initial_heading: must be within ±0.5 rad, got {self.initial_heading}")
-        _finite(self.initial_s, "initial_s")
-        if self.initial_s < 0:
-            raise BadInput(f"initial_s: must be >= 0 m, got {self.initial_s}")
-
-
-SPEED_CONTROLS = ("vehicle", "pi", "mpc")
 
 
 @dataclass(frozen=True)
@@ -317,32 +326,34 @@ class SpeedConfig:
     profile: SpeedProfile | None = field(
         default=None, metadata=toml_field(flatten={"points": "profile"})
     )
-    control: str = "vehicle"
-    kp: float = 0.8
-    ki: float = 0.2
-    fade: tuple[float, float] = DEFAULT_FADE
-    drive: DriveBrake = field(default_factory=DriveBrake)
+    control: SpeedControl = key(
+        "vehicle", doc="the plant's own speed hold, or a cloud speed controller (pi, mpc)"
+    )
+    kp: float = key(0.8, unit="1/s", range="[0, inf)", doc="the PI's proportional gain")
+    ki: float = key(0.2, unit="1/s^2", range="[0, inf)", doc="the PI's integral gain")
+    fade: tuple[float, float] = key(
+        DEFAULT_FADE, unit="m/s", doc="steering off below the first speed, on above the second"
+    )
+    drive: DriveBrake = key(
+        default_factory=DriveBrake, doc="the drive/brake actuator of control = pi | mpc"
+    )
 
     def __post_init__(self) -> None:
-        if self.control not in SPEED_CONTROLS:
-            raise BadInput(f"control: got {self.control!r}; allowed: {', '.join(SPEED_CONTROLS)}")
-        for name in ("kp", "ki"):
-            value = getattr(self, name)
-            _finite(value, name)
-            if value < 0:
-                raise BadInput(f"{name}: must be >= 0, got {value!r}")
+        check_fields(self)
         object.__setattr__(self, "fade", check_fade(self.fade))
         p, d = self.profile, self.drive
         if p is not None:
             if p.accel_max > d.max_accel:
                 raise BadInput(
-                    f"accel_max: {p.accel_max:g} m/s^2 is beyond the vehicle's drive limit "
-                    f"drive.max_accel = {d.max_accel:g} m/s^2"
+                    f"{p.accel_max:g} m/s^2 is beyond the vehicle's drive limit "
+                    f"drive.max_accel = {d.max_accel:g} m/s^2",
+                    key=("accel_max",),
                 )
             if p.decel_max > d.max_decel:
                 raise BadInput(
-                    f"decel_max: {p.decel_max:g} m/s^2 is beyond the vehicle's brake limit "
-                    f"drive.max_decel = {d.max_decel:g} m/s^2"
+                    f"{p.decel_max:g} m/s^2 is beyond the vehicle's brake limit "
+                    f"drive.max_decel = {d.max_decel:g} m/s^2",
+                    key=("decel_max",),
                 )
 
 
@@ -357,32 +368,40 @@ class NetworkConfig:
         clock: offset and drift of the cloud's clock against the vehicle's.
     """
 
-    control_period: float = 0.05
-    uplink: ChannelConfig = field(
+    control_period: float = key(0.05, unit="s", range="(0, 1]", doc="T_c, the control period")
+    uplink: ChannelConfig = key(
         default_factory=lambda: ChannelConfig(DelayModel.constant(1)),
-        metadata=toml_field(parse=read_channel, dump=channel_to_dict),
+        doc="sensor → cloud channel (output delay d^O; docs/network.md)",
+        parse=read_channel,
+        dump=channel_to_dict,
     )
-    downlink: ChannelConfig = field(
+    downlink: ChannelConfig = key(
         default_factory=lambda: ChannelConfig(DelayModel.constant(1)),
-        metadata=toml_field(parse=read_channel, dump=channel_to_dict),
+        doc="cloud → actuator channel (input delay d^I; docs/network.md)",
+        parse=read_channel,
+        dump=channel_to_dict,
     )
-    clock: ClockConfig = field(default_factory=ClockConfig)
+    clock: ClockConfig = key(
+        default_factory=ClockConfig, doc="cloud clock minus vehicle clock: offset and drift"
+    )
 
     def __post_init__(self) -> None:
-        _positive(self.control_period, "control_period", upper=1.0, unit="s")
+        check_fields(self)
         for name in ("uplink", "downlink"):
             channel = getattr(self, name)
             if not isinstance(channel, ChannelConfig):
-                raise BadInput(f"{name}: must be a channel configuration")
+                raise BadInput("must be a channel configuration", key=(name,))
             high = self.bounds_steps(name)[1]
             if math.isfinite(high) and high > DELAY_MAX:
                 raise BadInput(
-                    f"{name}.delay: largest delay must be <= {DELAY_MAX} steps, got {high}"
+                    f"largest delay must be <= {DELAY_MAX} steps, got {high}", key=(name, "delay")
                 )
-        for key in ("apply", "compute"):
-            default = "tick" if key == "apply" else None
-            if getattr(self.uplink, key) != default:
-                raise BadInput(f"uplink.{key}: only the downlink has it (it is the actuator's)")
+        for part in ("apply", "compute"):
+            default = "tick" if part == "apply" else None
+            if getattr(self.uplink, part) != default:
+                raise BadInput(
+                    "only the downlink has it (it is the actuator's)", key=("uplink", part)
+                )
 
     def bounds_steps(self, name: str) -> tuple[int, float]:
         """(h1, h2) of channel ``name``'s effective delay [steps]; h2 may be inf."""
@@ -412,62 +431,79 @@ class ControllerConfig:
             by reference (a sub-table named by a controller's label holds its own).
     """
 
-    model: VehicleParams = field(
+    model: VehicleParams = key(
         default_factory=lambda: load_vehicle("hatchback"),
-        metadata=toml_field(parse=read_vehicle),
+        doc="the nominal vehicle the controllers predict with (name, TOML path or table)",
+        parse=read_vehicle,
     )
-    n_states: int = 4
-    gains: GainSet = field(
+    n_states: StateCount = key(4, doc="4: [β, r, ψ_L, y_L]; 3: [r, ψ_L, y_L]")
+    gains: GainSet = key(
         default_factory=lambda: load_gains("paper-sim"),
-        metadata=toml_field(parse=read_gains, dump=gains_table),
+        doc="the gain set (assets/gains name, TOML path or inline table)",
+        parse=read_gains,
+        dump=gains_table,
     )
-    output_bounds: DelayBounds | None = field(
-        default=None, metadata=toml_field(parse=read_bounds, dump=bounds_list)
+    output_bounds: DelayBounds | None = key(
+        None,
+        unit="steps",
+        doc="[h1^O, h2^O] the controllers are told (default: the uplink's)",
+        parse=read_bounds,
+        dump=bounds_list,
     )
-    input_bounds: DelayBounds | None = field(
-        default=None, metadata=toml_field(parse=read_bounds, dump=bounds_list)
+    input_bounds: DelayBounds | None = key(
+        None,
+        unit="steps",
+        doc="[h1^I, h2^I] the controllers are told (default: the downlink's)",
+        parse=read_bounds,
+        dump=bounds_list,
     )
-    law: str = "s-inverse"
-    formulation: str = "state"
-    u_max: float | None = None
-    mpc: MPCConfig = field(default_factory=MPCConfig)
-    schedule: GainSchedule | None = field(
-        default=None, metadata=toml_field(parse=read_schedule, dump=GainSchedule.to_dict)
+    law: ControlLaw = key("s-inverse", doc="the predictor-observers' control law")
+    formulation: Formulation = key(
+        "state", doc="the predictor-observers' arithmetic (docs/predictor-observer-numerics.md)"
     )
-    options: dict[str, Any] = field(default_factory=dict)
+    u_max: float | None = key(
+        None, unit="rad", range="(0, 1.5]", doc="steering saturation of LQR and the observers"
+    )
+    mpc: MPCConfig = key(default_factory=MPCConfig, doc="MPC design parameters (Table 3)")
+    schedule: GainSchedule | None = key(
+        None,
+        doc="gains per speed (assets/schedules name or TOML path): lqr, proposed scheduled",
+        parse=read_schedule,
+        dump=GainSchedule.to_dict,
+    )
+    options: dict[str, Any] = key(
+        default_factory=dict, doc="keyword arguments of the controllers given by reference"
+    )
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if not isinstance(self.options, dict) or not all(isinstance(k, str) for k in self.options):
-            raise BadInput("options: must be a table of option names")
+            raise BadInput("must be a table of option names", key=("options",))
         if self.schedule is not None and self.schedule.n_states != self.n_states:
             raise BadInput(
-                f"schedule: {self.schedule.name!r} is for {self.schedule.n_states} states, the "
-                f"controller model has n_states = {self.n_states}"
+                f"{self.schedule.name!r} is for {self.schedule.n_states} states, the "
+                f"controller model has n_states = {self.n_states}",
+                key=("schedule",),
             )
-        if isinstance(self.n_states, bool) or self.n_states not in (3, 4):
-            raise BadInput(f"n_states: got {self.n_states!r}; allowed: 3, 4")
         if self.gains.n_states != self.n_states:
             raise BadInput(
-                f"gains: the gain set {self.gains.name!r} is for {self.gains.n_states} states, "
-                f"the controller model has n_states = {self.n_states}"
+                f"the gain set {self.gains.name!r} is for {self.gains.n_states} states, "
+                f"the controller model has n_states = {self.n_states}",
+                key=("gains",),
             )
-        if self.law not in LAWS:
-            raise BadInput(f"law: got {self.law!r}; allowed: {', '.join(LAWS)}")
-        if self.formulation not in FORMULATIONS:
-            raise BadInput(
-                f"formulation: got {self.formulation!r}; allowed: {', '.join(FORMULATIONS)}"
-            )
-        if self.u_max is not None:
-            _positive(self.u_max, "u_max", upper=1.5, unit="rad")
         for name in ("output_bounds", "input_bounds"):
             told = getattr(self, name)
             if told is not None and told.high > DELAY_MAX:
-                raise BadInput(f"{name}: h2 must be <= {DELAY_MAX} steps, got {told.high}")
-        _integer(self.mpc.prediction_horizon, "mpc.prediction_horizon", low=1, high=HORIZON_MAX)
+                raise BadInput(f"h2 must be <= {DELAY_MAX} steps, got {told.high}", key=(name,))
+        horizon = self.mpc.prediction_horizon
+        if not 1 <= horizon <= HORIZON_MAX:  # MPCConfig refuses what is no integer >= 1
+            raise BadInput(
+                f"must be in [1, {HORIZON_MAX}], got {horizon}", key=("mpc", "prediction_horizon")
+            )
         try:
             self.mpc.for_states(self.n_states)
         except ValueError as exc:
-            raise BadInput(f"mpc.{exc}") from None
+            raise keyed(exc).within("mpc") from None
 
 
 def _speed_table(sc: SpeedConfig) -> dict[str, Any] | None:
@@ -503,21 +539,33 @@ class Scenario:
             option, not the file.
     """
 
-    name: str
-    description: str = ""
-    duration: float = 20.0
-    seed: int = 0
-    seeds: int = 10
-    controllers: tuple[str, ...] = field(
-        default=("lqr",), metadata=toml_field(parse=read_controllers)
+    name: str = key(doc="short name, used in run directory names (default: the file's stem)")
+    description: str = key("", doc="what the scenario is and where its numbers come from")
+    duration: float = key(
+        20.0, unit="s", range=f"(0, {DURATION_MAX:g}]", doc="simulated time of one run"
     )
-    plant: PlantConfig = field(default_factory=PlantConfig)
-    road: RoadConfig = field(default_factory=RoadConfig)
-    noise: SensorNoise = field(default_factory=SensorNoise)
-    network: NetworkConfig = field(default_factory=NetworkConfig)
-    controller: ControllerConfig = field(default_factory=ControllerConfig)
-    divergence_limit: float = 5.0
-    speed: SpeedConfig = field(default_factory=SpeedConfig, metadata=toml_field(dump=_speed_table))
+    seed: int = key(0, range=f"[0, {SEED_MAX}]", doc="default seed of testbed run")
+    seeds: int = key(
+        10, range=f"[1, {SEEDS_MAX}]", doc="default number of seeds of sweeps and reproduce"
+    )
+    controllers: tuple[str, ...] = key(
+        ("lqr",),
+        doc="built-in names or references (package.module:Class, file.py:Class, entry point)",
+        parse=read_controllers,
+    )
+    plant: PlantConfig = key(default_factory=PlantConfig, doc="the plant")
+    road: RoadConfig = key(default_factory=RoadConfig, doc="the road and the start on it")
+    noise: SensorNoise = key(default_factory=SensorNoise, doc="the sensor noise")
+    network: NetworkConfig = key(default_factory=NetworkConfig, doc="the two channels, T_c")
+    controller: ControllerConfig = key(
+        default_factory=ControllerConfig, doc="what the controllers are built with"
+    )
+    divergence_limit: float = key(
+        5.0, unit="m", range="(0, 100]", doc="|y_L| beyond which a run stops, flagged diverged"
+    )
+    speed: SpeedConfig = key(
+        default_factory=SpeedConfig, doc="the speed profile and its control", dump=_speed_table
+    )
     source: str = field(default="", compare=False, metadata=toml_field(skip=True))
     settings: tuple[tuple[str, str], ...] = field(
         default=(), compare=False, metadata=toml_field(skip=True)
@@ -535,10 +583,8 @@ class Scenario:
                 f"file name, not '.' or '..' (it names run directories), got {self.name!r}"
             )
         if not isinstance(self.description, str):
-            raise BadInput("description: must be a string")
-        _positive(self.duration, "duration", upper=DURATION_MAX, unit="s")
-        _integer(self.seed, "seed", low=0, high=SEED_MAX)
-        _integer(self.seeds, "seeds", low=1, high=SEEDS_MAX)
+            raise BadInput("must be a string", key=("description",))
+        check_fields(self)
         controllers = tuple(self.controllers)
         if not controllers:
             raise BadInput(
@@ -555,7 +601,6 @@ class Scenario:
         if len(set(controllers)) != len(controllers):
             raise BadInput(f"controllers: each controller at most once, got {list(controllers)}")
         object.__setattr__(self, "controllers", controllers)
-        _positive(self.divergence_limit, "divergence_limit", upper=100.0, unit="m")
         dt = self.network.control_period
         if self.duration < 2 * dt:
             raise BadInput(
@@ -593,14 +638,15 @@ class Scenario:
         ctl = self.controller
         if ctl.output_bounds is None or ctl.input_bounds is None:
             told = {}
-            for key, name in (("output_bounds", "uplink"), ("input_bounds", "downlink")):
+            for told_key, name in (("output_bounds", "uplink"), ("input_bounds", "downlink")):
                 lo, hi = self.network.bounds_steps(name)
-                if getattr(ctl, key) is None and not math.isfinite(hi):
+                if getattr(ctl, told_key) is None and not math.isfinite(hi):
                     raise BadInput(
-                        f"controller.{key}: the {name}'s delay is unbounded; state the bounds "
-                        "the controllers are told, [h1, h2] in steps"
+                        f"the {name}'s delay is unbounded; state the bounds the controllers are "
+                        "told, [h1, h2] in steps",
+                        key=("controller", told_key),
                     )
-                told[key] = getattr(ctl, key) or DelayBounds(lo, int(hi))
+                told[told_key] = getattr(ctl, told_key) or DelayBounds(lo, int(hi))
             object.__setattr__(self, "controller", dataclasses.replace(ctl, **told))
         for name in ("uplink", "downlink"):
             model = getattr(self.network, name).delay
@@ -755,24 +801,3 @@ def _strip_key(exc: Exception) -> str:
     """A registry message without its leading ``controller:`` (the caller names the key)."""
     text = str(exc)
     return text.removeprefix("controller: ")
-
-
-def _finite(value: object, name: str) -> None:
-    if not is_number(value) or not math.isfinite(value):  # type: ignore[arg-type]
-        raise BadInput(f"{name}: must be a finite number, got {value!r}")
-
-
-def _positive(value: object, name: str, upper: float, unit: str) -> None:
-    _finite(value, name)
-    if not 0 < value <= upper:  # type: ignore[operator]
-        raise BadInput(f"{name}: must be in (0, {upper:g}] {unit}, got {value!r}")
-
-
-def _integer(value: object, name: str, low: int, high: int | None = None) -> None:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer):
-        raise BadInput(f"{name}: must be an integer, got {value!r}")
-    if value < low or (high is not None and value > high):
-        rng = f">= {low}" if high is None else f"in [{low}, {high}]"
-        if high is not None and high > 10**9:
-            rng = f">= {low} and <= {high}"
-        raise BadInput(f"{name}: must be {rng}, got {value}")
