@@ -27,14 +27,17 @@ after it was sent), and the MPC starts from that predicted state.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, get_args
 
 import numpy as np
 from scipy import sparse
 
 from controllers.base import Controller, ControllerSetup, DelayBounds, LinearModelData
 
-__all__ = ["DelayAwareMPC", "MPCConfig", "MPCController"]
+__all__ = ["Backend", "DelayAwareMPC", "MPCConfig", "MPCController"]
+
+# The QP solver behind the MPC: OSQP directly, or through CVXPY (a cross-check).
+Backend = Literal["osqp", "cvxpy"]
 
 
 @dataclass(frozen=True)
@@ -105,7 +108,7 @@ class MPCController(Controller):
         self,
         setup: ControllerSetup,
         mpc: MPCConfig | None = None,
-        backend: Literal["osqp", "cvxpy"] = "osqp",
+        backend: Backend = "osqp",
     ) -> None:
         self._design(setup.model, mpc, backend)
 
@@ -114,7 +117,7 @@ class MPCController(Controller):
         cls,
         model: LinearModelData,
         config: MPCConfig | None = None,
-        backend: Literal["osqp", "cvxpy"] = "osqp",
+        backend: Backend = "osqp",
     ) -> MPCController:
         """The MPC of a bare model (arguments as for the constructor)."""
         return cls._designed(model, config, backend)  # type: ignore[return-value]
@@ -123,12 +126,12 @@ class MPCController(Controller):
         self,
         model: LinearModelData,
         config: MPCConfig | None,
-        backend: Literal["osqp", "cvxpy"],
+        backend: Backend,
     ) -> None:
         n = model.n
         super().__init__(n)
-        if backend not in ("osqp", "cvxpy"):
-            raise ValueError(f"backend: must be 'osqp' or 'cvxpy', got {backend!r}")
+        if backend not in get_args(Backend):
+            raise ValueError(f"backend: got {backend!r}; allowed: {', '.join(get_args(Backend))}")
         self.model = model
         self.config = (config or MPCConfig()).for_states(n)
         self.backend = backend
@@ -253,7 +256,7 @@ class DelayAwareMPC(MPCController):
         self,
         setup: ControllerSetup,
         mpc: MPCConfig | None = None,
-        backend: Literal["osqp", "cvxpy"] = "osqp",
+        backend: Backend = "osqp",
     ) -> None:
         max_output_delay = max(setup.output_bounds.high, 1)
         self._design(setup.model, setup.input_bounds, mpc, max_output_delay, backend)
@@ -265,7 +268,7 @@ class DelayAwareMPC(MPCController):
         input_bounds: DelayBounds,
         config: MPCConfig | None = None,
         max_output_delay: int = 20,
-        backend: Literal["osqp", "cvxpy"] = "osqp",
+        backend: Backend = "osqp",
     ) -> DelayAwareMPC:
         """The delay-aware MPC of a bare model and input-delay bounds."""
         return cls._designed(model, input_bounds, config, max_output_delay, backend)  # type: ignore[return-value]
@@ -276,7 +279,7 @@ class DelayAwareMPC(MPCController):
         input_bounds: DelayBounds,
         config: MPCConfig | None,
         max_output_delay: int,
-        backend: Literal["osqp", "cvxpy"],
+        backend: Backend,
     ) -> None:
         super()._design(model, config, backend)
         self.h_bar = input_bounds.mean

@@ -10,7 +10,7 @@ from __future__ import annotations
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, get_args
 
 import cvxpy as cp
 import numpy as np
@@ -20,7 +20,17 @@ from controllers.stability.lemma1 import Certificate, certify
 from controllers.stability.ranges import DelayRanges, Uncertainty, _check_model, _matrix
 from controllers.stability.theorem1 import _blocks, _prune, _terms
 
-__all__ = ["Design", "DesignInfeasible", "RangeDesign", "design_ccl", "design_largest_range"]
+__all__ = [
+    "Axis",
+    "Design",
+    "DesignInfeasible",
+    "RangeDesign",
+    "design_ccl",
+    "design_largest_range",
+]
+
+# Which told bound a range design widens: h2^I (in) or h2^O (out).
+Axis = Literal["in", "out"]
 
 
 @dataclass(frozen=True)
@@ -182,7 +192,7 @@ def design_largest_range(
     bounds: DelayRanges,
     unc: Uncertainty | None = None,
     *,
-    axis: Literal["in", "out"] = "in",
+    axis: Axis = "in",
     h2_max: int,
     progress: Callable[[int, bool], None] | None = None,
     **ccl: object,
@@ -207,8 +217,8 @@ def design_largest_range(
     Raises:
         ValueError: for an axis other than in/out, or h2_max below the bounds' h2.
     """
-    if axis not in ("in", "out"):
-        raise ValueError(f"axis: got {axis!r}; allowed: in, out")
+    if axis not in get_args(Axis):
+        raise ValueError(f"axis: got {axis!r}; allowed: {', '.join(get_args(Axis))}")
     lo_h2 = (bounds.input if axis == "in" else bounds.output).high
     if isinstance(h2_max, bool) or not isinstance(h2_max, int | np.integer) or h2_max < lo_h2:
         h2 = "h2^I" if axis == "in" else "h2^O"

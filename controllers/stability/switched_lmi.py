@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, get_args
 
 import cvxpy as cp
 import numpy as np
@@ -168,8 +168,8 @@ def certify_switched(
     Raises:
         ValueError: for an unknown ``lyapunov`` or a tolerance outside (0, 0.1].
     """
-    if lyapunov not in ("common", "mode-dependent"):
-        raise ValueError(f"lyapunov: got {lyapunov!r}; allowed: common, mode-dependent")
+    if lyapunov not in get_args(Lyapunov):
+        raise ValueError(f"lyapunov: got {lyapunov!r}; allowed: {', '.join(get_args(Lyapunov))}")
     if not (np.isfinite(beta_tol) and 0 < beta_tol <= 0.1):
         raise ValueError(f"beta_tol: must be in (0, 0.1], got {beta_tol!r}")
     t0 = time.perf_counter()

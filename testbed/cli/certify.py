@@ -38,15 +38,25 @@ import json
 import sys
 from dataclasses import dataclass
 from pathlib import Path
+from typing import get_args
 
 import numpy as np
 
 from controllers.base import DelayBounds
 from controllers.stability import Certificate, DelayRanges, Uncertainty, certify
+from controllers.stability.lemma1 import Multipliers
+from controllers.stability.switched_lmi import Lyapunov
 from testbed.cli import plain_help
 from testbed.cli.options import add_set, float_in, int_in
 from testbed.config.params import GainSet, LateralParams, load_gains, load_vehicle
-from testbed.config.schema import DELAY_MAX, DURATION_MAX, LAWS, SEEDS_MAX, SPEED_MAX
+from testbed.config.schema import (
+    DELAY_MAX,
+    DURATION_MAX,
+    FORMULATIONS,
+    LAWS,
+    SEEDS_MAX,
+    SPEED_MAX,
+)
 from testbed.errors import BadInput
 from testbed.outputs import check_out_dir, default_dir, write_text
 from testbed.plant.lateral_model import LateralModel
@@ -174,7 +184,7 @@ def add_problem_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--formulation",
-        choices=("paper", "state"),
+        choices=FORMULATIONS,
         default="state",
         help="arithmetic of the predictor-observer simulated by --map and certified by --method "
         "switched: state (the default: the paper's commands without A^-h) or paper (Z with "
@@ -182,7 +192,7 @@ def add_problem_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--multipliers",
-        choices=("identity", "diagonal"),
+        choices=get_args(Multipliers),
         default="identity",
         help="identity: Lemma 1 as printed (default); diagonal: one scale per uncertainty "
         "channel, less conservative (analysis only)",
@@ -654,7 +664,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--lyapunov",
-        choices=("common", "mode-dependent"),
+        choices=get_args(Lyapunov),
         default="common",
         help="switched: one P for every delay pair (default), or one P per pair (less "
         "conservative, 12x the LMI for the paper-sim bounds)",

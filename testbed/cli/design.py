@@ -26,10 +26,12 @@ import argparse
 import json
 import sys
 from dataclasses import replace
+from typing import get_args
 
 import numpy as np
 
 from controllers.stability import DesignInfeasible, design_ccl, design_largest_range
+from controllers.stability.ccl import Axis
 from testbed.cli import plain_help
 from testbed.cli.certify import (
     add_problem_arguments,
@@ -181,7 +183,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="decay: gains for the given bounds; range: the largest certified delay range",
     )
     p.add_argument(
-        "--axis", choices=("in", "out"), default="in", help="range: widen h2^I (in) or h2^O (out)"
+        "--axis", choices=get_args(Axis), default="in", help="range: widen h2^I (in) or h2^O (out)"
     )
     p.add_argument(
         "--h2-max",

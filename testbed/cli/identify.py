@@ -62,7 +62,7 @@ from testbed.config.params import VehicleParams, load_vehicle
 from testbed.config.schema import SEED_MAX, SPEED_MAX
 from testbed.errors import BadInput
 from testbed.outputs import check_out_dir, default_dir
-from testbed.plant.base import SensorNoise
+from testbed.plant.base import TYRE_MODES, SensorNoise
 
 __all__ = ["main", "register", "run"]
 
@@ -168,7 +168,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--tyre-mode",
         default="magic-formula",
-        choices=("magic-formula", "native"),
+        choices=TYRE_MODES,
         help="MuJoCo: tyre forces from the Magic Formula (default) or MuJoCo's own friction",
     )
     p.add_argument(

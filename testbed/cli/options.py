@@ -20,7 +20,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from controllers.registry import CONTROLLER_NAMES
-from testbed.config.schema import DURATION_MAX, SEED_MAX, SEEDS_MAX
+from testbed.config.schema import DURATION_MAX, PLANT_KINDS, SEED_MAX, SEEDS_MAX
 
 __all__ = [
     "CONNECT_TIMEOUT_MAX",
@@ -139,9 +139,9 @@ def add_controller(parser: argparse.ArgumentParser) -> None:
 
 
 def add_plant(parser: argparse.ArgumentParser) -> None:
-    """``--plant {linear,mujoco}``: override the scenario's plant kind."""
+    """``--plant KIND``: override the scenario's plant kind (one of :data:`PLANT_KINDS`)."""
     parser.add_argument(
-        "--plant", choices=("linear", "mujoco"), default=None, help="override the plant kind"
+        "--plant", choices=PLANT_KINDS, default=None, help="override the plant kind"
     )
 
 

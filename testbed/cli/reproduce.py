@@ -11,6 +11,7 @@ from pathlib import Path
 
 from testbed.analysis.reproduction import DEFAULT_SEEDS, reproduce
 from testbed.cli import options
+from testbed.config.schema import PLANT_KINDS
 from testbed.outputs import check_out_dir, default_dir, removed_if_left_empty
 
 __all__ = ["register", "run"]
@@ -42,7 +43,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     options.add_duration(p)
     p.add_argument(
         "--plant",
-        choices=("mujoco", "linear"),
+        choices=PLANT_KINDS,
         default=None,
         help="override the plant (quick checks; the paper's experiments are on mujoco)",
     )

@@ -19,14 +19,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, get_args
 
 import numpy as np
 
 __all__ = ["BASES", "SpeedPlan", "SpeedProfile"]
 
 Basis = Literal["time", "distance"]
-BASES = ("time", "distance")
+BASES: tuple[str, ...] = get_args(Basis)
 _FINE = 10  # plan sub-steps per control step
 
 

@@ -30,7 +30,7 @@ from testbed.config.params import ASSETS, VehicleParams
 from testbed.plant.road import ReferencePath
 from testbed.plant.suv_shape import CORNERS, corner_positions
 from testbed.plant.suv_visual import visual_geoms
-from testbed.plant.tyre import TyreMode
+from testbed.plant.tyre import TYRE_MODES, TyreMode
 
 __all__ = [
     "CORNERS",
@@ -249,8 +249,8 @@ def shape_spec(
         physics_step: MuJoCo time step [s].
         path: redraw the scene's lane markings (if present) along this path.
     """
-    if tyre_mode not in ("magic-formula", "native"):
-        raise ValueError(f"tyre_mode: must be 'magic-formula' or 'native', got {tyre_mode!r}")
+    if tyre_mode not in TYRE_MODES:
+        raise ValueError(f"tyre_mode: got {tyre_mode!r}; allowed: {', '.join(TYRE_MODES)}")
     body = vehicle.body
     lay = layout(vehicle)
     spec.option.timestep = physics_step

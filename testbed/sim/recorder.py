@@ -23,7 +23,7 @@ import textwrap
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 import numpy as np
 import pandas as pd
@@ -53,6 +53,7 @@ _STATE_TEXT = {
     "psi_L": "heading error ψ_L at the preview point",
     "y_L": "lateral offset y_L at the preview point",
 }
+Dtype = Literal["int64", "float64"]  # of a timeseries column
 
 
 @dataclass(frozen=True)
@@ -67,13 +68,13 @@ class Column:
     """
 
     name: str
-    dtype: Literal["int64", "float64"]
+    dtype: Dtype
     unit: str
     description: str
 
     def __post_init__(self) -> None:
-        if self.dtype not in ("int64", "float64"):
-            raise ValueError(f"dtype: must be 'int64' or 'float64', got {self.dtype!r}")
+        if self.dtype not in get_args(Dtype):
+            raise ValueError(f"dtype: got {self.dtype!r}; allowed: {', '.join(get_args(Dtype))}")
 
     @property
     def missing(self) -> float | int:

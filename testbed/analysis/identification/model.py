@@ -35,7 +35,7 @@ steer, and the tyre model has no camber thrust. The measured β is the CG's, a_y
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import Literal
+from typing import Literal, get_args
 
 import numba
 import numpy as np
@@ -68,7 +68,7 @@ MIN_LAG = 1e-3  # [s]
 GRAVITY = 9.81  # [m/s^2]
 ROLL_KEYS = frozenset({"roll_stiffness", "roll_damping", "roll_inertia"})
 Hold = Literal["foh", "zoh"]
-HOLDS = ("foh", "zoh")
+HOLDS: tuple[str, ...] = get_args(Hold)
 
 
 @dataclass(frozen=True)

@@ -26,7 +26,7 @@ logarithmic scale for the parameters searched over a ratio (c_f, c_r, I_z betwee
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING, Literal, get_args
 
 import numpy as np
 
@@ -36,9 +36,18 @@ from testbed.analysis.identification.fit import FitResult
 if TYPE_CHECKING:
     from testbed.analysis.identification.choose import ModelChoice
 
-__all__ = ["MAX_RESIDUAL_LAG1", "STATUSES", "Verdict", "judge", "likely_causes", "model_causes"]
+__all__ = [
+    "MAX_RESIDUAL_LAG1",
+    "STATUSES",
+    "Status",
+    "Verdict",
+    "judge",
+    "likely_causes",
+    "model_causes",
+]
 
-STATUSES = ("identified", "at-bound", "not-identifiable")
+Status = Literal["identified", "at-bound", "not-identifiable"]
+STATUSES: tuple[str, ...] = get_args(Status)
 BOUND_MARGIN = 0.01  # an estimate within this share of the search range of its edge is "at" it
 MAX_RELATIVE_STD = 0.5  # a standard error above this share of the estimate: not identified
 # A fitted channel's residual lag-1 autocorrelation above this: model error, not sensor noise
@@ -63,7 +72,7 @@ class Verdict:
         causes: the likely causes read off the log (units, excitation); may be empty.
     """
 
-    status: Literal["identified", "at-bound", "not-identifiable"]
+    status: Status
     problems: tuple[str, ...] = ()
     causes: tuple[str, ...] = ()
 

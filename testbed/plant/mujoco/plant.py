@@ -20,7 +20,7 @@ from testbed.plant.base import InitialCondition, SensorNoise
 from testbed.plant.mujoco import kernel
 from testbed.plant.mujoco.actuators import DriveBrake, SpeedHold, SteeringActuator, Timing
 from testbed.plant.road import ReferencePath
-from testbed.plant.tyre import N_PARAMS, TyreMode, TyreParams, param_array
+from testbed.plant.tyre import N_PARAMS, TYRE_MODES, TyreMode, TyreParams, param_array
 
 # The warnings on which MuJoCo resets the simulation state (mj_checkPos/Vel/Acc): after one, the
 # car is back at its model's initial pose and the run measures nothing.
@@ -91,8 +91,8 @@ class MujocoPlant:
     ) -> None:
         if not (math.isfinite(speed) and speed >= 0):
             raise ValueError(f"speed: must be a finite number >= 0 m/s, got {speed!r}")
-        if tyre_mode not in ("magic-formula", "native"):
-            raise ValueError(f"tyre_mode: must be 'magic-formula' or 'native', got {tyre_mode!r}")
+        if tyre_mode not in TYRE_MODES:
+            raise ValueError(f"tyre_mode: got {tyre_mode!r}; allowed: {', '.join(TYRE_MODES)}")
         self.timing = Timing(control_period, physics_step)
         self.dt = self.timing.control_period
         self.speed = float(speed)
