@@ -1,4 +1,8 @@
-"""``testbed list``: shipped scenarios, controllers (with where each comes from), parameter sets."""
+"""``testbed list``: shipped scenarios, controllers (with where each comes from), parameter sets.
+
+``testbed list --keys`` prints every key of a scenario file instead: its value, default, unit,
+allowed range and meaning, as declared on the schema's fields (the table of docs/keys.md).
+"""
 
 from __future__ import annotations
 
@@ -24,13 +28,24 @@ def register(sub: argparse._SubParsersAction) -> None:
         "list",
         help="list shipped scenarios, controllers, parameter sets",
         description="List the shipped scenarios (plant, vehicle, speed, delays, controllers), "
-        "the controllers, and the vehicle and gain sets.",
+        "the controllers, and the vehicle and gain sets; or, with --keys, every key of a "
+        "scenario file.",
+    )
+    p.add_argument(
+        "--keys",
+        action="store_true",
+        help="list every scenario key (value, default, unit, range, meaning; docs/keys.md) instead",
     )
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    """Print the lists."""
+    """Print the lists (or the scenario keys)."""
+    if getattr(args, "keys", False):
+        from testbed.config.keys import keys_text
+
+        print(keys_text())
+        return 0
     from testbed.config import load_scenario, shipped_scenarios
     from testbed.config.params import GAINS_DIR, VEHICLES_DIR, load_gains, load_vehicle
 

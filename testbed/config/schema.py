@@ -237,7 +237,8 @@ class PlantConfig:
     kind: PlantKind = key("mujoco", doc="the MuJoCo SUV, or the paper's 4-state linear model")
     vehicle: VehicleParams = key(
         default_factory=lambda: load_vehicle("hatchback"),
-        doc="the plant's vehicle set: a shipped name, a TOML path or an inline table",
+        doc="the plant's vehicle parameter set (assets/vehicles)",
+        form="vehicle set: name, TOML path or table",
         parse=read_vehicle,
     )
     speed: float = key(5.0, unit="m/s", range=f"(0, {SPEED_MAX:g}]", doc="longitudinal speed")
@@ -272,7 +273,8 @@ class RoadConfig:
 
     path: str = key(
         "",
-        doc=f"a shipped path ({', '.join(PATHS)}) or a waypoint CSV (x, y [m])",
+        doc="the reference path (default: lane-change, or the segments)",
+        form=f"one of {', '.join(PATHS)}, or a waypoint CSV (columns x, y [m])",
         parse=read_road_path,
     )
     initial_offset: float = key(
@@ -371,13 +373,15 @@ class NetworkConfig:
     control_period: float = key(0.05, unit="s", range="(0, 1]", doc="T_c, the control period")
     uplink: ChannelConfig = key(
         default_factory=lambda: ChannelConfig(DelayModel.constant(1)),
-        doc="sensor → cloud channel (output delay d^O; docs/network.md)",
+        doc="sensor → cloud channel (output delay d^O)",
+        form="channel table (docs/network.md)",
         parse=read_channel,
         dump=channel_to_dict,
     )
     downlink: ChannelConfig = key(
         default_factory=lambda: ChannelConfig(DelayModel.constant(1)),
-        doc="cloud → actuator channel (input delay d^I; docs/network.md)",
+        doc="cloud → actuator channel (input delay d^I)",
+        form="channel table (docs/network.md)",
         parse=read_channel,
         dump=channel_to_dict,
     )
@@ -433,13 +437,15 @@ class ControllerConfig:
 
     model: VehicleParams = key(
         default_factory=lambda: load_vehicle("hatchback"),
-        doc="the nominal vehicle the controllers predict with (name, TOML path or table)",
+        doc="the nominal vehicle the controllers predict with",
+        form="vehicle set: name, TOML path or table",
         parse=read_vehicle,
     )
     n_states: StateCount = key(4, doc="4: [β, r, ψ_L, y_L]; 3: [r, ψ_L, y_L]")
     gains: GainSet = key(
         default_factory=lambda: load_gains("paper-sim"),
-        doc="the gain set (assets/gains name, TOML path or inline table)",
+        doc="the gains K_lqr, K, L (assets/gains; its n_states must match)",
+        form="gain set: name, TOML path or table",
         parse=read_gains,
         dump=gains_table,
     )
@@ -447,6 +453,7 @@ class ControllerConfig:
         None,
         unit="steps",
         doc="[h1^O, h2^O] the controllers are told (default: the uplink's)",
+        form="[h1, h2] integers",
         parse=read_bounds,
         dump=bounds_list,
     )
@@ -454,6 +461,7 @@ class ControllerConfig:
         None,
         unit="steps",
         doc="[h1^I, h2^I] the controllers are told (default: the downlink's)",
+        form="[h1, h2] integers",
         parse=read_bounds,
         dump=bounds_list,
     )
@@ -467,7 +475,8 @@ class ControllerConfig:
     mpc: MPCConfig = key(default_factory=MPCConfig, doc="MPC design parameters (Table 3)")
     schedule: GainSchedule | None = key(
         None,
-        doc="gains per speed (assets/schedules name or TOML path): lqr, proposed scheduled",
+        doc="gains per speed (assets/schedules): lqr and proposed scheduled across speed",
+        form="schedule: name, TOML path or table",
         parse=read_schedule,
         dump=GainSchedule.to_dict,
     )
@@ -550,7 +559,8 @@ class Scenario:
     )
     controllers: tuple[str, ...] = key(
         ("lqr",),
-        doc="built-in names or references (package.module:Class, file.py:Class, entry point)",
+        doc="the controllers compared (testbed list)",
+        form="list of names or references (module:Class, file.py:Class)",
         parse=read_controllers,
     )
     plant: PlantConfig = key(default_factory=PlantConfig, doc="the plant")

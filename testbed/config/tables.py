@@ -186,11 +186,14 @@ class KeyInfo:
         unit: its unit (``"m/s"``; "" for none or a pure number).
         range: the numbers it allows (None: any, of the annotation's type).
         doc: one line on what it is.
+        form: what the value is in a file, for a key its annotation does not say
+            (``"vehicle set: name, TOML path or table"``); "" for one that it does.
     """
 
     unit: str = ""
     range: Interval | None = None
     doc: str = ""
+    form: str = ""
 
 
 def key(
@@ -200,6 +203,7 @@ def key(
     unit: str = "",
     range: str | None = None,
     doc: str = "",
+    form: str = "",
     compare: bool = True,
     **toml: Any,
 ) -> Any:
@@ -214,6 +218,7 @@ def key(
         unit: the unit (``"m/s"``).
         range: the allowed numbers as an interval, ``"(0, 60]"``, ``"[0, inf)"``.
         doc: one line on what the key is.
+        form: what the value is in a file, when its annotation does not say (a reference).
         compare: as :func:`dataclasses.field`.
         **toml: :func:`toml_field` arguments (``parse``, ``dump``, ...), for a key not read by
             its annotation alone.
@@ -221,7 +226,7 @@ def key(
     Returns:
         the :func:`dataclasses.field`.
     """
-    info = KeyInfo(unit, None if range is None else Interval.parse(range), doc)
+    info = KeyInfo(unit, None if range is None else Interval.parse(range), doc, form)
     metadata = {**(toml_field(**toml) if toml else {}), _KEY: info}
     return dataclasses.field(
         default=default, default_factory=default_factory, compare=compare, metadata=metadata

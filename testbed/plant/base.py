@@ -14,6 +14,7 @@ from typing import Literal, Protocol, get_args, runtime_checkable
 
 import numpy as np
 
+from testbed.config.tables import key
 from testbed.plant.road import ReferencePath
 
 __all__ = [
@@ -47,7 +48,11 @@ class SensorNoise:
         std: (4,) 1σ of [β, r, ψ_L, y_L] [rad, rad/s, rad, m]; zeros for a noiseless sensor.
     """
 
-    std: tuple[float, float, float, float] = DEFAULT_NOISE_STD
+    std: tuple[float, float, float, float] = key(
+        DEFAULT_NOISE_STD,
+        unit="rad, rad/s, rad, m",
+        doc="1σ of [β, r, ψ_L, y_L], each >= 0; zeros for a noiseless sensor",
+    )
 
     def __post_init__(self) -> None:
         std = tuple(float(s) for s in self.std)

@@ -23,6 +23,8 @@ from typing import Literal, get_args
 
 import numpy as np
 
+from testbed.config.tables import check_fields, is_number, key
+
 __all__ = ["BASES", "SpeedPlan", "SpeedProfile"]
 
 Basis = Literal["time", "distance"]
@@ -80,26 +82,25 @@ class SpeedProfile:
         jerk_max: largest planned jerk [m/s^3].
     """
 
-    points: tuple[tuple[float, float], ...]
-    basis: Basis = "time"
-    accel_max: float = 2.0
-    decel_max: float = 3.0
-    jerk_max: float = 2.0
+    points: tuple[tuple[float, float], ...] = key(
+        doc="[[x, v], ...]: x time [s] or distance [m], strictly increasing; v [m/s] in [0, 60]"
+    )
+    basis: Basis = key("time", doc="what x of the profile is")
+    accel_max: float = key(
+        2.0, unit="m/s^2", range="(0, inf)", doc="planned limit (within the drive's own)"
+    )
+    decel_max: float = key(3.0, unit="m/s^2", range="(0, inf)", doc="planned limit, positive")
+    jerk_max: float = key(2.0, unit="m/s^3", range="(0, inf)", doc="planned limit")
 
     def __post_init__(self) -> None:
-        if self.basis not in BASES:
-            raise ValueError(f"basis: got {self.basis!r}; allowed: {', '.join(BASES)}")
-        for name in ("accel_max", "decel_max", "jerk_max"):
-            value = getattr(self, name)
-            if not (_is_number(value) and math.isfinite(value) and value > 0):
-                raise ValueError(f"{name}: must be a finite number > 0, got {value!r}")
+        check_fields(self)
         pts = tuple(self.points)
         if len(pts) < 1:
             raise ValueError("profile: needs at least one point [x, v]")
         clean: list[tuple[float, float]] = []
         unit = "s" if self.basis == "time" else "m"
         for i, p in enumerate(pts):
-            if len(p) != 2 or not all(_is_number(q) and math.isfinite(q) for q in p):
+            if len(p) != 2 or not all(is_number(q) and math.isfinite(q) for q in p):
                 raise ValueError(f"profile[{i}]: must be two finite numbers [x, v], got {p!r}")
             x, v = float(p[0]), float(p[1])
             if v < 0:
@@ -187,7 +188,3 @@ class SpeedProfile:
         a_fine = np.gradient(smooth, h)
         idx = _FINE * np.arange(n_steps)
         return SpeedPlan(t[idx], s_fine[idx], smooth[idx], a_fine[idx])
-
-
-def _is_number(value: object) -> bool:
-    return not isinstance(value, bool) and isinstance(value, int | float | np.floating)

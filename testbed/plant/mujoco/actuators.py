@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass
 
 from testbed.config.params import BodyParams
+from testbed.config.tables import check_fields, key
 
 __all__ = ["DriveBrake", "SpeedHold", "SteeringActuator", "Timing"]
 
@@ -86,20 +87,19 @@ class DriveBrake:
         hold_speed: speed at which the standstill damper reaches the largest brake force [m/s].
     """
 
-    max_accel: float = 3.0
-    max_decel: float = 6.0
-    time_constant: float = 0.2
-    hold_speed: float = 0.2
+    max_accel: float = key(3.0, unit="m/s^2", range="(0, inf)", doc="largest drive acceleration")
+    max_decel: float = key(
+        6.0, unit="m/s^2", range="(0, inf)", doc="largest brake deceleration (a positive number)"
+    )
+    time_constant: float = key(
+        0.2, unit="s", range="[0, inf)", doc="first-order lag of the force; 0 for none"
+    )
+    hold_speed: float = key(
+        0.2, unit="m/s", range="(0, inf)", doc="the standstill damper's full brake force here"
+    )
 
     def __post_init__(self) -> None:
-        for name in ("max_accel", "max_decel", "hold_speed"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{name}: must be a finite number > 0, got {value!r}")
-        if not (math.isfinite(self.time_constant) and self.time_constant >= 0):
-            raise ValueError(
-                f"time_constant: must be a finite number >= 0 s, got {self.time_constant!r}"
-            )
+        check_fields(self)
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,81 @@
+"""The key reference: docs/keys.md is the schema's declarations, and so is `testbed list --keys`."""
+
+from __future__ import annotations
+
+import dataclasses
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from testbed.cli import main
+from testbed.config.keys import key_rows, keys_markdown, keys_text
+from testbed.config.schema import PlantConfig, Scenario
+from testbed.config.tables import Interval, key_info
+from testbed.errors import BadInput
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_the_docs_key_table_is_the_generated_one():
+    docs = (ROOT / "docs" / "keys.md").read_text()
+    assert docs == keys_markdown(), (
+        "docs/keys.md differs from testbed.config.keys.keys_markdown(); regenerate it: "
+        "python -c 'from testbed.config.keys import keys_markdown as m; "
+        'open("docs/keys.md", "w").write(m())\''
+    )
+
+
+def test_every_key_of_the_example_scenario_has_a_row_with_a_meaning():
+    rows = {r.key: r for r in key_rows()}
+    for key in ("plant.speed", "network.uplink", "speed.profile", "controller.mpc.u_max"):
+        assert rows[key].doc, key
+    assert rows["plant.speed"].unit == "m/s" and rows["plant.speed"].range == "(0, 60]"
+    assert rows["plant.kind"].form == "one of mujoco, linear"
+    assert all(r.doc for r in rows.values()), [k for k, r in rows.items() if not r.doc]
+
+
+def test_list_keys_prints_the_same_rows(capsys):
+    assert main(["list", "--keys"]) == 0
+    out = capsys.readouterr().out
+    assert out == keys_text() + "\n"
+    assert "plant.physics_step" in out and "(0, 0.05]" in out
+
+
+def test_the_declared_range_is_the_one_enforced():
+    speed = key_info(PlantConfig, "speed").range
+    assert speed == Interval(0, 60.0, True, False)
+    PlantConfig(speed=60.0)
+    for bad in (0.0, 60.5, float("nan")):
+        with pytest.raises(BadInput) as err:
+            PlantConfig(speed=bad)
+        assert err.value.key == ("speed",) and "(0, 60] m/s" in err.value.detail
+
+
+def test_an_int_is_a_number_and_a_literal_is_its_type():
+    assert PlantConfig(speed=7).speed == 7.0 and isinstance(PlantConfig(speed=7).speed, float)
+    with pytest.raises(BadInput, match=r"got 'wheels'; allowed: mujoco, linear"):
+        PlantConfig(kind="wheels")
+    with pytest.raises(BadInput, match=r"seed: must be an integer, got 1.5"):
+        dataclasses.replace(Scenario(name="s"), seed=1.5)
+
+
+@pytest.mark.parametrize(
+    "text",
+    ["0, 1]", "(1, 0)", "(a, 1]"],
+)
+def test_a_malformed_range_is_a_programming_error(text):
+    with pytest.raises(TypeError, match="range"):
+        Interval.parse(text)
+
+
+def test_the_command_line_prints_the_keys_from_a_fresh_process():
+    out = subprocess.run(
+        [sys.executable, "-m", "testbed.cli", "list", "--keys"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    assert out.splitlines()[0].split() == ["key", "value", "default", "unit", "range", "meaning"]
