@@ -286,7 +286,7 @@ def _bounds(flag: str, b: tuple[int, int]) -> DelayBounds:
     try:
         return DelayBounds(*b)
     except ValueError as exc:
-        raise BadInput(f"{flag}: {exc}") from None
+        raise BadInput(str(exc), source=flag) from None
 
 
 def lqr_gain(prob: Problem, weights: list[float]) -> np.ndarray:
@@ -301,12 +301,13 @@ def lqr_gain(prob: Problem, weights: list[float]) -> np.ndarray:
     n = prob.n_states
     if len(weights) != n + 1:
         raise BadInput(
-            f"lqr: give {n + 1} numbers (diagonal Q of the {n} states, then R), got {len(weights)}"
+            f"give {n + 1} numbers (diagonal Q of the {n} states, then R), got {len(weights)}",
+            source="--lqr",
         )
     try:
         k = dlqr_gain(LinearModelData.of(prob.model), np.array(weights[:n]), float(weights[n]))
     except ValueError as exc:
-        raise BadInput(f"lqr: {exc}") from None
+        raise BadInput(str(exc), source="--lqr") from None
     return k[None, :]
 
 

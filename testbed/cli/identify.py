@@ -104,7 +104,7 @@ def _parse_noise(text: str) -> SensorNoise:
     try:
         return SensorNoise(values)  # type: ignore[arg-type]
     except ValueError as exc:
-        raise BadInput(f"--noise: {exc}") from None
+        raise BadInput(str(exc), source="--noise") from None
 
 
 def _split(log: DriveLog, holdout: float) -> tuple[DriveLog, DriveLog]:
@@ -236,7 +236,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         base = load_vehicle(args.vehicle)
     except ValueError as exc:
-        raise BadInput(f"--vehicle: {exc}") from None
+        raise BadInput(str(exc), source="--vehicle") from None
     free = _parse_list(args.fit, FREE_PARAMETERS, "--fit")
     outputs = _parse_list(args.outputs, OUTPUTS, "--outputs") if args.outputs is not None else None
     if not (math.isfinite(args.control_period) and args.control_period > 0):

@@ -6,9 +6,9 @@
 ``--no-progress`` and the recording options (``--rerun``, ``--no-rerun``) behave the same in
 ``run``, ``sweep`` and ``reproduce``; ``--controller``, ``--plant`` and the real-time options
 (``--speedup``, ``--watchdog``, ``--connect-timeout``, …) the same in ``run --transport udp``,
-``vehicle`` and ``cloud``. Their numbers are bounded as the same settings are in a scenario file
-(:mod:`testbed.config.schema`), so a value the file would refuse is refused on the command line
-too, at parse time, with exit code 2.
+``vehicle`` and ``cloud``. Their numbers are bounded by the ranges the same keys declare in
+the schema (:func:`testbed.config.tables.key_info` of ``duration``, ``seed``, ``seeds``), so a
+value the file would refuse is refused on the command line too, at parse time, with exit code 2.
 """
 
 from __future__ import annotations
@@ -20,7 +20,8 @@ from collections.abc import Callable
 from pathlib import Path
 
 from controllers.registry import CONTROLLER_NAMES
-from testbed.config.schema import DURATION_MAX, PLANT_KINDS, SEED_MAX, SEEDS_MAX
+from testbed.config.schema import PLANT_KINDS, Scenario
+from testbed.config.tables import Interval, key_info
 
 __all__ = [
     "CONNECT_TIMEOUT_MAX",
@@ -90,6 +91,13 @@ def float_in(low: float, high: float, low_open: bool = True) -> Callable[[str], 
         return value
 
     return parse
+
+
+def _scenario_range(name: str) -> Interval:
+    """The range the scenario key ``name`` declares (what a file may hold)."""
+    declared = key_info(Scenario, name).range
+    assert declared is not None, name
+    return declared
 
 
 def controller_list(text: str) -> list[str]:
@@ -198,21 +206,23 @@ def add_scheduler(parser: argparse.ArgumentParser) -> None:
 
 def add_duration(parser: argparse.ArgumentParser) -> None:
     """``--duration S``: override the runs' simulated time, bounded as in a scenario file."""
+    r = _scenario_range("duration")
     parser.add_argument(
         "--duration",
-        type=float_in(0.0, DURATION_MAX),
+        type=float_in(r.low, r.high, low_open=r.low_open),
         default=None,
         metavar="S",
-        help=f"override the runs' duration, (0, {DURATION_MAX:g}] s",
+        help=f"override the runs' duration, {r} s",
     )
 
 
 def add_seed(parser: argparse.ArgumentParser) -> None:
     """``--seed N``: one run's seed, bounded as in a scenario file."""
+    r = _scenario_range("seed")
     parser.add_argument(
         "--seed",
         "-s",
-        type=int_in(0, SEED_MAX),
+        type=int_in(int(r.low), int(r.high)),
         default=None,
         metavar="N",
         help="seed, >= 0 (default: the scenario's)",
@@ -221,12 +231,13 @@ def add_seed(parser: argparse.ArgumentParser) -> None:
 
 def add_seeds(parser: argparse.ArgumentParser, default: int | None, default_help: str) -> None:
     """``--seeds N``: seeds 0 … N-1, bounded as in a scenario file."""
+    r = _scenario_range("seeds")
     parser.add_argument(
         "--seeds",
-        type=int_in(1, SEEDS_MAX),
+        type=int_in(int(r.low), int(r.high)),
         default=default,
         metavar="N",
-        help=f"seeds 0..N-1, N in [1, {SEEDS_MAX}] ({default_help})",
+        help=f"seeds 0..N-1, N in {r} ({default_help})",
     )
 
 

@@ -226,7 +226,7 @@ def read_toml(path: str | Path) -> dict[str, Any]:
         with path.open("rb") as fh:
             return tomllib.load(fh)
     except tomllib.TOMLDecodeError as exc:
-        raise BadInput(f"{path}: not valid TOML: {exc}") from None
+        raise BadInput(f"not valid TOML: {exc}", source=str(path)) from None
     except UnicodeDecodeError:
         raise BadInput(f"{path}: not a text file (not UTF-8); allowed: a TOML file") from None
     except OSError as exc:

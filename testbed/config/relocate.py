@@ -67,7 +67,7 @@ def relocated_text(path: Path) -> tuple[str, dict[str, str]]:
         text = path.read_text(encoding="utf-8")
         doc = tomllib.loads(text)
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise BadInput(f"{path}: cannot read as a TOML scenario file: {exc}") from None
+        raise BadInput(f"cannot read as a TOML scenario file: {exc}", source=str(path)) from None
     changed: dict[str, str] = {}
     moved = _rewritten(doc, path.resolve().parent, changed)
     out = text

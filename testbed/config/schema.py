@@ -681,8 +681,30 @@ class Scenario:
                 f"controller.output_bounds: h2^O = {told.high} is below the uplink's smallest "
                 f"delay {h1_up}, so no packet would ever be usable; allowed: h2^O >= {h1_up}"
             )
+<<<<<<< HEAD
         # What needs built objects (a user's road, a reference's class, the paper formulation's
         # conditioning) is checked by testbed.sim.build.check, before any work.
+=======
+        # The paper's formulation needs S = (A^-h1 + A^-h2)/2 invertible in float64.
+        if self.controller.formulation == "paper" and {"proposed", "gonzalez"} & set(
+            self.controllers
+        ):
+            from controllers.predictor_observer import PredictorObserver
+
+            try:
+                PredictorObserver(
+                    self.controller_setup(), law=self.controller.law, formulation="paper"
+                )
+            except ValueError as exc:
+                raise BadInput(
+                    keyed(exc).detail,
+                    key=("controller", "formulation"),
+                    source=self.source or self.name,
+                ) from None
+        # A user's road is built now: a bad waypoint file or an undrivable curve is bad input.
+        if self.road.segments or self.road.path.endswith(".csv"):
+            self.check_road()
+>>>>>>> 51d9e3d (Errors get their key and option as parts, not by editing text: with_overrides, the waypoint road, the paper formulation check, certify's bounds and --lqr, identify's --noise and --vehicle, TOML read errors; --duration, --seed and --seeds take their bounds from the ranges the scenario keys declare)
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Scenario):
@@ -752,18 +774,18 @@ class Scenario:
             changes["controllers"] = tuple(controllers)
         if noise is not None:
             changes["noise"] = noise
-        where = f"{self.source or self.name}: override of"
+        source = self.source or self.name
         if plant_kind is not None:
             try:
                 changes["plant"] = dataclasses.replace(self.plant, kind=plant_kind)
             except ValueError as exc:
-                raise BadInput(f"{where} plant.{exc}") from None
+                raise keyed(exc).within("plant").from_source(source) from None
         if not changes:
             return self
         try:
             return dataclasses.replace(self, **changes)
         except ValueError as exc:
-            raise BadInput(f"{where} {exc}") from None
+            raise keyed(exc).from_source(source) from None
 
     # -- resolved form -------------------------------------------------------------------------
 
