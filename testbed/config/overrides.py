@@ -139,7 +139,8 @@ def _check_key(key: str, item: str, option: str) -> None:
     if not key or any(not p.strip() or p != p.strip() for p in parts):
         raise BadInput(
             "must be KEY=VALUE with KEY a dotted scenario key (e.g. plant.speed=7; "
-            "testbed scenario show NAME --resolved shows every key)",
+            "testbed list --keys lists every key, testbed scenario show NAME --resolved their "
+            "values)",
             source=f"{option} {item}",
         )
 
