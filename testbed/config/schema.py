@@ -296,18 +296,20 @@ class RoadConfig:
         object.__setattr__(self, "segments", tuple(self.segments))
         if self.segments:
             if self.path:
-                raise BadInput("segments: give either path or segments, not both")
+                raise BadInput("give either path or segments, not both", key=("segments",))
         elif not self.path:
             object.__setattr__(self, "path", DEFAULT_ROAD)
         if not self.segments and not (self.path in PATHS or self.path.endswith(".csv")):
             raise BadInput(
-                f"path: got {self.path!r}; allowed: {', '.join(PATHS)}, a CSV file of waypoints "
-                "(columns x, y) or segments = [...]"
+                f"got {self.path!r}; allowed: {', '.join(PATHS)}, a CSV file of waypoints "
+                "(columns x, y) or segments = [...]",
+                key=("path",),
             )
         if self.closed is not None and not self.path.endswith(".csv"):
             raise BadInput(
-                f'closed: only for a waypoint CSV (path = "….csv"), not for '
-                f"{'segments' if self.segments else repr(self.path)}"
+                f'only for a waypoint CSV (path = "….csv"), not for '
+                f"{'segments' if self.segments else repr(self.path)}",
+                key=("closed",),
             )
 
 
@@ -589,8 +591,9 @@ class Scenario:
             or self.name in (".", "..")
         ):
             raise BadInput(
-                f"name: must be at most {NAME_MAX} letters, digits, '_', '.', '-' and a plain "
-                f"file name, not '.' or '..' (it names run directories), got {self.name!r}"
+                f"must be at most {NAME_MAX} letters, digits, '_', '.', '-' and a plain "
+                f"file name, not '.' or '..' (it names run directories), got {self.name!r}",
+                key=("name",),
             )
         if not isinstance(self.description, str):
             raise BadInput("must be a string", key=("description",))
@@ -598,35 +601,40 @@ class Scenario:
         controllers = tuple(self.controllers)
         if not controllers:
             raise BadInput(
-                f"controllers: must name at least one of {', '.join(CONTROLLER_NAMES)} "
-                "or a reference to a controller"
+                f"must name at least one of {', '.join(CONTROLLER_NAMES)} "
+                "or a reference to a controller",
+                key=("controllers",),
             )
         refs = []
         for c in controllers:
             try:
                 refs.append(parse_reference(c))
             except ControllerReferenceError as exc:
-                raise BadInput(f"controllers: {_strip_key(exc)}") from None
+                raise BadInput(_strip_key(exc), key=("controllers",)) from None
         controllers = tuple(r.ref for r in refs)
         if len(set(controllers)) != len(controllers):
-            raise BadInput(f"controllers: each controller at most once, got {list(controllers)}")
+            raise BadInput(
+                f"each controller at most once, got {list(controllers)}", key=("controllers",)
+            )
         object.__setattr__(self, "controllers", controllers)
         dt = self.network.control_period
         if self.duration < 2 * dt:
             raise BadInput(
-                f"duration: must cover at least two control periods ({2 * dt} s), "
-                f"got {self.duration}"
+                f"must cover at least two control periods ({2 * dt} s), got {self.duration}",
+                key=("duration",),
             )
         ratio = dt / self.plant.physics_step
         if self.plant.kind == "mujoco" and abs(ratio - round(ratio)) > 1e-6:
             raise BadInput(
-                f"plant.physics_step: the control period {dt} s must be a whole multiple of it, "
-                f"got {self.plant.physics_step} s"
+                f"the control period {dt} s must be a whole multiple of it, "
+                f"got {self.plant.physics_step} s",
+                key=("plant", "physics_step"),
             )
         if self.speed.profile is not None and self.plant.kind != "mujoco":
             raise BadInput(
-                "speed.profile: a speed profile needs plant.kind = 'mujoco' (the linear plant "
-                "is the paper's model at one speed)"
+                "a speed profile needs plant.kind = 'mujoco' (the linear plant "
+                "is the paper's model at one speed)",
+                key=("speed", "profile"),
             )
         sched = self.controller.schedule
         if sched is not None:
@@ -640,9 +648,10 @@ class Scenario:
                 low, high = max(low, fade_on), float(p.speeds.max())
             if not sched.covers(low, high):
                 raise BadInput(
-                    f"controller.schedule: the grid {sched.speeds[0]:g}-{sched.speeds[-1]:g} m/s "
+                    f"the grid {sched.speeds[0]:g}-{sched.speeds[-1]:g} m/s "
                     f"of {sched.name!r} does not cover the speeds {low:g}-{high:g} m/s driven "
-                    "(above the steering fade); allowed: a grid spanning them"
+                    "(above the steering fade); allowed: a grid spanning them",
+                    key=("controller", "schedule"),
                 )
         # The controllers are told bounds; by default the channels' own.
         ctl = self.controller
@@ -664,13 +673,14 @@ class Scenario:
                 model.check_covers(self.duration, f"network.{name}.delay")
         if self.network.downlink.apply == "arrival" and self.plant.kind != "mujoco":
             raise BadInput(
-                "network.downlink.apply: 'arrival' needs physics steps within the control "
-                "period, which only the MuJoCo plant has; allowed with the linear plant: 'tick'"
+                "'arrival' needs physics steps within the control "
+                "period, which only the MuJoCo plant has; allowed with the linear plant: 'tick'",
+                key=("network", "downlink", "apply"),
             )
         if self.network.downlink.apply == "arrival" and self.speed.profile is not None:
             raise BadInput(
-                "network.downlink.apply: 'arrival' is not available with a [speed] profile yet; "
-                "allowed: 'tick'"
+                "'arrival' is not available with a [speed] profile yet; allowed: 'tick'",
+                key=("network", "downlink", "apply"),
             )
         # A packet older than h2^O told to the predictor-observers is never used: if the uplink
         # cannot deliver a younger one, they would never start and the run would be u = 0.
@@ -678,33 +688,12 @@ class Scenario:
         told = self.controller.output_bounds
         if told is not None and h1_up > told.high:
             raise BadInput(
-                f"controller.output_bounds: h2^O = {told.high} is below the uplink's smallest "
-                f"delay {h1_up}, so no packet would ever be usable; allowed: h2^O >= {h1_up}"
+                f"h2^O = {told.high} is below the uplink's smallest "
+                f"delay {h1_up}, so no packet would ever be usable; allowed: h2^O >= {h1_up}",
+                key=("controller", "output_bounds"),
             )
-<<<<<<< HEAD
         # What needs built objects (a user's road, a reference's class, the paper formulation's
         # conditioning) is checked by testbed.sim.build.check, before any work.
-=======
-        # The paper's formulation needs S = (A^-h1 + A^-h2)/2 invertible in float64.
-        if self.controller.formulation == "paper" and {"proposed", "gonzalez"} & set(
-            self.controllers
-        ):
-            from controllers.predictor_observer import PredictorObserver
-
-            try:
-                PredictorObserver(
-                    self.controller_setup(), law=self.controller.law, formulation="paper"
-                )
-            except ValueError as exc:
-                raise BadInput(
-                    keyed(exc).detail,
-                    key=("controller", "formulation"),
-                    source=self.source or self.name,
-                ) from None
-        # A user's road is built now: a bad waypoint file or an undrivable curve is bad input.
-        if self.road.segments or self.road.path.endswith(".csv"):
-            self.check_road()
->>>>>>> 51d9e3d (Errors get their key and option as parts, not by editing text: with_overrides, the waypoint road, the paper formulation check, certify's bounds and --lqr, identify's --noise and --vehicle, TOML read errors; --duration, --seed and --seeds take their bounds from the ranges the scenario keys declare)
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Scenario):
