@@ -114,6 +114,8 @@ def test_to_table_reads_back_and_leaves_out_what_is_empty():
         ({"name": "c", "scale": 2.0}, "cart.curve: missing required key"),
         ({"name": "c", "curve": [[0, 1, 2]]}, "cart.curve[0]: must be a list of 2 numbers"),
         ({"name": "c", "origin": "x"}, "cart.origin: unknown key"),
+        ({"name": "c", "mode": "c"}, "cart.mode: got 'c'; allowed: a, b"),
+        ({"name": "c", "mode": 1}, "cart.mode: got 1; allowed: a, b"),
     ],
 )
 def test_bad_values_name_their_dotted_key(table, message):
@@ -163,3 +165,22 @@ def test_the_documented_example_is_a_valid_scenario_naming_every_key():
         and f"[{key}]" not in text
     ]
     assert not missing, f"keys the schema docstring's example does not show: {missing}"
+
+
+def test_an_error_keeps_its_key_path_and_file_apart_from_its_text(tmp_path):
+    from testbed.config.io import load_scenario
+
+    path = tmp_path / "sc.toml"
+    path.write_text("[plant]\nspeed = 99\n[network.clock]\noffset = 0.0\n")
+    with pytest.raises(BadInput) as err:
+        load_scenario(path)
+    assert err.value.key == ("plant", "speed") and err.value.source == str(path)
+    assert err.value.detail == "must be in (0, 60] m/s, got 99.0"
+    path.write_text('[speed]\nprofile = [[0, 5], [4, -1]]\n[plant]\nkind = "mujoco"\n')
+    with pytest.raises(BadInput) as err:
+        load_scenario(path)
+    assert err.value.key == ("speed", "profile[1]")  # a domain class's ValueError, keyed
+    path.write_text("[plant]\nvehicle = { lateral = { mass = 1 } }\n")
+    with pytest.raises(BadInput) as err:
+        load_scenario(path)
+    assert err.value.key == ("plant", "vehicle", "lateral", "mass")
