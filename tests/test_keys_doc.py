@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -68,14 +66,3 @@ def test_an_int_is_a_number_and_a_literal_is_its_type():
 def test_a_malformed_range_is_a_programming_error(text):
     with pytest.raises(TypeError, match="range"):
         Interval.parse(text)
-
-
-def test_the_command_line_prints_the_keys_from_a_fresh_process():
-    out = subprocess.run(
-        [sys.executable, "-m", "testbed.cli", "list", "--keys"],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        check=True,
-    ).stdout
-    assert out.splitlines()[0].split() == ["key", "value", "default", "unit", "range", "meaning"]

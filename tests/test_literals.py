@@ -9,6 +9,7 @@ set display, every ``a | b`` or ``a, b`` list in a string, that holds the same s
 from __future__ import annotations
 
 import ast
+import functools
 import itertools
 import re
 from pathlib import Path
@@ -89,23 +90,27 @@ def scan(root: Path = ROOT) -> tuple[dict[frozenset[str], list[str]], list[tuple
     for rel, line, values, what in displays:
         if values in literals:
             repeats.append((rel, str(line), what, ", ".join(sorted(values))))
+    patterns = {values: _list_pattern(values) for values in literals if len(values) <= 5}
     for rel, line, text in texts:
-        for values in literals:
-            if _listed_in(values, text):
+        for values, pattern in patterns.items():
+            if all(v in text for v in values) and pattern.search(text):
                 repeats.append((rel, str(line), "a list in a string", ", ".join(sorted(values))))
     return literals, repeats
 
 
-def _listed_in(values: frozenset[str], text: str) -> bool:
-    """Whether ``text`` lists all of ``values`` one after another (``a, b``, ``a | b``, …)."""
-    if len(values) > 5:
-        return False
+@functools.cache
+def _list_pattern(values: frozenset[str]) -> re.Pattern[str]:
+    """Matches ``values`` listed one after another in any order (``a, b``, ``a | b``, …)."""
     sep = r"\s*(?:,|\||/|or|and|,\s*or)\s*"
+    orders = []
     for order in itertools.permutations(sorted(values)):
-        quoted = [rf"['\"`]*{re.escape(v)}['\"`]*" for v in order]
-        if re.search(rf"(?<![\w-]){sep.join(quoted)}(?![\w-])", text):
-            return True
-    return False
+        orders.append(sep.join(rf"['\"`]*{re.escape(v)}['\"`]*" for v in order))
+    return re.compile(rf"(?<![\w-])(?:{'|'.join(orders)})(?![\w-])")
+
+
+@functools.cache
+def _scan_root() -> tuple[dict[frozenset[str], list[str]], list[tuple[str, ...]]]:
+    return scan(ROOT)
 
 
 def _pending(repeat: tuple[str, ...]) -> bool:
@@ -113,7 +118,7 @@ def _pending(repeat: tuple[str, ...]) -> bool:
 
 
 def test_each_literal_list_is_written_once():
-    literals, repeats = scan()
+    literals, repeats = _scan_root()
     assert literals, "no Literal found: the scan reads nothing"
     bad = [r for r in repeats if not _pending(r)]
     assert not bad, "allowed values written again; use typing.get_args of the Literal:\n" + (
@@ -122,7 +127,7 @@ def test_each_literal_list_is_written_once():
 
 
 def test_the_pending_repeats_are_still_there():
-    _, repeats = scan()
+    _, repeats = _scan_root()
     for file, values in PENDING:
         assert any(r[0] == file and r[-1] == ", ".join(sorted(values)) for r in repeats), (
             f"{file} no longer repeats {values}: drop it from PENDING"
