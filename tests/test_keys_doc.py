@@ -66,3 +66,24 @@ def test_an_int_is_a_number_and_a_literal_is_its_type():
 def test_a_malformed_range_is_a_programming_error(text):
     with pytest.raises(TypeError, match="range"):
         Interval.parse(text)
+
+
+def test_a_reader_that_leaves_early_is_no_failure(tmp_path):
+    """``testbed list --keys | head``: exit 141 (as a killed pipe writer), nothing on stderr."""
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "testbed.cli", "list", "--keys"],
+        cwd=tmp_path,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    assert proc.stdout is not None and proc.stderr is not None
+    proc.stdout.close()  # before the command has printed anything: its write fails
+    assert proc.wait(timeout=60) == 141
+    assert proc.stderr.read() == b""
+    assert not (tmp_path / "runs").exists()  # no error log written

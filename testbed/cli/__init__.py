@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import re
 import sys
 import time
@@ -126,6 +127,9 @@ def _main(argv: list[str] | None) -> int:
     except KeyboardInterrupt:
         print(f"testbed {args.command}: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # the reader of the output left (testbed list --keys | head)
+        _quiet_stdout()
+        return 141
     except Terminated:
         print(f"testbed {args.command}: terminated (SIGTERM)", file=sys.stderr)
         return 143
@@ -137,6 +141,15 @@ def _main(argv: list[str] | None) -> int:
             f"testbed {args.command}: failed: {type(exc).__name__}: {first}{where}", file=sys.stderr
         )
         return 1
+
+
+def _quiet_stdout() -> None:
+    """Point stdout at /dev/null, so that flushing it at exit does not fail on the closed pipe."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):
+        pass
 
 
 def _error_log(args: argparse.Namespace, exc: BaseException) -> Path | None:
