@@ -262,9 +262,33 @@ def allowed_message(value: Any, allowed: tuple[Any, ...]) -> str:
     return f"got {value!r}; allowed: {', '.join(str(a) for a in allowed)}"
 
 
+@dataclass(frozen=True)
+class _Check:
+    """What :func:`check_fields` checks of one field (worked out once per class)."""
+
+    name: str  # the dataclass field
+    key: tuple[str]  # its key, for messages
+    allowed: tuple[Any, ...]  # a Literal's values; () for a number with a range
+    info: KeyInfo | None
+    number: Any  # int or float
+    optional: bool  # None passes
+
+
 @cache
-def _hints(cls: type) -> dict[str, Any]:
-    return typing.get_type_hints(cls)
+def _checks(cls: type) -> tuple[_Check, ...]:
+    hints = typing.get_type_hints(cls)
+    out = []
+    for f in dataclasses.fields(cls):
+        kind = hints[f.name]
+        name = (f.metadata.get(_META, {}).get("key") or f.name,)
+        allowed = allowed_values(kind)
+        info = f.metadata.get(_KEY)
+        if not allowed and (info is None or info.range is None):
+            continue
+        optional = _is_union(kind) and type(None) in typing.get_args(kind)
+        number = _options(kind)[0] if _is_union(kind) else kind
+        out.append(_Check(f.name, name, allowed, info, number, optional))
+    return tuple(out)
 
 
 def check_fields(obj: Any) -> None:
@@ -278,36 +302,28 @@ def check_fields(obj: Any) -> None:
         BadInput: at the field's key: a value its ``Literal`` does not allow, a number of the
             wrong type, not finite, or out of the declared range.
     """
-    cls = type(obj)
-    hints = _hints(cls)
-    for f in dataclasses.fields(cls):
-        value = getattr(obj, f.name)
-        kind = hints[f.name]
-        name = (f.metadata.get(_META, {}).get("key") or f.name,)
-        allowed = allowed_values(kind)
-        if allowed:
-            if not _allows(allowed, value):
-                raise BadInput(allowed_message(value, allowed), key=name)
+    for c in _checks(type(obj)):
+        value = getattr(obj, c.name)
+        if c.allowed:
+            if not _allows(c.allowed, value):
+                raise BadInput(allowed_message(value, c.allowed), key=c.key)
             continue
-        info = f.metadata.get(_KEY)
-        if info is None or info.range is None:
+        if value is None and c.optional:
             continue
-        if value is None and _is_union(kind) and type(None) in typing.get_args(kind):
-            continue
-        number = _options(kind)[0] if _is_union(kind) else kind
-        if number is int:
+        assert c.info is not None and c.info.range is not None
+        if c.number is int:
             if isinstance(value, bool) or not isinstance(value, int | np.integer):
-                raise BadInput(f"must be an integer, got {value!r}", key=name)
+                raise BadInput(f"must be an integer, got {value!r}", key=c.key)
         elif not is_number(value) or not math.isfinite(value):
-            what = info.range.describe(info.unit)
-            raise BadInput(f"must be a finite number {what}, got {value!r}", key=name)
-        if value not in info.range:
-            what = info.range.describe(info.unit)
-            if number is not int and math.isinf(info.range.high):
+            what = c.info.range.describe(c.info.unit)
+            raise BadInput(f"must be a finite number {what}, got {value!r}", key=c.key)
+        if value not in c.info.range:
+            what = c.info.range.describe(c.info.unit)
+            if c.number is not int and math.isinf(c.info.range.high):
                 what = f"a finite number {what}"
-            raise BadInput(f"must be {what}, got {value!r}", key=name)
-        if number is float and not isinstance(value, float):
-            object.__setattr__(obj, f.name, float(value))
+            raise BadInput(f"must be {what}, got {value!r}", key=c.key)
+        if c.number is float and type(value) is not float:
+            object.__setattr__(obj, c.name, float(value))
 
 
 # A ``ValueError`` of a class outside the configuration (a plant's, a controller's) names its
