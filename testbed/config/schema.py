@@ -121,8 +121,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, get_args
 
-import numpy as np
-
 from controllers.base import (
     DelayBounds,
 )

@@ -41,6 +41,7 @@ from controllers.registry import (
     parse_reference,
 )
 from testbed.config import Scenario
+from testbed.config.tables import keyed
 from testbed.errors import BadInput
 from testbed.plant.base import InitialCondition, Plant
 from testbed.plant.lateral_model import LateralModel
@@ -122,7 +123,7 @@ def _waypoint_path(
     try:
         return path_from_waypoints(x, y, name=Path(file).stem, total=total, closed=closed)
     except ValueError as exc:
-        raise BadInput(f"road.path: {file}: {exc}") from None
+        raise BadInput(f"{file}: {exc}", key=("road", "path")) from None
 
 
 @lru_cache(maxsize=16)
@@ -350,11 +351,12 @@ def _check_road(scenario: Scenario) -> None:
             else "an infinite curvature (the path turns back on itself)"
         )
         raise BadInput(
-            f"road.{'segments' if r.segments else 'path'}: {which}: {sharp} "
+            f"{which}: {sharp} "
             f"at s = {path.s[i]:.1f} m is beyond what the vehicle can drive: "
             f"at most {limit:.3g} 1/m (steering {body.steer_max:g} rad on a "
             f"{lat.wheelbase:g} m wheelbase: {steer:.3g} 1/m; grip mu g at {speed:g} m/s: "
-            f"{grip:.3g} 1/m)"
+            f"{grip:.3g} 1/m)",
+            key=("road", "segments" if r.segments else "path"),
         )
 
 
@@ -384,7 +386,7 @@ def _checks(scenario: Scenario) -> None:
                 load_class(ref)
             except ControllerReferenceError as exc:
                 text = str(exc).removeprefix("controller: ")
-                raise BadInput(f"controllers: {text}") from None
+                raise BadInput(text, key=("controllers",)) from None
     if scenario.controller.formulation == "paper" and {"proposed", "gonzalez"} & set(
         scenario.controllers
     ):
@@ -395,8 +397,6 @@ def _checks(scenario: Scenario) -> None:
                 controller_setup(scenario), law=scenario.controller.law, formulation="paper"
             )
         except ValueError as exc:
-            raise BadInput(
-                str(exc).removeprefix("formulation: "), key=("controller", "formulation")
-            ) from None
+            raise BadInput(keyed(exc).detail, key=("controller", "formulation")) from None
     if scenario.road.segments or scenario.road.path.endswith(".csv"):
         _check_road(scenario)
