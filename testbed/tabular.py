@@ -5,7 +5,7 @@ text left-aligned, numbers right-aligned. Cells arrive formatted (each caller ke
 number formats); a column is a number column when every cell under its header is a number,
 optionally with a unit or a percent sign (``0.0123``, ``-4.2e+03``, ``28.2 us``, ``-2.31%``), or a
 placeholder (``-``, ``–``, empty) and at least one is a number. ``align`` overrides that per
-column with ``l`` or ``r``. (The TOML tables of scenario files are :mod:`testbed.config.tables`.)
+column with ``l`` or ``r``. (The TOML tables of scenario files are :mod:`testbed.tables`.)
 """
 
 from __future__ import annotations

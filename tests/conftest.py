@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from testbed.config.params import VehicleParams, load_vehicle
+from testbed.params import VehicleParams, load_vehicle
 from testbed.plant.suv import SUV_DIR
 
 # The SUV with one more actuator, which drives a joint that does not exist: it parses, and

@@ -7,7 +7,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from testbed.config.params import load_vehicle
+from testbed.params import load_vehicle
 from testbed.plant import suv
 from testbed.plant.suv_shape import car_shape
 from testbed.review.car import car_geometry, car_joints, car_poses

@@ -6,7 +6,7 @@ from controllers.lqr import LQRController, dlqr_gain
 from controllers.mpc import MPCConfig, MPCController
 from controllers.predictor_observer import PredictorObserver
 from controllers.registry import build_controller
-from testbed.config.params import load_gains, load_vehicle
+from testbed.params import load_gains, load_vehicle
 from testbed.plant.lateral_model import LateralModel
 
 

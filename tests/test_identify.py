@@ -21,7 +21,7 @@ from testbed.analysis.identification.report import write_outputs
 from testbed.analysis.identification.run import identify
 from testbed.analysis.identification.validate import multistep_prediction
 from testbed.cli import main as cli_main
-from testbed.config.params import load_vehicle
+from testbed.params import load_vehicle
 from testbed.plant.base import DEFAULT_NOISE_STD
 from testbed.plant.lateral_model import LateralModel, continuous_matrices
 from testbed.plant.tyre import TyreParams

@@ -10,8 +10,8 @@ import pytest
 from testbed.cli import main
 from testbed.config.keys import key_rows, keys_markdown, keys_text
 from testbed.config.schema import PlantConfig, Scenario
-from testbed.config.tables import Interval, key_info
 from testbed.errors import BadInput
+from testbed.tables import Interval, key_info
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from scipy.signal import cont2discrete
 
-from testbed.config.params import load_gains, load_vehicle
+from testbed.params import load_gains, load_vehicle
 from testbed.plant.lateral_model import LateralModel, continuous_matrices
 
 

@@ -19,33 +19,28 @@ ROOT = Path(__file__).resolve().parent.parent
 # What each stage may import besides itself, third-party packages, ``testbed.errors``,
 # ``testbed.outputs`` (where results are written: every stage that writes files uses it) and
 # ``testbed.tabular`` (the tables printed and written: every stage that shows one uses it).
-# ``config.params`` is the parameter sets, below the plant; ``config`` the scenario, above it.
+# ``tables`` is the TOML-table reader, ``params`` the vehicle and gain parameter sets read with
+# it; ``config`` the scenario, data above the plant, the network and the controllers, which
+# ``sim`` builds (sim/build.py).
+BELOW_CONFIG = {"tables", "params", "plant", "network", "controllers"}
 ALLOWED: dict[str, set[str]] = {
     "controllers": set(),
     "testbed": set(),
     "errors": set(),
     "outputs": set(),
     "tabular": set(),
-    "config.params": set(),
-    "plant": {"config.params"},
-    "network": set(),
-    "config": {"config.params", "plant", "network", "controllers"},
-    "sim": {"config", "config.params", "plant", "network", "controllers"},
-    "review": {"config", "config.params", "plant", "network", "sim", "controllers"},
-    "analysis": {"config", "config.params", "plant", "network", "sim", "review", "controllers"},
-    "bench": {
-        "config",
-        "config.params",
-        "plant",
-        "network",
-        "sim",
-        "review",
-        "analysis",
-        "controllers",
-    },
+    "tables": set(),
+    "params": {"tables"},
+    "plant": {"tables", "params"},
+    "network": {"tables"},
+    "config": BELOW_CONFIG,
+    "sim": {"config", *BELOW_CONFIG},
+    "review": {"config", "sim", *BELOW_CONFIG},
+    "analysis": {"config", "sim", "review", *BELOW_CONFIG},
+    "bench": {"config", "sim", "review", "analysis", *BELOW_CONFIG},
 }
 # The controller contract's checks run the closed loop on the linear plant.
-ALLOWED["contracts"] = {"config", "config.params", "plant", "network", "sim", "controllers"}
+ALLOWED["contracts"] = {"config", "sim", *BELOW_CONFIG}
 ALLOWED["cli"] = ALLOWED["bench"] | {"bench", "contracts"}
 # The one import against the flow: a run directory holds the run's recording, so the experiment
 # writes it (imported only when a recording is asked for).
@@ -59,12 +54,7 @@ def stage(module: str) -> str | None:
         return "controllers"
     if parts[0] != "testbed":
         return None
-    if len(parts) == 1:
-        return "testbed"
-    if parts[1] == "config":
-        # The parameter sets and the TOML-table reader they use come before the plant.
-        return "config.params" if parts[2:3] in (["params"], ["tables"]) else "config"
-    return parts[1]
+    return parts[1] if len(parts) > 1 else "testbed"
 
 
 def project_imports(file: Path) -> list[str]:
@@ -98,10 +88,7 @@ def violations(root: Path = ROOT) -> list[str]:
             excepted = any(rel == f and f"{target}.".startswith(f"{m}.") for f, m in EXCEPTIONS)
             if other == own or excepted:
                 continue
-            # ``from testbed.config import load_vehicle`` names the package, not the schema.
-            if other not in ALLOWED[own] and not (
-                target.startswith("testbed.config.") and stage(target) == "config.params"
-            ):
+            if other not in ALLOWED[own]:
                 bad.append(f"{rel}: imports {target} ({own} may not import {other})")
     return sorted(set(bad))
 

@@ -5,8 +5,8 @@ import pytest
 
 from controllers import ControllerSetup, DelayBounds, GainMatrices, LinearModelData
 from controllers.registry import build_controller
-from testbed.config.params import load_gains, load_vehicle
 from testbed.network.channel import ChannelConfig, DelayModel
+from testbed.params import load_gains, load_vehicle
 from testbed.plant.base import InitialCondition, SensorNoise
 from testbed.plant.lateral_model import STATE_NAMES_4, LateralModel
 from testbed.plant.linear import LinearPlant

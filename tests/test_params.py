@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from testbed.config.params import (
+from testbed.params import (
     GainSet,
     gains_from_dict,
     load_gains,

@@ -13,8 +13,8 @@ from exact_predictor_observer import ExactPaperObserver, Recorder, relative_erro
 from controllers import DelayBounds, LinearModelData
 from controllers.predictor_observer import GonzalezController, PredictorObserver
 from testbed.config import load_scenario, shipped_scenarios
-from testbed.config.params import load_gains, load_vehicle
 from testbed.network.channel import ChannelConfig, DelayModel
+from testbed.params import load_gains, load_vehicle
 from testbed.plant.base import InitialCondition, SensorNoise
 from testbed.plant.lateral_model import STATE_NAMES_4, LateralModel
 from testbed.plant.linear import LinearPlant

@@ -15,8 +15,8 @@ from rerun.chunk import RrdReader
 from controllers.base import ControllerSetup, DelayBounds, GainMatrices, LinearModelData
 from controllers.registry import build_controller
 from testbed.bench.recording import bench_write
-from testbed.config.params import load_gains, load_vehicle
 from testbed.network.channel import ChannelConfig, DelayModel
+from testbed.params import load_gains, load_vehicle
 from testbed.plant.base import InitialCondition, SensorNoise
 from testbed.plant.lateral_model import STATE_NAMES_4, LateralModel
 from testbed.plant.linear import LinearPlant

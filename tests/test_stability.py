@@ -17,7 +17,7 @@ from controllers.stability import (
 )
 from testbed.analysis.delay_map import delay_map, simulate, simulate_loop
 from testbed.cli import main
-from testbed.config.params import load_gains, load_vehicle
+from testbed.params import load_gains, load_vehicle
 from testbed.plant.lateral_model import LateralModel
 
 

@@ -4,7 +4,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from testbed.config.params import ASSETS, vehicle_from_dict
+from testbed.params import ASSETS, vehicle_from_dict
 from testbed.plant import suv
 from testbed.plant.base import InitialCondition, SensorNoise
 from testbed.plant.mujoco.plant import MujocoPlant
@@ -158,7 +158,7 @@ def test_mjcf_that_does_not_parse_names_the_file(cs55, tmp_path):
 
 @pytest.mark.parametrize("name", ["cs55", "hatchback"])
 def test_visual_body_is_massless_contactless_and_in_one_piece(name):
-    from testbed.config.params import load_vehicle
+    from testbed.params import load_vehicle
     from testbed.plant.suv_visual import CHASSIS_GEOMS
 
     vehicle = load_vehicle(name)

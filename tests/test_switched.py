@@ -13,8 +13,8 @@ from controllers.stability.switched import switched_loop
 from controllers.stability.switched_lmi import certify_switched, recheck_switched
 from controllers.stability.worst import worst_sequence
 from testbed.cli import main
-from testbed.config.params import load_gains, load_vehicle
 from testbed.network.channel import ChannelConfig, DelayModel
+from testbed.params import load_gains, load_vehicle
 from testbed.plant.lateral_model import LateralModel
 from testbed.plant.linear import InitialCondition, LinearPlant, SensorNoise
 from testbed.plant.road import straight

@@ -13,8 +13,8 @@ import pytest
 
 import testbed.config.schema as schema
 from testbed.config.io import scenario_from_dict
-from testbed.config.tables import from_table, table_keys, to_table, toml_field
 from testbed.errors import BadInput
+from testbed.tables import from_table, table_keys, to_table, toml_field
 
 
 @dataclass(frozen=True)
@@ -141,7 +141,7 @@ def _example_document() -> str:
 
 def _all_keys(cls: type, prefix: str = "") -> list[str]:
     """Every dotted key a scenario file allows (tables given by hooks count as one key)."""
-    from testbed.config.tables import _specs
+    from testbed.tables import _specs
 
     keys = []
     for key in table_keys(cls):

@@ -19,8 +19,8 @@ from controllers import ControllerSetup, DelayBounds, GainMatrices, LinearModelD
 from controllers.base import Controller
 from controllers.registry import build_controller
 from testbed.bench.core import BenchRow
-from testbed.config.params import load_gains, load_vehicle
 from testbed.network.channel import ChannelConfig, DelayModel
+from testbed.params import load_gains, load_vehicle
 from testbed.plant.base import InitialCondition, SensorNoise
 from testbed.plant.lateral_model import LateralModel
 from testbed.plant.linear import LinearPlant

@@ -17,7 +17,7 @@ import time
 import mujoco
 
 from testbed.bench.core import BenchRow
-from testbed.config.params import load_vehicle
+from testbed.params import load_vehicle
 from testbed.plant.base import InitialCondition, SensorNoise
 from testbed.plant.mujoco.plant import MujocoPlant
 from testbed.plant.road import lane_change
@@ -70,8 +70,8 @@ def _closed_loop(plant: MujocoPlant, n_periods: int) -> tuple[float, int, list[f
     """Wall time [s], control steps run and the applied steering of a run of ``proposed``."""
     from controllers import ControllerSetup, DelayBounds, GainMatrices, LinearModelData
     from controllers.registry import build_controller
-    from testbed.config.params import load_gains
     from testbed.network.channel import ChannelConfig, DelayModel
+    from testbed.params import load_gains
     from testbed.plant.lateral_model import LateralModel
     from testbed.sim.loop import run_closed_loop
 

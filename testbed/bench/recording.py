@@ -11,8 +11,8 @@ import numpy as np
 from controllers import ControllerSetup, DelayBounds, GainMatrices, LinearModelData
 from controllers.registry import build_controller
 from testbed.bench.core import BenchRow
-from testbed.config.params import load_gains, load_vehicle
 from testbed.network.channel import ChannelConfig, DelayModel
+from testbed.params import load_gains, load_vehicle
 from testbed.plant.base import InitialCondition, SensorNoise
 from testbed.plant.lateral_model import LateralModel
 from testbed.plant.linear import LinearPlant

@@ -7,7 +7,7 @@ import time
 from controllers.base import DelayBounds
 from controllers.stability import DelayRanges, certify
 from testbed.bench.core import BenchRow
-from testbed.config.params import load_gains, load_vehicle
+from testbed.params import load_gains, load_vehicle
 from testbed.plant.lateral_model import LateralModel
 
 __all__ = ["rows"]

@@ -48,7 +48,6 @@ from controllers.stability.lemma1 import Multipliers
 from controllers.stability.switched_lmi import Lyapunov
 from testbed.cli import plain_help
 from testbed.cli.options import add_set, float_in, int_in
-from testbed.config.params import GainSet, LateralParams, load_gains, load_vehicle
 from testbed.config.schema import (
     DELAY_MAX,
     DURATION_MAX,
@@ -59,6 +58,7 @@ from testbed.config.schema import (
 )
 from testbed.errors import BadInput
 from testbed.outputs import check_out_dir, default_dir, write_text
+from testbed.params import GainSet, LateralParams, load_gains, load_vehicle
 from testbed.plant.lateral_model import LateralModel
 from testbed.sim import build
 

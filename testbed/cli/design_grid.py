@@ -30,10 +30,10 @@ from controllers.base import LinearModelData
 from controllers.lqr import dlqr_gain
 from controllers.stability import DesignInfeasible, certify, design_ccl
 from testbed.cli.certify import Problem, certificate_dict, out_dir
-from testbed.config.params import GainSet
 from testbed.config.schedule import GainSchedule
 from testbed.errors import BadInput
 from testbed.outputs import write_files
+from testbed.params import GainSet
 
 __all__ = ["parse_speeds", "recipe_gains", "run_grid"]
 

@@ -58,10 +58,10 @@ from testbed.analysis.identification.report import report_text, write_outputs
 from testbed.analysis.identification.run import MODELS, identify, model_params
 from testbed.analysis.identification.validate import CONTROL_PERIOD, DEFAULT_HORIZON
 from testbed.cli.options import float_in, int_in
-from testbed.config.params import VehicleParams, load_vehicle
 from testbed.config.schema import SEED_MAX, SPEED_MAX
 from testbed.errors import BadInput
 from testbed.outputs import check_out_dir, default_dir
+from testbed.params import VehicleParams, load_vehicle
 from testbed.plant.base import TYRE_MODES, SensorNoise
 
 __all__ = ["main", "register", "run"]

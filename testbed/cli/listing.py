@@ -47,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
         print(keys_text())
         return 0
     from testbed.config import load_scenario, shipped_scenarios
-    from testbed.config.params import GAINS_DIR, VEHICLES_DIR, load_gains, load_vehicle
+    from testbed.params import GAINS_DIR, VEHICLES_DIR, load_gains, load_vehicle
 
     head = ("scenario", "plant", "vehicle", "speed", "path", "d_O [steps]", "d_I [steps]",
             "controllers")  # fmt: skip

@@ -7,7 +7,7 @@
 ``run``, ``sweep`` and ``reproduce``; ``--controller``, ``--plant`` and the real-time options
 (``--speedup``, ``--watchdog``, ``--connect-timeout``, …) the same in ``run --transport udp``,
 ``vehicle`` and ``cloud``. Their numbers are bounded by the ranges the same keys declare in
-the schema (:func:`testbed.config.tables.key_info` of ``duration``, ``seed``, ``seeds``), so a
+the schema (:func:`testbed.tables.key_info` of ``duration``, ``seed``, ``seeds``), so a
 value the file would refuse is refused on the command line too, at parse time, with exit code 2.
 """
 
@@ -21,7 +21,7 @@ from pathlib import Path
 
 from controllers.registry import CONTROLLER_NAMES
 from testbed.config.schema import PLANT_KINDS, Scenario
-from testbed.config.tables import Interval, key_info
+from testbed.tables import Interval, key_info
 
 __all__ = [
     "CONNECT_TIMEOUT_MAX",

@@ -1,6 +1,6 @@
 """How the scenario fields that hold references are read from a file and written back.
 
-Most scenario keys are read by their dataclass annotation (:mod:`testbed.config.tables`). These
+Most scenario keys are read by their dataclass annotation (:mod:`testbed.tables`). These
 are the others: a value that names something to load (a vehicle or gain set by name, path or
 inline table, a gain schedule, a controller reference, a waypoint file), or whose table has a
 grammar of its own (a network channel). Each ``read_*`` is a ``toml_field(parse=...)`` hook:
@@ -18,7 +18,11 @@ from typing import Any
 
 from controllers.base import DelayBounds
 from controllers.registry import ControllerReferenceError, parse_reference
-from testbed.config.params import (
+from testbed.config.schedule import GainSchedule, load_schedule, schedule_from_dict
+from testbed.errors import BadInput
+from testbed.network.channel import ChannelConfig
+from testbed.network.spec import channel_from_dict
+from testbed.params import (
     GainSet,
     VehicleParams,
     gains_from_dict,
@@ -26,11 +30,7 @@ from testbed.config.params import (
     load_vehicle,
     vehicle_from_dict,
 )
-from testbed.config.schedule import GainSchedule, load_schedule, schedule_from_dict
-from testbed.config.tables import FieldContext
-from testbed.errors import BadInput
-from testbed.network.channel import ChannelConfig
-from testbed.network.spec import channel_from_dict
+from testbed.tables import FieldContext
 
 __all__ = [
     "bounds_list",

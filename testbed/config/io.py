@@ -13,10 +13,10 @@ from pathlib import Path
 from typing import Any
 
 from testbed.config.overrides import Assignment, apply_assignments, parse_assignments
-from testbed.config.params import read_toml
 from testbed.config.schema import Scenario
-from testbed.config.tables import from_table
 from testbed.errors import BadInput
+from testbed.params import read_toml
+from testbed.tables import from_table
 
 SCENARIOS_DIR = Path(__file__).resolve().parent / "scenarios"
 
@@ -29,7 +29,7 @@ def scenario_from_dict(
 ) -> Scenario:
     """Build a :class:`Scenario` from a parsed TOML document.
 
-    The keys and their types are the dataclasses' own (:mod:`testbed.config.tables`); ``name``
+    The keys and their types are the dataclasses' own (:mod:`testbed.tables`); ``name``
     defaults to the stem of ``source``.
 
     Args:

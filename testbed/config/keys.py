@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from functools import cache
 from typing import Any
 
-from testbed.config.tables import KeyInfo, _FieldSpec, _specs, allowed_values, key_info
+from testbed.tables import KeyInfo, _FieldSpec, _specs, allowed_values, key_info
 
 __all__ = ["KeyRow", "key_rows", "keys_markdown", "keys_text"]
 
@@ -189,7 +189,7 @@ def _is_class(kind: Any) -> bool:
 
 def _reads_as_table(cls: type) -> bool:
     """Whether a referenced set's inline table is read by its fields (a vehicle set is)."""
-    from testbed.config.params import VehicleParams
+    from testbed.params import VehicleParams
 
     return cls is VehicleParams
 
@@ -203,7 +203,7 @@ def key_rows() -> list[KeyRow]:
 
 _INTRO = (
     "Every key of a scenario file, generated from the field declarations of the schema "
-    "(`testbed/config/schema.py`, `testbed/config/params.py`; each key's unit, range and "
+    "(`testbed/config/schema.py`, `testbed/params.py`; each key's unit, range and "
     "description are declared once, on its field, and the reader checks the ranges and the "
     "allowed values from there). `testbed list --keys` prints the same table. Any key can be "
     "set from the command line with `--set KEY=VALUE` and swept with `--grid KEY=V1,V2`. A "

@@ -208,7 +208,7 @@ def _is_reference(parts: tuple[str, ...]) -> bool:
     a plain table of the schema (``[controller]``) is not one.
     """
     from testbed.config.schema import Scenario
-    from testbed.config.tables import field_spec
+    from testbed.tables import field_spec
 
     cls: Any = Scenario
     for i, part in enumerate(parts):

@@ -29,8 +29,8 @@ from typing import Any
 import numpy as np
 
 from controllers.base import DelayBounds
-from testbed.config.params import ASSETS, GainSet, read_toml
 from testbed.errors import BadInput
+from testbed.params import ASSETS, GainSet, read_toml
 
 __all__ = ["SCHEDULES_DIR", "GainSchedule", "load_schedule", "schedule_from_dict"]
 

@@ -103,7 +103,7 @@ A controller is a built-in name or a reference (controllers.registry): ``package
 gets :func:`testbed.sim.build.controller_setup` and its ``[controller.options]``.
 
 Relative paths inside a scenario file are taken relative to that file. The keys a table allows
-and their types are its dataclass's fields (:mod:`testbed.config.tables`; the fields holding a
+and their types are its dataclass's fields (:mod:`testbed.tables`; the fields holding a
 reference say how they are read in :mod:`testbed.config.fields`), so a new field is a new key.
 Every key is checked: an unknown key, a wrong type or a value out of range is a
 :class:`~testbed.errors.BadInput` naming the file, the key and what is allowed.
@@ -145,14 +145,7 @@ from testbed.config.fields import (
     read_schedule,
     read_vehicle,
 )
-from testbed.config.params import (
-    GainSet,
-    VehicleParams,
-    load_gains,
-    load_vehicle,
-)
 from testbed.config.schedule import GainSchedule
-from testbed.config.tables import check_fields, key, keyed, to_table, toml_field
 from testbed.errors import BadInput
 from testbed.network.channel import (
     DELAY_MAX,
@@ -164,6 +157,12 @@ from testbed.network.channel import (
 from testbed.network.clock import ClockConfig
 from testbed.network.spec import DELAY_KINDS, channel_to_dict
 from testbed.network.trace import TraceReplay
+from testbed.params import (
+    GainSet,
+    VehicleParams,
+    load_gains,
+    load_vehicle,
+)
 from testbed.plant.base import SensorNoise, TyreMode
 from testbed.plant.lateral_model import StateCount
 from testbed.plant.mujoco.actuators import DriveBrake
@@ -172,6 +171,7 @@ from testbed.plant.speed_profile import SpeedProfile
 from testbed.plant.tracks import (
     read_segments,
 )
+from testbed.tables import check_fields, key, keyed, to_table, toml_field
 
 __all__ = [
     "DELAY_KINDS",

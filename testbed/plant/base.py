@@ -14,8 +14,8 @@ from typing import Literal, Protocol, get_args, runtime_checkable
 
 import numpy as np
 
-from testbed.config.tables import key
 from testbed.plant.road import ReferencePath
+from testbed.tables import key
 
 __all__ = [
     "DEFAULT_NOISE_STD",

@@ -17,7 +17,7 @@ from typing import Literal
 import numpy as np
 from scipy.linalg import expm
 
-from testbed.config.params import LateralParams
+from testbed.params import LateralParams
 
 __all__ = [
     "STATE_NAMES_3",

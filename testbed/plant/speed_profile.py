@@ -23,7 +23,7 @@ from typing import Literal, get_args
 
 import numpy as np
 
-from testbed.config.tables import check_fields, is_number, key
+from testbed.tables import check_fields, is_number, key
 
 __all__ = ["BASES", "SpeedPlan", "SpeedProfile"]
 

@@ -26,7 +26,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from testbed.config.params import ASSETS, VehicleParams
+from testbed.params import ASSETS, VehicleParams
 from testbed.plant.road import ReferencePath
 from testbed.plant.suv_shape import CORNERS, corner_positions
 from testbed.plant.suv_visual import visual_geoms

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from testbed.config.params import ASSETS, VehicleParams
+from testbed.params import ASSETS, VehicleParams
 from testbed.plant.suv_visual import visual_geoms
 
 __all__ = [

@@ -26,7 +26,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from testbed.config.params import VehicleParams
+from testbed.params import VehicleParams
 
 __all__ = ["CHASSIS_GEOMS", "MATERIALS", "WHEEL_GEOMS", "VisualGeom", "material_of", "visual_geoms"]
 

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from testbed.config.params import VehicleParams
+from testbed.params import VehicleParams
 from testbed.plant.suv_shape import CORNERS, car_shape
 
 __all__ = [

@@ -62,8 +62,8 @@ import rerun as rr
 import rerun.blueprint as rrb
 from rerun.chunk import RrdReader
 
-from testbed.config.params import VehicleParams, load_vehicle
 from testbed.outputs import write_file
+from testbed.params import VehicleParams, load_vehicle
 from testbed.plant.lateral_model import STATE_NAMES_4
 from testbed.plant.road import ReferencePath
 from testbed.review.car import car_geometry, car_poses

@@ -41,7 +41,6 @@ from controllers.registry import (
     parse_reference,
 )
 from testbed.config import Scenario
-from testbed.config.tables import keyed
 from testbed.errors import BadInput
 from testbed.plant.base import InitialCondition, Plant
 from testbed.plant.lateral_model import LateralModel
@@ -49,6 +48,7 @@ from testbed.plant.linear import LinearPlant
 from testbed.plant.road import ReferencePath, make_path
 from testbed.plant.speed_profile import SpeedPlan
 from testbed.plant.tracks import path_from_segments, path_from_waypoints, read_waypoints
+from testbed.tables import keyed
 
 __all__ = [
     "check",

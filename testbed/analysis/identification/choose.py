@@ -36,8 +36,8 @@ import numpy as np
 from testbed.analysis.identification.data import DriveLog
 from testbed.analysis.identification.fit import FitOptions, FitResult, fit
 from testbed.analysis.identification.model import ROLL_KEYS
-from testbed.config.params import VehicleParams
 from testbed.errors import BadInput
+from testbed.params import VehicleParams
 from testbed.plant.tyre import TyreParams
 
 __all__ = [

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from testbed.analysis.identification.data import DriveLog
-from testbed.config.params import VehicleParams
+from testbed.params import VehicleParams
 from testbed.plant.base import SensorNoise
 
 __all__ = [

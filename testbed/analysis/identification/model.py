@@ -42,7 +42,7 @@ import numpy as np
 from scipy.linalg import expm
 
 from testbed.analysis.identification.data import DriveLog
-from testbed.config.params import LateralParams, VehicleParams
+from testbed.params import LateralParams, VehicleParams
 
 __all__ = [
     "GRAVITY",

@@ -19,8 +19,8 @@ from testbed.analysis.identification.data import write_log
 from testbed.analysis.identification.fit import UNITS, FitResult
 from testbed.analysis.identification.model import ModelParams
 from testbed.analysis.identification.run import Identification, model_params, sim_channels
-from testbed.config.params import LateralParams, VehicleParams
 from testbed.outputs import atomic_dir, check_out_dir
+from testbed.params import LateralParams, VehicleParams
 from testbed.tabular import text_table
 
 __all__ = [

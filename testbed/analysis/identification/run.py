@@ -23,8 +23,8 @@ from testbed.analysis.identification.validate import (
     multistep_prediction,
 )
 from testbed.analysis.identification.verdict import Verdict, judge
-from testbed.config.params import VehicleParams
 from testbed.errors import BadInput
+from testbed.params import VehicleParams
 
 if TYPE_CHECKING:
     from testbed.analysis.identification.choose import ModelChoice, RelaxationCheck

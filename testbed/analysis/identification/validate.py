@@ -24,8 +24,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from testbed.analysis.identification.data import DriveLog
-from testbed.config.params import LateralParams
 from testbed.errors import BadInput
+from testbed.params import LateralParams
 from testbed.plant.lateral_model import STATE_NAMES_4, LateralModel
 
 __all__ = [

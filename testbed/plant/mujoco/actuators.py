@@ -5,8 +5,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from testbed.config.params import BodyParams
-from testbed.config.tables import check_fields, key
+from testbed.params import BodyParams
+from testbed.tables import check_fields, key
 
 __all__ = ["DriveBrake", "SpeedHold", "SteeringActuator", "Timing"]
 

@@ -14,7 +14,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from testbed.config.params import VehicleParams
+from testbed.params import VehicleParams
 from testbed.plant import suv
 from testbed.plant.base import InitialCondition, SensorNoise
 from testbed.plant.mujoco import kernel

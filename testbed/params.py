@@ -23,8 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from testbed.config.tables import check_fields, from_table, key
 from testbed.errors import BadInput
+from testbed.tables import check_fields, from_table, key
 
 __all__ = [
     "ASSETS",
@@ -42,7 +42,7 @@ __all__ = [
 
 # The MJCF and the parameter sets travel inside the package (``testbed/assets``; the
 # repository's top-level ``assets`` is a link to it).
-ASSETS = Path(__file__).resolve().parent.parent / "assets"
+ASSETS = Path(__file__).resolve().parent / "assets"
 VEHICLES_DIR = ASSETS / "vehicles"
 GAINS_DIR = ASSETS / "gains"
 _POSITIVE = "(0, inf)"
@@ -179,7 +179,7 @@ class VehicleParams:
 def vehicle_from_dict(data: dict[str, Any], source: str = "<dict>") -> VehicleParams:
     """Build a :class:`VehicleParams` from a parsed TOML document.
 
-    The keys are the dataclasses' fields (:mod:`testbed.config.tables`).
+    The keys are the dataclasses' fields (:mod:`testbed.tables`).
 
     Args:
         data: the document: ``name`` (default: the stem of ``source``), optional
