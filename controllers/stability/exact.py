@@ -52,6 +52,7 @@ __all__ = [
     "encode",
     "leading_minors_positive",
     "mode_matrices",
+    "rational_text",
     "size_refusal",
     "state_size",
 ]
@@ -136,6 +137,63 @@ class ProofData:
                 raise ValueError(f"P[{i}]: must be {N} x {N} (N = 2n + h2^O + h2^I)")
         if not 0 < self.beta:
             raise ValueError(f"beta: must be > 0, got {self.beta}")
+
+    @classmethod
+    def of_floats(
+        cls,
+        A: Sequence[Sequence[float]],
+        B: Sequence[float],
+        K: Sequence[float],
+        L: Sequence[Sequence[float]],
+        output_delay: tuple[int, int],
+        input_delay: tuple[int, int],
+        law: str,
+        formulation: str,
+        P: Sequence[Sequence[Sequence[float]]],
+        beta: float,
+    ) -> ProofData:
+        """The data of float64 values (e.g. a certificate the tool found).
+
+        Each value is taken as the rational its shortest decimal denotes (:func:`decimal_text`),
+        which reads back as the same float64.
+
+        Args:
+            A: (n, n) the model.
+            B: (n,) or (n, 1) its input vector.
+            K: (n,) or (1, n) the state-feedback gain.
+            L: (n, n) the observer gain.
+            output_delay: (h1^O, h2^O) [steps].
+            input_delay: (h1^I, h2^I) [steps].
+            law: ``s-inverse`` or ``literal``.
+            formulation: ``state`` or ``paper``.
+            P: the Lyapunov matrices, each (N, N).
+            beta: the claimed rate.
+        """
+
+        def flat(v) -> list[float]:
+            out: list[float] = []
+            for x in v:
+                out.extend(flat(x) if isinstance(x, Sequence) or hasattr(x, "__len__") else [x])
+            return out
+
+        def vec(v) -> tuple[Fraction, ...]:
+            return tuple(Fraction(decimal_text(x)) for x in flat(v))
+
+        def mat(m) -> tuple[tuple[Fraction, ...], ...]:
+            return tuple(vec(r) for r in m)
+
+        return cls(
+            A=mat(A),
+            B=vec(B),
+            K=vec(K),
+            L=mat(L),
+            output_delay=(int(output_delay[0]), int(output_delay[1])),
+            input_delay=(int(input_delay[0]), int(input_delay[1])),
+            law=law,
+            formulation=formulation,
+            P=tuple(mat(p) for p in P),
+            beta=Fraction(decimal_text(beta)),
+        )
 
     @property
     def n(self) -> int:
@@ -371,8 +429,9 @@ class ExactCheck:
         beta: the claimed rate (as written).
         n_states: N.
         n_modes: number of delay pairs.
-        n_checks: matrix inequalities decided besides P ≻ 0.
-        failures: one line per inequality that does not hold (empty when proven).
+        n_checks: matrix inequalities to decide besides P ≻ 0.
+        n_decided: of those, how many were decided (fewer when the check stopped at a failure).
+        failures: one line per inequality found not to hold (empty when proven).
         seconds: wall time [s].
     """
 
@@ -381,6 +440,7 @@ class ExactCheck:
     n_states: int
     n_modes: int
     n_checks: int
+    n_decided: int
     failures: tuple[str, ...]
     seconds: float
 
@@ -419,15 +479,22 @@ def _mul(x: int, y: int) -> int:
     return x * y
 
 
-def check_proof(data: ProofData, progress: Callable[[int, int], None] | None = None) -> ExactCheck:
+def check_proof(
+    data: ProofData,
+    progress: Callable[[int, int], None] | None = None,
+    *,
+    all_failures: bool = False,
+) -> ExactCheck:
     """Decide the certificate's claim exactly (module docstring).
 
     Args:
         data: the certificate's data.
         progress: called with (done, total) after each matrix inequality.
+        all_failures: decide every inequality even after one failed (default: stop at the
+            first failure, which settles the verdict).
 
     Returns:
-        The verdict; ``failures`` names each inequality that does not hold.
+        The verdict; ``failures`` names each inequality found not to hold.
 
     Raises:
         ValueError: when the check exceeds the size limit (:func:`size_refusal`), or the model
@@ -438,20 +505,40 @@ def check_proof(data: ProofData, progress: Callable[[int, int], None] | None = N
         raise ValueError(refusal)
     t0 = time.perf_counter()
     failures: list[str] = []
+    total, done = data.n_checks, 0
+
+    def verdict() -> ExactCheck:
+        return ExactCheck(
+            proven=not failures,
+            beta=data.beta,
+            n_states=data.size,
+            n_modes=data.n_modes,
+            n_checks=total,
+            n_decided=done,
+            failures=tuple(failures),
+            seconds=time.perf_counter() - t0,
+        )
+
     if not data.beta < 1:
-        failures.append(f"beta = {data.beta} is not < 1: no decay is claimed")
+        failures.append(f"beta = {rational_text(data.beta)} is not < 1: no decay is claimed")
+        if not all_failures:
+            return verdict()
     scaled_p = [_symmetric_integer(p) for p in data.P]
+    common = len(scaled_p) == 1
     for i, (p_int, _) in enumerate(scaled_p):
         k = leading_minors_positive(p_int)
         if k < data.size:
+            name = "P" if common else f"P_{i}"
             failures.append(
-                f"P[{i}] is not positive definite (leading minor of order {k + 1} <= 0)"
+                f"{name} > 0 fails: {name} is not positive definite (its leading principal "
+                f"minor of order {k + 1} is <= 0)"
             )
+            if not all_failures:
+                return verdict()
     b_num, b_den = data.beta.numerator, data.beta.denominator
-    total, done = data.n_checks, 0
     for i, ((d_o, d_i), M) in enumerate(mode_matrices(data)):
         m_int, d_m = _integer_scaled(M)
-        pi_int, d_pi = scaled_p[0 if len(scaled_p) == 1 else i]
+        pi_int, d_pi = scaled_p[0 if common else i]
         for j, (pj_int, d_pj) in enumerate(scaled_p):
             # (b_den² D_Pi D_M² D_Pj) (β² P_i − M_iᵀ P_j M_i), every factor > 0: same signature.
             left = b_num * b_num * d_m * d_m * d_pj
@@ -462,32 +549,29 @@ def check_proof(data: ProofData, progress: Callable[[int, int], None] | None = N
                 for prow, mrow in zip(pi_int, mpm, strict=True)
             ]
             k = leading_minors_positive(q)
-            if k < data.size:
-                which = "" if len(scaled_p) == 1 else f", P[{j}]"
-                failures.append(
-                    f"mode (d^O, d^I) = ({d_o}, {d_i}){which}: beta^2 P - M^T P M is not positive "
-                    f"definite (leading minor of order {k + 1} <= 0)"
-                )
             done += 1
+            if k < data.size:
+                cond = "beta^2 P - M^T P M" if common else f"beta^2 P_{i} - M^T P_{j} M"
+                failures.append(
+                    f"mode (d^O, d^I) = ({d_o}, {d_i}): {cond} > 0 fails (its leading principal "
+                    f"minor of order {k + 1} is <= 0)"
+                )
+                if not all_failures:
+                    return verdict()
             if progress is not None:
                 progress(done, total)
-    return ExactCheck(
-        proven=not failures,
-        beta=data.beta,
-        n_states=data.size,
-        n_modes=data.n_modes,
-        n_checks=total,
-        failures=tuple(failures),
-        seconds=time.perf_counter() - t0,
-    )
+    return verdict()
 
 
 # -- the file format ------------------------------------------------------------------------------
 
 
-def _text(x: Fraction) -> str:
-    """A rational as text that reads back exactly: the shortest decimal (as Python writes
-    floats) when one denotes it, else its terminating decimal, else p/q."""
+def rational_text(x: Fraction) -> str:
+    """A rational as text that reads back exactly (``Fraction(text) == x``).
+
+    The shortest decimal (as Python writes floats) when one denotes it, else the terminating
+    decimal, else p/q.
+    """
     if x.denominator == 1:
         return str(x.numerator)
     short = repr(float(x)) if abs(x) < 1e300 else ""
@@ -509,8 +593,9 @@ def _text(x: Fraction) -> str:
 
 
 def decimal_text(x: float) -> str:
-    """The shortest decimal that reads back as the float64 ``x`` (Python's repr): the rational
-    a certificate stores for it.
+    """The shortest decimal that reads back as the float64 ``x`` (Python's repr).
+
+    The rational it denotes is what a certificate stores for ``x``.
 
     Raises:
         ValueError: when ``x`` is not finite.
@@ -530,7 +615,7 @@ def encode(data: ProofData, **extra: object) -> dict:
     """
 
     def vec(v: Sequence[Fraction]) -> list[str]:
-        return [_text(x) for x in v]
+        return [rational_text(x) for x in v]
 
     def mat(m: Sequence[Sequence[Fraction]]) -> list[list[str]]:
         return [vec(r) for r in m]
@@ -546,7 +631,7 @@ def encode(data: ProofData, **extra: object) -> dict:
         "input_delay": list(data.input_delay),
         "law": data.law,
         "formulation": data.formulation,
-        "beta": _text(data.beta),
+        "beta": rational_text(data.beta),
         "P": [mat(p) for p in data.P],
     }
 
@@ -554,7 +639,7 @@ def encode(data: ProofData, **extra: object) -> dict:
 def _number(x: object, where: str) -> Fraction:
     """The exact rational a JSON number or a text ("0.25", "1/3", "-2e-5") denotes."""
     if isinstance(x, bool) or not isinstance(x, (int, str, Fraction)):
-        raise ValueError(f"{where}: must be a number written as text (e.g. \"0.25\" or \"1/3\")")
+        raise ValueError(f'{where}: must be a number written as text (e.g. "0.25" or "1/3")')
     try:
         return Fraction(x)
     except (ValueError, ZeroDivisionError):
@@ -584,8 +669,10 @@ def _delays(x: object, where: str) -> tuple[int, int]:
 
 
 def decode(obj: object) -> ProofData:
-    """The proof's data from a record written by :func:`encode` (JSON read with
-    ``parse_float=Fraction`` keeps JSON numbers exact too).
+    """The proof's data from a record written by :func:`encode`.
+
+    Numbers may be text or JSON numbers (read with ``json.loads(..., parse_float=Fraction)``
+    they stay exact too).
 
     Raises:
         ValueError: naming the key, when a key is missing or malformed, or the sizes disagree.
@@ -594,12 +681,8 @@ def decode(obj: object) -> ProofData:
         raise ValueError("must be a JSON object")
     if obj.get("format") != FORMAT:
         raise ValueError(f"format: got {obj.get('format')!r}; allowed: {FORMAT!r}")
-    missing = [
-        k
-        for k in ("A", "B", "K", "L", "output_delay", "input_delay", "law", "formulation", "beta")
-        + ("P",)
-        if k not in obj
-    ]
+    keys = ("A", "B", "K", "L", "output_delay", "input_delay", "law", "formulation", "beta")
+    missing = [k for k in (*keys, "P") if k not in obj]
     if missing:
         raise ValueError(f"{missing[0]}: missing (the proof needs {', '.join(missing)})")
     p = obj["P"]

@@ -33,7 +33,27 @@ import numpy as np
 from controllers.predictor_observer import PredictorObserver
 from controllers.stability.ranges import DelayRanges
 
-__all__ = ["SwitchedLoop", "switched_loop"]
+__all__ = ["SwitchedLoop", "loop_size", "switched_loop"]
+
+
+def loop_size(n: int, bounds: DelayRanges, n_plants: int = 1) -> tuple[int, int]:
+    """(N, number of modes) :func:`switched_loop` builds, known before building it.
+
+    Args:
+        n: plant states.
+        bounds: the delay ranges.
+        n_plants: 1 for the controller's own model (the reduced state), else the number of
+            plants (the general state).
+
+    Returns:
+        N = 2n + h2^O + h2^I (reduced) or 2n + h2^O + max(h2^O + h2^I, 1) (general), and
+        (delay pairs) × plants.
+    """
+    h_o, h_i = bounds.output.high, bounds.input.high
+    modes = len(bounds.output.delays) * len(bounds.input.delays) * n_plants
+    if n_plants == 1:
+        return 2 * n + h_o + h_i, modes
+    return 2 * n + h_o + max(h_o + h_i, 1), modes
 
 
 @dataclass(frozen=True)
@@ -112,7 +132,8 @@ def switched_loop(
     for with_error in (False, True) if ctl.needs_oracle else (True,):
         T, state = _reduction(ctl, general, with_error)
         Tp = np.linalg.pinv(T)
-        reduced = np.einsum("ij,mjk,kl->mil", T, general.matrices, Tp)
+        # One mode at a time (not one einsum over all): bounded memory, interruptible.
+        reduced = np.array([T @ M @ Tp for M in general.matrices])
         resid = max(
             float(np.abs(T @ M - R @ T).max()) / max(1.0, float(np.abs(M).max()))
             for M, R in zip(general.matrices, reduced, strict=True)

@@ -19,6 +19,7 @@ eigenvalue), and every answer is re-checked with eigvalsh before it counts.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal, get_args
 
@@ -28,9 +29,41 @@ import numpy as np
 from controllers.stability.lemma1 import solve_feasibility
 from controllers.stability.switched import SwitchedLoop
 
-__all__ = ["SwitchedCertificate", "certify_switched", "recheck_switched", "tight_beta"]
+__all__ = [
+    "MAX_BLOCKS",
+    "MAX_STATES",
+    "SwitchedCertificate",
+    "certify_switched",
+    "recheck_switched",
+    "size_refusal",
+    "tight_beta",
+]
 
 Lyapunov = Literal["common", "mode-dependent"]
+
+# The size limit of the LMI (an interior-point solve costs about blocks × (N(N+1)/2)^3): the
+# paper-sim bounds are N = 20 with 12 blocks (common) or 144 (mode-dependent), 1-40 s per solve
+# on 2 shared cores; N = 29 with 39 blocks takes about 12 s per solve.
+MAX_STATES = 40
+MAX_BLOCKS = 200  # matrix inequalities: modes (common P) or modes² (mode-dependent)
+
+
+def size_refusal(n_states: int, n_modes: int, lyapunov: str = "common") -> str | None:
+    """Why an LMI of this size is refused (None when it is within the limit).
+
+    Args:
+        n_states: N, the dimension of ξ.
+        n_modes: number of M_i.
+        lyapunov: ``common`` (n_modes inequalities) or ``mode-dependent`` (n_modes²).
+    """
+    blocks = n_modes if lyapunov == "common" else n_modes * n_modes
+    if n_states <= MAX_STATES and blocks <= MAX_BLOCKS:
+        return None
+    return (
+        f"the switched system has N = {n_states} states and {n_modes} modes "
+        f"({blocks} matrix inequalities of size {n_states} for a {lyapunov} P); the limit is "
+        f"N <= {MAX_STATES} and at most {MAX_BLOCKS} inequalities"
+    )
 
 
 @dataclass(frozen=True)
@@ -150,6 +183,7 @@ def certify_switched(
     beta_tol: float = 2e-4,
     max_solves: int = 6,
     eps: float = 1e-9,
+    progress: Callable[[str], None] | None = None,
 ) -> SwitchedCertificate:
     """Bound the joint spectral radius of the switched loop by a quadratic Lyapunov function.
 
@@ -159,6 +193,7 @@ def certify_switched(
         beta_tol: bisection tolerance on β.
         max_solves: at most this many LMI solves (each costs seconds for N = 20).
         eps: strictness of the LMIs (P ⪰ I fixes the scale).
+        progress: called with one line after each LMI solve.
 
     Returns:
         The certificate. ``certified`` is True only when the LMI is feasible at some β <= 1 and
@@ -166,10 +201,14 @@ def certify_switched(
         bisection (to ``beta_tol`` or ``max_solves``), each accepted step re-checked.
 
     Raises:
-        ValueError: for an unknown ``lyapunov`` or a tolerance outside (0, 0.1].
+        ValueError: for an unknown ``lyapunov``, a tolerance outside (0, 0.1], or a system
+            beyond the size limit (:func:`size_refusal`).
     """
     if lyapunov not in get_args(Lyapunov):
         raise ValueError(f"lyapunov: got {lyapunov!r}; allowed: {', '.join(get_args(Lyapunov))}")
+    refusal = size_refusal(loop.size, len(loop.matrices), lyapunov)
+    if refusal:
+        raise ValueError(refusal)
     if not (np.isfinite(beta_tol) and 0 < beta_tol <= 0.1):
         raise ValueError(f"beta_tol: must be in (0, 0.1], got {beta_tol!r}")
     t0 = time.perf_counter()
@@ -205,16 +244,24 @@ def certify_switched(
     lmi = _Lmi(mats, lyapunov, eps)
 
     def feasible(beta: float):
+        t_solve = time.perf_counter()
         P = lmi.solve(beta)
-        if P is None:
-            return None
-        # The P found at this β is often good for a smaller one: its own tight β.
-        tight = min(beta, tight_beta(mats, P) * (1 + 1e-6))
-        for b in (tight, beta):
-            worst = recheck_switched(mats, P, b)
-            if worst < 0:
-                return P, worst, b
-        return None
+        got = None
+        if P is not None:
+            # The P found at this β is often good for a smaller one: its own tight β.
+            tight = min(beta, tight_beta(mats, P) * (1 + 1e-6))
+            for b in (tight, beta):
+                worst = recheck_switched(mats, P, b)
+                if worst < 0:
+                    got = P, worst, b
+                    break
+        if progress is not None:
+            verdict = "infeasible" if got is None else f"feasible, tight beta {got[2]:.6f}"
+            progress(
+                f"LMI solve {lmi.n_solves} (at most {max_solves}) at beta = {beta:.6f}: "
+                f"{verdict} ({time.perf_counter() - t_solve:.1f} s)"
+            )
+        return got
 
     # Bisection on [ρ, 1]; each feasible answer lowers the top to its P's own tight β.
     lo, hi, best = rho, 1.0, None

@@ -23,11 +23,22 @@ the search established (exhaustive, within the tolerance, or the bracket closed)
 docs/certificate.md.
 
 Writes ``certificate.json`` (verdict, β, margin, reason, μ_i per d^O; for ``switched`` the size of
-the system and the worst sequence) to ``--out DIR``.
+the system and the worst sequence) to ``--out DIR``. A certified ``switched`` certificate of the
+nominal plant also writes ``proof.json``: what the proof is about (A, B, K, L, the delay bounds,
+the law and the formulation, every number as the exact rational its text denotes) and its
+Lyapunov matrix P. ``testbed certify --check DIR`` checks it without trusting the tool: it
+rebuilds every mode matrix M_i from those data in exact rational arithmetic and decides P ≻ 0 and
+β²P − M_iᵀ P M_i ≻ 0 for every mode exactly (Sylvester's criterion), no solver, no floating
+point (controllers/stability/exact.py; docs/certificate.md, "Checking a certificate").
+
+The switched system is refused up front beyond N = 40 states or 200 matrix inequalities (the size
+and the limit are said); the LMI solves run in a child process, one progress line each, so that
+Ctrl-C ends the command within a second (exit 130).
 
 Exit codes: 0 when the question was answered, certified or not (the verdict is printed and in
-``certificate.json``); 1 when a map finds a certified cell that diverged in simulation; 2 for
-bad input.
+``certificate.json``); 1 when a map finds a certified cell that diverged in simulation, or when
+``--check`` finds that the proof does not hold; 2 for bad input (also a proof beyond the exact
+check's size limit); 130 on Ctrl-C.
 """
 
 from __future__ import annotations
@@ -35,10 +46,15 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import multiprocessing
+import signal
 import sys
+import time
+from collections.abc import Callable
 from dataclasses import dataclass
+from fractions import Fraction
 from pathlib import Path
-from typing import get_args
+from typing import Any, get_args
 
 import numpy as np
 
@@ -66,6 +82,9 @@ __all__ = ["register"]
 
 # Control steps of one simulated run of the delay map: as long as the longest scenario (at 0.05 s).
 STEPS_MAX = int(DURATION_MAX / 0.05)
+
+# The file of a certificate directory that ``--check`` reads.
+PROOF_FILE = "proof.json"
 
 
 @dataclass(frozen=True)
@@ -522,10 +541,160 @@ def switched_problem(
     return switched_loop(ctl, [(p.A, p.B) for _, p in plants]), [name for name, _ in plants]
 
 
+def _progress(line: str) -> None:
+    """One progress line on stderr."""
+    print(f"  {line}", file=sys.stderr, flush=True)
+
+
+def _child(conn: Any, fn: Callable[..., Any], args: tuple, kwargs: dict) -> None:
+    """Run ``fn`` in the child process and send ("ok", result) or ("error", exception)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent answers Ctrl-C and ends the child
+    try:
+        out: tuple[str, Any] = ("ok", fn(*args, **kwargs))
+    except Exception as exc:  # handed to the parent, which raises it
+        out = ("error", exc)
+    conn.send(out)
+    conn.close()
+
+
+def run_interruptible(fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
+    """``fn(*args, **kwargs)`` in a child process, so that Ctrl-C ends it at once.
+
+    A solver in compiled code neither returns to Python nor answers SIGINT until it is done
+    (one LMI solve may take minutes); here the parent waits in 0.1 s polls, and on Ctrl-C (or
+    any exception) kills the child and re-raises.
+
+    Returns:
+        What ``fn`` returned (sent back pickled).
+
+    Raises:
+        Exception: what ``fn`` raised, raised again here; RuntimeError when the child ended
+            without an answer.
+    """
+    methods = multiprocessing.get_all_start_methods()
+    ctx = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
+    recv, send = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=_child, args=(send, fn, args, kwargs), daemon=True)
+    proc.start()
+    send.close()
+    try:
+        while not recv.poll(0.1):
+            if not proc.is_alive() and not recv.poll(0):
+                raise RuntimeError(
+                    f"the solver's child process ended without an answer (exit code "
+                    f"{proc.exitcode})"
+                )
+        kind, value = recv.recv()
+    except BaseException:
+        proc.kill()
+        proc.join()
+        raise
+    finally:
+        recv.close()
+    proc.join()
+    if kind == "error":
+        raise value
+    return value
+
+
+def _switched_refusal(args: argparse.Namespace, prob: Problem) -> None:
+    """Refuse a switched system beyond the LMI's size limit, before anything is built."""
+    from controllers.stability.switched import loop_size
+    from controllers.stability.switched_lmi import size_refusal
+
+    nominal = prob.band == 0 and args.speed_band == 0
+    n_plants = 1 if nominal else len(vertex_plants(prob, args.speed_band))
+    n_states, n_modes = loop_size(prob.n_states, prob.bounds, n_plants)
+    refusal = size_refusal(n_states, n_modes, args.lyapunov)
+    if refusal:
+        raise BadInput(
+            f"method switched: {refusal} ({prob.bounds.describe()}"
+            + ("" if nominal else f", {n_plants} plants")
+            + "); allowed: narrower --output-delay / --input-delay"
+            + ("" if nominal else ", no --uncertainty / --speed-band")
+            + ("" if args.lyapunov == "common" else ", --lyapunov common")
+        )
+
+
+def proof_data(prob: Problem, K: np.ndarray, formulation: str, cert: Any):
+    """The exact data of a certified switched certificate of the nominal plant.
+
+    Every float64 becomes the rational its shortest decimal denotes (which reads back as the
+    same float64): what ``proof.json`` stores and ``--check`` verifies.
+    """
+    from controllers.stability.exact import ProofData
+
+    m, b = prob.model, prob.bounds
+    return ProofData.of_floats(
+        np.asarray(m.A, float).tolist(),
+        np.asarray(m.B, float).reshape(-1).tolist(),
+        np.asarray(K, float).reshape(-1).tolist(),
+        np.asarray(prob.gains.L, float).tolist(),
+        (b.output.low, b.output.high),
+        (b.input.low, b.input.high),
+        prob.law,
+        formulation,
+        np.asarray(cert.P, float).tolist(),
+        float(cert.beta),
+    )
+
+
+def _proof_record(prob: Problem, K: np.ndarray, args: argparse.Namespace, loop, cert) -> dict:
+    """``proof.json`` of a certified nominal switched certificate, its rebuild cross-checked.
+
+    Raises:
+        RuntimeError: when the exact rebuild of the mode matrices does not agree with the float
+            ones that were certified (to 1e-9 relative): the proof would not be about them.
+    """
+    from controllers.stability import exact
+
+    data = proof_data(prob, K, args.formulation, cert)
+    exact_m = exact.mode_matrices(data)
+    for (mode, M), Mf, mode_f in zip(exact_m, loop.matrices, loop.modes, strict=True):
+        diff = np.abs(np.array(M, dtype=float) - Mf).max() / max(1.0, float(np.abs(Mf).max()))
+        if mode != mode_f or not diff < 1e-9:
+            raise RuntimeError(
+                f"the exact rebuild of mode {mode_f} differs from the certified matrix by "
+                f"{diff:.3g} (relative): proof.json not written"
+            )
+    return exact.encode(
+        data,
+        claim=(
+            "P > 0 and beta^2 P - M_i^T P M_i > 0 (positive definite, P symmetrised) for every "
+            "delay pair i = (d^O, d^I) in the bounds, so that ||xi(k)||_P <= beta^k ||xi(0)||_P "
+            "under every delay sequence; mode-dependent: beta^2 P_i - M_i^T P_j M_i > 0 for "
+            "all i, j"
+        ),
+        numbers=(
+            "each number is the exact rational its text denotes (the shortest decimal that reads "
+            "back as the tool's float64, or p/q)"
+        ),
+        state="xi(k) = [x(k), eps(k-1) .. eps(k-h2^O), observer state, u(k-1) .. u(k-h2^I)]",
+        modes=[list(mm) for mm in loop.modes],
+        lyapunov=cert.lyapunov,
+        problem=problem_dict(prob, args.multipliers),
+        check="testbed certify --check DIR (docs/certificate.md, 'Checking a certificate')",
+    )
+
+
+def _rows_json(record: dict) -> str:
+    """JSON of a record, one key per line and one matrix row per line (readable, diffable)."""
+
+    def value(v: Any, indent: str) -> str:
+        if isinstance(v, list) and v and all(isinstance(r, list) for r in v):
+            inner = indent + "  "
+            return "[\n" + ",\n".join(inner + value(r, inner) for r in v) + "\n" + indent + "]"
+        return json.dumps(v)
+
+    lines = [f"  {json.dumps(k)}: {value(v, '  ')}" for k, v in record.items()]
+    return "{\n" + ",\n".join(lines) + "\n}\n"
+
+
 def _switched(args: argparse.Namespace, prob: Problem, K: np.ndarray) -> int:
     from controllers.stability.switched_lmi import certify_switched
     from controllers.stability.worst import worst_sequence
 
+    _switched_refusal(args, prob)
     loop, labels = switched_problem(prob, K, args.speed_band, args.formulation)
     n_p = 1 if args.lyapunov == "common" else len(loop.matrices)
     print(
@@ -534,7 +703,13 @@ def _switched(args: argparse.Namespace, prob: Problem, K: np.ndarray) -> int:
         file=sys.stderr,
         flush=True,
     )
-    cert = certify_switched(loop, lyapunov=args.lyapunov, beta_tol=args.beta_tol)
+    cert = run_interruptible(
+        certify_switched,
+        loop,
+        lyapunov=args.lyapunov,
+        beta_tol=args.beta_tol,
+        progress=_progress,
+    )
     b = prob.bounds
     record = {
         "problem": problem_dict(prob, args.multipliers),
@@ -584,16 +759,119 @@ def _switched(args: argparse.Namespace, prob: Problem, K: np.ndarray) -> int:
             + ("" if len(labels) == 1 else f"; plant {labels[w.plant]}")
             + f" ({w.n_products} products, {w.seconds:.1f} s); {w.claim()}"
         )
+    files = {"certificate.json": record}
+    if not cert.certified:
+        record["proof"] = None
+    elif len(labels) != 1 or loop.from_general is None:
+        record["proof"] = None
+        print(
+            "no proof.json: the exact check covers the nominal plant's certificate only "
+            "(not the --uncertainty / --speed-band box)"
+        )
+    else:
+        files[PROOF_FILE] = _proof_record(prob, K, args, loop, cert)
+        record["proof"] = PROOF_FILE
     d = out_dir(args, prob, "certify")
     write_text(d / "certificate.json", json.dumps(record, indent=2))
+    if PROOF_FILE in files:
+        write_text(d / PROOF_FILE, _rows_json(files[PROOF_FILE]))
     print(
         f"wrote {d / 'certificate.json'} ({cert.seconds:.1f} s, {cert.n_solves} LMI solves, "
         f"N = {cert.n_states}, {cert.n_modes} modes; {b.describe()})"
     )
+    if PROOF_FILE in files:
+        print(
+            f"wrote {d / PROOF_FILE}; check it without the tool's solver: "
+            f"testbed certify --check {d}"
+        )
     return 0
 
 
+def _check(args: argparse.Namespace) -> int:
+    """``certify --check DIR``: decide the stored proof exactly (module docstring)."""
+    from controllers.stability import exact
+
+    given = [
+        flag
+        for flag, value in (
+            ("SCENARIO", args.scenario),
+            ("--vehicle", args.vehicle),
+            ("--gains", args.gains),
+            ("--output-delay", args.output_delay),
+            ("--input-delay", args.input_delay),
+            ("--map", args.map),
+            ("--lqr", args.lqr),
+            ("--out", args.out),
+            ("--worst", args.worst),
+        )
+        if value
+    ]
+    if given:
+        raise BadInput(
+            f"check: takes only the certificate directory; also given: {', '.join(given)}"
+        )
+    d = Path(args.check)
+    path = d / PROOF_FILE
+    if not d.is_dir():
+        raise BadInput(
+            f"check: {d}: not a directory; allowed: a certificate directory written by "
+            "testbed certify --method switched"
+        )
+    if not path.is_file():
+        raise BadInput(
+            f"check: {path}: not found; only a certified --method switched certificate of the "
+            "nominal plant stores its proof"
+        )
+    try:
+        obj = json.loads(path.read_text(encoding="utf-8"), parse_float=Fraction)
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise BadInput(f"{path}: not a readable JSON file ({exc})") from None
+    try:
+        data = exact.decode(obj)
+    except ValueError as exc:
+        raise BadInput(str(exc), source=str(path)) from None
+    refusal = exact.size_refusal(data.size, data.n_checks)
+    if refusal:
+        raise BadInput(f"{path}: {refusal}")
+    print(
+        f"exact check of {path}: M_i rebuilt from A, B, K, L, the bounds "
+        f"(d^O in [{data.output_delay[0]}, {data.output_delay[1]}], d^I in "
+        f"[{data.input_delay[0]}, {data.input_delay[1]}]), law {data.law}, formulation "
+        f"{data.formulation}; rational arithmetic (fractions.Fraction), Sylvester's criterion; "
+        "no solver, no floating point"
+    )
+
+    last = [time.perf_counter()]
+
+    def progress(done: int, total: int) -> None:  # a line every 2 s at most, never for < 2 s
+        if time.perf_counter() - last[0] >= 2.0:
+            last[0] = time.perf_counter()
+            _progress(f"exact check: {done}/{total} matrix inequalities decided")
+
+    try:
+        result = exact.check_proof(data, progress=progress)
+    except ValueError as exc:
+        raise BadInput(str(exc), source=str(path)) from None
+    which = "P" if len(data.P) == 1 else f"{len(data.P)} P_i"
+    if result.proven:
+        print(
+            f"PROVEN: {which} > 0 and beta^2 P - M_i^T P M_i > 0 for all {result.n_modes} modes "
+            f"(N = {result.n_states}, {result.n_checks} inequalities), beta = "
+            f"{exact.rational_text(result.beta)}; {result.seconds:.1f} s"
+        )
+        return 0
+    rest = result.n_checks - result.n_decided
+    print(
+        f"NOT PROVEN: {result.failures[0]}"
+        + (f" (the check stopped there; {rest} inequalities not decided)" if rest else "")
+        + f"; {result.seconds:.1f} s"
+    )
+    return 1
+
+
 def _main(args: argparse.Namespace) -> int:
+    if args.check is not None:
+        return _check(args)
     check_out(args)
     prob = problem_from_args(args)
     K = prob.gains.K if args.lqr is None else lqr_gain(prob, args.lqr)
@@ -622,6 +900,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     add_problem_arguments(p)
+    p.add_argument(
+        "--check",
+        type=Path,
+        metavar="DIR",
+        default=None,
+        help="check the proof a --method switched certificate stored in DIR (proof.json) in "
+        "exact rational arithmetic, without the tool's solver; exit 1 when it does not hold",
+    )
     p.add_argument(
         "--map",
         type=int_in(1, DELAY_MAX),
