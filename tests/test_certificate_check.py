@@ -1,0 +1,268 @@
+"""A certificate anyone can check: ``certify --check DIR`` in exact arithmetic, and long work
+that is refused when too large and stopped by Ctrl-C (issue 24, issue 26 row 4)."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import threading
+import time
+from fractions import Fraction
+
+import numpy as np
+import pytest
+
+from controllers.base import DelayBounds, LinearModelData
+from controllers.predictor_observer import PredictorObserver
+from controllers.stability import exact
+from controllers.stability.switched import loop_size, switched_loop
+from controllers.stability.switched_lmi import size_refusal
+from testbed.cli import main
+from testbed.cli.certify import run_interruptible
+from testbed.config.params import load_gains, load_vehicle
+from testbed.plant.lateral_model import LateralModel
+
+MODEL = LateralModel.from_params(load_vehicle("hatchback").lateral, 0.05, 5.0, 4)
+GAINS = load_gains("paper-sim")
+
+
+def _proof_of(ctl: PredictorObserver, law: str, formulation: str) -> exact.ProofData:
+    """The proof data of a controller's loop with P = I (only the rebuild is looked at)."""
+    bo, bi = ctl.output_bounds, ctl.input_bounds
+    n = 2 * 4 + bo.high + bi.high
+    return exact.ProofData.of_floats(
+        np.asarray(MODEL.A).tolist(),
+        np.asarray(MODEL.B).reshape(-1).tolist(),
+        np.asarray(ctl.K).reshape(-1).tolist(),
+        np.asarray(ctl.L).tolist(),
+        (bo.low, bo.high),
+        (bi.low, bi.high),
+        law,
+        formulation,
+        [np.eye(n).tolist()],
+        0.5,
+    )
+
+
+@pytest.mark.parametrize(
+    ("law", "formulation", "bounds"),
+    [
+        ("s-inverse", "state", ((4, 7), (3, 5))),
+        ("s-inverse", "paper", ((4, 7), (3, 5))),
+        ("literal", "state", ((4, 7), (3, 5))),
+        ("literal", "paper", ((4, 7), (3, 5))),
+        ("s-inverse", "state", ((1, 3), (1, 4))),
+        ("s-inverse", "state", ((0, 0), (0, 2))),  # no output delay: no ε history
+    ],
+)
+def test_exact_rebuild_is_the_tools_float_mode_matrices(law, formulation, bounds):
+    """The checker's own construction, converted to float, is the matrix the tool certified."""
+    (o1, o2), (i1, i2) = bounds
+    ctl = PredictorObserver.from_gains(
+        LinearModelData.of(MODEL),
+        GAINS.K,
+        GAINS.L,
+        DelayBounds(o1, o2),
+        DelayBounds(i1, i2),
+        law=law,
+        formulation=formulation,
+    )
+    loop = switched_loop(ctl)
+    rebuilt = exact.mode_matrices(_proof_of(ctl, law, formulation))
+    assert [mode for mode, _ in rebuilt] == list(loop.modes)
+    for (_, M), Mf in zip(rebuilt, loop.matrices, strict=True):
+        assert np.asarray(M, dtype=float).shape == Mf.shape == (loop.size, loop.size)
+        assert np.abs(np.asarray(M, dtype=float) - Mf).max() <= 1e-12 * np.abs(Mf).max()
+
+
+def test_sylvester_by_bareiss_against_determinants():
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        n = int(rng.integers(1, 7))
+        X = rng.integers(-5, 6, (n, n))
+        S = X @ X.T - int(rng.integers(0, 8)) * np.eye(n, dtype=int)
+        minors = [round(np.linalg.det(S[:j, :j])) for j in range(1, n + 1)]
+        first_bad = next((j for j, v in enumerate(minors) if v <= 0), n)
+        assert exact.leading_minors_positive(S.tolist()) == first_bad
+
+
+def test_rational_text_reads_back_exactly():
+    for x in [
+        Fraction(1, 3),
+        Fraction(-1, 4),
+        Fraction(7),
+        Fraction("0.995406"),
+        Fraction(1, 2**70),
+    ]:
+        assert Fraction(exact.rational_text(x)) == x
+    assert exact.decimal_text(0.1) == "0.1" and Fraction(exact.decimal_text(0.1)) != Fraction(0.1)
+    with pytest.raises(ValueError, match="finite"):
+        exact.decimal_text(float("nan"))
+
+
+@pytest.fixture(scope="module")
+def certificate(tmp_path_factory):
+    """A written switched certificate of the paper-sim bounds (Table 2 gains)."""
+    d = tmp_path_factory.mktemp("cert") / "paper-sim"
+    assert main(["certify", "paper-sim", "--method", "switched", "--out", str(d)]) == 0
+    return d
+
+
+def _edited(certificate, tmp_path, edit) -> str:
+    d = tmp_path / "edited"
+    shutil.copytree(certificate, d)
+    obj = json.loads((d / "proof.json").read_text())
+    edit(obj)
+    (d / "proof.json").write_text(json.dumps(obj))
+    return str(d)
+
+
+def test_written_certificate_holds_what_the_proof_is_about(certificate):
+    record = json.loads((certificate / "certificate.json").read_text())
+    proof = json.loads((certificate / "proof.json").read_text())
+    assert record["certified"] and record["proof"] == "proof.json"
+    assert proof["format"] == exact.FORMAT
+    assert proof["output_delay"] == [4, 7] and proof["input_delay"] == [3, 5]
+    assert proof["law"] == "s-inverse" and proof["formulation"] == "state"
+    assert [Fraction(x) for x in proof["K"]] == [Fraction(repr(float(k))) for k in GAINS.K.ravel()]
+    assert np.asarray(proof["A"], dtype=float).tolist() == np.asarray(MODEL.A).tolist()
+    assert len(proof["P"]) == 1 and np.asarray(proof["P"][0], dtype=float).shape == (20, 20)
+    assert float(proof["beta"]) == record["beta"]
+
+
+def test_check_passes_on_the_paper_sim_certificate(certificate, capsys):
+    assert main(["certify", "--check", str(certificate)]) == 0
+    out = capsys.readouterr().out
+    assert "no solver, no floating point" in out and "rational arithmetic" in out
+    assert "PROVEN: P > 0 and beta^2 P - M_i^T P M_i > 0 for all 12 modes (N = 20" in out
+
+
+def test_check_fails_on_a_perturbed_p(certificate, tmp_path, capsys):
+    def edit(obj):  # couple x(k)[0] with the observer state 1 % more: P stays positive definite
+        p = obj["P"][0]
+        v = exact.rational_text(Fraction(p[0][11]) + Fraction(p[0][0]) / 100)
+        p[0][11] = p[11][0] = v
+
+    assert main(["certify", "--check", _edited(certificate, tmp_path, edit)]) == 1
+    out = capsys.readouterr().out
+    assert "NOT PROVEN: mode (d^O, d^I) = (4, 3): beta^2 P - M^T P M > 0 fails" in out
+
+
+def test_check_fails_on_a_negative_p(certificate, tmp_path, capsys):
+    def edit(obj):
+        obj["P"][0][19][19] = "-1"
+
+    assert main(["certify", "--check", _edited(certificate, tmp_path, edit)]) == 1
+    assert "NOT PROVEN: P > 0 fails: P is not positive definite" in capsys.readouterr().out
+
+
+def test_check_fails_on_a_perturbed_k(certificate, tmp_path, capsys):
+    def edit(obj):  # K_y_L 10 % larger: the mode matrices the check rebuilds change
+        obj["K"][3] = exact.rational_text(Fraction(obj["K"][3]) * Fraction(11, 10))
+
+    assert main(["certify", "--check", _edited(certificate, tmp_path, edit)]) == 1
+    out = capsys.readouterr().out
+    assert "NOT PROVEN: mode (d^O, d^I) = (4, 3): beta^2 P - M^T P M > 0 fails" in out
+
+
+def test_check_bad_input_names_the_file_and_key(certificate, tmp_path, capsys):
+    assert main(["certify", "--check", str(tmp_path / "absent")]) == 2
+    assert "not a directory" in capsys.readouterr().err
+    (tmp_path / "empty").mkdir()
+    assert main(["certify", "--check", str(tmp_path / "empty")]) == 2
+    assert "proof.json: not found" in capsys.readouterr().err
+
+    def no_beta(obj):
+        del obj["beta"]
+
+    d = _edited(certificate, tmp_path / "a", no_beta)
+    assert main(["certify", "--check", d]) == 2
+    assert f"{d}/proof.json: beta: missing" in capsys.readouterr().err
+
+    def bad_number(obj):
+        obj["L"][2][1] = "one"
+
+    d = _edited(certificate, tmp_path / "b", bad_number)
+    assert main(["certify", "--check", d]) == 2
+    assert "proof.json: L[2][1]: 'one' is not a finite rational number" in capsys.readouterr().err
+
+    def bad_law(obj):
+        obj["law"] = "magic"
+
+    d = _edited(certificate, tmp_path / "c", bad_law)
+    assert main(["certify", "--check", d]) == 2
+    assert "law: got 'magic'; allowed: s-inverse, literal" in capsys.readouterr().err
+    assert main(["certify", "paper-sim", "--check", str(certificate)]) == 2
+    assert "also given: SCENARIO" in capsys.readouterr().err
+
+
+def test_check_refuses_beyond_its_size_limit(certificate, tmp_path, capsys):
+    def big(obj):  # d^O in [0, 40]: N = 8 + 40 + 5 = 53, a P of that size
+        obj["output_delay"] = [0, 40]
+        obj["P"] = [np.eye(53, dtype=int).astype(str).tolist()]
+
+    t0 = time.perf_counter()
+    assert main(["certify", "--check", _edited(certificate, tmp_path, big)]) == 2
+    err = capsys.readouterr().err
+    assert "N = 53" in err and "the limit is N <= 40 and at most 200 inequalities" in err
+    assert time.perf_counter() - t0 < 5  # up front: nothing is computed
+
+
+def test_switched_system_too_large_is_refused_up_front(tmp_path, capsys):
+    """Issue 26 row 4: 10 minutes at 1.2 GB without a line; now refused before it is built."""
+    out = tmp_path / "out"
+    argv = ["certify", "paper-sim", "--method", "switched", "--worst"]
+    t0 = time.perf_counter()
+    assert main([*argv, "--output-delay", "0", "200", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "N = 213 states and 603 modes" in err
+    assert "the limit is N <= 40 and at most 200 inequalities" in err and "--output-delay" in err
+    assert time.perf_counter() - t0 < 5 and not out.exists()
+    # mode-dependent P: modes² inequalities (39 modes: 1521)
+    argv += ["--output-delay", "4", "16", "--lyapunov", "mode-dependent", "--out", str(out)]
+    assert main(argv) == 2
+    assert "1521 matrix inequalities" in capsys.readouterr().err and not out.exists()
+
+
+def test_sizes_known_before_building():
+    bounds = PredictorObserver.from_gains(
+        LinearModelData.of(MODEL), GAINS.K, GAINS.L, DelayBounds(4, 7), DelayBounds(3, 5)
+    )
+    loop = switched_loop(bounds)
+    assert loop_size(4, loop.bounds) == (loop.size, len(loop.matrices)) == (20, 12)
+    plants = [(MODEL.A, MODEL.B)] * 2
+    general = switched_loop(bounds, plants)
+    assert loop_size(4, loop.bounds, 2) == (general.size, len(general.matrices)) == (27, 24)
+    assert size_refusal(20, 12) is None and size_refusal(20, 12, "mode-dependent") is None
+    assert "N = 41" in size_refusal(41, 1)
+
+
+def _child_sleeps(path: str) -> None:
+    with open(path, "w") as fh:
+        fh.write(str(os.getpid()))
+    time.sleep(30)
+
+
+def _child_fails() -> None:
+    raise ValueError("lyapunov: got 'x'")
+
+
+def test_run_interruptible_answers_and_stops_on_ctrl_c(tmp_path):
+    assert run_interruptible(sum, [1, 2, 3]) == 6
+    with pytest.raises(ValueError, match="lyapunov: got 'x'"):
+        run_interruptible(_child_fails)
+    pid_file = tmp_path / "pid"
+    timer = threading.Timer(1.0, os.kill, (os.getpid(), signal.SIGINT))
+    timer.start()
+    t0 = time.perf_counter()
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            run_interruptible(_child_sleeps, str(pid_file))
+    finally:
+        timer.cancel()
+    assert time.perf_counter() - t0 < 20  # not the child's 30 s: the wait was cut short
+    pid = int(pid_file.read_text())
+    with pytest.raises(ProcessLookupError):  # the child was killed and reaped
+        os.kill(pid, 0)
