@@ -110,7 +110,7 @@ def _switched_rows(model: LateralModel, g, quick: bool) -> list[BenchRow]:
         "bracket closed": f"bracket closed after period {w.searched_period}",
         "within tol": f"exhaustive within tol {tol:.3g}",
     }.get(w.search, "exhaustive")
-    return [
+    rows = [
         BenchRow(
             f"switched-loop certificate, paper-sim bounds (N = {cert.n_states}, "
             f"{cert.n_solves} LMI solves, beta = {cert.beta:.5f})",
@@ -129,3 +129,89 @@ def _switched_rows(model: LateralModel, g, quick: bool) -> list[BenchRow]:
             f"testbed certify paper-sim --method switched --worst --period {period}",
         ),
     ]
+    if cert.certified:
+        rows.append(_exact_check_row(model, g, cert))
+    rows.append(_interrupt_row())
+    return rows
+
+
+def _exact_check_row(model: LateralModel, g, cert) -> BenchRow:
+    """The exact check of the switched certificate (what ``certify --check`` decides)."""
+    import numpy as np
+
+    from controllers.stability.exact import ProofData, check_proof
+
+    data = ProofData.of_floats(
+        np.asarray(model.A).tolist(),
+        np.asarray(model.B).reshape(-1).tolist(),
+        np.asarray(g.K).reshape(-1).tolist(),
+        np.asarray(g.L).tolist(),
+        (4, 7),
+        (3, 5),
+        "s-inverse",
+        "state",
+        np.asarray(cert.P).tolist(),
+        float(cert.beta),
+    )
+    t0 = time.perf_counter()
+    result = check_proof(data)
+    secs = time.perf_counter() - t0
+    return BenchRow(
+        f"exact check of the switched certificate ({result.n_checks} inequalities, N = "
+        f"{result.n_states}): {'proven' if result.proven else 'NOT proven'}",
+        secs,
+        "s",
+        "<= 10 s",
+        result.proven and secs <= 10.0,
+        "testbed certify --check DIR (controllers.stability.exact.check_proof)",
+    )
+
+
+def _interrupt_row() -> BenchRow:
+    """Seconds from Ctrl-C to the exit of ``certify --method switched`` during an LMI solve.
+
+    The command runs in its own process group (as in a terminal, every process of it gets the
+    SIGINT); the signal is sent 2 s after its "switched loop:" line, inside the first LMI solve
+    of N = 29, 39 modes (about 10 s per solve).
+    """
+    import os
+    import signal
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    with tempfile.TemporaryDirectory() as tmp:
+        cmd = [sys.executable, "-m", "testbed.cli", "certify", "paper-sim", "--method"]
+        cmd += ["switched", "--output-delay", "4", "16", "--out", str(Path(tmp) / "out")]
+        proc = subprocess.Popen(
+            cmd,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+            start_new_session=True,
+        )
+        assert proc.stderr is not None
+        for line in proc.stderr:
+            if "switched loop:" in line:
+                break
+        time.sleep(2.0)
+        t0 = time.perf_counter()
+        os.killpg(proc.pid, signal.SIGINT)
+        try:
+            _, rest = proc.communicate(timeout=120)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            _, rest = proc.communicate()
+        secs = time.perf_counter() - t0
+        lines = [ln for ln in (rest or "").splitlines() if ln.strip() and not ln.startswith("  ")]
+        ok = proc.returncode == 130 and lines == ["testbed certify: interrupted"] and secs < 3.0
+    return BenchRow(
+        f"Ctrl-C during an LMI solve of certify --method switched (exit {proc.returncode})",
+        secs,
+        "s",
+        "< 3 s, exit 130, one line",
+        ok,
+        "testbed certify paper-sim --method switched --output-delay 4 16, SIGINT to its "
+        "process group 2 s into the first solve",
+    )
