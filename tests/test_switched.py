@@ -90,7 +90,7 @@ def _replay(ctl, plant_model, reduce, n_steps=400, seed=3):
 def test_switched_system_reproduces_the_loop(kind, formulation, scale, reduce, size):
     g = load_gains("paper-sim")
     cls = PredictorObserver if kind == "proposed" else GonzalezController
-    ctl = cls(
+    ctl = cls.from_gains(
         LinearModelData.of(_model()), g.K, g.L, BOUNDS.output, BOUNDS.input, formulation=formulation
     )
     plant = None if scale is None else _model(scale=scale)
