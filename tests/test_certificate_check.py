@@ -3,10 +3,14 @@ that is refused when too large and stopped by Ctrl-C (issue 24, issue 26 row 4).
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import os
 import shutil
 import signal
+import subprocess
+import sys
 import threading
 import time
 from fractions import Fraction
@@ -103,11 +107,31 @@ def test_rational_text_reads_back_exactly():
 
 
 @pytest.fixture(scope="module")
-def certificate(tmp_path_factory):
-    """A written switched certificate of the paper-sim bounds (Table 2 gains)."""
+def written(tmp_path_factory):
+    """A written switched certificate of the paper-sim bounds (Table 2 gains), its stderr."""
     d = tmp_path_factory.mktemp("cert") / "paper-sim"
-    assert main(["certify", "paper-sim", "--method", "switched", "--out", str(d)]) == 0
-    return d
+    argv = ["certify", "paper-sim", "--method", "switched", "--out", str(d)]
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        assert main([*argv, "--worst", "--worst-tol", "0", "--period", "3"]) == 0
+    return d, err.getvalue()
+
+
+@pytest.fixture(scope="module")
+def certificate(written):
+    """The directory of the written certificate."""
+    return written[0]
+
+
+def test_long_work_says_where_it_is(written):
+    """Issue 26 row 4: a line per LMI solve (relayed from the solver's process) and per period."""
+    lines = written[1].splitlines()
+    solves = [ln for ln in lines if ln.startswith("  LMI solve ")]
+    assert solves and solves[0].startswith("  LMI solve 1 (at most 6) at beta = ")
+    assert any("feasible, tight beta 0.9954" in ln for ln in solves)
+    assert lines.index(solves[0]) > next(i for i, ln in enumerate(lines) if "switched loop:" in ln)
+    for length in (2, 3):
+        assert any(ln.startswith(f"  worst search: period {length} of 3 searched") for ln in lines)
 
 
 def _edited(certificate, tmp_path, edit) -> str:
@@ -198,28 +222,36 @@ def test_check_bad_input_names_the_file_and_key(certificate, tmp_path, capsys):
     assert "also given: SCENARIO" in capsys.readouterr().err
 
 
-def test_check_refuses_beyond_its_size_limit(certificate, tmp_path, capsys):
+def test_check_refuses_beyond_its_size_limit(certificate, tmp_path, capsys, monkeypatch):
     def big(obj):  # d^O in [0, 40]: N = 8 + 40 + 5 = 53, a P of that size
         obj["output_delay"] = [0, 40]
         obj["P"] = [np.eye(53, dtype=int).astype(str).tolist()]
 
-    t0 = time.perf_counter()
+    def nothing(*args, **kwargs):
+        raise AssertionError("refused up front: nothing is computed")
+
+    monkeypatch.setattr(exact, "check_proof", nothing)
+    monkeypatch.setattr(exact, "mode_matrices", nothing)
     assert main(["certify", "--check", _edited(certificate, tmp_path, big)]) == 2
     err = capsys.readouterr().err
     assert "N = 53" in err and "the limit is N <= 40 and at most 200 inequalities" in err
-    assert time.perf_counter() - t0 < 5  # up front: nothing is computed
 
 
-def test_switched_system_too_large_is_refused_up_front(tmp_path, capsys):
+def test_switched_system_too_large_is_refused_up_front(tmp_path, capsys, monkeypatch):
     """Issue 26 row 4: 10 minutes at 1.2 GB without a line; now refused before it is built."""
+    import controllers.stability.switched as switched
+
+    def nothing(*args, **kwargs):
+        raise AssertionError("refused up front: the switched system is not built")
+
+    monkeypatch.setattr(switched, "switched_loop", nothing)
     out = tmp_path / "out"
     argv = ["certify", "paper-sim", "--method", "switched", "--worst"]
-    t0 = time.perf_counter()
     assert main([*argv, "--output-delay", "0", "200", "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert "N = 213 states and 603 modes" in err
     assert "the limit is N <= 40 and at most 200 inequalities" in err and "--output-delay" in err
-    assert time.perf_counter() - t0 < 5 and not out.exists()
+    assert not out.exists()
     # mode-dependent P: modes² inequalities (39 modes: 1521)
     argv += ["--output-delay", "4", "16", "--lyapunov", "mode-dependent", "--out", str(out)]
     assert main(argv) == 2
@@ -254,15 +286,111 @@ def test_run_interruptible_answers_and_stops_on_ctrl_c(tmp_path):
     with pytest.raises(ValueError, match="lyapunov: got 'x'"):
         run_interruptible(_child_fails)
     pid_file = tmp_path / "pid"
-    timer = threading.Timer(1.0, os.kill, (os.getpid(), signal.SIGINT))
-    timer.start()
-    t0 = time.perf_counter()
-    try:
-        with pytest.raises(KeyboardInterrupt):
-            run_interruptible(_child_sleeps, str(pid_file))
-    finally:
-        timer.cancel()
-    assert time.perf_counter() - t0 < 20  # not the child's 30 s: the wait was cut short
+    sent: list[float] = []
+
+    def ctrl_c_once_the_child_sleeps() -> None:
+        deadline = time.perf_counter() + 60
+        while time.perf_counter() < deadline:
+            if pid_file.is_file() and pid_file.read_text():
+                break
+            time.sleep(0.05)
+        sent.append(time.perf_counter())
+        os.kill(os.getpid(), signal.SIGINT)
+
+    thread = threading.Thread(target=ctrl_c_once_the_child_sleeps, daemon=True)
+    thread.start()
+    with pytest.raises(KeyboardInterrupt):
+        run_interruptible(_child_sleeps, str(pid_file))
+    stopped = time.perf_counter()
+    thread.join()
+    assert stopped - sent[0] < 20  # not the child's 30 s: the wait was cut short
     pid = int(pid_file.read_text())
     with pytest.raises(ProcessLookupError):  # the child was killed and reaped
         os.kill(pid, 0)
+
+
+def test_worst_search_beyond_its_memory_limit_is_refused_up_front(tmp_path, capsys, monkeypatch):
+    import controllers.stability.switched as switched
+    from controllers.stability.worst import frontier_bytes, search_refusal
+
+    def nothing(*args, **kwargs):
+        raise AssertionError("refused up front: the switched system is not built")
+
+    monkeypatch.setattr(switched, "switched_loop", nothing)
+
+    assert frontier_bytes(12, 20, 6) == 2 * sum(j**4 for j in range(1, 13)) * 400 * 8
+    assert search_refusal(12, 20, 6) is None  # the paper-sim bounds at the default period
+    assert "(period <= 6 here)" in search_refusal(12, 20, 7)
+    out = tmp_path / "out"
+    argv = ["certify", "paper-sim", "--method", "switched", "--worst", "--period", "7"]
+    assert main([*argv, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "period: the exhaustive search to period 7 over 12 modes of N = 20" in err
+    assert "the limit is 1 GB" in err and "a smaller --period" in err and not out.exists()
+
+
+def test_ctrl_c_during_an_lmi_solve_exits_130_with_one_line(tmp_path):
+    """Issue 26 row 4 as a user meets it: Ctrl-C in a terminal (SIGINT to the command's process
+    group) during the first LMI solve ends it with exit 130, one line, nothing on disk, no
+    process left (the seconds are a ``testbed bench`` row, not asserted here)."""
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "testbed.cli", "certify", "paper-sim", "--method", "switched"]
+    proc = subprocess.Popen(  # N = 29, 39 modes: about 10 s per solve
+        [*cmd, "--output-delay", "4", "16", "--out", str(out)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    try:
+        assert proc.stderr is not None
+        for line in proc.stderr:
+            if "switched loop:" in line:
+                break
+        time.sleep(1.0)  # inside the first solve
+        os.killpg(proc.pid, signal.SIGINT)
+        _, rest = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    said = [ln for ln in rest.splitlines() if ln.strip() and not ln.startswith("  ")]
+    assert proc.returncode == 130 and said == ["testbed certify: interrupted"]
+    assert not any(ln.startswith("  LMI solve") for ln in rest.splitlines())  # stopped in solve 1
+    assert not out.exists()
+    gone = time.perf_counter() + 10  # the solver's process was ended too (once reaped)
+    while time.perf_counter() < gone:
+        try:
+            os.killpg(proc.pid, 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.1)
+    with pytest.raises(ProcessLookupError):
+        os.killpg(proc.pid, 0)
+
+
+def _alarm(signum, frame):
+    raise TimeoutError("run_interruptible did not answer within 120 s")
+
+
+def test_solver_child_answers_after_the_parent_has_solved():
+    """A process that has already run the LMI solver (its thread pool started) hands the next
+    solve to a child that answers: a forked child waited forever for the parent's workers."""
+    from controllers.stability.switched_lmi import certify_switched
+
+    ctl = PredictorObserver.from_gains(
+        LinearModelData.of(MODEL), GAINS.K, GAINS.L, DelayBounds(1, 2), DelayBounds(1, 2)
+    )
+    loop = switched_loop(ctl)
+    here = certify_switched(loop)
+    lines: list[str] = []
+    old = signal.signal(signal.SIGALRM, _alarm)
+    signal.alarm(120)
+    try:
+        there = run_interruptible(certify_switched, loop, progress=lines.append)
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, old)
+    assert there.certified == here.certified and there.beta == here.beta
+    assert np.array_equal(np.asarray(there.P), np.asarray(here.P))
+    assert len(lines) == there.n_solves and lines[0].startswith("LMI solve 1 (at most 6)")

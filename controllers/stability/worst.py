@@ -20,13 +20,54 @@ With several plants the sequence keeps one plant (parameters do not switch).
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from controllers.stability.switched import SwitchedLoop
 
-__all__ = ["WorstSequence", "worst_sequence"]
+__all__ = ["MAX_FRONTIER_BYTES", "WorstSequence", "search_refusal", "worst_sequence"]
+
+# The exhaustive search keeps the products of every word one letter short of ``period`` (when
+# nothing is pruned): Σ_{j<=m} j^{period-2} words (first letter the smallest) of N × N floats,
+# twice while they are joined. Their worst case is limited (the paper-sim bounds at period 6:
+# 60 710 products of 20 × 20, 0.39 GB).
+MAX_FRONTIER_BYTES = 1 << 30
+
+
+def frontier_bytes(n_modes: int, n_states: int, period: int) -> int:
+    """Peak memory of the products the exhaustive search stores, when nothing is pruned [bytes].
+
+    The words of period - 1 letters, Σ_{j<=m} j^{period-2}, each an N × N float64 product,
+    twice (the level's pieces and their concatenation); nothing for a period below 3.
+    """
+    if period < 3:
+        return 0
+    words = sum(j ** (period - 2) for j in range(1, n_modes + 1))
+    return 2 * words * n_states * n_states * 8
+
+
+def search_refusal(n_modes: int, n_states: int, period: int) -> str | None:
+    """Why an exhaustive search to ``period`` is refused (None when within the limit).
+
+    Args:
+        n_modes: the delay pairs of one plant.
+        n_states: N.
+        period: the period asked for.
+    """
+    need = frontier_bytes(n_modes, n_states, period)
+    if need <= MAX_FRONTIER_BYTES:
+        return None
+    fits = max(
+        (p for p in range(1, period) if frontier_bytes(n_modes, n_states, p) <= MAX_FRONTIER_BYTES),
+        default=1,
+    )
+    return (
+        f"the exhaustive search to period {period} over {n_modes} modes of N = {n_states} may "
+        f"hold {need / 2**30:.3g} GB of products; the limit is {MAX_FRONTIER_BYTES / 2**30:g} GB "
+        f"(period <= {fits} here)"
+    )
 
 
 @dataclass(frozen=True)
@@ -139,7 +180,12 @@ def _radius(products: np.ndarray) -> np.ndarray:
 
 
 def _exhaustive(
-    T: np.ndarray, period: int, best: float, best_word: tuple[int, ...], tol: float
+    T: np.ndarray,
+    period: int,
+    best: float,
+    best_word: tuple[int, ...],
+    tol: float,
+    progress: Callable[[str], None] | None = None,
 ) -> tuple[float, tuple[int, ...], int, int]:
     """Branch and bound over words up to ``period`` letters in the (transformed) modes T.
 
@@ -169,6 +215,7 @@ def _exhaustive(
     ln_prod = ln_norm.copy()
     exact = True
     chunk = 4096
+    last_line = time.perf_counter()
     for length in range(2, period + 1):
         if ext[0] <= _ln(best) + slack:
             break  # max ‖T_i‖ <= best·(1 + tol): nothing longer can do better
@@ -193,6 +240,12 @@ def _exhaustive(
         last = length == period
         new_w, new_p, new_ln = [], [], []
         for c in range(m):  # append letter c >= the first letter (one rotation per necklace)
+            if progress is not None and time.perf_counter() - last_line > 5.0:
+                last_line = time.perf_counter()
+                progress(
+                    f"worst search: period {length} of {period}, last letter {c + 1} of {m}, "
+                    f"{n_eval} products"
+                )
             parents = np.flatnonzero(words[:, 0] <= c)
             for s in range(0, len(parents), chunk):
                 sel = parents[s : s + chunk]
@@ -210,6 +263,12 @@ def _exhaustive(
                     new_w.append(np.hstack([words[sel], np.full((len(sel), 1), c)]))
                     new_p.append(kids)
                     new_ln.append(ln_kid)
+        if progress is not None:
+            last_line = time.perf_counter()
+            progress(
+                f"worst search: period {length} of {period} searched, {n_eval} products, "
+                f"best rho^(1/p) {best:.6f}"
+            )
         if last or not new_w:
             break
         words, prods, ln_prod = np.vstack(new_w), np.concatenate(new_p), np.concatenate(new_ln)
@@ -265,6 +324,7 @@ def worst_sequence(
     P: np.ndarray | None = None,
     seed: int = 0,
     tol: float = 0.0,
+    progress: Callable[[str], None] | None = None,
 ) -> WorstSequence:
     """Search delay sequences for the largest ρ(product)^{1/p}.
 
@@ -280,13 +340,15 @@ def worst_sequence(
             of it can have ρ^{1/p} above best·(1 + δ), and the search stops when max_i ‖M_i‖
             (in that norm, an upper bound on the joint spectral radius) is within it of the best;
             0 is exact.
+        progress: called with one line after each period of the exhaustive search.
 
     Returns:
         The worst sequence found, with what the search established (:attr:`WorstSequence.search`).
 
     Raises:
-        ValueError: for a period < 1, a local period below zero, restarts < 0, or a tolerance
-            that is not a finite number >= 0.
+        ValueError: for a period < 1, a local period below zero, restarts < 0, a tolerance
+            that is not a finite number >= 0, or a search beyond the memory limit
+            (:func:`search_refusal`).
     """
     for name, value, low in (("period", period, 1), ("local_period", local_period, 0)):
         if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < low:
@@ -299,6 +361,10 @@ def worst_sequence(
         or not (np.isfinite(tol) and tol >= 0)
     ):
         raise ValueError(f"tol: must be a finite number >= 0, got {tol!r}")
+    per_plant = max(loop.plant_index.count(p) for p in set(loop.plant_index))
+    refusal = search_refusal(per_plant, loop.size, period)
+    if refusal:
+        raise ValueError(f"period: {refusal}")
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
     if P is None:
@@ -315,7 +381,7 @@ def worst_sequence(
         r1 = _radius(T)
         n_eval += len(T)
         j = int(np.argmax(r1))
-        best, word, k, depth = _exhaustive(T, period, float(r1[j]), (j,), float(tol))
+        best, word, k, depth = _exhaustive(T, period, float(r1[j]), (j,), float(tol), progress)
         n_eval += k
         searched = max(searched, depth)
         for p in range(period + 1, local_period + 1):

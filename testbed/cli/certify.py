@@ -546,9 +546,17 @@ def _progress(line: str) -> None:
     print(f"  {line}", file=sys.stderr, flush=True)
 
 
-def _child(conn: Any, fn: Callable[..., Any], args: tuple, kwargs: dict) -> None:
-    """Run ``fn`` in the child process and send ("ok", result) or ("error", exception)."""
+def _child(jobs: Any, conn: Any, relay: bool) -> None:
+    """Receive (fn, args, kwargs) on ``jobs``, run it, send ("ok", result) or ("error", exc).
+
+    With ``relay``, ``fn`` gets ``progress=`` a function that sends ("progress", line) first,
+    so that the parent prints each line itself (to its own stderr, whatever that is).
+    """
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent answers Ctrl-C and ends the child
+    fn, args, kwargs = jobs.recv()
+    jobs.close()
+    if relay:
+        kwargs = {**kwargs, "progress": lambda line: conn.send(("progress", line))}
     try:
         out: tuple[str, Any] = ("ok", fn(*args, **kwargs))
     except Exception as exc:  # handed to the parent, which raises it
@@ -557,12 +565,25 @@ def _child(conn: Any, fn: Callable[..., Any], args: tuple, kwargs: dict) -> None
     conn.close()
 
 
-def run_interruptible(fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
+def run_interruptible(
+    fn: Callable[..., Any],
+    *args: Any,
+    progress: Callable[[str], None] | None = None,
+    **kwargs: Any,
+) -> Any:
     """``fn(*args, **kwargs)`` in a child process, so that Ctrl-C ends it at once.
 
     A solver in compiled code neither returns to Python nor answers SIGINT until it is done
     (one LMI solve may take minutes); here the parent waits in 0.1 s polls, and on Ctrl-C (or
-    any exception) kills the child and re-raises.
+    any exception) kills the child and re-raises. The child is a new interpreter (``spawn``):
+    its arguments are pickled, and it costs the imports once (about a second).
+
+    Args:
+        fn: the work (a module-level function: the child may be spawned).
+        *args: its positional arguments.
+        progress: when given, ``fn`` is called with ``progress=`` a function whose lines are
+            handed to this one in the parent, as they come.
+        **kwargs: its other keyword arguments.
 
     Returns:
         What ``fn`` returned (sent back pickled).
@@ -571,26 +592,62 @@ def run_interruptible(fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
         Exception: what ``fn`` raised, raised again here; RuntimeError when the child ended
             without an answer.
     """
-    methods = multiprocessing.get_all_start_methods()
-    ctx = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
+    # A fresh interpreter, not a fork: a process that has solved once holds the solver's thread
+    # pool (Clarabel's rayon workers), and a forked child that solves again waits forever for
+    # workers it does not have.
+    ctx = multiprocessing.get_context("spawn")
     recv, send = ctx.Pipe(duplex=False)
-    proc = ctx.Process(target=_child, args=(send, fn, args, kwargs), daemon=True)
-    proc.start()
-    send.close()
+    job_recv, job_send = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=_child, args=(job_recv, send, progress is not None), daemon=True)
+    # Ctrl-C goes to the whole process group: the child must ignore SIGINT from its first
+    # instruction (an ignored signal stays ignored across exec, a blocked one does not here), or
+    # a Ctrl-C during its imports prints its own traceback. The parent ignores it only while
+    # the child is started (milliseconds: the work itself follows on a pipe, not in the start
+    # data, whose writing waits for the child to read it).
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
-        while not recv.poll(0.1):
-            if not proc.is_alive() and not recv.poll(0):
+        proc.start()
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    send.close()
+    job_recv.close()
+    try:
+        try:
+            job_send.send((fn, args, kwargs))
+        except BrokenPipeError:
+            proc.join()
+            raise RuntimeError(
+                f"the solver's child process ended before it took the work (exit code "
+                f"{proc.exitcode})"
+            ) from None
+        job_send.close()
+        while True:
+            if not recv.poll(0.1):
+                if not proc.is_alive() and not recv.poll(0):
+                    raise RuntimeError(
+                        f"the solver's child process ended without an answer (exit code "
+                        f"{proc.exitcode})"
+                    )
+                continue
+            try:
+                kind, value = recv.recv()
+            except EOFError:  # the child closed its end without an answer
+                proc.join()
                 raise RuntimeError(
                     f"the solver's child process ended without an answer (exit code "
                     f"{proc.exitcode})"
-                )
-        kind, value = recv.recv()
+                ) from None
+            if kind != "progress":
+                break
+            if progress is not None:
+                progress(value)
     except BaseException:
         proc.kill()
         proc.join()
         raise
     finally:
         recv.close()
+        job_send.close()
     proc.join()
     if kind == "error":
         raise value
@@ -598,9 +655,10 @@ def run_interruptible(fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
 
 
 def _switched_refusal(args: argparse.Namespace, prob: Problem) -> None:
-    """Refuse a switched system beyond the LMI's size limit, before anything is built."""
+    """Refuse beyond the LMI's or the worst search's size limit, before anything is built."""
     from controllers.stability.switched import loop_size
     from controllers.stability.switched_lmi import size_refusal
+    from controllers.stability.worst import search_refusal
 
     nominal = prob.band == 0 and args.speed_band == 0
     n_plants = 1 if nominal else len(vertex_plants(prob, args.speed_band))
@@ -614,6 +672,10 @@ def _switched_refusal(args: argparse.Namespace, prob: Problem) -> None:
             + ("" if nominal else ", no --uncertainty / --speed-band")
             + ("" if args.lyapunov == "common" else ", --lyapunov common")
         )
+    if args.worst:
+        refusal = search_refusal(n_modes // n_plants, n_states, args.period)
+        if refusal:
+            raise BadInput(f"period: {refusal}; allowed: a smaller --period")
 
 
 def proof_data(prob: Problem, K: np.ndarray, formulation: str, cert: Any):
@@ -736,6 +798,7 @@ def _switched(args: argparse.Namespace, prob: Problem, K: np.ndarray) -> int:
             local_period=args.local_period,
             P=None if cert.P is None or len(cert.P) != 1 else cert.P[0],
             tol=args.worst_tol,
+            progress=_progress,
         )
         record["worst"] = {
             "rho": w.rho,
