@@ -131,6 +131,7 @@ def _switched_rows(model: LateralModel, g, quick: bool) -> list[BenchRow]:
     ]
     if cert.certified:
         rows.append(_exact_check_row(model, g, cert))
+    rows.append(_refusal_row())
     rows.append(_interrupt_row())
     return rows
 
@@ -153,12 +154,12 @@ def _exact_check_row(model: LateralModel, g, cert) -> BenchRow:
         np.asarray(cert.P).tolist(),
         float(cert.beta),
     )
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     result = check_proof(data)
-    secs = time.perf_counter() - t0
+    secs, cpu = time.perf_counter() - t0, time.process_time() - c0
     return BenchRow(
         f"exact check of the switched certificate ({result.n_checks} inequalities, N = "
-        f"{result.n_states}): {'proven' if result.proven else 'NOT proven'}",
+        f"{result.n_states}, {cpu:.1f} s CPU): {'proven' if result.proven else 'NOT proven'}",
         secs,
         "s",
         "<= 10 s",
@@ -167,12 +168,44 @@ def _exact_check_row(model: LateralModel, g, cert) -> BenchRow:
     )
 
 
+def _refusal_row() -> BenchRow:
+    """Seconds of the command that refuses a switched system beyond the size limit.
+
+    Issue 26's case (N = 213, 603 modes), the whole command as a user runs it (interpreter
+    start and imports included).
+    """
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "out"
+        cmd = [sys.executable, "-m", "testbed.cli", "certify", "paper-sim", "--method"]
+        cmd += ["switched", "--worst", "--output-delay", "0", "200", "--out", str(out)]
+        t0 = time.perf_counter()
+        done = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+        secs = time.perf_counter() - t0
+        left = out.exists()
+    ok = done.returncode == 2 and "N = 213" in done.stderr and not left and secs < 5.0
+    return BenchRow(
+        f"switched system beyond the size limit refused up front (exit {done.returncode}, "
+        "N = 213, whole command)",
+        secs,
+        "s",
+        "< 5 s, exit 2, nothing written",
+        ok,
+        "testbed certify paper-sim --method switched --worst --output-delay 0 200",
+    )
+
+
 def _interrupt_row() -> BenchRow:
     """Seconds from Ctrl-C to the exit of ``certify --method switched`` during an LMI solve.
 
     The command runs in its own process group (as in a terminal, every process of it gets the
     SIGINT); the signal is sent 2 s after its "switched loop:" line, inside the first LMI solve
-    of N = 29, 39 modes (about 10 s per solve).
+    of N = 29, 39 modes (about 10 s per solve; the solver's interpreter starts in the first
+    second or two).
     """
     import os
     import signal

@@ -29,11 +29,14 @@ the law and the formulation, every number as the exact rational its text denotes
 Lyapunov matrix P. ``testbed certify --check DIR`` checks it without trusting the tool: it
 rebuilds every mode matrix M_i from those data in exact rational arithmetic and decides P ≻ 0 and
 β²P − M_iᵀ P M_i ≻ 0 for every mode exactly (Sylvester's criterion), no solver, no floating
-point (controllers/stability/exact.py; docs/certificate.md, "Checking a certificate").
+point (controllers/stability/exact.py; docs/certificate.md, "Checking a certificate"). Its size
+limit is the switched certificate's: N <= 40 and at most 200 matrix inequalities (a larger
+proof.json is exit 2, refused before any arithmetic).
 
-The switched system is refused up front beyond N = 40 states or 200 matrix inequalities (the size
-and the limit are said); the LMI solves run in a child process, one progress line each, so that
-Ctrl-C ends the command within a second (exit 130).
+The switched system is refused up front beyond N = 40 states or 200 matrix inequalities, and
+``--worst`` beyond 1 GB of stored products (the size and the limit are said); the LMI solves run
+in a child process, one progress line each, the worst search prints a line per period, so that
+Ctrl-C ends the command within a second or two (exit 130).
 
 Exit codes: 0 when the question was answered, certified or not (the verdict is printed and in
 ``certificate.json``); 1 when a map finds a certified cell that diverged in simulation, or when
@@ -969,7 +972,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="DIR",
         default=None,
         help="check the proof a --method switched certificate stored in DIR (proof.json) in "
-        "exact rational arithmetic, without the tool's solver; exit 1 when it does not hold",
+        "exact rational arithmetic, without the tool's solver; exit 1 when it does not hold; "
+        "limit N <= 40 and 200 inequalities",
     )
     p.add_argument(
         "--map",
