@@ -394,3 +394,25 @@ def test_solver_child_answers_after_the_parent_has_solved():
     assert there.certified == here.certified and there.beta == here.beta
     assert np.array_equal(np.asarray(there.P), np.asarray(here.P))
     assert len(lines) == there.n_solves and lines[0].startswith("LMI solve 1 (at most 6)")
+
+
+def test_check_of_a_mode_dependent_certificate(tmp_path, capsys):
+    """One P per mode: every β² P_i − M_iᵀ P_j M_i (i, j) is decided; a changed P_j fails."""
+    d = tmp_path / "md"
+    argv = ["certify", "paper-sim", "--method", "switched", "--lyapunov", "mode-dependent"]
+    argv += ["--output-delay", "4", "5", "--input-delay", "3", "4", "--out", str(d)]
+    assert main(argv) == 0
+    assert len(json.loads((d / "proof.json").read_text())["P"]) == 4
+    capsys.readouterr()
+    assert main(["certify", "--check", str(d)]) == 0
+    out = capsys.readouterr().out
+    assert "PROVEN: 4 P_i > 0 and beta^2 P_i - M_i^T P_j M_i > 0 for all i, j, for all 4 " in out
+    assert "(N = 17, 16 inequalities)" in out
+
+    def edit(obj):  # P_1 coupling x(k)[0] with the observer 1 % more (still positive definite)
+        p = obj["P"][1]
+        v = exact.rational_text(Fraction(p[0][10]) + Fraction(p[0][0]) / 100)
+        p[0][10] = p[10][0] = v
+
+    assert main(["certify", "--check", _edited(d, tmp_path, edit)]) == 1
+    assert "beta^2 P_0 - M^T P_1 M > 0 fails" in capsys.readouterr().out

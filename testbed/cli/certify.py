@@ -918,10 +918,13 @@ def _check(args: argparse.Namespace) -> int:
         result = exact.check_proof(data, progress=progress)
     except ValueError as exc:
         raise BadInput(str(exc), source=str(path)) from None
-    which = "P" if len(data.P) == 1 else f"{len(data.P)} P_i"
+    if len(data.P) == 1:
+        claim = "P > 0 and beta^2 P - M_i^T P M_i > 0"
+    else:
+        claim = f"{len(data.P)} P_i > 0 and beta^2 P_i - M_i^T P_j M_i > 0 for all i, j,"
     if result.proven:
         print(
-            f"PROVEN: {which} > 0 and beta^2 P - M_i^T P M_i > 0 for all {result.n_modes} modes "
+            f"PROVEN: {claim} for all {result.n_modes} modes "
             f"(N = {result.n_states}, {result.n_checks} inequalities), beta = "
             f"{exact.rational_text(result.beta)}; {result.seconds:.1f} s"
         )
