@@ -39,6 +39,9 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from fractions import Fraction
 from math import lcm
+from typing import get_args
+
+from controllers.predictor_observer import ControlLaw, Formulation
 
 __all__ = [
     "FORMAT",
@@ -66,8 +69,9 @@ MAX_CHECKS = 200  # matrix inequalities: modes (common P) or modes² (mode-depen
 
 FORMAT = "testbed switched-loop proof 1"
 
-LAWS = ("s-inverse", "literal")
-FORMULATIONS = ("state", "paper")
+# The names only (the checker builds its matrices itself, not with the controller's code).
+LAWS = get_args(ControlLaw)
+FORMULATIONS = get_args(Formulation)
 
 Matrix = list[list[Fraction]]
 
