@@ -25,7 +25,7 @@ from controllers.stability.switched import loop_size, switched_loop
 from controllers.stability.switched_lmi import size_refusal
 from testbed.cli import main
 from testbed.cli.certify import run_interruptible
-from testbed.config.params import load_gains, load_vehicle
+from testbed.params import load_gains, load_vehicle
 from testbed.plant.lateral_model import LateralModel
 
 MODEL = LateralModel.from_params(load_vehicle("hatchback").lateral, 0.05, 5.0, 4)
