@@ -31,7 +31,7 @@ from testbed.review.recording import (
     spawn_viewer,
     write_recording,
 )
-from testbed.review.style import COLORS, VIEWER_BACKGROUND, contrast_ratio
+from testbed.review.palette import MEANINGS, VIEWER_BACKGROUND, contrast_ratio
 from testbed.sim.loop import RunLog, run_closed_loop
 
 N_STEPS = 100
@@ -307,9 +307,9 @@ def test_ghosts_sit_at_the_delayed_and_predicted_states_on_the_path(
         batch = _static(rrd4, f"/world/ghost/{kind}/boxes")
         packed = int(batch.column("Boxes3D:colors").to_pylist()[0][0])
         assert (packed >> 8 & 255, packed >> 16 & 255, packed >> 24 & 255) == (
-            COLORS[kind][2],
-            COLORS[kind][1],
-            COLORS[kind][0],
+            MEANINGS[kind][2],
+            MEANINGS[kind][1],
+            MEANINGS[kind][0],
         ) and (packed & 255) < 128
 
 
@@ -498,7 +498,7 @@ def test_run_panel_names_scenario_gains_bounds_and_metrics(tmp_path: Path) -> No
     assert f"h^O ∈ [{ob.low}, {ob.high}]" in text and f"h^I ∈ [{ib.low}, {ib.high}]" in text
     assert f"{s.controller.gains.K[0, 0]:.4g}" in text and "K_lqr" in text
     assert f"mean |y_L|: {result.metrics['mean_abs_y_L']:.4f} m" in text
-    assert "linear-sim · proposed · seed 0" in text and "Colour key" in text
+    assert "linear-sim · proposed · seed 0" in text 
 
 
 def test_sweep_summary_has_every_run_on_one_time_line(tmp_path: Path) -> None:
@@ -529,9 +529,10 @@ def test_sweep_summary_has_every_run_on_one_time_line(tmp_path: Path) -> None:
     plots = [v for v in views.values() if v["kind"] == "TimeSeries"]
     assert len(plots) == 2 and all(v["time_link"] == "LinkToGlobal" for v in plots)
     for view in plots:
-        shown = [colors[p] for p in view["contents"]]
-        assert len(shown) == 4 and len(set(shown)) == 4
-        assert all(contrast_ratio(c, VIEWER_BACKGROUND) >= 3.0 for c in shown)
+        # One identity colour per controller, its seeds named in the legend.
+        shown = {p.split("/")[2]: colors[p] for p in view["contents"]}
+        assert len(view["contents"]) == 4 and len(set(shown.values())) == 2
+        assert all(contrast_ratio(c, VIEWER_BACKGROUND) >= 3.0 for c in shown.values())
 
 
 def test_view_names_what_it_cannot_open(tmp_path: Path) -> None:

@@ -1,7 +1,8 @@
 """What a recording says in words: the run panel (Markdown) and the run's events.
 
 The run panel names the scenario, plant, controller and seed, the delays the network drew from
-and the bounds the controller was told, the gains, the run's metrics and the colour key. The
+and the bounds the controller was told, the gains and the run's metrics (every plot has its
+own legend). The
 events are the moments a reviewer must not miss: the step a run diverged at (with its reason),
 any plant warning (MuJoCo's, or non-finite values) at the step it was raised, and a failure.
 """
@@ -14,8 +15,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-
-from testbed.review.style import COLOR_NAMES
 
 __all__ = ["Event", "run_events", "run_panel_markdown"]
 
@@ -156,17 +155,6 @@ def run_panel_markdown(
         except (ValueError, TypeError):
             text = str(value)
         lines.append(f"- {label}: {text} {unit}".rstrip())
-    lines.append("")
-    lines.append("## Colour key")
-    lines.append(
-        f"actual state **{COLOR_NAMES['actual']}** · delayed (the measurement a command was "
-        f"computed from; the command on its way) **{COLOR_NAMES['delayed']}** · predicted "
-        f"**{COLOR_NAMES['predicted']}** · reference **{COLOR_NAMES['reference']}** · "
-        f"d^O **{COLOR_NAMES['d_O']}**, d^I **{COLOR_NAMES['d_I']}** (points, one per step) · "
-        f"command u **{COLOR_NAMES['command']}** · events **{COLOR_NAMES['event']}**. "
-        "In the world view the solid car is the plant, the see-through cars are the delayed "
-        "and predicted states placed on the path."
-    )
     lines.append("")
     lines.append("## Set-up")
     if scenario is not None:

@@ -27,7 +27,7 @@ Entities (paths without the leading ``/`` that Rerun adds):
   divergence, any plant warning and a failure at their steps, and ``states/y_L/events``, a
   marker on the y_L plot at the same steps.
 
-Colours are one per meaning (:mod:`testbed.review.style`). The default blueprint
+Colours are one per meaning (:mod:`testbed.review.palette`). The default blueprint
 (:func:`blueprint_layout`) has the side panels collapsed, every time axis linked, legends
 hidden (the run panel explains the colours once) and a large y_L plot.
 
@@ -67,8 +67,8 @@ from testbed.params import VehicleParams, load_vehicle
 from testbed.plant.lateral_model import STATE_NAMES_4
 from testbed.plant.road import ReferencePath
 from testbed.review.car import car_geometry, car_poses
+from testbed.review.palette import GHOST_ALPHA, MEANINGS, WORLD_BACKGROUND, WORLD_COLORS
 from testbed.review.panel import Event, run_events, run_panel_markdown
-from testbed.review.style import COLORS, GHOST_ALPHA, WORLD_COLORS
 from testbed.review.world import (
     driven_anchors,
     preview_points,
@@ -104,10 +104,10 @@ SERIES_STYLE: dict[str, tuple[str, str]] = {
     "d_O": ("d_O", "d^O (uplink)"),
     "d_I": ("d_I", "d^I (downlink)"),
     "u_cmd": ("command", "u command"),
-    "u_applied": ("delayed", "u applied (delayed)"),
+    "u_applied": ("applied", "u applied"),
     "steer": ("actual", "road-wheel angle"),
 }
-SERIES_COLORS = {leaf: COLORS[meaning] for leaf, (meaning, _) in SERIES_STYLE.items()}
+SERIES_COLORS = {leaf: MEANINGS[meaning] for leaf, (meaning, _) in SERIES_STYLE.items()}
 # The recorder's columns the recording reads (a name the recorder does not declare fails here).
 REQUIRED_COLUMNS = column_names(
     (
@@ -293,7 +293,7 @@ def _world_view(contents: list[str], start: tuple[float, float, float]) -> Any:
         origin="world",
         contents=contents,
         eye_controls=eye,
-        background=rrb.Background(kind="SolidColor", color=(24, 30, 38)),
+        background=rrb.Background(kind="SolidColor", color=WORLD_BACKGROUND),
         line_grid=rrb.LineGrid3D(visible=False),
     )
     return _with_id(view, WORLD_VIEW)
@@ -520,7 +520,7 @@ def _car_shapes(vehicle: VehicleParams) -> tuple[tuple[str, tuple[tuple[str, Any
 @functools.lru_cache(maxsize=16)
 def _ghost_shapes(vehicle: VehicleParams, kind: str) -> tuple[tuple[str, Any], ...]:
     """The shapes of a ghost car (``delayed``, ``predicted``): the car at rest, see-through."""
-    return _shapes(_rest_geoms(vehicle), (*COLORS[kind], GHOST_ALPHA))
+    return _shapes(_rest_geoms(vehicle), (*MEANINGS[kind], GHOST_ALPHA))
 
 
 def _log_shapes(rec: rr.RecordingStream, entity: str, shapes: tuple[tuple[str, Any], ...]) -> None:
@@ -662,7 +662,7 @@ def _log_world(
         ]
         rec.log(
             "world/reference",
-            rr.LineStrips3D([_xyz(ref_xy, 0.02)], colors=COLORS["reference"], radii=0.07),
+            rr.LineStrips3D([_xyz(ref_xy, 0.02)], colors=MEANINGS["reference"], radii=0.07),
             static=True,
         )
     ok = np.all(np.isfinite(xy), axis=1) & np.isfinite(yaw)
@@ -715,7 +715,7 @@ def _log_world(
         )
         rec.log(
             "world/preview/y_L",
-            rr.Arrows3D.from_fields(colors=COLORS["preview"], radii=0.05),
+            rr.Arrows3D.from_fields(colors=MEANINGS["preview"], radii=0.05),
             static=True,
         )
         rec.send_columns(
@@ -725,7 +725,7 @@ def _log_world(
         )
         rec.log(
             "world/preview/point",
-            rr.Points3D.from_fields(colors=COLORS["preview"], radii=0.2),
+            rr.Points3D.from_fields(colors=MEANINGS["preview"], radii=0.2),
             static=True,
         )
     # The driven path, growing with time: a trail of the CG's positions up to each step.
@@ -737,7 +737,7 @@ def _log_world(
     )
     rec.log(
         "world/trajectory",
-        rr.Points3D.from_fields(colors=COLORS["path"], radii=0.07),
+        rr.Points3D.from_fields(colors=MEANINGS["actual"], radii=0.07),
         static=True,
     )
 
@@ -795,7 +795,7 @@ def _series_style(kind: str, controller_time: bool) -> Any:
     meaning, label = SERIES_STYLE.get(kind, ("actual", kind))
     if controller_time:
         label = f"{label} (at step k)"
-    color = COLORS[meaning]
+    color = MEANINGS[meaning]
     if kind in ("d_O", "d_I"):
         # A delay is an integer per step: points, not a line jumping between values; two
         # marker shapes so that equal delays stay visible.

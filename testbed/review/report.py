@@ -25,10 +25,11 @@ from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
 from testbed.outputs import write_file
 from testbed.plant.road import ReferencePath
+from testbed.review.identities import identity_hex
+from testbed.review.palette import meaning_hex
 from testbed.tabular import markdown_table, text_table
 
 __all__ = [
-    "CONTROLLER_COLOURS",
     "METRIC_LABELS",
     "Trace",
     "boxplot_figure",
@@ -42,14 +43,6 @@ __all__ = [
     "trajectories_figure",
 ]
 
-# One colour per controller in every figure, so that the box plot and trajectories read together.
-CONTROLLER_COLOURS = {
-    "lqr": "tab:blue",
-    "mpc": "tab:orange",
-    "mpc-delay-aware": "tab:purple",
-    "gonzalez": "tab:green",
-    "proposed": "tab:red",
-}
 METRIC_LABELS = {
     "mean_abs_y_L": r"mean $|y_L|$ [m]",
     "mean_abs_psi_L": r"mean $|\psi_L|$ [rad]",
@@ -85,8 +78,13 @@ class Trace:
 
 
 def colour(controller: str, index: int = 0) -> str:
-    """The colour of a controller (a cycle colour for names outside the shipped five)."""
-    return CONTROLLER_COLOURS.get(controller, f"C{(index + 5) % 10}")
+    """The colour of the ``index``-th controller of a figure.
+
+    An identity colour (:mod:`testbed.review.identities`): ``controller`` names it, the colour
+    follows the order, so that the box plot and the trajectories of one sweep read together.
+    """
+    del controller
+    return identity_hex(index)
 
 
 def _ordered(values: pd.Series) -> list[str]:
@@ -322,7 +320,8 @@ def trajectories_figure(
         if ref is not None:
             in_x = (ref.x >= x_lo) & (ref.x <= x_hi)
             if in_x.any():
-                ax_xy.plot(ref.x[in_x], ref.y[in_x], "k--", lw=1.0, label="reference", zorder=5)
+                ref_style = {"color": meaning_hex("reference"), "ls": "--", "lw": 1.0, "zorder": 5}
+                ax_xy.plot(ref.x[in_x], ref.y[in_x], label="reference", **ref_style)
                 y_parts.append(ref.y[in_x])
             labelled: set[str] = set()
             for key, line in ref.lane_markings().items():
@@ -350,7 +349,7 @@ def trajectories_figure(
         ax_xy.set_ylabel("y [m]")
         ax_xy.set_title(f"{scenario}: driven path", fontsize=9)
         ax_xy.legend(fontsize=7, loc="best")
-        ax_y.axhline(0.0, color="0.6", lw=0.8)
+        ax_y.axhline(0.0, color=meaning_hex("reference"), lw=0.8, label="reference (0)")
         ax_y.set_xlabel("time [s]")
         ax_y.set_ylabel(r"$y_L$ [m]")
         ax_y.set_title(f"{scenario}: lateral offset at the preview point", fontsize=9)

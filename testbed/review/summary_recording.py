@@ -21,38 +21,16 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from testbed.outputs import write_file
-from testbed.review.style import VIEWER_BACKGROUND, contrast_ratio
+from testbed.review.identities import IDENTITY_COLORS, identity_color
 
-__all__ = ["CONTROLLER_HUES", "series_color", "write_summary_recording"]
+__all__ = ["series_color", "write_summary_recording"]
 
-# One hue per controller, in the order controllers first appear (Okabe–Ito, then more).
-CONTROLLER_HUES = (
-    (86, 180, 233),
-    (230, 159, 0),
-    (0, 200, 130),
-    (240, 228, 66),
-    (204, 121, 167),
-    (255, 110, 80),
-    (190, 150, 255),
-    (240, 240, 240),
-)
-HUE_NAMES = ("sky blue", "orange", "green", "yellow", "pink", "vermilion", "lilac", "white")
 _ID_NAMESPACE = uuid.UUID("0d3c1f3e-6a0e-4d7c-9f1e-2b7d5c9a4e11")
 
 
-def series_color(controller_index: int, seed_index: int, n_seeds: int) -> tuple[int, int, int]:
-    """The colour of one run's series: the controller's hue, a shade per seed.
-
-    Shades run from 30 % darker to 30 % lighter than the hue; a shade below 3:1 contrast on
-    the viewer's background is lightened until it is not.
-    """
-    hue = np.array(CONTROLLER_HUES[controller_index % len(CONTROLLER_HUES)], dtype=float)
-    t = 0.0 if n_seeds <= 1 else -0.3 + 0.6 * seed_index / (n_seeds - 1)
-    rgb = hue + t * (255.0 - hue) if t > 0 else hue * (1.0 + t)
-    color = tuple(int(c) for c in np.rint(np.clip(rgb, 0, 255)))
-    while contrast_ratio(color, VIEWER_BACKGROUND) < 3.0:
-        color = tuple(min(255, c + 8) for c in color)
-    return color  # type: ignore[return-value]
+def series_color(controller_index: int) -> tuple[int, int, int]:
+    """The colour of a controller's series: its identity colour (:mod:`.identities`)."""
+    return identity_color(controller_index)
 
 
 def _with_id(part: Any, name: str) -> Any:
@@ -98,8 +76,9 @@ def write_summary_recording(
     scenarios = list(dict.fromkeys(s for s, _, _, _, _ in runs))
     key = ["## Colour key", ""]
     for i, c in enumerate(controllers):
-        name = HUE_NAMES[i % len(HUE_NAMES)]
-        key.append(f"- {c}: {name} (seeds {min(seeds_of[c])} … {max(seeds_of[c])}: dark → light)")
+        again = i >= len(IDENTITY_COLORS)
+        cycle = f" (colour {i % len(IDENTITY_COLORS) + 1} again)" if again else ""
+        key.append(f"- {c}{cycle}: seeds {min(seeds_of[c])} … {max(seeds_of[c])}")
     text = "\n".join([f"# Sweep {out.name}", "", *key, "", "## Summary", "", table_markdown])
     views = []
     for sc in scenarios:
@@ -134,7 +113,7 @@ def write_summary_recording(
         rec.log("sweep/info", rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN), static=True)
         for sc, c, seed, diverged, frame in runs:
             ci = controllers.index(c)
-            color = series_color(ci, seeds_of[c].index(seed), len(seeds_of[c]))
+            color = series_color(ci)
             times = frame["time"].to_numpy(dtype=float)
             for state in ("y_L", "psi_L"):
                 entity = f"sweep/{sc}/{c}/seed{seed}/{state}"

@@ -218,7 +218,7 @@ class _Overlay:
     """
 
     def __init__(self, replay: _Replay, title: str, width: int, height: int) -> None:
-        from testbed.review.style import COLORS
+        from testbed.review.palette import MEANINGS
 
         cols = replay.columns
         self.replay = replay
@@ -226,7 +226,7 @@ class _Overlay:
         self.big, small = _font(max(14, h // 28)), _font(max(12, h // 36))
         self.pad = pad = 10
         self.line_h = line_h = int(self.big.size * 1.3) if hasattr(self.big, "size") else 22
-        self.colors = [COLORS["actual"], COLORS["d_O"], COLORS["d_I"]]
+        self.colors = [MEANINGS["actual"], MEANINGS["d_O"], MEANINGS["d_I"]]
         # The panel, top left: the title, then four lines that change.
         self.panel = (0, 0, int(w * 0.3), pad * 2 + line_h * 5)
 
@@ -250,19 +250,19 @@ class _Overlay:
         def chart(draw: Any) -> None:
             draw.rectangle((0, 0, cw, ch), fill=(0, 0, 0, 150))
             zero = to_px(np.array([0, n]), np.zeros(2))
-            draw.line(zero, fill=(*COLORS["reference"], 255), width=1)
+            draw.line(zero, fill=(*MEANINGS["reference"], 255), width=1)
             applied = cols["cmd_applied_step"]
             ok = (applied >= 0) & np.isfinite(pred)
             if np.count_nonzero(ok) > 1:
                 order = np.argsort(applied[ok])
                 draw.line(to_px(applied[ok][order], pred[ok][order]),
-                          fill=(*COLORS["predicted"], 255))  # fmt: skip
+                          fill=(*MEANINGS["predicted"], 255))  # fmt: skip
             good = np.isfinite(y_all)
             ks = np.arange(len(y_all))
-            draw.line(to_px(ks[good], y_all[good]), fill=(*COLORS["actual"], 255), width=2)
+            draw.line(to_px(ks[good], y_all[good]), fill=(*MEANINGS["actual"], 255), width=2)
             draw.text(
                 (6, 4),
-                f"y_L [m] (white), predicted (blue), ±{span:.2f} m",
+                f"y_L actual, y_L predicted [m], ±{span:.2f} m",
                 fill=(220, 220, 220, 255),
                 font=small,
             )
