@@ -57,6 +57,7 @@ def _run(
         DelayBounds(4, 7),
         DelayBounds(3, 5),
         GainMatrices(gains.K_lqr * gain_scale, gains.K, gains.L),
+        state_names=STATE_NAMES_4[-n_states:],
     )
     ctrl = build_controller(controller, setup)
     return run_closed_loop(
