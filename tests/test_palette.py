@@ -75,7 +75,7 @@ def test_each_meaning_is_one_rgb_in_the_recording(tmp_path: Path) -> None:
         assert rgb == MEANINGS[meaning], entity
         checked.add(meaning)
     assert {"actual", "delayed", "predicted", "reference", "command", "applied"} <= checked
-    assert {"d_O", "d_I"} <= checked
+    assert {"d_O", "d_I", "bound"} <= checked
 
 
 def test_each_meaning_is_one_rgb_in_the_figures() -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -21,6 +22,7 @@ from testbed.plant.base import InitialCondition, SensorNoise
 from testbed.plant.lateral_model import STATE_NAMES_4, LateralModel
 from testbed.plant.linear import LinearPlant
 from testbed.plant.road import lane_change
+from testbed.review.palette import MEANINGS, VIEWER_BACKGROUND, contrast_ratio
 from testbed.review.recording import (
     blueprint_layout,
     read_blueprint_contents,
@@ -31,7 +33,6 @@ from testbed.review.recording import (
     spawn_viewer,
     write_recording,
 )
-from testbed.review.palette import MEANINGS, VIEWER_BACKGROUND, contrast_ratio
 from testbed.sim.loop import RunLog, run_closed_loop
 
 N_STEPS = 100
@@ -68,7 +69,11 @@ def _run(
         n_steps,
         seed=seed,
         divergence_limit=divergence_limit,
-        meta={"scenario": "test-lane-change"},
+        meta={
+            "scenario": "test-lane-change",
+            "told_output_bounds": [4, 7],
+            "told_input_bounds": [3, 5],
+        },
     )
 
 
@@ -142,7 +147,8 @@ def test_every_entity_the_blueprint_shows_is_in_the_file(run4: RunLog, rrd4: Pat
     assert set(shown) == expected
     missing = [p for p in shown if not _logged(p, summary)]
     assert not missing
-    assert {"World", "Run", "Delays [steps]", "Steering [rad]"} <= set(layout)
+    delays = {"Delays: d^O, uplink [steps]", "Delays: d^I, downlink [steps]"}
+    assert {"World", "Run", "Steering [rad]", *delays} <= set(layout)
     assert "Events" not in layout  # nothing happened in this run
     # One view per state on each time line, with actual, delayed and predicted overlaid.
     for s in STATE_NAMES_4:
@@ -169,8 +175,8 @@ def test_row_counts_follow_the_run(run4: RunLog, rrd4: Path) -> None:
         assert summary[f"/states/{s}/predicted"] == _n_predicted(df, s)
         assert summary[f"/controller/{s}/delayed"] == int(np.count_nonzero(df.meas_stamp >= 0))
         assert summary[f"/controller/{s}/predicted"] == int(df[f"pred_{s}"].notna().sum())
-    assert summary["/delays/d_O"] == int(np.count_nonzero(df.d_O >= 0))
-    assert summary["/delays/d_I"] == int(np.count_nonzero(df.d_I >= 0))
+    assert summary["/delays/d_O/d_O"] == int(np.count_nonzero(df.d_O >= 0))
+    assert summary["/delays/d_I/d_I"] == int(np.count_nonzero(df.d_I >= 0))
     for static in ("world/reference", "world/road/edges", "world/road/lanes", "world/road/surface"):
         assert summary[f"/{static}"] == 1
 
@@ -423,19 +429,20 @@ def _panel(file: Path) -> str:
     return chunk.to_record_batch().column("TextDocument:text").to_pylist()[0][0]
 
 
-def test_blueprint_links_time_hides_legends_and_collapses_panels(rrd4: Path) -> None:
+def test_blueprint_links_time_shows_legends_and_collapses_panels(rrd4: Path) -> None:
     views = read_blueprint_views(rrd4)
     panels = views.pop("panels")
-    assert panels == dict.fromkeys(
-        ("blueprint_panel", "selection_panel", "time_panel"), "collapsed"
-    )
+    assert panels == {
+        **dict.fromkeys(("blueprint_panel", "selection_panel", "time_panel"), "collapsed"),
+        "timeline": "sim_time",
+    }
     kinds = {name: v["kind"] for name, v in views.items()}
     assert kinds["World"] == "3D" and kinds["Run"] == "TextDocument"
     plots = {n: v for n, v in views.items() if v["kind"] == "TimeSeries"}
     assert "Actuator time: y_L [m]" in plots and len(plots) >= 8
     for name, view in plots.items():
         assert view["time_link"] == "LinkToGlobal", name
-        assert view["legend_visible"] is False, name
+        assert view["legend_visible"] is True, name
 
 
 def test_no_two_series_in_a_view_share_a_colour_and_all_stand_out(rrd4: Path) -> None:
@@ -456,13 +463,17 @@ def test_no_two_series_in_a_view_share_a_colour_and_all_stand_out(rrd4: Path) ->
     for kind in ("actual", "delayed", "predicted", "reference"):
         same = {rgb for p, rgb in colors.items() if p.endswith(f"/{kind}")}
         assert len(same) == 1, kind
-    # Delays are points (one per step), not a line jumping between values.
+    # Delays are points (one per step), not a line jumping between values; their told bounds
+    # are lines.
     styles = {
         c.entity_path: c.to_record_batch().schema.names
         for c in RrdReader(rrd4).stream().to_chunks()
         if c.is_static and c.entity_path.startswith("/delays/")
     }
-    assert styles and all("SeriesPoints:markers" in names for names in styles.values())
+    assert set(styles) == {f"/delays/{d}/{k}" for d in ("d_O", "d_I") for k in (d, "bounds")}
+    for entity, names in styles.items():
+        kind = "SeriesLines:widths" if entity.endswith("bounds") else "SeriesPoints:markers"
+        assert kind in names, entity
 
 
 def test_divergence_is_an_event_at_its_step_and_in_the_panel(tmp_path: Path) -> None:
@@ -490,16 +501,122 @@ def test_plant_warning_is_an_event_at_the_step_it_names(run4: RunLog, tmp_path: 
 
 def test_run_panel_names_scenario_gains_bounds_and_metrics(tmp_path: Path) -> None:
     from testbed.config import load_scenario
+    from testbed.review.panel import FIRST_BLOCK_LINES, FIRST_BLOCK_WIDTH
     from testbed.sim.experiment import run_scenario
 
     s = load_scenario("linear-sim").with_overrides(duration=1.0)
     result = run_scenario(s, "proposed", 0, tmp_path / "run")
     text = _panel(result.out_dir / "recording.rrd")
     ob, ib = s.controller.output_bounds, s.controller.input_bounds
-    assert f"h^O ∈ [{ob.low}, {ob.high}]" in text and f"h^I ∈ [{ib.low}, {ib.high}]" in text
-    assert f"{s.controller.gains.K[0, 0]:.4g}" in text and "K_lqr" in text
-    assert f"mean |y_L|: {result.metrics['mean_abs_y_L']:.4f} m" in text
-    assert "linear-sim · proposed · seed 0" in text 
+    # The first block (up to the rule) says what the run is, each item on one short line.
+    first, rest = text.split("\n---\n", 1)
+    lines = [ln for ln in first.splitlines() if ln.strip()]
+    assert len(lines) <= FIRST_BLOCK_LINES
+    assert all(len(ln) <= FIRST_BLOCK_WIDTH for ln in lines), lines
+    m, summary = result.metrics, s.summary()
+    for item in (
+        "# linear-sim · proposed · seed 0",
+        f"**ok** ({s.n_steps} of {s.n_steps} steps, {s.duration:.1f} s)",
+        f"law {s.controller.law}, formulation {s.controller.formulation}",
+        f"vehicle {summary['vehicle']}, plant {summary['plant']}, {summary['speed']}",
+        f"d^O (uplink): {s.network.uplink.delay.kind} [{s.network.uplink.delay.low}, ",
+        f"d^I (downlink): {s.network.downlink.delay.kind} [{s.network.downlink.delay.low}, ",
+        f"told h^O ∈ [{ob.low}, {ob.high}]",
+        f"told h^I ∈ [{ib.low}, {ib.high}]",
+        f"mean |y_L| {m['mean_abs_y_L']:.4f} m · max |y_L| {m['max_abs_y_L']:.4f} m · "
+        f"mean |ψ_L| {m['mean_abs_psi_L']:.4f} rad",
+    ):
+        assert sum(item in ln for ln in lines) == 1, item
+    # The rest: every metric, the gains.
+    assert f"{s.controller.gains.K[0, 0]:.4g}" in rest and "K_lqr" in rest
+    assert f"mean |y_L|: {m['mean_abs_y_L']:.4f} m" in rest
+
+
+def _series_samples(file: Path, entity: str) -> dict[str, np.ndarray]:
+    """Both timelines and the values (n, k) of an entity's temporal rows, in step order."""
+    steps, times, values = [], [], []
+    for chunk in RrdReader(file).stream().to_chunks():
+        if chunk.entity_path != f"/{entity}" or chunk.is_static:
+            continue
+        batch = chunk.to_record_batch()
+        steps += batch.column("step").to_pylist()
+        times += batch.column("sim_time").cast(pa.int64()).to_pylist()
+        values += batch.column("Scalars:scalars").to_pylist()
+    order = np.argsort(steps, kind="stable")
+    return {
+        "step": np.asarray(steps)[order],
+        "sim_time": np.asarray(times)[order],
+        "values": np.asarray(values, dtype=float)[order],
+    }
+
+
+def test_every_plot_has_a_legend_naming_each_series_by_meaning_and_unit(rrd4: Path) -> None:
+    from testbed.review.recording import read_series_names
+
+    names = read_series_names(rrd4)
+    views = read_blueprint_views(rrd4)
+    views.pop("panels")
+    plots = {n: v for n, v in views.items() if v["kind"] == "TimeSeries"}
+    assert len(plots) >= 10
+    meanings = ("actual", "delayed", "predicted", "reference", "command", "applied", "told",
+                "event", "d^O", "d^I")  # fmt: skip
+    for title, view in plots.items():
+        assert view["legend_visible"] is True, title
+        for entity in view["contents"]:
+            for name in names[entity]:
+                assert re.search(r"\[(m|rad|rad/s|steps)\]$", name), (title, name)
+                assert any(word in name for word in meanings), (title, name)
+    assert names["states/y_L/actual"] == ["y_L actual [m]"]
+    assert names["states/beta/predicted"] == ["β predicted [rad]"]
+    assert names["controller/r/delayed"] == ["r delayed at step k [rad/s]"]
+    assert names["steering/u_cmd"] == ["u command [rad]"]
+    assert names["delays/d_O/bounds"] == ["h1^O told [steps]", "h2^O told [steps]"]
+
+
+def test_time_is_in_seconds_from_the_first_step(run4: RunLog, rrd4: Path) -> None:
+    views = read_blueprint_views(rrd4)
+    assert views.pop("panels")["timeline"] == "sim_time"
+    t = run4.frame.time.to_numpy()
+    end_ns = round(t[-1] * 1e9)
+    for title, view in views.items():
+        if view["kind"] == "TimeSeries":
+            assert view["time_range"] == {"start": 0, "end": end_ns}, title
+    actual = _series_samples(rrd4, "states/y_L/actual")
+    np.testing.assert_array_equal(actual["sim_time"], np.round(t * 1e9).astype(np.int64))
+
+
+def test_y_axes_hold_command_and_prediction_with_headroom(run4: RunLog, rrd4: Path) -> None:
+    views = read_blueprint_views(rrd4)
+    views.pop("panels")
+    for title, view in views.items():
+        if view["kind"] != "TimeSeries" or title.startswith("Telemetry"):
+            continue
+        lo, hi = view["y_range"]
+        values = np.concatenate(
+            [_series_samples(rrd4, e)["values"].ravel() for e in view["contents"]]
+        )
+        v_lo, v_hi = np.nanmin(values), np.nanmax(values)
+        span = v_hi - v_lo
+        # Every sample inside, a tenth of the span below and more above (for the legend).
+        assert lo <= v_lo - 0.09 * span and hi >= v_hi + 0.09 * span, title
+    steer = views["Steering [rad]"]["y_range"]
+    assert steer[0] < np.nanmin(run4.frame.u_cmd) and steer[1] > np.nanmax(run4.frame.u_cmd)
+
+
+def test_delays_are_apart_from_the_first_step_with_their_told_bounds(
+    run4: RunLog, rrd4: Path
+) -> None:
+    views = read_blueprint_views(rrd4)
+    n = len(run4.frame)
+    for d, told in (("d_O", (4, 7)), ("d_I", (3, 5))):
+        title = next(t for t in views if t.startswith("Delays: " + d.replace("_", "^")))
+        assert views[title]["contents"] == [f"delays/{d}/bounds", f"delays/{d}/{d}"]
+        bounds = _series_samples(rrd4, f"delays/{d}/bounds")
+        np.testing.assert_array_equal(bounds["step"], [0, n - 1])
+        np.testing.assert_array_equal(bounds["values"], [told, told])
+        delay = _series_samples(rrd4, f"delays/{d}/{d}")
+        expected = run4.frame[d].to_numpy()
+        np.testing.assert_array_equal(delay["values"][:, 0], expected[expected >= 0])
 
 
 def test_sweep_summary_has_every_run_on_one_time_line(tmp_path: Path) -> None:

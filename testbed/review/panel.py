@@ -16,7 +16,14 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Event", "run_events", "run_panel_markdown"]
+__all__ = [
+    "FIRST_BLOCK_LINES",
+    "MAIN_METRICS",
+    "Event",
+    "first_block",
+    "run_events",
+    "run_panel_markdown",
+]
 
 _TIME_RE = re.compile(r"t = ([0-9.eE+-]+) s")
 
@@ -119,42 +126,161 @@ def _channel(cfg: Any) -> str:
     return text + (f", loss {loss:g}" if loss else "")
 
 
+# What each built-in controller does; the predictor-observers add their law and formulation.
+_LAWS = {
+    "lqr": "LQR state feedback on the delayed measurement",
+    "mpc": "MPC on the delayed measurement",
+    "mpc-delay-aware": "MPC predicting across the delays",
+    "gonzalez": "predictor-observer (González et al.)",
+    "proposed": "predictor-observer",
+}
+# The three main metrics of the first block: (key, label, unit).
+MAIN_METRICS = (
+    ("mean_abs_y_L", "mean |y_L|", "m"),
+    ("max_abs_y_L", "max |y_L|", "m"),
+    ("mean_abs_psi_L", "mean |ψ_L|", "rad"),
+)
+# The first block's lines, at most (the panel's width shows each on one line).
+FIRST_BLOCK_LINES = 12
+FIRST_BLOCK_WIDTH = 76
+
+
+def _controller_line(meta: dict[str, Any], scenario: Any) -> str:
+    name = str(meta.get("controller", "?"))
+    base = name.split(".")[0]
+    text = f"controller: {name}"
+    law = _LAWS.get(base)
+    if law is None and meta.get("controller_ref"):
+        law = f"by reference {meta['controller_ref']}"
+    if law:
+        text += f", {law}"
+    if scenario is not None and base in ("proposed", "gonzalez"):
+        c = scenario.controller
+        text += f", law {c.law}, formulation {c.formulation}"
+    return text
+
+
+def _delay_model(cfg: Any) -> str:
+    d = cfg.delay
+    text = f"{getattr(d, 'kind', 'delay')} [{getattr(d, 'low', '?')}, {getattr(d, 'high', '?')}]"
+    loss = getattr(cfg, "loss", 0.0)
+    return text + (f", loss {loss:g}" if loss else "")
+
+
+def _bounds(meta: dict[str, Any], scenario: Any, which: str) -> str | None:
+    if scenario is not None:
+        b = getattr(scenario.controller, f"{which}_bounds")
+        return f"[{b.low}, {b.high}]"
+    value = meta.get(f"told_{which}_bounds")
+    return None if value is None else f"[{value[0]}, {value[1]}]"
+
+
+def _fmt(value: Any, fmt: str) -> str:
+    try:
+        return fmt.format(value)
+    except (ValueError, TypeError):
+        return str(value)
+
+
+def first_block(
+    meta: dict[str, Any],
+    metrics: dict[str, Any] | None = None,
+    scenario: Any = None,
+    events: list[Event] | None = None,
+) -> list[str]:
+    """The run panel's first block: what the run is, in at most 12 short lines.
+
+    Scenario, controller and seed (the title); the status; the controller's law (and a
+    predictor-observer's formulation); vehicle, plant, speed and path; each channel's delay
+    model with the bounds the controller was told; the three main metrics.
+
+    Returns:
+        Markdown lines (the title, a status paragraph, then list items).
+    """
+    source = metrics if metrics is not None else meta
+    lines = [
+        f"# {meta.get('scenario', 'run')} · {meta.get('controller', '?')} · "
+        f"seed {meta.get('seed', 0)}"
+    ]
+    dt = float(meta.get("dt") or 0.0)
+    n = source.get("n_steps", meta.get("n_steps"))
+    planned = meta.get("n_steps_planned")
+    status = str(source.get("status") or ("diverged" if meta.get("diverged") else "ok"))
+    steps = f"{n} of {planned} steps" if planned is not None else f"{n} steps"
+    if dt > 0 and n is not None:
+        steps += f", {int(n) * dt:.1f} s"
+    head = [e for e in events or [] if e.level == "ERROR"]
+    if head:
+        e = head[0]
+        lines.append(f"**{status}** ({steps}): {e.text.split('; ')[0]}")
+    else:
+        lines.append(f"**{status}** ({steps})")
+    lines.append(f"- {_controller_line(meta, scenario)}")
+    if scenario is not None:
+        summary = scenario.summary()
+        lines.append(
+            f"- vehicle {summary['vehicle']}, plant {summary['plant']}, {summary['speed']}, "
+            f"path {summary['path']}"
+        )
+    elif meta.get("plant"):
+        lines.append(f"- plant {meta['plant']}")
+    for which, sym, channel, told in (
+        ("d_O", "d^O", "uplink", "output"),
+        ("d_I", "d^I", "downlink", "input"),
+    ):
+        bounds = _bounds(meta, scenario, told)
+        h = "h^O" if which == "d_O" else "h^I"
+        if scenario is not None:
+            cfg = getattr(scenario.network, channel)
+            text = f"- {sym} ({channel}): {_delay_model(cfg)} steps"
+        else:
+            mean, high = source.get(f"mean_{which}"), source.get(f"max_{which}")
+            text = f"- {sym} ({channel})"
+            if mean is not None:
+                text += f": mean {_fmt(mean, '{:.2f}')}, max {high} steps"
+        if bounds is not None:
+            text += f"; told {h} ∈ {bounds}"
+        lines.append(text)
+    main = [
+        f"{label} {_fmt(source[key], '{:.4f}')} {unit}"
+        for key, label, unit in MAIN_METRICS
+        if source.get(key) is not None
+    ]
+    if main:
+        lines.append("- " + " · ".join(main))
+    return lines
+
+
 def run_panel_markdown(
     meta: dict[str, Any],
     metrics: dict[str, Any] | None = None,
     scenario: Any = None,
     events: list[Event] | None = None,
 ) -> str:
-    """The run panel's Markdown.
+    """The run panel's Markdown: :func:`first_block`, a rule, then the details.
 
     Args:
         meta: the RunLog's metadata.
         metrics: the run's metrics (``testbed.sim.metrics.compute_metrics`` plus status).
         scenario: the run's :class:`testbed.config.Scenario`, for the plant, the network, the
             told delay bounds and the gains; without it the panel says what ``meta`` holds.
-        events: the run's events, listed at the top.
+        events: the run's events.
 
     Returns:
         Markdown text.
     """
-    lines = [
-        f"# {meta.get('scenario', 'run')} · {meta.get('controller', '?')} · "
-        f"seed {meta.get('seed', 0)}"
-    ]
+    lines = first_block(meta, metrics, scenario, events)
+    lines += ["", "---", ""]
     for e in events or []:
         lines.append(f"**{e.level} at step {e.step}:** {e.text}")
-    lines.append("")
+        lines.append("")
     lines.append("## Metrics")
     source = metrics if metrics is not None else meta
     for key, label, unit, fmt in _METRICS:
         value = source.get(key)
         if value is None or value == "":
             continue
-        try:
-            text = fmt.format(value)
-        except (ValueError, TypeError):
-            text = str(value)
-        lines.append(f"- {label}: {text} {unit}".rstrip())
+        lines.append(f"- {label}: {_fmt(value, fmt)} {unit}".rstrip())
     lines.append("")
     lines.append("## Set-up")
     if scenario is not None:

@@ -86,26 +86,37 @@ __all__ = [
     "STATE_LABELS",
     "blueprint_layout",
     "read_blueprint_contents",
+    "read_blueprint_views",
     "read_recording_summary",
+    "read_series_colors",
+    "read_series_names",
     "recording_id",
     "spawn_viewer",
     "write_recording",
 ]
 
 _SYMBOLS = {"beta": "β", "r": "r", "psi_L": "ψ_L", "y_L": "y_L"}
-STATE_LABELS = {s: f"{_SYMBOLS[s]} [{declared_column(s).unit}]" for s in STATE_NAMES_4}
-# Entity leaf → (colour meaning, legend label).
+# Each state's symbol and unit (the unit as the recorder declares it).
+STATE_SYMBOLS = {s: (_SYMBOLS[s], declared_column(s).unit) for s in STATE_NAMES_4}
+STATE_LABELS = {s: f"{symbol} [{unit}]" for s, (symbol, unit) in STATE_SYMBOLS.items()}
+# Entity leaf → (colour meaning, legend name; a state's series add its symbol and unit).
 SERIES_STYLE: dict[str, tuple[str, str]] = {
     "actual": ("actual", "actual"),
-    "delayed": ("delayed", "delayed measurement"),
+    "delayed": ("delayed", "delayed"),
     "predicted": ("predicted", "predicted"),
     "reference": ("reference", "reference"),
     "events": ("event", "event"),
-    "d_O": ("d_O", "d^O (uplink)"),
-    "d_I": ("d_I", "d^I (downlink)"),
-    "u_cmd": ("command", "u command"),
-    "u_applied": ("applied", "u applied"),
-    "steer": ("actual", "road-wheel angle"),
+    "d_O": ("d_O", "d^O [steps]"),
+    "d_I": ("d_I", "d^I [steps]"),
+    "bounds": ("bound", "told bound"),
+    "u_cmd": ("command", "u command [rad]"),
+    "u_applied": ("applied", "u applied [rad]"),
+    "steer": ("actual", "δ actual, road wheels [rad]"),
+}
+# The delay plots: delay → (title, the told bounds' names).
+DELAY_VIEWS = {
+    "d_O": ("Delays: d^O, uplink [steps]", ("h1^O told [steps]", "h2^O told [steps]")),
+    "d_I": ("Delays: d^I, downlink [steps]", ("h1^I told [steps]", "h2^I told [steps]")),
 }
 SERIES_COLORS = {leaf: MEANINGS[meaning] for leaf, (meaning, _) in SERIES_STYLE.items()}
 # The recorder's columns the recording reads (a name the recorder does not declare fails here).
@@ -191,7 +202,7 @@ def _scalar_series(run: _Run, events: list[Event]) -> dict[str, tuple[np.ndarray
     used = (cmd_stamp >= 0) & (cmd_stamp < n)
     reached = (applied_at >= 0) & (applied_at < n)
     out: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-    ends = np.array([0, n - 1], dtype=np.int64)
+    ends = np.unique(np.array([0, n - 1], dtype=np.int64))
     for s in STATE_NAMES_4:
         actual = run.f(s)
         meas = run.f(f"meas_{s}")
@@ -203,21 +214,35 @@ def _scalar_series(run: _Run, events: list[Event]) -> dict[str, tuple[np.ndarray
         out[f"controller/{s}/predicted"] = _series(step, pred)
         if s in ("y_L", "psi_L"):
             # Offset and heading are errors to the path: the reference is zero.
-            out[f"states/{s}/reference"] = (np.unique(ends), np.zeros(len(np.unique(ends))))
+            out[f"states/{s}/reference"] = (ends, np.zeros(len(ends)))
     if events:
         y = run.f("y_L")
         ev = np.array(sorted({e.step for e in events}), dtype=np.int64)
         values = np.where(np.isfinite(y[ev]), y[ev], 0.0)
         out["states/y_L/events"] = (ev, values)
-    for name in ("d_O", "d_I"):
+    for name, key in (("d_O", "told_output_bounds"), ("d_I", "told_input_bounds")):
         d = run.f(name)
-        out[f"delays/{name}"] = _series(step, np.where(d >= 0, d, np.nan))
+        out[f"delays/{name}/{name}"] = _series(step, np.where(d >= 0, d, np.nan))
+        bounds = _told_bounds(run.meta, key)
+        if bounds is not None:
+            # Two instances per row (h1, h2): lines from the first step to the last.
+            out[f"delays/{name}/bounds"] = (ends, np.tile(np.array(bounds), (len(ends), 1)))
     for name in ("u_cmd", "u_applied", "steer"):
         out[f"steering/{name}"] = _series(step, run.f(name))
     for column in run.columns:
         if column.startswith("tel_"):
             out[f"telemetry/{column[4:]}"] = _series(step, run.f(column))
     return {k: v for k, v in out.items() if len(v[0]) > 0}
+
+
+def _told_bounds(meta: dict[str, Any], key: str) -> tuple[float, float] | None:
+    """The delay bounds [steps] the controller was told (``told_output_bounds``, …), if known."""
+    value = meta.get(key)
+    try:
+        low, high = (float(v) for v in value)  # type: ignore[union-attr]
+    except (TypeError, ValueError):
+        return None
+    return (low, high) if np.isfinite(low) and np.isfinite(high) else None
 
 
 def _view_id(name: str) -> uuid.UUID:
@@ -231,22 +256,25 @@ def _with_id(part: Any, name: str) -> Any:
     return part
 
 
-# The legend is hidden: the colours are one per meaning and the run panel explains them once
-# (a legend drawn inside a plot covers its data).
-_NO_LEGEND = rrb.PlotLegend(visible=False)
+# Every plot has its legend, naming each series by meaning and unit; in a corner the data
+# seldom reach (a run starts off the path, at the top left of its y_L plot).
+_LEGEND = rrb.PlotLegend(corner=rrb.Corner2D.RightTop, visible=True)
 RUN_PANEL = "Run"
 EVENTS_VIEW = "Events"
 WORLD_VIEW = "World"
 MAIN_PLOT = f"Actuator time: {STATE_LABELS['y_L']}"
+STEERING_VIEW = "Steering [rad]"
+ACTUATOR_TAB = "Actuator time"
+SIGNALS_TAB = "Delays and steering"
 
 
-def _time_axis(n_steps: int) -> Any:
-    # Every plot spans the whole run on the step time line and zooms with the others.
+def _time_axis(duration: float) -> Any:
+    # Every plot spans the whole run on the sim_time time line [s] and zooms with the others.
     return rrb.TimeAxis(
         link=rrb.components.LinkAxis.LinkToGlobal,
         view_range=rrb.TimeRange(
-            start=rrb.TimeRangeBoundary.absolute(seq=0),
-            end=rrb.TimeRangeBoundary.absolute(seq=max(n_steps - 1, 1)),
+            start=rrb.TimeRangeBoundary.absolute(seconds=0.0),
+            end=rrb.TimeRangeBoundary.absolute(seconds=max(duration, 1e-3)),
         ),
     )
 
@@ -254,8 +282,7 @@ def _time_axis(n_steps: int) -> Any:
 def _time_series_view(
     title: str, contents: list[str], axis: Any, y_range: tuple[float, float] | None = None
 ) -> Any:
-    # The y axis spans what the plant did: a prediction that blows up (a diverged run) would
-    # otherwise squash the true state into a flat line.
+    # The y axis spans the view's series with headroom (:func:`_y_ranges`).
     axis_y = rrb.ScalarAxis(range=y_range) if y_range is not None else None
     return _with_id(
         rrb.TimeSeriesView(
@@ -264,7 +291,7 @@ def _time_series_view(
             contents=contents,
             axis_x=axis,
             axis_y=axis_y,
-            plot_legend=_NO_LEGEND,
+            plot_legend=_LEGEND,
         ),
         title,
     )
@@ -301,18 +328,19 @@ def _world_view(contents: list[str], start: tuple[float, float, float]) -> Any:
 
 def _blueprint(
     layout: dict[str, list[str]],
-    n_steps: int,
+    duration: float,
     start: tuple[float, float, float],
     ranges: dict[str, tuple[float, float]] | None = None,
 ) -> rrb.Blueprint:
     """The default blueprint.
 
     Left: the world (large), the run panel and the events under it. Right, in tabs: the
-    actuator's time line with a large y_L plot above the other states, the delays and the
-    steering; the controller's time line; side panels collapsed, time axes linked.
+    actuator's time line with a large y_L plot above the other states; the delays (d^O and
+    d^I apart, with their told bounds) and the steering; the controller's time line. Side
+    panels collapsed, time axes linked.
     """
     views: dict[str, Any] = {}
-    axis = _time_axis(n_steps)  # the same for every plot: built once
+    axis = _time_axis(duration)  # the same for every plot: built once
     for title, contents in layout.items():
         if title == WORLD_VIEW:
             views[title] = _world_view(contents, start)
@@ -333,13 +361,14 @@ def _blueprint(
     controller = [v for t, v in views.items() if t.startswith("Controller time")]
     signals = [v for t, v in views.items() if t.startswith(("Delays", "Steering", "Telemetry"))]
     tabs = []
-    small = actuator + signals
-    if MAIN_PLOT in views or small:
+    if MAIN_PLOT in views or actuator:
         parts: list[Any] = [views[MAIN_PLOT]] if MAIN_PLOT in views else []
-        if small:
-            parts.append(_with_id(rrb.Grid(*small, grid_columns=2), "grid:actuator"))
-        tab = rrb.Vertical(*parts, row_shares=[2, 3][: len(parts)], name="Actuator time")
+        if actuator:
+            parts.append(_with_id(rrb.Grid(*actuator, grid_columns=3), "grid:actuator"))
+        tab = rrb.Vertical(*parts, row_shares=[1, 1][: len(parts)], name=ACTUATOR_TAB)
         tabs.append(_with_id(tab, "tab:actuator"))
+    if signals:
+        tabs.append(_with_id(rrb.Vertical(*signals, name=SIGNALS_TAB), "tab:signals"))
     if controller:
         tabs.append(_with_id(rrb.Grid(*controller, name="Controller time"), "tab:controller"))
     right = _with_id(rrb.Tabs(*tabs), "tabs") if tabs else None
@@ -349,8 +378,9 @@ def _blueprint(
         root,
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
-        # Opened, the run is shown whole: the cursor at its end, on the step time line.
-        rrb.TimePanel(state="collapsed", timeline="step", play_state="following"),
+        # Opened, the run is shown whole: the cursor at its end, time in seconds (the step time
+        # line is one click away).
+        rrb.TimePanel(state="collapsed", timeline="sim_time", play_state="following"),
     )
 
 
@@ -390,13 +420,13 @@ def _layout(
             paths = [p for p in paths if p in logged]
             if paths:
                 layout[f"{title}: {STATE_LABELS[s]}"] = paths
-    for title, prefix, names in (
-        ("Delays [steps]", "delays", ("d_O", "d_I")),
-        ("Steering [rad]", "steering", ("steer", "u_applied", "u_cmd")),
-    ):
-        paths = [f"{prefix}/{n}" for n in names if f"{prefix}/{n}" in logged]
+    for name, (title, _) in DELAY_VIEWS.items():
+        paths = [p for p in (f"delays/{name}/bounds", f"delays/{name}/{name}") if p in logged]
         if paths:
             layout[title] = paths
+    paths = [f"steering/{n}" for n in ("steer", "u_applied", "u_cmd") if f"steering/{n}" in logged]
+    if paths:
+        layout[STEERING_VIEW] = paths
     telemetry = sorted(p for p in logged if p.startswith("telemetry/"))
     if telemetry:
         layout["Telemetry"] = telemetry
@@ -414,23 +444,45 @@ def _world_entities(run: _Run) -> list[str]:
     return entities
 
 
+# A prediction more than this many times the plant's own span away is a blow-up (a diverged
+# run's): the y axis stops there rather than squash the true state into a line.
+_BLOW_UP = 4.0
+# Headroom above the data per legend line, as a fraction of the data's span.
+_LEGEND_ROOM = 0.1
+
+
 def _y_ranges(
     layout: dict[str, list[str]], series: dict[str, tuple[np.ndarray, np.ndarray]]
 ) -> dict[str, tuple[float, float]]:
-    """Per state and steering plot: the range of the plant's own series, with a margin."""
+    """Per time-series view: the range of all its series, with headroom.
+
+    Command and prediction are included, a tenth of the range as headroom either side; only
+    values more than :data:`_BLOW_UP` times the plant's own span (the true state, the
+    road-wheel angle) beyond it are left out, as a diverged run's prediction.
+    """
     out = {}
     for title, paths in layout.items():
-        own = [p for p in paths if p.endswith(("/actual", "/reference", "/steer"))]
-        values = [series[p][1] for p in own if p in series]
-        if not values or not title.startswith(("Actuator", "Controller", "Steering")):
+        if not title.startswith(("Actuator", "Controller", "Steering", "Delays")):
             continue
-        v = np.concatenate(values)
+        own = [series[p][1] for p in paths if p in series and p.endswith(("/actual", "/steer"))]
+        rest = [series[p][1] for p in paths if p in series]
+        v = np.concatenate([np.ravel(x) for x in rest]) if rest else np.zeros(0)
         v = v[np.isfinite(v)]
         if v.size == 0:
             continue
         lo, hi = float(v.min()), float(v.max())
-        pad = max(0.15 * (hi - lo), 1e-3)
-        out[title] = (lo - pad, hi + pad)
+        if own:
+            o = np.concatenate(own)
+            o = o[np.isfinite(o)]
+            if o.size:
+                o_lo, o_hi = float(o.min()), float(o.max())
+                span = max(o_hi - o_lo, 1e-3)
+                lo = max(lo, o_lo - _BLOW_UP * span)
+                hi = min(hi, o_hi + _BLOW_UP * span)
+        span = max(hi - lo, 1e-3 if not title.startswith("Delays") else 1.0)
+        # Room above the data for the legend in the top right corner: a line per series.
+        lines = sum(2 if p.endswith("/bounds") else 1 for p in paths if p in series)
+        out[title] = (lo - 0.1 * span, hi + (0.1 + _LEGEND_ROOM * lines) * span)
     return out
 
 
@@ -789,23 +841,36 @@ def _index(steps: np.ndarray, times: np.ndarray) -> list[rr.TimeColumn]:
     ]
 
 
-@functools.lru_cache(maxsize=256)
-def _series_style(kind: str, controller_time: bool) -> Any:
-    """The static style of a series entity ``…/<kind>`` (built once: it is a constant)."""
+@functools.lru_cache(maxsize=512)
+def _series_style(entity: str) -> Any:
+    """The static style of a series entity: its meaning's colour, its name with the unit.
+
+    Overlapping series differ by width (the true state widest, under the rest) or by marker.
+    """
+    parts = entity.split("/")
+    kind = parts[-1]
     meaning, label = SERIES_STYLE.get(kind, ("actual", kind))
-    if controller_time:
-        label = f"{label} (at step k)"
     color = MEANINGS[meaning]
+    if parts[0] in ("states", "controller") and parts[1] in STATE_SYMBOLS:
+        symbol, unit = STATE_SYMBOLS[parts[1]]
+        when = " at step k" if parts[0] == "controller" else ""
+        label = (
+            f"{label} at {symbol} [{unit}]"
+            if kind == "events"
+            else (f"{symbol} {label}{when} [{unit}]")
+        )
+    elif parts[0] == "telemetry":
+        label = f"telemetry {kind}"
+        color = MEANINGS["command"]
     if kind in ("d_O", "d_I"):
-        # A delay is an integer per step: points, not a line jumping between values; two
-        # marker shapes so that equal delays stay visible.
-        marker, size = ("circle", 2.0) if kind == "d_O" else ("plus", 4.0)
-        return rr.SeriesPoints(colors=color, names=label, markers=marker, marker_sizes=size)
+        # A delay is an integer per step: points, not a line jumping between values.
+        return rr.SeriesPoints(colors=color, names=label, markers="circle", marker_sizes=2.5)
+    if kind == "bounds":
+        names = list(DELAY_VIEWS[parts[1]][1])
+        return rr.SeriesLines(colors=[color, color], names=names, widths=[1.5, 1.5])
     if kind == "events":
         return rr.SeriesPoints(colors=color, names=label, markers="cross", marker_sizes=8.0)
-    if kind == "reference":
-        return rr.SeriesLines(colors=color, names=label, widths=1.0)
-    width = 2.0 if kind == "actual" or kind == "steer" else 1.5
+    width = {"actual": 3.0, "steer": 3.0, "reference": 1.0, "delayed": 1.0}.get(kind, 1.5)
     return rr.SeriesLines(colors=color, names=label, widths=width)
 
 
@@ -815,11 +880,16 @@ def _log_series(
     every = np.arange(len(times), dtype=np.int64)
     every_index = _index(every, times)
     for entity, (steps, values) in series.items():
-        kind = entity.rsplit("/", 1)[-1]
-        rec.log(entity, _series_style(kind, entity.startswith("controller/")), static=True)
+        rec.log(entity, _series_style(entity), static=True)
         # Most series have a sample at every step: their time columns are built once.
         index = every_index if np.array_equal(steps, every) else _index(steps, times)
-        rec.send_columns(entity, indexes=index, columns=rr.Scalars.columns(scalars=values))
+        if values.ndim == 2:  # several instances per row (the told bounds)
+            column = rr.Scalars.columns(scalars=values.ravel()).partition(
+                [values.shape[1]] * len(values)
+            )
+        else:
+            column = rr.Scalars.columns(scalars=values)
+        rec.send_columns(entity, indexes=index, columns=column)
 
 
 def _log_text(
@@ -884,7 +954,8 @@ def write_recording(
     events = run_events(run.meta, run.n, metrics)
     series = _scalar_series(run, events)
     layout = _layout(run, events, series)
-    blueprint = _blueprint(layout, run.n, _start(run), _y_ranges(layout, series))
+    duration = float(times[-1]) if np.isfinite(times[-1]) else 0.0
+    blueprint = _blueprint(layout, duration, _start(run), _y_ranges(layout, series))
     meta = run.meta
     name = (
         " · ".join(str(meta[k]) for k in ("scenario", "controller") if meta.get(k) is not None)
@@ -985,11 +1056,14 @@ def read_blueprint_views(file: Path | str) -> dict[str, dict[str, Any]]:
         file: an ``.rrd`` file with a blueprint store.
 
     Returns:
-        View name → ``kind`` (Rerun's view class: ``TimeSeries``, ``3D``, ``TextDocument``,
-        ``TextLog``), ``contents`` (entity paths), ``legend_visible`` (None when not set),
-        ``time_link`` (``LinkToGlobal`` or ``Independent``, None when not set), ``eye``
-        (the 3D eye's tracked entity, None when not set); and under the key ``"panels"``, the
-        state of the blueprint, selection and time panels (``collapsed``, ``expanded``, …).
+        View name → ``kind`` (Rerun's view class: ``TimeSeries``, ``3D``, ``2D``,
+        ``TextDocument``, ``TextLog``), ``contents`` (entity paths), ``legend_visible``,
+        ``time_link`` (``LinkToGlobal`` or ``Independent``), ``eye`` (the 3D eye's tracked
+        entity), ``y_range`` (the y axis' (min, max)), ``time_range`` (the time axis' view
+        range, ``start`` and ``end`` in the timeline's unit: ns for ``sim_time``) and
+        ``bounds_2d`` (a 2D view's visual bounds), each None when not set; and under the key
+        ``"panels"``, the state of the blueprint, selection and time panels (``collapsed``,
+        ``expanded``, …) and the time panel's ``timeline``.
 
     Raises:
         ValueError: when the file does not exist or holds no blueprint.
@@ -1012,20 +1086,49 @@ def read_blueprint_views(file: Path | str) -> dict[str, dict[str, Any]]:
         legend = sub.get("PlotLegend:visible")
         link = sub.get("TimeAxis:link")
         eye = sub.get("EyeControls3D:tracking_entity")
+        y_range = sub.get("ScalarAxis:range")
+        time_range = sub.get("TimeAxis:view_range")
+        bounds_2d = sub.get("VisualBounds2D:range")
         views[row["ViewBlueprint:display_name"][0]] = {
             "kind": row["ViewBlueprint:class_identifier"][0],
             "contents": list(sub.get("ViewContents:query", [])),
             "legend_visible": None if legend is None else bool(legend[0]),
             "time_link": None if link is None else links.get(link[0], str(link[0])),
             "eye": None if eye is None else eye[0],
+            "y_range": None if y_range is None else tuple(y_range[0]),
+            "time_range": None if time_range is None else dict(time_range[0]),
+            "bounds_2d": None if bounds_2d is None else bounds_2d[0],
         }
     panels = {}
     for name in ("blueprint_panel", "selection_panel", "time_panel"):
         row = props.get(f"/{name}", {})
         state = row.get("PanelBlueprint:state") or row.get("TimePanelBlueprint:state")
         panels[name] = None if state is None else panel_states.get(state[0], str(state[0]))
+    timeline = props.get("/time_panel", {}).get("TimePanelBlueprint:timeline")
+    panels["timeline"] = None if timeline is None else timeline[0]
     views["panels"] = panels
     return views
+
+
+def read_series_names(file: Path | str) -> dict[str, list[str]]:
+    """The legend names of each time series of a recording (one per instance).
+
+    Args:
+        file: an ``.rrd`` file.
+
+    Returns:
+        Entity path without the leading ``/`` → names, for every entity with a ``SeriesLines``
+        or ``SeriesPoints`` style.
+    """
+    out: dict[str, list[str]] = {}
+    for chunk in RrdReader(Path(file)).stream().to_chunks():
+        if not chunk.is_static:
+            continue
+        batch = chunk.to_record_batch()
+        for name in ("SeriesLines:names", "SeriesPoints:names"):
+            if name in batch.schema.names:
+                out[chunk.entity_path.lstrip("/")] = list(batch.column(name).to_pylist()[-1])
+    return out
 
 
 def read_series_colors(file: Path | str) -> dict[str, tuple[int, int, int]]:
