@@ -309,9 +309,16 @@ def test_ghosts_sit_at_the_delayed_and_predicted_states_on_the_path(
         k = int(stamp[j])
         x, y, _ = placed(k, df.meas_psi_L.iloc[k], df.meas_y_L.iloc[k])
         np.testing.assert_allclose(delayed["translation"][i, :2], [x, y], atol=1e-6)
-    # See-through, in the colours of their meaning.
-    for kind in ("delayed", "predicted"):
-        batch = _static(rrd4, f"/world/ghost/{kind}/boxes")
+    # See-through, in the colours of their meaning; their shapes from the first step their
+    # state exists at, not before.
+    for kind, steps in (("delayed", delayed["step"]), ("predicted", pred["step"])):
+        chunks = [
+            c for c in RrdReader(rrd4).stream().to_chunks()
+            if c.entity_path == f"/world/ghost/{kind}/boxes"
+        ]  # fmt: skip
+        assert len(chunks) == 1 and not chunks[0].is_static, kind
+        batch = chunks[0].to_record_batch()
+        assert batch.column("step").to_pylist() == [int(np.min(steps))] and np.min(steps) > 0
         packed = int(batch.column("Boxes3D:colors").to_pylist()[0][0])
         assert (packed >> 8 & 255, packed >> 16 & 255, packed >> 24 & 255) == (
             MEANINGS[kind][2],
@@ -679,3 +686,51 @@ def test_figures_are_300_dpi_png_or_vector_and_say_log_scale(tmp_path: Path) -> 
     with pytest.raises(ValueError, match="png, pdf, svg"):
         save_figure(fig, tmp_path / "f.jpg")
     assert METRIC_LABELS["mean_abs_y_L"] == r"mean $|y_L|$ [m]"
+
+
+def test_top_down_map_shows_the_car_at_true_scale_and_ghosts_once_they_exist(
+    run4: RunLog, rrd4: Path
+) -> None:
+    views = read_blueprint_views(rrd4)
+    top = views["Top-down [m]"]
+    assert top["kind"] == "2D"
+    assert {"map/road/**", "map/reference", "map/path", "map/car"} <= set(top["contents"])
+    df = run4.frame
+    xy = df[["pos_x", "pos_y"]].to_numpy()
+    # The view's bounds hold the driven path (the map's y is logged negated: y down in 2D).
+    (x0, x1), (y0, y1) = top["bounds_2d"]["x_range"], top["bounds_2d"]["y_range"]
+    assert x0 < xy[:, 0].min() and x1 > xy[:, 0].max()
+    assert y0 < -xy[:, 1].max() and y1 > -xy[:, 1].min()
+    # The car's footprint every step: the body's length and width, turned by the yaw.
+    vehicle = load_vehicle("hatchback")
+    rows = [c for c in RrdReader(rrd4).stream().to_chunks() if c.entity_path == "/map/car"]
+    strips, steps = [], []
+    for c in rows:
+        if c.is_static:
+            continue
+        b = c.to_record_batch()
+        steps += b.column("step").to_pylist()
+        strips += [
+            np.asarray(s[0], dtype=float) for s in b.column("LineStrips2D:strips").to_pylist()
+        ]
+    assert sorted(steps) == list(range(len(df)))
+    j = int(np.argmax(np.abs(df.yaw.to_numpy())))
+    poly = strips[steps.index(j)] * [1.0, -1.0]
+    sides = np.hypot(*np.diff(poly, axis=0).T)
+    np.testing.assert_allclose(sides, [vehicle.body.width, vehicle.body.length] * 2, rtol=1e-5)
+    front = (poly[0] + poly[1]) / 2 - (poly[2] + poly[3]) / 2
+    assert abs(np.arctan2(front[1], front[0]) - df.yaw.iloc[j]) < 1e-5
+    # Ghost footprints from the first step their state exists at, as in the 3-D view.
+    for kind in ("delayed", "predicted"):
+        first = _temporal(rrd4, f"/world/ghost/{kind}")["step"].min()
+        chunks = [
+            c for c in RrdReader(rrd4).stream().to_chunks()
+            if c.entity_path == f"/map/ghost/{kind}" and not c.is_static
+        ]  # fmt: skip
+        ghost_steps = np.concatenate(
+            [c.to_record_batch().column("step").to_numpy() for c in chunks]
+        )
+        assert ghost_steps.min() == first > 0, kind
+    # A grid in metres stands for the axes.
+    labels = _static(rrd4, "/map/grid/labels").column("Points2D:labels").to_pylist()[0]
+    assert any(lab.startswith("x ") and lab.endswith(" m") for lab in labels)

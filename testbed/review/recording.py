@@ -69,6 +69,7 @@ from testbed.plant.road import ReferencePath
 from testbed.review.car import car_geometry, car_poses
 from testbed.review.palette import GHOST_ALPHA, MEANINGS, WORLD_BACKGROUND, WORLD_COLORS
 from testbed.review.panel import Event, run_events, run_panel_markdown
+from testbed.review.topdown import log_map, map_bounds
 from testbed.review.world import (
     driven_anchors,
     preview_points,
@@ -176,6 +177,7 @@ class _Run:
         self._arrays = {c: df[c].to_numpy() for c in self.columns}
         self.xy = np.column_stack([self.f("pos_x"), self.f("pos_y")])
         self.yaw = self.f("yaw")
+        self._ghosts: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None
 
     def f(self, column: str) -> np.ndarray:
         """A column as float64."""
@@ -262,6 +264,7 @@ _LEGEND = rrb.PlotLegend(corner=rrb.Corner2D.RightTop, visible=True)
 RUN_PANEL = "Run"
 EVENTS_VIEW = "Events"
 WORLD_VIEW = "World"
+TOP_VIEW = "Top-down [m]"
 MAIN_PLOT = f"Actuator time: {STATE_LABELS['y_L']}"
 STEERING_VIEW = "Steering [rad]"
 ACTUATOR_TAB = "Actuator time"
@@ -302,14 +305,15 @@ CAR_ENTITY = "/world/car/chassis/boxes"
 
 def _world_view(contents: list[str], start: tuple[float, float, float]) -> Any:
     # The eye follows the car (Rerun keeps the eye's offset to the tracked entity), starting
-    # behind and above it.
+    # behind, to the left of and well above it, so that a lane change is seen from the side
+    # rather than end-on.
     x, y, yaw = start
     eye = rrb.EyeControls3D(
         kind=rrb.Eye3DKind.Orbital,
         position=(
-            x - 12.0 * np.cos(yaw) - 5.0 * np.sin(yaw),
-            y - 12.0 * np.sin(yaw) + 5.0 * np.cos(yaw),
-            6.0,
+            x - 11.0 * np.cos(yaw) - 9.0 * np.sin(yaw),
+            y - 11.0 * np.sin(yaw) + 9.0 * np.cos(yaw),
+            9.0,
         ),
         look_target=(x, y, 0.8),
         eye_up=(0.0, 0.0, 1.0),
@@ -331,6 +335,7 @@ def _blueprint(
     duration: float,
     start: tuple[float, float, float],
     ranges: dict[str, tuple[float, float]] | None = None,
+    bounds_2d: tuple[tuple[float, float], tuple[float, float]] = ((-10, 10), (-10, 10)),
 ) -> rrb.Blueprint:
     """The default blueprint.
 
@@ -344,6 +349,16 @@ def _blueprint(
     for title, contents in layout.items():
         if title == WORLD_VIEW:
             views[title] = _world_view(contents, start)
+        elif title == TOP_VIEW:
+            x_range, y_range = bounds_2d
+            view = rrb.Spatial2DView(
+                name=title,
+                origin="/",
+                contents=contents,
+                background=WORLD_BACKGROUND,
+                visual_bounds=rrb.VisualBounds2D(x_range=x_range, y_range=y_range),
+            )
+            views[title] = _with_id(view, title)
         elif title == RUN_PANEL:
             views[title] = _with_id(
                 rrb.TextDocumentView(name=title, origin="/", contents=contents), title
@@ -354,8 +369,8 @@ def _blueprint(
             )
         else:
             views[title] = _time_series_view(title, contents, axis, (ranges or {}).get(title))
-    left_parts = [views[WORLD_VIEW]] + [views[t] for t in (RUN_PANEL, EVENTS_VIEW) if t in views]
-    left_shares = [5, 4, 2][: len(left_parts)]
+    left_parts = [views[t] for t in (WORLD_VIEW, TOP_VIEW, RUN_PANEL, EVENTS_VIEW) if t in views]
+    left_shares = [4, 3, 4, 2][: len(left_parts)]
     left = _with_id(rrb.Vertical(*left_parts, row_shares=left_shares), "left")
     actuator = [v for t, v in views.items() if t.startswith("Actuator time") and t != MAIN_PLOT]
     controller = [v for t, v in views.items() if t.startswith("Controller time")]
@@ -406,7 +421,11 @@ def _layout(
 ) -> dict[str, list[str]]:
     """:func:`blueprint_layout` of a run whose events and scalar series are known."""
     logged = set(series)
-    layout: dict[str, list[str]] = {WORLD_VIEW: _world_entities(run), RUN_PANEL: ["run/info"]}
+    layout: dict[str, list[str]] = {
+        WORLD_VIEW: _world_entities(run),
+        TOP_VIEW: _map_entities(run),
+        RUN_PANEL: ["run/info"],
+    }
     if events:
         layout[EVENTS_VIEW] = ["events"]
     for s in ("y_L", "psi_L", "r", "beta"):
@@ -441,6 +460,16 @@ def _world_entities(run: _Run) -> list[str]:
     if np.any(ok):
         entities += ["world/car/**", "world/preview/**", "world/trajectory"]
     entities += [f"world/ghost/{kind}/**" for kind in _ghost_states(run)]
+    return entities
+
+
+def _map_entities(run: _Run) -> list[str]:
+    """The top-down map's entities a run logs (paths the Top-down view shows)."""
+    ok = np.all(np.isfinite(run.xy), axis=1) & np.isfinite(run.yaw)
+    entities = ["map/road/**", "map/grid/**", "map/reference"]
+    if np.any(ok):
+        entities += ["map/path", "map/car", "map/preview/**"]
+    entities += [f"map/ghost/{kind}" for kind in _ghost_states(run)]
     return entities
 
 
@@ -570,9 +599,32 @@ def _car_shapes(vehicle: VehicleParams) -> tuple[tuple[str, tuple[tuple[str, Any
 
 
 @functools.lru_cache(maxsize=16)
-def _ghost_shapes(vehicle: VehicleParams, kind: str) -> tuple[tuple[str, Any], ...]:
-    """The shapes of a ghost car (``delayed``, ``predicted``): the car at rest, see-through."""
-    return _shapes(_rest_geoms(vehicle), (*MEANINGS[kind], GHOST_ALPHA))
+def _ghost_shape_columns(vehicle: VehicleParams, kind: str) -> tuple[tuple[str, list], ...]:
+    """A ghost car's shapes (``delayed``, ``predicted``): the car at rest, see-through.
+
+    As one row of columns, to send at the first step the ghost's state exists at.
+    """
+    out = []
+    for kind_, part in (("boxes", "box"), ("cylinders", "cylinder")):
+        geoms = [g for g in _rest_geoms(vehicle) if g[1] == part]
+        if not geoms:
+            continue
+        size = np.array([g[2] for g in geoms])
+        fields = {
+            "centers": np.array([g[3] for g in geoms]),
+            "quaternions": _wxyz_to_xyzw(np.array([g[4] for g in geoms])),
+            "colors": [(*MEANINGS[kind], GHOST_ALPHA)] * len(geoms),
+        }
+        if part == "box":
+            cls: Any = rr.Boxes3D
+            fields["half_sizes"] = size
+        else:
+            cls = rr.Cylinders3D
+            fields["lengths"], fields["radii"] = 2 * size[:, 1], size[:, 0]
+        columns = list(cls.columns(**fields).partition([len(geoms)]))
+        columns += list(cls.columns(fill_mode=["solid"]).partition([1]))
+        out.append((kind_, columns))
+    return tuple(out)
 
 
 def _log_shapes(rec: rr.RecordingStream, entity: str, shapes: tuple[tuple[str, Any], ...]) -> None:
@@ -585,8 +637,11 @@ def _ghost_states(run: _Run) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarr
 
     At step j the delayed ghost is the measurement behind the command applied at j, placed at
     the station the car had when it was measured; the predicted ghost is the prediction made
-    for step j, placed at the car's station at j. States are (ψ_L, y_L).
+    for step j, placed at the car's station at j. States are (ψ_L, y_L). Computed once per
+    run (the layout and the world both ask).
     """
+    if run._ghosts is not None:
+        return run._ghosts
     n = run.n
     stamp = run.i("cmd_stamp")
     applied = run.i("cmd_applied_step")
@@ -602,6 +657,7 @@ def _ghost_states(run: _Run) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarr
         order = np.argsort(applied[k], kind="stable")
         k = k[order]
         out["predicted"] = (applied[k], applied[k], pred[k])
+    run._ghosts = out
     return out
 
 
@@ -708,6 +764,7 @@ def _log_world(
     s_anchors = stations(path, anchors)
     s_lo, s_hi = np.nanmin(s_anchors), np.nanmax(s_anchors)
     ref = (path.s >= s_lo - 1.0) & (path.s <= s_hi + 1.0)
+    ref_xy = None
     if np.count_nonzero(ref) >= 2:
         ref_xy = np.column_stack([path.x[ref], path.y[ref]])[
             :: max(1, int(0.5 / float(np.mean(np.diff(path.s)))))
@@ -718,7 +775,11 @@ def _log_world(
             static=True,
         )
     ok = np.all(np.isfinite(xy), axis=1) & np.isfinite(yaw)
+    lat = vehicle.lateral
+    footprint = (vehicle.body.length, vehicle.body.width, (lat.l_f - lat.l_r) / 2)
     if not np.any(ok):
+        log_map(rec, scene=scene, reference=ref_xy, xy=xy[ok], yaw=yaw[ok], ok_index=None,
+                body=footprint, ghosts={}, preview=None)  # fmt: skip
         return
     # The car: the MuJoCo model's visual geoms, each body posed per step.
     geo = car_geometry(vehicle)
@@ -737,47 +798,59 @@ def _log_world(
         _log_shapes(rec, entity, shapes[body])
     # Ghosts: the whole car at rest, see-through, at the delayed and predicted states.
     ghosts = _ghost_poses(run, stations(path, xy), path, vehicle.lateral.l_s)
+    map_ghosts = {}
     for kind, (steps, pos, gyaw) in ghosts.items():
+        if len(steps) == 0:
+            continue
         entity = f"world/ghost/{kind}"
         translation = np.column_stack([pos, np.full(len(pos), vehicle.body.cg_height)])
         half = gyaw / 2
         zero = np.zeros_like(half)
         quat = np.column_stack([zero, zero, np.sin(half), np.cos(half)])
+        index = _index(steps, times)
+        map_ghosts[kind] = (index, pos, gyaw)
         rec.send_columns(
             entity,
-            indexes=_index(steps, times),
+            indexes=index,
             columns=rr.Transform3D.columns(translation=translation, quaternion=quat),
         )
-        _log_shapes(rec, entity, _ghost_shapes(vehicle, kind))
+        # The shapes from the first step the ghost's state exists at, not before (static
+        # shapes would stand at the origin until then).
+        first = _index(steps[:1], times)
+        for leaf, columns in _ghost_shape_columns(vehicle, kind):
+            rec.send_columns(f"{entity}/{leaf}", indexes=first, columns=columns)
     # The preview point and y_L, its offset from the path: an arrow from the point to its
     # foot on the reference.
     steps = np.flatnonzero(ok)
     # The steps with a finite pose are the car's: their time columns are built once.
     ok_index = car_index if np.array_equal(steps, poses.steps) else _index(steps, times)
     point, foot = preview_points(path, xy[ok], yaw[ok], vehicle.lateral.l_s)
+    # Drawn above the roof: on the road, just ahead of the bumper, the body would hide it.
+    lift = vehicle.body.height + 0.3
     have = np.all(np.isfinite(foot), axis=1)
+    index = None
     if np.any(have):
         index = ok_index if np.all(have) else _index(steps[have], times)
         rec.send_columns(
             "world/preview/y_L",
             indexes=index,
             columns=rr.Arrows3D.columns(
-                origins=_xyz(point[have], 0.06), vectors=_xyz(foot[have] - point[have], 0.0)
+                origins=_xyz(point[have], lift), vectors=_xyz(foot[have] - point[have], 0.0)
             ),
         )
         rec.log(
             "world/preview/y_L",
-            rr.Arrows3D.from_fields(colors=MEANINGS["preview"], radii=0.05),
+            rr.Arrows3D.from_fields(colors=MEANINGS["preview"], radii=0.08),
             static=True,
         )
         rec.send_columns(
             "world/preview/point",
             indexes=index,
-            columns=rr.Points3D.columns(positions=_xyz(point[have], 0.06)),
+            columns=rr.Points3D.columns(positions=_xyz(point[have], lift)),
         )
         rec.log(
             "world/preview/point",
-            rr.Points3D.from_fields(colors=MEANINGS["preview"], radii=0.2),
+            rr.Points3D.from_fields(colors=MEANINGS["preview"], radii=0.3),
             static=True,
         )
     # The driven path, growing with time: a trail of the CG's positions up to each step.
@@ -791,6 +864,17 @@ def _log_world(
         "world/trajectory",
         rr.Points3D.from_fields(colors=MEANINGS["actual"], radii=0.07),
         static=True,
+    )
+    log_map(
+        rec,
+        scene=scene,
+        reference=ref_xy,
+        xy=xy[ok],
+        yaw=yaw[ok],
+        ok_index=ok_index,
+        body=footprint,
+        ghosts=map_ghosts,
+        preview=None if index is None else (index, point[have], foot[have]),
     )
 
 
@@ -955,7 +1039,9 @@ def write_recording(
     series = _scalar_series(run, events)
     layout = _layout(run, events, series)
     duration = float(times[-1]) if np.isfinite(times[-1]) else 0.0
-    blueprint = _blueprint(layout, duration, _start(run), _y_ranges(layout, series))
+    blueprint = _blueprint(
+        layout, duration, _start(run), _y_ranges(layout, series), map_bounds(run.xy)
+    )
     meta = run.meta
     name = (
         " · ".join(str(meta[k]) for k in ("scenario", "controller") if meta.get(k) is not None)

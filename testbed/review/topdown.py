@@ -1,0 +1,212 @@
+"""The recording's top-down (bird's-eye) map: the road, the reference, the driven path and the car.
+
+Everything is in metres on the ground plane, at true scale, under the entity ``map``:
+
+* ``map/road/asphalt`` — each carriageway as a line as wide as it is; ``map/road/edges`` and
+  ``map/road/lanes`` the edge and lane lines (static, the driven range only, as in the 3-D view);
+* ``map/grid`` — grid lines every 5, 10, 20, 50 or 100 m with their coordinates as labels
+  (a 2-D view has no axes of its own);
+* ``map/reference`` — the path; ``map/path`` — the driven CG path, the whole run (static);
+* ``map/car`` — the body's footprint (length × width, rotated by the yaw) at every step, and
+  ``map/preview`` — the preview point and the arrow y_L from it to the path;
+* ``map/ghost/{delayed,predicted}`` — the footprints at the delayed and predicted states, from
+  the first step each exists at (never before: a ghost appears only once its state does).
+
+Rerun's 2-D views draw y downwards, as images; the map is logged with y negated so that it reads
+as a map (north up, left on the left), and the grid's labels give the true y.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import rerun as rr
+
+from testbed.review.palette import GHOST_ALPHA, MEANINGS, WORLD_COLORS
+
+__all__ = ["GRID_STEPS", "MAP_ENTITIES", "footprints", "grid_step", "log_map", "map_bounds"]
+
+GRID_STEPS = (5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0)  # [m] candidate grid spacings
+MAP_ENTITIES = ("map/road/**", "map/grid", "map/reference", "map/path", "map/car", "map/preview/**")
+_MARGIN = 8.0  # [m] around the driven range in the view's bounds
+_GRID_COLOR = (70, 76, 84)
+
+
+def _flip(xy: np.ndarray) -> np.ndarray:
+    """Map (x, y) [m] → the 2-D view's (x, −y)."""
+    out = np.array(xy, dtype=np.float32, copy=True)
+    out[..., 1] *= -1.0
+    return out
+
+
+def footprints(
+    xy: np.ndarray, yaw: np.ndarray, length: float, width: float, ahead: float
+) -> np.ndarray:
+    """Closed outlines of the body at each pose: (n, 5, 2) [m].
+
+    Args:
+        xy: (n, 2) CG positions [m].
+        yaw: (n,) headings [rad].
+        length: body length [m].
+        width: body width [m].
+        ahead: how far the body's centre is ahead of the CG [m].
+    """
+    hx, hy = length / 2, width / 2
+    corners = np.array([[hx, hy], [hx, -hy], [-hx, -hy], [-hx, hy], [hx, hy]])
+    corners[:, 0] += ahead
+    c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+    x = xy[:, None, 0] + c * corners[None, :, 0] - s * corners[None, :, 1]
+    y = xy[:, None, 1] + s * corners[None, :, 0] + c * corners[None, :, 1]
+    return np.stack([x, y], axis=-1)
+
+
+def grid_step(extent: float) -> float:
+    """The grid spacing [m] that puts at most about 10 lines across ``extent`` [m]."""
+    for step in GRID_STEPS:
+        if extent / step <= 10:
+            return step
+    return GRID_STEPS[-1]
+
+
+def map_bounds(xy: np.ndarray) -> tuple[tuple[float, float], tuple[float, float]]:
+    """The view's x and y ranges (in its flipped coordinates) around the driven positions."""
+    ok = xy[np.all(np.isfinite(xy), axis=1)]
+    if len(ok) == 0:
+        return (-10.0, 10.0), (-10.0, 10.0)
+    lo, hi = ok.min(axis=0) - _MARGIN, ok.max(axis=0) + _MARGIN
+    return (float(lo[0]), float(hi[0])), (float(-hi[1]), float(-lo[1]))
+
+
+def _grid(rec: rr.RecordingStream, xy: np.ndarray) -> None:
+    (x0, x1), (fy0, fy1) = map_bounds(xy)
+    y0, y1 = -fy1, -fy0
+    step = grid_step(max(x1 - x0, y1 - y0))
+    xs = np.arange(np.ceil(x0 / step) * step, x1 + 1e-9, step)
+    ys = np.arange(np.ceil(y0 / step) * step, y1 + 1e-9, step)
+    lines = [np.array([[x, y0], [x, y1]]) for x in xs] + [np.array([[x0, y], [x1, y]]) for y in ys]
+    if not lines:
+        return
+    rec.log(
+        "map/grid",
+        rr.LineStrips2D([_flip(p) for p in lines], colors=_GRID_COLOR, radii=-0.5, draw_order=1),
+        static=True,
+    )
+    # Labels inside the bounds: the x labels along the bottom, the y labels along the left.
+    at = [(x, y0 + 0.03 * (y1 - y0)) for x in xs] + [(x0 + 0.02 * (x1 - x0), y) for y in ys]
+    labels = [f"x {x:g} m" for x in xs] + [f"y {y:g} m" for y in ys]
+    rec.log(
+        "map/grid/labels",
+        rr.Points2D(_flip(np.array(at)), radii=-1.0, colors=_GRID_COLOR, labels=labels,
+                    show_labels=True, draw_order=1.5),
+        static=True,
+    )  # fmt: skip
+
+
+def log_map(
+    rec: rr.RecordingStream,
+    *,
+    scene: Any,
+    reference: np.ndarray | None,
+    xy: np.ndarray,
+    yaw: np.ndarray,
+    ok_index: list[Any] | None,
+    body: tuple[float, float, float],
+    ghosts: dict[str, tuple[list[Any], np.ndarray, np.ndarray]],
+    preview: tuple[list[Any], np.ndarray, np.ndarray] | None,
+) -> None:
+    """Log the top-down map.
+
+    Args:
+        rec: the recording.
+        scene: the road over the driven range (:class:`testbed.review.world.RoadScene`).
+        reference: (m, 2) the reference path over the driven range [m], None when not drawn.
+        xy: (n, 2) CG positions of the steps with a finite pose [m].
+        yaw: (n,) their yaw [rad].
+        ok_index: the time columns of those steps (None: no finite pose).
+        body: (length, width, how far the body's centre is ahead of the CG) [m].
+        ghosts: kind → (time columns, positions (m, 2), yaw (m,)), from the first step each
+            ghost's state exists at.
+        preview: (time columns, preview points (k, 2), their feet on the path (k, 2)).
+    """
+    if scene.surfaces:
+        centres = [(a + b) / 2 for a, b in scene.surfaces]
+        widths = [float(np.median(np.hypot(*(a - b).T))) for a, b in scene.surfaces]
+        rec.log(
+            "map/road/asphalt",
+            rr.LineStrips2D([_flip(c) for c in centres], radii=[w / 2 for w in widths],
+                            colors=WORLD_COLORS["asphalt"], draw_order=2),
+            static=True,
+        )  # fmt: skip
+    for name, lines, radius in (("edges", scene.solid, 0.1), ("lanes", scene.dashes, 0.075)):
+        if lines:
+            rec.log(
+                f"map/road/{name}",
+                rr.LineStrips2D([_flip(p) for p in lines], colors=WORLD_COLORS["marking"],
+                                radii=radius, draw_order=3),
+                static=True,
+            )  # fmt: skip
+    _grid(rec, xy)
+    if reference is not None and len(reference) >= 2:
+        rec.log(
+            "map/reference",
+            rr.LineStrips2D([_flip(reference)], colors=MEANINGS["reference"], radii=-1.5,
+                            labels=["reference"], draw_order=4),
+            static=True,
+        )  # fmt: skip
+    if ok_index is None or len(xy) == 0:
+        return
+    rec.log(
+        "map/path",
+        rr.LineStrips2D(
+            [_flip(xy)], colors=MEANINGS["actual"], radii=-1.5, labels=["driven path"], draw_order=5
+        ),
+        static=True,
+    )
+    length, width, ahead = body
+    for kind, (index, pos, gyaw) in ghosts.items():
+        rec.send_columns(
+            f"map/ghost/{kind}",
+            indexes=index,
+            columns=rr.LineStrips2D.columns(
+                strips=_flip(footprints(pos, gyaw, length, width, ahead))
+            ),
+        )
+        rec.log(
+            f"map/ghost/{kind}",
+            rr.LineStrips2D.from_fields(colors=(*MEANINGS[kind], max(GHOST_ALPHA, 160)),
+                                        radii=0.12, draw_order=6),
+            static=True,
+        )  # fmt: skip
+    rec.send_columns(
+        "map/car",
+        indexes=ok_index,
+        columns=rr.LineStrips2D.columns(strips=_flip(footprints(xy, yaw, length, width, ahead))),
+    )
+    rec.log(
+        "map/car",
+        rr.LineStrips2D.from_fields(colors=MEANINGS["actual"], radii=0.18, draw_order=7),
+        static=True,
+    )
+    if preview is not None:
+        index, point, foot = preview
+        rec.send_columns(
+            "map/preview/y_L",
+            indexes=index,
+            columns=rr.Arrows2D.columns(origins=_flip(point), vectors=_flip(foot - point)),
+        )
+        rec.log(
+            "map/preview/y_L",
+            rr.Arrows2D.from_fields(colors=MEANINGS["preview"], radii=0.1, draw_order=8),
+            static=True,
+        )
+        rec.send_columns(
+            "map/preview/point",
+            indexes=index,
+            columns=rr.Points2D.columns(positions=_flip(point)),
+        )
+        rec.log(
+            "map/preview/point",
+            rr.Points2D.from_fields(colors=MEANINGS["preview"], radii=0.3, draw_order=8),
+            static=True,
+        )
