@@ -22,6 +22,7 @@ from testbed.plant.base import InitialCondition, SensorNoise
 from testbed.plant.lateral_model import STATE_NAMES_4, LateralModel
 from testbed.plant.linear import LinearPlant
 from testbed.plant.road import lane_change
+from testbed.review.identities import identity_color
 from testbed.review.palette import MEANINGS, VIEWER_BACKGROUND, contrast_ratio
 from testbed.review.recording import (
     blueprint_layout,
@@ -540,14 +541,22 @@ def test_run_panel_names_scenario_gains_bounds_and_metrics(tmp_path: Path) -> No
 
 
 def _series_samples(file: Path, entity: str) -> dict[str, np.ndarray]:
-    """Both timelines and the values (n, k) of an entity's temporal rows, in step order."""
+    """Both timelines and the values (n, k) of an entity's temporal rows, in step order.
+
+    A recording with the ``sim_time`` timeline only (a sweep's) is put in time order (its
+    ``step`` is then the time [ns]).
+    """
     steps, times, values = [], [], []
     for chunk in RrdReader(file).stream().to_chunks():
         if chunk.entity_path != f"/{entity}" or chunk.is_static:
             continue
         batch = chunk.to_record_batch()
-        steps += batch.column("step").to_pylist()
-        times += batch.column("sim_time").cast(pa.int64()).to_pylist()
+        chunk_times = batch.column("sim_time").cast(pa.int64()).to_pylist()
+        if "step" in batch.schema.names:
+            steps += batch.column("step").to_pylist()
+        else:
+            steps += chunk_times
+        times += chunk_times
         values += batch.column("Scalars:scalars").to_pylist()
     order = np.argsort(steps, kind="stable")
     return {
@@ -577,7 +586,7 @@ def test_every_plot_has_a_legend_naming_each_series_by_meaning_and_unit(rrd4: Pa
     assert names["states/beta/predicted"] == ["β predicted [rad]"]
     assert names["controller/r/delayed"] == ["r delayed at step k [rad/s]"]
     assert names["steering/u_cmd"] == ["u command [rad]"]
-    assert names["delays/d_O/bounds"] == ["h1^O told [steps]", "h2^O told [steps]"]
+    assert names["delays/d_O/bounds"] == ["h1^O, h2^O told [steps]"] * 2
 
 
 def test_time_is_in_seconds_from_the_first_step(run4: RunLog, rrd4: Path) -> None:
@@ -644,20 +653,73 @@ def test_sweep_summary_has_every_run_on_one_time_line(tmp_path: Path) -> None:
     rrd = out / "summary.rrd"
     assert recording_of(out) == rrd
     summary = read_recording_summary(rrd)
+    # Per controller the median and the 25–75th percentile band of every state, on seconds.
     for c in ("lqr", "proposed"):
-        for seed in (0, 1):
-            for state in ("y_L", "psi_L"):
-                assert summary[f"/sweep/linear-sim/{c}/seed{seed}/{state}"] == 20
+        for state in ("y_L", "psi_L", "steer"):
+            assert summary[f"/sweep/linear-sim/{state}/{c}/median"] == 20
+            assert summary[f"/sweep/linear-sim/{state}/{c}/iqr"] == 20
     views = read_blueprint_views(rrd)
-    views.pop("panels")
+    assert views.pop("panels")["timeline"] == "sim_time"
     colors = read_series_colors(rrd)
-    plots = [v for v in views.values() if v["kind"] == "TimeSeries"]
-    assert len(plots) == 2 and all(v["time_link"] == "LinkToGlobal" for v in plots)
-    for view in plots:
-        # One identity colour per controller, its seeds named in the legend.
-        shown = {p.split("/")[2]: colors[p] for p in view["contents"]}
-        assert len(view["contents"]) == 4 and len(set(shown.values())) == 2
-        assert all(contrast_ratio(c, VIEWER_BACKGROUND) >= 3.0 for c in shown.values())
+    plots = {t: v for t, v in views.items() if v["kind"] == "TimeSeries"}
+    assert set(plots) == {
+        f"linear-sim: {p}"
+        for p in ("y_L [m]", "ψ_L [rad]", "δ, road wheels [rad]", "d^O [steps]", "d^I [steps]")
+    }
+    for view in plots.values():
+        assert view["time_link"] == "LinkToGlobal" and view["legend_visible"] is True
+        assert all(contrast_ratio(colors[p], VIEWER_BACKGROUND) >= 3.0 for p in view["contents"])
+    # One identity colour per controller; the zero line in the reference's.
+    y_l = plots["linear-sim: y_L [m]"]["contents"]
+    by_controller = {p.split("/")[3]: colors[p] for p in y_l if p.endswith("/median")}
+    assert by_controller == {"lqr": identity_color(0), "proposed": identity_color(1)}
+    assert colors["sweep/linear-sim/y_L/zero"] == MEANINGS["reference"]
+    # The told bounds on the delay plots.
+    assert "sweep/linear-sim/delays/d_O/bounds" in plots["linear-sim: d^O [steps]"]["contents"]
+
+
+def _fake_run(root: Path, name: str, y: np.ndarray) -> Path:
+    run = root / name
+    run.mkdir(parents=True)
+    n = len(y)
+    pd.DataFrame({
+        "step": np.arange(n), "time": 0.05 * np.arange(n), "y_L": y, "psi_L": 0.1 * y,
+        "steer": 0.01 * y, "d_O": np.full(n, 5), "d_I": np.full(n, 3),
+    }).to_csv(run / "timeseries.csv", index=False)  # fmt: skip
+    return run
+
+
+def test_sweep_summary_marks_diverged_runs_and_keeps_the_others_in_range(tmp_path: Path) -> None:
+    from testbed.review.recording import read_series_names
+    from testbed.review.summary_recording import write_summary_recording
+
+    t = 0.05 * np.arange(100)
+    rows = []
+    for seed in range(3):
+        good = 0.2 * np.exp(-t) * np.cos(3 * t + seed)
+        rows.append(("s", "proposed", seed, False, _fake_run(tmp_path, f"p{seed}", good)))
+    for seed in range(3):
+        diverged = seed < 2
+        y = 0.1 * np.exp(t) if diverged else 0.3 * np.cos(2 * t)
+        y = y[: 60 + 10 * seed] if diverged else y  # stopped at |y_L| past its limit
+        rows.append(("s", "lqr", seed, diverged, _fake_run(tmp_path, f"l{seed}", y)))
+    summary = pd.DataFrame(rows, columns=["scenario", "controller", "seed", "diverged", "run_dir"])
+    rrd = write_summary_recording(summary, tmp_path, "| table |", {"s": ((4, 7), (3, 5))})
+    names = read_series_names(rrd)
+    assert names["sweep/s/y_L/lqr/diverged"] == ["lqr 2/3 diverged, y_L [m]"] * 2
+    assert names["sweep/s/y_L/lqr/median"] == ["lqr median, 1 of 3 runs, y_L [m]"]
+    assert names["sweep/s/y_L/proposed/iqr"] == ["proposed 25–75th percentile y_L [m]"] * 2
+    for entity, entity_names in names.items():
+        for name in entity_names:
+            assert re.search(r"\[(m|rad|steps)\]$", name), (entity, name)
+    views = read_blueprint_views(rrd)
+    lo, hi = views["s: y_L [m]"]["y_range"]
+    # The range is the runs that did not diverge (|y_L| ≤ 0.3 m), not the diverged ones' 2 m.
+    assert -0.45 < lo < -0.3 and 0.3 < hi < 1.0
+    # Each diverged run's stop is a cross, in view at the plot's edge.
+    stops = _series_samples(rrd, "sweep/s/y_L/stops")
+    np.testing.assert_allclose(stops["sim_time"] / 1e9, [t[59], t[69]])
+    assert np.all(stops["values"] < hi) and np.all(stops["values"] > 0.9 * hi - 0.1 * lo)
 
 
 def test_view_names_what_it_cannot_open(tmp_path: Path) -> None:

@@ -25,11 +25,12 @@ __all__ = [
     "identity_style",
 ]
 
+# In the order that keeps the first three furthest apart (ΔE00 ≥ 26 between any two of them).
 IDENTITY_COLORS: tuple[RGB, ...] = (
     (15, 150, 180),  # cyan
     (255, 15, 105),  # rose
-    (0, 120, 105),  # teal
     (165, 135, 180),  # lilac grey
+    (0, 120, 105),  # teal
 )
 # matplotlib line styles, one per cycle through the colours.
 IDENTITY_DASHES: tuple[str | tuple[int, tuple[int, ...]], ...] = ("-", "--", ":", "-.")

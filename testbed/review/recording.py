@@ -86,6 +86,7 @@ __all__ = [
     "SERIES_COLORS",
     "STATE_LABELS",
     "blueprint_layout",
+    "deterministic_batcher",
     "read_blueprint_contents",
     "read_blueprint_views",
     "read_recording_summary",
@@ -114,10 +115,10 @@ SERIES_STYLE: dict[str, tuple[str, str]] = {
     "u_applied": ("applied", "u applied [rad]"),
     "steer": ("actual", "δ actual, road wheels [rad]"),
 }
-# The delay plots: delay → (title, the told bounds' names).
+# The delay plots: delay → (title, the told bounds' names: one, so one legend entry).
 DELAY_VIEWS = {
-    "d_O": ("Delays: d^O, uplink [steps]", ("h1^O told [steps]", "h2^O told [steps]")),
-    "d_I": ("Delays: d^I, downlink [steps]", ("h1^I told [steps]", "h2^I told [steps]")),
+    "d_O": ("Delays: d^O, uplink [steps]", ("h1^O, h2^O told [steps]",) * 2),
+    "d_I": ("Delays: d^I, downlink [steps]", ("h1^I, h2^I told [steps]",) * 2),
 }
 SERIES_COLORS = {leaf: MEANINGS[meaning] for leaf, (meaning, _) in SERIES_STYLE.items()}
 # The recorder's columns the recording reads (a name the recorder does not declare fails here).
@@ -510,7 +511,7 @@ def _y_ranges(
                 hi = min(hi, o_hi + _BLOW_UP * span)
         span = max(hi - lo, 1e-3 if not title.startswith("Delays") else 1.0)
         # Room above the data for the legend in the top right corner: a line per series.
-        lines = sum(2 if p.endswith("/bounds") else 1 for p in paths if p in series)
+        lines = sum(1 for p in paths if p in series)
         out[title] = (lo - 0.1 * span, hi + (0.1 + _LEGEND_ROOM * lines) * span)
     return out
 
@@ -1051,7 +1052,10 @@ def write_recording(
     def write(tmp: Path) -> None:
         # No properties: they carry the wall-clock start time, which would differ per file.
         rec = rr.RecordingStream(
-            application_id, recording_id=recording_id(runlog, application_id), send_properties=False
+            application_id,
+            recording_id=recording_id(runlog, application_id),
+            send_properties=False,
+            batcher_config=deterministic_batcher(),
         )
         rec.save(tmp, default_blueprint=blueprint)
         rec.send_recording_name(name)
@@ -1061,6 +1065,20 @@ def write_recording(
         rec.disconnect()  # sends what is pending to the file and closes it
 
     return write_file(out_file, write)
+
+
+def deterministic_batcher() -> rr.ChunkBatcherConfig:
+    """A chunk batcher that flushes by size only, never on its clock.
+
+    Rerun's default batcher also flushes every 200 ms, so where the chunks split depended on
+    how fast the write ran (on a loaded machine the same run gave differently cut files).
+
+    Returns:
+        Rerun's default configuration without the time-driven flush.
+    """
+    config = rr.ChunkBatcherConfig.DEFAULT()
+    config.flush_tick = 1e9  # [s]: never within a write
+    return config
 
 
 def read_recording_summary(file: Path | str) -> dict[str, int]:

@@ -52,7 +52,14 @@ def write_reports(
     written["boxplot"] = report.plot_boxplot(summary, out / f"boxplot.{fmt}", title=title)
     from testbed.review.summary_recording import write_summary_recording
 
-    rrd = write_summary_recording(summary, out, report.table_markdown(table))
+    told = {
+        name: (
+            (sc.controller.output_bounds.low, sc.controller.output_bounds.high),
+            (sc.controller.input_bounds.low, sc.controller.input_bounds.high),
+        )
+        for name, sc in (scenarios or {}).items()
+    }
+    rrd = write_summary_recording(summary, out, report.table_markdown(table), told)
     if rrd is not None:
         written["summary_rrd"] = rrd
     traces = first_seed_traces(summary)
