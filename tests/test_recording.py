@@ -707,8 +707,9 @@ def test_sweep_summary_marks_diverged_runs_and_keeps_the_others_in_range(tmp_pat
     rrd = write_summary_recording(summary, tmp_path, "| table |", {"s": ((4, 7), (3, 5))})
     names = read_series_names(rrd)
     assert names["sweep/s/y_L/lqr/diverged"] == ["lqr 2/3 diverged, y_L [m]"] * 2
-    assert names["sweep/s/y_L/lqr/median"] == ["lqr median, 1 of 3 runs, y_L [m]"]
-    assert names["sweep/s/y_L/proposed/iqr"] == ["proposed 25–75th percentile y_L [m]"] * 2
+    # The median and its band: one legend entry.
+    assert names["sweep/s/y_L/lqr/median"] == ["lqr median, IQR, 1 of 3 runs, y_L [m]"]
+    assert names["sweep/s/y_L/proposed/iqr"] == ["proposed median, IQR, 3 runs, y_L [m]"] * 2
     for entity, entity_names in names.items():
         for name in entity_names:
             assert re.search(r"\[(m|rad|steps)\]$", name), (entity, name)
@@ -794,5 +795,17 @@ def test_top_down_map_shows_the_car_at_true_scale_and_ghosts_once_they_exist(
         )
         assert ghost_steps.min() == first > 0, kind
     # A grid in metres stands for the axes.
-    labels = _static(rrd4, "/map/grid/labels").column("Points2D:labels").to_pylist()[0]
+    grid = _static(rrd4, "/map/grid/labels")
+    labels = grid.column("Points2D:labels").to_pylist()[0]
     assert any(lab.startswith("x ") and lab.endswith(" m") for lab in labels)
+    assert "y -0 m" not in labels
+    # The x labels in a row below every road line (no marking runs through them), in view.
+    at = np.asarray(grid.column("Points2D:positions").to_pylist()[0], dtype=float)
+    row = [-p[1] for p, lab in zip(at, labels, strict=True) if lab.startswith("x ")]
+    lines = [
+        np.asarray(s, dtype=float)
+        for entity in ("/map/road/edges", "/map/road/lanes")
+        for s in _static(rrd4, entity).column("LineStrips2D:strips").to_pylist()[0]
+    ]
+    lowest = min(-line[:, 1].max() for line in lines)
+    assert max(row) < lowest - 1.0 and min(row) > -y1

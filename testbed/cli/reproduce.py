@@ -99,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
     if figures:
         print(f"figures: {out / 'figures'} (open one with: xdg-open {figures[0]})")
     if (Path(out) / "summary.rrd").is_file():
-        print(f"open every run's y_L and ψ_L with: testbed view {out}")
+        print(f"compare the controllers (median, band, diverged runs) with: testbed view {out}")
     if args.docs is not None:
         print(f"written: {Path(args.docs) / 'reproduction.md'} and {Path(args.docs) / 'figures'}")
     failed = int((result.summary["status"] == "error").sum())

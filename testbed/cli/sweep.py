@@ -117,5 +117,5 @@ def run(args: argparse.Namespace) -> int:
         if kind in written:
             print(f"{kind}: {written[kind]} (open it with: xdg-open {written[kind]})")
     if "summary_rrd" in written:
-        print(f"open every run's y_L and ψ_L with: testbed view {out}")
+        print(f"compare the controllers (median, band, diverged runs) with: testbed view {out}")
     return 1 if len(failed) else 0

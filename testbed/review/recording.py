@@ -69,8 +69,9 @@ from testbed.plant.road import ReferencePath
 from testbed.review.car import car_geometry, car_poses
 from testbed.review.palette import GHOST_ALPHA, MEANINGS, WORLD_BACKGROUND, WORLD_COLORS
 from testbed.review.panel import Event, run_events, run_panel_markdown
-from testbed.review.topdown import log_map, map_bounds
+from testbed.review.topdown import label_row, log_map, map_bounds
 from testbed.review.world import (
+    RoadScene,
     driven_anchors,
     preview_points,
     ribbon_mesh,
@@ -94,6 +95,7 @@ __all__ = [
     "read_series_names",
     "recording_id",
     "spawn_viewer",
+    "time_axis",
     "write_recording",
 ]
 
@@ -272,8 +274,12 @@ ACTUATOR_TAB = "Actuator time"
 SIGNALS_TAB = "Delays and steering"
 
 
-def _time_axis(duration: float) -> Any:
-    # Every plot spans the whole run on the sim_time time line [s] and zooms with the others.
+def time_axis(duration: float) -> Any:
+    """The time axis of every plot: the whole run on ``sim_time`` [s], linked to the others.
+
+    Args:
+        duration: the run's last time [s].
+    """
     return rrb.TimeAxis(
         link=rrb.components.LinkAxis.LinkToGlobal,
         view_range=rrb.TimeRange(
@@ -346,7 +352,7 @@ def _blueprint(
     panels collapsed, time axes linked.
     """
     views: dict[str, Any] = {}
-    axis = _time_axis(duration)  # the same for every plot: built once
+    axis = time_axis(duration)  # the same for every plot: built once
     for title, contents in layout.items():
         if title == WORLD_VIEW:
             views[title] = _world_view(contents, start)
@@ -365,8 +371,19 @@ def _blueprint(
                 rrb.TextDocumentView(name=title, origin="/", contents=contents), title
             )
         elif title == EVENTS_VIEW:
+            # The time and the message: the entity path column said only "/eve…".
+            columns = rrb.archetypes.TextLogColumns(
+                timeline_columns=[
+                    rrb.encodings.TimelineColumn("sim_time"),
+                    rrb.encodings.TimelineColumn("step", visible=False),
+                ],
+                text_log_columns=[
+                    rrb.encodings.TextLogColumn(kind, visible=kind.name != "EntityPath")
+                    for kind in rrb.encodings.TextLogColumnKind
+                ],
+            )
             views[title] = _with_id(
-                rrb.TextLogView(name=title, origin="/", contents=contents), title
+                rrb.TextLogView(name=title, origin="/", contents=contents, columns=columns), title
             )
         else:
             views[title] = _time_series_view(title, contents, axis, (ranges or {}).get(title))
@@ -728,11 +745,11 @@ def _log_world(
     path: ReferencePath,
     vehicle: VehicleParams,
     times: np.ndarray,
+    scene: RoadScene,
 ) -> None:
     xy, yaw = run.xy, run.yaw
     dt = float(run.meta.get("dt") or (times[1] - times[0] if len(times) > 1 else 0.05))
-    # The road, over the driven range only.
-    scene = road_scene(path, xy)
+    # The road, over the driven range only (``scene``).
     for name, ribbons, color, z in (
         ("surface", scene.surfaces, WORLD_COLORS["asphalt"], 0.0),
         ("grass", scene.grass, WORLD_COLORS["grass"], -0.01),
@@ -1039,9 +1056,14 @@ def write_recording(
     events = run_events(run.meta, run.n, metrics)
     series = _scalar_series(run, events)
     layout = _layout(run, events, series)
+    scene = road_scene(path, run.xy)  # the road over the driven range
     duration = float(times[-1]) if np.isfinite(times[-1]) else 0.0
     blueprint = _blueprint(
-        layout, duration, _start(run), _y_ranges(layout, series), map_bounds(run.xy)
+        layout,
+        duration,
+        _start(run),
+        _y_ranges(layout, series),
+        map_bounds(run.xy, label_row(scene, run.xy)),
     )
     meta = run.meta
     name = (
@@ -1059,7 +1081,7 @@ def write_recording(
         )
         rec.save(tmp, default_blueprint=blueprint)
         rec.send_recording_name(name)
-        _log_world(rec, run, path, vehicle, times)
+        _log_world(rec, run, path, vehicle, times, scene)
         _log_series(rec, series, times)
         _log_text(rec, meta, events, times, metrics, scenario)
         rec.disconnect()  # sends what is pending to the file and closes it

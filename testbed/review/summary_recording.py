@@ -14,12 +14,13 @@ each), on the ``sim_time`` time line [s]:
   were told.
 * A panel with the sweep's full summary table, under the plots and as wide as the window.
 
-Every series is named by controller, statistic, state and unit (``lqr median y_L [m]``), every
-plot has its legend. Failed runs (no time series) are counted in the table, not drawn.
+Every series is named by controller, statistic, state and unit (``lqr median, IQR,
+3 runs, y_L [m]``: the median and its band share one legend entry), every plot has its legend.
+Failed runs (no time series) are counted in the table, not drawn.
 
-Entities: ``sweep/<scenario>/<state>/<controller>/{median,iqr,stops}``,
-``sweep/<scenario>/<state>/<controller>/diverged/seed<k>``, ``sweep/<scenario>/<state>/zero``
-and ``sweep/<scenario>/delays/{d_O,d_I}/{median,bounds}``.
+Entities: ``sweep/<scenario>/<state>/<controller>/{median,iqr,diverged}`` (``diverged``: one
+instance per diverged run), ``sweep/<scenario>/<state>/{zero,stops}`` and
+``sweep/<scenario>/delays/{d_O,d_I}/{median,bounds}``.
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ import rerun.blueprint as rrb
 from testbed.outputs import write_file
 from testbed.review.identities import IDENTITY_COLORS, identity_color
 from testbed.review.palette import MEANINGS
-from testbed.review.recording import deterministic_batcher
+from testbed.review.recording import deterministic_batcher, time_axis
 
 __all__ = ["STATES", "series_color", "write_summary_recording"]
 
@@ -120,7 +121,7 @@ def _range(parts: list[np.ndarray], legend_lines: int) -> tuple[float, float] | 
         return None
     lo, hi = float(v.min()), float(v.max())
     span = max(hi - lo, 1e-3)
-    return lo - 0.1 * span, hi + min(0.1 + 0.07 * legend_lines, 0.7) * span
+    return lo - 0.1 * span, hi + min(0.1 + 0.12 * legend_lines, 1.0) * span
 
 
 def write_summary_recording(
@@ -156,13 +157,7 @@ def write_summary_recording(
     controllers = list(dict.fromkeys(r.controller for r in runs))
     scenarios = list(dict.fromkeys(r.scenario for r in runs))
     duration = max(float(np.nanmax(r.frame["time"].to_numpy(dtype=float))) for r in runs)
-    axis = rrb.TimeAxis(
-        link=rrb.components.LinkAxis.LinkToGlobal,
-        view_range=rrb.TimeRange(
-            start=rrb.TimeRangeBoundary.absolute(seconds=0.0),
-            end=rrb.TimeRangeBoundary.absolute(seconds=max(duration, 1e-3)),
-        ),
-    )
+    axis = time_axis(duration)
     # What to log: entity → (style, times (m,), values (m,) or (m, k)).
     logs: dict[str, tuple[Any, np.ndarray, np.ndarray]] = {}
     tabs = []
@@ -197,13 +192,14 @@ def write_summary_recording(
                 base = f"sweep/{sc}/{state}/{c}"
                 if band is not None:
                     t, q = band
+                    # The median and the band's two edges share one name: one legend entry
+                    # (the wide line is the median, the thin ones the band).
+                    label = f"{c} median, IQR, {tag}, {symbol} [{unit}]"
                     logs[f"{base}/median"] = (
-                        rr.SeriesLines(colors=color, widths=width,
-                                       names=f"{c} median, {tag}, {symbol} [{unit}]"),
+                        rr.SeriesLines(colors=color, widths=width, names=label),
                         t, q[:, 1],
                     )  # fmt: skip
-                    # The band's two edges share one name: one legend entry.
-                    iqr = f"{c} 25–75th percentile {symbol} [{unit}]"
+                    iqr = label
                     logs[f"{base}/iqr"] = (
                         rr.SeriesLines(colors=[color, color], widths=[0.75, 0.75],
                                        names=[iqr, iqr]),
@@ -211,7 +207,7 @@ def write_summary_recording(
                     )  # fmt: skip
                     contents += [f"{base}/median", f"{base}/iqr"]
                     in_range.append(q)
-                    lines += 2
+                    lines += 1
                 tracks = [r for r in bad if state in r.frame.columns]
                 if tracks:
                     # Every diverged run of the controller, one instance each (NaN after its
@@ -307,15 +303,16 @@ def write_summary_recording(
         if delays:
             tabs.append(_with_id(rrb.Vertical(*delays, name=f"{sc}: delays"), f"tab:{sc}:d"))
     note = (
-        "Median (wide) and 25th–75th percentile (thin) over the runs that did not diverge, per "
+        "Median (wide) and IQR, the 25th–75th percentile (thin), over the runs that did not "
+        "diverge, per "
         "controller; a diverged run is a thin line to where it stopped, its stop a cross (at "
         "the plot's edge when beyond it)."
     )
-    text = "\n".join([f"# Sweep {out.name}", "", note, "", table_markdown])
+    text = "\n".join([f"**Sweep {out.name}.** {note}", "", table_markdown])
     panel = _with_id(rrb.TextDocumentView(name="Sweep", origin="/", contents=["sweep/info"]), "p")
     plots = _with_id(rrb.Tabs(*tabs), "tabs")
     blueprint = rrb.Blueprint(
-        _with_id(rrb.Vertical(plots, panel, row_shares=[5, 2]), "root"),
+        _with_id(rrb.Vertical(plots, panel, row_shares=[5, 1.6]), "root"),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
         rrb.TimePanel(state="collapsed", timeline="sim_time", play_state="following"),

@@ -25,12 +25,22 @@ import rerun as rr
 
 from testbed.review.palette import GHOST_ALPHA, MEANINGS, WORLD_COLORS
 
-__all__ = ["GRID_STEPS", "MAP_ENTITIES", "footprints", "grid_step", "log_map", "map_bounds"]
+__all__ = [
+    "GRID_STEPS",
+    "MAP_ENTITIES",
+    "footprints",
+    "grid_step",
+    "label_row",
+    "log_map",
+    "map_bounds",
+]
 
 GRID_STEPS = (5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0)  # [m] candidate grid spacings
 MAP_ENTITIES = ("map/road/**", "map/grid", "map/reference", "map/path", "map/car", "map/preview/**")
 _MARGIN = 8.0  # [m] around the driven range in the view's bounds
 _GRID_COLOR = (70, 76, 84)
+# The grid labels: 4.5:1 or more on the world background and on the asphalt.
+_LABEL_COLOR = (190, 196, 204)
 
 
 def _flip(xy: np.ndarray) -> np.ndarray:
@@ -69,17 +79,46 @@ def grid_step(extent: float) -> float:
     return GRID_STEPS[-1]
 
 
-def map_bounds(xy: np.ndarray) -> tuple[tuple[float, float], tuple[float, float]]:
-    """The view's x and y ranges (in its flipped coordinates) around the driven positions."""
+def label_row(scene: Any, xy: np.ndarray) -> float | None:
+    """The y [m] of the grid's x labels: 2 m below the road's lowest line, off every marking.
+
+    Args:
+        scene: the road over the driven range (:class:`testbed.review.world.RoadScene`).
+        xy: (n, 2) driven CG positions [m].
+
+    Returns:
+        The y, or None when the scene has no lines (the labels then go along the bounds'
+        bottom).
+    """
+    lines = [p for p in (*scene.solid, *scene.dashes) if len(p)]
+    points = np.vstack(lines) if lines else np.zeros((0, 2))
+    points = points[np.all(np.isfinite(points), axis=1)]
+    ok = xy[np.all(np.isfinite(xy), axis=1)]
+    if len(points) == 0 or len(ok) == 0:
+        return None
+    return float(min(points[:, 1].min(), ok[:, 1].min())) - 2.0
+
+
+def map_bounds(
+    xy: np.ndarray, labels_at: float | None = None
+) -> tuple[tuple[float, float], tuple[float, float]]:
+    """The view's x and y ranges (in its flipped coordinates) around the driven positions.
+
+    Args:
+        xy: (n, 2) driven CG positions [m].
+        labels_at: the y [m] of the x labels (:func:`label_row`), kept in view when given.
+    """
     ok = xy[np.all(np.isfinite(xy), axis=1)]
     if len(ok) == 0:
         return (-10.0, 10.0), (-10.0, 10.0)
     lo, hi = ok.min(axis=0) - _MARGIN, ok.max(axis=0) + _MARGIN
+    if labels_at is not None:
+        lo[1] = min(lo[1], labels_at - 4.0)  # the label is drawn under its point
     return (float(lo[0]), float(hi[0])), (float(-hi[1]), float(-lo[1]))
 
 
-def _grid(rec: rr.RecordingStream, xy: np.ndarray) -> None:
-    (x0, x1), (fy0, fy1) = map_bounds(xy)
+def _grid(rec: rr.RecordingStream, xy: np.ndarray, labels_at: float | None) -> None:
+    (x0, x1), (fy0, fy1) = map_bounds(xy, labels_at)
     y0, y1 = -fy1, -fy0
     step = grid_step(max(x1 - x0, y1 - y0))
     xs = np.arange(np.ceil(x0 / step) * step, x1 + 1e-9, step)
@@ -92,13 +131,15 @@ def _grid(rec: rr.RecordingStream, xy: np.ndarray) -> None:
         rr.LineStrips2D([_flip(p) for p in lines], colors=_GRID_COLOR, radii=-0.5, draw_order=1),
         static=True,
     )
-    # Labels inside the bounds: the x labels along the bottom, the y labels along the left.
-    at = [(x, y0 + 0.03 * (y1 - y0)) for x in xs] + [(x0 + 0.02 * (x1 - x0), y) for y in ys]
-    labels = [f"x {x:g} m" for x in xs] + [f"y {y:g} m" for y in ys]
+    # The x labels in a row below the road (where no marking runs through them), the y labels
+    # along the left, far enough in that they are not cut at the view's edge.
+    row = y0 + 0.03 * (y1 - y0) if labels_at is None else labels_at
+    at = [(x, row) for x in xs] + [(x0 + 0.05 * (x1 - x0), y) for y in ys]
+    labels = [f"x {x + 0.0:g} m" for x in xs] + [f"y {y + 0.0:g} m" for y in ys]
     rec.log(
         "map/grid/labels",
-        rr.Points2D(_flip(np.array(at)), radii=-1.0, colors=_GRID_COLOR, labels=labels,
-                    show_labels=True, draw_order=1.5),
+        rr.Points2D(_flip(np.array(at)), radii=-1.0, colors=_LABEL_COLOR, labels=labels,
+                    show_labels=True, draw_order=9),
         static=True,
     )  # fmt: skip
 
@@ -146,7 +187,7 @@ def log_map(
                                 radii=radius, draw_order=3),
                 static=True,
             )  # fmt: skip
-    _grid(rec, xy)
+    _grid(rec, xy, label_row(scene, xy))
     if reference is not None and len(reference) >= 2:
         rec.log(
             "map/reference",
