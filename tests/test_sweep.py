@@ -289,3 +289,37 @@ def test_sweep_command_exit_codes(tmp_path, capsys):
     assert main(["sweep", "linear-sim", "--controllers", "lqr,pid", "--out", str(bad)]) == 2
     assert "unknown controller 'pid'" in capsys.readouterr().err
     assert not bad.exists()
+
+
+def test_trajectories_tell_overlapping_curves_apart_and_keep_legends_off_the_data():
+    t = np.arange(0, 10, 0.05)
+    small = 0.2 * np.exp(-t) * np.cos(t)
+
+    def trace(controller, y, diverged=False):
+        frame = pd.DataFrame({"time": t[: len(y)], "pos_x": 5 * t[: len(y)], "pos_y": y, "y_L": y})
+        return report.Trace("a", controller, 0, frame, diverged=diverged)
+
+    traces = [
+        trace("proposed", small),
+        trace("gonzalez", small),  # the same curve: only its markers tell it apart
+        trace("lqr", 0.01 * np.exp(t[:150] * 0.8), diverged=True),
+    ]
+    fig = report.trajectories_figure(traces, {"a": lane_change()})
+    ax_xy, ax_y = fig.axes
+    lines = {ln.get_label(): ln for ln in ax_y.get_lines()}
+    assert lines["proposed (seed 0)"].get_marker() != lines["gonzalez (seed 0)"].get_marker()
+    assert lines["proposed (seed 0)"].get_markevery() != lines["gonzalez (seed 0)"].get_markevery()
+    # Each legend to the right of its axes, over no data.
+    fig.canvas.draw()
+    for ax in (ax_xy, ax_y):
+        legend = ax.get_legend().get_window_extent()
+        assert legend.x0 > ax.get_window_extent().x1
+    # The diverged run's stop is marked; its metres would flatten the others: symlog, linear
+    # within the others' largest |y_L| (0.2 m).
+    assert "where a diverged run stopped" in [h.get_label() for h in ax_xy.get_lines()]
+    assert ax_y.get_yscale() == "symlog"
+    assert ax_y.yaxis.get_transform().linthresh == 0.2
+    assert "symlog" in ax_y.get_ylabel()
+    # Without the diverged run: linear.
+    fig = report.trajectories_figure(traces[:2], {"a": lane_change()})
+    assert fig.axes[1].get_yscale() == "linear"

@@ -446,7 +446,12 @@ def _map(args: argparse.Namespace, prob: Problem, K: np.ndarray) -> int:
     )
     d = out_dir(args, prob, "delay-map")
     gains = prob.gains.name if args.lqr is None else f"dlqr Q={args.lqr[:-1]} R={args.lqr[-1]}"
-    title = f"{gains}: h1^O={b.output.low}, h1^I={b.input.low}, band {prob.band}"
+    # The controller the map is of: the predictor-observer, its law, formulation and gains.
+    title = (
+        f"proposed ({prob.law}, {args.formulation}), gains {gains}\n"
+        f"$h_1^O$ = {b.output.low}, $h_1^I$ = {b.input.low} steps, "
+        f"stiffness band ±{100 * prob.band:g} %"
+    )
     csv_path, png_path = write_map(cells, d, title)
     unsound = [c for c in cells if c.certified and c.diverged_fraction > 0]
     sw_unsound = []

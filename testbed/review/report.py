@@ -31,6 +31,7 @@ from testbed.tabular import markdown_table, text_table
 
 __all__ = [
     "METRIC_LABELS",
+    "TRACE_MARKERS",
     "Trace",
     "boxplot_figure",
     "colour",
@@ -166,6 +167,8 @@ def table_text(table: pd.DataFrame) -> str:
 
 
 FIGURE_FORMATS = ("png", "pdf", "svg")
+# The trajectories' markers, one per curve of a panel (open, so that one under another shows).
+TRACE_MARKERS = ("o", "s", "^", "D", "v", "P")
 FIGURE_DPI = 300  # for print and docs; PDF and SVG are vector, the dpi sizes their rasters
 
 
@@ -286,6 +289,26 @@ def plot_boxplot(
     return save_figure(boxplot_figure(summary, title=title), path)
 
 
+def _symlog_threshold(traces: Sequence[Trace]) -> float | None:
+    """The linear range [m] of a symlog y_L axis, or None when a linear axis serves.
+
+    Symlog when a diverged run's largest |y_L| is more than 10× that of the runs that did not
+    diverge; linear within the latter's largest |y_L| (rounded up to 1, 2 or 5 × 10^k).
+    """
+
+    def peak(ts: list[Trace]) -> float:
+        v = np.concatenate([np.abs(t.frame["y_L"].to_numpy(float)) for t in ts] or [np.zeros(0)])
+        v = v[np.isfinite(v)]
+        return float(v.max()) if len(v) else 0.0
+
+    kept = peak([t for t in traces if not t.diverged])
+    wild = peak([t for t in traces if t.diverged])
+    if kept <= 0 or wild <= 10 * kept:
+        return None
+    decade = 10.0 ** math.floor(math.log10(kept))
+    return next(m * decade for m in (1.0, 2.0, 5.0, 10.0) if m * decade >= kept)
+
+
 def trajectories_figure(
     traces: Sequence[Trace],
     references: Mapping[str, ReferencePath | None] | None = None,
@@ -337,22 +360,48 @@ def trajectories_figure(
             # A lane's margin around what was driven; the far carriageway would flatten the view.
             ax_xy.set_ylim(y_all.min() - 2.5, y_all.max() + 2.5)
         ax_xy.set_xlim(x_lo - 2, x_hi + 2)
+        stopped = False
         for k, t in enumerate(mine):
             label = (t.label or f"{t.controller} (seed {t.seed})") + (
                 ", diverged" if t.diverged else ""
             )
             c = colour(t.controller, k)
-            style = {"color": c, "lw": 1.2, "ls": t.linestyle, "label": label}
+            # A marker of its own every twelfth of the run, shifted per curve: a curve lying on
+            # another (gonzalez under proposed) still shows.
+            n = len(t.frame)
+            every = max(1, n // 12)
+            style = {
+                "color": c, "lw": 1.2, "ls": t.linestyle, "label": label,
+                "marker": TRACE_MARKERS[k % len(TRACE_MARKERS)], "markersize": 4,
+                "markevery": (min(n - 1, (k * every) // max(len(mine), 1)), every),
+                "markerfacecolor": "none",
+            }  # fmt: skip
             ax_xy.plot(t.frame["pos_x"], t.frame["pos_y"], **style)
             ax_y.plot(t.frame["time"], t.frame["y_L"], **style)
+            if t.diverged and n:
+                # Where the diverged run stopped.
+                end = {"color": meaning_hex("event"), "marker": "x", "ms": 7, "mew": 1.6,
+                       "ls": "none", "zorder": 6,
+                       "label": None if stopped else "where a diverged run stopped"}  # fmt: skip
+                ax_xy.plot(t.frame["pos_x"].iloc[-1], t.frame["pos_y"].iloc[-1], **end)
+                end["label"] = None
+                ax_y.plot(t.frame["time"].iloc[-1], t.frame["y_L"].iloc[-1], **end)
+                stopped = True
         ax_xy.set_xlabel("x [m]")
         ax_xy.set_ylabel("y [m]")
         ax_xy.set_title(f"{scenario}: driven path", fontsize=9)
-        ax_xy.legend(fontsize=7, loc="best")
+        ax_xy.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
         ax_y.axhline(0.0, color=meaning_hex("reference"), lw=0.8, label="reference (0)")
         ax_y.set_xlabel("time [s]")
-        ax_y.set_ylabel(r"$y_L$ [m]")
+        linear = _symlog_threshold(mine)
+        if linear is not None:
+            # A diverged run's metres would flatten the others' centimetres into a line.
+            ax_y.set_yscale("symlog", linthresh=linear)
+            ax_y.set_ylabel(rf"$y_L$ [m], symlog (linear within $\pm${linear:g} m)")
+        else:
+            ax_y.set_ylabel(r"$y_L$ [m]")
         ax_y.set_title(f"{scenario}: lateral offset at the preview point", fontsize=9)
+        ax_y.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
         ax_y.grid(alpha=0.3)
     if title:
         fig.suptitle(title)
