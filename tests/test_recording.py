@@ -721,6 +721,10 @@ def test_sweep_summary_marks_diverged_runs_and_keeps_the_others_in_range(tmp_pat
     stops = _series_samples(rrd, "sweep/s/y_L/stops")
     np.testing.assert_allclose(stops["sim_time"] / 1e9, [t[59], t[69]])
     assert np.all(stops["values"] < hi) and np.all(stops["values"] > 0.9 * hi - 0.1 * lo)
+    # The delays over the runs still going: to the end of the longest, not the first stop.
+    d_o = _series_samples(rrd, "sweep/s/delays/d_O/median")
+    np.testing.assert_allclose(d_o["sim_time"] / 1e9, t)
+    assert np.all(d_o["values"] == 5)
 
 
 def test_view_names_what_it_cannot_open(tmp_path: Path) -> None:

@@ -121,7 +121,7 @@ def _range(parts: list[np.ndarray], legend_lines: int) -> tuple[float, float] | 
         return None
     lo, hi = float(v.min()), float(v.max())
     span = max(hi - lo, 1e-3)
-    return lo - 0.1 * span, hi + min(0.1 + 0.12 * legend_lines, 1.0) * span
+    return lo - 0.1 * span, hi + min(0.1 + 0.14 * legend_lines, 1.0) * span
 
 
 def write_summary_recording(
@@ -256,11 +256,15 @@ def write_summary_recording(
             )  # fmt: skip
         bounds = (told_bounds or {}).get(sc)
         for k, (d, (symbol, h, _)) in enumerate(_DELAYS.items()):
-            band = _band([r.frame for r in mine], d)
-            if band is None:
+            # Over the runs still going at each step (a diverged run's stop does not end it).
+            with_d = [r for r in mine if d in r.frame.columns]
+            if not with_d:
                 continue
-            t, q = band
-            median = np.where(q[:, 1] >= 0, q[:, 1], np.nan)
+            t, v = _padded(with_d, d)
+            v = np.where(v >= 0, v, np.nan)  # a step with no delivery logs −1
+            some = np.any(np.isfinite(v), axis=1)
+            median = np.full(len(t), np.nan)
+            median[some] = np.nanmedian(v[some], axis=1)
             keep = np.isfinite(median)
             base = f"sweep/{sc}/delays/{d}"
             logs[f"{base}/median"] = (
@@ -298,7 +302,7 @@ def write_summary_recording(
         if states[1:]:
             parts.append(_with_id(rrb.Horizontal(*states[1:]), f"row:{sc}"))
         if parts:
-            tabs.append(_with_id(rrb.Vertical(*parts, row_shares=[3, 2][: len(parts)], name=sc),
+            tabs.append(_with_id(rrb.Vertical(*parts, row_shares=[1, 1][: len(parts)], name=sc),
                                  f"tab:{sc}"))  # fmt: skip
         if delays:
             tabs.append(_with_id(rrb.Vertical(*delays, name=f"{sc}: delays"), f"tab:{sc}:d"))
