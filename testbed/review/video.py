@@ -34,6 +34,10 @@ _MARKING = (0.95, 0.95, 0.95, 1.0)
 _GRASS = (0.30, 0.45, 0.22, 1.0)
 _LINE_HALF_WIDTH = {"solid": 0.1, "dash": 0.075}
 _NEAR = 90.0  # [m] road drawn around the car in a frame
+# The overlay's panels: dark enough that the road's markings do not show through like data.
+_PANEL_ALPHA = 200
+# The strip chart's time ticks [s]: the first that puts at most five across the run.
+_TIME_TICKS = (1.0, 2.0, 5.0, 10.0, 20.0, 30.0, 60.0, 120.0, 300.0, 600.0, 1800.0, 3600.0)
 # x264's preset. ffmpeg encodes beside the renderer on the same cores: ultrafast takes under half
 # the CPU of veryfast (a quarter of the default, medium) at 960x540, for 2.6 times the file size
 # (about 7 MB for 20 s), measured.
@@ -231,10 +235,11 @@ class _Overlay:
         self.panel = (0, 0, int(w * 0.3), pad * 2 + line_h * 5)
 
         def panel(draw: Any) -> None:
-            draw.rectangle((0, 0, self.panel[2], self.panel[3]), fill=(0, 0, 0, 150))
+            draw.rectangle((0, 0, self.panel[2], self.panel[3]), fill=(0, 0, 0, _PANEL_ALPHA))
             draw.text((pad, pad), title, fill=(235, 235, 235, 255), font=self.big)
 
-        # The strip chart of y_L over the whole run, bottom right.
+        # The strip chart of y_L over the whole run, bottom right: a title band (its key: the
+        # series' names in their colours), the plot, a time axis band under it.
         y_all, pred = cols["y_L"], cols["pred_y_L"]
         cw, ch = int(w * 0.34), int(h * 0.2)
         x0, y0 = w - cw - pad, h - ch - pad
@@ -243,29 +248,51 @@ class _Overlay:
         span = max(float(np.max(np.abs(finite))) if finite.size else 1.0, 0.05) * 1.1
         self.n = n = max(len(y_all) - 1, 1)
         self.cw = cw
+        small_h = int(small.size * 1.25) if hasattr(small, "size") else 14
+        top, bottom = small_h + 6, ch - small_h - 4  # the plot's rows within the chart
+        mid, half = (top + bottom) / 2, max((bottom - top) / 2, 1.0)
+        times = np.asarray(cols["time"], dtype=float)
+        duration = float(times[-1]) if len(times) and np.isfinite(times[-1]) else 0.0
 
         def to_px(k: np.ndarray, v: np.ndarray) -> list[tuple[float, float]]:
-            return list(zip(k / n * cw, ch / 2 - v / span * ch / 2, strict=True))
+            return list(zip(k / n * cw, mid - v / span * half, strict=True))
 
         def chart(draw: Any) -> None:
-            draw.rectangle((0, 0, cw, ch), fill=(0, 0, 0, 150))
+            draw.rectangle((0, 0, cw, ch), fill=(0, 0, 0, _PANEL_ALPHA))
             zero = to_px(np.array([0, n]), np.zeros(2))
             draw.line(zero, fill=(*MEANINGS["reference"], 255), width=1)
+            good = np.isfinite(y_all)
+            ks = np.arange(len(y_all))
+            # The actual wide, the prediction on top of it, narrower: both show where they meet.
+            draw.line(to_px(ks[good], y_all[good]), fill=(*MEANINGS["actual"], 255), width=3)
             applied = cols["cmd_applied_step"]
             ok = (applied >= 0) & np.isfinite(pred)
             if np.count_nonzero(ok) > 1:
                 order = np.argsort(applied[ok])
                 draw.line(to_px(applied[ok][order], pred[ok][order]),
-                          fill=(*MEANINGS["predicted"], 255))  # fmt: skip
-            good = np.isfinite(y_all)
-            ks = np.arange(len(y_all))
-            draw.line(to_px(ks[good], y_all[good]), fill=(*MEANINGS["actual"], 255), width=2)
-            draw.text(
-                (6, 4),
-                f"y_L actual, y_L predicted [m], ±{span:.2f} m",
-                fill=(220, 220, 220, 255),
-                font=small,
-            )
+                          fill=(*MEANINGS["predicted"], 255), width=2)  # fmt: skip
+            # The title band over the curves, so that no curve runs through the title.
+            draw.rectangle((0, 0, cw, top - 2), fill=(0, 0, 0, 255))
+            x = 6.0
+            light = (220, 220, 220)
+            for text, color in (
+                ("y_L actual", MEANINGS["actual"]),
+                (", ", light),
+                ("predicted", MEANINGS["predicted"]),
+                (f" [m], ±{span:.2f} m", light),
+            ):
+                draw.text((x, 3), text, fill=(*color, 255), font=small)
+                x += draw.textlength(text, font=small)
+            # The time axis: a tick and its time in seconds, at most about five.
+            if duration > 0:
+                step = next((d for d in _TIME_TICKS if duration / d <= 5), _TIME_TICKS[-1])
+                for t in np.arange(0.0, duration + 1e-9, step):
+                    px = t / duration * cw
+                    draw.line([(px, bottom), (px, bottom + 3)], fill=(*light, 255), width=1)
+                    label = f"{t:g} s"
+                    tw = draw.textlength(label, font=small)
+                    lx = min(max(px - tw / 2, 2.0), cw - tw - 2)
+                    draw.text((lx, bottom + 3), label, fill=(*light, 255), font=small)
 
         self.static = [
             (self._slices(box, w, h), *_blend_terms(box, draw))
