@@ -6,11 +6,13 @@ hundred steps records in a fraction of a second and never needs a viewer. Two ti
 
 Entities (paths without the leading ``/`` that Rerun adds):
 
-* ``world/road/edges``, ``world/road/lanes`` — the twin four-lane road's markings (static);
-* ``world/reference`` — the reference path (static); ``world/trajectory`` — the driven CG
-  path (static, the whole run);
-* ``world/vehicle`` — the chassis pose (``Transform3D`` per step from ``pos_x, pos_y, yaw``)
-  and ``world/vehicle/body``, a static box of the vehicle's body dimensions;
+* ``world/road/*`` — the road over the driven range (asphalt, grass, edge and lane lines;
+  static); ``world/reference`` — the reference path (static); ``world/trajectory`` — the
+  driven CG path up to each step;
+* ``world/car/<body>`` — the SUV's visual geoms, each body posed per step;
+  ``world/ghost/{delayed,predicted}`` — the car at the delayed and predicted states, from the
+  first step each exists at; ``world/preview/*`` — the preview point and y_L;
+* ``map/**`` — the top-down map in metres (:mod:`testbed.review.topdown`);
 * ``states/<s>/{actual,delayed,predicted}`` for ``s`` in β, r, ψ_L, y_L — on the actuator's
   time line as the paper's Fig. 7: at step ``j`` the true state, the delayed measurement the
   command applied at ``j`` was computed from (the ``meas_*`` row of ``cmd_stamp[j]``), and the
@@ -22,14 +24,17 @@ Entities (paths without the leading ``/`` that Rerun adds):
   ``steering/steer`` [rad];
 * ``telemetry/<name>`` — each telemetry value a controller publishes (the timeseries column
   ``tel_<name>``), on the controller's time line;
-* ``run/info`` — the run panel (Markdown: scenario, controller, network, told delay bounds,
-  gains, metrics, colour key; :mod:`testbed.review.panel`); ``events`` — a text log with the
+* ``delays/{d_O,d_I}/bounds`` — the told bounds h1, h2 as lines on each delay's plot;
+* ``run/info`` — the run panel (Markdown: what the run is in its first block of at most 12
+  lines, then every metric, the gains, the settings; :mod:`testbed.review.panel`);
+  ``events`` — a text log with the
   divergence, any plant warning and a failure at their steps, and ``states/y_L/events``, a
   marker on the y_L plot at the same steps.
 
 Colours are one per meaning (:mod:`testbed.review.palette`). The default blueprint
-(:func:`blueprint_layout`) has the side panels collapsed, every time axis linked, legends
-hidden (the run panel explains the colours once) and a large y_L plot.
+(:func:`blueprint_layout`) has the side panels collapsed, every time axis linked, time in
+seconds, every plot's legend visible with its series named by meaning and unit, y ranges over
+all of a plot's series, and a large y_L plot.
 
 A series with no finite value (β of a 3-state controller's prediction, say) is not logged,
 and the default blueprint shows only what was logged (:func:`blueprint_layout`). Reading back:
