@@ -32,9 +32,10 @@ __all__ = ["VideoStats", "gl_problem", "render_video", "select_gl", "watch"]
 
 _MARKING = (0.95, 0.95, 0.95, 1.0)
 _GRASS = (0.30, 0.45, 0.22, 1.0)
-_LINE_HALF_WIDTH = {"solid": 0.1, "dash": 0.075}
+_LINE_HALF_WIDTH = {"solid": 0.1, "dash": 0.075, "reference": 0.06}
+_REFERENCE_STEP = 2.0  # [m] length of the reference line's boxes
 _NEAR = 90.0  # [m] road drawn around the car in a frame
-# The overlay's panels: dark enough that the road's markings do not show through like data.
+# The text panel's opacity: dark enough that the road's markings do not show through it.
 _PANEL_ALPHA = 200
 # The strip chart's time ticks [s]: the first that puts at most five across the run.
 _TIME_TICKS = (1.0, 2.0, 5.0, 10.0, 20.0, 30.0, 60.0, 120.0, 300.0, 600.0, 1800.0, 3600.0)
@@ -88,11 +89,12 @@ class VideoStats:
 
 
 def _road_boxes(path: Any, xy: np.ndarray) -> np.ndarray:
-    """Flat boxes of the markings and verges (m, 8).
+    """Flat boxes of the markings, the verges and the reference path (m, 8).
 
-    Columns: centre x, y, z, half-length, half-width, half-height, yaw, kind (0 marking, 1 grass).
+    Columns: centre x, y, z, half-length, half-width, half-height, yaw, kind (0 marking, 1 grass,
+    2 reference).
     """
-    from testbed.review.world import road_scene
+    from testbed.review.world import driven_anchors, road_scene, stations
 
     scene = road_scene(path, xy, reach=40.0)
     rows = []
@@ -106,7 +108,7 @@ def _road_boxes(path: Any, xy: np.ndarray) -> np.ndarray:
         length = np.hypot(d[:, 0], d[:, 1]) / 2
         yaw = np.arctan2(d[:, 1], d[:, 0])
         for m, hl, y in zip(mid, length, yaw, strict=True):
-            overlap = 0.02 if kind == 0 else 0.0
+            overlap = 0.02 if kind != 1 else 0.0  # lines join without a gap
             rows.append((m[0], m[1], z, hl + overlap, half_w, 0.006, y, kind))
 
     for line in scene.solid:
@@ -117,6 +119,16 @@ def _road_boxes(path: Any, xy: np.ndarray) -> np.ndarray:
         centre = (left + right) / 2
         half_w = float(np.median(np.hypot(*(right - left).T))) / 2
         segments(centre, half_w, 0.006, 1, 12)
+    # The reference path over the same range, a line in its colour a little above the markings.
+    s_driven = stations(path, driven_anchors(path, xy))
+    if np.any(np.isfinite(s_driven)):
+        lo, hi = np.nanmin(s_driven) - 40.0, np.nanmax(s_driven) + 40.0
+        keep = (path.s >= lo) & (path.s <= hi)
+        if np.count_nonzero(keep) >= 2:
+            ds = float(np.mean(np.diff(path.s))) or 1.0
+            every = max(1, round(_REFERENCE_STEP / ds))
+            line = np.column_stack([path.x[keep], path.y[keep]])
+            segments(line, _LINE_HALF_WIDTH["reference"], 0.02, 2, every)
     return np.array(rows) if rows else np.zeros((0, 8))
 
 
@@ -129,9 +141,11 @@ class _RoadBoxes:
         c, s = np.cos(boxes[:, 6]), np.sin(boxes[:, 6])
         zero, one = np.zeros(len(boxes)), np.ones(len(boxes))
         self.mat = np.column_stack([c, -s, zero, s, c, zero, zero, zero, one])
-        self.rgba = np.where(
-            boxes[:, 7:8] > 0, np.array(_GRASS, np.float32), np.array(_MARKING, np.float32)
-        ).astype(np.float32)
+        from testbed.review.palette import MEANINGS
+
+        reference = (*(c / 255 for c in MEANINGS["reference"]), 1.0)
+        colours = np.array([_MARKING, _GRASS, reference], np.float32)
+        self.rgba = colours[boxes[:, 7].astype(int)]
 
     def add(self, scene: Any, centre: np.ndarray) -> None:
         """Add the boxes within :data:`_NEAR` of ``centre`` (2,) to a scene's extra geoms."""
@@ -258,7 +272,8 @@ class _Overlay:
             return list(zip(k / n * cw, mid - v / span * half, strict=True))
 
         def chart(draw: Any) -> None:
-            draw.rectangle((0, 0, cw, ch), fill=(0, 0, 0, _PANEL_ALPHA))
+            # Opaque: the scene's lines (the reference, a lane dash) must not look like data.
+            draw.rectangle((0, 0, cw, ch), fill=(0, 0, 0, 255))
             zero = to_px(np.array([0, n]), np.zeros(2))
             draw.line(zero, fill=(*MEANINGS["reference"], 255), width=1)
             good = np.isfinite(y_all)
