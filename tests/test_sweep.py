@@ -320,6 +320,12 @@ def test_trajectories_tell_overlapping_curves_apart_and_keep_legends_off_the_dat
     assert ax_y.get_yscale() == "symlog"
     assert ax_y.yaxis.get_transform().linthresh == 0.2
     assert "symlog" in ax_y.get_ylabel()
+    # Past the four identity colours, a colour comes back with a dash.
+    more = [trace(c, small + 0.01 * k) for k, c in enumerate(("a", "b", "c", "d", "e"))]
+    fig = report.trajectories_figure(more, {"a": lane_change()})
+    by = {ln.get_label(): ln for ln in fig.axes[1].get_lines()}
+    assert by["a (seed 0)"].get_color() == by["e (seed 0)"].get_color()
+    assert by["a (seed 0)"].get_linestyle() != by["e (seed 0)"].get_linestyle()
     # Without the diverged run: linear.
     fig = report.trajectories_figure(traces[:2], {"a": lane_change()})
     assert fig.axes[1].get_yscale() == "linear"

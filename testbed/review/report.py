@@ -25,7 +25,7 @@ from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
 from testbed.outputs import write_file
 from testbed.plant.road import ReferencePath
-from testbed.review.identities import identity_hex
+from testbed.review.identities import identity_hex, identity_style
 from testbed.review.palette import meaning_hex
 from testbed.tabular import markdown_table, text_table
 
@@ -371,7 +371,9 @@ def trajectories_figure(
             n = len(t.frame)
             every = max(1, n // 12)
             style = {
-                "color": c, "lw": 1.2, "ls": t.linestyle, "label": label,
+                "color": c, "lw": 1.2, "label": label,
+                # Past the identity colours' cycle, their dash (unless the trace sets its own).
+                "ls": t.linestyle if t.linestyle != "-" else identity_style(k)["ls"],
                 "marker": TRACE_MARKERS[k % len(TRACE_MARKERS)], "markersize": 4,
                 "markevery": (min(n - 1, (k * every) // max(len(mine), 1)), every),
                 "markerfacecolor": "none",
