@@ -578,7 +578,7 @@ def write_map(cells: list[MapCell], out: Path, title: str = "") -> tuple[Path, P
     ax.set_yticks(hos)
     ax.set_xlabel(r"largest input delay $h_2^I$ [steps]")
     ax.set_ylabel(r"largest output delay $h_2^O$ [steps]")
-    ax.set_title(title or "proven (letters) against simulated (colour)")
+    ax.set_title(title or "proven (letters) against simulated (colour)", fontsize=10)
     # The map's own key, below the axes where it covers no cell.
     if layered:
         marks = (

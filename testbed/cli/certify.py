@@ -445,7 +445,11 @@ def _map(args: argparse.Namespace, prob: Problem, K: np.ndarray) -> int:
         switched=args.method == "switched",
     )
     d = out_dir(args, prob, "delay-map")
-    gains = prob.gains.name if args.lqr is None else f"dlqr Q={args.lqr[:-1]} R={args.lqr[-1]}"
+    gains = (
+        prob.gains.name
+        if args.lqr is None
+        else f"dlqr Q = diag({', '.join(f'{q:g}' for q in args.lqr[:-1])}), R = {args.lqr[-1]:g}"
+    )
     # The controller the map is of: the predictor-observer, its law, formulation and gains.
     title = (
         f"proposed ({prob.law}, {args.formulation}), gains {gains}\n"
