@@ -29,7 +29,7 @@ def _load_and_build(name: str) -> float:
     from testbed.config import load_scenario
 
     t0 = time.perf_counter()
-    scenario = load_scenario(name)
+    scenario = build.check(load_scenario(name))
     build.plant(scenario)
     build.controller(scenario, scenario.controllers[0])
     return time.perf_counter() - t0
