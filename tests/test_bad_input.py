@@ -9,6 +9,7 @@ once the command's modules are imported.
 from __future__ import annotations
 
 import os
+import signal
 from pathlib import Path
 
 import pytest
@@ -184,7 +185,10 @@ def _refused(argv: list[str], named: str, where: Path, capsys) -> None:
 
 @pytest.mark.parametrize(("argv", "named"), CASES, ids=[" ".join(a) for a, _ in CASES])
 def test_bad_input_is_refused_in_one_line_before_any_work(argv, named, inputs, capsys):
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     _refused(argv, named, inputs, capsys)
+    # A command run in-process leaves the process as it found it: Ctrl-C still interrupts.
+    assert {s: signal.getsignal(s) for s in handlers} == handlers
 
 
 def test_a_scheduler_that_does_not_answer_leaves_no_sweep_directory(inputs, capsys, monkeypatch):

@@ -73,11 +73,19 @@ def run(args: argparse.Namespace) -> int:
     scenario = _scenario(args.scenario)
     name = args.controller or scenario.controllers[0]
     stopped: list[int] = []
-    for s in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(s, lambda signum, _f: stopped.append(signum))
-    result = run_cloud(
-        scenario, name, address, args.connect_timeout, stop=lambda: bool(stopped), key=key
-    )
+    # Ctrl-C and SIGTERM end the serving loop at its next look; the handlers before are put
+    # back after it (a command run in-process leaves the process as it found it).
+    old = {
+        s: signal.signal(s, lambda signum, _f: stopped.append(signum))
+        for s in (signal.SIGINT, signal.SIGTERM)
+    }
+    try:
+        result = run_cloud(
+            scenario, name, address, args.connect_timeout, stop=lambda: bool(stopped), key=key
+        )
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
     if args.log is not None:
         rows = "".join(f"{k},{u!r}\n" for k, u in sorted(result.commands.items()))
         write_text(args.log, "step,steer\n" + rows)

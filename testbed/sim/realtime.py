@@ -223,14 +223,16 @@ class _UdpCloud(Stage):
         s.silent = k - heard if heard >= 0 else k + 1
 
 
+@dataclass
 class _RealtimeVehicle(VehicleLoop):
     """The vehicle's stop conditions over UDP: the cloud's verdict on a NaN command first."""
 
-    session: _Session
+    session: _Session | None = None
 
     def stopped(self, k: int, u: float) -> Outcome | None:
         """The outcome if the run must stop after step ``k``."""
         session = self.session
+        assert session is not None
         session.end_reason = P.EndReason.DIVERGED
         step = session.endpoint.no_command_step
         if step >= 0:
@@ -311,8 +313,7 @@ def run_vehicle(
             actuator,
             PlantStep(plant, s, rec),
         )
-        vehicle = _RealtimeVehicle(stages, s, plant, scenario.divergence_limit)
-        vehicle.session = session
+        vehicle = _RealtimeVehicle(stages, s, plant, scenario.divergence_limit, session=session)
         clock = time.monotonic_ns
         session.t0 = t0 = clock() + period_ns  # one period of lead-in after READY
         restore = _raise_priority(config.rt_priority, info)
