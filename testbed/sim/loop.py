@@ -24,6 +24,7 @@ travels with the steering command in the same downlink packet.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -101,10 +102,13 @@ def build_vehicle(
     meta: dict[str, Any] | None = None,
     speed: SpeedSetup | None = None,
     clock: ClockConfig | None = None,
+    channel_types: tuple[Callable[..., Any], Callable[..., Any]] = (Channel, Channel),
 ) -> LoopVehicle:
     """One vehicle's stages for ``n_steps`` control steps (arguments as :func:`run_closed_loop`).
 
     Resets the plant and the controller, draws the channels' delays from the seed's streams.
+    ``channel_types`` makes the uplink and the downlink (a fleet's shared cell gives its own,
+    :class:`testbed.sim.fleet_stages.CellChannel`, drawing what a :class:`Channel` draws).
     """
     if n_steps <= 0:
         raise ValueError(f"n_steps: must be > 0, got {n_steps}")
@@ -112,13 +116,14 @@ def build_vehicle(
     plant.reset(int(noise_ss.generate_state(1)[0]))
     dt = plant.dt
     profiled = speed is not None
-    up = Channel(
+    make_up, make_down = channel_types
+    up = make_up(
         uplink, n_steps, np.random.default_rng(up_ss), payload_size=6 if profiled else 4, dt=dt
     )
     by_arrival = downlink.apply == "arrival"
     if by_arrival and profiled:
         raise ValueError("downlink.apply: 'arrival' is not available with a speed profile")
-    down = Channel(
+    down = make_down(
         downlink, n_steps, np.random.default_rng(down_ss), payload_size=2 if profiled else 1,
         dt=dt, substeps=plant.substeps if by_arrival else 1,
     )  # fmt: skip
