@@ -145,6 +145,7 @@ from testbed.config.fields import (
     read_schedule,
     read_vehicle,
 )
+from testbed.config.fleet import FleetConfig, fleet_to_dict, read_fleet
 from testbed.config.schedule import GainSchedule
 from testbed.errors import BadInput
 from testbed.network.channel import (
@@ -542,6 +543,7 @@ class Scenario:
         controller: the ``[controller]`` table.
         divergence_limit: |y_L| [m] beyond which a run stops, flagged diverged.
         speed: the ``[speed]`` table.
+        fleet: the ``[fleet]`` table (docs/fleet.md), None for one vehicle.
         source: the file the scenario was read from ("" when built in code); for messages.
         settings: the keys set from the command line, ``(key, "--set KEY=VALUE")`` each, so
             that an error found later (a controller option its class does not take) names the
@@ -575,6 +577,13 @@ class Scenario:
     )
     speed: SpeedConfig = key(
         default_factory=SpeedConfig, doc="the speed profile and its control", dump=_speed_table
+    )
+    fleet: FleetConfig | None = key(
+        None,
+        doc="N vehicles on one cloud: cells, server, overrides (docs/fleet.md)",
+        form="table (testbed.config.fleet)",
+        parse=read_fleet,
+        dump=fleet_to_dict,
     )
     source: str = field(default="", compare=False, metadata=toml_field(skip=True))
     settings: tuple[tuple[str, str], ...] = field(
