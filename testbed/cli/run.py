@@ -143,6 +143,8 @@ def run(args: argparse.Namespace) -> int:
                 f"{given[0]}: a real-time option, only with --transport udp (the simulated "
                 "loop runs in simulated time)"
             )
+    if scenario.fleet is not None:
+        return _run_fleet(args, scenario, args.controller, seed)
     if args.transport == "udp":
         if args.viewer or args.video is not None:
             raise BadInput("--viewer, --video: not available with --transport udp")
@@ -176,6 +178,43 @@ def run(args: argparse.Namespace) -> int:
     if args.video is not None or args.viewer:
         status = max(status, _watch(args, scenario, result))
     return status
+
+
+def _run_fleet(args: argparse.Namespace, scenario: Any, controller: str | None, seed: int) -> int:
+    """A scenario with ``[fleet]``: the fleet's run directory (docs/fleet.md)."""
+    from testbed.errors import BadInput
+    from testbed.sim.fleet import check_fleet, run_fleet_scenario
+
+    check_fleet(scenario, args.transport)
+    for flag, given in (
+        ("--viewer", args.viewer),
+        ("--video", args.video),
+        ("--spawn", args.spawn),
+    ):
+        if given:
+            raise BadInput(f"{flag}: not available with a [fleet] yet (it writes no recording)")
+    result = run_fleet_scenario(scenario, controller, seed, args.out)
+    m = result.metrics
+    print(f"{scenario.name} / {m['controller']} / seed {seed}: fleet of {m['fleet_size']}")
+    rows = [
+        (f"{key} ({which})", f"{m['vehicles'][key][which]:.4g}", "")
+        for key in ("mean_abs_y_L", "max_abs_y_L", "mean_d_O", "mean_d_I")
+        if key in m["vehicles"]
+        for which in ("worst", "median")
+    ]
+    for side, c in m["cell"].items():
+        rows.append((f"cell.{side} utilisation", f"{c['utilisation']:.3f}", ""))
+        rows.append((f"cell.{side} queue p99", f"{c['queue_p99']:g}", "packets"))
+    if "server" in m:
+        rows.append(("server utilisation", f"{m['server']['utilisation']:.3f}", ""))
+        rows.append(("late commands", f"{m['server']['late_commands']}", ""))
+    rows.append(("vehicles diverged", f"{m['vehicles_diverged']}", ""))
+    rows.append(("status", m["status"], ""))
+    print(text_table(rows, align="lrl"))
+    if m.get("error"):
+        print(f"error: {m['error']}", file=sys.stderr)
+    print(f"wrote {result.out_dir}")
+    return 1 if m["status"] == "error" else 0
 
 
 def _watch(args: argparse.Namespace, scenario: Any, result: Any) -> int:

@@ -1,0 +1,319 @@
+"""A fleet on one cloud (docs/fleet.md): shared cells and server, on the linear plant."""
+
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from testbed.cli import main
+from testbed.config import load_scenario
+from testbed.config.fleet import CellSide, FleetConfig, VehicleOverride
+from testbed.config.overrides import parse_assignments
+from testbed.errors import BadInput
+from testbed.network.cell import Background, CellConfig
+from testbed.network.delays import Constant, Gamma
+from testbed.sim.experiment import simulate
+from testbed.sim.fleet import run_fleet, vehicle_seed
+from testbed.sim.server import ServerConfig
+
+INF = CellSide(CellConfig(rate=math.inf))
+
+
+def _numbers(frame):
+    """The frame without its wall-clock columns (the controller's compute time)."""
+    return frame.drop(columns=[c for c in frame if c.startswith("controller_")])
+
+
+def _scenario(name, *sets):
+    return load_scenario(name, parse_assignments(["plant.kind=linear", *sets], "--set"))
+
+
+def _fleet(scenario, **fleet):
+    return dataclasses.replace(scenario, fleet=FleetConfig(**fleet))
+
+
+# -- a fleet of one is the vehicle alone --------------------------------------------------------
+
+
+@pytest.mark.parametrize("controller", ["proposed", "lqr"])
+def test_fleet_of_one_is_linear_sim_bit_for_bit(controller):
+    s = load_scenario("linear-sim", parse_assignments(["duration=10"], "--set"))
+    alone, _ = simulate(s, controller, 4)
+    fleet = run_fleet(_fleet(s, size=1), controller, 4)
+    pd.testing.assert_frame_equal(_numbers(fleet.logs[0].frame), _numbers(alone.frame))
+
+
+FRESHEST = [
+    ("paper-sim-loss", ("duration=10",)),  # integer-step delays, loss
+    ("cellular-trace", ("duration=10", "network.downlink.apply=tick")),  # a trace in seconds
+    (
+        "cellular-trace",
+        (
+            "duration=10",
+            "network.downlink.apply=tick",
+            "network.uplink.duplicate=0.3",
+            'network.downlink.compute={kind="gamma",shape=2.0,scale=0.004}',
+        ),
+    ),
+]
+
+
+@pytest.mark.parametrize(("name", "sets"), FRESHEST)
+@pytest.mark.parametrize("controller", ["proposed", "gonzalez"])
+def test_fleet_of_one_on_infinite_cells_is_bit_for_bit(name, sets, controller):
+    s = _scenario(name, *sets)
+    alone, _ = simulate(s, controller, 2)
+    fleet = run_fleet(_fleet(s, size=1, uplink=INF, downlink=INF), controller, 2)
+    assert fleet.fleet.uplink is not None and fleet.fleet.downlink is not None
+    pd.testing.assert_frame_equal(_numbers(fleet.logs[0].frame), _numbers(alone.frame))
+    assert fleet.metrics["cell"]["uplink"]["sent"] == s.n_steps
+
+
+def test_fleet_of_one_on_an_idle_server_is_bit_for_bit():
+    s = _scenario("paper-sim-loss", "duration=10")
+    alone, _ = simulate(s, "proposed", 1)
+    fleet = run_fleet(_fleet(s, size=1, uplink=INF, server=ServerConfig()), "proposed", 1)
+    pd.testing.assert_frame_equal(_numbers(fleet.logs[0].frame), _numbers(alone.frame))
+    assert fleet.metrics["server"]["jobs"] == s.n_steps
+    assert fleet.metrics["server"]["late_commands"] == 0
+
+
+# -- seeds ----------------------------------------------------------------------------------------
+
+
+def test_adding_vehicles_keeps_the_lower_numbered_draws():
+    s = _scenario("paper-sim-loss", "duration=5")
+    small = run_fleet(_fleet(s, size=2), "proposed", 7)
+    large = run_fleet(_fleet(s, size=4), "proposed", 7)
+    for i in range(2):
+        pd.testing.assert_frame_equal(_numbers(small.logs[i].frame), _numbers(large.logs[i].frame))
+    assert vehicle_seed(7, 0) == 7
+    assert len({vehicle_seed(7, i) for i in range(50)}) == 50
+    # On a shared cell the vehicles' own draws (propagation) stay; the waits change.
+    cell = CellSide(CellConfig(rate=1e6))
+    a = run_fleet(_fleet(s, size=2, uplink=cell, phase="aligned"), "proposed", 7)
+    b = run_fleet(_fleet(s, size=6, uplink=cell, phase="aligned"), "proposed", 7)
+    up_a, up_b = a.logs[1].uplink, b.logs[1].uplink
+    np.testing.assert_array_equal(up_a["delay"], up_b["delay"])
+    np.testing.assert_array_equal(up_a["lost"], up_b["lost"])
+    wait_a = (up_a["depart_time"] - up_a["send_time"]).mean()
+    wait_b = (up_b["depart_time"] - up_b["send_time"]).mean()
+    assert 0 < wait_a < wait_b  # behind one other packet at most, then behind up to five
+
+
+def test_same_seed_same_numbers():
+    s = _scenario("paper-sim-loss", "duration=5")
+    cell = CellSide(CellConfig(rate=1e6, background=Background(2e5)))
+    config = {"size": 5, "uplink": cell, "downlink": cell}
+    server = ServerConfig(cores=1, compute=Gamma(2.0, 0.003), policy="edf")
+    a = run_fleet(_fleet(s, server=server, **config), "proposed", 3)
+    b = run_fleet(_fleet(s, server=server, **config), "proposed", 3)
+    drop = ("wall_time_s",)
+    strip = [{k: v for k, v in m.items() if not k.startswith("controller_step")}
+             for m in (*a.vehicle_metrics, *b.vehicle_metrics)]  # fmt: skip
+    assert strip[:5] == strip[5:]
+    ma = {k: v for k, v in a.metrics.items() if k not in (*drop, "vehicles")}
+    mb = {k: v for k, v in b.metrics.items() if k not in (*drop, "vehicles")}
+    assert ma == mb
+
+
+def test_phases_spread_by_default():
+    f = FleetConfig(size=4, vehicles=(VehicleOverride(2, phase=0.01),))
+    assert [f.phase_of(i, 0.05) for i in range(4)] == pytest.approx([0.0, 0.0125, 0.01, 0.0375])
+    assert FleetConfig(size=3, phase="aligned").phase_of(2, 0.05) == 0.0
+    g = FleetConfig(size=5, lanes=2, spacing=10.0)
+    assert [g.lane_of(i) for i in range(5)] == [0, 1, 0, 1, 0]
+    assert [g.start_of(i, 2.0) for i in range(5)] == [2.0, 2.0, 12.0, 12.0, 22.0]
+
+
+# -- the load of the others ----------------------------------------------------------------------
+
+
+# Delays in seconds (a trace): a wait moves an arrival past a tick in proportion to its length.
+TRACE = ("duration=10", "network.downlink.apply=tick")
+
+
+def test_the_others_packets_raise_a_vehicles_output_delay_on_a_shared_cell():
+    s = _scenario("cellular-trace", *TRACE)
+    cell = CellSide(CellConfig(rate=2e6))  # 432-byte packets: 1.73 ms each, 29 per period
+    means = []
+    for n in (1, 4, 16):
+        r = run_fleet(_fleet(s, size=n, uplink=cell, phase="aligned"), "proposed", 5)
+        means.append(r.vehicle_metrics[0]["mean_d_O"])
+        assert r.metrics["cell"]["uplink"]["sent"] == n * s.n_steps
+    alone = run_fleet(_fleet(s, size=1, uplink=INF), "proposed", 5).vehicle_metrics[0]
+    # Alone on the cell a packet still takes its own transmission time.
+    assert alone["mean_d_O"] < means[0] < means[1] < means[2], (alone["mean_d_O"], means)
+    # Ticks spread over the period: at utilisation below one, nobody waits (D/D/1).
+    spread = run_fleet(_fleet(s, size=16, uplink=cell), "proposed", 5)
+    assert spread.vehicle_metrics[0]["mean_d_O"] == means[0]
+    assert spread.metrics["cell"]["uplink"]["wait_p99_s"] == pytest.approx(432 * 8 / 2e6)
+    # ... until background traffic takes its share of the cell.
+    busy = CellSide(CellConfig(rate=2e6, background=Background(1.2e6)))
+    loaded = run_fleet(_fleet(s, size=16, uplink=busy), "proposed", 5)
+    assert loaded.vehicle_metrics[0]["mean_d_O"] > means[0]
+
+
+def test_the_others_jobs_raise_a_vehicles_input_delay_on_a_busy_server():
+    s = _scenario("cellular-trace", *TRACE)
+    server = ServerConfig(cores=1, compute=Gamma(2.0, 0.005))  # 10 ms a job on average
+    runs = [run_fleet(_fleet(s, size=n, server=server), "proposed", 5) for n in (1, 4)]
+    d_i = [r.vehicle_metrics[0]["mean_d_I"] for r in runs]
+    late = [r.metrics["server"]["late_commands"] for r in runs]
+    assert d_i[0] < d_i[1], d_i
+    assert late[0] < late[1], late
+    util = [r.metrics["server"]["utilisation"] for r in runs]
+    assert util[1] == pytest.approx(4 * util[0], rel=0.1)
+    assert sum(runs[1].metrics["server"]["late_per_vehicle"]) == late[1]
+    # Two cores carry the four vehicles' jobs with fewer late commands.
+    two = run_fleet(_fleet(s, size=4, server=dataclasses.replace(server, cores=2)), "proposed", 5)
+    assert two.metrics["server"]["late_commands"] < late[1]
+
+
+def test_drop_tail_drops_exactly_what_exceeds_the_limit():
+    s = _scenario("paper-sim-loss", "duration=5", "network.uplink.loss=0.0")
+    # Six packets at one instant; the cell holds four; each period the queue empties.
+    cell = CellSide(CellConfig(rate=2e6, limit_packets=4))
+    r = run_fleet(_fleet(s, size=6, uplink=cell, phase="aligned"), "proposed", 5)
+    stats = r.metrics["cell"]["uplink"]
+    assert stats["dropped"] == 2 * s.n_steps
+    dropped = sum(int(log.uplink["dropped"].sum()) for log in r.logs)
+    assert dropped == 2 * s.n_steps
+
+
+@pytest.mark.parametrize("rho", [0.5, 0.9])
+def test_mean_wait_of_the_fleet_cell_is_md1(rho):
+    """Poisson arrivals of fixed-size packets through a fleet's uplink cell stage: M/D/1.
+
+    The cell carries, besides one vehicle's 1-byte packets (a 10^-6 share of the load), Poisson
+    background packets of 1200 bytes at utilisation rho, for more than 10^6 packets; their
+    mean waiting time is Pollaczek–Khinchine's rho / (2 mu (1 - rho)) within 5 %.
+    """
+    size, mu = 1200, 1e4  # [byte], packets per second served
+    rate = mu * 8 * size
+    duration = math.ceil(1.0e6 / (rho * mu)) + 1
+    s = load_scenario(
+        "linear-sim",
+        parse_assignments(["network.uplink.rule=freshest", f"duration={duration}"], "--set"),
+    )
+    cell = CellSide(CellConfig(rate, background=Background(rho * rate, size)), packet_bytes=1)
+    r = run_fleet(_fleet(s, size=1, uplink=cell), "proposed", 0)
+    assert r.logs[0].meta["n_steps"] == s.n_steps
+    stats = r.fleet.uplink.cell.stats
+    assert stats.background_sent >= 1_000_000
+    wait = stats.background_wait / stats.background_sent
+    assert wait == pytest.approx(rho / (2 * mu * (1 - rho)), rel=0.05)
+
+
+# -- the run directory and the command line -----------------------------------------------------
+
+FLEET_TOML = """
+name = "fleet-test"
+duration = 4.0
+controllers = ["proposed"]
+[plant]
+kind = "linear"
+[network.uplink]
+delay = { kind = "uniform", low = 1, high = 3 }
+rule = "freshest"
+[network.downlink]
+delay = 1
+rule = "freshest"
+[fleet]
+size = 3
+spacing = 15.0
+[fleet.cell.uplink]
+rate = 2e6
+limit_packets = 50
+background = { kind = "poisson", rate = 2e5 }
+[fleet.cell.downlink]
+rate = 2e6
+[fleet.server]
+cores = 1
+policy = "round-robin"
+compute = { kind = "constant", value = 0.004 }
+[[fleet.vehicle]]
+index = 2
+controller = "lqr"
+output_bounds = [1, 4]
+"""
+
+
+def test_testbed_run_writes_the_fleet_directory(tmp_path, capsys):
+    path = tmp_path / "fleet.toml"
+    path.write_text(FLEET_TOML)
+    out = tmp_path / "run"
+    assert main(["run", str(path), "--out", str(out), "--seed", "3"]) == 0
+    assert "fleet of 3" in capsys.readouterr().out
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["fleet_size"] == 3 and m["status"] == "ok"
+    for key in ("mean_abs_y_L", "max_abs_y_L", "mean_d_O", "mean_d_I"):
+        assert set(m["vehicles"][key]) == {"worst", "median", "p95"}
+    assert len(m["exceedance"]["O"]) == 3
+    for side in ("uplink", "downlink"):
+        assert {"utilisation", "queue_p50", "queue_p99"} <= set(m["cell"][side])
+    assert m["server"]["policy"] == "round-robin" and m["server"]["jobs"] == 3 * 80
+    table = pd.read_csv(out / "fleet.csv")
+    assert list(table["vehicle"]) == [0, 1, 2]
+    assert list(table["controller"]) == ["proposed", "proposed", "lqr"]
+    assert list(table["start"]) == [0.0, 15.0, 30.0]
+    assert table["seed"][0] == 3
+    for i in range(3):
+        d = out / "vehicles" / str(i)
+        assert {p.name for p in d.iterdir()} == {"scenario.toml", "timeseries.csv", "metrics.json"}
+        vm = json.loads((d / "metrics.json").read_text())
+        assert vm["mean_abs_y_L"] == pytest.approx(table["mean_abs_y_L"][i])
+        assert "[fleet]" not in (d / "scenario.toml").read_text()
+    assert json.loads((out / "vehicles/2/metrics.json").read_text())["told_h2_O"] == 4
+    # The resolved scenario reads back as the same fleet.
+    again = load_scenario(out / "scenario.toml")
+    assert again.fleet == load_scenario(path).fleet
+    # A sweep's key syntax reaches the fleet.
+    out5 = tmp_path / "run5"
+    assert main(["run", str(path), "--out", str(out5), "--set", "fleet.size=5"]) == 0
+    assert len(pd.read_csv(out5 / "fleet.csv")) == 5
+
+
+BAD = [
+    ("size = 3", "size = 0", "fleet.size"),
+    ("rate = 2e6\nlimit_packets", "rate = 0\nlimit_packets", "fleet.cell.uplink.rate"),
+    ("limit_packets = 50", "limit_packets = 0", "fleet.cell.uplink.limit_packets"),
+    ("limit_packets = 50", "limit_bytes = 100", "fleet.cell.uplink.limit_bytes"),
+    ('high = 3 }\nrule = "freshest"', 'high = 3 }\nrule = "delay-line"', "network.uplink.rule"),
+    ("index = 2", "index = 2\nlane = 1", "fleet.vehicle[0].lane"),
+    ("index = 2", "index = 7", "fleet.vehicle[0].index"),
+    ("index = 2", "index = 2\nphase = 0.05", "fleet.vehicle[0].phase"),
+    ("cores = 1", "cores = 0", "fleet.server.cores"),
+    ('policy = "round-robin"', 'policy = "lifo"', "fleet.server.policy"),
+    ("spacing = 15.0", "spacing = 15.0\nconvoy = true", "fleet.convoy"),
+]
+
+
+@pytest.mark.parametrize(("old", "new", "key"), BAD)
+def test_bad_fleet_input_is_exit_2_naming_the_key(tmp_path, capsys, old, new, key):
+    assert old in FLEET_TOML
+    path = tmp_path / "bad.toml"
+    path.write_text(FLEET_TOML.replace(old, new, 1))
+    out = tmp_path / "run"
+    assert main(["run", str(path), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert key in err and str(path) in err and "Traceback" not in err
+    assert not out.exists()
+
+
+def test_udp_transport_with_a_fleet_is_exit_2(tmp_path, capsys):
+    path = tmp_path / "fleet.toml"
+    path.write_text(FLEET_TOML)
+    assert main(["run", str(path), "--transport", "udp", "--out", str(tmp_path / "r")]) == 2
+    assert "--transport udp" in capsys.readouterr().err
+
+
+def test_a_compute_model_beside_the_server_is_bad_input():
+    s = _scenario(
+        "paper-sim-loss", 'network.downlink.compute={kind="constant",value=0.001}', "duration=2"
+    )
+    with pytest.raises(BadInput, match=r"network\.downlink\.compute"):
+        run_fleet(_fleet(s, size=2, server=ServerConfig(compute=Constant(0.001))), "lqr", 0)
