@@ -10,14 +10,20 @@ import pytest
 
 from testbed.cli import main
 from testbed.config import load_scenario
-from testbed.config.fleet import CellSide, FleetConfig, VehicleOverride
+from testbed.config.fleet import (
+    SERVER_POLICIES,
+    CellSide,
+    FleetConfig,
+    ServerTable,
+    VehicleOverride,
+)
 from testbed.config.overrides import parse_assignments
 from testbed.errors import BadInput
 from testbed.network.cell import Background, CellConfig
 from testbed.network.delays import Constant, Gamma
 from testbed.sim.experiment import simulate
 from testbed.sim.fleet import run_fleet, vehicle_seed
-from testbed.sim.server import ServerConfig
+from testbed.sim.server import POLICIES
 
 INF = CellSide(CellConfig(rate=math.inf))
 
@@ -75,7 +81,7 @@ def test_fleet_of_one_on_infinite_cells_is_bit_for_bit(name, sets, controller):
 def test_fleet_of_one_on_an_idle_server_is_bit_for_bit():
     s = _scenario("paper-sim-loss", "duration=10")
     alone, _ = simulate(s, "proposed", 1)
-    fleet = run_fleet(_fleet(s, size=1, uplink=INF, server=ServerConfig()), "proposed", 1)
+    fleet = run_fleet(_fleet(s, size=1, uplink=INF, server=ServerTable()), "proposed", 1)
     pd.testing.assert_frame_equal(_numbers(fleet.logs[0].frame), _numbers(alone.frame))
     assert fleet.metrics["server"]["jobs"] == s.n_steps
     assert fleet.metrics["server"]["late_commands"] == 0
@@ -108,7 +114,7 @@ def test_same_seed_same_numbers():
     s = _scenario("paper-sim-loss", "duration=5")
     cell = CellSide(CellConfig(rate=1e6, background=Background(2e5)))
     config = {"size": 5, "uplink": cell, "downlink": cell}
-    server = ServerConfig(cores=1, compute=Gamma(2.0, 0.003), policy="edf")
+    server = ServerTable(cores=1, compute=Gamma(2.0, 0.003), policy="edf")
     a = run_fleet(_fleet(s, server=server, **config), "proposed", 3)
     b = run_fleet(_fleet(s, server=server, **config), "proposed", 3)
     drop = ("wall_time_s",)
@@ -118,6 +124,10 @@ def test_same_seed_same_numbers():
     ma = {k: v for k, v in a.metrics.items() if k not in (*drop, "vehicles")}
     mb = {k: v for k, v in b.metrics.items() if k not in (*drop, "vehicles")}
     assert ma == mb
+
+
+def test_the_scenario_knows_the_servers_policies():
+    assert SERVER_POLICIES == POLICIES
 
 
 def test_phases_spread_by_default():
@@ -159,7 +169,7 @@ def test_the_others_packets_raise_a_vehicles_output_delay_on_a_shared_cell():
 
 def test_the_others_jobs_raise_a_vehicles_input_delay_on_a_busy_server():
     s = _scenario("cellular-trace", *TRACE)
-    server = ServerConfig(cores=1, compute=Gamma(2.0, 0.005))  # 10 ms a job on average
+    server = ServerTable(cores=1, compute=Gamma(2.0, 0.005))  # 10 ms a job on average
     runs = [run_fleet(_fleet(s, size=n, server=server), "proposed", 5) for n in (1, 4)]
     d_i = [r.vehicle_metrics[0]["mean_d_I"] for r in runs]
     late = [r.metrics["server"]["late_commands"] for r in runs]
@@ -316,4 +326,12 @@ def test_a_compute_model_beside_the_server_is_bad_input():
         "paper-sim-loss", 'network.downlink.compute={kind="constant",value=0.001}', "duration=2"
     )
     with pytest.raises(BadInput, match=r"network\.downlink\.compute"):
-        run_fleet(_fleet(s, size=2, server=ServerConfig(compute=Constant(0.001))), "lqr", 0)
+        run_fleet(_fleet(s, size=2, server=ServerTable(compute=Constant(0.001))), "lqr", 0)
+
+
+def test_a_fleet_is_never_run_as_one_vehicle(tmp_path):
+    path = tmp_path / "fleet.toml"
+    path.write_text(FLEET_TOML)
+    with pytest.raises(BadInput, match="runs with `testbed run` only"):
+        simulate(load_scenario(path), "lqr", 0)
+    assert main(["sweep", str(path), "--seeds", "1", "--out", str(tmp_path / "sw")]) == 2

@@ -55,13 +55,14 @@ from testbed.network import delays as dm
 from testbed.network.cell import BACKGROUND_KINDS, Background, CellConfig
 from testbed.network.channel import DelayModel
 from testbed.network.spec import delay_from_dict
-from testbed.sim.server import POLICIES, ServerConfig
 
 __all__ = [
     "DATAGRAM_BYTES",
     "FLEET_MAX",
+    "SERVER_POLICIES",
     "CellSide",
     "FleetConfig",
+    "ServerTable",
     "VehicleOverride",
     "fleet_from_dict",
     "fleet_to_dict",
@@ -71,6 +72,8 @@ __all__ = [
 DATAGRAM_BYTES = 432  # docs/protocol.md: every datagram, either direction
 FLEET_MAX = 10_000
 Phase = Literal["spread", "aligned"]
+# The policies of testbed.sim.server (the scenario layer does not import the loop's).
+SERVER_POLICIES = ("fifo", "edf", "round-robin")
 
 
 @dataclass(frozen=True)
@@ -90,6 +93,28 @@ class CellSide:
         if isinstance(size, bool) or not isinstance(size, int) or size < 1:
             raise BadInput(f"packet_bytes: must be an integer >= 1, got {size!r}")
         self.cell.check_packet(size)
+
+
+@dataclass(frozen=True)
+class ServerTable:
+    """The ``[fleet.server]`` table (the loop makes a :class:`testbed.sim.server.ServerConfig`).
+
+    Attributes:
+        cores: number of cores (>= 1).
+        compute: one controller step's compute time, a delay model in seconds.
+        policy: ``fifo``, ``edf`` or ``round-robin``.
+    """
+
+    cores: int = 1
+    compute: Any = field(default_factory=lambda: dm.Constant(0.0))
+    policy: str = "fifo"
+
+    def __post_init__(self) -> None:
+        c = self.cores
+        if isinstance(c, bool) or not isinstance(c, int) or c < 1:
+            raise BadInput(f"cores: must be an integer >= 1, got {c!r}")
+        if self.policy not in SERVER_POLICIES:
+            raise BadInput(f"policy: got {self.policy!r}; allowed: {', '.join(SERVER_POLICIES)}")
 
 
 @dataclass(frozen=True)
@@ -140,7 +165,7 @@ class FleetConfig:
     phase: Phase = "spread"
     uplink: CellSide | None = None
     downlink: CellSide | None = None
-    server: ServerConfig | None = None
+    server: ServerTable | None = None
     vehicles: tuple[VehicleOverride, ...] = field(default_factory=tuple)
 
     def __post_init__(self) -> None:
@@ -256,16 +281,17 @@ def _cell(value: Any, where: str) -> CellSide:
         raise _rewhere(ValueError(str(exc)), where) from None
 
 
-def _server(value: Any, where: str, dt: float, base: Path | None) -> ServerConfig:
+def _server(value: Any, where: str, dt: float, base: Path | None) -> ServerTable:
     t = _keys(value, where, ("cores", "policy", "compute"))
     kwargs: dict[str, Any] = {k: t[k] for k in ("cores", "policy") if k in t}
-    if "policy" in t and t["policy"] not in POLICIES:
-        raise BadInput(f"{where}.policy: got {t['policy']!r}; allowed: {', '.join(POLICIES)}")
+    if "policy" in t and t["policy"] not in SERVER_POLICIES:
+        policies = ", ".join(SERVER_POLICIES)
+        raise BadInput(f"{where}.policy: got {t['policy']!r}; allowed: {policies}")
     if "compute" in t:
         m = delay_from_dict(t["compute"], f"{where}.compute", dt, base)
         kwargs["compute"] = dm.StepDelay(m, dt) if isinstance(m, DelayModel) else m
     try:
-        return ServerConfig(**kwargs)
+        return ServerTable(**kwargs)
     except BadInput as exc:
         raise _rewhere(ValueError(str(exc)), where) from None
 

@@ -159,6 +159,11 @@ def simulate(
         BadInput: for an unknown controller, a reference that cannot be loaded or built, or a
             configuration the builders reject.
     """
+    if scenario.fleet is not None:  # a fleet is not one vehicle's run: never run it as one
+        raise BadInput(
+            f"{scenario.source or scenario.name}: fleet: a [fleet] scenario runs with "
+            "`testbed run` only so far (testbed.sim.fleet); allowed here: no [fleet] table"
+        )
     ref, default_label = controller_reference(controller_name)
     label = label or default_label
     controller = build.controller(scenario, ref)

@@ -58,7 +58,7 @@ from testbed.sim.fleet_stages import (
 from testbed.sim.loop import LoopVehicle, build_vehicle, run_vehicles
 from testbed.sim.metrics import compute_metrics
 from testbed.sim.recorder import RunLog
-from testbed.sim.server import CloudServer
+from testbed.sim.server import CloudServer, ServerConfig
 from testbed.sim.speed import SpeedSetup
 
 __all__ = [
@@ -253,7 +253,9 @@ def build_fleet(scenario: Scenario, controller: str | None, seed: int) -> Fleet:
             cell, members, dt, fleet.uplink.packet_bytes, _fleet_rng(seed, "uplink_order")
         )
     if fleet.server is not None:
-        server = CloudServer(fleet.server, fleet.size, _fleet_rng(seed, "server"))
+        t = fleet.server
+        config = ServerConfig(t.cores, t.compute, t.policy)  # type: ignore[arg-type]
+        server = CloudServer(config, fleet.size, _fleet_rng(seed, "server"))
         measured = scenario.network.downlink.compute == "measured"
         out.server = ServerCloud(server, members, dt, measured)
     if down_shared:
