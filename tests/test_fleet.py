@@ -335,3 +335,68 @@ def test_a_fleet_is_never_run_as_one_vehicle(tmp_path):
     with pytest.raises(BadInput, match="runs with `testbed run` only"):
         simulate(load_scenario(path), "lqr", 0)
     assert main(["sweep", str(path), "--seeds", "1", "--out", str(tmp_path / "sw")]) == 2
+
+
+_RAISES = """
+from controllers.base import Controller
+
+
+class Raises(Controller):
+    def __init__(self, setup, **options):
+        super().__init__(setup.n_states)
+
+    def step(self, k, y, stamp):
+        if k == 40:
+            raise ZeroDivisionError("on purpose")
+        return 0.0
+"""
+
+
+def test_a_vehicle_whose_step_raises_ends_the_fleet_run_with_its_log(tmp_path, capsys):
+    (tmp_path / "ctl.py").write_text(_RAISES)
+    path = tmp_path / "fleet.toml"
+    path.write_text(FLEET_TOML.replace('controller = "lqr"', 'controller = "ctl.py:Raises"'))
+    out = tmp_path / "run"
+    assert main(["run", str(path), "--out", str(out)]) == 1
+    assert "ZeroDivisionError: on purpose at step 40" in capsys.readouterr().err
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["status"] == "error" and "on purpose" in m["error"]
+    assert [p.name for p in (out / "vehicles").iterdir()] == ["2"]
+    vm = json.loads((out / "vehicles/2/metrics.json").read_text())
+    assert vm["status"] == "error" and vm["n_steps"] == 41
+    assert (out / "vehicles/2/error.log").is_file()
+
+
+_SWERVES = """
+from controllers.base import Controller
+
+
+class Swerves(Controller):
+    def __init__(self, setup, **options):
+        super().__init__(setup.n_states)
+
+    def step(self, k, y, stamp):
+        return 0.3
+"""
+
+
+def test_a_vehicle_that_stops_leaves_the_others_and_the_cell(tmp_path):
+    (tmp_path / "swerve.py").write_text(_SWERVES)
+    s = _scenario("cellular-trace", *TRACE)
+    lost = VehicleOverride(1, controller=f"{tmp_path}/swerve.py:Swerves")
+    cell = CellSide(CellConfig(rate=2e6))
+    r = run_fleet(_fleet(s, size=3, uplink=cell, vehicles=(lost,)), "proposed", 5)
+    assert r.metrics["vehicles_diverged"] == 1 and r.metrics["status"] == "diverged"
+    steps = [log.meta["n_steps"] for log in r.logs]
+    assert steps[0] == steps[2] == s.n_steps and steps[1] < s.n_steps
+    assert "|y_L| > 5.0 m" in r.logs[1].meta["stop_reason"]
+    assert r.metrics["cell"]["uplink"]["sent"] == 2 * s.n_steps + steps[1]
+    alone = run_fleet(_fleet(s, size=3, uplink=cell), "proposed", 5)
+    # Spread ticks: the others never waited behind vehicle 1, and their runs do not change.
+    pd.testing.assert_frame_equal(_numbers(r.logs[0].frame), _numbers(alone.logs[0].frame))
+
+
+def test_a_bad_override_names_the_vehicle():
+    s = _scenario("paper-sim-loss", "duration=2")
+    with pytest.raises(BadInput, match=r"fleet: vehicle 1: initial_offset: must be within"):
+        run_fleet(_fleet(s, size=2, vehicles=(VehicleOverride(1, offset=5.5),)), "lqr", 0)

@@ -50,6 +50,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from controllers.base import DelayBounds
+from controllers.registry import ControllerReferenceError, parse_reference
 from testbed.errors import BadInput
 from testbed.network import delays as dm
 from testbed.network.cell import BACKGROUND_KINDS, Background, CellConfig
@@ -309,7 +310,7 @@ def _bounds(value: Any, where: str) -> DelayBounds:
         raise BadInput(f"{where}: {exc}") from None
 
 
-def _override(value: Any, where: str) -> VehicleOverride:
+def _override(value: Any, where: str, base: Path | None = None) -> VehicleOverride:
     keys = ("index", "phase", "lane", "start", "offset", "controller")
     t = _keys(value, where, (*keys, "output_bounds", "input_bounds"))
     if "index" not in t:
@@ -320,6 +321,12 @@ def _override(value: Any, where: str) -> VehicleOverride:
     if "controller" in t and not isinstance(t["controller"], str):
         raise BadInput(f"{where}.controller: must be a controller name or reference")
     kwargs = {k: t[k] for k in keys if k in t}
+    if "controller" in t:  # a file.py path is taken relative to the scenario file
+        try:
+            kwargs["controller"] = parse_reference(t["controller"], base).ref
+        except ControllerReferenceError as exc:
+            detail = str(exc).removeprefix("controller: ")
+            raise BadInput(f"{where}.controller: {detail}") from None
     for key in ("phase", "start", "offset"):
         if key in kwargs:
             kwargs[key] = float(kwargs[key])
@@ -356,7 +363,7 @@ def fleet_from_dict(value: Any, where: str, dt: float, base: Path | None = None)
         if not isinstance(rows, list):
             raise BadInput(f"{where}.vehicle: must be an array of tables ([[fleet.vehicle]])")
         kwargs["vehicles"] = tuple(
-            _override(r, f"{where}.vehicle[{j}]") for j, r in enumerate(rows)
+            _override(r, f"{where}.vehicle[{j}]", base) for j, r in enumerate(rows)
         )
     try:
         fleet = FleetConfig(**kwargs)

@@ -108,23 +108,25 @@ def vehicle_scenario(scenario: Scenario, index: int, controller: str | None = No
     start = fleet.start_of(index, road.initial_s)
     offset = road.initial_offset if own.offset is None else own.offset
     changes: dict[str, Any] = {"fleet": None}
-    if start != road.initial_s or offset != road.initial_offset:
-        changes["road"] = dataclasses.replace(road, initial_s=start, initial_offset=offset)
     told = {
         key: getattr(own, key)
         for key in ("output_bounds", "input_bounds")
         if getattr(own, key) is not None
     }
-    if told:
-        changes["controller"] = dataclasses.replace(scenario.controller, **told)
-    ref = own.controller or controller
-    if ref is not None:
-        ref = controller_reference(ref)[0]
-        changes["controllers"] = (ref, *(c for c in scenario.controllers if c != ref))
     try:
+        if start != road.initial_s or offset != road.initial_offset:
+            changes["road"] = dataclasses.replace(road, initial_s=start, initial_offset=offset)
+        if told:
+            changes["controller"] = dataclasses.replace(scenario.controller, **told)
+        ref = own.controller or controller
+        if ref is not None:
+            ref = controller_reference(ref)[0]
+            changes["controllers"] = (ref, *(c for c in scenario.controllers if c != ref))
         return dataclasses.replace(scenario, **changes)
-    except BadInput as exc:
-        raise BadInput(f"fleet.vehicle {index}: {exc}") from None
+    except ValueError as exc:  # BadInput included
+        detail = exc.detail if isinstance(exc, BadInput) else str(exc)
+        src = scenario.source or scenario.name
+        raise BadInput(f"{src}: fleet: vehicle {index}: {detail}") from None
 
 
 @dataclass

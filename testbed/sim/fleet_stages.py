@@ -325,7 +325,9 @@ class CellUplink(_Shared):
                 self.waits.append(wait)
             members[live[j]].uplink.place(k, wait)  # type: ignore[union-attr]
         for i in live:
+            self.raising = i
             members[i].up_stage.step(k)
+        self.raising = None
 
 
 class ServerCloud(_Shared):
@@ -363,7 +365,9 @@ class ServerCloud(_Shared):
         server, members = self.server, self.members
         for i in self.live:
             m = members[i]
+            self.raising = i  # the vehicle whose controller raises, if one does
             m.cloud_stage.step(k)
+            self.raising = None
             compute = m.signals.extra if self.measured else None
             m.signals.extra = 0.0  # the server's time is the command's compute time
             server.submit(i, self.tick(i, k), self.tick(i, k + 1), tag=k, compute=compute)
@@ -431,4 +435,6 @@ class CellDownlink(_Shared):
                     self.waits.append(wait)
                 members[i].downlink.place(stamp, offset + wait)  # type: ignore[union-attr]
         for i in self.live:
+            self.raising = i
             members[i].down_stage.step(k)
+        self.raising = None

@@ -136,7 +136,13 @@ class Stage:
     A stage shared by several vehicles (a cell, a server) is one object in each of their
     lists; :func:`run_stages` calls its :meth:`step` once per control step, and tells it when
     one of its vehicles leaves the run (:meth:`vehicle_stopped`).
+
+    Attributes:
+        raising: set by a shared stage whose step raised in one vehicle's part: that vehicle's
+            index (None: the vehicle the stage was called for).
     """
+
+    raising: int | None = None
 
     def step(self, k: int) -> None:
         """Do this stage's part of control step ``k``."""
@@ -582,7 +588,11 @@ def run_stages(vehicles: Sequence[VehicleLoop], n_steps: int) -> list[Outcome]:
     except Exception as exc:
         for i in live:
             outcomes[i] = Outcome(k + 1, True, f"error at step {k}")
-        outcomes[whose[j]] = Outcome(k + 1, True, f"error at step {k}", error=exc)
+        raising = getattr(steps[j], "__self__", None)
+        culprit = getattr(raising, "raising", None)
+        outcomes[whose[j] if culprit is None else culprit] = Outcome(
+            k + 1, True, f"error at step {k}", error=exc
+        )
         live = []
     for i in live:
         outcomes[i] = Outcome(n_steps)
