@@ -400,3 +400,21 @@ def test_a_bad_override_names_the_vehicle():
     s = _scenario("paper-sim-loss", "duration=2")
     with pytest.raises(BadInput, match=r"fleet: vehicle 1: initial_offset: must be within"):
         run_fleet(_fleet(s, size=2, vehicles=(VehicleOverride(1, offset=5.5),)), "lqr", 0)
+
+
+def test_a_vehicle_may_have_its_own_vehicle_set_and_road(tmp_path):
+    text = FLEET_TOML.replace('controller = "lqr"', 'vehicle = "cs55"\nroad = "straight"')
+    path = tmp_path / "fleet.toml"
+    path.write_text(text)
+    s = load_scenario(path)
+    own = s.fleet.override(2)
+    assert own.vehicle.name == "cs55" and own.road == "straight"
+    r = run_fleet(s, "proposed", 0)
+    assert r.fleet.scenarios[2].plant.vehicle.name == "cs55"
+    assert r.fleet.scenarios[2].road.path == "straight"
+    assert r.fleet.scenarios[1].plant.vehicle.name == s.plant.vehicle.name
+    # The straight road: nothing to follow but the initial offset, decaying.
+    assert r.vehicle_metrics[2]["mean_abs_y_L"] < r.vehicle_metrics[1]["mean_abs_y_L"]
+    # Written inline, read back the same.
+    (tmp_path / "again.toml").write_text(s.to_toml())
+    assert load_scenario(tmp_path / "again.toml").fleet == s.fleet

@@ -32,14 +32,17 @@
     start = 40.0                # [m] its start along the road (instead of the placement's)
     offset = 0.5                # [m] its initial offset from its lane (else road.initial_offset)
     controller = "lqr"          # its controller (instead of the run's)
+    vehicle = "cs55"            # its vehicle set (a shipped name, a TOML path or a table)
+    road = "iso-dlc"            # its road (a shipped path or a waypoint CSV)
     output_bounds = [2, 9]      # the bounds its controller is told
     input_bounds = [1, 4]
 
-Fleet-wide: everything outside ``[fleet]`` (plant kind, vehicle set, tyre mode, physics step,
-road, noise, network channels, control period, duration). Per vehicle: its phase, lane, start,
-offset, controller and told bounds. The cells live under ``[fleet.cell]`` (not ``[network]``):
-a cell is what the fleet shares, each vehicle's ``[network.uplink]`` / ``[network.downlink]``
-channel stays its own (on a cell, its delay model is the propagation part).
+Fleet-wide: everything outside ``[fleet]`` (plant kind, tyre mode, physics step, noise,
+network channels, control period, duration), and by default the vehicle set and the road. Per
+vehicle: its phase, lane, start, offset, vehicle set, road, controller and told bounds. The
+cells live under ``[fleet.cell]`` (not ``[network]``): a cell is what the fleet shares, each
+vehicle's ``[network.uplink]`` / ``[network.downlink]`` channel stays its own (on a cell, its
+delay model is the propagation part).
 """
 
 from __future__ import annotations
@@ -51,6 +54,9 @@ from typing import Any, Literal
 
 from controllers.base import DelayBounds
 from controllers.registry import ControllerReferenceError, parse_reference
+from testbed.config.fields import read_road_path, read_vehicle
+from testbed.config.params import VehicleParams
+from testbed.config.tables import FieldContext, to_table
 from testbed.errors import BadInput
 from testbed.network import delays as dm
 from testbed.network.cell import BACKGROUND_KINDS, Background, CellConfig
@@ -129,6 +135,8 @@ class VehicleOverride:
         start: its start along the road [m].
         offset: its initial offset from its lane [m].
         controller: its controller (a name or reference).
+        vehicle: its vehicle parameter set.
+        road: its road (``road.path``: a shipped path's name or a waypoint CSV).
         output_bounds: [h1^O, h2^O] its controller is told.
         input_bounds: [h1^I, h2^I] its controller is told.
     """
@@ -139,6 +147,8 @@ class VehicleOverride:
     start: float | None = None
     offset: float | None = None
     controller: str | None = None
+    vehicle: VehicleParams | None = None
+    road: str | None = None
     output_bounds: DelayBounds | None = None
     input_bounds: DelayBounds | None = None
 
@@ -312,7 +322,7 @@ def _bounds(value: Any, where: str) -> DelayBounds:
 
 def _override(value: Any, where: str, base: Path | None = None) -> VehicleOverride:
     keys = ("index", "phase", "lane", "start", "offset", "controller")
-    t = _keys(value, where, (*keys, "output_bounds", "input_bounds"))
+    t = _keys(value, where, (*keys, "vehicle", "road", "output_bounds", "input_bounds"))
     if "index" not in t:
         raise BadInput(f"{where}.index: missing required key")
     for key in ("phase", "start", "offset"):
@@ -333,6 +343,12 @@ def _override(value: Any, where: str, base: Path | None = None) -> VehicleOverri
     for key in ("output_bounds", "input_bounds"):
         if key in t:
             kwargs[key] = _bounds(t[key], f"{where}.{key}")
+    # As [plant] vehicle and [road] path read them, relative to the scenario file.
+    context = FieldContext(base=base, cls=VehicleOverride, parsed={})
+    if "vehicle" in t:
+        kwargs["vehicle"] = read_vehicle(t["vehicle"], f"{where}.vehicle", context)
+    if "road" in t:
+        kwargs["road"] = read_road_path(t["road"], f"{where}.road", context)
     return VehicleOverride(**kwargs)
 
 
@@ -407,9 +423,11 @@ def fleet_to_dict(f: FleetConfig | None) -> dict[str, Any] | None:
     rows = []
     for v in f.vehicles:
         row: dict[str, Any] = {"index": v.index}
-        for key in ("phase", "lane", "start", "offset", "controller"):
+        for key in ("phase", "lane", "start", "offset", "controller", "road"):
             if getattr(v, key) is not None:
                 row[key] = getattr(v, key)
+        if v.vehicle is not None:
+            row["vehicle"] = to_table(v.vehicle)
         for key in ("output_bounds", "input_bounds"):
             b = getattr(v, key)
             if b is not None:

@@ -114,8 +114,12 @@ def vehicle_scenario(scenario: Scenario, index: int, controller: str | None = No
         if getattr(own, key) is not None
     }
     try:
-        if start != road.initial_s or offset != road.initial_offset:
+        if own.road is not None:
+            road = dataclasses.replace(road, path=own.road, segments=(), closed=None)
+        if start != road.initial_s or offset != road.initial_offset or own.road is not None:
             changes["road"] = dataclasses.replace(road, initial_s=start, initial_offset=offset)
+        if own.vehicle is not None:
+            changes["plant"] = dataclasses.replace(scenario.plant, vehicle=own.vehicle)
         if told:
             changes["controller"] = dataclasses.replace(scenario.controller, **told)
         ref = own.controller or controller
