@@ -94,6 +94,9 @@ channels, the controllers and the gains they run with. Shipped scenarios live in
     time_constant = 0.2         # [s]
     hold_speed = 0.2            # [m/s] the standstill damper reaches the full brake force here
 
+    [fleet]                     # optional: N vehicles on one cloud, sharing cells and a server
+    size = 1                    # (testbed.config.fleet, docs/fleet.md)
+
 With a profile, ``plant.speed`` is the speed the controllers' fixed model is made for; the
 vehicle starts at the profile's first speed and follows the plan.
 
