@@ -398,7 +398,7 @@ def test_a_vehicle_that_stops_leaves_the_others_and_the_cell(tmp_path):
 
 def test_a_bad_override_names_the_vehicle():
     s = _scenario("paper-sim-loss", "duration=2")
-    with pytest.raises(BadInput, match=r"fleet: vehicle 1: initial_offset: must be within"):
+    with pytest.raises(BadInput, match=r"fleet\.vehicle\[0\]\.offset: vehicle 1: must be within"):
         run_fleet(_fleet(s, size=2, vehicles=(VehicleOverride(1, offset=5.5),)), "lqr", 0)
 
 

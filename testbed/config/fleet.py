@@ -50,7 +50,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 from controllers.base import DelayBounds
 from controllers.registry import ControllerReferenceError, parse_reference
@@ -66,9 +66,11 @@ from testbed.network.spec import delay_from_dict
 __all__ = [
     "DATAGRAM_BYTES",
     "FLEET_MAX",
+    "PHASES",
     "SERVER_POLICIES",
     "CellSide",
     "FleetConfig",
+    "Policy",
     "ServerTable",
     "VehicleOverride",
     "fleet_from_dict",
@@ -79,8 +81,10 @@ __all__ = [
 DATAGRAM_BYTES = 432  # docs/protocol.md: every datagram, either direction
 FLEET_MAX = 10_000
 Phase = Literal["spread", "aligned"]
-# The policies of testbed.sim.server (the scenario layer does not import the loop's).
-SERVER_POLICIES = ("fifo", "edf", "round-robin")
+PHASES: tuple[str, ...] = get_args(Phase)
+# The server's scheduling policies: a scenario's allowed values, which testbed.sim.server takes.
+Policy = Literal["fifo", "edf", "round-robin"]
+SERVER_POLICIES: tuple[str, ...] = get_args(Policy)
 
 
 @dataclass(frozen=True)
@@ -114,7 +118,7 @@ class ServerTable:
 
     cores: int = 1
     compute: Any = field(default_factory=lambda: dm.Constant(0.0))
-    policy: str = "fifo"
+    policy: Policy = "fifo"
 
     def __post_init__(self) -> None:
         c = self.cores
@@ -188,8 +192,8 @@ class FleetConfig:
             raise BadInput(f"lanes: must be an integer >= 1, got {lanes!r}")
         _number(self.spacing, "spacing", low=0.0)
         _number(self.lane_width, "lane_width", low=0.0, strict=True)
-        if self.phase not in ("spread", "aligned"):
-            raise BadInput(f"phase: got {self.phase!r}; allowed: spread, aligned")
+        if self.phase not in PHASES:
+            raise BadInput(f"phase: got {self.phase!r}; allowed: {', '.join(PHASES)}")
         seen: set[int] = set()
         for j, v in enumerate(self.vehicles):
             where = f"vehicle[{j}]"

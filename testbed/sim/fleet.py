@@ -40,6 +40,7 @@ from testbed.errors import BadInput
 from testbed.network.cell import SharedCell
 from testbed.network.channel import Channel
 from testbed.outputs import atomic_dir
+from testbed.sim import build
 from testbed.sim.experiment import (
     check_run_target,
     controller_reference,
@@ -73,6 +74,8 @@ __all__ = [
 ]
 
 _FLEET_KEY = 0x666C6565  # the spawn key of the fleet's own streams ("flee")
+# A vehicle's scenario key → the [[fleet.vehicle]] key that set it.
+_OVERRIDE_KEYS = {"initial_offset": "offset", "initial_s": "start", "path": "road"}
 _STREAMS = ("uplink_background", "downlink_background", "uplink_order", "downlink_order", "server")
 
 
@@ -127,10 +130,15 @@ def vehicle_scenario(scenario: Scenario, index: int, controller: str | None = No
             ref = controller_reference(ref)[0]
             changes["controllers"] = (ref, *(c for c in scenario.controllers if c != ref))
         return dataclasses.replace(scenario, **changes)
-    except ValueError as exc:  # BadInput included
+    except ValueError as exc:  # BadInput included: named as the override's key
         detail = exc.detail if isinstance(exc, BadInput) else str(exc)
-        src = scenario.source or scenario.name
-        raise BadInput(f"{src}: fleet: vehicle {index}: {detail}") from None
+        inner = exc.key if isinstance(exc, BadInput) else ()
+        row = [v.index for v in fleet.vehicles].index(index) if own in fleet.vehicles else None
+        where = ("fleet", f"vehicle[{row}]") if row is not None else ("fleet",)
+        named = tuple(_OVERRIDE_KEYS.get(part, part) for part in inner[-1:])
+        raise BadInput(
+            f"vehicle {index}: {detail}", key=(*where, *named), source=scenario.source or None
+        ) from None
 
 
 @dataclass
@@ -212,8 +220,9 @@ def build_fleet(scenario: Scenario, controller: str | None, seed: int) -> Fleet:
     for i in range(fleet.size):
         vs = vehicle_scenario(scenario, i, controller)
         ref, label = controller_reference(vs.controllers[0])
-        ctl = vs.build_controller(ref)
-        plant = vs.build_plant()
+        build.check(vs)  # its own road and controller reference
+        ctl = build.controller(vs, ref)
+        plant = build.plant(vs)
         told_o, told_i = vs.controller.output_bounds, vs.controller.input_bounds
         meta: dict[str, Any] = {
             "scenario": vs.name,
@@ -225,14 +234,14 @@ def build_fleet(scenario: Scenario, controller: str | None, seed: int) -> Fleet:
         }
         if ref != label:
             meta["controller_ref"] = ref
-        plan = vs.speed_plan
+        plan = build.speed_plan(vs)
         speed = (
-            None if plan is None else SpeedSetup(plan, vs.build_speed_controller(), vs.speed.fade)
+            None if plan is None else SpeedSetup(plan, build.speed_controller(vs), vs.speed.fade)
         )
         v = build_vehicle(
             plant, ctl, vs.network.uplink, vs.network.downlink, n_steps,
             seed=vehicle_seed(seed, i), divergence_limit=vs.divergence_limit,
-            state_indices=vs.controller_model().state_indices, meta=meta, speed=speed,
+            state_indices=build.controller_model(vs).state_indices, meta=meta, speed=speed,
             clock=vs.network.clock, channel_types=types,
         )  # fmt: skip
         out.vehicles.append(v)

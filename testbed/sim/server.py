@@ -20,16 +20,16 @@ from __future__ import annotations
 import heapq
 import math
 from dataclasses import dataclass, field
-from typing import Literal, get_args
+from typing import get_args
 
 import numpy as np
 
+from testbed.config.fleet import Policy
 from testbed.errors import BadInput
 from testbed.network.delays import Constant, Delay
 
 __all__ = ["POLICIES", "CloudServer", "Job", "Policy", "ServerConfig"]
 
-Policy = Literal["fifo", "edf", "round-robin"]
 POLICIES: tuple[str, ...] = get_args(Policy)
 
 
