@@ -299,6 +299,7 @@ BAD = [
     ("cores = 1", "cores = 0", "fleet.server.cores"),
     ('policy = "round-robin"', 'policy = "lifo"', "fleet.server.policy"),
     ("spacing = 15.0", "spacing = 15.0\nconvoy = true", "fleet.convoy"),
+    ("index = 2", 'index = 2\nvehicle = "no-such-car"', "fleet.vehicle[0].vehicle"),
 ]
 
 
@@ -312,6 +313,9 @@ def test_bad_fleet_input_is_exit_2_naming_the_key(tmp_path, capsys, old, new, ke
     err = capsys.readouterr().err
     assert key in err and str(path) in err and "Traceback" not in err
     assert not out.exists()
+    with pytest.raises(BadInput) as exc:
+        load_scenario(path)
+    assert ".".join(exc.value.key) == key  # the key path is a part of the error
 
 
 def test_udp_transport_with_a_fleet_is_exit_2(tmp_path, capsys):

@@ -93,8 +93,9 @@ def run(args: argparse.Namespace) -> int:
     for s in scenarios:
         if s.fleet is not None:  # a sweep runs single vehicles (docs/fleet.md: not yet fleets)
             raise BadInput(
-                f"{s.source or s.name}: fleet: sweeps of a [fleet] scenario are not built yet; "
-                "run it with `testbed run`"
+                "sweeps of a [fleet] scenario are not built yet; run it with `testbed run`",
+                key=("fleet",),
+                source=s.source or s.name,
             )
     out = args.out or default_dir("sweep", label or "+".join(s.name for s in scenarios))
     with removed_if_left_empty(out):

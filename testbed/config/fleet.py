@@ -56,7 +56,7 @@ from controllers.base import DelayBounds
 from controllers.registry import ControllerReferenceError, parse_reference
 from testbed.config.fields import read_road_path, read_vehicle
 from testbed.config.params import VehicleParams
-from testbed.config.tables import FieldContext, to_table
+from testbed.config.tables import FieldContext, keyed, to_table
 from testbed.errors import BadInput
 from testbed.network import delays as dm
 from testbed.network.cell import BACKGROUND_KINDS, Background, CellConfig
@@ -348,11 +348,10 @@ def _override(value: Any, where: str, base: Path | None = None) -> VehicleOverri
         if key in t:
             kwargs[key] = _bounds(t[key], f"{where}.{key}")
     # As [plant] vehicle and [road] path read them, relative to the scenario file.
-    context = FieldContext(base=base, cls=VehicleOverride, parsed={})
-    if "vehicle" in t:
-        kwargs["vehicle"] = read_vehicle(t["vehicle"], f"{where}.vehicle", context)
-    if "road" in t:
-        kwargs["road"] = read_road_path(t["road"], f"{where}.road", context)
+    for name, read in (("vehicle", read_vehicle), ("road", read_road_path)):
+        if name in t:
+            context = FieldContext(base, VehicleOverride, {}, key=(*where.split("."), name))
+            kwargs[name] = read(t[name], f"{where}.{name}", context)
     return VehicleOverride(**kwargs)
 
 
@@ -449,8 +448,11 @@ def read_fleet(value: Any, where: str, context: Any) -> FleetConfig:
     ``delay-line`` channel on a cell.
     """
     network = context.sibling("network")
-    fleet = fleet_from_dict(value, where, network.control_period, context.base)
-    check_channels(fleet, network, where)
+    try:
+        fleet = fleet_from_dict(value, where, network.control_period, context.base)
+        check_channels(fleet, network, where)
+    except BadInput as exc:  # the key at the head of the text becomes the error's key path
+        raise keyed(exc) from None
     return fleet
 
 

@@ -161,8 +161,10 @@ def simulate(
     """
     if scenario.fleet is not None:  # a fleet is not one vehicle's run: never run it as one
         raise BadInput(
-            f"{scenario.source or scenario.name}: fleet: a [fleet] scenario runs with "
-            "`testbed run` only so far (testbed.sim.fleet); allowed here: no [fleet] table"
+            "a [fleet] scenario runs with `testbed run` only so far (testbed.sim.fleet); "
+            "allowed here: no [fleet] table",
+            key=("fleet",),
+            source=scenario.source or scenario.name,
         )
     ref, default_label = controller_reference(controller_name)
     label = label or default_label

@@ -36,6 +36,7 @@ import pandas as pd
 
 from testbed.config import Scenario, load_scenario
 from testbed.config.fleet import FleetConfig, check_channels
+from testbed.config.tables import keyed
 from testbed.errors import BadInput
 from testbed.network.cell import SharedCell
 from testbed.network.channel import Channel
@@ -180,21 +181,24 @@ def check_fleet(scenario: Scenario, transport: str = "sim") -> FleetConfig:
     fleet = scenario.fleet
     src = scenario.source or scenario.name
     if fleet is None:
-        raise BadInput(f"{src}: fleet: the scenario has no [fleet] table")
+        raise BadInput("the scenario has no [fleet] table", key=("fleet",), source=src)
     if transport != "sim":
         raise BadInput(
-            f"--transport {transport}: a [fleet] runs in simulated time only; allowed: sim"
+            "a [fleet] runs in simulated time only; allowed: sim",
+            source=f"--transport {transport}",
         )
     if scenario.plant.kind != "linear":
         raise BadInput(
-            f"{src}: plant.kind: a [fleet] runs on the linear plant so far, got "
-            f"{scenario.plant.kind!r}; allowed: linear"
+            f"a [fleet] runs on the linear plant so far, got {scenario.plant.kind!r}; "
+            "allowed: linear",
+            key=("plant", "kind"),
+            source=src,
         )
     try:
         check_channels(fleet, scenario.network)
         fleet.check(scenario.network.control_period)
     except BadInput as exc:
-        raise exc.from_source(src) from None
+        raise keyed(exc).from_source(src) from None
     return fleet
 
 
