@@ -17,6 +17,7 @@ from testbed.config.fleet import (
     ServerTable,
     VehicleOverride,
 )
+from testbed.config.io import shipped_scenarios
 from testbed.config.overrides import parse_assignments
 from testbed.errors import BadInput
 from testbed.network.cell import Background, CellConfig
@@ -76,6 +77,32 @@ def test_fleet_of_one_on_infinite_cells_is_bit_for_bit(name, sets, controller):
     assert fleet.fleet.uplink is not None and fleet.fleet.downlink is not None
     pd.testing.assert_frame_equal(_numbers(fleet.logs[0].frame), _numbers(alone.frame))
     assert fleet.metrics["cell"]["uplink"]["sent"] == s.n_steps
+
+
+def _linear_shipped():
+    """The shipped scenarios that run on the linear plant (no speed profile), 5 s each."""
+    out = []
+    for name in shipped_scenarios():
+        if load_scenario(name).speed.profile is None:
+            out.append(name)
+    return out
+
+
+@pytest.mark.parametrize("name", _linear_shipped())
+def test_every_shipped_scenario_as_a_fleet_of_one_is_bit_for_bit(name):
+    raw = load_scenario(name)
+    sets = ["duration=5"]
+    if raw.network.downlink.apply == "arrival":  # physics steps: the MuJoCo plant's
+        sets.append("network.downlink.apply=tick")
+    s = _scenario(name, *sets)
+    freshest = {s.network.uplink.rule, s.network.downlink.rule} == {"freshest"}
+    for controller in s.controllers:
+        alone = _numbers(simulate(s, controller, 1)[0].frame)
+        fleet = run_fleet(_fleet(s, size=1), controller, 1)
+        pd.testing.assert_frame_equal(_numbers(fleet.logs[0].frame), alone)
+        if freshest:
+            cells = run_fleet(_fleet(s, size=1, uplink=INF, downlink=INF), controller, 1)
+            pd.testing.assert_frame_equal(_numbers(cells.logs[0].frame), alone)
 
 
 def test_fleet_of_one_on_an_idle_server_is_bit_for_bit():
