@@ -153,8 +153,19 @@ def test_same_seed_same_numbers():
     assert ma == mb
 
 
-def test_the_scenario_knows_the_servers_policies():
+def test_every_policy_runs_and_edf_orders_as_fifo_with_one_period():
+    """Jobs released at the ticks and due one period later: deadline order is release order."""
     assert SERVER_POLICIES == POLICIES
+    s = _scenario("cellular-trace", *TRACE)
+    late = {}
+    for policy in SERVER_POLICIES:
+        server = ServerTable(cores=1, compute=Gamma(2.0, 0.0055), policy=policy)
+        r = run_fleet(_fleet(s, size=4, phase="aligned", server=server), "proposed", 5)
+        assert r.metrics["server"]["policy"] == policy
+        late[policy] = r.metrics["server"]["late_per_vehicle"]
+    assert late["edf"] == late["fifo"] and sum(late["fifo"]) > 0
+    # Ties (aligned ticks) go to the lower index: the last vehicle is late most often.
+    assert late["fifo"][-1] == max(late["fifo"])
 
 
 def test_phases_spread_by_default():
