@@ -55,13 +55,13 @@ from typing import Any, Literal, get_args
 from controllers.base import DelayBounds
 from controllers.registry import ControllerReferenceError, parse_reference
 from testbed.config.fields import read_road_path, read_vehicle
-from testbed.config.params import VehicleParams
-from testbed.config.tables import FieldContext, keyed, to_table
 from testbed.errors import BadInput
 from testbed.network import delays as dm
 from testbed.network.cell import BACKGROUND_KINDS, Background, CellConfig
 from testbed.network.channel import DelayModel
 from testbed.network.spec import delay_from_dict
+from testbed.params import VehicleParams
+from testbed.tables import FieldContext, keyed, to_table
 
 __all__ = [
     "DATAGRAM_BYTES",

@@ -36,7 +36,6 @@ import pandas as pd
 
 from testbed.config import Scenario, load_scenario
 from testbed.config.fleet import FleetConfig, check_channels
-from testbed.config.tables import keyed
 from testbed.errors import BadInput
 from testbed.network.cell import SharedCell
 from testbed.network.channel import Channel
@@ -62,6 +61,7 @@ from testbed.sim.metrics import compute_metrics
 from testbed.sim.recorder import RunLog
 from testbed.sim.server import CloudServer, ServerConfig
 from testbed.sim.speed import SpeedSetup
+from testbed.tables import keyed
 
 __all__ = [
     "Fleet",
