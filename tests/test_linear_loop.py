@@ -5,7 +5,8 @@ import pytest
 
 from controllers import ControllerSetup, DelayBounds, GainMatrices, LinearModelData
 from controllers.registry import build_controller
-from testbed.network.channel import ChannelConfig, DelayModel
+from testbed.network.channel import ChannelConfig
+from testbed.network.delays import Constant, Uniform
 from testbed.params import load_gains, load_vehicle
 from testbed.plant.base import InitialCondition, SensorNoise
 from testbed.plant.lateral_model import STATE_NAMES_4, LateralModel
@@ -23,8 +24,8 @@ def _run(
     gains="paper-sim",
     n_states=4,
     speed=None,
-    uplink=DelayModel.uniform(4, 7),
-    downlink=DelayModel.uniform(3, 5),
+    uplink=Uniform(4, 7, unit="steps"),
+    downlink=Uniform(3, 5, unit="steps"),
     bounds_out=None,
     bounds_in=None,
     noise=None,
@@ -80,8 +81,8 @@ def test_known_answer_predictions_are_exact_with_constant_delays(rule, d_out, d_
     logs = {
         name: _run(
             name,
-            uplink=DelayModel.constant(d_out),
-            downlink=DelayModel.constant(d_in),
+            uplink=Constant(d_out, unit="steps"),
+            downlink=Constant(d_in, unit="steps"),
             bounds_out=DelayBounds(4, 7),
             noise=SensorNoise.none(),
             path=lane_change(),
@@ -134,7 +135,7 @@ def test_the_papers_ordering_on_the_linear_plant():
     for baseline in (lqr, mpc):
         assert np.mean(baseline) >= 5 * np.mean(proposed)
     # Near-zero delay: LQR with one step each way converges.
-    one = DelayModel.constant(1)
+    one = Constant(1, unit="steps")
     assert all(_converged(_run("lqr", uplink=one, downlink=one, seed=s)) for s in range(3))
 
 
@@ -145,8 +146,8 @@ def test_field_configuration_proposed_at_least_as_good_as_lqr(plant_states):
         gains="paper-field",
         n_states=3,
         speed=3.5,
-        uplink=DelayModel.uniform(6, 7),
-        downlink=DelayModel.uniform(4, 8),
+        uplink=Uniform(6, 7, unit="steps"),
+        downlink=Uniform(4, 8, unit="steps"),
         plant_states=plant_states,
     )
     proposed = _mean_abs_y("proposed", seeds=range(5), **kw)
@@ -165,7 +166,7 @@ def test_runs_are_deterministic():
 
 
 def test_divergence_stops_the_run_and_is_flagged():
-    log = _run("lqr", uplink=DelayModel.uniform(6, 7), downlink=DelayModel.uniform(4, 8),
+    log = _run("lqr", uplink=Uniform(6, 7, unit="steps"), downlink=Uniform(4, 8, unit="steps"),
                vehicle="cs55", gains="paper-field", n_states=3, speed=3.5)  # fmt: skip
     assert log.diverged
     assert len(log.frame) < 400
@@ -175,7 +176,7 @@ def test_divergence_stops_the_run_and_is_flagged():
 
 @pytest.mark.parametrize("rule", ["freshest", "delay-line"])
 def test_cmd_applied_step_is_the_first_step_each_command_reached_the_actuator(rule):
-    log = _run("proposed", rule=rule, downlink=DelayModel.uniform(0, 6))
+    log = _run("proposed", rule=rule, downlink=Uniform(0, 6, unit="steps"))
     f = log.frame
     first = {}
     for step, stamp in zip(f.step, f.cmd_stamp, strict=True):

@@ -16,15 +16,10 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("testbed", "controllers")
-# Lists repeated in modules another change rewrites (the network's delay and channel grammar);
-# each entry must still be found, so that it is dropped from here once it is gone.
-PENDING = {
-    ("testbed/network/channel.py", ("arrival", "tick")),
-    ("testbed/network/channel.py", ("constant", "sum", "uniform")),
-    ("testbed/network/channel.py", ("delay-line", "freshest")),
-    ("testbed/network/spec.py", ("constant", "sum", "uniform")),
-    ("testbed/network/spec.py", ("delay-line", "freshest")),
-}
+# Lists repeated in modules another change rewrites; each entry must still be found, so that it
+# is dropped from here once it is gone (none left: the network's grammar takes its lists from
+# the types and the registries).
+PENDING: set[tuple[str, tuple[str, ...]]] = set()
 
 
 def _is_literal(node: ast.expr) -> bool:

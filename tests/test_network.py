@@ -2,7 +2,10 @@ import numpy as np
 import pytest
 from scipy.stats import chisquare
 
-from testbed.network.channel import Channel, ChannelConfig, DelayModel
+from testbed.errors import BadInput
+from testbed.network.channel import Channel, ChannelConfig
+from testbed.network.delays import Constant, Sum, Uniform
+from testbed.network.spec import delay_from_dict
 
 
 def _run(config: ChannelConfig, n: int, seed: int = 0) -> tuple[Channel, np.ndarray]:
@@ -17,7 +20,7 @@ def _run(config: ChannelConfig, n: int, seed: int = 0) -> tuple[Channel, np.ndar
 @pytest.mark.parametrize("rule", ["freshest", "delay-line"])
 @pytest.mark.parametrize(("low", "high"), [(0, 0), (4, 7), (3, 5), (1, 9)])
 def test_no_effective_delay_outside_the_bounds_without_loss(rule, low, high):
-    ch, held = _run(ChannelConfig(DelayModel.uniform(low, high), rule=rule), 3000)
+    ch, held = _run(ChannelConfig(Uniform(low, high, unit="steps"), rule=rule), 3000)
     k = np.arange(3000)
     arrived = held >= 0
     eff = k[arrived] - held[arrived]
@@ -29,7 +32,7 @@ def test_no_effective_delay_outside_the_bounds_without_loss(rule, low, high):
 
 
 def test_freshest_rule_never_goes_back_in_time_and_drops_stale_packets():
-    ch, held = _run(ChannelConfig(DelayModel.uniform(0, 6)), 2000)
+    ch, held = _run(ChannelConfig(Uniform(0, 6, unit="steps")), 2000)
     assert np.all(np.diff(held) >= 0)
     log = ch.log()
     # Some packets were overtaken by newer ones: they arrived but were never used.
@@ -40,7 +43,7 @@ def test_freshest_rule_never_goes_back_in_time_and_drops_stale_packets():
 
 
 def test_delay_line_reads_exactly_the_drawn_delay():
-    ch, held = _run(ChannelConfig(DelayModel.uniform(4, 7), rule="delay-line"), 2000)
+    ch, held = _run(ChannelConfig(Uniform(4, 7, unit="steps"), rule="delay-line"), 2000)
     k = np.arange(7, 2000)
     np.testing.assert_array_equal(k - held[k], ch.delay[k])
     assert np.any(np.diff(held) < 0)  # reads can go back in time, as in the paper's model
@@ -48,7 +51,7 @@ def test_delay_line_reads_exactly_the_drawn_delay():
 
 @pytest.mark.parametrize("rule", ["freshest", "delay-line"])
 def test_drawn_delays_are_uniform(rule):
-    ch, _ = _run(ChannelConfig(DelayModel.uniform(4, 7), rule=rule), 20000, seed=7)
+    ch, _ = _run(ChannelConfig(Uniform(4, 7, unit="steps"), rule=rule), 20000, seed=7)
     counts = np.bincount(ch.delay - 4, minlength=4)
     assert counts.sum() == 20000 and len(counts) == 4
     assert chisquare(counts).pvalue > 0.01
@@ -57,9 +60,9 @@ def test_drawn_delays_are_uniform(rule):
 
 
 def test_sum_model_is_inherent_plus_added():
-    model = DelayModel.sum_of(DelayModel.uniform(2, 6), DelayModel.constant(2))
-    assert model.bounds == (4, 8)
-    draws = model.draw(np.random.default_rng(1), 10000)
+    model = Sum((Uniform(2, 6, unit="steps"), Constant(2, unit="steps")))
+    assert model.step_bounds() == (4, 8)
+    draws = model.steps(np.random.default_rng(1), 10000)
     assert draws.min() == 4 and draws.max() == 8
     assert set(np.unique(draws)) == {4, 5, 6, 7, 8}
 
@@ -67,7 +70,7 @@ def test_sum_model_is_inherent_plus_added():
 @pytest.mark.parametrize("rule", ["freshest", "delay-line"])
 def test_with_loss_the_delay_exceeds_h2_exactly_when_packets_went_missing(rule):
     h1, h2, n = 4, 7, 5000
-    ch, held = _run(ChannelConfig(DelayModel.uniform(h1, h2), loss=0.3, rule=rule), n, seed=3)
+    ch, held = _run(ChannelConfig(Uniform(h1, h2, unit="steps"), loss=0.3, rule=rule), n, seed=3)
     log = ch.log()
     assert log.lost.mean() == pytest.approx(0.3, abs=0.03)
     k = np.arange(h2, n)
@@ -89,38 +92,53 @@ def test_with_loss_the_delay_exceeds_h2_exactly_when_packets_went_missing(rule):
         read = k - ch.delay[k]
         assert np.all(lost[read[over]])
     # Without loss, never over the bound.
-    _, held0 = _run(ChannelConfig(DelayModel.uniform(h1, h2), rule=rule), n, seed=3)
+    _, held0 = _run(ChannelConfig(Uniform(h1, h2, unit="steps"), rule=rule), n, seed=3)
     assert np.all(k - held0[k] <= h2)
 
 
 def test_same_seed_same_channel():
-    a, ha = _run(ChannelConfig(DelayModel.uniform(0, 9), loss=0.1), 500, seed=11)
-    b, hb = _run(ChannelConfig(DelayModel.uniform(0, 9), loss=0.1), 500, seed=11)
+    a, ha = _run(ChannelConfig(Uniform(0, 9, unit="steps"), loss=0.1), 500, seed=11)
+    b, hb = _run(ChannelConfig(Uniform(0, 9, unit="steps"), loss=0.1), 500, seed=11)
     np.testing.assert_array_equal(ha, hb)
     assert a.log().equals(b.log())
 
 
 @pytest.mark.parametrize(
-    ("kwargs", "match"),
+    ("table", "match"),
     [
-        ({"kind": "uniform", "low": 5, "high": 3}, r"need low <= high \(h1 <= h2\)"),
-        ({"kind": "uniform", "low": -1, "high": 3}, "low: must be >= 0 steps"),
-        ({"kind": "uniform", "low": 1.5, "high": 3}, "low: must be an integer"),
-        ({"kind": "gamma", "low": 1, "high": 3}, "kind: unknown delay model 'gamma'"),
+        (
+            {"kind": "uniform", "low": 5, "high": 3},
+            r"^d\.high: need low <= high, got low = 5, high = 3$",
+        ),
+        ({"kind": "uniform", "low": -1, "high": 3}, r"^d\.low: must be >= 0 steps, got -1$"),
+        ({"kind": "gamma", "low": 1, "high": 3}, r"^d\.high: unknown key; allowed keys are "),
+        ({"kind": "gama", "low": 1}, r"^d\.kind: unknown delay model 'gama'; allowed: constant, "),
+        ({"kind": "uniform", "low": 1, "high": 3, "unit": "ms"}, r"^d\.unit: got 'ms'; allowed"),
+        (-2, r"^d: must be >= 0 steps, got -2$"),
     ],
 )
-def test_bad_delay_models_name_the_field(kwargs, match):
-    with pytest.raises(ValueError, match=match):
-        DelayModel(**kwargs)
+def test_bad_delay_models_name_the_key(table, match):
+    with pytest.raises(BadInput, match=match):
+        delay_from_dict(table, "d", 0.05)
+
+
+def test_integer_steps_are_exact_and_other_steps_are_not():
+    assert Uniform(4, 7, unit="steps").exact and Constant(2, unit="steps").exact
+    assert not Uniform(4, 7.0, unit="steps").exact  # a float bound: the continuous uniform
+    assert not Uniform(4, 7).exact  # seconds
+    assert Sum((Uniform(2, 6, unit="steps"), Constant(2, unit="steps"))).exact
+    assert not Sum((Uniform(2, 6, unit="steps"), Constant(0.01))).exact
+    assert Uniform(4, 9, unit="steps", cap=7).exact
+    assert not Uniform(4, 9, unit="steps", cap=7.5).exact
 
 
 def test_bad_channel_settings_name_the_field():
-    with pytest.raises(ValueError, match=r"loss: must be a probability in \[0, 1\)"):
-        ChannelConfig(DelayModel.constant(1), loss=1.0)
+    with pytest.raises(BadInput, match=r"^loss: must be a probability in \[0, 1\)"):
+        ChannelConfig(Constant(1, unit="steps"), loss=1.0)
     with pytest.raises(ValueError, match="loss: must be a probability"):
-        ChannelConfig(DelayModel.constant(1), loss=float("nan"))
-    with pytest.raises(ValueError, match="rule: must be 'freshest' or 'delay-line'"):
-        ChannelConfig(DelayModel.constant(1), rule="fifo")
+        ChannelConfig(Constant(1, unit="steps"), loss=float("nan"))
+    with pytest.raises(BadInput, match=r"^rule: got 'fifo'; allowed: freshest, delay-line$"):
+        ChannelConfig(Constant(1, unit="steps"), rule="fifo")
 
 
 @pytest.mark.parametrize("seed", range(6))
@@ -142,7 +160,7 @@ def test_held_stamps_are_the_running_newest_arrival(seed):
 
 
 def test_log_marks_used_only_what_was_delivered():
-    ch = Channel(ChannelConfig(DelayModel.uniform(0, 3)), 100, np.random.default_rng(0))
+    ch = Channel(ChannelConfig(Uniform(0, 3, unit="steps")), 100, np.random.default_rng(0))
     for k in range(40):
         ch.send(k, float(k))
         ch.deliver(k)

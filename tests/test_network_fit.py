@@ -84,7 +84,7 @@ def test_cellular_fit_lag1_ks_and_quantiles_are_those_of_the_trace_and_printed_m
     assert float(ks) == pytest.approx(want_ks, abs=1e-4)
     q = model.marginal.ppf(np.array([0.5, 0.95, 0.99])) * 1e3
     np.testing.assert_allclose([float(p50), float(p95), float(p99)], q, atol=0.05)
-    draw = model.sample(np.random.default_rng(11), 200_000)
+    draw = model.delays(np.random.default_rng(11), 200_000)
     assert float(lag1) == pytest.approx(np.corrcoef(draw[:-1], draw[1:])[0, 1], abs=0.01)
     # The ranking is by AIC, smallest first.
     aics = [float(r[1]) for r in list(rank.values())[1:]]
@@ -127,7 +127,7 @@ def test_cellular_fit_printed_model_meets_the_trace_quantiles_or_warns(cellular_
     table = tomllib.loads(toml)["network"]["uplink"]
     model = delay_from_dict(table["delay"], "network.uplink.delay", DT)
     # The printed model's quantiles from its own draws, not from what the command says.
-    draw = model.sample(np.random.default_rng(7), 400_000)
+    draw = model.delays(np.random.default_rng(7), 400_000)
     got = np.percentile(draw, [50, 95, 99])
     want = np.percentile(load_trace(CELLULAR_TRACE).received, [50, 95, 99])
     within = np.all(np.abs(got - want) <= 0.2 * want)
@@ -166,7 +166,7 @@ def table_kind(toml: str) -> str:
 
 def test_fit_recovers_a_markov_modulated_model():
     good, bad = dm.LogNormal(-4.0, 0.4, 0.02), dm.LogNormal(-2.0, 0.3, 0.02)
-    x = dm.MarkovModulated(good, bad, p=0.01, r=0.1).sample(np.random.default_rng(5), 20_000)
+    x = dm.MarkovModulated(good, bad, p=0.01, r=0.1).delays(np.random.default_rng(5), 20_000)
     fits = fit_delays(x)
     # A regime-switching trace is ranked as one: both Markov candidates ahead of every
     # i.i.d. / AR(1) model, and the best recovers the switching rates and the two states' levels.
@@ -214,7 +214,7 @@ def test_mixture_delay_model_reads_draws_and_refuses_bad_weights():
     np.testing.assert_allclose(m.scipy().cdf(m.ppf(u)), u, atol=1e-9)
     # As an AR(1) marginal (what network fit prints).
     ar = delay_from_dict({"kind": "ar1", "rho": 0.8, "marginal": table}, "d", DT)
-    assert stats.kstest(ar.sample(np.random.default_rng(1), 20_000), m.scipy().cdf).statistic < 0.05
+    assert stats.kstest(ar.delays(np.random.default_rng(1), 20_000), m.scipy().cdf).statistic < 0.05
     for bad, named in (
         ({**table, "weights": [0.8, 0.3]}, "network.uplink.delay.weights: must sum to 1"),
         ({**table, "weights": [1.0]}, "network.uplink.delay.weights: a list of 2"),
@@ -407,6 +407,6 @@ def test_empirical_draws_from_a_trailing_comma_export_as_written(tmp_path, capsy
     scenario = tmp_path / "s.toml"
     scenario.write_text(text)
     out = tmp_path / "run"
-    err = _refused(["run", str(scenario), "-c", "proposed", "--out", str(out)], capsys,
-                   f"{scenario}: {bad}: row 1 (line 2) has 3 fields")  # fmt: skip
+    named = f"{scenario}: network.uplink.delay.file: {bad}: row 1 (line 2) has 3 fields"
+    err = _refused(["run", str(scenario), "-c", "proposed", "--out", str(out)], capsys, named)
     assert "allowed:" in err and not out.exists()

@@ -9,7 +9,7 @@ from scipy import stats
 
 from testbed.errors import BadInput
 from testbed.network import delays as dm
-from testbed.network.channel import Channel, ChannelConfig, DelayModel
+from testbed.network.channel import Channel, ChannelConfig
 from testbed.network.loss import Bernoulli, GilbertElliott, burst_lengths
 from testbed.network.spec import channel_from_dict, delay_from_dict
 
@@ -63,19 +63,25 @@ def test_empirical_draws_the_samples_distribution():
 
 
 def test_floor_cap_and_sum():
-    clipped = dm.Clipped(dm.Gamma(2.0, 0.02, 0.0), floor=0.03, cap=0.08)
-    x = clipped.sample(np.random.default_rng(0), 10_000)
-    assert x.min() == 0.03 and x.max() == 0.08 and clipped.bounds == (0.03, 0.08)
+    clipped = dm.Gamma(2.0, 0.02, 0.0, floor=0.03, cap=0.08)
+    x = clipped.delays(np.random.default_rng(0), 10_000)
+    assert x.min() == 0.03 and x.max() == 0.08 and clipped.bounds_s() == (0.03, 0.08)
     total = dm.Sum((dm.Constant(0.1), dm.Uniform(0.0, 0.2)))
-    y = total.sample(np.random.default_rng(0), 20_000)
+    y = total.delays(np.random.default_rng(0), 20_000)
     assert stats.kstest(y, stats.uniform(0.1, 0.2).cdf).pvalue > 0.01
-    assert total.bounds == (0.1, pytest.approx(0.3))
+    assert total.bounds_s() == (0.1, pytest.approx(0.3))
+    # A floor and a cap in steps: exact when whole, in seconds through the control period.
+    steps = dm.Uniform(2, 9, unit="steps", floor=3, cap=7)
+    assert steps.exact and steps.step_bounds() == (3, 7)
+    k = steps.steps(np.random.default_rng(0), 10_000)
+    assert k.dtype == np.int64 and k.min() == 3 and k.max() == 7
+    assert dm.Gamma(2.0, 1.0, unit="steps", cap=2.5).bounds_s(DT) == (0.0, 2.5 * DT)
 
 
 @pytest.mark.parametrize("rho", [0.3, 0.8, 0.95])
 def test_ar1_lag1_autocorrelation_and_marginal(rho):
     marginal = dm.TruncatedNormal(0.2, 0.03)
-    x = dm.AR1(marginal, rho).sample(np.random.default_rng(3), 200_000)
+    x = dm.AR1(marginal, rho).delays(np.random.default_rng(3), 200_000)
     lag1 = np.corrcoef(x[:-1], x[1:])[0, 1]
     assert abs(lag1 - rho) < 0.02
     # The marginal is kept (KS on a thinned sequence, nearly independent draws).
@@ -86,7 +92,7 @@ def test_ar1_lag1_autocorrelation_and_marginal(rho):
 def test_markov_modulated_time_in_bad_state_and_regimes():
     good, bad = dm.Constant(0.05), dm.Constant(0.4)
     model = dm.MarkovModulated(good, bad, p=0.02, r=0.1)
-    x = model.sample(np.random.default_rng(5), 500_000)
+    x = model.delays(np.random.default_rng(5), 500_000)
     frac_bad = np.mean(x == 0.4)
     assert frac_bad == pytest.approx(0.02 / 0.12, rel=0.05)
     runs = burst_lengths(x == 0.4)
@@ -137,13 +143,16 @@ def test_negative_delays_and_missing_parameters_name_the_key(table, key):
 
 
 def test_units_steps_and_seconds_and_legacy_integers():
-    assert delay_from_dict({"kind": "uniform", "low": 4, "high": 7}, "d", DT) == DelayModel.uniform(
-        4, 7
-    )
+    legacy = delay_from_dict({"kind": "uniform", "low": 4, "high": 7}, "d", DT)
+    assert legacy == dm.Uniform(4, 7, unit="steps") and legacy.exact
+    assert legacy.step_bounds() == (4, 7) and legacy.bounds_s(DT) == (4 * DT, 7 * DT)
     u = delay_from_dict({"kind": "uniform", "unit": "s", "low": 0.2, "high": 0.35}, "d", DT)
     assert u == dm.Uniform(0.2, 0.35)
     g = delay_from_dict({"kind": "gamma", "unit": "steps", "shape": 2.0, "scale": 1.0}, "d", DT)
-    assert g == dm.Gamma(2.0, DT)
+    assert g == dm.Gamma(2.0, 1.0, unit="steps") and not g.exact
+    # The same law as the gamma in seconds with the scale converted.
+    x = g.delays(np.random.default_rng(0), 20_000, DT)
+    assert stats.kstest(x, stats.gamma(2.0, scale=DT).cdf).pvalue > 0.01
     mixed = delay_from_dict(
         {
             "kind": "sum",
@@ -155,7 +164,8 @@ def test_units_steps_and_seconds_and_legacy_integers():
         "d",
         DT,
     )
-    assert isinstance(mixed, dm.Sum) and mixed.bounds[0] == pytest.approx(0.1)
+    assert isinstance(mixed, dm.Sum) and mixed.bounds_s(DT)[0] == pytest.approx(0.1)
+    assert not mixed.exact
 
 
 def _drive(config, n, dt=DT, substeps=1, seed=0):
@@ -169,9 +179,11 @@ def _drive(config, n, dt=DT, substeps=1, seed=0):
 
 @pytest.mark.parametrize("rule", ["freshest", "delay-line"])
 def test_integer_steps_on_the_time_axis_give_the_integer_numbers(rule):
-    legacy = ChannelConfig(DelayModel.uniform(2, 6), loss=0.1, rule=rule)
+    legacy = ChannelConfig(dm.Uniform(2, 6, unit="steps"), loss=0.1, rule=rule)
     # A zero compute time puts the same integer model on the time axis (same draws).
-    timed = ChannelConfig(DelayModel.uniform(2, 6), loss=0.1, rule=rule, compute=dm.Constant(0.0))
+    timed = ChannelConfig(
+        dm.Uniform(2, 6, unit="steps"), loss=0.1, rule=rule, compute=dm.Constant(0.0)
+    )
     assert timed.timed and not legacy.timed
     _, held_a = _drive(legacy, 2000)
     _, held_b = _drive(timed, 2000)

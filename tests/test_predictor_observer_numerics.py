@@ -13,7 +13,8 @@ from exact_predictor_observer import ExactPaperObserver, Recorder, relative_erro
 from controllers import DelayBounds, LinearModelData
 from controllers.predictor_observer import GonzalezController, PredictorObserver
 from testbed.config import load_scenario, shipped_scenarios
-from testbed.network.channel import ChannelConfig, DelayModel
+from testbed.network.channel import ChannelConfig
+from testbed.network.delays import Constant, Sum, Uniform
 from testbed.params import load_gains, load_vehicle
 from testbed.plant.base import InitialCondition, SensorNoise
 from testbed.plant.lateral_model import STATE_NAMES_4, LateralModel
@@ -25,7 +26,20 @@ from testbed.sim.loop import run_closed_loop
 
 VEHICLES = {"cs55": ("paper-field", 3), "hatchback": ("paper-sim", 4)}
 CLASSES = {"proposed": PredictorObserver, "gonzalez": GonzalezController}
-U, C, SUM = DelayModel.uniform, DelayModel.constant, DelayModel.sum_of
+
+
+def U(low: int, high: int) -> Uniform:
+    return Uniform(low, high, unit="steps")
+
+
+def C(steps: int) -> Constant:
+    return Constant(steps, unit="steps")
+
+
+def SUM(*parts) -> Sum:
+    return Sum(parts)
+
+
 NOISE = SensorNoise((0.0035, 0.0017, 0.0017, 0.02))  # the shipped scenarios' sensor
 
 
@@ -237,7 +251,10 @@ def test_long_delay_scenario_tracks_on_the_mujoco_plant_in_the_state_formulation
     sc = load_scenario("long-delay")
     assert sc.plant.kind == "mujoco" and sc.plant.vehicle.name == "cs55"
     assert sc.controller.formulation == "state"
-    assert sc.network.uplink.delay.bounds == (10, 16) and sc.network.downlink.delay.bounds == (
+    assert sc.network.uplink.delay.step_bounds() == (
+        10,
+        16,
+    ) and sc.network.downlink.delay.step_bounds() == (
         10,
         20,
     )

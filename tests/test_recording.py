@@ -16,7 +16,8 @@ from rerun.chunk import RrdReader
 from controllers.base import ControllerSetup, DelayBounds, GainMatrices, LinearModelData
 from controllers.registry import build_controller
 from testbed.bench.recording import bench_write
-from testbed.network.channel import ChannelConfig, DelayModel
+from testbed.network.channel import ChannelConfig
+from testbed.network.delays import Uniform
 from testbed.params import load_gains, load_vehicle
 from testbed.plant.base import InitialCondition, SensorNoise
 from testbed.plant.lateral_model import STATE_NAMES_4, LateralModel
@@ -65,8 +66,8 @@ def _run(
     return run_closed_loop(
         plant,
         ctrl,
-        ChannelConfig(DelayModel.uniform(*delay[0])),
-        ChannelConfig(DelayModel.uniform(*delay[1])),
+        ChannelConfig(Uniform(*delay[0], unit="steps")),
+        ChannelConfig(Uniform(*delay[1], unit="steps")),
         n_steps,
         seed=seed,
         divergence_limit=divergence_limit,
@@ -527,8 +528,8 @@ def test_run_panel_names_scenario_gains_bounds_and_metrics(tmp_path: Path) -> No
         f"**ok** ({s.n_steps} of {s.n_steps} steps, {s.duration:.1f} s)",
         f"law {s.controller.law}, formulation {s.controller.formulation}",
         f"vehicle {summary['vehicle']}, plant {summary['plant']}, {summary['speed']}",
-        f"d^O (uplink): {s.network.uplink.delay.kind} [{s.network.uplink.delay.low}, ",
-        f"d^I (downlink): {s.network.downlink.delay.kind} [{s.network.downlink.delay.low}, ",
+        f"d^O (uplink): uniform [{s.network.uplink.delay.step_bounds()[0]}, ",
+        f"d^I (downlink): uniform [{s.network.downlink.delay.step_bounds()[0]}, ",
         f"told h^O ∈ [{ob.low}, {ob.high}]",
         f"told h^I ∈ [{ib.low}, {ib.high}]",
         f"mean |y_L| {m['mean_abs_y_L']:.4f} m · max |y_L| {m['max_abs_y_L']:.4f} m · "

@@ -13,6 +13,7 @@ from testbed.config import (
     scenario_from_dict,
     shipped_scenarios,
 )
+from testbed.network.delays import Sum
 from testbed.plant.lateral_model import LateralModel
 from testbed.plant.linear import LinearPlant
 from testbed.sim import build
@@ -54,14 +55,21 @@ def test_paper_scenarios_hold_the_papers_numbers():
         0.05,
         400,
     )
-    assert sim.network.uplink.delay.bounds == (4, 7) and sim.network.downlink.delay.bounds == (3, 5)
+    assert sim.network.uplink.delay.step_bounds() == (
+        4,
+        7,
+    ) and sim.network.downlink.delay.step_bounds() == (3, 5)
     assert sim.network.uplink.rule == sim.network.downlink.rule == "delay-line"
     assert (sim.controller.output_bounds.low, sim.controller.output_bounds.high) == (4, 7)
     assert (sim.controller.input_bounds.low, sim.controller.input_bounds.high) == (3, 5)
     assert {"lqr", "mpc", "gonzalez", "proposed"} <= set(sim.controllers)
     assert sim.road.initial_offset == 1.0 and sim.road.path == "lane-change"
     near = load_scenario("paper-sim-near-zero")
-    assert near.network.uplink.delay.bounds == near.network.downlink.delay.bounds == (1, 1)
+    assert (
+        near.network.uplink.delay.step_bounds()
+        == near.network.downlink.delay.step_bounds()
+        == (1, 1)
+    )
     field = load_scenario("paper-field")
     assert (field.plant.vehicle.name, field.plant.speed, field.controller.n_states) == (
         "cs55",
@@ -69,11 +77,16 @@ def test_paper_scenarios_hold_the_papers_numbers():
         3,
     )
     # Table 5: inherent + added.
-    assert field.network.uplink.delay.kind == "sum" and field.network.uplink.delay.bounds == (6, 7)
-    assert field.network.downlink.delay.bounds == (4, 8)
+    assert isinstance(
+        field.network.uplink.delay, Sum
+    ) and field.network.uplink.delay.step_bounds() == (6, 7)
+    assert field.network.downlink.delay.step_bounds() == (4, 8)
     assert field.controller.gains.name == "paper-field"
     bare = load_scenario("paper-field-no-added")
-    assert bare.network.uplink.delay.bounds == (1, 1) and bare.network.downlink.delay.bounds == (
+    assert bare.network.uplink.delay.step_bounds() == (
+        1,
+        1,
+    ) and bare.network.downlink.delay.step_bounds() == (
         2,
         6,
     )

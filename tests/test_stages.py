@@ -7,7 +7,8 @@ import pytest
 from controllers import ControllerSetup, DelayBounds, GainMatrices, LinearModelData
 from controllers.base import Controller
 from controllers.registry import build_controller
-from testbed.network.channel import ChannelConfig, DelayModel
+from testbed.network.channel import ChannelConfig
+from testbed.network.delays import Constant, Uniform
 from testbed.params import load_gains, load_vehicle
 from testbed.plant.base import InitialCondition, SensorNoise
 from testbed.plant.lateral_model import LateralModel
@@ -38,8 +39,8 @@ def _vehicle(name, offset, up, down, gains="paper-sim"):
 
 
 CASES = [
-    ("proposed", 1.0, DelayModel.uniform(4, 7), DelayModel.uniform(3, 5), 3),
-    ("mpc", -0.5, DelayModel.uniform(2, 5), DelayModel.constant(2), 8),
+    ("proposed", 1.0, Uniform(4, 7, unit="steps"), Uniform(3, 5, unit="steps"), 3),
+    ("mpc", -0.5, Uniform(2, 5, unit="steps"), Constant(2, unit="steps"), 8),
 ]
 
 
@@ -57,7 +58,7 @@ def test_two_vehicles_in_one_loop_run_as_each_alone():
 
 def test_a_vehicle_that_diverges_leaves_the_loop_and_the_other_goes_on():
     # lqr ignores the delays: with d^O up to 12 steps it loses the vehicle.
-    lost = ("lqr", 1.0, DelayModel.uniform(10, 12), DelayModel.uniform(6, 8), 0)
+    lost = ("lqr", 1.0, Uniform(10, 12, unit="steps"), Uniform(6, 8, unit="steps"), 0)
     alone = [run_closed_loop(*_vehicle(*c[:4]), N, seed=c[4]) for c in (lost, CASES[0])]
     assert alone[0].meta["diverged"] and alone[0].meta["n_steps"] < N
     together = run_vehicles(
@@ -124,7 +125,7 @@ class _Counter(Stage):
 
 
 def test_a_shared_stage_runs_once_per_step_and_hears_of_a_vehicle_that_left():
-    lost = ("lqr", 1.0, DelayModel.uniform(10, 12), DelayModel.uniform(6, 8), 0)
+    lost = ("lqr", 1.0, Uniform(10, 12, unit="steps"), Uniform(6, 8, unit="steps"), 0)
     shared = _Counter()
     vehicles = [build_vehicle(*_vehicle(*c[:4]), N, seed=c[4]) for c in (lost, CASES[0])]
     for v in vehicles:

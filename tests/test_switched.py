@@ -13,7 +13,8 @@ from controllers.stability.switched import switched_loop
 from controllers.stability.switched_lmi import certify_switched, recheck_switched
 from controllers.stability.worst import worst_sequence
 from testbed.cli import main
-from testbed.network.channel import ChannelConfig, DelayModel
+from testbed.network.channel import ChannelConfig
+from testbed.network.delays import Uniform
 from testbed.params import load_gains, load_vehicle
 from testbed.plant.lateral_model import LateralModel
 from testbed.plant.linear import InitialCondition, LinearPlant, SensorNoise
@@ -39,8 +40,8 @@ def _replay(ctl, plant_model, reduce, n_steps=400, seed=3):
         ctl, None if nominal else [(plant_model.A, plant_model.B)], reduce=False
     )
     sw = switched_loop(ctl, None if nominal else [(plant_model.A, plant_model.B)], reduce=reduce)
-    up = ChannelConfig(DelayModel.uniform(bo.low, bo.high), rule="delay-line")
-    down = ChannelConfig(DelayModel.uniform(bi.low, bi.high), rule="delay-line")
+    up = ChannelConfig(Uniform(bo.low, bo.high, unit="steps"), rule="delay-line")
+    down = ChannelConfig(Uniform(bi.low, bi.high, unit="steps"), rule="delay-line")
     length = plant_model.v * plant_model.dt * n_steps + 50.0
     plant = LinearPlant(
         plant_model, straight(total=length), SensorNoise((0.0,) * 4), InitialCondition()

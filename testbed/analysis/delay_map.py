@@ -297,7 +297,8 @@ def simulate_loop(
             for replay in :func:`simulate`.
         formulation: the predictor-observer's arithmetic, ``paper`` or ``state``.
     """
-    from testbed.network.channel import ChannelConfig, DelayModel
+    from testbed.network.channel import ChannelConfig
+    from testbed.network.delays import Uniform
     from testbed.plant.linear import InitialCondition, LinearPlant, SensorNoise
     from testbed.plant.road import straight
     from testbed.sim.loop import run_closed_loop
@@ -306,8 +307,12 @@ def simulate_loop(
     idx = list(model.state_indices)
     names = ["beta", "r", "psi_L", "y_L"]
     cols = [names[i] for i in idx]
-    up = ChannelConfig(DelayModel.uniform(bounds.output.low, bounds.output.high), rule="delay-line")
-    down = ChannelConfig(DelayModel.uniform(bounds.input.low, bounds.input.high), rule="delay-line")
+    up = ChannelConfig(
+        Uniform(bounds.output.low, bounds.output.high, unit="steps"), rule="delay-line"
+    )
+    down = ChannelConfig(
+        Uniform(bounds.input.low, bounds.input.high, unit="steps"), rule="delay-line"
+    )
     length = model.v * model.dt * n_steps + 50.0
     div, mean_y, final, d_o, d_i = [], [], [], [], []
     for i, pm in enumerate(plants):

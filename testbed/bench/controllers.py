@@ -10,7 +10,8 @@ from controllers import ControllerSetup, DelayBounds, GainMatrices, LinearModelD
 from controllers.mpc import MPCController
 from controllers.registry import build_controller
 from testbed.bench.core import BenchRow, median_time
-from testbed.network.channel import ChannelConfig, DelayModel
+from testbed.network.channel import ChannelConfig
+from testbed.network.delays import Uniform
 from testbed.params import load_gains, load_vehicle
 from testbed.plant.base import InitialCondition, SensorNoise
 from testbed.plant.lateral_model import LateralModel
@@ -81,8 +82,8 @@ def _linear_run_time(repeat: int = 5) -> float:
         c = build_controller("proposed", setup)
         t0 = time.perf_counter()
         run_closed_loop(
-            plant, c, ChannelConfig(DelayModel.uniform(4, 7), rule="delay-line"),
-            ChannelConfig(DelayModel.uniform(3, 5), rule="delay-line"), 400, seed=seed,
+            plant, c, ChannelConfig(Uniform(4, 7, unit="steps"), rule="delay-line"),
+            ChannelConfig(Uniform(3, 5, unit="steps"), rule="delay-line"), 400, seed=seed,
         )  # fmt: skip
         times.append(time.perf_counter() - t0)
     return float(np.median(times))

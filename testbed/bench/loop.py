@@ -19,7 +19,8 @@ from controllers import ControllerSetup, DelayBounds, GainMatrices, LinearModelD
 from controllers.base import Controller
 from controllers.registry import build_controller
 from testbed.bench.core import BenchRow
-from testbed.network.channel import ChannelConfig, DelayModel
+from testbed.network.channel import ChannelConfig
+from testbed.network.delays import Uniform
 from testbed.params import load_gains, load_vehicle
 from testbed.plant.base import InitialCondition, SensorNoise
 from testbed.plant.lateral_model import LateralModel
@@ -86,8 +87,8 @@ class NullPlant:
 
 def _channels() -> tuple[ChannelConfig, ChannelConfig]:
     return (
-        ChannelConfig(DelayModel.uniform(4, 7), rule="delay-line"),
-        ChannelConfig(DelayModel.uniform(3, 5), rule="delay-line"),
+        ChannelConfig(Uniform(4, 7, unit="steps"), rule="delay-line"),
+        ChannelConfig(Uniform(3, 5, unit="steps"), rule="delay-line"),
     )
 
 

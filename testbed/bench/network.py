@@ -53,13 +53,14 @@ def _write_trace(path: Path, n: int) -> None:
 def rows(quick: bool = False) -> list[BenchRow]:
     """The network figures (``quick``: fewer packets)."""
     from testbed.network import delays as dm
-    from testbed.network.channel import ChannelConfig, DelayModel
+    from testbed.network.channel import ChannelConfig
+    from testbed.network.delays import Uniform
     from testbed.network.loss import GilbertElliott
 
     n = 20_000 if quick else 100_000
     out: list[BenchRow] = []
     cases = (
-        ("integer-step uniform [4,7]", ChannelConfig(DelayModel.uniform(4, 7)), 1),
+        ("integer-step uniform [4,7]", ChannelConfig(Uniform(4, 7, unit="steps")), 1),
         (
             "gamma (s) + Gilbert–Elliott loss",
             ChannelConfig(dm.Gamma(2.0, 0.02, 0.03), loss=GilbertElliott(0.01, 0.3)),

@@ -70,7 +70,8 @@ def _closed_loop(plant: MujocoPlant, n_periods: int) -> tuple[float, int, list[f
     """Wall time [s], control steps run and the applied steering of a run of ``proposed``."""
     from controllers import ControllerSetup, DelayBounds, GainMatrices, LinearModelData
     from controllers.registry import build_controller
-    from testbed.network.channel import ChannelConfig, DelayModel
+    from testbed.network.channel import ChannelConfig
+    from testbed.network.delays import Uniform
     from testbed.params import load_gains
     from testbed.plant.lateral_model import LateralModel
     from testbed.sim.loop import run_closed_loop
@@ -83,8 +84,8 @@ def _closed_loop(plant: MujocoPlant, n_periods: int) -> tuple[float, int, list[f
         GainMatrices(gains.K_lqr, gains.K, gains.L),
     )  # fmt: skip
     controller = build_controller("proposed", setup)
-    up = ChannelConfig(DelayModel.uniform(4, 7), rule="delay-line")
-    down = ChannelConfig(DelayModel.uniform(3, 5), rule="delay-line")
+    up = ChannelConfig(Uniform(4, 7, unit="steps"), rule="delay-line")
+    down = ChannelConfig(Uniform(3, 5, unit="steps"), rule="delay-line")
     t0 = time.thread_time()
     log = run_closed_loop(plant, controller, up, down, n_periods, seed=0)
     return time.thread_time() - t0, len(log.frame), log.frame["u_applied"].tolist()

@@ -11,7 +11,8 @@ import numpy as np
 from controllers import ControllerSetup, DelayBounds, GainMatrices, LinearModelData
 from controllers.registry import build_controller
 from testbed.bench.core import BenchRow
-from testbed.network.channel import ChannelConfig, DelayModel
+from testbed.network.channel import ChannelConfig
+from testbed.network.delays import Uniform
 from testbed.params import load_gains, load_vehicle
 from testbed.plant.base import InitialCondition, SensorNoise
 from testbed.plant.lateral_model import LateralModel
@@ -35,8 +36,8 @@ def rows(quick: bool = False) -> list[BenchRow]:
     )  # fmt: skip
     controller = build_controller("proposed", setup)
     log = run_closed_loop(
-        plant, controller, ChannelConfig(DelayModel.uniform(4, 7), rule="delay-line"),
-        ChannelConfig(DelayModel.uniform(3, 5), rule="delay-line"), 400, seed=0,
+        plant, controller, ChannelConfig(Uniform(4, 7, unit="steps"), rule="delay-line"),
+        ChannelConfig(Uniform(3, 5, unit="steps"), rule="delay-line"), 400, seed=0,
     )  # fmt: skip
     return bench_write(log, path, repeat=3 if quick else 7)
 

@@ -154,12 +154,12 @@ from testbed.errors import BadInput
 from testbed.network.channel import (
     DELAY_MAX,
     ChannelConfig,
-    DelayModel,
     ReceiverRule,
     delay_bounds_steps,
 )
 from testbed.network.clock import ClockConfig
-from testbed.network.spec import DELAY_KINDS, channel_to_dict
+from testbed.network.delays import Constant
+from testbed.network.spec import channel_to_dict
 from testbed.network.trace import TraceReplay
 from testbed.params import (
     GainSet,
@@ -178,7 +178,6 @@ from testbed.plant.tracks import (
 from testbed.tables import check_fields, key, keyed, to_table, toml_field
 
 __all__ = [
-    "DELAY_KINDS",
     "FORMULATIONS",
     "LAWS",
     "PLANT_KINDS",
@@ -376,14 +375,14 @@ class NetworkConfig:
 
     control_period: float = key(0.05, unit="s", range="(0, 1]", doc="T_c, the control period")
     uplink: ChannelConfig = key(
-        default_factory=lambda: ChannelConfig(DelayModel.constant(1)),
+        default_factory=lambda: ChannelConfig(Constant(1, unit="steps")),
         doc="sensor → cloud channel (output delay d^O)",
         form="channel table (docs/network.md)",
         parse=read_channel,
         dump=channel_to_dict,
     )
     downlink: ChannelConfig = key(
-        default_factory=lambda: ChannelConfig(DelayModel.constant(1)),
+        default_factory=lambda: ChannelConfig(Constant(1, unit="steps")),
         doc="cloud → actuator channel (input delay d^I)",
         form="channel table (docs/network.md)",
         parse=read_channel,

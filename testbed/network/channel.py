@@ -38,117 +38,36 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Literal
 
 import numpy as np
 import pandas as pd
 
 from testbed.errors import BadInput
 from testbed.network.delays import Delay
-from testbed.network.loss import Bernoulli, GilbertElliott
-from testbed.network.trace import TraceReplay
+from testbed.network.loss import Bernoulli, Loss
 
 __all__ = [
     "APPLY_MODES",
     "DELAY_MAX",
+    "RULES",
     "ApplyMode",
     "Channel",
     "ChannelConfig",
-    "DelayKind",
-    "DelayModel",
     "ReceiverRule",
     "delay_bounds_steps",
 ]
 
-DelayKind = Literal["constant", "uniform", "sum"]
 ReceiverRule = Literal["freshest", "delay-line"]
 ApplyMode = Literal["tick", "arrival"]
-APPLY_MODES = ("tick", "arrival")
+RULES: tuple[str, ...] = ReceiverRule.__args__  # type: ignore[attr-defined]
+APPLY_MODES: tuple[str, ...] = ApplyMode.__args__  # type: ignore[attr-defined]
 DELAY_MAX = 200  # [steps] largest delay of a channel, and of the bounds a controller is told
-# An arrival this close to a grid instant (in grid steps) counts as at it: k·T_c + d·T_c in
-# floating point must land on step k + d.
+# An arrival given in seconds this close to a grid instant (in grid steps) counts as at it: a
+# delay of 0.1 s sent at k·T_c must land on step k + 2 at T_c = 0.05 s. Delays in integer
+# steps need no tolerance: they are delivered on integer steps.
 _GRID_TOL = 1e-6
 _NUMBER = (float, int)  # a payload written through the 1-D view
-
-
-@dataclass(frozen=True)
-class DelayModel:
-    """A bounded per-packet delay in control steps.
-
-    Attributes:
-        kind: ``constant`` (always ``low``), ``uniform`` (integers uniform on [low, high]),
-            or ``sum`` (the sum of the independent ``parts``, e.g. inherent + added delay as in
-            the paper's Table 5).
-        low: smallest delay [steps] (for ``sum``, derived from the parts).
-        high: largest delay [steps] (for ``sum``, derived from the parts).
-        parts: the summed models, for ``kind = "sum"``.
-    """
-
-    kind: DelayKind = "uniform"
-    low: int = 0
-    high: int = 0
-    parts: tuple[DelayModel, ...] = ()
-
-    def __post_init__(self) -> None:
-        if self.kind not in ("constant", "uniform", "sum"):
-            raise BadInput(
-                f"kind: unknown delay model {self.kind!r}; allowed: constant, uniform, sum"
-            )
-        if self.kind == "sum":
-            if not self.parts:
-                raise ValueError("parts: a 'sum' delay model needs at least one part")
-            object.__setattr__(self, "low", sum(p.low for p in self.parts))
-            object.__setattr__(self, "high", sum(p.high for p in self.parts))
-            return
-        for name in ("low", "high"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int | np.integer):
-                raise BadInput(f"{name}: must be an integer number of steps, got {value!r}")
-            if value < 0:
-                raise BadInput(f"{name}: must be >= 0 steps, got {value}")
-        if self.kind == "constant":
-            object.__setattr__(self, "high", self.low)
-        if self.low > self.high:
-            raise ValueError(
-                f"low, high: need low <= high (h1 <= h2), got low={self.low}, high={self.high}"
-            )
-
-    @classmethod
-    def constant(cls, steps: int) -> DelayModel:
-        """Always ``steps``."""
-        return cls("constant", steps, steps)
-
-    @classmethod
-    def uniform(cls, low: int, high: int) -> DelayModel:
-        """Integers uniform on [low, high], as in the paper's simulation."""
-        return cls("uniform", low, high)
-
-    @classmethod
-    def sum_of(cls, *parts: DelayModel) -> DelayModel:
-        """The sum of independent parts (inherent + added)."""
-        return cls("sum", parts=tuple(parts))
-
-    @property
-    def bounds(self) -> tuple[int, int]:
-        """(h1, h2) [steps]."""
-        return self.low, self.high
-
-    def draw(self, rng: np.random.Generator, size: int) -> np.ndarray:
-        """``size`` delays [steps] as an int64 array."""
-        if self.kind == "constant":
-            return np.full(size, self.low, dtype=np.int64)
-        if self.kind == "uniform":
-            return rng.integers(self.low, self.high + 1, size=size, dtype=np.int64)
-        total = np.zeros(size, dtype=np.int64)
-        for part in self.parts:
-            total += part.draw(rng, size)
-        return total
-
-    def to_dict(self) -> dict[str, Any]:
-        """A TOML-ready description."""
-        if self.kind == "sum":
-            return {"kind": "sum", "parts": [p.to_dict() for p in self.parts]}
-        return {"kind": self.kind, "low": int(self.low), "high": int(self.high)}
 
 
 @dataclass(frozen=True)
@@ -156,10 +75,10 @@ class ChannelConfig:
     """One direction of the network.
 
     Attributes:
-        delay: the delay model: an integer-step :class:`DelayModel`, a model in seconds
-            (:class:`testbed.network.delays.Delay`) or a trace (:class:`TraceReplay`). Per
-            packet for ``freshest``, per read for ``delay-line``.
-        loss: probability that a packet is lost, in [0, 1), or a Gilbert–Elliott model.
+        delay: the delay model (:class:`testbed.network.delays.Delay`: in seconds, in steps,
+            a trace, a plug-in). Per packet for ``freshest``, per read for ``delay-line``.
+        loss: probability that a packet is lost, in [0, 1), or a loss model
+            (:class:`testbed.network.loss.Loss`: Gilbert–Elliott, a plug-in).
         rule: ``freshest`` (a packet network: the receiver keeps the newest packet it holds)
             or ``delay-line`` (the paper's model: each step reads the sample d_k steps old).
         duplicate: probability that a packet is sent twice, in [0, 1] (``freshest`` only).
@@ -170,48 +89,66 @@ class ChannelConfig:
             makes runs machine-dependent), or None.
     """
 
-    delay: DelayModel | Delay | TraceReplay
-    loss: float | GilbertElliott = 0.0
+    delay: Delay
+    loss: float | Loss = 0.0
     rule: ReceiverRule = "freshest"
     duplicate: float = 0.0
     apply: ApplyMode = "tick"
     compute: Delay | str | None = None
 
     def __post_init__(self) -> None:
-        if self.rule not in ("freshest", "delay-line"):
-            raise BadInput(f"rule: must be 'freshest' or 'delay-line', got {self.rule!r}")
-        if not isinstance(self.loss, GilbertElliott):
+        if not isinstance(self.delay, Delay):
+            raise BadInput(
+                f"must be a delay model (testbed.network.delays.Delay), got {self.delay!r}",
+                key=("delay",),
+            )
+        if self.rule not in RULES:
+            raise BadInput(f"got {self.rule!r}; allowed: {', '.join(RULES)}", key=("rule",))
+        if isinstance(self.loss, Bernoulli):
+            object.__setattr__(self, "loss", self.loss.rate)
+        elif not isinstance(self.loss, Loss):
             if isinstance(self.loss, bool) or not isinstance(self.loss, int | float):
-                raise BadInput(f"loss: must be a probability in [0, 1), got {self.loss!r}")
+                raise BadInput(f"must be a probability in [0, 1), got {self.loss!r}", key=("loss",))
             if not (np.isfinite(self.loss) and 0.0 <= self.loss < 1.0):
-                raise BadInput(f"loss: must be a probability in [0, 1), got {self.loss!r}")
+                raise BadInput(f"must be a probability in [0, 1), got {self.loss!r}", key=("loss",))
         dup = self.duplicate
         if isinstance(dup, bool) or not isinstance(dup, int | float) or not 0 <= dup <= 1:
-            raise BadInput(f"duplicate: must be a probability in [0, 1], got {dup!r}")
+            raise BadInput(f"must be a probability in [0, 1], got {dup!r}", key=("duplicate",))
         if self.apply not in APPLY_MODES:
-            raise BadInput(f"apply: got {self.apply!r}; allowed: {', '.join(APPLY_MODES)}")
+            raise BadInput(f"got {self.apply!r}; allowed: {', '.join(APPLY_MODES)}", key=("apply",))
         if isinstance(self.compute, str) and self.compute != "measured":
-            raise BadInput(f"compute: got {self.compute!r}; allowed: a delay model or 'measured'")
+            raise BadInput(
+                f"got {self.compute!r}; allowed: a delay model or 'measured'", key=("compute",)
+            )
+        if self.compute is not None and not isinstance(self.compute, str | Delay):
+            raise BadInput(f"must be a delay model, got {self.compute!r}", key=("compute",))
         if self.rule == "delay-line" and (dup > 0 or self.apply != "tick"):
             raise BadInput(
-                "rule: 'delay-line' reads one sample per tick; duplicate and apply = 'arrival' "
-                "need rule = 'freshest'"
+                "'delay-line' reads one sample per tick; duplicate and apply = 'arrival' "
+                "need rule = 'freshest'",
+                key=("rule",),
             )
 
     @property
     def timed(self) -> bool:
         """Whether the channel runs on the time axis (anything beyond integer steps)."""
         return not (
-            isinstance(self.delay, DelayModel)
-            and not isinstance(self.loss, GilbertElliott)
+            self.delay.exact
+            and not isinstance(self.loss, Loss)
             and self.duplicate == 0
             and self.apply == "tick"
             and self.compute is None
         )
 
-    def loss_model(self) -> Bernoulli | GilbertElliott:
+    @property
+    def exact(self) -> bool:
+        """Whether packets arrive on integer steps: the delay (and compute time) in steps."""
+        c = self.compute
+        return self.delay.exact and (c is None or (isinstance(c, Delay) and c.exact))
+
+    def loss_model(self) -> Loss:
         """The loss as a model object."""
-        return self.loss if isinstance(self.loss, GilbertElliott) else Bernoulli(self.loss)
+        return self.loss if isinstance(self.loss, Loss) else Bernoulli(self.loss)
 
 
 def delay_bounds_steps(config: ChannelConfig, dt: float) -> tuple[int, float]:
@@ -220,14 +157,18 @@ def delay_bounds_steps(config: ChannelConfig, dt: float) -> tuple[int, float]:
     A packet taken at the first tick at or after its arrival has ceil(d / T_c) steps of delay;
     with ``apply = "arrival"`` the lower bound is floor(d / T_c) (it may act within a period).
     """
-    model = config.delay
-    if isinstance(model, DelayModel) and config.compute is None:
-        return model.low, model.high
-    lo, hi = model.bounds
-    if isinstance(config.compute, str):
+    model, compute = config.delay, config.compute
+    if config.exact:
+        lo_k, hi_k = model.step_bounds()
+        if isinstance(compute, Delay):
+            c_lo, c_hi = compute.step_bounds()
+            lo_k, hi_k = lo_k + c_lo, hi_k + c_hi
+        return int(lo_k), hi_k
+    lo, hi = model.bounds_s(dt)
+    if isinstance(compute, str):
         hi = math.inf
-    elif config.compute is not None:
-        c_lo, c_hi = config.compute.bounds
+    elif compute is not None:
+        c_lo, c_hi = compute.bounds_s(dt)
         lo, hi = lo + c_lo, hi + c_hi
     low = (
         math.floor(lo / dt + _GRID_TOL)
@@ -311,7 +252,7 @@ class Channel:
                 raise ValueError("dt: a channel on the time axis needs the control period")
             self._init_timed(rng, float(dt), substeps if config.apply == "arrival" else 1)
             return
-        self.delay = config.delay.draw(rng, n_steps)  # type: ignore[union-attr]
+        self.delay = config.delay.steps(rng, n_steps)
         self.lost = (
             rng.random(n_steps) < config.loss if config.loss > 0 else np.zeros(n_steps, bool)
         )
@@ -340,13 +281,13 @@ class Channel:
 
     # -- the time axis -----------------------------------------------------------------------
 
-    def _draw(self, rng: np.random.Generator, n: int) -> np.ndarray:
+    def _draw(self, rng: np.random.Generator, n: int, steps: np.ndarray) -> np.ndarray:
+        """``n`` delays [s]; for a channel on integer steps, their steps go into ``steps``."""
         model = self.config.delay
-        if isinstance(model, TraceReplay):
-            return model.delays_at(np.arange(n) * self._dt)
-        if isinstance(model, DelayModel):
-            return model.draw(rng, n) * self._dt
-        return np.asarray(model.sample(rng, n), dtype=float)
+        if self._exact:
+            steps[:] = model.steps(rng, n)
+            return steps * self._dt
+        return np.asarray(model.delays(rng, n, self._dt), dtype=float)
 
     def _init_timed(self, rng: np.random.Generator, dt: float, substeps: int) -> None:
         cfg, n = self.config, self.n_steps
@@ -354,18 +295,29 @@ class Channel:
         self._h = dt / self._sub
         loss = cfg.loss_model()
         copies = 2 if cfg.duplicate > 0 else 1
+        # A channel on integer steps (delay and compute time in steps) keeps its draws as steps
+        # and delivers on them: no floating-point grid.
+        self._exact = cfg.exact
+        steps = np.zeros((copies, n), dtype=np.int64)
         delay = np.full((copies, n), np.nan)
         lost = np.ones((copies, n), dtype=bool)
-        delay[0] = self._draw(rng, n)
+        delay[0] = self._draw(rng, n, steps[0])
         lost[0] = loss.draw(rng, n) | np.isnan(delay[0])
         self._dup = np.zeros(n, dtype=bool)
         if copies == 2:
             dup = self._dup = rng.random(n) < cfg.duplicate
-            delay[1] = self._draw(rng, n)
+            delay[1] = self._draw(rng, n, steps[1])
             lost[1] = loss.draw(rng, n) | np.isnan(delay[1]) | ~dup
         compute = np.zeros(n)
-        if cfg.compute is not None and not isinstance(cfg.compute, str):
-            compute = np.asarray(cfg.compute.sample(rng, n), dtype=float)
+        # The tick each copy arrives at, on integer steps (unused otherwise).
+        self._arrive_tick = np.arange(n, dtype=np.int64) + steps
+        if isinstance(cfg.compute, Delay):
+            if self._exact:
+                c_steps = cfg.compute.steps(rng, n)
+                self._arrive_tick += c_steps
+                compute = c_steps * dt
+            else:
+                compute = np.asarray(cfg.compute.delays(rng, n, dt), dtype=float)
         self.compute = compute
         self.copy_delay, self.copy_lost = delay, lost
         self.send_time = np.arange(n) * dt + compute
@@ -385,7 +337,10 @@ class Channel:
             self._hold_row = np.full(self._sub, -1, dtype=np.int64)
             self._row = np.full(self._sub, -1, dtype=np.int64)
         if self.rule == "delay-line":
-            steps = np.ceil(np.nan_to_num(delay[0], nan=0.0) / dt - _GRID_TOL).astype(np.int64)
+            if not self._exact:
+                d = np.nan_to_num(delay[0], nan=0.0)
+                steps[0] = np.ceil(d / dt - _GRID_TOL).astype(np.int64)
+            steps = steps[0]
             self._steps = steps
             self.delay, self.lost = steps, lost[0]
             self.arrival = np.arange(n, dtype=np.int64) + steps
@@ -410,7 +365,10 @@ class Channel:
         a = self.arrival_time[:, stamps]
         ok = np.isfinite(a)
         g = np.full(a.shape, self._grid_len, dtype=np.int64)
-        g[ok] = np.ceil(a[ok] / self._h - _GRID_TOL).astype(np.int64)
+        if self._exact:
+            g[ok] = self._arrive_tick[:, stamps][ok] * self._sub
+        else:
+            g[ok] = np.ceil(a[ok] / self._h - _GRID_TOL).astype(np.int64)
         self._grid[:, stamps] = g
         return g
 

@@ -11,39 +11,85 @@ packet is sent. The chain starts in its stationary distribution (netem starts in
 Closed forms (used by the tests): with π_B = p / (p + r), the loss rate is
 π_G (1-k) + π_B (1-h); the mean length of a run of consecutive losses is
 P(loss) / P(loss, then no loss), both from the chain's matrices.
+
+The kinds are registered in :data:`LOSSES` where they are defined; a loss table's keys are its
+model's dataclass fields (``"1-h"`` and ``"1-k"`` are the table keys of ``one_minus_h`` and
+``one_minus_k``). A plug-in loss model derives from :class:`Loss` and is named in ``kind`` like
+a delay model (``package.module:Class``, ``file.py:Class`` or an entry point of
+``testbed.losses``).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from testbed.errors import BadInput
+from testbed.network.registry import Registry, fields_table
 
-__all__ = ["Bernoulli", "GilbertElliott", "LossModel", "burst_lengths", "markov_states"]
+__all__ = [
+    "LOSSES",
+    "Bernoulli",
+    "GilbertElliott",
+    "Loss",
+    "LossModel",
+    "burst_lengths",
+    "markov_states",
+]
 
 
-def _probability(value: object, name: str) -> float:
+def _probability(value: object, key: tuple[str, ...]) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float | np.floating):
-        raise BadInput(f"{name}: must be a probability in [0, 1], got {value!r}")
+        raise BadInput(f"must be a probability in [0, 1], got {value!r}", key=key)
     v = float(value)
     if not (math.isfinite(v) and 0.0 <= v <= 1.0):
-        raise BadInput(f"{name}: must be a probability in [0, 1], got {value!r}")
+        raise BadInput(f"must be a probability in [0, 1], got {value!r}", key=key)
     return v
 
 
+class Loss:
+    """The base of every loss model: :meth:`draw` the lost flags of ``n`` packets."""
+
+    @classmethod
+    def from_table(cls, table: dict[str, Any], reader: Any) -> Any:
+        """The loss model from its scenario table: its dataclass fields are the keys.
+
+        ``reader`` is a :class:`testbed.network.spec.TableReader`; a class whose table differs
+        from its fields overrides this.
+        """
+        return cls(**reader.fields(cls, table))
+
+    def draw(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        """Lost flags (n,) bool."""
+        raise NotImplementedError(f"{type(self).__name__} does not implement draw(rng, n)")
+
+    @property
+    def loss_rate(self) -> float:
+        """The long-run fraction of packets lost (NaN when not known in closed form)."""
+        return math.nan
+
+    def to_dict(self) -> Any:
+        """The TOML table (its fields as keys)."""
+        return {"kind": LOSSES.kind_of(type(self)), **fields_table(self)}
+
+
+LOSSES = Registry("loss model", "testbed.losses", Loss)
+
+
+@LOSSES.register("bernoulli")
 @dataclass(frozen=True)
-class Bernoulli:
+class Bernoulli(Loss):
     """Each packet lost independently with probability ``rate`` in [0, 1)."""
 
     rate: float = 0.0
 
     def __post_init__(self) -> None:
-        rate = _probability(self.rate, "loss")
+        rate = _probability(self.rate, ("rate",))
         if rate >= 1.0:
-            raise BadInput(f"loss: must be a probability in [0, 1), got {self.rate!r}")
+            raise BadInput(f"must be a probability in [0, 1), got {self.rate!r}", key=("rate",))
         object.__setattr__(self, "rate", rate)
 
     def draw(self, rng: np.random.Generator, n: int) -> np.ndarray:
@@ -65,8 +111,9 @@ class Bernoulli:
         return self.rate
 
 
+@LOSSES.register("gilbert-elliott")
 @dataclass(frozen=True)
-class GilbertElliott:
+class GilbertElliott(Loss):
     """Gilbert–Elliott loss with netem's parameters (fractions in [0, 1]).
 
     Attributes:
@@ -78,19 +125,19 @@ class GilbertElliott:
 
     p: float
     r: float | None = None
-    one_minus_h: float = 1.0
-    one_minus_k: float = 0.0
+    one_minus_h: float = field(default=1.0, metadata={"key": "1-h"})
+    one_minus_k: float = field(default=0.0, metadata={"key": "1-k"})
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "p", _probability(self.p, "loss.p"))
+        object.__setattr__(self, "p", _probability(self.p, ("p",)))
         r = 1.0 - self.p if self.r is None else self.r
-        object.__setattr__(self, "r", _probability(r, "loss.r"))
-        object.__setattr__(self, "one_minus_h", _probability(self.one_minus_h, "loss.1-h"))
-        object.__setattr__(self, "one_minus_k", _probability(self.one_minus_k, "loss.1-k"))
+        object.__setattr__(self, "r", _probability(r, ("r",)))
+        object.__setattr__(self, "one_minus_h", _probability(self.one_minus_h, ("1-h",)))
+        object.__setattr__(self, "one_minus_k", _probability(self.one_minus_k, ("1-k",)))
         if self.p + self.r == 0:
-            raise BadInput("loss.p, loss.r: at least one transition probability must be > 0")
+            raise BadInput("p, r: at least one transition probability must be > 0", key=("p",))
         if self.loss_rate >= 1.0:
-            raise BadInput("loss: this Gilbert–Elliott model loses every packet")
+            raise BadInput("this Gilbert–Elliott model loses every packet")
 
     @property
     def _matrices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -129,7 +176,7 @@ class GilbertElliott:
         }
 
 
-LossModel = Bernoulli | GilbertElliott
+LossModel = Loss
 
 
 def markov_states(rng: np.random.Generator, n: int, p: float, r: float) -> np.ndarray:

@@ -441,7 +441,7 @@ def fit_delays(delay: np.ndarray, max_samples: int = 200_000, where: str = "") -
         with np.errstate(all="ignore"):
             ks = float(stats.kstest(x, marginal.scipy().cdf).statistic)
             q = tuple(float(v) for v in marginal.ppf(np.array([0.5, 0.95, 0.99])))
-        draw = model.sample(np.random.default_rng(0), 50_000)
+        draw = model.delays(np.random.default_rng(0), 50_000)
         fits.append(Fit(model, ll, 2 * k - 2 * ll, ks, k, q, _lag1(draw, _dot)))  # type: ignore[arg-type]
     return sorted(fits, key=lambda f: f.aic)
 

@@ -44,7 +44,7 @@ def make_cellular_trace(path: Path = CELLULAR_TRACE) -> Path:
     rng = np.random.default_rng(SEED)
     n = round(DURATION / PERIOD)
     delay_model, loss_model = cellular_model()
-    delay = delay_model.sample(rng, n)
+    delay = delay_model.delays(rng, n)
     lost = loss_model.draw(rng, n)
     lines = [
         "# SYNTHETIC trace, not a measurement: drawn by testbed/network/synthetic.py (a "

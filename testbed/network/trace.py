@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from testbed.errors import BadInput
+from testbed.network.delays import DELAYS, Delay
 
 __all__ = ["MAX_DELAY", "Trace", "TraceReplay", "load_trace", "read_csv_as_written"]
 
@@ -283,9 +284,13 @@ def load_trace(path: str | Path) -> Trace:
     return Trace(send, delay, where)
 
 
+@DELAYS.register("trace")
 @dataclass(frozen=True, eq=False)
-class TraceReplay:
-    """A trace replayed in a channel (see the module docstring).
+class TraceReplay(Delay):
+    """A trace replayed in a channel (see the module docstring): the delay model ``trace``.
+
+    Its table: ``file`` (relative to the scenario file), ``offset`` [s], ``loop``, and the
+    ``floor`` and ``cap`` every model has; its unit is seconds.
 
     Attributes:
         trace: the trace.
@@ -301,18 +306,31 @@ class TraceReplay:
     _period: float = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.unit != "s":
+            raise BadInput(f"a trace is in seconds, got {self.unit!r}; allowed: s", key=("unit",))
         off = self.offset
         if isinstance(off, bool) or not isinstance(off, int | float) or not math.isfinite(off):
-            raise BadInput(f"offset: must be a finite number of seconds, got {off!r}")
+            raise BadInput(f"must be a finite number of seconds, got {off!r}", key=("offset",))
         if off < 0:
-            raise BadInput(f"offset: must be >= 0 s, got {off!r}")
+            raise BadInput(f"must be >= 0 s, got {off!r}", key=("offset",))
         if not isinstance(self.loop, bool):
-            raise BadInput(f"loop: must be true or false, got {self.loop!r}")
+            raise BadInput(f"must be true or false, got {self.loop!r}", key=("loop",))
         period = self.trace.span + self.trace.gap
         if self.loop and period <= 0:
             raise BadInput(f"{self.trace.source}: a trace of one instant cannot be looped")
         object.__setattr__(self, "offset", float(off))
         object.__setattr__(self, "_period", period)
+
+    @classmethod
+    def from_table(cls, table: dict[str, Any], reader: Any) -> TraceReplay:
+        """``file`` (the trace CSV), ``offset``, ``loop``, ``floor``, ``cap``."""
+        if "file" not in table:
+            raise BadInput("missing required key (the trace CSV)", key=("file",))
+        path = reader.path(table["file"], ("file",))
+        rest = {k: v for k, v in table.items() if k != "file"}
+        kwargs = reader.fields(cls, rest, required=False)
+        return cls(load_trace(path), file=str(path.resolve()), **kwargs)
 
     def __eq__(self, other: object) -> bool:
         return isinstance(other, TraceReplay) and self.to_dict() == other.to_dict()
@@ -342,13 +360,27 @@ class TraceReplay:
         idx = np.searchsorted(tr.send_time - tr.send_time[0], tau + 1e-9, side="right") - 1
         return tr.delay[np.clip(idx, 0, len(tr) - 1)]
 
+    def delays(self, rng: np.random.Generator, n: int, dt: float | None = None) -> np.ndarray:
+        """The delays [s] of ``n`` packets sent every ``dt`` from the run's start (NaN = lost).
+
+        ``rng`` is not used: a trace is the same every run.
+        """
+        if dt is None:
+            raise ValueError("dt: a trace replay needs the packets' period")
+        return self._clip(self.delays_at(np.arange(n) * dt))
+
     @property
-    def bounds(self) -> tuple[float, float]:
+    def support(self) -> tuple[float, float]:
         """Smallest and largest delay of the trace's received packets [s]."""
         r = self.trace.received
         return (float(r.min()), float(r.max())) if r.size else (0.0, 0.0)
 
     def to_dict(self) -> dict[str, Any]:
         """The TOML table."""
-        return {"kind": "trace", "file": self.file or self.trace.source, "offset": self.offset,
-                "loop": self.loop}  # fmt: skip
+        d: dict[str, Any] = {"kind": "trace", "file": self.file or self.trace.source,
+                             "offset": self.offset, "loop": self.loop}  # fmt: skip
+        if self.floor > 0:
+            d["floor"] = self.floor
+        if math.isfinite(self.cap):
+            d["cap"] = self.cap
+        return d

@@ -118,10 +118,21 @@ def _matrix(m: Any) -> str:
     return rows[0] if len(rows) == 1 else "[" + ", ".join(rows) + "]"
 
 
+def _delay_range(d: Any) -> str:
+    """``uniform [4, 7] steps`` (a model in whole steps), ``gamma [20, inf] ms`` (in seconds)."""
+    kind = d.to_dict().get("kind", "delay") if hasattr(d, "to_dict") else "delay"
+    try:
+        if d.exact:
+            lo, hi = d.step_bounds()
+            return f"{kind} [{lo}, {hi}] steps"
+        lo, hi = d.bounds_s()
+        return f"{kind} [{lo * 1e3:.4g}, {hi * 1e3:.4g}] ms"
+    except (AttributeError, ValueError):  # in steps, not whole: its range needs the period
+        return str(kind)
+
+
 def _channel(cfg: Any) -> str:
-    d = cfg.delay
-    text = f"{getattr(d, 'kind', 'delay')} [{getattr(d, 'low', '?')}, {getattr(d, 'high', '?')}]"
-    text += f" steps, rule {getattr(cfg, 'rule', '?')}"
+    text = f"{_delay_range(cfg.delay)}, rule {getattr(cfg, 'rule', '?')}"
     loss = getattr(cfg, "loss", 0.0)
     return text + (f", loss {loss:g}" if loss else "")
 
@@ -161,10 +172,8 @@ def _controller_line(meta: dict[str, Any], scenario: Any) -> str:
 
 
 def _delay_model(cfg: Any) -> str:
-    d = cfg.delay
-    text = f"{getattr(d, 'kind', 'delay')} [{getattr(d, 'low', '?')}, {getattr(d, 'high', '?')}]"
     loss = getattr(cfg, "loss", 0.0)
-    return text + (f", loss {loss:g}" if loss else "")
+    return _delay_range(cfg.delay) + (f", loss {loss:g}" if loss else "")
 
 
 def _bounds(meta: dict[str, Any], scenario: Any, which: str) -> str | None:
@@ -232,7 +241,7 @@ def first_block(
         h = "h^O" if which == "d_O" else "h^I"
         if scenario is not None:
             cfg = getattr(scenario.network, channel)
-            text = f"- {sym} ({channel}): {_delay_model(cfg)} steps"
+            text = f"- {sym} ({channel}): {_delay_model(cfg)}"
         else:
             mean, high = source.get(f"mean_{which}"), source.get(f"max_{which}")
             text = f"- {sym} ({channel})"

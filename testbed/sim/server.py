@@ -130,7 +130,7 @@ class CloudServer:
             compute: its compute time [s]; None draws one from the model.
         """
         if compute is None:
-            compute = float(self.config.compute.sample(self._rng, 1)[0])
+            compute = float(self.config.compute.delays(self._rng, 1)[0])
         self._pending.append((release, deadline, vehicle, tag, compute))
 
     def _pick(self, ready: list[int]) -> int:

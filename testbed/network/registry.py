@@ -1,0 +1,235 @@
+"""Registries of the network's extensible kinds: delay models and loss models.
+
+A registry maps a ``kind`` (what a scenario table writes) to a class. Built-in models register
+with :meth:`Registry.register` where they are defined; everything else is found by the same
+lookup, :meth:`Registry.resolve`, from the ``kind`` string:
+
+* a built-in name (``"gamma"``);
+* ``package.module:Class`` — imported like any module;
+* ``path/to/file.py:Class`` — the file loaded as a module of its own (a relative path is taken
+  from the scenario file's directory);
+* a name registered by an installed package under the registry's entry-point group
+  (``testbed.delays`` or ``testbed.losses``):
+  ``[project.entry-points."testbed.delays"] jitter = "my_pkg.delays:Jitter"``.
+
+Whichever way a class is found, the parser reads it the same way: its dataclass fields are the
+table's keys (:mod:`testbed.network.spec`). A problem with a reference is a
+:class:`~testbed.errors.BadInput` at the key ``kind``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import importlib
+import importlib.util
+import math
+import re
+import sys
+from collections.abc import Callable, Iterable
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+from testbed.errors import BadInput
+
+__all__ = ["Registry", "entry_points_of", "fields_table", "table_key"]
+
+_IDENT = r"[A-Za-z_][A-Za-z0-9_]*"
+_DOTTED = re.compile(rf"^{_IDENT}(\.{_IDENT})*$")
+
+
+@cache
+def entry_points_of(group: str) -> dict[str, Any]:
+    """The entry points installed under ``group``, by name (cached; ``cache_clear`` to rescan)."""
+    from importlib.metadata import entry_points
+
+    return {ep.name: ep for ep in entry_points(group=group)}
+
+
+def table_key(f: dataclasses.Field) -> str:
+    """The table key of a dataclass field: its ``metadata["key"]`` (``"1-h"``), else its name."""
+    return str(f.metadata.get("key", f.name))
+
+
+def fields_table(obj: Any, skip: Iterable[str] = ()) -> dict[str, Any]:
+    """A model's init fields as TOML values, by table key (what the table reader reads back).
+
+    A nested model is its ``to_dict()``, a tuple or list of them a list; numpy scalars become
+    Python numbers; a path its text; a float that is not finite (a default such as an infinite
+    upper bound) is left out, as TOML files here hold finite numbers only.
+    """
+    out: dict[str, Any] = {}
+    skip = set(skip)
+    for f in dataclasses.fields(obj):
+        if not f.init or f.name in skip or f.name.startswith("_"):
+            continue
+        value = _toml_value(getattr(obj, f.name))
+        if value is not None:
+            out[table_key(f)] = value
+    return out
+
+
+def _toml_value(value: Any) -> Any:
+    if hasattr(value, "to_dict") and not isinstance(value, type):
+        return value.to_dict()
+    if isinstance(value, tuple | list):
+        return [_toml_value(v) for v in value]
+    if isinstance(value, bool | str | int):
+        return value
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, Path):
+        return str(value)
+    if hasattr(value, "item"):  # a numpy scalar
+        return _toml_value(value.item())
+    return value
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
+def _import_file(path: Path, ref: str, prefix: str) -> Any:
+    """``path`` loaded as a module of its own, named after its path (loaded once)."""
+    if not path.is_file():
+        raise BadInput(f"{ref!r}: file {path} not found", key=("kind",))
+    digest = hashlib.sha1(str(path).encode()).hexdigest()[:10]
+    stem = re.sub(r"\W", "_", path.stem)
+    name = f"_testbed_{prefix}_{stem}_{digest}"
+    if name in sys.modules:
+        return sys.modules[name]
+    spec = importlib.util.spec_from_file_location(name, path)
+    if spec is None or spec.loader is None:
+        raise BadInput(f"{ref!r}: cannot load {path} as Python", key=("kind",))
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module  # dataclasses and pickling look the module up by its name
+    try:
+        spec.loader.exec_module(module)
+    except Exception as exc:
+        del sys.modules[name]
+        raise BadInput(
+            f"{ref!r}: loading {path.name} raised {_one_line(exc)}", key=("kind",)
+        ) from None
+    return module
+
+
+class Registry:
+    """Kinds of one extensible family (delay models, loss models) and where each comes from.
+
+    Args:
+        what: the family's name for messages (``"delay model"``).
+        group: the entry-point group plug-ins register under (``"testbed.delays"``).
+        base: the class every member derives from (checked for plug-ins).
+    """
+
+    def __init__(self, what: str, group: str, base: type) -> None:
+        self.what, self.group, self.base = what, group, base
+        self._builtin: dict[str, type] = {}
+        self._names: dict[type, str] = {}  # class -> the kind it is written back as
+
+    def register(self, kind: str) -> Callable[[type], type]:
+        """A class decorator: register the class as the built-in ``kind``."""
+
+        def add(cls: type) -> type:
+            if kind in self._builtin:
+                raise ValueError(f"{self.what} kind {kind!r} is registered twice")
+            self._builtin[kind] = cls
+            self._names[cls] = kind
+            return cls
+
+        return add
+
+    @property
+    def builtins(self) -> tuple[str, ...]:
+        """The built-in kinds, in registration order."""
+        return tuple(self._builtin)
+
+    def registered(self) -> dict[str, str]:
+        """The kinds installed packages register: name -> ``package.module:Class``."""
+        return {name: ep.value for name, ep in sorted(entry_points_of(self.group).items())}
+
+    def allowed(self) -> str:
+        """What a ``kind`` may be, for messages."""
+        return (
+            f"{', '.join(self._builtin)}, a name registered under the entry-point group "
+            f"{self.group}, package.module:Class or path/to/file.py:Class"
+        )
+
+    def kind_of(self, cls: type) -> str:
+        """The ``kind`` a model of class ``cls`` is written back as."""
+        return self._names.get(cls) or f"{cls.__module__}:{cls.__qualname__}"
+
+    def resolve(self, kind: Any, base: Path | None = None) -> type:
+        """The class a ``kind`` names (see the module docstring).
+
+        Args:
+            kind: the table's ``kind``.
+            base: the directory a relative ``file.py`` is taken from (default: the working
+                directory).
+
+        Raises:
+            BadInput: at key ``kind``: an unknown name, an unimportable module or file, a
+                missing class, a class that is not a :attr:`base`.
+        """
+        if not isinstance(kind, str) or not kind.strip():
+            raise BadInput(f"must be a string; allowed: {self.allowed()}", key=("kind",))
+        kind = kind.strip()
+        if kind in self._builtin:
+            return self._builtin[kind]
+        if ":" not in kind:
+            points = entry_points_of(self.group)
+            if kind not in points:
+                raise BadInput(
+                    f"unknown {self.what} {kind!r}; allowed: {self.allowed()}", key=("kind",)
+                )
+            try:
+                cls = points[kind].load()
+            except Exception as exc:
+                raise BadInput(
+                    f"{kind!r}: loading its entry point {points[kind].value} raised "
+                    f"{_one_line(exc)}",
+                    key=("kind",),
+                ) from None
+            return self._checked(cls, kind, kind)
+        target, _, attribute = kind.rpartition(":")
+        if not _DOTTED.match(attribute):
+            raise BadInput(f"{kind!r}: {attribute!r} after ':' is not a class name", key=("kind",))
+        if target.endswith(".py") or "/" in target or "\\" in target:
+            path = Path(target).expanduser()
+            path = (path if path.is_absolute() else Path(base or Path.cwd()) / path).resolve()
+            ref = f"{path}:{attribute}"
+            module = _import_file(path, kind, self.group.replace(".", "_"))
+        elif _DOTTED.match(target):
+            ref = kind
+            try:
+                module = importlib.import_module(target)
+            except ModuleNotFoundError as exc:
+                raise BadInput(
+                    f"{kind!r}: no module named {exc.name or target!r} (is it installed, or on "
+                    "PYTHONPATH?)",
+                    key=("kind",),
+                ) from None
+        else:
+            raise BadInput(
+                f"{kind!r}: {target!r} is neither a module name nor a .py file; "
+                f"allowed: {self.allowed()}",
+                key=("kind",),
+            )
+        obj: Any = module
+        for part in attribute.split("."):
+            if not hasattr(obj, part):
+                raise BadInput(f"{kind!r}: {target} has no attribute {attribute!r}", key=("kind",))
+            obj = getattr(obj, part)
+        return self._checked(obj, kind, ref)
+
+    def _checked(self, obj: Any, kind: str, ref: str) -> type:
+        if not (isinstance(obj, type) and issubclass(obj, self.base)):
+            raise BadInput(
+                f"{kind!r}: {ref} is not a subclass of {self.base.__module__}."
+                f"{self.base.__qualname__} (docs/extending.md)",
+                key=("kind",),
+            )
+        self._names.setdefault(obj, ref)
+        return obj
