@@ -66,3 +66,49 @@ def test_the_extending_guides_pd_tracks_paper_sim_no_worse_than_mpc(tmp_path):
     pd_median = by.get_group("PreviewPD")["mean_abs_y_L"].median()
     assert pd_median <= by.get_group("mpc")["mean_abs_y_L"].median()
     assert pd_median < 0.2  # the guide says 0.119 m
+
+
+def _toml_block(doc: Path, first_line: str) -> str:
+    (block,) = [
+        b
+        for b in re.findall(r"```toml\n(.*?)```", doc.read_text(), re.S)
+        if b.startswith(f"{first_line}\n")
+    ]
+    return block
+
+
+def test_the_extending_guides_delay_model_is_used_like_a_builtin(tmp_path, capsys):
+    """``spikes.py`` by file reference: its bounds told, --grid on its fields, network stats."""
+    import tomllib
+
+    import tomli_w
+
+    from testbed.cli import main
+    from testbed.config import load_scenario
+    from testbed.sim.grid import expand_grid
+
+    _example("spikes.py", tmp_path)
+    guide = ROOT / "docs/extending.md"
+    uplink = tomllib.loads(_toml_block(guide, "# wifi uplink"))["network"]["uplink"]
+    doc = tomllib.loads((ROOT / "testbed/config/scenarios/linear-sim.toml").read_text())
+    doc["name"] = "wifi"
+    doc["network"]["uplink"] = uplink
+    doc["controller"].pop("output_bounds")
+    path = tmp_path / "wifi.toml"
+    path.write_text(tomli_w.dumps(doc))
+    s = load_scenario(path)
+    told = s.controller.output_bounds
+    assert (told.low, told.high) == (1, 3)  # the guide: told [1, 3]
+    points = expand_grid(path, ["network.uplink.delay.p=0.05,0.2"])
+    assert [p.scenario.network.uplink.delay.p for p in points] == [0.05, 0.2]
+    assert main(["network", "stats", str(path), "--out", str(tmp_path / "stats")]) == 0
+    rows = {line.split()[0]: line.split()[1:] for line in capsys.readouterr().out.splitlines()}
+    text = guide.read_text()
+    for key in ("mean", "p50", "p95", "p99"):
+        assert f"{rows[key][0]} ms" in text, (key, rows[key])  # the figures the guide quotes
+    # In whole steps the same file gives an exact channel (integer steps, no time axis).
+    doc["network"]["uplink"]["delay"] = {"kind": "spikes.py:Spikes", "unit": "steps", "base": 1,
+                                         "extra": 2}  # fmt: skip
+    path.write_text(tomli_w.dumps(doc))
+    steps = load_scenario(path).network.uplink
+    assert steps.delay.exact and not steps.timed

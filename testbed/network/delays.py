@@ -147,6 +147,10 @@ class Delay:
         object.__setattr__(self, "floor", floor)
         object.__setattr__(self, "cap", cap)
 
+    def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
+        """Pickled by kind (a plug-in's class loads again in another process)."""
+        return DELAYS.reduce(self)
+
     # -- what a model implements ---------------------------------------------------------------
 
     @classmethod

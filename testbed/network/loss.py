@@ -62,6 +62,10 @@ class Loss:
         """
         return cls(**reader.fields(cls, table))
 
+    def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
+        """Pickled by kind (a plug-in's class loads again in another process)."""
+        return LOSSES.reduce(self)
+
     def draw(self, rng: np.random.Generator, n: int) -> np.ndarray:
         """Lost flags (n,) bool."""
         raise NotImplementedError(f"{type(self).__name__} does not implement draw(rng, n)")

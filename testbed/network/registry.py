@@ -33,7 +33,9 @@ from typing import Any
 
 from testbed.errors import BadInput
 
-__all__ = ["Registry", "entry_points_of", "fields_table", "table_key"]
+__all__ = ["Registry", "entry_points_of", "fields_table", "restore", "table_key"]
+
+_REGISTRIES: dict[str, Registry] = {}  # by entry-point group
 
 _IDENT = r"[A-Za-z_][A-Za-z0-9_]*"
 _DOTTED = re.compile(rf"^{_IDENT}(\.{_IDENT})*$")
@@ -86,6 +88,27 @@ def _toml_value(value: Any) -> Any:
     return value
 
 
+def restore(where: tuple[str, str, str], module: str, qualname: str, state: dict[str, Any]) -> Any:
+    """A model pickled by :meth:`Registry.reduce`.
+
+    Its class comes from its module when that is loaded or importable, else from its kind (a
+    ``file.py:Class`` loads the file again).
+    """
+    base_module, group, kind = where
+    cls: Any = None
+    try:
+        cls = sys.modules.get(module) or importlib.import_module(module)
+        for part in qualname.split("."):
+            cls = getattr(cls, part)
+    except (ImportError, AttributeError):
+        importlib.import_module(base_module)  # defines the registry
+        cls = _REGISTRIES[group].resolve(kind)
+    obj = object.__new__(cls)
+    for name, value in state.items():
+        object.__setattr__(obj, name, value)
+    return obj
+
+
 def _one_line(exc: BaseException) -> str:
     text = " ".join(str(exc).split())
     return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
@@ -128,6 +151,20 @@ class Registry:
         self.what, self.group, self.base = what, group, base
         self._builtin: dict[str, type] = {}
         self._names: dict[type, str] = {}  # class -> the kind it is written back as
+        _REGISTRIES[group] = self
+
+    def reduce(self, obj: Any) -> tuple[Any, tuple[Any, ...]]:
+        """``obj.__reduce__()`` for a member: pickled by its kind.
+
+        A class loaded from a ``file.py`` is a module of its own, unknown to another process;
+        pickled this way it loads again in a sweep's worker.
+        """
+        import dataclasses
+
+        cls = type(obj)
+        state = {f.name: getattr(obj, f.name) for f in dataclasses.fields(obj)}
+        where = (self.base.__module__, self.group, self.kind_of(cls))
+        return restore, (where, cls.__module__, cls.__qualname__, state)
 
     def register(self, kind: str) -> Callable[[type], type]:
         """A class decorator: register the class as the built-in ``kind``."""
