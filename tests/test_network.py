@@ -108,7 +108,7 @@ def test_same_seed_same_channel():
     [
         (
             {"kind": "uniform", "low": 5, "high": 3},
-            r"^d\.high: need low <= high, got low = 5, high = 3$",
+            r"^d\.high: need low <= high \(h1 <= h2\), got low = 5, high = 3$",
         ),
         ({"kind": "uniform", "low": -1, "high": 3}, r"^d\.low: must be >= 0 steps, got -1$"),
         ({"kind": "gamma", "low": 1, "high": 3}, r"^d\.high: unknown key; allowed keys are "),

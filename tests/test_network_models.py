@@ -295,3 +295,29 @@ def test_gamma_quantiles_are_scipys_bit_for_bit(shape, scale, loc):
     u = np.concatenate([[0.0, 1.0, 1e-300, 1 - 1e-16], np.random.default_rng(1).random(20_000)])
     expected = stats.gamma(shape, loc=loc, scale=scale).ppf(u)
     assert dm.Gamma(shape, scale, loc).ppf(u).tobytes() == expected.tobytes()
+
+
+def test_a_model_in_whole_steps_stays_on_integer_steps_on_the_time_axis():
+    """Gilbert–Elliott loss, duplicates, apply = arrival and a compute time in steps: the draws
+    are the integer model's (rng.integers first) and every copy arrives on step k + d + c."""
+    n, sub = 3000, 25
+    config = ChannelConfig(
+        dm.Uniform(2, 6, unit="steps"),
+        loss=GilbertElliott(0.05, 0.3),
+        duplicate=0.2,
+        apply="arrival",
+        compute=dm.Constant(1, unit="steps"),
+    )
+    assert config.timed and config.exact
+    ch = Channel(config, n, np.random.default_rng(4), dt=DT, substeps=sub)
+    first = np.random.default_rng(4).integers(2, 7, size=n, dtype=np.int64)
+    np.testing.assert_array_equal(ch.copy_delay[0], first * DT)
+    steps = np.rint(ch.copy_delay / DT).astype(np.int64) + 1  # + the compute time's step
+    arrived = ~ch.copy_lost & (np.arange(n) + steps < n)
+    np.testing.assert_array_equal(ch._grid[arrived], ((np.arange(n) + steps) * sub)[arrived])
+    log = ch.log()
+    used = log[log.used]
+    np.testing.assert_array_equal(np.rint(used.applied_time / (DT / sub)) % sub, 0)  # ticks
+    from testbed.network.channel import delay_bounds_steps
+
+    assert delay_bounds_steps(config, DT) == (3, 7)

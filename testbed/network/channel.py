@@ -38,7 +38,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, get_args
 
 import numpy as np
 import pandas as pd
@@ -60,8 +60,8 @@ __all__ = [
 
 ReceiverRule = Literal["freshest", "delay-line"]
 ApplyMode = Literal["tick", "arrival"]
-RULES: tuple[str, ...] = ReceiverRule.__args__  # type: ignore[attr-defined]
-APPLY_MODES: tuple[str, ...] = ApplyMode.__args__  # type: ignore[attr-defined]
+RULES: tuple[str, ...] = get_args(ReceiverRule)
+APPLY_MODES: tuple[str, ...] = get_args(ApplyMode)
 DELAY_MAX = 200  # [steps] largest delay of a channel, and of the bounds a controller is told
 # An arrival given in seconds this close to a grid instant (in grid steps) counts as at it: a
 # delay of 0.1 s sent at k·T_c must land on step k + 2 at T_c = 0.05 s. Delays in integer

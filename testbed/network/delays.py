@@ -53,7 +53,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Literal
+from typing import Any, ClassVar, Literal, get_args
 
 import numpy as np
 
@@ -83,7 +83,7 @@ __all__ = [
 ]
 
 Unit = Literal["s", "steps"]
-UNITS: tuple[str, ...] = Unit.__args__  # type: ignore[attr-defined]
+UNITS: tuple[str, ...] = get_args(Unit)
 
 
 def _check(value: Any, name: str, low: float = 0.0, strict: bool = False) -> float:
@@ -236,8 +236,11 @@ class Delay:
 
     def quantile(self, u: np.ndarray, dt: float | None = None) -> np.ndarray:
         """Inverse CDF [s] at probabilities ``u``, floor and cap applied (needs ``ppf``)."""
+        ppf = getattr(self, "ppf", None)
+        if ppf is None:
+            raise NotImplementedError(f"{type(self).__name__} has no inverse CDF (ppf)")
         scale = self.unit_seconds(dt)
-        return self._clip(np.asarray(self.ppf(u), dtype=float) * scale, scale)  # type: ignore[attr-defined]
+        return self._clip(np.asarray(ppf(u), dtype=float) * scale, scale)
 
     @property
     def bounds(self) -> tuple[float, float]:
@@ -367,7 +370,9 @@ class Uniform(Marginal):
         if _whole(low) != _whole(high):
             low, high = float(low), float(high)
         if high < low:
-            raise BadInput(f"need low <= high, got low = {low}, high = {high}", key=("high",))
+            raise BadInput(
+                f"need low <= high (h1 <= h2), got low = {low}, high = {high}", key=("high",)
+            )
         object.__setattr__(self, "low", low)
         object.__setattr__(self, "high", high)
 
