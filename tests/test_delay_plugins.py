@@ -253,3 +253,52 @@ def test_a_sweep_over_a_plugins_field_runs_in_worker_processes(tmp_path, kind, c
     grid = pd.read_csv(out / "grid.csv")
     assert sorted(grid["network.uplink.delay.extra"]) == [1, 3]
     assert "failed" not in capsys.readouterr().err
+
+
+LOSS_PLUGIN = """
+from dataclasses import dataclass
+
+import numpy as np
+
+from testbed.errors import BadInput
+from testbed.network.loss import Loss
+
+
+@dataclass(frozen=True)
+class EveryKth(Loss):
+    k: int
+
+    def __post_init__(self) -> None:
+        if self.k < 2:
+            raise BadInput(f"must be >= 2, got {self.k}", key=("k",))
+
+    def draw(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        return np.arange(n) % self.k == self.k - 1
+
+    @property
+    def loss_rate(self) -> float:
+        return 1 / self.k
+"""
+
+
+def test_a_loss_model_of_ones_own_is_read_the_same_way(tmp_path):
+    (tmp_path / "every_kth.py").write_text(LOSS_PLUGIN)
+    delay = {"kind": "uniform", "low": 4, "high": 7}
+    path = _scenario(tmp_path, delay)
+    doc = tomllib.loads(path.read_text())
+    doc["network"]["uplink"]["loss"] = {"kind": "every_kth.py:EveryKth", "k": 4}
+    path.write_text(tomli_w.dumps(doc))
+    s = load_scenario(path)
+    cfg = s.network.uplink
+    assert cfg.timed and cfg.exact  # a loss model puts it on the time axis, still on steps
+    ch = Channel(cfg, 400, np.random.default_rng(0), dt=s.network.control_period)
+    np.testing.assert_array_equal(ch.lost, np.arange(400) % 4 == 3)
+    assert cfg.loss_model().to_dict() == {"kind": f"{tmp_path / 'every_kth.py'}:EveryKth", "k": 4}
+    doc["network"]["uplink"]["loss"] = {"kind": "every_kth.py:EveryKth", "k": 1}
+    path.write_text(tomli_w.dumps(doc))
+    with pytest.raises(BadInput, match=rf"^{path}: network\.uplink\.loss\.k: must be >= 2, got 1$"):
+        load_scenario(path)
+    # The built-in Bernoulli by its table reads as the number it is written back as.
+    doc["network"]["uplink"]["loss"] = {"kind": "bernoulli", "rate": 0.1}
+    path.write_text(tomli_w.dumps(doc))
+    assert load_scenario(path).network.uplink.loss == 0.1

@@ -27,6 +27,7 @@ Every problem is a :class:`~testbed.errors.BadInput` whose key path is the table
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import types
 import typing
@@ -59,11 +60,25 @@ def _key_path(where: str | tuple[str | int, ...]) -> tuple[str | int, ...]:
     return tuple(where.split(".")) if where else ()
 
 
+@functools.cache
 def _hints(cls: type) -> dict[str, Any]:
+    """The resolved annotations of ``cls`` (once per class)."""
     try:
         return typing.get_type_hints(cls)
     except Exception:  # an annotation that does not resolve: read the value as it is
         return {}
+
+
+@functools.cache
+def _table_fields(cls: type) -> tuple[dict[str, dataclasses.Field], tuple[str, ...]]:
+    """``cls``'s init fields by table key, and the keys without a default (once per class)."""
+    init = [f for f in dataclasses.fields(cls) if f.init and not f.name.startswith("_")]
+    needed = tuple(
+        table_key(f)
+        for f in init
+        if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+    )
+    return {table_key(f): f for f in init}, needed
 
 
 class TableReader:
@@ -131,8 +146,7 @@ class TableReader:
             BadInput: an unknown key (naming the allowed ones), a missing one, a value not of
                 the field's type, at its key.
         """
-        init = [f for f in dataclasses.fields(cls) if f.init and not f.name.startswith("_")]
-        by_key = {table_key(f): f for f in init}
+        by_key, needed = _table_fields(cls)
         unknown = sorted(set(table) - set(by_key) - {"kind"})
         if unknown:
             allowed = ", ".join(sorted({"kind", *by_key}))
@@ -141,14 +155,7 @@ class TableReader:
         kwargs: dict[str, Any] = {}
         for key, f in by_key.items():
             if key not in table:
-                no_default = f.default is dataclasses.MISSING
-                if required and no_default and f.default_factory is dataclasses.MISSING:
-                    needed = [
-                        table_key(g)
-                        for g in init
-                        if g.default is dataclasses.MISSING
-                        and g.default_factory is dataclasses.MISSING
-                    ]
+                if required and key in needed:
                     raise BadInput(
                         f"missing required key ({cls.__name__} needs {', '.join(needed)})",
                         key=(key,),
