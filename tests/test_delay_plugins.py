@@ -235,9 +235,16 @@ def test_a_bad_kind_is_refused_at_network_uplink_delay_kind(tmp_path, plugin_fil
         load_scenario(path)
 
 
-def test_the_registry_lists_the_builtins_and_the_installed_kinds(entry_point):
+def test_the_registry_lists_the_builtins_and_the_installed_kinds(entry_point, capsys):
     assert DELAYS.builtins[:2] == ("constant", "uniform") and "trace" in DELAYS.builtins
     assert DELAYS.registered() == {"retransmit": "tb_retransmit_plugin:Retransmit"}
+    assert main(["list"]) == 0
+    out = capsys.readouterr().out
+    rows = [
+        line.split() for line in out.split("Delay models")[1].split("Loss models")[0].splitlines()
+    ]
+    assert ["retransmit", "entry", "point", "tb_retransmit_plugin:Retransmit"] in rows
+    assert [r[:3] for r in rows if r[:1] == ["gamma"]] == [["gamma", "built-in", "loc"]]
 
 
 def test_a_sweep_over_a_plugins_field_runs_in_worker_processes(tmp_path, kind, capsys):

@@ -82,6 +82,7 @@ def run(args: argparse.Namespace) -> int:
         f"names under the entry-point group {ENTRY_POINT_GROUP} (docs/extending.md)."
     )
     print()
+    _models()
     vrows: list[tuple[str, ...]] = []
     for p in sorted(VEHICLES_DIR.glob("*.toml")):
         v = load_vehicle(p)
@@ -99,3 +100,26 @@ def run(args: argparse.Namespace) -> int:
     print("Gain sets (assets/gains/):")
     print(text_table(grows, header=("gain set", "states", "file")))
     return 0
+
+
+def _models() -> None:
+    """The delay and loss models: built-in kinds and those installed packages register."""
+    from testbed.network import spec  # noqa: F401  (every built-in kind registered)
+    from testbed.network.delays import DELAYS
+    from testbed.network.loss import LOSSES
+
+    for title, registry in (("Delay models", DELAYS), ("Loss models", LOSSES)):
+        rows: list[tuple[str, ...]] = []
+        for kind in registry.builtins:
+            doc = (registry.resolve(kind).__doc__ or "").strip().splitlines()
+            rows.append((kind, "built-in", doc[0].replace("``", "") if doc else ""))
+        for name, value in registry.registered().items():
+            hidden = " (hidden by the built-in of that name)" if name in registry.builtins else ""
+            rows.append((name, "entry point", f"{value}{hidden}"))
+        print(f"{title} (kind = ...):")
+        print(text_table(rows, header=("kind", "from", "what")))
+        print(
+            f"Also: package.module:Class or path/to/file.py:Class; installed packages register "
+            f"names under the entry-point group {registry.group} (docs/extending.md)."
+        )
+        print()

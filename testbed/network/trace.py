@@ -287,7 +287,9 @@ def load_trace(path: str | Path) -> Trace:
 @DELAYS.register("trace")
 @dataclass(frozen=True, eq=False)
 class TraceReplay(Delay):
-    """A trace replayed in a channel (see the module docstring): the delay model ``trace``.
+    """A measured delay trace (CSV) replayed in a channel, the delay model ``trace``.
+
+    How a packet gets its delay is in the module docstring.
 
     Its table: ``file`` (relative to the scenario file), ``offset`` [s], ``loop``, and the
     ``floor`` and ``cap`` every model has; its unit is seconds.
