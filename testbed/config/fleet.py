@@ -58,7 +58,6 @@ from testbed.config.fields import read_road_path, read_vehicle
 from testbed.errors import BadInput
 from testbed.network import delays as dm
 from testbed.network.cell import BACKGROUND_KINDS, Background, CellConfig
-from testbed.network.channel import DelayModel
 from testbed.network.spec import delay_from_dict
 from testbed.params import VehicleParams
 from testbed.tables import FieldContext, keyed, to_table
@@ -303,8 +302,10 @@ def _server(value: Any, where: str, dt: float, base: Path | None) -> ServerTable
         policies = ", ".join(SERVER_POLICIES)
         raise BadInput(f"{where}.policy: got {t['policy']!r}; allowed: {policies}")
     if "compute" in t:
-        m = delay_from_dict(t["compute"], f"{where}.compute", dt, base)
-        kwargs["compute"] = dm.StepDelay(m, dt) if isinstance(m, DelayModel) else m
+        c = t["compute"]
+        # A compute time is in seconds unless the table says otherwise.
+        c = {"unit": "s", **c} if isinstance(c, dict) else c
+        kwargs["compute"] = delay_from_dict(c, f"{where}.compute", dt, base)
     try:
         return ServerTable(**kwargs)
     except BadInput as exc:

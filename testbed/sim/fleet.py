@@ -274,7 +274,7 @@ def build_fleet(scenario: Scenario, controller: str | None, seed: int) -> Fleet:
     if fleet.server is not None:
         t = fleet.server
         config = ServerConfig(t.cores, t.compute, t.policy)  # type: ignore[arg-type]
-        server = CloudServer(config, fleet.size, _fleet_rng(seed, "server"))
+        server = CloudServer(config, fleet.size, _fleet_rng(seed, "server"), dt)
         measured = scenario.network.downlink.compute == "measured"
         out.server = ServerCloud(server, members, dt, measured)
     if down_shared:

@@ -93,13 +93,19 @@ class CloudServer:
         config: cores, compute-time model and policy.
         n_vehicles: the fleet's size (for round-robin).
         rng: the compute times' own generator.
+        dt: the control period [s], for a compute-time model given in steps.
     """
 
     def __init__(
-        self, config: ServerConfig, n_vehicles: int, rng: np.random.Generator | None = None
+        self,
+        config: ServerConfig,
+        n_vehicles: int,
+        rng: np.random.Generator | None = None,
+        dt: float | None = None,
     ) -> None:
         self.config = config
         self.n_vehicles = n_vehicles
+        self._dt = dt  # the control period, for a compute model in steps
         self.reset(rng if rng is not None else np.random.default_rng(0))
 
     def reset(self, rng: np.random.Generator) -> None:
@@ -130,7 +136,7 @@ class CloudServer:
             compute: its compute time [s]; None draws one from the model.
         """
         if compute is None:
-            compute = float(self.config.compute.delays(self._rng, 1)[0])
+            compute = float(self.config.compute.delays(self._rng, 1, self._dt)[0])
         self._pending.append((release, deadline, vehicle, tag, compute))
 
     def _pick(self, ready: list[int]) -> int:
