@@ -104,11 +104,26 @@ def build_vehicle(
     clock: ClockConfig | None = None,
     channel_types: tuple[Callable[..., Any], Callable[..., Any]] = (Channel, Channel),
 ) -> LoopVehicle:
-    """One vehicle's stages for ``n_steps`` control steps (arguments as :func:`run_closed_loop`).
+    """One vehicle's stages for ``n_steps`` control steps.
 
     Resets the plant and the controller, draws the channels' delays from the seed's streams.
-    ``channel_types`` makes the uplink and the downlink (a fleet's shared cell gives its own,
-    :class:`testbed.sim.fleet_stages.CellChannel`, drawing what a :class:`Channel` draws).
+
+    Args:
+        plant: the plant (linear or MuJoCo).
+        controller: any controller; one that ``needs_oracle`` is handed the applied inputs.
+        uplink: sensor → cloud channel (output delay).
+        downlink: cloud → actuator channel (input delay).
+        n_steps: number of control steps.
+        seed: the run's seed; sensor noise and both channels draw from streams spawned from it.
+        divergence_limit: |y_L| [m] beyond which the run stops and is flagged diverged.
+        state_indices: which of [β, r, ψ_L, y_L] the controller sees (default: the last
+            ``controller.n_states``).
+        meta: extra metadata to keep with the log.
+        speed: the speed plan and its control; None for the plant's constant speed.
+        clock: offset and drift of the cloud's clock against the vehicle's (none by default).
+        channel_types: what makes the uplink and the downlink (a fleet's shared cell gives its
+            own, :class:`testbed.sim.fleet_stages.CellChannel`, drawing what a
+            :class:`Channel` draws).
     """
     if n_steps <= 0:
         raise ValueError(f"n_steps: must be > 0, got {n_steps}")
@@ -205,12 +220,7 @@ def run_closed_loop(
     uplink: ChannelConfig,
     downlink: ChannelConfig,
     n_steps: int,
-    seed: int = 0,
-    divergence_limit: float = DIVERGENCE_LIMIT,
-    state_indices: tuple[int, ...] | None = None,
-    meta: dict[str, Any] | None = None,
-    speed: SpeedSetup | None = None,
-    clock: ClockConfig | None = None,
+    **options: Any,
 ) -> RunLog:
     """Run the closed loop of one vehicle for ``n_steps`` control steps.
 
@@ -220,13 +230,8 @@ def run_closed_loop(
         uplink: sensor → cloud channel (output delay).
         downlink: cloud → actuator channel (input delay).
         n_steps: number of control steps.
-        seed: the run's seed; sensor noise and both channels draw from streams spawned from it.
-        divergence_limit: |y_L| [m] beyond which the run stops and is flagged diverged.
-        state_indices: which of [β, r, ψ_L, y_L] the controller sees (default: the last
-            ``controller.n_states``).
-        meta: extra metadata to keep with the log.
-        speed: the speed plan and its control; None for the plant's constant speed.
-        clock: offset and drift of the cloud's clock against the vehicle's (none by default).
+        **options: ``seed``, ``divergence_limit``, ``state_indices``, ``meta``, ``speed``,
+            ``clock``, as :func:`build_vehicle` takes them.
 
     Returns:
         The run's :class:`RunLog`.
@@ -235,10 +240,7 @@ def run_closed_loop(
         RunError: the controller, the plant or a stage raised at step k; the error carries
             the log of steps 0 … k.
     """
-    vehicle = build_vehicle(
-        plant, controller, uplink, downlink, n_steps, seed, divergence_limit, state_indices,
-        meta, speed, clock,
-    )  # fmt: skip
+    vehicle = build_vehicle(plant, controller, uplink, downlink, n_steps, **options)
     return run_vehicles([vehicle], n_steps)[0]
 
 
