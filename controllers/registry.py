@@ -20,6 +20,11 @@ constructor does not name; :func:`build` does all three. Every problem is a
 A run directory and a report name a controller by its *label* (:attr:`ControllerRef.label`): the
 built-in or registered name, or the class name of a module or file reference; the full reference
 is kept in the run's ``scenario.toml`` and ``metrics.json``.
+
+The testbed's other extensible kinds (delay and loss models, roads, plants) share one registry,
+:mod:`testbed.registry`, which accepts the same four forms. The controllers keep this one of
+their own because ``controllers/`` imports nothing of the testbed (a controller package must
+not depend on the plant, the network or MuJoCo); the two follow the same rules and messages.
 """
 
 from __future__ import annotations

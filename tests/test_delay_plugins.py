@@ -20,7 +20,7 @@ from testbed.config import load_scenario
 from testbed.errors import BadInput
 from testbed.network.channel import Channel
 from testbed.network.delays import DELAYS
-from testbed.network.registry import entry_points_of
+from testbed.registry import entry_points_of
 from testbed.sim.grid import expand_grid
 
 SHIPPED = Path(__file__).resolve().parents[1] / "testbed/config/scenarios/linear-sim.toml"

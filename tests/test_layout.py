@@ -17,8 +17,10 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 
 # What each stage may import besides itself, third-party packages, ``testbed.errors``,
-# ``testbed.outputs`` (where results are written: every stage that writes files uses it) and
-# ``testbed.tabular`` (the tables printed and written: every stage that shows one uses it).
+# ``testbed.registry`` (how a plug-in's name or reference is found: every stage with an
+# extensible kind uses it), ``testbed.outputs`` (where results are written: every stage that
+# writes files uses it) and ``testbed.tabular`` (the tables printed and written: every stage
+# that shows one uses it).
 # ``tables`` is the TOML-table reader, ``params`` the vehicle and gain parameter sets read with
 # it; ``config`` the scenario, data above the plant, the network and the controllers, which
 # ``sim`` builds (sim/build.py).
@@ -27,6 +29,7 @@ ALLOWED: dict[str, set[str]] = {
     "controllers": set(),
     "testbed": set(),
     "errors": set(),
+    "registry": set(),
     "outputs": set(),
     "tabular": set(),
     "tables": set(),
@@ -82,7 +85,7 @@ def violations(root: Path = ROOT) -> list[str]:
         own = stage(module)
         for target in project_imports(file):
             other = stage(target)
-            shared = ("testbed.errors", "testbed.outputs", "testbed.tabular")
+            shared = ("testbed.errors", "testbed.registry", "testbed.outputs", "testbed.tabular")
             if target.startswith(shared) and own != "controllers":
                 continue
             excepted = any(rel == f and f"{target}.".startswith(f"{m}.") for f, m in EXCEPTIONS)

@@ -103,12 +103,23 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _models() -> None:
-    """The delay and loss models: built-in kinds and those installed packages register."""
+    """The registries' members: built-in kinds and those installed packages register.
+
+    The delay and loss models, the roads and the plants.
+    """
     from testbed.network import spec  # noqa: F401  (every built-in kind registered)
     from testbed.network.delays import DELAYS
     from testbed.network.loss import LOSSES
+    from testbed.plant.plants import PLANTS
+    from testbed.plant.road import ROADS
 
-    for title, registry in (("Delay models", DELAYS), ("Loss models", LOSSES)):
+    registries = (
+        ("Delay models", "kind", DELAYS),
+        ("Loss models", "kind", LOSSES),
+        ("Roads", "[road] path", ROADS),
+        ("Plants", "[plant] kind", PLANTS),
+    )
+    for title, where, registry in registries:
         rows: list[tuple[str, ...]] = []
         for kind in registry.builtins:
             doc = (registry.resolve(kind).__doc__ or "").strip().splitlines()
@@ -116,10 +127,14 @@ def _models() -> None:
         for name, value in registry.registered().items():
             hidden = " (hidden by the built-in of that name)" if name in registry.builtins else ""
             rows.append((name, "entry point", f"{value}{hidden}"))
-        print(f"{title} (kind = ...):")
-        print(text_table(rows, header=("kind", "from", "what")))
+        word = registry.member_word
+        forms = f"package.module:{word} or path/to/file.py:{word}"
+        if registry is ROADS:
+            forms = forms.replace(" or ", ", ") + ", a waypoint CSV (columns x, y) or segments"
+        print(f"{title} ({where} = ...):")
+        print(text_table(rows, header=("name" if registry is ROADS else "kind", "from", "what")))
         print(
-            f"Also: package.module:Class or path/to/file.py:Class; installed packages register "
-            f"names under the entry-point group {registry.group} (docs/extending.md)."
+            f"Also: {forms}; installed packages register names under the entry-point group "
+            f"{registry.group} (docs/extending.md)."
         )
         print()

@@ -33,12 +33,14 @@ from testbed.params import (
 from testbed.tables import FieldContext
 
 __all__ = [
+    "absolute_reference",
     "bounds_list",
     "gains_table",
     "read_bounds",
     "read_channel",
     "read_controllers",
     "read_gains",
+    "read_plant_kind",
     "read_road_path",
     "read_schedule",
     "read_vehicle",
@@ -153,11 +155,36 @@ def read_controllers(value: Any, where: str, context: FieldContext) -> tuple[str
 
 
 def read_road_path(value: Any, where: str, context: FieldContext) -> str:
-    """A shipped path's name, or a waypoint CSV file (made absolute, from the file's directory)."""
+    """A shipped path's name, a waypoint CSV file or a road function's reference.
+
+    A CSV file, and the file of a ``file.py:function``, is made absolute from the file's
+    directory.
+    """
     if not isinstance(value, str):
         raise BadInput(f"must be a string, got {value!r}", key=context.key)
     if value.endswith(".csv"):
         csv = Path(value).expanduser()
         base = context.base
         return str((csv if csv.is_absolute() or base is None else base / csv).resolve())
-    return value
+    return absolute_reference(value, context.base)
+
+
+def read_plant_kind(value: Any, where: str, context: FieldContext) -> str:
+    """A plant's kind: a built-in or registered name, or a reference.
+
+    The file of a ``file.py:Class`` is made absolute from the file's directory.
+    """
+    if not isinstance(value, str) or not value.strip():
+        raise BadInput(f"must be a non-empty string, got {value!r}", key=context.key)
+    return absolute_reference(value.strip(), context.base)
+
+
+def absolute_reference(value: str, base: Path | None) -> str:
+    """``file.py:name`` with its file made absolute from ``base``; any other text unchanged."""
+    target, colon, attribute = value.strip().rpartition(":")
+    if not colon or not (target.endswith(".py") or "/" in target or "\\" in target):
+        return value
+    path = Path(target).expanduser()
+    if not path.is_absolute() and base is not None:
+        path = base / path
+    return f"{path.resolve()}:{attribute}"

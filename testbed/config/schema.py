@@ -144,6 +144,7 @@ from testbed.config.fields import (
     read_channel,
     read_controllers,
     read_gains,
+    read_plant_kind,
     read_road_path,
     read_schedule,
     read_vehicle,
@@ -170,7 +171,8 @@ from testbed.params import (
 from testbed.plant.base import SensorNoise, TyreMode
 from testbed.plant.lateral_model import StateCount
 from testbed.plant.mujoco.actuators import DriveBrake
-from testbed.plant.road import PATHS
+from testbed.plant.plants import PLANTS
+from testbed.plant.road import PATHS, ROADS
 from testbed.plant.speed_profile import SpeedProfile
 from testbed.plant.tracks import (
     read_segments,
@@ -186,18 +188,16 @@ __all__ = [
     "ControllerConfig",
     "NetworkConfig",
     "PlantConfig",
-    "PlantKind",
     "RoadConfig",
     "Scenario",
     "SpeedConfig",
     "SpeedControl",
 ]
 
-PlantKind = Literal["mujoco", "linear"]
 # How the cloud's speed side works: the plant's own speed hold, or a controller over the network.
 SpeedControl = Literal["vehicle", "pi", "mpc"]
 # The allowed values of each, for listings and option choices (the Literal is the one list).
-PLANT_KINDS: tuple[str, ...] = get_args(PlantKind)
+PLANT_KINDS: tuple[str, ...] = PLANTS.builtins  # the built-in plants (their registry's list)
 SPEED_CONTROLS: tuple[str, ...] = get_args(SpeedControl)
 LAWS: tuple[str, ...] = get_args(ControlLaw)
 FORMULATIONS: tuple[str, ...] = get_args(Formulation)
@@ -228,14 +228,23 @@ class PlantConfig:
     """The ``[plant]`` table.
 
     Attributes:
-        kind: ``mujoco`` (the MuJoCo SUV) or ``linear`` (the paper's 4-state discrete model).
+        kind: a plant of :data:`testbed.plant.plants.PLANTS`: ``mujoco`` (the MuJoCo SUV),
+            ``linear`` (the paper's 4-state discrete model), or a user's plant
+            (``package.module:Class``, ``file.py:Class``, an entry point of
+            ``testbed.plants``), built as ``Class(setup)``.
         vehicle: the plant's vehicle parameter set.
         speed: longitudinal speed [m/s].
         tyre: ``magic-formula`` or ``native`` tyre forces (MuJoCo plant only).
         physics_step: MuJoCo time step [s].
     """
 
-    kind: PlantKind = key("mujoco", doc="the MuJoCo SUV, or the paper's 4-state linear model")
+    kind: str = key(
+        "mujoco",
+        doc="the MuJoCo SUV, the paper's 4-state linear model, or a plant of one's own",
+        form=f"one of {', '.join(PLANTS.builtins)}, or package.module:Class, file.py:Class, an "
+        f"entry point of {PLANTS.group}",
+        parse=read_plant_kind,
+    )
     vehicle: VehicleParams = key(
         default_factory=lambda: load_vehicle("hatchback"),
         doc="the plant's vehicle parameter set (assets/vehicles)",
@@ -250,6 +259,8 @@ class PlantConfig:
 
     def __post_init__(self) -> None:
         check_fields(self)
+        if self.kind not in PLANTS.builtins:
+            PLANTS.resolve(self.kind)  # a reference that does not load is refused here
         if not isinstance(self.vehicle, VehicleParams):
             raise BadInput("must be a vehicle parameter set", key=("vehicle",))
 
@@ -259,9 +270,11 @@ class RoadConfig:
     """The ``[road]`` table.
 
     Attributes:
-        path: name of a shipped reference path (:data:`testbed.plant.road.PATHS`), or a CSV
-            file of waypoints (columns ``x``, ``y`` [m]; :mod:`testbed.plant.tracks`); ""
-            with ``segments``. Neither given: :data:`DEFAULT_ROAD`.
+        path: name of a shipped reference path (:data:`testbed.plant.road.PATHS`), a CSV
+            file of waypoints (columns ``x``, ``y`` [m]; :mod:`testbed.plant.tracks`), or a
+            road function of one's own (``package.module:function``, ``file.py:function`` or
+            an entry point of ``testbed.roads``: :data:`testbed.plant.road.ROADS`); "" with
+            ``segments``. Neither given: :data:`DEFAULT_ROAD`.
         initial_offset: CG offset from the path at the start, positive left [m].
         initial_heading: heading relative to the path at the start [rad].
         initial_s: arc length of the start along the path [m].
@@ -275,7 +288,8 @@ class RoadConfig:
     path: str = key(
         "",
         doc="the reference path (default: lane-change, or the segments)",
-        form=f"one of {', '.join(PATHS)}, or a waypoint CSV (columns x, y [m])",
+        form=f"one of {', '.join(PATHS)}, a waypoint CSV (columns x, y [m]), or a road "
+        f"function: package.module:function, file.py:function, an entry point of {ROADS.group}",
         parse=read_road_path,
     )
     initial_offset: float = key(
@@ -301,11 +315,15 @@ class RoadConfig:
         elif not self.path:
             object.__setattr__(self, "path", DEFAULT_ROAD)
         if not self.segments and not (self.path in PATHS or self.path.endswith(".csv")):
-            raise BadInput(
-                f"got {self.path!r}; allowed: {', '.join(PATHS)}, a CSV file of waypoints "
-                "(columns x, y) or segments = [...]",
-                key=("path",),
-            )
+            if ":" not in self.path and self.path not in ROADS.registered():
+                raise BadInput(
+                    f"got {self.path!r}; allowed: {', '.join(PATHS)}, a CSV file of waypoints "
+                    f"(columns x, y), a road function (package.module:function, "
+                    f"path/to/file.py:function, a name registered under {ROADS.group}) or "
+                    "segments = [...]",
+                    key=("path",),
+                )
+            ROADS.resolve(self.path)  # a reference that does not load is refused here
         if self.closed is not None and not self.path.endswith(".csv"):
             raise BadInput(
                 f'only for a waypoint CSV (path = "….csv"), not for '

@@ -3,7 +3,7 @@
 See docs/network.md: :mod:`~testbed.network.channel` (channels), :mod:`~testbed.network.delays`
 (delay models, in seconds or in steps, and their registry), :mod:`~testbed.network.loss` (loss
 models and theirs), :mod:`~testbed.network.trace`, :mod:`~testbed.network.clock`,
-:mod:`~testbed.network.registry` (how a ``kind`` is found), :mod:`~testbed.network.spec`
+:mod:`~testbed.registry` (how a ``kind`` is found), :mod:`~testbed.network.spec`
 (scenario tables ↔ objects).
 """
 

@@ -58,7 +58,7 @@ from typing import Any, ClassVar, Literal, get_args
 import numpy as np
 
 from testbed.errors import BadInput
-from testbed.network.registry import Registry, fields_table
+from testbed.registry import Registry, fields_table
 
 # scipy is imported where it is used: ``testbed network stats`` and the simulation's start-up
 # need these classes but not scipy.stats (about a second to import).

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from testbed.errors import BadInput
-from testbed.network.registry import Registry, fields_table
+from testbed.registry import Registry, fields_table
 
 __all__ = [
     "LOSSES",

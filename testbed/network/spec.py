@@ -39,7 +39,7 @@ from testbed.network import trace as _trace  # noqa: F401  (registers the kind "
 from testbed.network.channel import ChannelConfig
 from testbed.network.delays import DELAYS, Constant, Delay
 from testbed.network.loss import LOSSES, Bernoulli, Loss
-from testbed.network.registry import Registry, table_key
+from testbed.registry import Registry, table_key
 
 __all__ = [
     "CHANNEL_KEYS",

@@ -17,20 +17,30 @@ centre of its lane, and its markings follow it (``markings="follow"``).
 A circuit is sampled lap after lap: its stations run on across the seam (the arc length driven
 since the start), :meth:`ReferencePath.wrap` gives the station within the lap and
 :meth:`ReferencePath.lap_of` the laps completed; :func:`lap_metrics` counts a run's laps.
+
+The shipped paths are the built-ins of :data:`ROADS`, the registry of roads (entry-point group
+``testbed.roads``); a road of one's own is a function ``road(total=length) -> ReferencePath``
+named by ``[road] path = "package.module:function"`` or ``"file.py:function"`` or its entry
+point (docs/extending.md).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from testbed.errors import BadInput
+from testbed.registry import Registry
 
 __all__ = [
     "LANES_PER_CARRIAGEWAY",
     "LANE_WIDTH",
     "MEDIAN_WIDTH",
     "PATHS",
+    "ROADS",
     "PathProjection",
     "ReferencePath",
     "iso_double_lane_change",
@@ -38,8 +48,12 @@ __all__ = [
     "lane_change",
     "lap_metrics",
     "make_path",
+    "road_of",
     "straight",
 ]
+
+# The roads: a name (``[road] path``) -> a function of the length the run needs, ``total`` [m].
+ROADS = Registry("road", "testbed.roads", key=("path",), home=__name__)
 
 LANE_WIDTH = 3.75  # [m] a Chinese expressway lane, the paper's test site
 LANES_PER_CARRIAGEWAY = 4
@@ -296,6 +310,7 @@ def lap_metrics(path: ReferencePath, pos_x: np.ndarray, pos_y: np.ndarray) -> di
     }
 
 
+@ROADS.register("lane-change")
 def lane_change(
     length: float = 30.0,
     shift: float = LANE_WIDTH,
@@ -342,6 +357,7 @@ def _raised_cosines(
     return x, y
 
 
+@ROADS.register("iso-dlc")
 def iso_double_lane_change(total: float = 250.0, ds: float = 0.05) -> ReferencePath:
     """The ISO 3888-1 double lane change as a smooth centre line.
 
@@ -361,6 +377,7 @@ def iso_double_lane_change(total: float = 250.0, ds: float = 0.05) -> ReferenceP
     return ReferencePath(x, y, name="iso-dlc")
 
 
+@ROADS.register("iso-3888-2")
 def iso_obstacle_avoidance(
     total: float = 250.0, ds: float = 0.05, vehicle_width: float = 1.85
 ) -> ReferencePath:
@@ -384,22 +401,64 @@ def iso_obstacle_avoidance(
     return ReferencePath(x, y, name="iso-3888-2")
 
 
+@ROADS.register("straight")
 def straight(total: float = 200.0, ds: float = 0.05) -> ReferencePath:
     """A straight path along +x."""
     x = np.arange(0.0, total + ds, ds)
     return ReferencePath(x, np.zeros_like(x), name="straight")
 
 
-PATHS = {
-    "lane-change": lane_change,
-    "iso-dlc": iso_double_lane_change,
-    "iso-3888-2": iso_obstacle_avoidance,
-    "straight": straight,
-}
+# The shipped paths by name (the registry's built-ins).
+PATHS = {kind: ROADS.member(kind) for kind in ROADS.builtins}
 
 
 def make_path(name: str, **kwargs: float) -> ReferencePath:
-    """A shipped path by name: ``lane-change``, ``iso-dlc``, ``iso-3888-2``, ``straight``."""
+    """A shipped path by name (:data:`PATHS`), its keyword arguments passed on."""
     if name not in PATHS:
         raise ValueError(f"path: unknown path {name!r}; allowed: {', '.join(PATHS)}")
     return PATHS[name](**kwargs)
+
+
+def road_of(name: str, total: float, base: Path | None = None) -> ReferencePath:
+    """The road ``name`` names, built for a run that needs ``total`` metres of it.
+
+    Every road is made this way, the shipped ones as well as a user's: the function
+    :data:`ROADS` resolves ``name`` to (a shipped name, ``package.module:function``,
+    ``file.py:function`` or an entry point of ``testbed.roads``) is called as
+    ``function(total=total)`` and must return a :class:`ReferencePath` at least ``total`` long
+    (a circuit: any length, it is driven lap after lap).
+
+    Args:
+        name: the ``[road] path``.
+        total: the length the run needs [m] (its distance, the start station and a margin).
+        base: the directory a relative ``file.py`` is taken from (default: the working
+            directory).
+
+    Raises:
+        BadInput: at key ``path``: a name that resolves to nothing callable, a function that
+            raises, returns something else or a path too short.
+    """
+    make = ROADS.resolve(name, base)
+    what = f"{getattr(make, '__qualname__', make)!s}(total={total:g})"
+    try:
+        path = make(total=total)
+    except BadInput:
+        raise
+    except Exception as exc:
+        text = " ".join(str(exc).split())
+        raise BadInput(
+            f"{name!r}: {what} raised {type(exc).__name__}" + (f": {text}" if text else ""),
+            key=("path",),
+        ) from None
+    if not isinstance(path, ReferencePath):
+        raise BadInput(
+            f"{name!r}: {what} returned a {type(path).__name__}, not a "
+            "testbed.plant.road.ReferencePath (docs/extending.md)",
+            key=("path",),
+        )
+    if not path.closed and path.length < total * (1 - 1e-9):
+        raise BadInput(
+            f"{name!r}: {what} returned a path {path.length:.6g} m long; the run needs {total:g} m",
+            key=("path",),
+        )
+    return path

@@ -44,8 +44,8 @@ from testbed.config import Scenario
 from testbed.errors import BadInput
 from testbed.plant.base import InitialCondition, Plant
 from testbed.plant.lateral_model import LateralModel
-from testbed.plant.linear import LinearPlant
-from testbed.plant.road import ReferencePath, make_path
+from testbed.plant.plants import PLANTS, PlantSetup, build_plant
+from testbed.plant.road import PATHS, ReferencePath, road_of
 from testbed.plant.speed_profile import SpeedPlan
 from testbed.plant.tracks import path_from_segments, path_from_waypoints, read_waypoints
 from testbed.tables import keyed
@@ -57,6 +57,7 @@ __all__ = [
     "controller_setup",
     "initial",
     "plant",
+    "plant_setup",
     "road",
     "road_preview",
     "speed_controller",
@@ -95,7 +96,14 @@ def _distance(scenario: Scenario) -> float:
 
 
 def road(scenario: Scenario) -> ReferencePath:
-    """The reference path, long enough for the run."""
+    """The reference path, long enough for the run.
+
+    The segments, a waypoint CSV, or the road function ``[road] path`` names (a shipped road or
+    a user's: :func:`testbed.plant.road.road_of`).
+
+    Raises:
+        BadInput: at ``road.path``: a user's road function that fails or returns too little.
+    """
 
     def make() -> ReferencePath:
         needed = scenario.road.initial_s + _distance(scenario) + _PATH_MARGIN
@@ -109,7 +117,10 @@ def road(scenario: Scenario) -> ReferencePath:
             stat = csv.stat() if csv.is_file() else None
             key = (stat.st_mtime_ns, stat.st_size) if stat else None
             return _waypoint_path(r.path, key, total, r.closed)
-        return make_path(r.path, total=total)
+        try:
+            return road_of(r.path, total)
+        except BadInput as exc:
+            raise exc.within("road") from None
 
     return _kept(scenario, "_road", make)
 
@@ -151,34 +162,41 @@ def controller_model(scenario: Scenario) -> LateralModel:
     )  # fmt: skip
 
 
-def plant(scenario: Scenario) -> Plant:
-    """A fresh plant of the scenario's kind (call ``reset(seed)`` before use)."""
-    p, dt = scenario.plant, scenario.network.control_period
-    if p.kind == "linear":
-        model = LateralModel.from_params(p.vehicle.lateral, dt=dt, v=p.speed, n_states=4)
-        return LinearPlant(
-            model=model,
-            path=road(scenario),
-            noise=scenario.noise,
-            initial=initial(scenario),
-            preview_distance=p.vehicle.lateral.l_s,
-        )
-    from testbed.plant.mujoco.plant import MujocoPlant  # imported here: MuJoCo is heavy
+def plant_setup(scenario: Scenario) -> PlantSetup:
+    """What the scenario's plant is built from (:class:`~testbed.plant.plants.PlantSetup`).
 
-    # With a profile the vehicle starts at the plan's first speed; a cloud speed controller
-    # drives it through the drive/brake actuator instead of the plant's speed hold.
-    plan, sc = speed_plan(scenario), scenario.speed
-    return MujocoPlant(
+    With a speed profile the vehicle starts at the plan's first speed; a cloud speed controller
+    drives it through the drive/brake actuator (``drive``) instead of the plant's speed hold.
+    """
+    p, plan, sc = scenario.plant, speed_plan(scenario), scenario.speed
+    return PlantSetup(
         vehicle=p.vehicle,
-        path=road(scenario),
+        road=road(scenario),
         speed=p.speed if plan is None else float(plan.v[0]),
+        control_period=scenario.network.control_period,
         noise=scenario.noise,
         initial=initial(scenario),
-        control_period=dt,
         physics_step=p.physics_step,
-        tyre_mode=p.tyre,
+        tyre=p.tyre,
         drive=None if plan is None or sc.control == "vehicle" else sc.drive,
+        plan=plan,
     )
+
+
+def plant(scenario: Scenario) -> Plant:
+    """A fresh plant of the scenario's kind (call ``reset(seed)`` before use).
+
+    Every plant, built-in or a user's, is ``PLANTS.resolve(kind)(setup)``
+    (:func:`testbed.plant.plants.build_plant`) with the setup of :func:`plant_setup`.
+
+    Raises:
+        BadInput: at ``plant.kind``: a user's plant that cannot be built (its message shown).
+    """
+    setup = plant_setup(scenario)
+    try:
+        return build_plant(scenario.plant.kind, setup)
+    except BadInput as exc:
+        raise exc.within("plant") from None
 
 
 def speed_controller(scenario: Scenario) -> SpeedController | None:
@@ -398,5 +416,7 @@ def _checks(scenario: Scenario) -> None:
             )
         except ValueError as exc:
             raise BadInput(keyed(exc).detail, key=("controller", "formulation")) from None
-    if scenario.road.segments or scenario.road.path.endswith(".csv"):
+    if scenario.road.segments or scenario.road.path not in PATHS:  # a user's road
         _check_road(scenario)
+    if scenario.plant.kind not in PLANTS.builtins:  # a user's plant: built once, to find its errors
+        plant(scenario)
