@@ -112,3 +112,67 @@ def test_the_extending_guides_delay_model_is_used_like_a_builtin(tmp_path, capsy
     path.write_text(tomli_w.dumps(doc))
     steps = load_scenario(path).network.uplink
     assert steps.delay.exact and not steps.timed
+
+
+def _linear_sim_with(where: Path, name: str, table: str, block: str) -> Path:
+    """A copy of linear-sim with one table's keys from the guide's toml block ``block``."""
+    import tomllib
+
+    import tomli_w
+
+    doc = tomllib.loads((ROOT / "testbed/config/scenarios/linear-sim.toml").read_text())
+    doc["name"] = name
+    doc[table].update(tomllib.loads(_toml_block(ROOT / "docs/extending.md", block))[table])
+    path = where / f"{name}.toml"
+    path.write_text(tomli_w.dumps(doc))
+    return path
+
+
+def _run_proposed(scenario: Path, out: Path) -> dict:
+    import json
+
+    from testbed.cli import main
+
+    assert main(["run", str(scenario), "-c", "proposed", "--no-rerun", "--out", str(out)]) == 0
+    return json.loads((out / "metrics.json").read_text())
+
+
+def test_the_guides_road_function_is_the_road_of_the_run(tmp_path):
+    _example("weave.py", tmp_path)
+    from testbed.config import load_scenario
+    from testbed.sim import build
+
+    path = _linear_sim_with(tmp_path, "weave", "road", "# weave road")
+    s = load_scenario(path)
+    assert s.road.path == f"{tmp_path / 'weave.py'}:weave"  # made absolute from the file
+    road = build.road(build.check(s))
+    assert road.name == "weave" and road.markings == "follow"
+    assert road.length >= 200.0
+    i = round(50.0 / 0.05)  # half a weave after the 20 m straight: the full metre left
+    assert road.x[i] == pytest.approx(50.0) and road.y[i] == pytest.approx(1.0)
+    m = _run_proposed(path, tmp_path / "run")
+    assert m["status"] == "ok" and not m["diverged"] and m["n_steps"] == 400
+    assert m["mean_abs_y_L"] < 0.15
+
+
+def test_the_guides_plant_runs_through_testbed_run_to_the_end(tmp_path):
+    """The kinematic single-track vehicle: the 20 s of linear-sim, tracked like the linear one."""
+    _example("bicycle.py", tmp_path)
+    from testbed.config import load_scenario
+    from testbed.plant.plants import PlantSetup
+    from testbed.sim import build
+
+    path = _linear_sim_with(tmp_path, "bike", "plant", "# bicycle plant")
+    s = build.check(load_scenario(path))
+    setup = build.plant_setup(s)
+    assert isinstance(setup, PlantSetup) and setup.speed == 5.0 and setup.control_period == 0.05
+    assert type(build.plant(s)).__name__ == "KinematicBicycle"
+    m = _run_proposed(path, tmp_path / "run")
+    assert m["status"] == "ok" and not m["diverged"] and m["n_steps"] == 400
+    assert m["plant"] == f"{tmp_path / 'bicycle.py'}:KinematicBicycle"
+    linear = _run_proposed(ROOT / "testbed/config/scenarios/linear-sim.toml", tmp_path / "linear")
+    # No tyre slip against the paper's linear tyres: at 5 m/s the two track alike.
+    assert m["mean_abs_y_L"] == pytest.approx(linear["mean_abs_y_L"], rel=0.2)
+    # The run's scenario.toml names the plant by its absolute file: it loads again.
+    again = load_scenario(tmp_path / "run" / "scenario.toml")
+    assert again.plant.kind == s.plant.kind

@@ -2,8 +2,8 @@
 
 A road is a function ``road(total=length) -> ReferencePath`` and a plant a class built as
 ``Class(setup)``, each named by ``file.py:name``, ``package.module:name`` or an entry point
-(``testbed.roads``, ``testbed.plants``: a real ``*.dist-info`` directory on ``sys.path``); the
-guide's examples are the files (docs/extending.md, run by their first-line comment).
+(``testbed.roads``, ``testbed.plants``: a real ``*.dist-info`` directory on ``sys.path``). The
+guide's examples (docs/extending.md) are run through ``testbed run`` in tests/test_docs.py.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ import tomli_w
 from testbed.cli import main
 from testbed.config import load_scenario
 from testbed.errors import BadInput
-from testbed.plant.plants import PLANTS, PlantSetup
+from testbed.plant.plants import PLANTS
 from testbed.plant.road import PATHS, ROADS, ReferencePath, make_path, road_of
 from testbed.registry import entry_points_of
 from testbed.sim import build
@@ -70,40 +70,6 @@ def test_the_shipped_roads_are_the_registrys_and_built_the_same_way():
         a, b = road_of(name, 300.0), make_path(name, total=300.0)
         assert a.name == b.name and (a.x == b.x).all() and (a.y == b.y).all()
     assert PLANTS.builtins == ("mujoco", "linear")
-
-
-def test_the_guides_road_function_is_the_road_of_the_run(tmp_path):
-    _example("weave.py", tmp_path)
-    path = _scenario(tmp_path, "weave", road=_toml("# weave road")["road"])
-    s = load_scenario(path)
-    assert s.road.path == f"{tmp_path / 'weave.py'}:weave"  # made absolute from the file
-    road = build.road(build.check(s))
-    assert road.name == "weave" and road.markings == "follow"
-    assert road.length >= 200.0
-    i = round(50.0 / 0.05)  # half a weave after the 20 m straight: the full metre left
-    assert road.x[i] == pytest.approx(50.0) and road.y[i] == pytest.approx(1.0)
-    m = _run(path, tmp_path / "run")
-    assert m["status"] == "ok" and not m["diverged"] and m["n_steps"] == 400
-    assert m["mean_abs_y_L"] < 0.15
-
-
-def test_the_guides_plant_runs_through_testbed_run_to_the_end(tmp_path):
-    """The kinematic single-track vehicle: the 20 s of linear-sim, tracked like the linear one."""
-    _example("bicycle.py", tmp_path)
-    path = _scenario(tmp_path, "bike", plant=_toml("# bicycle plant")["plant"])
-    s = build.check(load_scenario(path))
-    setup = build.plant_setup(s)
-    assert isinstance(setup, PlantSetup) and setup.speed == 5.0 and setup.control_period == 0.05
-    assert type(build.plant(s)).__name__ == "KinematicBicycle"
-    m = _run(path, tmp_path / "run")
-    assert m["status"] == "ok" and not m["diverged"] and m["n_steps"] == 400
-    assert m["plant"] == f"{tmp_path / 'bicycle.py'}:KinematicBicycle"
-    linear = _run(ROOT / "testbed/config/scenarios/linear-sim.toml", tmp_path / "linear")
-    # No tyre slip against the paper's linear tyres: at 5 m/s the two track alike.
-    assert m["mean_abs_y_L"] == pytest.approx(linear["mean_abs_y_L"], rel=0.2)
-    # The run's scenario.toml names the plant by its absolute file: it loads again.
-    again = load_scenario(tmp_path / "run" / "scenario.toml")
-    assert again.plant.kind == s.plant.kind
 
 
 BAD_PLANT = {
