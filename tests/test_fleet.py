@@ -376,7 +376,6 @@ def test_a_fleet_is_never_run_as_one_vehicle(tmp_path):
     path.write_text(FLEET_TOML)
     with pytest.raises(BadInput, match="runs with `testbed run` only"):
         simulate(load_scenario(path), "lqr", 0)
-    assert main(["sweep", str(path), "--seeds", "1", "--out", str(tmp_path / "sw")]) == 2
 
 
 _RAISES = """

@@ -8,6 +8,13 @@ A sweep directory (docs/architecture.md §7) holds::
     trajectories.png     driven paths and y_L(t), one seed per controller (paper Fig. 6)
     <scenario>/<controller>/seed-<n>/    the run directories (scenario.toml, timeseries, ...)
 
+A scenario with a ``[fleet]`` table is a fleet per job: its run directory is the fleet's
+(docs/fleet.md: ``metrics.json``, ``fleet.csv``, ``vehicles/<i>/``, no recording) and its
+summary row holds the fleet's metrics (:func:`fleet_row_metrics`: each per-vehicle metric's
+worst over the vehicles under the metric's own name, its median as ``<metric>_median``, the
+cells' and the server's figures as ``cell_<side>_<name>`` and ``server_<name>``), so that
+``--grid fleet.size=1,5,10`` sweeps the fleet's size like any key.
+
 Each run is one job, executed by :func:`run_job` in a worker process; the worker writes its own
 run directory, and only the run's small metrics dict travels back, so the parent's memory stays
 flat however long the sweep. A run that raises is recorded with its error and the sweep goes on;
@@ -167,6 +174,23 @@ def _scalar_metrics(metrics: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
+def fleet_row_metrics(metrics: Mapping[str, Any]) -> dict[str, Any]:
+    """A fleet run's ``metrics.json`` as one summary row's metrics (see the module docstring).
+
+    ``diverged`` is whether any vehicle diverged; a metric's worst over the vehicles keeps the
+    metric's name (``mean_abs_y_L`` is the fleet-worst mean |y_L|).
+    """
+    row = _scalar_metrics(metrics)
+    for key, summary in (metrics.get("vehicles") or {}).items():
+        row[key] = summary.get("worst")
+        row[f"{key}_median"] = summary.get("median")
+    for side, cell in (metrics.get("cell") or {}).items():
+        row.update({f"cell_{side}_{k}": v for k, v in _scalar_metrics(cell).items()})
+    row.update({f"server_{k}": v for k, v in _scalar_metrics(metrics.get("server") or {}).items()})
+    row["diverged"] = bool(metrics.get("vehicles_diverged", 0)) or metrics.get("status") == "error"
+    return row
+
+
 def _row(
     job: Job, metrics: Mapping[str, Any], error: str = "", wall: float = 0.0, resumed: bool = False
 ) -> dict[str, Any]:
@@ -200,6 +224,11 @@ def run_job(job: Job) -> dict[str, Any]:
     """
     t0 = time.perf_counter()
     try:
+        if job.scenario.fleet is not None:
+            from testbed.sim.fleet import run_fleet_scenario
+
+            fleet = run_fleet_scenario(job.scenario, job.controller, job.seed, job.run_dir)
+            return _row(job, fleet_row_metrics(fleet.metrics), wall=time.perf_counter() - t0)
         from testbed.sim.experiment import run_scenario
 
         result = run_scenario(
@@ -239,17 +268,23 @@ def completed_row(job: Job) -> dict[str, Any] | None:
     metrics_path = run_dir / "metrics.json"
     if not metrics_path.is_file() or not _same_scenario(run_dir, job.scenario):
         return None
-    if not any((run_dir / f"timeseries.{ext}").is_file() for ext in ("csv", "parquet")):
+    fleet = job.scenario.fleet is not None
+    # A fleet's controller reference and source digest are in each vehicle's metrics.json.
+    first = run_dir / "vehicles" / "0" if fleet else run_dir
+    if fleet and not (run_dir / "fleet.csv").is_file():
+        return None
+    if not any((first / f"timeseries.{ext}").is_file() for ext in ("csv", "parquet")):
         return None
     if job.rerun and not (run_dir / "recording.rrd").is_file():
         return None  # asked for a recording this time
     try:
         metrics = json.loads(metrics_path.read_text())
+        own = json.loads((first / "metrics.json").read_text()) if fleet else metrics
     except (OSError, json.JSONDecodeError):
         return None
-    if not _same_controller(metrics, job.controller):
+    if not _same_controller(own, job.controller):
         return None
-    return _row(job, metrics, resumed=True)
+    return _row(job, fleet_row_metrics(metrics) if fleet else metrics, resumed=True)
 
 
 def _same_controller(metrics: Mapping[str, Any], ref: str) -> bool:
@@ -491,6 +526,11 @@ def plan_jobs(
     if rerun not in (True, False, "first"):
         raise BadInput(f"rerun: got {rerun!r}; allowed: True, False, 'first'")
     loaded = [build.check(s if isinstance(s, Scenario) else load_scenario(s)) for s in scenarios]
+    for sc in loaded:
+        if sc.fleet is not None:
+            from testbed.sim.fleet import check_fleet
+
+            check_fleet(sc)  # a fleet the loop cannot run fails here, before any directory
     if not loaded:
         raise BadInput("scenarios: name at least one scenario")
     names = [s.name for s in loaded]
@@ -529,7 +569,8 @@ def plan_jobs(
                 raise BadInput(f"seeds: must be distinct integers >= 0, got {seed_list}")
         for c in dict.fromkeys(r.ref for r in refs):
             for k, seed in enumerate(seed_list):
-                record = rerun is True or (rerun == "first" and k == 0)
+                # A fleet writes no recording yet (docs/fleet.md).
+                record = sc.fleet is None and (rerun is True or (rerun == "first" and k == 0))
                 run_dir = run_dir_for(out_dir, sc.name, labels[c], seed)
                 label = "" if labels[c] == c else labels[c]
                 jobs.append(Job(sc, c, seed, str(run_dir), record, label))
@@ -656,6 +697,7 @@ __all__ = [
     "Progress",
     "accept_sweep_dir",
     "completed_row",
+    "fleet_row_metrics",
     "plan_jobs",
     "read_timeseries",
     "remove_leftovers",
