@@ -80,10 +80,14 @@ def test_fleet_of_one_on_infinite_cells_is_bit_for_bit(name, sets, controller):
 
 
 def _linear_shipped():
-    """The shipped scenarios that run on the linear plant (no speed profile), 5 s each."""
+    """The shipped scenarios that run on the linear plant (no speed profile), 5 s each.
+
+    A shipped fleet scenario is a fleet already, not a vehicle alone.
+    """
     out = []
     for name in shipped_scenarios():
-        if load_scenario(name).speed.profile is None:
+        sc = load_scenario(name)
+        if sc.speed.profile is None and sc.fleet is None:
             out.append(name)
     return out
 

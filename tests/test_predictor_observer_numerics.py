@@ -189,6 +189,7 @@ def test_both_formulations_give_the_same_commands_in_every_well_conditioned_ship
         ):
             continue
         sc = sc.with_overrides(plant_kind="linear", duration=15.0)
+        sc = dataclasses.replace(sc, fleet=None)  # a fleet scenario: its vehicle 0 alone
         for name in set(sc.controllers) & {"proposed", "gonzalez"}:
             commands = []
             for form in ("paper", "state"):
