@@ -164,3 +164,22 @@ def test_a_scenario_without_a_fleet_is_exit_2(tmp_path, capsys):
     assert _run("capacity", "linear-sim", "--out", out) == 2
     assert "fleet" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_the_shipped_lane_change_fleet_queues_past_its_told_bound():
+    from testbed.config import load_scenario
+    from testbed.config.overrides import parse_assignments
+    from testbed.sim.fleet import run_fleet
+
+    full = run_fleet(load_scenario("fleet-lane-change"), seed=0).metrics
+    assert full["fleet_size"] == 20 and full["controller"] == "proposed"
+    assert full["cell"]["uplink"]["utilisation"] > 0.99
+    assert full["vehicles"]["exceed_frac_d_O"]["median"] > 0.05
+    assert full["vehicles"]["max_d_O"]["worst"] > full["vehicles"]["told_h2_O"]["worst"] == 7
+    assert full["vehicles"]["exceed_frac_d_I"]["worst"] == 0.0
+    assert full["vehicles_diverged"] == 0
+    # Half the fleet on the same cell stays within its bounds.
+    half = load_scenario("fleet-lane-change", parse_assignments(["fleet.size=10"], "--set"))
+    metrics = run_fleet(half, seed=0).metrics
+    assert max(metrics["exceedance"]["O"]) == 0.0
+    assert metrics["vehicles"]["mean_abs_y_L"]["worst"] < full["vehicles"]["mean_abs_y_L"]["worst"]
