@@ -108,6 +108,27 @@ def test_capacity_over_the_cell_rate_is_the_smallest_rate(scenario, tmp_path, ca
     assert not table.loc[5e5, "engineering"] and table.loc[5.6e5:, "certified"].all()
 
 
+def test_capacity_over_the_server_cores_is_the_fewest_cores(scenario, tmp_path, capsys):
+    # Six vehicles' 15 ms jobs a 50 ms period load one core to 1.8: two cores are the fewest.
+    # An infinite cell adds no step to d^O (told [3, 6]); a finished job adds one to d^I.
+    sets = [
+        "fleet.size=6",
+        "fleet.cell.uplink.rate=inf",
+        "controller.output_bounds=[3,6]",
+        'fleet.server.compute={kind="constant",value=0.015}',
+        "controller.input_bounds=[4,6]",
+    ]
+    argv = [a for s in sets for a in ("--set", s)]
+    out = tmp_path / "cores"
+    assert _run("capacity", scenario, "--grid", "fleet.server.cores=1,2,3", "--seeds", 2, *argv,
+                "--out", out) == 0  # fmt: skip
+    text = capsys.readouterr().out
+    assert "engineering capacity: fleet.server.cores = 2" in text
+    assert "certified capacity: fleet.server.cores = 2" in text
+    table = pd.read_csv(out / "capacity.csv").set_index("fleet.server.cores")
+    assert table.loc[1, "p99_d_I"] > table.loc[1, "told_h2_I"] == 6
+
+
 def test_a_sweep_over_the_fleet_size_writes_fleet_runs(scenario, tmp_path, capsys):
     out = tmp_path / "sw"
     argv = ("sweep", scenario, "--grid", "fleet.size=1,5,10", "--seeds", 2, "--out", out)
