@@ -36,13 +36,21 @@ WALL_CLOCK_KEYS = ("controller_step_us_median", "controller_step_us_p99", "wall_
 
 
 def cases() -> list[tuple[str, str, int]]:
-    """(scenario, controller, seed) of every shipped scenario, each of its controllers."""
+    """(scenario, controller, seed) of every shipped single-vehicle scenario, each controller.
+
+    A fleet scenario (``[fleet]``) is a run of many vehicles, not one ``run_scenario``: its
+    vehicles' numbers are checked by tests/test_fleet.py (a fleet of 1 against the vehicle
+    alone), not recorded here.
+    """
     from testbed.config import load_scenario
     from testbed.config.io import shipped_scenarios
 
     out = []
     for name in shipped_scenarios():
-        for controller in load_scenario(name).controllers:
+        scenario = load_scenario(name)
+        if scenario.fleet is not None:
+            continue
+        for controller in scenario.controllers:
             out.extend((name, controller, seed) for seed in SEEDS)
     return out
 
