@@ -18,13 +18,16 @@ import time
 from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Literal, get_args
 
 from testbed.errors import BadInput
 
 __all__ = [
+    "FIGURE_FORMATS",
     "FILE_MODE",
     "RUNS_DIR",
     "TMP_MARK",
+    "FigureFormat",
     "atomic_dir",
     "check_default_dir",
     "check_out_dir",
@@ -38,6 +41,10 @@ __all__ = [
 ]
 
 RUNS_DIR = Path("runs")  # relative to where the command runs
+# The formats every command that draws writes its figures in (``--format``): png at the
+# command's dpi, or vector pdf / svg.
+FigureFormat = Literal["png", "pdf", "svg"]
+FIGURE_FORMATS: tuple[FigureFormat, ...] = get_args(FigureFormat)
 FILE_MODE = 0o644  # what open() gives under the usual umask; mkstemp's default is 0o600
 TMP_MARK = ".tmp-"  # in the name of a directory being written: ``.<name>.tmp-<pid>``
 

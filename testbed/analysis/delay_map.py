@@ -37,7 +37,7 @@ import numpy as np
 from controllers.base import DelayBounds, LinearModelData
 from controllers.predictor_observer import PredictorObserver
 from controllers.stability import DelayRanges, Uncertainty, certify, predictor_scaling
-from testbed.outputs import write_files
+from testbed.outputs import FigureFormat, write_files
 from testbed.plant.lateral_model import LateralModel
 from testbed.sim.loop import DIVERGENCE_LIMIT
 
@@ -493,14 +493,20 @@ def _switched_cell(
     return cert.certified, cert.beta, worst.rho
 
 
-def write_map(cells: list[MapCell], out: Path, title: str = "") -> tuple[Path, Path]:
-    """Write ``delay_map.csv`` and ``delay_map.png`` (simulated divergence; C marks certified)."""
+def write_map(
+    cells: list[MapCell], out: Path, title: str = "", fmt: FigureFormat = "png"
+) -> tuple[Path, Path]:
+    """Write ``delay_map.csv`` and ``delay_map.<fmt>`` (simulated divergence; C marks certified).
+
+    ``fmt`` is one of :data:`~testbed.outputs.FIGURE_FORMATS` (png at 300 dpi); returns the
+    two paths.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    csv_path, png_path = out / "delay_map.csv", out / "delay_map.png"
+    csv_path, fig_path = out / "delay_map.csv", out / f"delay_map.{fmt}"
     with io.StringIO(newline="") as fh:
         w = csv.writer(fh)
         w.writerow(
@@ -578,6 +584,8 @@ def write_map(cells: list[MapCell], out: Path, title: str = "") -> tuple[Path, P
             )
     from matplotlib.lines import Line2D
 
+    from testbed.review.report import figure_writer
+
     fig.colorbar(im, ax=ax, label="simulated share of diverged seeds")
     ax.set_xticks(his)
     ax.set_yticks(hos)
@@ -608,12 +616,12 @@ def write_map(cells: list[MapCell], out: Path, title: str = "") -> tuple[Path, P
         write_files(
             {
                 csv_path: lambda tmp: tmp.write_text(table, newline=""),
-                png_path: lambda tmp: fig.savefig(tmp, dpi=300),
+                fig_path: figure_writer(fig, dpi=300),
             }
         )
     finally:
         plt.close(fig)
-    return csv_path, png_path
+    return csv_path, fig_path
 
 
 def timed_map(**kwargs) -> tuple[list[MapCell], float]:

@@ -28,7 +28,7 @@ import numpy as np
 import pandas as pd
 
 from testbed.errors import BadInput
-from testbed.outputs import write_file, write_text
+from testbed.outputs import FigureFormat, write_file, write_text
 from testbed.sim import build
 from testbed.tabular import markdown_table
 
@@ -307,7 +307,9 @@ def markdown(
     return "\n".join(lines)
 
 
-def _write_figures(summary: pd.DataFrame, scenarios: dict, fig_dir: Path) -> dict[str, str]:
+def _write_figures(
+    summary: pd.DataFrame, scenarios: dict, fig_dir: Path, fmt: FigureFormat = "png"
+) -> dict[str, str]:
     """The per-experiment box plots and trajectories; returns caption → path relative."""
     from testbed.review import report
     from testbed.review.sweep_report import first_seed_traces
@@ -318,7 +320,7 @@ def _write_figures(summary: pd.DataFrame, scenarios: dict, fig_dir: Path) -> dic
         part = summary[summary["scenario"].isin(names)]
         if part.empty:
             continue
-        box = fig_dir / f"reproduction-{exp}-boxplot.png"
+        box = fig_dir / f"reproduction-{exp}-boxplot.{fmt}"
         report.plot_boxplot(part, box, title=f"{title}: per-run means over seeds (Fig. 12)")
         figures[f"{title}: mean |y_L| and mean |ψ_L| per controller (as Fig. 12)."] = (
             f"figures/{box.name}"
@@ -338,7 +340,7 @@ def _write_figures(summary: pd.DataFrame, scenarios: dict, fig_dir: Path) -> dic
                 )
                 for t in traces
             ]
-            traj = fig_dir / f"reproduction-{exp}-trajectories.png"
+            traj = fig_dir / f"reproduction-{exp}-trajectories.{fmt}"
             refs = {main_name: build.road(scenarios[main_name])}
             report.plot_trajectories(traces, traj, refs, title=f"{title}: first seed (Fig. 6)")
             figures[f"{title}: driven paths and y_L(t), first seed (as Fig. 6)."] = (
@@ -385,6 +387,7 @@ def reproduce(
     plant: str | None = None,
     progress: bool = True,
     command: str = "testbed reproduce",
+    fmt: FigureFormat = "png",
 ) -> Reproduction:
     """Run the paper's experiments and write the report.
 
@@ -399,6 +402,7 @@ def reproduce(
         plant: override of the plant kind (quick checks).
         progress: draw the progress bar.
         command: the command line, for the report.
+        fmt: the figures' format (png at 300 dpi, pdf or svg).
 
     Returns:
         The :class:`Reproduction`.
@@ -427,10 +431,10 @@ def reproduce(
         rerun=rerun,
         progress=progress,
     )
-    write_reports(summary, out, scenarios, title="testbed reproduce")
+    write_reports(summary, out, scenarios, title="testbed reproduce", fmt=fmt)
     claims = evaluate_claims(summary)
     fig_dir = out / "figures"
-    figures = _write_figures(summary, scenarios, fig_dir)
+    figures = _write_figures(summary, scenarios, fig_dir, fmt)
     wall = time.perf_counter() - t0
     text = markdown(
         summary, claims, list(scenarios.values()), figures, wall, command, seeds, n_workers

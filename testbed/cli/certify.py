@@ -66,7 +66,7 @@ from controllers.stability import Certificate, DelayRanges, Uncertainty, certify
 from controllers.stability.lemma1 import Multipliers
 from controllers.stability.switched_lmi import Lyapunov
 from testbed.cli import plain_help
-from testbed.cli.options import add_set, float_in, int_in
+from testbed.cli.options import add_format, add_set, float_in, int_in
 from testbed.config.schema import (
     DELAY_MAX,
     DURATION_MAX,
@@ -456,7 +456,7 @@ def _map(args: argparse.Namespace, prob: Problem, K: np.ndarray) -> int:
         f"$h_1^O$ = {b.output.low}, $h_1^I$ = {b.input.low} steps, "
         f"stiffness band ±{100 * prob.band:g} %"
     )
-    csv_path, png_path = write_map(cells, d, title)
+    csv_path, fig_path = write_map(cells, d, title, args.format)
     unsound = [c for c in cells if c.certified and c.diverged_fraction > 0]
     sw_unsound = []
     if args.method == "switched":
@@ -489,8 +489,8 @@ def _map(args: argparse.Namespace, prob: Problem, K: np.ndarray) -> int:
             f"{sum(c.loop_diverged_fraction > 0 for c in cells)} cells with a diverged seed; "
             f"replaying its delays, the fast simulator agrees seed by seed in {same}/{len(cells)}"
         )
-    print(f"wrote {csv_path} and {png_path}")
-    print(f"open the map with: xdg-open {png_path}")
+    print(f"wrote {csv_path} and {fig_path}")
+    print(f"open the map with: xdg-open {fig_path}")
     return 1 if unsound or sw_unsound else 0
 
 
@@ -995,6 +995,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         help="delay-range map: h2^O = h1^O … h1^O+N_OUT-1, h2^I likewise",
     )
+    add_format(p, "the --map figure delay_map (png at 300 dpi)")
     p.add_argument(
         "--seeds", type=int_in(1, SEEDS_MAX), default=20, help="Monte-Carlo seeds per map cell"
     )

@@ -57,7 +57,7 @@ from testbed.analysis.identification.model import HOLDS, ROLL_KEYS
 from testbed.analysis.identification.report import report_text, write_outputs
 from testbed.analysis.identification.run import MODELS, identify, model_params
 from testbed.analysis.identification.validate import CONTROL_PERIOD, DEFAULT_HORIZON
-from testbed.cli.options import float_in, int_in
+from testbed.cli.options import add_format, float_in, int_in
 from testbed.config.schema import SEED_MAX, SPEED_MAX
 from testbed.errors import BadInput
 from testbed.outputs import check_out_dir, default_dir
@@ -142,7 +142,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             f"{COLUMNS_HELP}. beta: side-slip at the CG; psi: heading and y: CG offset, both "
             "relative to a straight reference line; delta: front road-wheel angle; all + left. "
             "Writes identified.toml (usable as a scenario's [controller] model), "
-            "identification.json, report.txt, fit.png, prediction.png."
+            "identification.json, report.txt, fit.png, prediction.png (or --format)."
         ),
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
@@ -223,7 +223,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--name", help="name of the identified set")
     p.add_argument("--out", type=Path, help="output directory (default: a new one in runs/)")
-    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.add_argument("--no-plots", action="store_true", help="skip the plots")
+    add_format(p, "fit and prediction (png at 110 dpi)")
     p.set_defaults(func=run)
 
 
@@ -291,11 +292,11 @@ def run(args: argparse.Namespace) -> int:
         choice=choice,
     )
     out = args.out or default_dir("identify", f"{base.name}-{label}")
-    write_outputs(result, out, plots=not args.no_plots)
+    write_outputs(result, out, plots=not args.no_plots, fmt=args.format)
     print(report_text(result))
     print(f"wrote {out}/identified.toml (report.txt and identification.json beside it)")
     if not args.no_plots:
-        print(f"open the fit with: xdg-open {out}/fit.png (and prediction.png)")
+        print(f"open the fit with: xdg-open {out}/fit.{args.format} (and prediction.{args.format})")
     print(
         f'use the set in a scenario: [controller] model = "{(out / "identified.toml").resolve()}"'
     )

@@ -21,6 +21,7 @@ from pathlib import Path
 
 from controllers.registry import CONTROLLER_NAMES
 from testbed.config.schema import PLANT_KINDS, Scenario
+from testbed.outputs import FIGURE_FORMATS
 from testbed.tables import Interval, key_info
 
 __all__ = [
@@ -30,6 +31,7 @@ __all__ = [
     "add_connect_timeout",
     "add_controller",
     "add_duration",
+    "add_format",
     "add_key",
     "add_no_progress",
     "add_out",
@@ -150,6 +152,16 @@ def add_plant(parser: argparse.ArgumentParser) -> None:
     """``--plant KIND``: override the scenario's plant kind (one of :data:`PLANT_KINDS`)."""
     parser.add_argument(
         "--plant", choices=PLANT_KINDS, default=None, help="override the plant kind"
+    )
+
+
+def add_format(parser: argparse.ArgumentParser, what: str) -> None:
+    """``--format FMT``: the format of the figures a command draws (one of FIGURE_FORMATS)."""
+    parser.add_argument(
+        "--format",
+        choices=FIGURE_FORMATS,
+        default="png",
+        help=f"format of {what} ({', '.join(FIGURE_FORMATS)}; png is a raster, the others vector)",
     )
 
 

@@ -35,8 +35,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--docs",
         type=Path,
         default=None,
-        help="also write reproduction.md and figures/*.png into this directory (e.g. docs)",
+        help="also write reproduction.md and figures/*.png (or --format) into this directory "
+        "(e.g. docs)",
     )
+    options.add_format(p, "the box plots and trajectories (png at 300 dpi)")
     options.add_workers(p)
     options.add_scheduler(p)
     options.add_recording(p, default="first")
@@ -63,6 +65,8 @@ def _command_line(args: argparse.Namespace) -> str:
         parts.append(f"--plant {args.plant}")
     if args.rerun != "first":
         parts.append(f"--rerun {args.rerun}")
+    if args.format != "png":
+        parts.append(f"--format {args.format}")
     return " ".join(parts)
 
 
@@ -89,13 +93,14 @@ def run(args: argparse.Namespace) -> int:
             plant=args.plant,
             progress=not args.no_progress,
             command=command,
+            fmt=args.format,
         )
     print(report.table_text(report.summary_table(result.summary)))
     print()
     for claim in result.claims:
         print(claim.line())
     print(f"\nwall time {result.wall_s:.1f} s; report: {out / 'reproduction.md'}")
-    figures = sorted((Path(out) / "figures").glob("*.png"))
+    figures = sorted((Path(out) / "figures").glob(f"*.{args.format}"))
     if figures:
         print(f"figures: {out / 'figures'} (open one with: xdg-open {figures[0]})")
     if (Path(out) / "summary.rrd").is_file():

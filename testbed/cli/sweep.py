@@ -40,12 +40,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     options.add_duration(p)
     options.add_no_progress(p)
     options.add_set(p)
-    p.add_argument(
-        "--format",
-        choices=("png", "pdf", "svg"),
-        default="png",
-        help="format of boxplot and trajectories (png at 300 dpi, or vector pdf / svg)",
-    )
+    options.add_format(p, "boxplot, trajectories and grid (png at 300 dpi)")
     p.add_argument(
         "--grid",
         action="append",
@@ -53,7 +48,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="KEY=V1,V2,...",
         help="sweep a key of the scenario file over values (repeatable: every combination; one "
         "scenario only), e.g. network.uplink.delay.high=5,7,9; any key --set takes, not the same "
-        "key as a --set; adds grid.csv, grid.md, grid.png",
+        "key as a --set; adds grid.csv, grid.md, grid.png (or --format)",
     )
     p.set_defaults(func=run)
 
@@ -107,8 +102,10 @@ def run(args: argparse.Namespace) -> int:
     if points:
         from testbed.review.grid_report import write_grid_report
 
-        paths = write_grid_report(summary, {p.scenario.name: p.values for p in points}, out)
-        print(f"grid: {paths['csv']}, {paths['md']}, {paths['png']}")
+        paths = write_grid_report(
+            summary, {p.scenario.name: p.values for p in points}, out, fmt=args.format
+        )
+        print(f"grid: {paths['csv']}, {paths['md']}, {paths['figure']}")
     failed = summary[summary["status"] == "error"]
     for r in failed.itertuples(index=False):
         print(f"failed: {r.scenario} {r.controller} seed {r.seed}: {r.error}", file=sys.stderr)

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from testbed.outputs import write_text
+from testbed.outputs import FigureFormat, write_text
 from testbed.review.report import colour, save_figure
 from testbed.tabular import markdown_table
 
@@ -141,14 +141,17 @@ def grid_figure(frame: pd.DataFrame, keys: Sequence[str]) -> Any:
 
 
 def write_grid_report(
-    summary: pd.DataFrame, values: dict[str, dict[str, Any]], out: Path
+    summary: pd.DataFrame, values: dict[str, dict[str, Any]], out: Path, fmt: FigureFormat = "png"
 ) -> dict[str, Path]:
-    """Write grid.csv, grid.md and grid.png into ``out``; returns their paths."""
+    """Write grid.csv, grid.md and grid.``fmt`` into ``out``; returns their paths.
+
+    The paths are by kind: ``csv``, ``md`` and ``figure``.
+    """
     keys = list(next(iter(values.values())))
     frame = grid_frame(summary, values)
-    paths = {"csv": out / "grid.csv", "md": out / "grid.md", "png": out / "grid.png"}
+    paths = {"csv": out / "grid.csv", "md": out / "grid.md", "figure": out / f"grid.{fmt}"}
     write_text(paths["csv"], frame.to_csv(index=False))
     table = grid_table(frame, keys)
     write_text(paths["md"], "# Grid sweep\n\n" + _markdown(table.drop(columns="scenario")))
-    save_figure(grid_figure(frame, keys), paths["png"])  # closes the figure
+    save_figure(grid_figure(frame, keys), paths["figure"])  # closes the figure
     return paths

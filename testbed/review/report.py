@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,7 +23,7 @@ import pandas as pd
 from matplotlib.figure import Figure
 from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
-from testbed.outputs import write_file
+from testbed.outputs import FIGURE_FORMATS, write_file
 from testbed.plant.road import ReferencePath
 from testbed.review.identities import identity_hex, identity_style
 from testbed.review.palette import meaning_hex
@@ -35,6 +35,7 @@ __all__ = [
     "Trace",
     "boxplot_figure",
     "colour",
+    "figure_writer",
     "plot_boxplot",
     "plot_trajectories",
     "save_figure",
@@ -166,10 +167,34 @@ def table_text(table: pd.DataFrame) -> str:
     return text_table(_summary_rows(table, "NaN"), header, rule=False)
 
 
-FIGURE_FORMATS = ("png", "pdf", "svg")
 # The trajectories' markers, one per curve of a panel (open, so that one under another shows).
 TRACE_MARKERS = ("o", "s", "^", "D", "v", "P")
 FIGURE_DPI = 300  # for print and docs; PDF and SVG are vector, the dpi sizes their rasters
+
+
+def figure_writer(fig: Figure, dpi: int = FIGURE_DPI) -> Callable[[Path], object]:
+    """A writer for :func:`testbed.outputs.write_files`: ``fig`` in its target's format.
+
+    The format is the suffix of the (temporary) path it is given, one of
+    :data:`~testbed.outputs.FIGURE_FORMATS`; the metadata is fixed, so that the same data give
+    the same bytes. The figure is not closed.
+
+    Raises:
+        ValueError: when called with another suffix.
+    """
+
+    def write(path: Path) -> None:
+        fmt = Path(path).suffix.lower().lstrip(".")
+        if fmt not in FIGURE_FORMATS:
+            raise ValueError(f"{path}: figure format must be one of {', '.join(FIGURE_FORMATS)}")
+        metadata = {
+            "png": {"Software": None},
+            "svg": {"Date": None},
+            "pdf": {"Creator": None, "Producer": None, "CreationDate": None},
+        }[fmt]
+        fig.savefig(path, dpi=dpi, format=fmt, metadata=metadata)
+
+    return write
 
 
 def save_figure(fig: Figure, path: str | os.PathLike[str], dpi: int = FIGURE_DPI) -> Path:
@@ -178,20 +203,11 @@ def save_figure(fig: Figure, path: str | os.PathLike[str], dpi: int = FIGURE_DPI
     Raises:
         ValueError: for another suffix.
     """
-    fmt = Path(path).suffix.lower().lstrip(".")
-    if fmt not in FIGURE_FORMATS:
-        plt.close(fig)
-        raise ValueError(f"{path}: figure format must be one of {', '.join(FIGURE_FORMATS)}")
-    # Fixed metadata keeps the files byte-identical across runs of the same data.
-    metadata = {"Creator": None, "Producer": None, "CreationDate": None} if fmt == "pdf" else {}
-    if fmt == "png":
-        metadata = {"Software": None}
-    elif fmt == "svg":
-        metadata = {"Date": None}
     try:
-        return write_file(
-            path, lambda tmp: fig.savefig(tmp, dpi=dpi, format=fmt, metadata=metadata)
-        )
+        fmt = Path(path).suffix.lower().lstrip(".")
+        if fmt not in FIGURE_FORMATS:
+            raise ValueError(f"{path}: figure format must be one of {', '.join(FIGURE_FORMATS)}")
+        return write_file(path, figure_writer(fig, dpi))
     finally:
         plt.close(fig)
 

@@ -14,7 +14,7 @@ from pathlib import Path
 import pandas as pd
 
 from testbed.config import Scenario
-from testbed.outputs import write_text
+from testbed.outputs import FigureFormat, write_text
 from testbed.review import report
 from testbed.review.report import Trace
 from testbed.sim import build
@@ -28,7 +28,7 @@ def write_reports(
     out_dir: str | os.PathLike[str],
     scenarios: Mapping[str, Scenario] | None = None,
     title: str | None = None,
-    fmt: str = "png",
+    fmt: FigureFormat = "png",
 ) -> dict[str, Path]:
     """Write the summary table, box plot and trajectory plot of a sweep into ``out_dir``.
 

@@ -19,7 +19,7 @@ from testbed.analysis.identification.data import write_log
 from testbed.analysis.identification.fit import UNITS, FitResult
 from testbed.analysis.identification.model import ModelParams
 from testbed.analysis.identification.run import Identification, model_params, sim_channels
-from testbed.outputs import atomic_dir, check_out_dir
+from testbed.outputs import FigureFormat, atomic_dir, check_out_dir
 from testbed.params import LateralParams, VehicleParams
 from testbed.tabular import text_table
 
@@ -214,8 +214,13 @@ def plot_prediction(path: Path, predictions: dict[str, Prediction], title: str) 
     return path
 
 
-def write_outputs(result: Identification, out: Path, plots: bool = True) -> Path:
-    """Write the result into ``out`` (created whole: a temp dir renamed at the end)."""
+def write_outputs(
+    result: Identification, out: Path, plots: bool = True, fmt: FigureFormat = "png"
+) -> Path:
+    """Write the result into ``out`` (created whole: a temp dir renamed at the end).
+
+    The plots, ``fit`` and ``prediction``, are in ``fmt`` (png at 110 dpi, pdf or svg).
+    """
     out = check_out_dir(out)
     with atomic_dir(out) as tmp:
         header = [
@@ -251,13 +256,13 @@ def write_outputs(result: Identification, out: Path, plots: bool = True) -> Path
                 for c, s in sim_channels(base_model, lg, xx).items():
                     sims[label][f"{c}_base"] = s
             plot_fit(
-                tmp / "fit.png",
+                tmp / f"fit.{fmt}",
                 {"estimation": result.estimation, "held-out": result.validation},
                 sims,
                 f"{result.vehicle.name}: measured vs linear model",
             )
             plot_prediction(
-                tmp / "prediction.png",
+                tmp / f"prediction.{fmt}",
                 result.prediction,
                 f"{result.vehicle.name}: held-out multi-step prediction error",
             )
