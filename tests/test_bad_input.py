@@ -75,6 +75,7 @@ CASES = [
     (["run", "linear-sim", "--out", "a-file"], "--out a-file: exists and is not a directory"),
     (["run", "linear-sim", "--video", "a-file/x.mp4"], "--video a-file/x.mp4: "),
     (["run", "linear-sim", "--video", "."], "--video .: must name an .mp4 file"),
+    (["run", "linear-sim", "--video-ghosts"], "--video-ghosts: needs --video FILE.mp4"),
     (["run", "linear-sim", "--transport", "udp", "--watchdog", "0"], "--watchdog: must be"),
     (["run", "linear-sim", "--transport", "udp", "--give-up", "0"], "--give-up: must be"),
     # sweep and reproduce

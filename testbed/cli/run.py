@@ -6,6 +6,7 @@ Examples::
     testbed run my-scenario.toml --controller lqr --out runs/try1 --no-rerun
     testbed run linear-sim --controller mpc --duration 5 --spawn
     testbed run paper-sim --controller proposed --video proposed.mp4
+    testbed run paper-sim --controller proposed --video proposed.mp4 --video-ghosts
     testbed run paper-sim --controller proposed --viewer
     testbed run paper-sim --controller ./my_controller.py:MyController
     testbed run paper-sim --set plant.speed=7 --set controller.output_bounds=[4,8]
@@ -74,6 +75,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="render the run to an MP4: offscreen MuJoCo (MUJOCO_GL=egl unless set), chase "
         "camera, overlay of t, y_L and the delays",
     )
+    p.add_argument(
+        "--video-ghosts",
+        action="store_true",
+        help="with --video: also draw the see-through cars at the delayed (the measurement a "
+        "command was computed from) and predicted states, as the recording's World view does",
+    )
     options.add_duration(p)
     options.add_plant(p)
     options.add_set(p)
@@ -106,6 +113,8 @@ def run(args: argparse.Namespace) -> int:
     from testbed.errors import BadInput
     from testbed.outputs import check_out_file
 
+    if args.video_ghosts and args.video is None:
+        raise BadInput("--video-ghosts: needs --video FILE.mp4")
     if args.video is not None:
         if args.video.suffix.lower() != ".mp4":
             raise BadInput(f"--video {args.video}: must name an .mp4 file")
@@ -228,8 +237,9 @@ def _watch(args: argparse.Namespace, scenario: Any, result: Any) -> int:
     if args.video is not None:
         try:
             stats = video.render_video(
-                result.runlog, build.road(scenario), scenario.plant.vehicle, args.video
-            )
+                result.runlog, build.road(scenario), scenario.plant.vehicle, args.video,
+                ghosts=args.video_ghosts,
+            )  # fmt: skip
         except RuntimeError as exc:
             print(f"--video: {exc}", file=sys.stderr)
             status = 1

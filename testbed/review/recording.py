@@ -93,12 +93,14 @@ __all__ = [
     "STATE_LABELS",
     "blueprint_layout",
     "deterministic_batcher",
+    "ghost_poses",
     "read_blueprint_contents",
     "read_blueprint_views",
     "read_recording_summary",
     "read_series_colors",
     "read_series_names",
     "recording_id",
+    "rest_geoms",
     "spawn_viewer",
     "time_axis",
     "write_recording",
@@ -629,7 +631,7 @@ def _ghost_shape_columns(vehicle: VehicleParams, kind: str) -> tuple[tuple[str, 
     """
     out = []
     for kind_, part in (("boxes", "box"), ("cylinders", "cylinder")):
-        geoms = [g for g in _rest_geoms(vehicle) if g[1] == part]
+        geoms = [g for g in rest_geoms(vehicle) if g[1] == part]
         if not geoms:
             continue
         size = np.array([g[2] for g in geoms])
@@ -901,8 +903,14 @@ def _log_world(
     )
 
 
-def _rest_geoms(vehicle: VehicleParams) -> list:
-    """Every visual geom of the car at rest, in the chassis frame (for the ghosts)."""
+def rest_geoms(vehicle: VehicleParams) -> list:
+    """Every visual geom of the car at rest, in the chassis frame (for the ghosts).
+
+    Returns:
+        (name, kind, size, position (3,), w-first quaternion (4,), rgba) per geom, ``kind``
+        ``box`` or ``cylinder`` and ``size`` as MuJoCo sizes them; positions are from the point
+        at the CG's height above the car's ground point.
+    """
     geo = car_geometry(vehicle)
     # One pose, at rest: no speed, so the control period does not matter.
     rest = car_poses(vehicle, np.zeros((1, 2)), np.zeros(1), np.zeros(1), np.zeros(1), 1.0)

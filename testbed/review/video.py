@@ -8,7 +8,9 @@ rendered scene as visual-only geoms (the physics model is not touched).
 
 * :func:`render_video` — offscreen ``mujoco.Renderer`` (``MUJOCO_GL=egl`` unless set; ``osmesa``
   works too), a chase camera behind the car, an overlay with the time, y_L, the delays and a
-  strip chart of y_L; encoded H.264 by the ``imageio-ffmpeg`` package's ffmpeg.
+  strip chart of y_L, on request the ghost cars at the delayed and predicted states (outlines
+  in their colours, named in the panel); encoded H.264 by the ``imageio-ffmpeg`` package's
+  ffmpeg.
 * :func:`watch` — ``mujoco.viewer.launch_passive``, synced once per control step at real time.
 
 ``MUJOCO_GL`` is read by MuJoCo when it is first imported: :func:`select_gl` sets it, and the
@@ -166,6 +168,94 @@ class _RoadBoxes:
             scene.ngeom += 1
 
 
+# The ghosts' outline: the car's lower body (with its bumpers) and its cabin, each a box of
+# edges. A see-through solid ghost stacks its 33 geoms' opacity into an orange car that hides
+# the real one (1.2 m apart at 5 m/s with 5 steps of delay); edges leave it in view.
+_OUTLINE_PARTS = (("body_", "bumper_"), ("glasshouse", "roof"))
+# [px]. Lines, unlit: the meaning's own colour, and no measurable render time (capsules 2.5 cm
+# thick added 5.7 ms to a 13.7 ms frame at 960x540, measured).
+_OUTLINE_WIDTH = 3.0
+# The 12 edges of a box, as pairs of its 8 corners (corner k: bit 0 x, bit 1 y, bit 2 z).
+_BOX_EDGES = [(a, a | bit) for bit in (1, 2, 4) for a in range(8) if not a & bit]
+
+
+def _outline(vehicle: Any) -> np.ndarray:
+    """The edges (m, 2, 3) [m] of the car's outline at rest, from the point at CG height."""
+    from testbed.review.recording import rest_geoms
+
+    geoms = [g for g in rest_geoms(vehicle) if g[1] == "box"]
+    edges = []
+    for prefixes in _OUTLINE_PARTS:
+        part = [g for g in geoms if g[0].startswith(prefixes)]
+        if not part:
+            continue
+        corners = []
+        for _, _, size, pos, quat, _ in part:
+            signs = np.array([[(k >> b & 1) * 2 - 1 for b in range(3)] for k in range(8)])
+            local = signs * np.asarray(size, dtype=float)
+            w, u = float(quat[0]), np.asarray(quat[1:], dtype=float)
+            rotated = local + 2.0 * np.cross(u, np.cross(u, local) + w * local)
+            corners.append(rotated + np.asarray(pos, dtype=float))
+        pts = np.vstack(corners)
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        box = np.array([[(hi if k >> b & 1 else lo)[b] for b in range(3)] for k in range(8)])
+        edges += [(box[a], box[b]) for a, b in _BOX_EDGES]
+    return np.array(edges, dtype=float).reshape(-1, 2, 3)
+
+
+class _Ghosts:
+    """The ghost cars at the delayed and predicted states, as outlines in their colours.
+
+    The poses are the recording's (:func:`testbed.review.recording.ghost_poses`): at a step a
+    ghost stands at its latest pose, and it is not drawn before its state first exists. Each
+    is the outline of the car's body and cabin (:func:`_outline`), lines in its meaning's
+    colour, so that the car under it keeps its own colours.
+    """
+
+    def __init__(self, runlog: Any, path: Any, vehicle: Any) -> None:
+        from testbed.review.palette import MEANINGS
+        from testbed.review.recording import ghost_poses
+
+        self.poses = ghost_poses(runlog, path, vehicle.lateral.l_s)
+        self.edges = _outline(vehicle)
+        self.height = float(vehicle.body.cg_height)
+        self.rgba = {
+            kind: np.array([*(c / 255 for c in MEANINGS[kind]), 1.0], np.float32)
+            for kind in self.poses
+        }
+
+    def at(self, step: int) -> dict[str, tuple[np.ndarray, float]]:
+        """Each ghost's position (2,) [m] and yaw [rad] at ``step``; none before it exists."""
+        out = {}
+        for kind, (steps, pos, yaw) in self.poses.items():
+            k = int(np.searchsorted(steps, step, side="right")) - 1
+            if k >= 0:
+                out[kind] = (pos[k], float(yaw[k]))
+        return out
+
+    def world_edges(self, step: int) -> dict[str, np.ndarray]:
+        """Each ghost's outline (m, 2, 3) in the world [m] at ``step``."""
+        out = {}
+        for kind, (xy, yaw) in self.at(step).items():
+            c, s = math.cos(yaw), math.sin(yaw)
+            rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+            out[kind] = self.edges @ rz.T + (xy[0], xy[1], self.height)
+        return out
+
+    def add(self, scene: Any, step: int) -> None:
+        """Add the ghosts at ``step`` to a scene's extra geoms (as room allows)."""
+        import mujoco
+
+        line = mujoco.mjtGeom.mjGEOM_LINE
+        size, eye = np.zeros(3), np.eye(3).ravel()
+        for kind, edges in self.world_edges(step).items():
+            for a, b in edges[: max(scene.maxgeom - scene.ngeom, 0)]:
+                geom = scene.geoms[scene.ngeom]
+                mujoco.mjv_initGeom(geom, line, size, a, eye, self.rgba[kind])
+                mujoco.mjv_connector(geom, line, _OUTLINE_WIDTH, a, b)
+                scene.ngeom += 1
+
+
 class _Replay:
     """The scene model and the joint configuration of every step of a run."""
 
@@ -235,7 +325,9 @@ class _Overlay:
     the chart's time cursor are drawn per frame.
     """
 
-    def __init__(self, replay: _Replay, title: str, width: int, height: int) -> None:
+    def __init__(
+        self, replay: _Replay, title: str, width: int, height: int, ghosts: tuple[str, ...] = ()
+    ) -> None:
         from testbed.review.palette import MEANINGS
 
         cols = replay.columns
@@ -245,12 +337,26 @@ class _Overlay:
         self.pad = pad = 10
         self.line_h = line_h = int(self.big.size * 1.3) if hasattr(self.big, "size") else 22
         self.colors = [MEANINGS["actual"], MEANINGS["d_O"], MEANINGS["d_I"]]
-        # The panel, top left: the title, then four lines that change.
-        self.panel = (0, 0, int(w * 0.3), pad * 2 + line_h * 5)
+        # The panel, top left: the title, four lines that change, and with the ghosts their key;
+        # wide enough for the title and the key (neither is cut at the panel's edge).
+        key_text = "outlines: " + ", ".join(ghosts) if ghosts else ""
+        widest = max(self.big.getlength(t) for t in (title, key_text, "d^O = 10 steps"))
+        panel_w = min(max(int(w * 0.3), int(widest) + 2 * pad), w - 1)
+        self.panel = (0, 0, panel_w, pad * 2 + line_h * (6 if ghosts else 5))
 
         def panel(draw: Any) -> None:
             draw.rectangle((0, 0, self.panel[2], self.panel[3]), fill=(0, 0, 0, _PANEL_ALPHA))
             draw.text((pad, pad), title, fill=(235, 235, 235, 255), font=self.big)
+            if ghosts:
+                x, y = float(pad), pad + 5 * line_h
+                light = (235, 235, 235)
+                key = [("outlines: ", light)]
+                for k, kind in enumerate(ghosts):
+                    key += [(", ", light)] if k else []
+                    key.append((kind, MEANINGS[kind]))
+                for text, color in key:
+                    draw.text((x, y), text, fill=(*color, 255), font=self.big)
+                    x += draw.textlength(text, font=self.big)
 
         # The strip chart of y_L over the whole run, bottom right: a title band (its key: the
         # series' names in their colours), the plot, a time axis band under it.
@@ -396,6 +502,7 @@ def render_video(
     height: int = 540,
     max_frames: int | None = None,
     samples: int = 0,
+    ghosts: bool = False,
 ) -> VideoStats:
     """Render a run to an MP4, one frame per control step (real time).
 
@@ -414,6 +521,8 @@ def render_video(
         max_frames: render only the first frames (tests).
         samples: multisample anti-aliasing per pixel, 0 to 16 (0: none; 4 smooths the edges
             but makes a software-rendered frame, llvmpipe, about three times as slow).
+        ghosts: also draw the ghost cars at the delayed and predicted states (as the
+            recording's World view does), each from the first step its state exists at.
 
     Raises:
         ValueError: for a directory that does not exist, a frame larger than the buffer or
@@ -439,7 +548,9 @@ def render_video(
     )
     fps = 1.0 / replay.dt
     renderer = _renderer(replay, width, height, samples)
-    overlay = _Overlay(replay, _title(runlog.meta), width, height)
+    ghost_cars = _Ghosts(runlog, path, vehicle) if ghosts else None
+    kinds = tuple(ghost_cars.poses) if ghost_cars is not None else ()
+    overlay = _Overlay(replay, _title(runlog.meta), width, height, kinds)
     cam = mujoco.MjvCamera()
     frame = np.empty((height, width, 3), dtype=np.uint8)
 
@@ -458,6 +569,8 @@ def render_video(
             heading += (float(replay.yaw[step]) - heading) * min(1.0, replay.dt / 0.5)
             _chase_camera(cam, replay.xy[step], heading)
             renderer.update_scene(replay.data, camera=cam, scene_option=replay.option)
+            if ghost_cars is not None:
+                ghost_cars.add(renderer.scene, step)
             replay.boxes.add(renderer.scene, replay.xy[step])
             renderer.render(out=frame)
             overlay.draw(frame, i)
@@ -479,6 +592,7 @@ def first_frame(
     width: int = 960,
     height: int = 540,
     samples: int = 0,
+    ghosts: bool = False,
 ) -> np.ndarray:
     """One frame (height, width, 3) at ``step`` as :func:`render_video` draws it (docs, tests)."""
     import mujoco
@@ -493,9 +607,13 @@ def first_frame(
         replay.pose(i)
         _chase_camera(cam, replay.xy[replay.joints.steps[i]], heading)
         renderer.update_scene(replay.data, camera=cam, scene_option=replay.option)
+        ghost_cars = _Ghosts(runlog, path, vehicle) if ghosts else None
+        if ghost_cars is not None:
+            ghost_cars.add(renderer.scene, int(replay.joints.steps[i]))
         replay.boxes.add(renderer.scene, replay.xy[replay.joints.steps[i]])
         image = renderer.render()
-    _Overlay(replay, _title(runlog.meta), width, height).draw(image, i)
+    kinds = tuple(ghost_cars.poses) if ghost_cars is not None else ()
+    _Overlay(replay, _title(runlog.meta), width, height, kinds).draw(image, i)
     return image
 
 
