@@ -814,3 +814,94 @@ def test_top_down_map_shows_the_car_at_true_scale_and_ghosts_once_they_exist(
     ]
     lowest = min(-line[:, 1].max() for line in lines)
     assert max(row) < lowest - 1.0 and min(row) > -y1
+
+
+# The World view's and the map's entities of one car, as a run's recording has always had them.
+ONE_CAR_ENTITIES = {
+    "/map/car", "/map/ghost/delayed", "/map/ghost/predicted", "/map/grid", "/map/grid/labels",
+    "/map/path", "/map/preview/point", "/map/preview/y_L", "/map/reference", "/map/road/asphalt",
+    "/map/road/edges", "/map/road/lanes", "/world/reference", "/world/road/edges",
+    "/world/road/grass", "/world/road/lanes", "/world/road/surface", "/world/trajectory",
+    "/world/preview/point", "/world/preview/y_L",
+    *(f"/world/ghost/{k}{leaf}" for k in ("delayed", "predicted")
+      for leaf in ("", "/boxes", "/cylinders")),
+    "/world/car/chassis", "/world/car/chassis/boxes",
+    *(f"/world/car/wheel_{w}{leaf}" for w in ("fl", "fr", "rl", "rr")
+      for leaf in ("", "/boxes", "/cylinders")),
+}  # fmt: skip
+
+
+def _of_a_car(entity: str) -> bool:
+    """Whether a World or map entity is a car's own (not the road, grid or reference)."""
+    rest = entity.split("/", 2)[2]
+    return rest.split("/")[0] in ("car", "cars", "ghost", "preview", "trajectory", "path")
+
+
+def _entity_tables(file: Path) -> dict[tuple[str, bool], pa.Table]:
+    """Per (entity, static): its chunks' rows in one table, without row ids, in step order."""
+    parts: dict[tuple[str, bool], list[pa.Table]] = {}
+    for entity, static, table in _content(file):
+        parts.setdefault((entity, static), []).append(table)
+    out = {}
+    for key, tables in parts.items():
+        table = pa.concat_tables(tables)
+        out[key] = table if key[1] else table.sort_by("step")
+    return out
+
+
+def _world_of(cars: list[tuple[RunLog, str]], out: Path) -> Path:
+    """A recording of only the World view and the map of ``cars`` (run, label) on PATH."""
+    import rerun as rr
+
+    from testbed.review import recording
+    from testbed.review.world import road_scene
+
+    runs = [(recording._Run(runlog), load_vehicle("hatchback"), label) for runlog, label in cars]
+    xy = np.vstack([run.xy for run, _, _ in runs])
+    rec = rr.RecordingStream("testbed", recording_id="cars", send_properties=False,
+                             batcher_config=recording.deterministic_batcher())  # fmt: skip
+    rec.save(out)
+    recording._log_world(rec, runs, PATH, runs[0][0].f("time"), road_scene(PATH, xy))
+    rec.disconnect()
+    return out
+
+
+def test_one_car_world_and_map_are_the_run_recordings_and_each_of_several_has_its_own(
+    run4: RunLog, rrd4: Path, tmp_path: Path
+) -> None:
+    one = _entity_tables(rrd4)
+    world = {k: v for k, v in one.items() if k[0].startswith(("/world", "/map"))}
+    assert {entity for entity, _ in world} == ONE_CAR_ENTITIES
+    # The World view and the map of the list of one car are the run recording's, row for row.
+    alone = _entity_tables(_world_of([(run4, "a")], tmp_path / "one.rrd"))
+    assert alone.keys() == world.keys()
+    for key, table in world.items():
+        assert alone[key].equals(table), key
+    # Two cars: the road once; each car under its label, the values its recording has, in
+    # its identity colour and named.
+    other = _run(seed=4)
+    two = _entity_tables(_world_of([(run4, "a"), (other, "b")], tmp_path / "two.rrd"))
+    shared = {e for e, _ in two if not _of_a_car(e)}
+    assert shared == {e for e in ONE_CAR_ENTITIES if not _of_a_car(e)}
+    alone_b = _entity_tables(_world_of([(other, "b")], tmp_path / "b.rrd"))
+    for i, (label, mine) in enumerate((("a", world), ("b", alone_b))):
+        for (entity, static), table in mine.items():
+            if not _of_a_car(entity):
+                continue
+            top, rest = entity.split("/", 2)[1:]
+            theirs = two[(f"/{top}/cars/{label}/{rest}", static)]
+            own = {"colors", "labels"}
+            keep = [n for n in table.column_names if n.split(":")[-1] not in own]
+            assert theirs.select(keep).equals(table.select(keep)), (label, entity)
+            if static and rest in ("trajectory", "path", "car"):
+                colour = theirs.column(
+                    next(n for n in theirs.column_names if n.endswith(":colors"))
+                ).to_pylist()[0][0]
+                assert colour == int.from_bytes(bytes([*identity_color(i), 255]), "big")
+                if rest != "trajectory":
+                    names = theirs.column(
+                        next(n for n in theirs.column_names if n.endswith(":labels"))
+                    ).to_pylist()[0]
+                    assert names[0].endswith(label), (label, entity)
+    with pytest.raises(ValueError, match="car labels must differ"):
+        _world_of([(run4, "a"), (other, "a")], tmp_path / "same.rrd")

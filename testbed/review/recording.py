@@ -13,6 +13,10 @@ Entities (paths without the leading ``/`` that Rerun adds):
   ``world/ghost/{delayed,predicted}`` — the car at the delayed and predicted states, from the
   first step each exists at; ``world/preview/*`` — the preview point and y_L;
 * ``map/**`` — the top-down map in metres (:mod:`testbed.review.topdown`);
+* several cars on one road (a fleet; :func:`_log_world` takes a list): the road and the
+  reference once, each car's own entities under ``world/cars/<label>/…`` and
+  ``map/cars/<label>/…``, its trail, path and footprint in its identity colour
+  (:mod:`testbed.review.identities`) and named; a run's one car is as above;
 * ``states/<s>/{actual,delayed,predicted}`` for ``s`` in β, r, ψ_L, y_L — on the actuator's
   time line as the paper's Fig. 7: at step ``j`` the true state, the delayed measurement the
   command applied at ``j`` was computed from (the ``meas_*`` row of ``cmd_stamp[j]``), and the
@@ -72,9 +76,10 @@ from testbed.params import VehicleParams, load_vehicle
 from testbed.plant.lateral_model import STATE_NAMES_4
 from testbed.plant.road import ReferencePath
 from testbed.review.car import car_geometry, car_poses
+from testbed.review.identities import identity_color
 from testbed.review.palette import GHOST_ALPHA, MEANINGS, WORLD_BACKGROUND, WORLD_COLORS
 from testbed.review.panel import Event, run_events, run_panel_markdown
-from testbed.review.topdown import label_row, log_map, map_bounds
+from testbed.review.topdown import MapCar, label_row, log_map, map_bounds
 from testbed.review.world import (
     RoadScene,
     driven_anchors,
@@ -746,16 +751,42 @@ def _ragged(counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return row, np.arange(len(row)) - np.repeat(np.cumsum(counts) - counts, counts)
 
 
+def _car_roots(labels: list[str]) -> list[tuple[str, str, tuple[int, int, int] | None]]:
+    """Per car: its World entity root, its map root and its identity colour (None: one car).
+
+    One car is ``world/…`` and ``map/…`` in the meanings' colours, as a single run's recording
+    has always been; each of several is under ``world/cars/<label>`` and ``map/cars/<label>``
+    in its identity colour (:mod:`testbed.review.identities`, cycling past their number; the
+    labels tell the repeats apart).
+    """
+    if len(labels) == 1:
+        return [("world", "map", None)]
+    if len(set(labels)) != len(labels):
+        raise ValueError(f"car labels must differ, got {labels}")
+    return [
+        (f"world/cars/{label}", f"map/cars/{label}", identity_color(i))
+        for i, label in enumerate(labels)
+    ]
+
+
 def _log_world(
     rec: rr.RecordingStream,
-    run: _Run,
+    cars: list[tuple[_Run, VehicleParams, str]],
     path: ReferencePath,
-    vehicle: VehicleParams,
     times: np.ndarray,
     scene: RoadScene,
 ) -> None:
-    xy, yaw = run.xy, run.yaw
-    dt = float(run.meta.get("dt") or (times[1] - times[0] if len(times) > 1 else 0.05))
+    """The World view and the top-down map of one car or several on one road.
+
+    Args:
+        rec: the recording.
+        cars: (run, vehicle, label) per car; the runs share the time line ``times`` (step k
+            at ``times[k]``).
+        path: the reference path.
+        times: the time [s] of every step.
+        scene: the road over the range all the cars drove (:func:`road_scene`).
+    """
+    xy_all = np.vstack([run.xy for run, _, _ in cars])
     # The road, over the driven range only (``scene``).
     for name, ribbons, color, z in (
         ("surface", scene.surfaces, WORLD_COLORS["asphalt"], 0.0),
@@ -785,7 +816,7 @@ def _log_world(
                             radii=0.06),
             static=True,
         )  # fmt: skip
-    anchors = driven_anchors(path, xy)
+    anchors = driven_anchors(path, xy_all)
     s_anchors = stations(path, anchors)
     s_lo, s_hi = np.nanmin(s_anchors), np.nanmax(s_anchors)
     ref = (path.s >= s_lo - 1.0) & (path.s <= s_hi + 1.0)
@@ -799,20 +830,44 @@ def _log_world(
             rr.LineStrips3D([_xyz(ref_xy, 0.02)], colors=MEANINGS["reference"], radii=0.07),
             static=True,
         )
+    roots = _car_roots([label for _, _, label in cars])
+    map_cars = [
+        _log_car(rec, run, path, vehicle, times, roots_i, label if roots_i[2] else "")
+        for (run, vehicle, label), roots_i in zip(cars, roots, strict=True)
+    ]
+    log_map(rec, scene=scene, reference=ref_xy, cars=map_cars)
+
+
+def _log_car(
+    rec: rr.RecordingStream,
+    run: _Run,
+    path: ReferencePath,
+    vehicle: VehicleParams,
+    times: np.ndarray,
+    roots: tuple[str, str, tuple[int, int, int] | None],
+    label: str,
+) -> MapCar:
+    """One car's World entities; returns what the map draws of it.
+
+    ``roots`` is the car's World root, map root and identity colour (:func:`_car_roots`).
+    """
+    root, map_root, colour = roots
+    xy, yaw = run.xy, run.yaw
+    dt = float(run.meta.get("dt") or (times[1] - times[0] if len(times) > 1 else 0.05))
     ok = np.all(np.isfinite(xy), axis=1) & np.isfinite(yaw)
     lat = vehicle.lateral
     footprint = (vehicle.body.length, vehicle.body.width, (lat.l_f - lat.l_r) / 2)
+    car = MapCar(xy=xy[ok], yaw=yaw[ok], ok_index=None, body=footprint, colour=colour,
+                 label=label, root=map_root)  # fmt: skip
     if not np.any(ok):
-        log_map(rec, scene=scene, reference=ref_xy, xy=xy[ok], yaw=yaw[ok], ok_index=None,
-                body=footprint, ghosts={}, preview=None)  # fmt: skip
-        return
+        return car
     # The car: the MuJoCo model's visual geoms, each body posed per step.
     geo = car_geometry(vehicle)
     poses = car_poses(vehicle, xy, yaw, run.f("r"), run.f("steer"), dt)
     car_index = index = _index(poses.steps, times)
     shapes = dict(_car_shapes(vehicle))
     for b, body in enumerate(geo.bodies):
-        entity = f"world/car/{body}"
+        entity = f"{root}/car/{body}"
         rec.send_columns(
             entity,
             indexes=index,
@@ -827,7 +882,7 @@ def _log_world(
     for kind, (steps, pos, gyaw) in ghosts.items():
         if len(steps) == 0:
             continue
-        entity = f"world/ghost/{kind}"
+        entity = f"{root}/ghost/{kind}"
         translation = np.column_stack([pos, np.full(len(pos), vehicle.body.cg_height)])
         half = gyaw / 2
         zero = np.zeros_like(half)
@@ -857,50 +912,42 @@ def _log_world(
     if np.any(have):
         index = ok_index if np.all(have) else _index(steps[have], times)
         rec.send_columns(
-            "world/preview/y_L",
+            f"{root}/preview/y_L",
             indexes=index,
             columns=rr.Arrows3D.columns(
                 origins=_xyz(point[have], lift), vectors=_xyz(foot[have] - point[have], 0.0)
             ),
         )
         rec.log(
-            "world/preview/y_L",
+            f"{root}/preview/y_L",
             rr.Arrows3D.from_fields(colors=MEANINGS["preview"], radii=0.08),
             static=True,
         )
         rec.send_columns(
-            "world/preview/point",
+            f"{root}/preview/point",
             indexes=index,
             columns=rr.Points3D.columns(positions=_xyz(point[have], lift)),
         )
         rec.log(
-            "world/preview/point",
+            f"{root}/preview/point",
             rr.Points3D.from_fields(colors=MEANINGS["preview"], radii=0.3),
             static=True,
         )
     # The driven path, growing with time: a trail of the CG's positions up to each step.
     trail, lengths = _trajectory_trail(xy[ok])
     rec.send_columns(
-        "world/trajectory",
+        f"{root}/trajectory",
         indexes=ok_index,
         columns=rr.Points3D.columns(positions=trail).partition(lengths),
     )
     rec.log(
-        "world/trajectory",
-        rr.Points3D.from_fields(colors=MEANINGS["actual"], radii=0.07),
+        f"{root}/trajectory",
+        rr.Points3D.from_fields(colors=colour or MEANINGS["actual"], radii=0.07),
         static=True,
     )
-    log_map(
-        rec,
-        scene=scene,
-        reference=ref_xy,
-        xy=xy[ok],
-        yaw=yaw[ok],
-        ok_index=ok_index,
-        body=footprint,
-        ghosts=map_ghosts,
-        preview=None if index is None else (index, point[have], foot[have]),
-    )
+    car.ok_index, car.ghosts = ok_index, map_ghosts
+    car.preview = None if index is None else (index, point[have], foot[have])
+    return car
 
 
 def rest_geoms(vehicle: VehicleParams) -> list:
@@ -1094,7 +1141,7 @@ def write_recording(
         )
         rec.save(tmp, default_blueprint=blueprint)
         rec.send_recording_name(name)
-        _log_world(rec, run, path, vehicle, times, scene)
+        _log_world(rec, [(run, vehicle, "")], path, times, scene)
         _log_series(rec, series, times)
         _log_text(rec, meta, events, times, metrics, scenario)
         rec.disconnect()  # sends what is pending to the file and closes it

@@ -12,12 +12,17 @@ Everything is in metres on the ground plane, at true scale, under the entity ``m
 * ``map/ghost/{delayed,predicted}`` — the footprints at the delayed and predicted states, from
   the first step each exists at (never before: a ghost appears only once its state does).
 
+Of several cars (:class:`MapCar` each) the road, grid and reference are drawn once and each
+car's path, footprint, ghosts and preview under ``map/cars/<label>``, the path and footprint in
+its identity colour and named; one car is as above.
+
 Rerun's 2-D views draw y downwards, as images; the map is logged with y negated so that it reads
 as a map (north up, left on the left), and the grid's labels give the true y.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -28,6 +33,7 @@ from testbed.review.palette import GHOST_ALPHA, MEANINGS, WORLD_COLORS
 __all__ = [
     "GRID_STEPS",
     "MAP_ENTITIES",
+    "MapCar",
     "footprints",
     "grid_step",
     "label_row",
@@ -144,31 +150,45 @@ def _grid(rec: rr.RecordingStream, xy: np.ndarray, labels_at: float | None) -> N
     )  # fmt: skip
 
 
+@dataclass
+class MapCar:
+    """What the map draws of one car.
+
+    Attributes:
+        xy: (n, 2) CG positions of the steps with a finite pose [m].
+        yaw: (n,) their yaw [rad].
+        ok_index: the time columns of those steps (None: no finite pose, nothing drawn).
+        body: (length, width, how far the body's centre is ahead of the CG) [m].
+        colour: the car's identity colour; None for the one car of a run (the meaning
+            ``actual``).
+        label: the car's name, on its path and footprint ("" for the one car of a run).
+        root: the entity its parts go under: ``map`` for one car, ``map/cars/<label>`` else.
+        ghosts: kind → (time columns, positions (m, 2), yaw (m,)), from the first step each
+            ghost's state exists at.
+        preview: (time columns, preview points (k, 2), their feet on the path (k, 2)).
+    """
+
+    xy: np.ndarray
+    yaw: np.ndarray
+    ok_index: list[Any] | None
+    body: tuple[float, float, float]
+    colour: tuple[int, int, int] | None = None
+    label: str = ""
+    root: str = "map"
+    ghosts: dict[str, tuple[list[Any], np.ndarray, np.ndarray]] = field(default_factory=dict)
+    preview: tuple[list[Any], np.ndarray, np.ndarray] | None = None
+
+
 def log_map(
-    rec: rr.RecordingStream,
-    *,
-    scene: Any,
-    reference: np.ndarray | None,
-    xy: np.ndarray,
-    yaw: np.ndarray,
-    ok_index: list[Any] | None,
-    body: tuple[float, float, float],
-    ghosts: dict[str, tuple[list[Any], np.ndarray, np.ndarray]],
-    preview: tuple[list[Any], np.ndarray, np.ndarray] | None,
+    rec: rr.RecordingStream, *, scene: Any, reference: np.ndarray | None, cars: list[MapCar]
 ) -> None:
-    """Log the top-down map.
+    """Log the top-down map: the road, the grid and the reference once, then every car.
 
     Args:
         rec: the recording.
         scene: the road over the driven range (:class:`testbed.review.world.RoadScene`).
         reference: (m, 2) the reference path over the driven range [m], None when not drawn.
-        xy: (n, 2) CG positions of the steps with a finite pose [m].
-        yaw: (n,) their yaw [rad].
-        ok_index: the time columns of those steps (None: no finite pose).
-        body: (length, width, how far the body's centre is ahead of the CG) [m].
-        ghosts: kind → (time columns, positions (m, 2), yaw (m,)), from the first step each
-            ghost's state exists at.
-        preview: (time columns, preview points (k, 2), their feet on the path (k, 2)).
+        cars: the cars (one for a run's recording), each under its :attr:`MapCar.root`.
     """
     if scene.surfaces:
         centres = [(a + b) / 2 for a, b in scene.surfaces]
@@ -187,7 +207,8 @@ def log_map(
                                 radii=radius, draw_order=3),
                 static=True,
             )  # fmt: skip
-    _grid(rec, xy, label_row(scene, xy))
+    xy_all = np.vstack([car.xy for car in cars]) if cars else np.zeros((0, 2))
+    _grid(rec, xy_all, label_row(scene, xy_all))
     if reference is not None and len(reference) >= 2:
         rec.log(
             "map/reference",
@@ -195,59 +216,68 @@ def log_map(
                             labels=["reference"], draw_order=4),
             static=True,
         )  # fmt: skip
-    if ok_index is None or len(xy) == 0:
-        return
+    for car in cars:
+        if car.ok_index is not None and len(car.xy):
+            _log_car(rec, car)
+
+
+def _log_car(rec: rr.RecordingStream, car: MapCar) -> None:
+    """One car's path, ghosts, footprint and preview under ``car.root``."""
+    root, xy, yaw, ok_index = car.root, car.xy, car.yaw, car.ok_index
+    colour = car.colour or MEANINGS["actual"]
+    named = f", {car.label}" if car.label else ""
     rec.log(
-        "map/path",
+        f"{root}/path",
         rr.LineStrips2D(
-            [_flip(xy)], colors=MEANINGS["actual"], radii=-1.5, labels=["driven path"], draw_order=5
+            [_flip(xy)], colors=colour, radii=-1.5, labels=[f"driven path{named}"], draw_order=5
         ),
         static=True,
     )
-    length, width, ahead = body
-    for kind, (index, pos, gyaw) in ghosts.items():
+    length, width, ahead = car.body
+    for kind, (index, pos, gyaw) in car.ghosts.items():
         rec.send_columns(
-            f"map/ghost/{kind}",
+            f"{root}/ghost/{kind}",
             indexes=index,
             columns=rr.LineStrips2D.columns(
                 strips=_flip(footprints(pos, gyaw, length, width, ahead))
             ),
         )
         rec.log(
-            f"map/ghost/{kind}",
+            f"{root}/ghost/{kind}",
             rr.LineStrips2D.from_fields(colors=(*MEANINGS[kind], max(GHOST_ALPHA, 160)),
                                         radii=0.12, draw_order=6),
             static=True,
         )  # fmt: skip
     rec.send_columns(
-        "map/car",
+        f"{root}/car",
         indexes=ok_index,
         columns=rr.LineStrips2D.columns(strips=_flip(footprints(xy, yaw, length, width, ahead))),
     )
+    fields: dict[str, Any] = {"labels": [car.label]} if car.label else {}
     rec.log(
-        "map/car",
-        rr.LineStrips2D.from_fields(colors=MEANINGS["actual"], radii=0.18, draw_order=7),
+        f"{root}/car",
+        rr.LineStrips2D.from_fields(colors=colour, radii=0.18, draw_order=7, **fields),
         static=True,
     )
-    if preview is not None:
-        index, point, foot = preview
+    if car.preview is not None:
+        index, point, foot = car.preview
         rec.send_columns(
-            "map/preview/y_L",
+            f"{root}/preview/y_L",
             indexes=index,
             columns=rr.Arrows2D.columns(origins=_flip(point), vectors=_flip(foot - point)),
         )
         rec.log(
-            "map/preview/y_L",
+            f"{root}/preview/y_L",
             rr.Arrows2D.from_fields(colors=MEANINGS["preview"], radii=0.1, draw_order=8),
             static=True,
         )
         rec.send_columns(
-            "map/preview/point",
+            f"{root}/preview/point",
             indexes=index,
             columns=rr.Points2D.columns(positions=_flip(point)),
         )
         rec.log(
-            "map/preview/point",
+            f"{root}/preview/point",
             rr.Points2D.from_fields(colors=MEANINGS["preview"], radii=0.3, draw_order=8),
             static=True,
         )
