@@ -40,12 +40,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     options.add_duration(p)
     options.add_no_progress(p)
     options.add_set(p)
-    p.add_argument(
-        "--format",
-        choices=("png", "pdf", "svg"),
-        default="png",
-        help="format of the capacity figure (png at 300 dpi, or vector pdf / svg)",
-    )
+    options.add_format(p, "the capacity figure")
     p.set_defaults(func=run)
 
 
