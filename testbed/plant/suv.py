@@ -39,8 +39,11 @@ __all__ = [
     "SUV_DIR",
     "Layout",
     "RollStiffness",
+    "build_fleet_model",
     "build_model",
+    "car_prefix",
     "compile_spec",
+    "hull_box",
     "layout",
     "roll_stiffness",
     "shape_spec",
@@ -268,6 +271,8 @@ def shape_spec(
         geom.pos = placement.pos
         geom.size = placement.size
         geom.quat = placement.quat
+    hull = _need(spec.geom("hull"), "geom", "hull")
+    hull.pos, hull.size = hull_box(vehicle)
     roll = roll_stiffness(vehicle, lay)
     for name, rate in zip(("antiroll_front", "antiroll_rear"), roll.bar_rates, strict=True):
         bar = _need(spec.tendon(name), "tendon", name)
@@ -333,6 +338,19 @@ def shape_spec(
         road.friction = [body.mu, 0.005, 0.0001]
     if path is not None:
         _draw_markings(spec, path)
+
+
+def hull_box(vehicle: VehicleParams) -> tuple[list[float], list[float]]:
+    """The collision hull in the chassis frame: (centre, half-sizes) [m].
+
+    The body's bounding box: bumper to bumper, side to side, from the sill (0.85 wheel radii
+    above the ground, as the visual body's) to the roof.
+    """
+    b, lat = vehicle.body, vehicle.lateral
+    ground = -b.cg_height
+    sill, roof = ground + 0.85 * b.wheel_radius, ground + b.height
+    centre = [(lat.l_f - lat.l_r) / 2, 0.0, (sill + roof) / 2]
+    return centre, [b.length / 2, b.width / 2, (roof - sill) / 2]
 
 
 def _need(element: object, kind: str, name: str) -> object:
@@ -401,3 +419,66 @@ def build_model(
     except KeyError as exc:
         raise ValueError(f"{scene}: not an SUV model: {exc}") from None
     return compile_spec(spec, scene)
+
+
+FLEET_SPACING = 10.0  # [m] between the cars' rest poses along y in a fleet's model
+HULL_CONTYPE = 2  # the hulls' contype and conaffinity bit (the tyres and the road use bit 1)
+
+
+def car_prefix(index: int) -> str:
+    """The name prefix of car ``index``'s elements in a fleet's model."""
+    return f"car{index}/"
+
+
+def build_fleet_model(
+    vehicles: list[VehicleParams],
+    scene: str | Path = SCENE_XML,
+    tyre_mode: TyreMode = "magic-formula",
+    physics_step: float = 0.002,
+    path: ReferencePath | None = None,
+) -> mujoco.MjModel:
+    """Compile one model holding one SUV per parameter set, each shaped by its own set.
+
+    The scene's own car is taken out; each car is ``assets/suv/suv.xml`` shaped by its set
+    (:func:`shape_spec`) and attached to the world under the prefix :func:`car_prefix` (its
+    bodies, joints, geoms, sites, tendons, actuators and sensors), car i resting at y =
+    ``FLEET_SPACING`` · i until the plant places it. Fleet-wide: the physics step, the tyre
+    mode and the scene.
+
+    Raises:
+        ValueError: as :func:`build_model`.
+    """
+    if not vehicles:
+        raise ValueError("vehicles: a fleet's model needs at least one car")
+    if not (np.isfinite(physics_step) and physics_step > 0):
+        raise ValueError(f"physics_step: must be a finite step > 0 s, got {physics_step!r}")
+    scene = Path(scene)
+    spec = _load_spec(scene)
+    try:
+        shape_spec(spec, vehicles[0], tyre_mode, physics_step, path)
+        _remove_car(spec)
+        car_file = _car_file(spec, scene)
+        for i, vehicle in enumerate(vehicles):
+            car = _load_spec(car_file)
+            shape_spec(car, vehicle, tyre_mode, physics_step, None)
+            frame = spec.worldbody.add_frame(pos=[0.0, FLEET_SPACING * i, 0.0])
+            spec.attach(car, prefix=car_prefix(i), frame=frame)
+    except KeyError as exc:
+        raise ValueError(f"{scene}: not an SUV model: {exc}") from None
+    return compile_spec(spec, scene)
+
+
+def _car_file(spec: mujoco.MjSpec, scene: Path) -> Path:
+    """The SUV's own MJCF beside the scene (``suv.xml``)."""
+    car = scene.parent / "suv.xml"
+    if not car.exists():
+        raise KeyError(f"no SUV model {car} beside the scene")
+    return car
+
+
+def _remove_car(spec: mujoco.MjSpec) -> None:
+    """Take the scene's own SUV out (its chassis subtree and what refers to it)."""
+    for group in (spec.sensors, spec.actuators, spec.tendons):
+        for element in list(group):
+            spec.delete(element)
+    spec.delete(_need(spec.body("chassis"), "body", "chassis"))

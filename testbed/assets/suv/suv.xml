@@ -80,6 +80,11 @@
       <geom name="mirror_right" class="visual" material="body" size="0.06 0.09 0.07" pos="0.73 -0.9675 0.3602"/>
       <geom name="headlight_right" class="visual" material="headlight" size="0.0175 0.15 0.055" pos="2.092 -0.7175 0.2452"/>
       <geom name="taillight_right" class="visual" material="taillight" size="0.0175 0.11 0.09" pos="-2.403 -0.7875 0.2202"/>
+      <!-- The collision hull (testbed/plant/suv.py sizes it as the body's bounding box): massless
+           (the chassis's inertia is explicit), group 3; contype and conaffinity 2 make it touch
+           other cars' hulls only, never the road or a tyre, so a car alone has no contact more. -->
+      <geom name="hull" type="box" size="2.4 0.93 0.55" pos="-0.155 0 0.25" contype="2"
+        conaffinity="2" condim="3" group="3" density="0" rgba="0.9 0.6 0.1 0.2"/>
       <site name="imu" pos="0 0 0" size="0.02" group="4"/>
 
       <body name="knuckle_fl" pos="1.17 0.785 -0.295">

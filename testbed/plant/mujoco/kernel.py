@@ -122,6 +122,103 @@ S_RATE, S_DELTA, S_INTEG, S_FORCE, N_STATE = 0, 1, 2, 3, 4
 # P_DRIVE_MODE: 0 = the speed hold on P_VREF, 1 = the drive/brake actuator on P_ACCEL_CMD.
 
 
+@numba.njit(cache=True, inline="always")
+def _steer(
+    command: float, lag: float, rate_step: float, idx: np.ndarray, par: np.ndarray,
+    st: np.ndarray, ctrl: np.ndarray,
+) -> None:  # fmt: skip
+    """One car's steering actuator and Ackermann geometry for one physics step."""
+    wb, half_t = par[P_WB], par[P_HALF_TRACK]
+    u = min(max(command, -par[P_MAX]), par[P_MAX])
+    st[S_RATE] += min(max(u - st[S_RATE], -rate_step), rate_step)
+    st[S_DELTA] += lag * (st[S_RATE] - st[S_DELTA])
+    t = math.tan(st[S_DELTA])
+    ctrl[idx[I_CTRL_FL]] = math.atan(wb * t / (wb - half_t * t))
+    ctrl[idx[I_CTRL_FR]] = math.atan(wb * t / (wb + half_t * t))
+
+
+@numba.njit(cache=True, inline="always")
+def _forces(
+    h: float, drive_lag: float, v0: int, idx: np.ndarray, par: np.ndarray, st: np.ndarray,
+    kappa_t: np.ndarray, alpha_t: np.ndarray, fz: np.ndarray, tyre_p: np.ndarray,
+    damping: np.ndarray, qvel: np.ndarray, xpos: np.ndarray, xmat: np.ndarray,
+    cvel: np.ndarray, subtree_com: np.ndarray, xfrc: np.ndarray, qfrc: np.ndarray,
+) -> None:  # fmt: skip
+    """One car's drive torque and tyre forces after ``mj_step1`` (``v0``: its free joint's dof)."""
+    ch = idx[I_CHASSIS]
+    # Forward speed of the chassis along its heading.
+    cx, cy = xmat[ch, 0], xmat[ch, 3]
+    norm = math.sqrt(cx * cx + cy * cy)
+    forward = (qvel[v0] * cx + qvel[v0 + 1] * cy) / norm
+    if par[P_DRIVE_MODE] == 0.0:
+        # Speed hold.
+        err = par[P_VREF] - forward
+        st[S_INTEG] += err * h
+        fmax = par[P_FMAX]
+        if par[P_KI] > 0.0:
+            lim = fmax / (par[P_MASS] * par[P_KI])
+            st[S_INTEG] = min(max(st[S_INTEG], -lim), lim)
+        force = par[P_MASS] * (par[P_KP] * err + par[P_KI] * st[S_INTEG])
+        force = min(max(force, -fmax), fmax)
+    else:
+        # Drive/brake actuator: the demand, limited, through a first-order lag.
+        demand = par[P_MASS] * min(max(par[P_ACCEL_CMD], -par[P_BRAKE_MAX]), par[P_DRIVE_MAX])
+        st[S_FORCE] += drive_lag * (demand - st[S_FORCE])
+        force = st[S_FORCE]
+        if force < 0.0:
+            # A brake opposes the motion and holds the car at standstill instead of pushing
+            # it backwards: near rest its force is that of a stiff damper whose full force
+            # (the largest brake force) is reached at P_HOLD_SPEED, never more than demanded.
+            hold = par[P_MASS] * par[P_BRAKE_MAX] * abs(forward) / par[P_HOLD_SPEED]
+            force = -min(-force, hold) if forward >= 0.0 else min(-force, hold)
+    torque = 0.25 * force * par[P_RADIUS]
+    for i in range(4):
+        qfrc[idx[I_SPIN + i]] = torque
+
+    if idx[I_TYRES] != 0:
+        root_com = subtree_com[ch]
+        radius = par[P_RADIUS]
+        for i in range(4):
+            b, k = idx[I_WHEEL + i], idx[I_KNUCKLE + i]
+            # Wheel heading in the road plane (flat road, normal +z).
+            hx, hy = xmat[k, 0], xmat[k, 3]
+            hn = math.sqrt(hx * hx + hy * hy)
+            hx /= hn
+            hy /= hn
+            # Velocity of the wheel centre, then of the contact point moving with the knuckle.
+            rx = xpos[b, 0] - root_com[0]
+            ry = xpos[b, 1] - root_com[1]
+            rz = xpos[b, 2] - root_com[2]
+            wx, wy, wz = cvel[b, 0], cvel[b, 1], cvel[b, 2]
+            vcx = cvel[b, 3] + wy * rz - wz * ry
+            vcy = cvel[b, 4] + wz * rx - wx * rz
+            dz = -xpos[b, 2]  # contact point directly below the centre, on the road
+            vpx = vcx + cvel[k, 1] * dz
+            vpy = vcy - cvel[k, 0] * dz
+            kappa_t[i], alpha_t[i], fx, fy = wheel_step(
+                kappa_t[i], alpha_t[i], vpx * hx + vpy * hy, -vpx * hy + vpy * hx,
+                qvel[idx[I_SPIN + i]], radius, fz[i], tyre_p[i], damping[i, 0],
+                damping[i, 1], h,
+            )  # fmt: skip
+            f0 = fx * hx - fy * hy
+            f1 = fx * hy + fy * hx
+            xfrc[b, 0] = f0
+            xfrc[b, 1] = f1
+            xfrc[b, 2] = 0.0
+            # Moment of the force at the contact point about the wheel centre: (0, 0, dz) × f.
+            xfrc[b, 3] = -dz * f1
+            xfrc[b, 4] = dz * f0
+            xfrc[b, 5] = 0.0
+
+
+@numba.njit(cache=True)
+def _lags(h: float, par: np.ndarray) -> tuple[float, float, float]:
+    """The steering lag, the drive lag and the steering rate limit per physics step."""
+    lag = 1.0 - math.exp(-h / par[P_TAU]) if par[P_TAU] > 0.0 else 1.0
+    drive_lag = 1.0 - math.exp(-h / par[P_DRIVE_TAU]) if par[P_DRIVE_TAU] > 0.0 else 1.0
+    return lag, drive_lag, par[P_RATE] * h
+
+
 @numba.njit(cache=True)
 def advance(
     step1: int,
@@ -153,91 +250,78 @@ def advance(
     Returns:
         0, or 1 + the index of the first step after which the velocities were not finite.
     """
-    lag = 1.0 - math.exp(-h / par[P_TAU]) if par[P_TAU] > 0.0 else 1.0
-    drive_lag = 1.0 - math.exp(-h / par[P_DRIVE_TAU]) if par[P_DRIVE_TAU] > 0.0 else 1.0
-    rate_step = par[P_RATE] * h
-    wb, half_t = par[P_WB], par[P_HALF_TRACK]
-    ch = idx[I_CHASSIS]
+    lag, drive_lag, rate_step = _lags(h, par)
     bad = 0
     for n in range(commands.shape[0]):
-        # Steering actuator and Ackermann geometry.
-        u = min(max(commands[n], -par[P_MAX]), par[P_MAX])
-        st[S_RATE] += min(max(u - st[S_RATE], -rate_step), rate_step)
-        st[S_DELTA] += lag * (st[S_RATE] - st[S_DELTA])
-        t = math.tan(st[S_DELTA])
-        ctrl[idx[I_CTRL_FL]] = math.atan(wb * t / (wb - half_t * t))
-        ctrl[idx[I_CTRL_FR]] = math.atan(wb * t / (wb + half_t * t))
-
+        _steer(commands[n], lag, rate_step, idx, par, st, ctrl)
         _call_md(step1, m_addr, d_addr)
-
-        # Forward speed of the chassis along its heading.
-        cx, cy = xmat[ch, 0], xmat[ch, 3]
-        norm = math.sqrt(cx * cx + cy * cy)
-        forward = (qvel[0] * cx + qvel[1] * cy) / norm
-        if par[P_DRIVE_MODE] == 0.0:
-            # Speed hold.
-            err = par[P_VREF] - forward
-            st[S_INTEG] += err * h
-            fmax = par[P_FMAX]
-            if par[P_KI] > 0.0:
-                lim = fmax / (par[P_MASS] * par[P_KI])
-                st[S_INTEG] = min(max(st[S_INTEG], -lim), lim)
-            force = par[P_MASS] * (par[P_KP] * err + par[P_KI] * st[S_INTEG])
-            force = min(max(force, -fmax), fmax)
-        else:
-            # Drive/brake actuator: the demand, limited, through a first-order lag.
-            demand = par[P_MASS] * min(max(par[P_ACCEL_CMD], -par[P_BRAKE_MAX]), par[P_DRIVE_MAX])
-            st[S_FORCE] += drive_lag * (demand - st[S_FORCE])
-            force = st[S_FORCE]
-            if force < 0.0:
-                # A brake opposes the motion and holds the car at standstill instead of pushing
-                # it backwards: near rest its force is that of a stiff damper whose full force
-                # (the largest brake force) is reached at P_HOLD_SPEED, never more than demanded.
-                hold = par[P_MASS] * par[P_BRAKE_MAX] * abs(forward) / par[P_HOLD_SPEED]
-                force = -min(-force, hold) if forward >= 0.0 else min(-force, hold)
-        torque = 0.25 * force * par[P_RADIUS]
-        for i in range(4):
-            qfrc[idx[I_SPIN + i]] = torque
-
-        if idx[I_TYRES] != 0:
-            root_com = subtree_com[ch]
-            radius = par[P_RADIUS]
-            for i in range(4):
-                b, k = idx[I_WHEEL + i], idx[I_KNUCKLE + i]
-                # Wheel heading in the road plane (flat road, normal +z).
-                hx, hy = xmat[k, 0], xmat[k, 3]
-                hn = math.sqrt(hx * hx + hy * hy)
-                hx /= hn
-                hy /= hn
-                # Velocity of the wheel centre, then of the contact point moving with the knuckle.
-                rx = xpos[b, 0] - root_com[0]
-                ry = xpos[b, 1] - root_com[1]
-                rz = xpos[b, 2] - root_com[2]
-                wx, wy, wz = cvel[b, 0], cvel[b, 1], cvel[b, 2]
-                vcx = cvel[b, 3] + wy * rz - wz * ry
-                vcy = cvel[b, 4] + wz * rx - wx * rz
-                dz = -xpos[b, 2]  # contact point directly below the centre, on the road
-                vpx = vcx + cvel[k, 1] * dz
-                vpy = vcy - cvel[k, 0] * dz
-                kappa_t[i], alpha_t[i], fx, fy = wheel_step(
-                    kappa_t[i], alpha_t[i], vpx * hx + vpy * hy, -vpx * hy + vpy * hx,
-                    qvel[idx[I_SPIN + i]], radius, fz[i], tyre_p[i], damping[i, 0],
-                    damping[i, 1], h,
-                )  # fmt: skip
-                f0 = fx * hx - fy * hy
-                f1 = fx * hy + fy * hx
-                xfrc[b, 0] = f0
-                xfrc[b, 1] = f1
-                xfrc[b, 2] = 0.0
-                # Moment of the force at the contact point about the wheel centre: (0, 0, dz) × f.
-                xfrc[b, 3] = -dz * f1
-                xfrc[b, 4] = dz * f0
-                xfrc[b, 5] = 0.0
-
+        _forces(
+            h, drive_lag, 0, idx, par, st, kappa_t, alpha_t, fz, tyre_p, damping, qvel, xpos,
+            xmat, cvel, subtree_com, xfrc, qfrc,
+        )  # fmt: skip
         _call_md(step2, m_addr, d_addr)
-
         for i in range(4):
             fz[i] = sensordata[idx[I_TOUCH + i]]
+        if bad == 0 and not math.isfinite(np.sum(qvel)):
+            bad = n + 1
+    return bad
+
+
+@numba.njit(cache=True)
+def advance_fleet(
+    step1: int,
+    step2: int,
+    m_addr: int,
+    d_addr: int,
+    commands: np.ndarray,
+    h: float,
+    free: np.ndarray,
+    idx: np.ndarray,
+    par: np.ndarray,
+    st: np.ndarray,
+    kappa_t: np.ndarray,
+    alpha_t: np.ndarray,
+    fz: np.ndarray,
+    tyre_p: np.ndarray,
+    damping: np.ndarray,
+    qvel: np.ndarray,
+    xpos: np.ndarray,
+    xmat: np.ndarray,
+    cvel: np.ndarray,
+    subtree_com: np.ndarray,
+    xfrc: np.ndarray,
+    qfrc: np.ndarray,
+    ctrl: np.ndarray,
+    sensordata: np.ndarray,
+) -> int:
+    """:func:`advance` for N cars of one model: one ``mj_step1`` / ``mj_step2`` per step for all.
+
+    Every per-car array has the car as its first axis (``commands`` (N, steps), ``idx`` (N,
+    N_INT), ``par`` (N, N_PAR), ``st`` (N, N_STATE), ``kappa_t``, ``alpha_t``, ``fz`` (N, 4),
+    ``tyre_p`` (N, 4, N_PARAMS), ``damping`` (N, 4, 2)); ``free`` (N,) is the dof address of
+    each car's free joint; the indices in ``idx`` are the model's own.
+
+    Returns:
+        0, or 1 + the index of the first step after which the velocities were not finite.
+    """
+    n_cars = commands.shape[0]
+    lags = np.empty((n_cars, 3))
+    for c in range(n_cars):
+        lags[c, 0], lags[c, 1], lags[c, 2] = _lags(h, par[c])
+    bad = 0
+    for n in range(commands.shape[1]):
+        for c in range(n_cars):
+            _steer(commands[c, n], lags[c, 0], lags[c, 2], idx[c], par[c], st[c], ctrl)
+        _call_md(step1, m_addr, d_addr)
+        for c in range(n_cars):
+            _forces(
+                h, lags[c, 1], free[c], idx[c], par[c], st[c], kappa_t[c], alpha_t[c], fz[c],
+                tyre_p[c], damping[c], qvel, xpos, xmat, cvel, subtree_com, xfrc, qfrc,
+            )  # fmt: skip
+        _call_md(step2, m_addr, d_addr)
+        for c in range(n_cars):
+            for i in range(4):
+                fz[c, i] = sensordata[idx[c, I_TOUCH + i]]
         if bad == 0 and not math.isfinite(np.sum(qvel)):
             bad = n + 1
     return bad
@@ -282,4 +366,12 @@ def wrap_angle(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
-__all__ = ["MUJOCO_MESSAGE", "advance", "entry_points", "project", "wrap_angle", "yaw_of"]
+__all__ = [
+    "MUJOCO_MESSAGE",
+    "advance",
+    "advance_fleet",
+    "entry_points",
+    "project",
+    "wrap_angle",
+    "yaw_of",
+]

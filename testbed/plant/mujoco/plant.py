@@ -89,6 +89,32 @@ class MujocoPlant:
         tyre_overrides: dict[str, float] | None = None,
         scene: str | Path = suv.SCENE_XML,
     ) -> None:
+        self._configure(
+            vehicle, path, speed, noise, initial, control_period, physics_step, tyre_mode,
+            steering, speed_hold, drive, tyre_overrides,
+        )  # fmt: skip
+        self.model = suv.build_model(vehicle, scene, tyre_mode, physics_step, path)
+        self.data = mujoco.MjData(self.model)
+        self._attach()
+        self._settle()
+        self.reset(0)
+
+    def _configure(
+        self,
+        vehicle: VehicleParams,
+        path: ReferencePath,
+        speed: float,
+        noise: SensorNoise | None,
+        initial: InitialCondition | None,
+        control_period: float,
+        physics_step: float,
+        tyre_mode: TyreMode,
+        steering: SteeringActuator | None,
+        speed_hold: SpeedHold | None,
+        drive: DriveBrake | None,
+        tyre_overrides: dict[str, float] | None,
+    ) -> None:
+        """Check and keep the arguments of the constructor (all but the scene)."""
         if not (math.isfinite(speed) and speed >= 0):
             raise ValueError(f"speed: must be a finite number >= 0 m/s, got {speed!r}")
         if tyre_mode not in TYRE_MODES:
@@ -106,11 +132,23 @@ class MujocoPlant:
         )
         self.speed_hold = speed_hold if speed_hold is not None else SpeedHold()
         self.drive = drive
-        self.model = suv.build_model(vehicle, scene, tyre_mode, physics_step, path)
-        self.data = mujoco.MjData(self.model)
-        self.layout = suv.layout(vehicle)
+        self._tyre_overrides = dict(tyre_overrides or {})
+
+    def _attach(self, prefix: str = "") -> None:
+        """Find the car of ``prefix`` in the model and lay out its kernel's arrays."""
+        self.layout = suv.layout(self.vehicle)
         self._entry = kernel.entry_points()
-        d = self.data
+        d, m = self.data, self.model
+        chassis = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"{prefix}chassis")
+        joints = [j for j in range(m.njnt) if m.body_rootid[m.jnt_bodyid[j]] == chassis]
+        sizes = {int(mujoco.mjtJoint.mjJNT_FREE): (7, 6), int(mujoco.mjtJoint.mjJNT_BALL): (4, 3)}
+        q0, v0 = int(m.jnt_qposadr[joints[0]]), int(m.jnt_dofadr[joints[0]])
+        nq = sum(sizes.get(int(m.jnt_type[j]), (1, 1))[0] for j in joints)
+        nv = sum(sizes.get(int(m.jnt_type[j]), (1, 1))[1] for j in joints)
+        q1, v1 = q0 + nq, v0 + nv
+        # The car's own slices of qpos and qvel (all of them for a car alone).
+        self._qslice, self._vslice = slice(q0, q1), slice(v0, v1)
+        self._qpos, self._qvel = d.qpos[q0:q1], d.qvel[v0:v1]
         # The arrays live in MjData's fixed buffer: one set of views serves every step.
         self._m_addr, self._d_addr = self.model._address, d._address
         self._views = (
@@ -124,40 +162,38 @@ class MujocoPlant:
             d.ctrl,
             d.sensordata,
         )
-        self._setup_kernel_arrays(tyre_overrides or {})
+        self._setup_kernel_arrays(self._tyre_overrides, prefix)
         self._std = np.asarray(self.noise.std)
+        path = self.path
         path_arrays = (path.x, path.y, path.s, path.heading)
         self._path_arrays = tuple(np.ascontiguousarray(a, dtype=float) for a in path_arrays)
         # The same ±10 m search window as ReferencePath.project.
         self._window = int(10.0 / float(np.mean(np.diff(path.s)))) + 2
         self._rng = np.random.default_rng(0)
-        self._dead = round(self.steering.dead_time / physics_step)
-        self._settle()
-        self.reset(0)
+        self._dead = round(self.steering.dead_time / self.timing.physics_step)
 
     # --- construction ---------------------------------------------------------------------
 
-    def _setup_kernel_arrays(self, overrides: dict[str, float]) -> None:
+    def _setup_kernel_arrays(self, overrides: dict[str, float], prefix: str = "") -> None:
         m, v, body = self.model, self.vehicle, self.vehicle.body
         name = mujoco.mjtObj
+
+        def find(kind: mujoco.mjtObj, what: str) -> int:
+            return mujoco.mj_name2id(m, kind, prefix + what)
+
         idx = np.zeros(kernel.N_INT, dtype=np.int64)
         for i, c in enumerate(suv.CORNERS):
-            idx[kernel.I_WHEEL + i] = mujoco.mj_name2id(m, name.mjOBJ_BODY, f"wheel_{c}")
-            idx[kernel.I_KNUCKLE + i] = mujoco.mj_name2id(m, name.mjOBJ_BODY, f"knuckle_{c}")
-            jnt = mujoco.mj_name2id(m, name.mjOBJ_JOINT, f"spin_{c}")
-            idx[kernel.I_SPIN + i] = m.jnt_dofadr[jnt]
-            sensor = mujoco.mj_name2id(m, name.mjOBJ_SENSOR, f"load_{c}")
-            idx[kernel.I_TOUCH + i] = m.sensor_adr[sensor]
-        idx[kernel.I_CTRL_FL] = mujoco.mj_name2id(m, name.mjOBJ_ACTUATOR, "steer_fl")
-        idx[kernel.I_CTRL_FR] = mujoco.mj_name2id(m, name.mjOBJ_ACTUATOR, "steer_fr")
-        idx[kernel.I_CHASSIS] = mujoco.mj_name2id(m, name.mjOBJ_BODY, "chassis")
+            idx[kernel.I_WHEEL + i] = find(name.mjOBJ_BODY, f"wheel_{c}")
+            idx[kernel.I_KNUCKLE + i] = find(name.mjOBJ_BODY, f"knuckle_{c}")
+            idx[kernel.I_SPIN + i] = m.jnt_dofadr[find(name.mjOBJ_JOINT, f"spin_{c}")]
+            idx[kernel.I_TOUCH + i] = m.sensor_adr[find(name.mjOBJ_SENSOR, f"load_{c}")]
+        idx[kernel.I_CTRL_FL] = find(name.mjOBJ_ACTUATOR, "steer_fl")
+        idx[kernel.I_CTRL_FR] = find(name.mjOBJ_ACTUATOR, "steer_fr")
+        idx[kernel.I_CHASSIS] = find(name.mjOBJ_BODY, "chassis")
         idx[kernel.I_TYRES] = 1 if self.tyre_mode == "magic-formula" else 0
         self._idx = idx
         self._spin_qpos = np.array(
-            [
-                m.jnt_qposadr[mujoco.mj_name2id(m, name.mjOBJ_JOINT, f"spin_{c}")]
-                for c in suv.CORNERS
-            ]
+            [m.jnt_qposadr[find(name.mjOBJ_JOINT, f"spin_{c}")] for c in suv.CORNERS]
         )
 
         par = np.zeros(kernel.N_PAR)
@@ -199,15 +235,22 @@ class MujocoPlant:
 
     def _settle(self) -> None:
         """Let the car settle at rest once; :meth:`reset` starts from this ride height."""
-        d = self.data
-        mujoco.mj_resetData(self.model, d)
+        mujoco.mj_resetData(self.model, self.data)
+        vref = self._settle_start()
+        self._run(np.zeros(round(_SETTLE_TIME / self.timing.physics_step)))
+        self._settle_end(vref)
+
+    def _settle_start(self) -> float:
+        """Before settling: the car at rest on the speed hold; its speed target, kept."""
         self._reset_internal(self.layout.wheel_load.copy())
-        vref = self._par[kernel.P_VREF]
+        vref = float(self._par[kernel.P_VREF])
         self._par[kernel.P_VREF] = 0.0
-        n = round(_SETTLE_TIME / self.timing.physics_step)
-        self._run(np.zeros(n))
+        return vref
+
+    def _settle_end(self, vref: float) -> None:
+        """After settling: keep the rest pose and loads, restore the speed target and drive."""
         self._par[kernel.P_VREF] = vref
-        self._rest_qpos = d.qpos.copy()
+        self._rest_qpos = self._qpos.copy()
         self._rest_fz = self._fz.copy()
         self._par[kernel.P_DRIVE_MODE] = 0.0 if self.drive is None else 1.0
 
@@ -253,7 +296,7 @@ class MujocoPlant:
     def reset(self, seed: int) -> None:
         """Return to the initial condition; reseed the sensor noise with ``seed``."""
         m, d = self.model, self.data
-        mujoco.mj_resetData(m, d)
+        self._reset_data()
         self._rng = np.random.default_rng(seed)
         self._rng_long = np.random.default_rng((seed, 16))
         self._par[kernel.P_VREF] = self.speed
@@ -269,15 +312,19 @@ class MujocoPlant:
         quat = np.empty(4)
         mujoco.mju_mulQuat(quat, turn, qpos[3:7])
         qpos[3:7] = quat
-        d.qpos[:] = qpos
-        d.qvel[:] = 0.0
-        d.qvel[0] = self.speed * math.cos(yaw)
-        d.qvel[1] = self.speed * math.sin(yaw)
+        self._qpos[:] = qpos
+        self._qvel[:] = 0.0
+        self._qvel[0] = self.speed * math.cos(yaw)
+        self._qvel[1] = self.speed * math.sin(yaw)
         spin_dof = self._idx[kernel.I_SPIN : kernel.I_SPIN + 4]
         d.qvel[spin_dof] = self.speed / self.vehicle.body.wheel_radius
         mujoco.mj_forward(m, d)
         self._v_last = self.speed
         self._a_x = 0.0
+
+    def _reset_data(self) -> None:
+        """MuJoCo's state back to the model's (the whole model's, for a car alone)."""
+        mujoco.mj_resetData(self.model, self.data)
 
     def set_speed_target(self, speed: float) -> None:
         """Move the speed hold's target to ``speed`` [m/s] (no effect with a drive/brake)."""
@@ -342,7 +389,10 @@ class MujocoPlant:
         self._run_period(steering)
 
     def _run_period(self, steering: float) -> None:
-        bad = self._run(self._commands)
+        self._period_done(steering, self._run(self._commands))
+
+    def _period_done(self, steering: float, bad: int) -> None:
+        """After the physics of a period: time, speed, and the check for numerical trouble."""
         self._k += 1
         self._cache = None
         v = self.forward_speed()
@@ -379,18 +429,18 @@ class MujocoPlant:
             self._warning = f"non-finite steering command at t = {t:.3f} s"
 
     def _compute(self) -> np.ndarray:
-        d = self.data
-        x, y = float(d.qpos[0]), float(d.qpos[1])
-        q = d.qpos[3:7]
+        qpos, qvel = self._qpos, self._qvel
+        x, y = float(qpos[0]), float(qpos[1])
+        q = qpos[3:7]
         yaw = kernel.yaw_of(q)
         c, s = math.cos(yaw), math.sin(yaw)
-        vx, vy = float(d.qvel[0]), float(d.qvel[1])
+        vx, vy = float(qvel[0]), float(qvel[1])
         forward, lateral = c * vx + s * vy, -s * vx + c * vy
         beta = math.atan2(lateral, forward) if forward > 0.1 else 0.0
         w, qx, qy, qz = q
         # Yaw rate: world-z component of the body-frame angular velocity.
         row = (2 * (qx * qz - w * qy), 2 * (qy * qz + w * qx), 1 - 2 * (qx * qx + qy * qy))
-        r = row[0] * d.qvel[3] + row[1] * d.qvel[4] + row[2] * d.qvel[5]
+        r = row[0] * qvel[3] + row[1] * qvel[4] + row[2] * qvel[5]
         if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(yaw)):
             return np.full(4, np.nan)
         arrays = self._path_arrays
@@ -414,8 +464,8 @@ class MujocoPlant:
 
     def pose(self) -> tuple[float, float, float]:
         """World pose (x [m], y [m], yaw [rad]) of the CG."""
-        d = self.data
-        return float(d.qpos[0]), float(d.qpos[1]), kernel.yaw_of(d.qpos[3:7])
+        q = self._qpos
+        return float(q[0]), float(q[1]), kernel.yaw_of(q[3:7])
 
     def station(self) -> float:
         """Arc length of the CG's projection on the path [m]."""
@@ -460,9 +510,9 @@ class MujocoPlant:
 
     def forward_speed(self) -> float:
         """Speed of the CG along the heading [m/s]."""
-        d = self.data
-        yaw = kernel.yaw_of(d.qpos[3:7])
-        return float(math.cos(yaw) * d.qvel[0] + math.sin(yaw) * d.qvel[1])
+        q, v = self._qpos, self._qvel
+        yaw = kernel.yaw_of(q[3:7])
+        return float(math.cos(yaw) * v[0] + math.sin(yaw) * v[1])
 
     def wheel_loads(self) -> np.ndarray:
         """Normal loads (4,) of the tyres fl, fr, rl, rr at the last step [N]."""
