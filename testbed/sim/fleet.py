@@ -11,7 +11,7 @@ directory (docs/fleet.md):
 * ``scenario.toml`` — the resolved scenario, ``[fleet]`` included;
 * ``metrics.json`` — worst / median / p95 over the vehicles of each per-vehicle metric,
   the told-bound exceedance of each vehicle, the cells' utilisation and queue length
-  p50 / p99, the server's utilisation and late commands;
+  p50 / p99, the server's utilisation and late commands, the run's events (a collision);
 * ``fleet.csv`` — one row per vehicle (its placement and its metrics);
 * ``vehicles/<i>/`` — vehicle i's run directory in the single-run layout, without a recording.
 
@@ -29,7 +29,7 @@ import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
@@ -61,7 +61,11 @@ from testbed.sim.metrics import compute_metrics
 from testbed.sim.recorder import RunLog
 from testbed.sim.server import CloudServer, ServerConfig
 from testbed.sim.speed import SpeedSetup
+from testbed.sim.stages import PlantStep
 from testbed.tables import keyed
+
+if TYPE_CHECKING:
+    from testbed.sim.fleet_plant import FleetPlantStep
 
 __all__ = [
     "Fleet",
@@ -157,6 +161,7 @@ class Fleet:
         uplink: the shared uplink stage (None without an uplink cell).
         server: the shared cloud stage (None without a server).
         downlink: the shared downlink stage (None without a downlink cell or a server).
+        physics: the shared plant stage of a MuJoCo fleet (None on the linear plant).
     """
 
     scenario: Scenario
@@ -169,6 +174,7 @@ class Fleet:
     uplink: CellUplink | None = None
     server: ServerCloud | None = None
     downlink: CellDownlink | None = None
+    physics: FleetPlantStep | None = None
 
 
 def check_fleet(scenario: Scenario, transport: str = "sim") -> FleetConfig:
@@ -176,7 +182,7 @@ def check_fleet(scenario: Scenario, transport: str = "sim") -> FleetConfig:
 
     Raises:
         BadInput: no ``[fleet]``, a channel a cell or the server cannot carry, the UDP
-            transport, or a plant the fleet does not run yet.
+            transport.
     """
     fleet = scenario.fleet
     src = scenario.source or scenario.name
@@ -186,13 +192,6 @@ def check_fleet(scenario: Scenario, transport: str = "sim") -> FleetConfig:
         raise BadInput(
             "a [fleet] runs in simulated time only; allowed: sim",
             source=f"--transport {transport}",
-        )
-    if scenario.plant.kind != "linear":
-        raise BadInput(
-            f"a [fleet] runs on the linear plant so far, got {scenario.plant.kind!r}; "
-            "allowed: linear",
-            key=("plant", "kind"),
-            source=src,
         )
     try:
         check_channels(fleet, scenario.network)
@@ -221,12 +220,20 @@ def build_fleet(scenario: Scenario, controller: str | None, seed: int) -> Fleet:
     down_shared = fleet.downlink is not None or server_on
     types = (CellChannel if up_cell_on else Channel, CellChannel if down_shared else Channel)
     out = Fleet(scenario, [], [], [], [], [], [])
+    own = [vehicle_scenario(scenario, i, controller) for i in range(fleet.size)]
+    physics = None
+    if scenario.plant.kind == "mujoco":  # every car in one model (docs/fleet.md)
+        from testbed.sim.fleet_plant import mujoco_fleet  # imported here: MuJoCo is heavy
+
+        for vs in own:
+            build.check(vs)
+        physics = mujoco_fleet(own)
     for i in range(fleet.size):
-        vs = vehicle_scenario(scenario, i, controller)
+        vs = own[i]
         ref, label = controller_reference(vs.controllers[0])
         build.check(vs)  # its own road and controller reference
         ctl = build.controller(vs, ref)
-        plant = build.plant(vs)
+        plant = build.plant(vs) if physics is None else physics.cars[i]
         told_o, told_i = vs.controller.output_bounds, vs.controller.input_bounds
         meta: dict[str, Any] = {
             "scenario": vs.name,
@@ -288,11 +295,18 @@ def build_fleet(scenario: Scenario, controller: str | None, seed: int) -> Fleet:
             cell, members, dt, side.packet_bytes if side else 0,
             _fleet_rng(seed, "downlink_order"), out.server,
         )  # fmt: skip
+    if physics is not None:
+        from testbed.sim.fleet_plant import FleetPlantStep
+
+        j = next(j for j, st in enumerate(out.vehicles[0].loop.stages) if isinstance(st, PlantStep))
+        out.physics = FleetPlantStep(physics, [v.loop.stages[j] for v in out.vehicles])
     for v in out.vehicles:
         stages = list(v.loop.stages)
         for j, shared in ((1, out.uplink), (2, out.server), (3, out.downlink)):
             if shared is not None:
                 stages[j] = shared
+        if out.physics is not None:
+            stages[[isinstance(st, PlantStep) for st in stages].index(True)] = out.physics
         v.loop.stages = tuple(stages)
     return out
 
@@ -397,7 +411,8 @@ def fleet_metrics(result: FleetResult, seed: int) -> dict[str, Any]:
     (``exceed_frac_d_O`` / ``_d_I``, fraction of steps over the told h2); the cells'
     utilisation (busy time / run time, background included) and the queue length each arriving
     packet found, p50 / p99; the server's utilisation (busy time / (cores · run time)) and its
-    late commands (finished after the vehicle's next tick).
+    late commands (finished after the vehicle's next tick); the run's ``events`` (a MuJoCo
+    fleet's ``collision``: which vehicles, when).
     """
     fleet, per = result.fleet, result.vehicle_metrics
     sc = fleet.scenario
@@ -433,6 +448,7 @@ def fleet_metrics(result: FleetResult, seed: int) -> dict[str, Any]:
         if cell is not None:
             cells[name] = _cell_stats(cell, stage.waits, seconds)  # type: ignore[union-attr]
     m["cell"] = cells
+    m["events"] = list(fleet.physics.events) if fleet.physics is not None else []
     if fleet.server is not None:
         srv = fleet.server.server
         lateness = np.asarray(fleet.server.lateness or [0.0])
