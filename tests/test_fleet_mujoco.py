@@ -11,6 +11,7 @@ from testbed.config import load_scenario
 from testbed.config.fleet import FleetConfig, VehicleOverride
 from testbed.config.overrides import parse_assignments
 from testbed.plant import suv
+from testbed.plant.base import SpeedPlant
 from testbed.sim.experiment import simulate
 from testbed.sim.fleet import build_fleet, run_fleet
 
@@ -35,6 +36,7 @@ def test_the_fleet_is_one_model_with_a_car_body_per_vehicle():
     assert names == ["car0/chassis", "car1/chassis", "car2/chassis"]
     assert model.nbody == 1 + 3 * (alone.nbody - 1) and model.nu == 3 * alone.nu
     assert all(v.loop.plant.model is model for v in fleet.vehicles)
+    assert all(isinstance(v.loop.plant, SpeedPlant) for v in fleet.vehicles)
     # One shared plant stage in every vehicle's loop.
     assert all(fleet.physics in v.loop.stages for v in fleet.vehicles)
     # The cars stand where their scenarios put them: 20 m apart along the road.

@@ -175,11 +175,11 @@ class MujocoFleet:
             d.qvel, d.xpos, d.xmat, d.cvel, d.subtree_com, d.xfrc_applied, d.qfrc_applied,
             d.ctrl, d.sensordata,
         )  # fmt: skip
-        # Each hull geom's car.
-        self._hull_car = {
-            mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"{suv.car_prefix(i)}hull"): i
-            for i in range(n)
-        }
+        # Each geom's car if it is a hull, else -1.
+        self._hull_car = np.full(m.ngeom, -1, dtype=np.int64)
+        for i in range(n):
+            hull = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"{suv.car_prefix(i)}hull")
+            self._hull_car[hull] = i
         self._settle()
         for car in self.cars:
             car.reset(0)
@@ -220,10 +220,9 @@ class MujocoFleet:
         d = self.data
         if d.ncon == 0:
             return []
-        hull = self._hull_car
-        pairs = set()
-        for g1, g2 in d.contact.geom[: d.ncon]:
-            i, j = hull.get(int(g1)), hull.get(int(g2))
-            if i is not None and j is not None and i != j:
-                pairs.add((min(i, j), max(i, j)))
-        return sorted(pairs)
+        cars = self._hull_car[d.contact.geom[: d.ncon]]
+        a, b = cars[:, 0], cars[:, 1]
+        hit = (a >= 0) & (b >= 0) & (a != b)
+        return sorted(
+            {(int(min(i, j)), int(max(i, j))) for i, j in zip(a[hit], b[hit], strict=True)}
+        )
