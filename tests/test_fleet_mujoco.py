@@ -10,6 +10,7 @@ import pytest
 from testbed.config import load_scenario
 from testbed.config.fleet import FleetConfig, VehicleOverride
 from testbed.config.overrides import parse_assignments
+from testbed.errors import BadInput
 from testbed.plant import suv
 from testbed.plant.base import SpeedPlant
 from testbed.sim.experiment import simulate
@@ -88,6 +89,12 @@ def test_two_cars_driven_into_each_other_end_the_run_with_a_collision():
     for log, m in zip(result.logs, result.vehicle_metrics, strict=True):
         assert len(log.frame) == event["step"] < s.n_steps
         assert m["stop_reason"].startswith("collision of vehicles 0 and 1 at t = ")
+
+
+def test_cars_that_overlap_at_the_start_are_bad_input():
+    with pytest.raises(BadInput, match="vehicles 0 and 1 overlap at the start") as err:
+        build_fleet(_fleet(1, size=3, spacing=2.0), None, 0)
+    assert err.value.key == ("fleet", "spacing")
 
 
 def test_a_three_car_fleet_steps_without_mujoco_warnings():

@@ -211,7 +211,8 @@ def build_fleet(scenario: Scenario, controller: str | None, seed: int) -> Fleet:
         seed: the run's seed.
 
     Raises:
-        BadInput: as :func:`check_fleet`, or a controller that cannot be built.
+        BadInput: as :func:`check_fleet`, a controller that cannot be built, or MuJoCo cars
+            that overlap at the start.
     """
     fleet = check_fleet(scenario)
     dt = scenario.network.control_period
@@ -228,6 +229,15 @@ def build_fleet(scenario: Scenario, controller: str | None, seed: int) -> Fleet:
         for vs in own:
             build.check(vs)
         physics = mujoco_fleet(own)
+        touching = physics.collisions()
+        if touching:
+            i, j = touching[0]
+            raise BadInput(
+                f"vehicles {i} and {j} overlap at the start (their hulls touch); place them "
+                "apart: a spacing longer than a car, or their own start, offset or road",
+                key=("fleet", "spacing"),
+                source=scenario.source or scenario.name,
+            )
     for i in range(fleet.size):
         vs = own[i]
         ref, label = controller_reference(vs.controllers[0])
