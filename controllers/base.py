@@ -31,19 +31,25 @@ Nothing in ``controllers/`` imports the plant, MuJoCo or the network emulator.
 
 from __future__ import annotations
 
+import math
 import re
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
+from typing import Literal, get_args
 
 import numpy as np
 
 __all__ = [
+    "GAP_SOURCES",
+    "PLATOON_PACKET",
     "TELEMETRY_NAME",
     "Controller",
     "ControllerSetup",
     "DelayBounds",
     "GainMatrices",
+    "GapSource",
     "LinearModelData",
+    "PlatoonData",
     "RoadPreview",
     "SpeedData",
     "VehicleData",
@@ -52,6 +58,16 @@ __all__ = [
 
 # A telemetry name: it becomes a column name and a Rerun entity path component.
 TELEMETRY_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]{0,39}$")
+
+# Where a platoon follower's gap comes from: the cloud's difference of the two vehicles' delayed
+# positions, or the follower's radar, measured on board and sent up with its own packet.
+GapSource = Literal["cloud", "radar"]
+GAP_SOURCES: tuple[str, ...] = get_args(GapSource)
+# A platoon vehicle's sensor packet, in this order: position of the front bumper along the road
+# [m], speed [m/s], acceleration [m/s^2], the acceleration command its actuator applied [m/s^2],
+# the radar's gap to the predecessor [m] and its closing rate v_{i-1} - v_i [m/s] (NaN for the
+# leader, which has no predecessor).
+PLATOON_PACKET = ("x", "v", "a", "u", "gap", "gap_rate")
 
 
 @dataclass(frozen=True)
@@ -352,6 +368,52 @@ class RoadPreview:
 
 
 @dataclass(frozen=True)
+class PlatoonData:
+    """What a platoon follower's controller knows of its place in the platoon (plain data).
+
+    Its own sensor packet comes as ``y`` of :meth:`Controller.step` (the fields of
+    :data:`PLATOON_PACKET`); its predecessor's latest delivered packet and that packet's stamp
+    come before every step through :meth:`Controller.observe_predecessor`.
+
+    Attributes:
+        predecessor: the index of the vehicle it follows (its own index − 1).
+        time_gap: h of the spacing policy d_ref = r + h·v [s] (> 0).
+        standstill: r, the gap at standstill [m] (>= 0).
+        length: L, the predecessor's length: gap = x_{i−1} − x_i − L [m].
+        gap: ``cloud`` (from the two delayed packets' positions) or ``radar`` (the packet's own
+            measured gap).
+        actuator_lag: τ of the drive/brake actuator the model is made with [s].
+    """
+
+    predecessor: int
+    time_gap: float
+    standstill: float
+    length: float
+    gap: GapSource = "cloud"
+    actuator_lag: float = 0.1
+
+    def __post_init__(self) -> None:
+        p = self.predecessor
+        if isinstance(p, bool) or not isinstance(p, int) or p < 0:
+            raise ValueError(f"predecessor: must be an integer >= 0, got {p!r}")
+        for name, low, strict in (
+            ("time_gap", 0.0, True),
+            ("standstill", 0.0, False),
+            ("length", 0.0, False),
+            ("actuator_lag", 0.0, True),
+        ):
+            value = getattr(self, name)
+            ok = isinstance(value, int | float) and math.isfinite(value)
+            if not ok or value < low or (strict and value <= low):
+                relation = ">" if strict else ">="
+                raise ValueError(
+                    f"{name}: must be a finite number {relation} {low:g}, got {value!r}"
+                )
+        if self.gap not in GAP_SOURCES:
+            raise ValueError(f"gap: got {self.gap!r}; allowed: {', '.join(GAP_SOURCES)}")
+
+
+@dataclass(frozen=True)
 class ControllerSetup:
     """Everything a controller is given at construction (the construction contract).
 
@@ -369,6 +431,7 @@ class ControllerSetup:
         speed: the speed and its plan (None: not given).
         road: the road ahead (None: not given; the curvature per step still comes at reset).
         index: the vehicle's index in its fleet (0 for a single vehicle).
+        platoon: a platoon follower's place in its platoon (None outside a platoon).
         schedule: for a controller scheduled across speed, one (speed [m/s], model, gains)
             per grid speed, slowest first; empty otherwise.
     """
@@ -385,6 +448,7 @@ class ControllerSetup:
     road: RoadPreview | None = None
     index: int = 0
     schedule: tuple[tuple[float, LinearModelData, GainMatrices], ...] = ()
+    platoon: PlatoonData | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.model, LinearModelData):
@@ -399,7 +463,12 @@ class ControllerSetup:
             raise ValueError(f"gains: must be a GainMatrices for {self.model.n} states")
         if len(self.state_names) != self.model.n:
             raise ValueError(f"state_names: must name {self.model.n} states")
-        for name, kind in (("vehicle", VehicleData), ("speed", SpeedData), ("road", RoadPreview)):
+        for name, kind in (
+            ("vehicle", VehicleData),
+            ("speed", SpeedData),
+            ("road", RoadPreview),
+            ("platoon", PlatoonData),
+        ):
             value = getattr(self, name)
             if value is not None and not isinstance(value, kind):
                 raise ValueError(f"{name}: must be a {kind.__name__} or None")
@@ -479,6 +548,16 @@ class Controller(ABC):
         self.output_delay = -1
         for key in self.telemetry_names:
             self.telemetry[key] = float("nan")
+
+    def observe_predecessor(self, packet: np.ndarray | None, stamp: int) -> None:
+        """Take the predecessor's latest delivered packet before :meth:`step` (platoons).
+
+        Called by a platoon's cloud before every step of a follower's controller: ``packet``
+        holds the fields of :data:`PLATOON_PACKET` (read-only), ``stamp`` the step it was
+        sampled at (-1 and None before its first packet). A controller outside a platoon is
+        never called; this default ignores it.
+        """
+        return None
 
     def attach_oracle(self, applied_inputs: np.ndarray) -> None:
         """Give the controller the array of inputs actually applied, filled in as the run goes.

@@ -97,6 +97,9 @@ channels, the controllers and the gains they run with. Shipped scenarios live in
     [fleet]                     # optional: N vehicles on one cloud, sharing cells and a server
     size = 1                    # (testbed.config.fleet, docs/fleet.md)
 
+    # [platoon]                 # instead of [fleet], with plant.kind = "point-mass": a leader
+    #                           # and N CACC followers (testbed.config.platoon, docs/platoon.md)
+
 With a profile, ``plant.speed`` is the speed the controllers' fixed model is made for; the
 vehicle starts at the profile's first speed and follows the plan.
 
@@ -150,6 +153,7 @@ from testbed.config.fields import (
     read_vehicle,
 )
 from testbed.config.fleet import FleetConfig, fleet_to_dict, read_fleet
+from testbed.config.platoon import PlatoonConfig
 from testbed.config.schedule import GainSchedule
 from testbed.errors import BadInput
 from testbed.network.channel import (
@@ -229,7 +233,8 @@ class PlantConfig:
 
     Attributes:
         kind: a plant of :data:`testbed.plant.plants.PLANTS`: ``mujoco`` (the MuJoCo SUV),
-            ``linear`` (the paper's 4-state discrete model), or a user's plant
+            ``linear`` (the paper's 4-state discrete model), ``point-mass`` (the longitudinal
+            point masses with actuator lag of a ``[platoon]``), or a user's plant
             (``package.module:Class``, ``file.py:Class``, an entry point of
             ``testbed.plants``), built as ``Class(setup)``.
         vehicle: the plant's vehicle parameter set.
@@ -240,7 +245,8 @@ class PlantConfig:
 
     kind: str = key(
         "mujoco",
-        doc="the MuJoCo SUV, the paper's 4-state linear model, or a plant of one's own",
+        doc="the MuJoCo SUV, the paper's 4-state linear model, a platoon's point masses, or a "
+        "plant of one's own",
         form=f"one of {', '.join(PLANTS.builtins)}, or package.module:Class, file.py:Class, an "
         f"entry point of {PLANTS.group}",
         parse=read_plant_kind,
@@ -564,6 +570,7 @@ class Scenario:
         divergence_limit: |y_L| [m] beyond which a run stops, flagged diverged.
         speed: the ``[speed]`` table.
         fleet: the ``[fleet]`` table (docs/fleet.md), None for one vehicle.
+        platoon: the ``[platoon]`` table (docs/platoon.md), None for no platoon.
         source: the file the scenario was read from ("" when built in code); for messages.
         settings: the keys set from the command line, ``(key, "--set KEY=VALUE")`` each, so
             that an error found later (a controller option its class does not take) names the
@@ -604,6 +611,9 @@ class Scenario:
         form="table (testbed.config.fleet)",
         parse=read_fleet,
         dump=fleet_to_dict,
+    )
+    platoon: PlatoonConfig | None = key(
+        None, doc="a leader and N CACC followers on the point-mass plant (docs/platoon.md)"
     )
     source: str = field(default="", compare=False, metadata=toml_field(skip=True))
     settings: tuple[tuple[str, str], ...] = field(
@@ -657,7 +667,8 @@ class Scenario:
                 f"got {self.plant.physics_step} s",
                 key=("plant", "physics_step"),
             )
-        if self.speed.profile is not None and self.plant.kind != "mujoco":
+        self._check_platoon()
+        if self.speed.profile is not None and self.plant.kind == "linear":
             raise BadInput(
                 "a speed profile needs plant.kind = 'mujoco' (the linear plant "
                 "is the paper's model at one speed)",
@@ -767,6 +778,35 @@ class Scenario:
         if isinstance(own, dict):
             shared.update(own)
         return shared
+
+    def _check_platoon(self) -> None:
+        """Refuse a platoon on a plant that has none, and the point masses without one."""
+        kind = self.plant.kind
+        if self.platoon is None:
+            if kind == "point-mass":
+                raise BadInput(
+                    "'point-mass' is the plant of a [platoon] (docs/platoon.md); without one "
+                    "allowed: mujoco, linear",
+                    key=("plant", "kind"),
+                )
+            return
+        if kind != "point-mass":
+            what = "lateral only" if kind == "linear" else "not a platoon plant yet"
+            raise BadInput(
+                f"a [platoon] runs on the longitudinal point masses; {kind!r} is {what}; "
+                "allowed: 'point-mass'",
+                key=("plant", "kind"),
+            )
+        if self.fleet is not None:
+            raise BadInput(
+                "a [platoon] is its own set of vehicles; allowed: [platoon] or [fleet], not both",
+                key=("platoon",),
+            )
+        if self.speed.control != "vehicle":
+            raise BadInput(
+                "the platoon's leader follows the [speed] plan on board; allowed: 'vehicle'",
+                key=("speed", "control"),
+            )
 
     def with_overrides(
         self,

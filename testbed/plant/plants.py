@@ -106,6 +106,16 @@ def linear(setup: PlantSetup) -> Plant:
     )
 
 
+@PLANTS.register("point-mass")
+def point_mass(setup: PlantSetup) -> Plant:
+    """The point masses of a ``[platoon]``: built by its own loop, not as one vehicle's plant."""
+    raise BadInput(
+        "the point masses are a [platoon]'s plant, run by testbed.sim.platoon "
+        "(docs/platoon.md); allowed for one vehicle: mujoco, linear, or a plant of one's own",
+        key=("kind",),
+    )
+
+
 def build_plant(kind: str, setup: PlantSetup) -> Plant:
     """A fresh plant of ``kind``: the member :data:`PLANTS` resolves it to, called with ``setup``.
 

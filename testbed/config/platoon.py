@@ -1,0 +1,97 @@
+"""The ``[platoon]`` table of a scenario: a leader and N CACC followers (docs/platoon.md).
+
+::
+
+    [plant]
+    kind = "point-mass"         # the longitudinal point mass with actuator lag
+
+    [speed]                     # the leader's speed profile (docs/speed.md); optional
+    profile = [[0, 20], [10, 20], [12, 22]]
+
+    [platoon]
+    followers = 4               # N followers behind the leader
+    time_gap = 1.0              # [s] h of d_ref = r + h·v
+    standstill = 2.0            # [m] r
+    length = 4.0                # [m] every vehicle's length L (gap = x_{i-1} - x_i - L)
+    gap = "cloud"               # cloud (the two delayed positions) | radar (measured on board)
+    compensation = false        # predict both vehicles over the known delays (cacc-predictive)
+    actuator_lag = 0.1          # [s] τ of ȧ = (u - a)/τ
+    kp = 0.2                    # [1/s^2] Ploeg's CACC gains
+    kd = 0.7                    # [1/s]
+    leader_gain = 1.0           # [1/s] the leader's on-board speed loop
+    sine_amplitude = 0.0        # [m/s] a sine on the leader's planned speed (0: none)
+    sine_period = 12.0          # [s]
+    sine_start = 0.0            # [s]
+    controller = ""             # a CACC of one's own (file.py:Class, module:Class); "": built in
+
+The vehicles start at the leader's first planned speed, every follower at its reference gap.
+Each vehicle has its own ``[network.uplink]`` and ``[network.downlink]`` channel (the leader's
+downlink is not used: it drives on board).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from controllers.base import GapSource
+from controllers.registry import ControllerReferenceError, parse_reference
+from testbed.tables import check_fields, key, keyed
+
+__all__ = ["PLATOON_MAX", "PlatoonConfig"]
+
+PLATOON_MAX = 100  # followers
+
+
+@dataclass(frozen=True)
+class PlatoonConfig:
+    """The ``[platoon]`` table (the module docstring).
+
+    Attributes:
+        followers: N, the followers behind the leader.
+        time_gap: h [s].
+        standstill: r [m].
+        length: L [m].
+        gap: the gap source, ``cloud`` or ``radar``.
+        compensation: the followers predict over the known delays (``cacc-predictive``).
+        actuator_lag: τ [s].
+        kp: k_p [1/s^2].
+        kd: k_d [1/s].
+        leader_gain: k_v of the leader's speed loop [1/s].
+        sine_amplitude: the leader's sine excitation [m/s].
+        sine_period: its period [s].
+        sine_start: when it starts [s].
+        controller: a reference to a CACC of one's own ("" for the built-in one).
+    """
+
+    followers: int = key(4, range=f"[1, {PLATOON_MAX}]", doc="N followers behind the leader")
+    time_gap: float = key(1.0, unit="s", range="(0, 10]", doc="h of the spacing d_ref = r + h·v")
+    standstill: float = key(2.0, unit="m", range="[0, 100]", doc="r, the gap at standstill")
+    length: float = key(4.0, unit="m", range="[0, 30]", doc="each vehicle's length L")
+    gap: GapSource = key(
+        "cloud", doc="the gap: from the two delayed positions, or measured on board by radar"
+    )
+    compensation: bool = key(False, doc="the followers predict both vehicles over the known delays")
+    actuator_lag: float = key(
+        0.1, unit="s", range="(0, 5]", doc="τ of the actuator lag ȧ = (u − a)/τ"
+    )
+    kp: float = key(0.2, unit="1/s^2", range="[0, 100]", doc="k_p of Ploeg's CACC")
+    kd: float = key(0.7, unit="1/s", range="[0, 100]", doc="k_d of Ploeg's CACC")
+    leader_gain: float = key(
+        1.0, unit="1/s", range="[0, 100]", doc="k_v of the leader's on-board speed loop"
+    )
+    sine_amplitude: float = key(
+        0.0, unit="m/s", range="[0, 50]", doc="a sine on the leader's planned speed (0: none)"
+    )
+    sine_period: float = key(12.0, unit="s", range="(0, 1000]", doc="the sine's period")
+    sine_start: float = key(0.0, unit="s", range="[0, inf)", doc="when the sine starts")
+    controller: str = key(
+        "", doc="a CACC of one's own (file.py:Class, module:Class); empty: the built-in one"
+    )
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+        if self.controller:
+            try:
+                parse_reference(self.controller)
+            except ControllerReferenceError as exc:
+                raise keyed(exc) from None

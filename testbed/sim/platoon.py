@@ -1,0 +1,513 @@
+"""A platoon through the cloud: a leader and N CACC followers on the point-mass plant.
+
+The loop is the fleet's loop (:func:`testbed.sim.stages.run_stages`) with the same stage
+classes where they fit and platoon stages where the lateral ones do not (docs/platoon.md):
+
+1. :class:`PlatoonSensor` (one stage shared by every vehicle) samples the
+   :class:`~testbed.plant.longitudinal.PointMassPlatoon` at t_k: each vehicle's packet
+   [x, v, a, u, gap, gap_rate] (:data:`controllers.base.PLATOON_PACKET`), the radar's gap and
+   closing rate measured on board;
+2. each vehicle's :class:`~testbed.sim.stages.Uplink` sends it over its own channel and delivers
+   the freshest packet that has arrived (the stamp gives d^O);
+3. each follower's :class:`FollowerCloud` hands its controller the predecessor's latest
+   delivered packet and its stamp (:meth:`controllers.base.Controller.observe_predecessor`),
+   then asks for u(k) from its own; the leader's :class:`LeaderDrive` follows the planned speed
+   on board (no network in its loop);
+4. each follower's :class:`~testbed.sim.stages.Downlink` and
+   :class:`~testbed.sim.stages.Actuator` carry the command to its actuator (zero-order hold);
+5. :class:`PlatoonStep` (shared) advances every vehicle one control period.
+
+A gap ≤ 0 is the collision event: the run ends after that step, every vehicle's outcome says
+so (stop reason ``collision: …``), nothing raises. :func:`platoon_metrics` measures string
+stability as the literature does: per follower the gap error e_i = d_i − r − h·v_i, its
+ℓ2 norm over the run, the amplification ‖e_i‖₂ / ‖e_{i−1}‖₂ (followers 2 … N) and the worst,
+the minimum gap and the minimum time-to-collision.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from controllers.base import (
+    PLATOON_PACKET,
+    Controller,
+    ControllerSetup,
+    DelayBounds,
+    GainMatrices,
+    LinearModelData,
+    PlatoonData,
+)
+from controllers.cacc import CACC_NAMES
+from controllers.registry import (
+    ControllerReferenceError,
+    construct,
+    load_class,
+    parse_reference,
+)
+from testbed.config.io import load_scenario
+from testbed.config.platoon import PlatoonConfig
+from testbed.config.schema import Scenario
+from testbed.errors import BadInput
+from testbed.network.channel import Channel
+from testbed.outputs import atomic_dir
+from testbed.plant.longitudinal import LONGITUDINAL_STATES, PointMassPlatoon, point_mass_matrices
+from testbed.sim import build
+from testbed.sim.experiment import check_run_target, default_run_dir
+from testbed.sim.failure import check_command
+from testbed.sim.stages import (
+    Actuator,
+    Downlink,
+    Outcome,
+    Signals,
+    Stage,
+    Uplink,
+    VehicleLoop,
+    run_stages,
+)
+
+__all__ = [
+    "FollowerCloud",
+    "LeaderDrive",
+    "PlatoonRecord",
+    "PlatoonResult",
+    "PlatoonSensor",
+    "PlatoonStep",
+    "follower_setup",
+    "leader_plan",
+    "platoon_metrics",
+    "run_platoon",
+    "run_platoon_scenario",
+]
+
+_N_PACKET = len(PLATOON_PACKET)
+
+
+class PlatoonRecord:
+    """One vehicle's timeseries (the arrays the shared stage classes write into).
+
+    Attributes:
+        true: (n, 3) its true [x, v, a] at t_k.
+        gap: (n,) its true gap to the predecessor [m] (NaN for the leader).
+        meas: (n, 4) [x, v, a, u] of the packet the cloud used; meas_stamp, d_O, d_O_true its
+            stamp and age (-1 before the first).
+        u_cmd: (n,) the command computed at k [m/s^2]; u_applied: the one applied at k;
+            cmd_stamp, d_I the applied command's stamp and age.
+        tel: (n, m) the controller's telemetry.
+    """
+
+    def __init__(self, n: int, telemetry_names: tuple[str, ...] = ()) -> None:
+        self.true = np.full((n, 3), np.nan)
+        self.gap = np.full(n, np.nan)
+        self.meas = np.full((n, 4), np.nan)
+        self.meas_stamp = np.full(n, -1, dtype=np.int64)
+        self.d_O = np.full(n, -1, dtype=np.int64)
+        self.d_O_true = np.full(n, -1, dtype=np.int64)
+        self.u_cmd = np.full(n, np.nan)
+        self.u_applied = np.full(n, np.nan)
+        self.cmd_stamp = np.full(n, -1, dtype=np.int64)
+        self.d_I = np.full(n, -1, dtype=np.int64)
+        self.telemetry_names = telemetry_names
+        self.tel = np.full((n, len(telemetry_names)), np.nan)
+
+
+class PlatoonSensor(Stage):
+    """Samples every vehicle of the platoon at t_k (one stage shared by all of them).
+
+    Args:
+        platoon: the point masses.
+        signals: each vehicle's signals, leader first.
+        records: each vehicle's record.
+    """
+
+    def __init__(
+        self, platoon: PointMassPlatoon, signals: list[Signals], records: list[PlatoonRecord]
+    ) -> None:
+        self.platoon, self.signals, self.records = platoon, signals, records
+
+    def step(self, k: int) -> None:
+        """Sample at t_k: true states into the records, the packets into the signals."""
+        p = self.platoon
+        z, u = p.z, p.u
+        gaps = np.r_[np.nan, p.gaps()]
+        rates = np.r_[np.nan, p.gap_rates()]
+        for i, (s, rec) in enumerate(zip(self.signals, self.records, strict=True)):
+            rec.true[k] = z[i]
+            rec.gap[k] = gaps[i]
+            s.packet = np.array([z[i, 0], z[i, 1], z[i, 2], u[i], gaps[i], rates[i]])
+
+
+class FollowerCloud(Stage):
+    """A follower's controller in the cloud: its predecessor's packet first, then u(k).
+
+    Args:
+        controller: the follower's controller (a CACC).
+        signals: the follower's signals.
+        predecessor: the predecessor's signals (its freshest delivered packet this step).
+        rec: the follower's record.
+    """
+
+    def __init__(
+        self, controller: Controller, signals: Signals, predecessor: Signals, rec: PlatoonRecord
+    ) -> None:
+        self.controller, self.s, self.pre, self.rec = controller, signals, predecessor, rec
+
+    def step(self, k: int) -> None:
+        """Compute and record u(k)."""
+        pre, s, c = self.pre, self.s, self.controller
+        packet = None
+        if pre.told >= 0:
+            packet = pre.y.copy()
+            packet.setflags(write=False)
+        c.observe_predecessor(packet, pre.told)
+        u = c.step(k, s.y, s.told)
+        if not isinstance(u, float):
+            u = check_command(u, c, k, what="the acceleration command [m/s^2]")
+        s.u = self.rec.u_cmd[k] = u
+        if self.rec.telemetry_names:
+            row = self.rec.tel[k]
+            for j, name in enumerate(self.rec.telemetry_names):
+                row[j] = c.telemetry.get(name, np.nan)
+
+
+class LeaderDrive(Stage):
+    """The leader's on-board speed loop: u = a_ref + k_v (v_ref − v), applied at once.
+
+    Args:
+        platoon: the point masses (the leader's true speed).
+        signals: the leader's signals.
+        rec: the leader's record.
+        v_ref: (n,) its planned speed [m/s].
+        a_ref: (n,) its planned acceleration [m/s^2].
+        gain: k_v [1/s].
+    """
+
+    def __init__(
+        self,
+        platoon: PointMassPlatoon,
+        signals: Signals,
+        rec: PlatoonRecord,
+        v_ref: np.ndarray,
+        a_ref: np.ndarray,
+        gain: float,
+    ) -> None:
+        self.platoon, self.s, self.rec = platoon, signals, rec
+        self.v_ref, self.a_ref, self.gain = v_ref, a_ref, gain
+
+    def step(self, k: int) -> None:
+        """The leader's command of step k, applied over the period."""
+        u = float(self.a_ref[k] + self.gain * (self.v_ref[k] - self.platoon.z[0, 1]))
+        s = self.s
+        s.u = s.u_applied = self.rec.u_cmd[k] = self.rec.u_applied[k] = u
+
+
+class PlatoonStep(Stage):
+    """Advances every vehicle one control period with its applied command (shared).
+
+    Args:
+        platoon: the point masses.
+        signals: each vehicle's signals, leader first.
+    """
+
+    def __init__(self, platoon: PointMassPlatoon, signals: list[Signals]) -> None:
+        self.platoon, self.signals = platoon, signals
+
+    def step(self, k: int) -> None:
+        """Advance from t_k to t_{k+1}."""
+        self.platoon.step(np.array([s.u_applied for s in self.signals]))
+
+
+@dataclass
+class _PlatoonVehicle(VehicleLoop):
+    """A platoon vehicle's stages; it stops at the platoon's collision or a non-finite state."""
+
+    index: int = 0
+    platoon: PointMassPlatoon | None = None
+
+    def stopped(self, k: int, u: float) -> Outcome | None:
+        """The outcome if the run must stop after step ``k``, else None."""
+        p = self.platoon
+        assert p is not None
+        if p.collision is not None:
+            at, who = p.collision
+            return Outcome(
+                k + 1, False, f"collision: follower {who} hit vehicle {who - 1} at step {at}"
+            )
+        if not (np.all(np.isfinite(p.z[self.index])) and math.isfinite(u)):
+            return Outcome(k + 1, True, f"non-finite value at step {k}")
+        return None
+
+
+def leader_plan(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    """The leader's planned (speed [m/s], acceleration [m/s^2]) per step (n_steps + 1 each).
+
+    The ``[speed]`` profile's plan (``plant.speed`` held without one), plus the table's
+    excitation: v += A (1 − cos 2π (t − t_0) / P) from t_0 on (a sine on an offset whose
+    acceleration starts at 0).
+    """
+    pc, dt, n = _platoon(scenario), scenario.network.control_period, scenario.n_steps + 1
+    plan = build.speed_plan(scenario)
+    if plan is None:
+        v = np.full(n, float(scenario.plant.speed))
+        a = np.zeros(n)
+    else:
+        v, a = np.array(plan.v[:n], dtype=float), np.array(plan.a[:n], dtype=float)
+    if pc.sine_amplitude > 0:
+        t = np.arange(n) * dt - pc.sine_start
+        w = 2.0 * math.pi / pc.sine_period
+        on = t >= 0
+        v[on] += pc.sine_amplitude * (1.0 - np.cos(w * t[on]))
+        a[on] += pc.sine_amplitude * w * np.sin(w * t[on])
+    return v, a
+
+
+def _platoon(scenario: Scenario) -> PlatoonConfig:
+    if scenario.platoon is None:
+        raise BadInput("this scenario has no [platoon] table", key=("platoon",))
+    return scenario.platoon
+
+
+def follower_setup(scenario: Scenario, index: int) -> ControllerSetup:
+    """What follower ``index`` (>= 1) is built with (the controllers.base contract)."""
+    pc, dt = _platoon(scenario), scenario.network.control_period
+    phi, gam = point_mass_matrices(pc.actuator_lag, dt)
+    c = scenario.controller
+    return ControllerSetup(
+        model=LinearModelData(phi, gam, np.zeros(3)),
+        control_period=dt,
+        output_bounds=c.output_bounds or DelayBounds(0, 0),
+        input_bounds=c.input_bounds or DelayBounds(0, 0),
+        gains=GainMatrices(np.zeros(3), np.zeros(3), np.zeros((3, 3)), "none"),
+        state_names=LONGITUDINAL_STATES,
+        index=index,
+        platoon=PlatoonData(
+            predecessor=index - 1,
+            time_gap=pc.time_gap,
+            standstill=pc.standstill,
+            length=pc.length,
+            gap=pc.gap,
+            actuator_lag=pc.actuator_lag,
+        ),
+    )
+
+
+def _controller(scenario: Scenario, index: int) -> Controller:
+    pc = _platoon(scenario)
+    setup = follower_setup(scenario, index)
+    if pc.controller:
+        try:
+            ref = parse_reference(pc.controller)
+            return construct(load_class(ref), setup, dict(scenario.controller.options), ref.label)
+        except ControllerReferenceError as exc:
+            raise BadInput(
+                str(exc).removeprefix("controller: "), key=("platoon", "controller")
+            ) from None
+    cls = CACC_NAMES["cacc-predictive" if pc.compensation else "cacc"]
+    return cls(setup, kp=pc.kp, kd=pc.kd)
+
+
+@dataclass
+class PlatoonResult:
+    """A platoon run: every vehicle's record and outcome, and the metrics.
+
+    Attributes:
+        records: leader first.
+        outcomes: one per vehicle.
+        metrics: :func:`platoon_metrics`.
+        n_steps: the steps run.
+    """
+
+    records: list[PlatoonRecord]
+    outcomes: list[Outcome]
+    metrics: dict[str, Any]
+    n_steps: int
+
+
+@np.errstate(all="ignore")
+def run_platoon(scenario: Scenario, seed: int | None = None) -> PlatoonResult:
+    """Build and run a scenario's platoon (nothing written).
+
+    Vehicle i's channels draw from ``SeedSequence(seed).spawn(N + 1)[i]`` (uplink, downlink).
+
+    Raises:
+        BadInput: no ``[platoon]``; a controller reference that cannot be built.
+    """
+    pc = _platoon(scenario)
+    seed = scenario.seed if seed is None else seed
+    dt, n = scenario.network.control_period, scenario.n_steps
+    size = pc.followers + 1
+    v_ref, a_ref = leader_plan(scenario)
+    v0 = float(v_ref[0])
+    spacing = pc.length + pc.standstill + pc.time_gap * v0
+    platoon = PointMassPlatoon(
+        -spacing * np.arange(size), np.full(size, v0), pc.actuator_lag, dt, pc.length
+    )
+    signals = [Signals(_N_PACKET) for _ in range(size)]
+    controllers = [None] + [_controller(scenario, i) for i in range(1, size)]
+    records = [PlatoonRecord(n, () if c is None else tuple(c.telemetry_names)) for c in controllers]
+    sensor = PlatoonSensor(platoon, signals, records)
+    plant_step = PlatoonStep(platoon, signals)
+    seen = np.arange(_N_PACKET)
+    streams = np.random.SeedSequence(seed).spawn(size)
+    vehicles, channels = [], []
+    for i in range(size):
+        up_ss, down_ss = streams[i].spawn(2)
+        s, rec = signals[i], records[i]
+        up = Channel(
+            scenario.network.uplink, n, np.random.default_rng(up_ss), payload_size=_N_PACKET, dt=dt
+        )
+        down = Channel(scenario.network.downlink, n, np.random.default_rng(down_ss), dt=dt)
+        channels.append((up, down))
+        uplink = Uplink(up, s, rec, seen, dt)  # type: ignore[arg-type]
+        c = controllers[i]
+        if c is None:
+            stages = (
+                sensor, uplink, LeaderDrive(platoon, s, rec, v_ref, a_ref, pc.leader_gain),
+                Stage(), Stage(), plant_step,
+            )  # fmt: skip
+        else:
+            c.reset(n)
+            stages = (
+                sensor, uplink, FollowerCloud(c, s, signals[i - 1], rec), Downlink(down, s),
+                Actuator(down, s, rec, np.zeros(n)), plant_step,  # type: ignore[arg-type]
+            )  # fmt: skip
+        vehicles.append(
+            _PlatoonVehicle(stages, s, None, math.inf, (c,), index=i, platoon=platoon)  # type: ignore[arg-type]
+        )
+    outcomes = run_stages(vehicles, n)
+    last = min(o.last for o in outcomes)
+    for o in outcomes:
+        if o.error is not None:
+            raise o.error
+    metrics = platoon_metrics(records, pc, dt, last)
+    metrics.update(
+        scenario=scenario.name,
+        seed=int(seed),
+        controller="custom"
+        if pc.controller
+        else ("cacc-predictive" if pc.compensation else "cacc"),
+        controller_ref=pc.controller or None,
+        gap=pc.gap,
+        time_gap=pc.time_gap,
+        followers=pc.followers,
+        n_steps_planned=int(n),
+        n_steps=int(last),
+        stop_reason=next((o.stop_reason for o in outcomes if o.stop_reason), ""),
+        status="diverged" if any(o.diverged for o in outcomes) else "ok",
+    )
+    return PlatoonResult(records, outcomes, metrics, last)
+
+
+def _norm(e: np.ndarray, dt: float) -> float:
+    return float(math.sqrt(float(np.sum(e * e)) * dt))
+
+
+def platoon_metrics(
+    records: list[PlatoonRecord], pc: PlatoonConfig, dt: float, n: int
+) -> dict[str, Any]:
+    """String stability of a run's first ``n`` steps (the module docstring).
+
+    Returns:
+        ``gap_error_norm`` per follower (‖e_i‖₂ [m·s^½]), ``amplification`` per follower (None
+        for follower 1, which has no follower ahead of it to compare with), ``worst_amplification``,
+        ``string_stable`` (worst ≤ 1), ``min_gap`` [m] and which follower, ``min_ttc`` [s] (None
+        when no follower ever closes in), ``collisions``, mean d^O and d^I per follower.
+    """
+    norms, mins, ttc, d_o, d_i = [], [], [], [], []
+    for i in range(1, len(records)):
+        rec, pre = records[i], records[i - 1]
+        gap = rec.gap[:n]
+        v = rec.true[:n, 1]
+        e = gap - pc.standstill - pc.time_gap * v
+        norms.append(_norm(e, dt))
+        mins.append(float(np.min(gap)))
+        closing = v - pre.true[:n, 1]
+        fast = closing > 1e-9
+        ttc.append(float(np.min(gap[fast] / closing[fast])) if np.any(fast) else math.inf)
+        d_o.append(
+            float(np.mean(rec.d_O[:n][rec.d_O[:n] >= 0])) if np.any(rec.d_O[:n] >= 0) else None
+        )
+        d_i.append(
+            float(np.mean(rec.d_I[:n][rec.d_I[:n] >= 0])) if np.any(rec.d_I[:n] >= 0) else None
+        )
+    amp: list[float | None] = [None] + [
+        (norms[j] / norms[j - 1]) if norms[j - 1] > 0 else math.inf for j in range(1, len(norms))
+    ]
+    worst = max((a for a in amp if a is not None), default=None)
+    j_min = int(np.argmin(mins))
+    min_ttc = min(ttc)
+    return {
+        "gap_error_norm": norms,
+        "amplification": amp,
+        "worst_amplification": worst,
+        "string_stable": None if worst is None else bool(worst <= 1.0),
+        "min_gap": mins[j_min],
+        "min_gap_follower": j_min + 1,
+        "min_ttc": None if math.isinf(min_ttc) else min_ttc,
+        "collisions": int(min(mins) <= 0.0),
+        "mean_d_O": d_o,
+        "mean_d_I": d_i,
+    }
+
+
+def _table(result: PlatoonResult, dt: float) -> pd.DataFrame:
+    """One row per step and vehicle: the platoon's timeseries (``platoon.csv``)."""
+    n = result.n_steps
+    frames = []
+    for i, rec in enumerate(result.records):
+        frames.append(
+            pd.DataFrame(
+                {
+                    "time": np.arange(n) * dt,
+                    "vehicle": i,
+                    "x": rec.true[:n, 0],
+                    "v": rec.true[:n, 1],
+                    "a": rec.true[:n, 2],
+                    "gap": rec.gap[:n],
+                    "u_cmd": rec.u_cmd[:n],
+                    "u_applied": rec.u_applied[:n],
+                    "d_O": rec.d_O[:n],
+                    "d_I": rec.d_I[:n],
+                }
+            )
+        )
+    return pd.concat(frames, ignore_index=True)
+
+
+def run_platoon_scenario(
+    scenario: Scenario | str | Path,
+    seed: int | None = None,
+    out_dir: Path | str | None = None,
+) -> tuple[PlatoonResult, Path]:
+    """Run a scenario's platoon and write its run directory.
+
+    The directory holds ``scenario.toml`` (resolved), ``metrics.json`` and ``platoon.csv``.
+
+    Raises:
+        BadInput: bad input, before anything is written.
+    """
+    if not isinstance(scenario, Scenario):
+        scenario = load_scenario(scenario)
+    seed = scenario.seed if seed is None else seed
+    if scenario.seed != seed:
+        scenario = scenario.with_overrides(seed=seed)
+    _platoon(scenario)
+    label = "platoon"
+    target = Path(out_dir) if out_dir is not None else default_run_dir(scenario, label, seed)
+    check_run_target(target)
+    t0 = time.perf_counter()
+    result = run_platoon(scenario, seed)
+    result.metrics["wall_time_s"] = time.perf_counter() - t0
+    with atomic_dir(target) as tmp:
+        (tmp / "scenario.toml").write_text(scenario.to_toml())
+        _table(result, scenario.network.control_period).to_csv(tmp / "platoon.csv", index=False)
+        with (tmp / "metrics.json").open("w") as fh:
+            json.dump(result.metrics, fh, indent=2)
+    return result, target
