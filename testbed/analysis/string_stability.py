@@ -51,12 +51,9 @@ class CaccLoop:
 
     def parts(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """G_x, G_v, G_a at the points ``z`` (complex)."""
-        phi, gam = point_mass_matrices(self.time_constant, self.dt)
-        eye = np.eye(3)
-        out = np.empty((3, z.size), dtype=complex)
-        for j, zj in enumerate(z.ravel()):
-            out[:, j] = np.linalg.solve(zj * eye - phi, gam)
-        return out[0], out[1], out[2]
+        d, nx, nv, na = self.polynomials()
+        den = np.polyval(d, z)
+        return np.polyval(nx, z) / den, np.polyval(nv, z) / den, np.polyval(na, z) / den
 
     def polynomials(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(D, N_x, N_v, N_a): G_q = N_q / D as polynomials in z (highest power first)."""

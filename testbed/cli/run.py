@@ -152,6 +152,8 @@ def run(args: argparse.Namespace) -> int:
                 f"{given[0]}: a real-time option, only with --transport udp (the simulated "
                 "loop runs in simulated time)"
             )
+    if scenario.platoon is not None:
+        return _run_platoon(args, scenario, seed)
     if scenario.fleet is not None:
         return _run_fleet(args, scenario, args.controller, seed)
     if args.transport == "udp":
@@ -187,6 +189,46 @@ def run(args: argparse.Namespace) -> int:
     if args.video is not None or args.viewer:
         status = max(status, _watch(args, scenario, result))
     return status
+
+
+def _run_platoon(args: argparse.Namespace, scenario: Any, seed: int) -> int:
+    """A scenario with ``[platoon]``: the platoon's run directory (docs/platoon.md)."""
+    from testbed.errors import BadInput
+    from testbed.sim.platoon import run_platoon_scenario
+
+    for flag, given in (
+        ("--controller", args.controller),
+        ("--transport udp", args.transport == "udp"),
+        ("--viewer", args.viewer),
+        ("--video", args.video),
+        ("--spawn", args.spawn),
+    ):
+        if given:
+            raise BadInput(
+                f"{flag}: not available with a [platoon] (its followers' controller is "
+                "platoon.controller / platoon.compensation; it writes no recording)"
+            )
+    result, out = run_platoon_scenario(scenario, seed, args.out)
+    m = result.metrics
+    print(f"{scenario.name} / {m['controller']} / seed {seed}: platoon of 1 + {m['followers']}")
+    amp = ", ".join("-" if a is None else f"{a:.4f}" for a in m["amplification"])
+    worst = m["worst_amplification"]
+    ttc = m["min_ttc"]
+    rows = [
+        ("time gap h", f"{m['time_gap']:g}", "s"),
+        ("gap source", m["gap"], ""),
+        ("amplification per follower", amp, ""),
+        ("worst amplification", "-" if worst is None else f"{worst:.4f}", ""),
+        ("min gap", f"{m['min_gap']:.3f}", f"m (follower {m['min_gap_follower']})"),
+        ("min time-to-collision", "-" if ttc is None else f"{ttc:.3g}", "s"),
+        ("collisions", f"{m['collisions']}", ""),
+        ("status", m["status"], ""),
+    ]
+    print(text_table(rows, align="lrl"))
+    if m.get("stop_reason"):
+        print(f"stopped: {m['stop_reason']}")
+    print(f"wrote {out}")
+    return 0
 
 
 def _run_fleet(args: argparse.Namespace, scenario: Any, controller: str | None, seed: int) -> int:

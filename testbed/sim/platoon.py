@@ -26,6 +26,7 @@ the minimum gap and the minimum time-to-collision.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import time
@@ -82,6 +83,7 @@ __all__ = [
     "PlatoonStep",
     "follower_setup",
     "leader_plan",
+    "measured_boundary",
     "platoon_metrics",
     "run_platoon",
     "run_platoon_scenario",
@@ -386,7 +388,7 @@ def run_platoon(scenario: Scenario, seed: int | None = None) -> PlatoonResult:
     for o in outcomes:
         if o.error is not None:
             raise o.error
-    metrics = platoon_metrics(records, pc, dt, last)
+    metrics = platoon_metrics(records, pc, dt, last, platoon)
     metrics.update(
         scenario=scenario.name,
         seed=int(seed),
@@ -410,9 +412,16 @@ def _norm(e: np.ndarray, dt: float) -> float:
 
 
 def platoon_metrics(
-    records: list[PlatoonRecord], pc: PlatoonConfig, dt: float, n: int
+    records: list[PlatoonRecord],
+    pc: PlatoonConfig,
+    dt: float,
+    n: int,
+    platoon: PointMassPlatoon | None = None,
 ) -> dict[str, Any]:
     """String stability of a run's first ``n`` steps (the module docstring).
+
+    With ``platoon`` given, its gaps after the last step count for the minimum gap, and its
+    collision (found after the last step recorded) for ``collisions``.
 
     Returns:
         ``gap_error_norm`` per follower (‖e_i‖₂ [m·s^½]), ``amplification`` per follower (None
@@ -441,6 +450,8 @@ def platoon_metrics(
         (norms[j] / norms[j - 1]) if norms[j - 1] > 0 else math.inf for j in range(1, len(norms))
     ]
     worst = max((a for a in amp if a is not None), default=None)
+    if platoon is not None:
+        mins = [min(m, float(g)) for m, g in zip(mins, platoon.gaps(), strict=True)]
     j_min = int(np.argmin(mins))
     min_ttc = min(ttc)
     return {
@@ -511,3 +522,38 @@ def run_platoon_scenario(
         with (tmp / "metrics.json").open("w") as fh:
             json.dump(result.metrics, fh, indent=2)
     return result, target
+
+
+def measured_boundary(
+    scenario: Scenario, low: float, high: float, tol: float = 0.01, seed: int | None = None
+) -> float:
+    """The smallest time gap h [s] in [low, high] whose run keeps every amplification ≤ 1.
+
+    Bisection on ``platoon.time_gap`` (each probe one run of the scenario with that h, no
+    collision allowed); assumes the amplification falls as h grows.
+
+    Args:
+        scenario: a platoon scenario (its excitation, delays, followers).
+        low: a time gap that is string unstable [s].
+        high: one that is string stable [s].
+        tol: the bracket's width at which it stops [s].
+        seed: the runs' seed (None: the scenario's).
+
+    Raises:
+        ValueError: ``low`` is stable already or ``high`` is not.
+    """
+    pc = _platoon(scenario)
+
+    def stable(h: float) -> bool:
+        sc = dataclasses.replace(scenario, platoon=dataclasses.replace(pc, time_gap=h))
+        m = run_platoon(sc, seed).metrics
+        return m["collisions"] == 0 and bool(m["string_stable"])
+
+    if stable(low):
+        raise ValueError(f"low: h = {low} s is string stable already")
+    if not stable(high):
+        raise ValueError(f"high: h = {high} s is not string stable")
+    while high - low > tol:
+        mid = 0.5 * (low + high)
+        low, high = (low, mid) if stable(mid) else (mid, high)
+    return high
