@@ -30,7 +30,7 @@ def test_every_key_of_the_example_scenario_has_a_row_with_a_meaning():
     for key in ("plant.speed", "network.uplink", "speed.profile", "controller.mpc.u_max"):
         assert rows[key].doc, key
     assert rows["plant.speed"].unit == "m/s" and rows["plant.speed"].range == "(0, 60]"
-    assert rows["plant.kind"].form.startswith("one of mujoco, linear, or package.module:Class")
+    assert rows["plant.kind"].form.startswith("one of mujoco, linear, point-mass, or package.module:Class")
     assert rows["road.path"].form.startswith("one of lane-change, iso-dlc, iso-3888-2, straight")
     assert all(r.doc for r in rows.values()), [k for k, r in rows.items() if not r.doc]
 
