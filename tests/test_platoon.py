@@ -166,8 +166,27 @@ def test_a_cacc_of_ones_own_is_built_by_the_contract(tmp_path):
     sc = _scenario(STEP, f"platoon.controller={src}:Mine", "duration=5")
     plain = run_platoon(_scenario(STEP, "duration=5"))
     mine = run_platoon(sc)
-    assert mine.metrics["controller"] == "custom"
+    assert mine.metrics["controller"] == plain.metrics["controller"] == "cacc"  # its name
     assert np.array_equal(plain.records[2].u_cmd, mine.records[2].u_cmd)
+
+
+def test_a_controller_that_raises_ends_the_run_with_exit_1_and_its_message(tmp_path, capsys):
+    src = tmp_path / "broken.py"
+    src.write_text(
+        "from controllers.cacc import CACC\n"
+        "class Broken(CACC):\n"
+        "    def step(self, k, y, stamp):\n"
+        "        if k == 30:\n"
+        "            raise RuntimeError('no gap')\n"
+        "        return super().step(k, y, stamp)\n"
+    )
+    out = tmp_path / "r"
+    code = main(["run", str(STEP), "--set", f"platoon.controller={src}:Broken", "--out", str(out)])
+    assert code == 1
+    err = capsys.readouterr().err
+    assert "RuntimeError: no gap at step 30" in err and "Traceback" not in err
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["status"] == "error" and m["n_steps"] == 30
 
 
 def test_the_follower_setup_is_plain_data():
@@ -224,3 +243,9 @@ def test_the_point_masses_without_a_platoon_are_bad_input(tmp_path, capsys):
 @pytest.mark.parametrize("flag", [["--controller", "lqr"], ["--transport", "udp"], ["--spawn"]])
 def test_options_a_platoon_does_not_take_are_exit_2(tmp_path, flag):
     assert main(["run", str(STEP), *flag, "--out", str(tmp_path / "r")]) == 2
+
+
+def test_a_sweep_of_a_platoon_is_exit_2_before_any_run(tmp_path, capsys):
+    out = tmp_path / "sw"
+    assert main(["sweep", str(STEP), "--seeds", "1", "--out", str(out)]) == 2
+    assert "platoon:" in capsys.readouterr().err and not out.exists()

@@ -227,8 +227,10 @@ def _run_platoon(args: argparse.Namespace, scenario: Any, seed: int) -> int:
     print(text_table(rows, align="lrl"))
     if m.get("stop_reason"):
         print(f"stopped: {m['stop_reason']}")
+    if m.get("error"):
+        print(f"error: {m['error']}", file=sys.stderr)
     print(f"wrote {out}")
-    return 0
+    return 1 if m["status"] == "error" else 0
 
 
 def _run_fleet(args: argparse.Namespace, scenario: Any, controller: str | None, seed: int) -> int:

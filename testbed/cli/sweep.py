@@ -85,6 +85,13 @@ def run(args: argparse.Namespace) -> int:
     if args.duration is not None:
         scenarios = [s.with_overrides(duration=args.duration) for s in scenarios]
     label = points[0].scenario.name.rsplit(".g", 1)[0] + "-grid" if points else None
+    for s in scenarios:
+        if s.platoon is not None:  # docs/platoon.md: sweeps of a platoon are not built yet
+            raise BadInput(
+                "sweeps of a [platoon] scenario are not built yet; run it with `testbed run`",
+                key=("platoon",),
+                source=s.source or s.name,
+            )
     out = args.out or default_dir("sweep", label or "+".join(s.name for s in scenarios))
     with removed_if_left_empty(out):
         summary = run_sweep(

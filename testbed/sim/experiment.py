@@ -166,6 +166,13 @@ def simulate(
             key=("fleet",),
             source=scenario.source or scenario.name,
         )
+    if scenario.platoon is not None:  # the same for a platoon (testbed.sim.platoon)
+        raise BadInput(
+            "a [platoon] scenario runs with `testbed run` only so far (testbed.sim.platoon); "
+            "allowed here: no [platoon] table",
+            key=("platoon",),
+            source=scenario.source or scenario.name,
+        )
     ref, default_label = controller_reference(controller_name)
     label = label or default_label
     controller = build.controller(scenario, ref)

@@ -62,7 +62,7 @@ from testbed.outputs import atomic_dir
 from testbed.plant.longitudinal import LONGITUDINAL_STATES, PointMassPlatoon, point_mass_matrices
 from testbed.sim import build
 from testbed.sim.experiment import check_run_target, default_run_dir
-from testbed.sim.failure import check_command
+from testbed.sim.failure import check_command, failure_message
 from testbed.sim.stages import (
     Actuator,
     Downlink,
@@ -367,7 +367,7 @@ def run_platoon(scenario: Scenario, seed: int | None = None) -> PlatoonResult:
         )
         down = Channel(scenario.network.downlink, n, np.random.default_rng(down_ss), dt=dt)
         channels.append((up, down))
-        uplink = Uplink(up, s, rec, seen, dt)  # type: ignore[arg-type]
+        uplink = Uplink(up, s, rec, seen, dt, scenario.network.clock)  # type: ignore[arg-type]
         c = controllers[i]
         if c is None:
             stages = (
@@ -385,16 +385,16 @@ def run_platoon(scenario: Scenario, seed: int | None = None) -> PlatoonResult:
         )
     outcomes = run_stages(vehicles, n)
     last = min(o.last for o in outcomes)
-    for o in outcomes:
-        if o.error is not None:
-            raise o.error
-    metrics = platoon_metrics(records, pc, dt, last, platoon)
+    error = ""
+    for o, c in zip(outcomes, controllers, strict=True):
+        if o.error is not None:  # a controller raised: the steps before it are kept
+            error = failure_message(o.error, o.last - 1, (c,))[0]
+            last = o.last - 1
+    metrics = platoon_metrics(records, pc, dt, max(last, 1), platoon)
     metrics.update(
         scenario=scenario.name,
         seed=int(seed),
-        controller="custom"
-        if pc.controller
-        else ("cacc-predictive" if pc.compensation else "cacc"),
+        controller=controllers[1].name,
         controller_ref=pc.controller or None,
         gap=pc.gap,
         time_gap=pc.time_gap,
@@ -402,8 +402,10 @@ def run_platoon(scenario: Scenario, seed: int | None = None) -> PlatoonResult:
         n_steps_planned=int(n),
         n_steps=int(last),
         stop_reason=next((o.stop_reason for o in outcomes if o.stop_reason), ""),
-        status="diverged" if any(o.diverged for o in outcomes) else "ok",
+        status="error" if error else "diverged" if any(o.diverged for o in outcomes) else "ok",
     )
+    if error:
+        metrics["error"] = error
     return PlatoonResult(records, outcomes, metrics, last)
 
 
