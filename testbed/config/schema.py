@@ -15,7 +15,7 @@ channels, the controllers and the gains they run with. Shipped scenarios live in
     divergence_limit = 5.0      # [m] |y_L| beyond which a run stops, flagged diverged
 
     [plant]
-    kind = "mujoco"             # mujoco | linear
+    kind = "mujoco"             # mujoco | linear | point-mass (a [platoon]'s)
     vehicle = "hatchback"       # shipped set (assets/vehicles), TOML path, or an inline table
     speed = 5.0                 # [m/s]
     tyre = "magic-formula"      # magic-formula | native (MuJoCo plant only)
