@@ -30,7 +30,8 @@ def test_every_key_of_the_example_scenario_has_a_row_with_a_meaning():
     for key in ("plant.speed", "network.uplink", "speed.profile", "controller.mpc.u_max"):
         assert rows[key].doc, key
     assert rows["plant.speed"].unit == "m/s" and rows["plant.speed"].range == "(0, 60]"
-    assert rows["plant.kind"].form.startswith("one of mujoco, linear, point-mass, or package.module:Class")
+    kinds = "one of mujoco, linear, point-mass, or package.module:Class"
+    assert rows["plant.kind"].form.startswith(kinds)
     assert rows["road.path"].form.startswith("one of lane-change, iso-dlc, iso-3888-2, straight")
     assert all(r.doc for r in rows.values()), [k for k, r in rows.items() if not r.doc]
 
@@ -57,7 +58,9 @@ def test_an_int_is_a_number_and_a_literal_is_its_type():
     with pytest.raises(BadInput, match=r"got 'wheels'; allowed: magic-formula, native"):
         PlantConfig(tyre="wheels")
     # A plant's kind is a registry's name: the built-ins, then the other forms.
-    with pytest.raises(BadInput, match=r"unknown plant 'wheels'; allowed: mujoco, linear, a name"):
+    with pytest.raises(
+        BadInput, match=r"unknown plant 'wheels'; allowed: mujoco, linear, point-mass, a name"
+    ):
         PlantConfig(kind="wheels")
     with pytest.raises(BadInput, match=r"seed: must be an integer, got 1.5"):
         dataclasses.replace(Scenario(name="s"), seed=1.5)

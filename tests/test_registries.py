@@ -69,7 +69,7 @@ def test_the_shipped_roads_are_the_registrys_and_built_the_same_way():
     for name in PATHS:
         a, b = road_of(name, 300.0), make_path(name, total=300.0)
         assert a.name == b.name and (a.x == b.x).all() and (a.y == b.y).all()
-    assert PLANTS.builtins == ("mujoco", "linear")
+    assert PLANTS.builtins == ("mujoco", "linear", "point-mass")
 
 
 BAD_PLANT = {
@@ -216,4 +216,4 @@ def test_entry_points_name_a_road_and_a_plant_and_testbed_list_shows_them(
     assert [r[:2] for r in rows if r[:1] == ["lane-change"]] == [["lane-change", "built-in"]]
     rows = [line.split() for line in plants.splitlines()]
     assert ["bicycle", "entry", "point", "tb_bicycle_plant:KinematicBicycle"] in rows
-    assert {r[0] for r in rows if r[1:2] == ["built-in"]} == {"mujoco", "linear"}
+    assert {r[0] for r in rows if r[1:2] == ["built-in"]} == {"mujoco", "linear", "point-mass"}
