@@ -3,6 +3,7 @@
 import dataclasses
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -157,19 +158,46 @@ def test_same_seed_same_numbers():
     assert ma == mb
 
 
-def test_every_policy_runs_and_edf_orders_as_fifo_with_one_period():
-    """Jobs released at the ticks and due one period later: deadline order is release order."""
+BOTTLENECK = Path(__file__).parent / "fleet-server-bottleneck.toml"
+
+
+def test_on_a_server_bottleneck_the_three_policies_give_different_late_commands():
+    """Jobs released at their packets' arrivals, between ticks, each due at its vehicle's tick."""
     assert SERVER_POLICIES == POLICIES
-    s = _scenario("cellular-trace", *TRACE)
-    late = {}
+    s = load_scenario(BOTTLENECK, parse_assignments(["duration=10"], "--set"))
+    late, d_i = {}, {}
     for policy in SERVER_POLICIES:
-        server = ServerTable(cores=1, compute=Gamma(2.0, 0.0055), policy=policy)
-        r = run_fleet(_fleet(s, size=4, phase="aligned", server=server), "proposed", 5)
+        server = dataclasses.replace(s.fleet.server, policy=policy)
+        r = run_fleet(dataclasses.replace(s, fleet=dataclasses.replace(s.fleet, server=server)))
         assert r.metrics["server"]["policy"] == policy
-        late[policy] = r.metrics["server"]["late_per_vehicle"]
-    assert late["edf"] == late["fifo"] and sum(late["fifo"]) > 0
-    # Ties (aligned ticks) go to the lower index: the last vehicle is late most often.
-    assert late["fifo"][-1] == max(late["fifo"])
+        assert r.metrics["server"]["jobs"] == 9 * s.n_steps
+        assert r.metrics["server"]["utilisation"] == pytest.approx(0.9)
+        late[policy] = r.metrics["server"]["late_commands"]
+        d_i[policy] = r.metrics["vehicles"]["mean_d_I"]["median"]
+        assert sum(r.metrics["server"]["late_per_vehicle"]) == late[policy]
+    assert len(set(late.values())) == 3, late
+    # The earliest deadline first misses fewest; round-robin ignores both release and deadline.
+    assert late["edf"] < late["fifo"] < late["round-robin"], late
+    assert d_i["edf"] <= d_i["fifo"] < d_i["round-robin"], d_i
+    # Alone, the command computed on the packet's arrival is never late and is at the
+    # actuator by the vehicle's next tick: d^I = 0 (a tick-released job would add a step).
+    alone = run_fleet(dataclasses.replace(s, fleet=dataclasses.replace(s.fleet, size=1)))
+    assert alone.metrics["server"]["late_commands"] == 0
+    assert alone.vehicle_metrics[0]["mean_d_I"] == 0.0
+
+
+def test_a_late_command_is_still_sent_and_its_lateness_is_in_d_i():
+    s = load_scenario(BOTTLENECK, parse_assignments(["duration=5"], "--set"))
+    server = dataclasses.replace(s.fleet.server, policy="round-robin")
+    r = run_fleet(dataclasses.replace(s, fleet=dataclasses.replace(s.fleet, server=server)))
+    for i, log in enumerate(r.logs):
+        late = r.fleet.server.late[i]
+        d_i = log.frame["d_I"].to_numpy()
+        # Each late command shows as a step of d^I (the command is applied a tick later).
+        assert int((d_i >= 1).sum()) >= late
+        assert int(log.downlink["used"].sum()) > 0
+    assert max(r.fleet.server.late) > 0
+    assert r.metrics["server"]["lateness_max_s"] > 0
 
 
 def test_phases_spread_by_default():

@@ -71,3 +71,15 @@ def test_compute_times_from_the_model_are_deterministic_by_seed():
 def test_bad_server_settings_are_refused_naming_the_key(kwargs, key):
     with pytest.raises(BadInput, match=f"^{key}:"):
         ServerConfig(**kwargs)
+
+
+def test_a_vehicles_jobs_run_one_at_a_time_even_on_free_cores():
+    server = CloudServer(ServerConfig(2, Constant(C)), n_vehicles=2)
+    server.submit(0, 0.0, 0.05, tag=0)
+    server.submit(0, 0.001, 0.05, tag=1)  # its next step, released while the first runs
+    jobs = server.run_until(0.05)
+    assert [(j.tag, j.start) for j in jobs] == [(0, 0.0), (1, pytest.approx(C))]
+    server.submit(1, 0.06, 0.1)
+    server.submit(0, 0.06, 0.1)
+    server.withdraw(0)  # vehicle 0 left: its job not started is dropped
+    assert [j.vehicle for j in server.run_until(0.1)] == [1]

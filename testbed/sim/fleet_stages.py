@@ -159,8 +159,9 @@ class CellChannel:
             if not math.isfinite(a):
                 continue
             g = math.ceil(a / self._h - _GRID_TOL)
-            # Never in the past of the receiver (an arrival within rounding of a delivered tick).
-            g = max(g, self._delivered)
+            # Never in the past of the receiver (an arrival within rounding of a delivered tick),
+            # nor before the step it is stamped with (a command computed ahead of its tick).
+            g = max(g, self._delivered, k * self._sub)
             self._grid[c, k] = g
             if g < end and k > self._newest[g]:
                 self._newest[g] = k
@@ -333,6 +334,20 @@ class CellUplink(_Shared):
 class ServerCloud(_Shared):
     """The fleet's cloud: each vehicle's controller, its step a job of one shared server.
 
+    Vehicle i's step m is one job. It is released when the packet its controller takes at step
+    m reached the cloud, if that packet is fresher than the one held at tick m−1 and arrived
+    between the ticks (then it is due at tick m: the command can be applied at tick m); else
+    (a packet arrived at the tick itself, or no fresher one arrived) at tick m, due at tick
+    m+1. The command leaves when its job finishes, into the downlink; a command is never
+    applied before its own step's tick (the channel holds it until then).
+
+    A job of step m+1 can be released before the window of step m ends (its packet, sent at
+    step m or before, arrived before the window's end): it is found from the uplink's arrivals
+    and submitted a step ahead, so that the server's order up to the window's end is final when
+    the downlink delivers. Its command's content is the controller's at step m+1. With measured
+    compute times (known when the controller has run) a job is released no earlier than its
+    step's window: the server hears of it then.
+
     Args:
         server: the server (cores, compute-time model, policy).
         members: the vehicles (their downlinks are :class:`CellChannel`).
@@ -341,8 +356,9 @@ class ServerCloud(_Shared):
             (``network.downlink.compute = "measured"``), not the server's model.
 
     Attributes:
-        done: the jobs started so far, ``(vehicle, stamp, departure offset [s])`` each, not yet
-            taken by the downlink.
+        done: the jobs started so far, ``(vehicle, stamp, departure offset [s])`` each (the
+            offset from the vehicle's tick of that stamp, negative for a command finished
+            before it), not yet taken by the downlink.
         late: late commands per vehicle.
         lateness: how late each late command was [s].
     """
@@ -359,10 +375,46 @@ class ServerCloud(_Shared):
         self.done: list[tuple[int, int, float]] = []
         self.late = [0] * len(self.members)
         self.lateness: list[float] = []
+        self._submitted = [-1] * len(self.members)  # the last step whose job is submitted
+        self._arrival: list[float | None] = [None] * len(self.members)  # next step's release
+
+    def arrival(self, i: int, m: int) -> float | None:
+        """When the packet vehicle ``i`` takes at step ``m`` reached the cloud [s, shared time].
+
+        Read after step m−1's delivery, from the packets sent before step m: the freshest that
+        arrived by tick m, if it is fresher than the one held and arrived before tick m (an
+        arrival within the grid's rounding of the tick counts as at it); None otherwise.
+        """
+        up = self.members[i].uplink
+        times = getattr(up, "arrival_time", None)
+        if times is None or not up.timed or m >= up.n_steps:
+            return None
+        lo = up.held + 1
+        if lo >= m:
+            return None
+        first = times[0, lo:m] if times.shape[0] == 1 else np.fmin(times[0, lo:m], times[1, lo:m])
+        by_tick = np.flatnonzero(first / self.dt - _GRID_TOL <= m)
+        if len(by_tick) == 0:
+            return None
+        a = float(first[by_tick[-1]])
+        if a / self.dt > m - _GRID_TOL:  # at the tick
+            return None
+        return a + self.members[i].phase
+
+    def _submit(self, i: int, m: int, arrival: float | None, compute: float | None) -> None:
+        if arrival is None:
+            release, deadline = self.tick(i, m), self.tick(i, m + 1)
+        else:
+            release, deadline = arrival, self.tick(i, m)
+            if self.measured:
+                release = max(release, m * self.dt)
+        self.server.submit(i, release, deadline, tag=m, compute=compute)
+        self._submitted[i] = m
 
     def step(self, k: int) -> None:
         """Compute each live vehicle's command; schedule the jobs up to the window's end."""
         server, members = self.server, self.members
+        end = (k + 1) * self.dt
         for i in self.live:
             m = members[i]
             self.raising = i  # the vehicle whose controller raises, if one does
@@ -370,12 +422,22 @@ class ServerCloud(_Shared):
             self.raising = None
             compute = m.signals.extra if self.measured else None
             m.signals.extra = 0.0  # the server's time is the command's compute time
-            server.submit(i, self.tick(i, k), self.tick(i, k + 1), tag=k, compute=compute)
-        for job in server.run_until((k + 1) * self.dt):
+            if self._submitted[i] < k:
+                self._submit(i, k, self._arrival[i], compute)
+        for i in self.live:
+            self._arrival[i] = a = self.arrival(i, k + 1)
+            if a is not None and a < end and not self.measured:
+                self._submit(i, k + 1, a, None)  # released within this window
+        for job in server.run_until(end):
             self.done.append((job.vehicle, job.tag, job.finish - self.tick(job.vehicle, job.tag)))
             if job.late:
                 self.late[job.vehicle] += 1
                 self.lateness.append(job.finish - job.deadline)
+
+    def vehicle_stopped(self, index: int, k: int) -> None:
+        """Vehicle ``index`` no longer sends; its jobs not started are dropped."""
+        super().vehicle_stopped(index, k)
+        self.server.withdraw(index)
 
 
 class CellDownlink(_Shared):

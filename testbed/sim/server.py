@@ -2,8 +2,9 @@
 
 Each vehicle's packet that reaches the cloud releases a *job*: compute that vehicle's command.
 Its deadline is the vehicle's next tick. The server has ``cores`` identical cores and runs each
-job to the end once started (a controller step is not preempted); when a core is free it takes,
-among the jobs released by then, the one its policy names:
+job to the end once started (a controller step is not preempted); a vehicle's controller runs
+one step at a time (its job waits for its previous one to finish). When a core is free it takes,
+among the jobs ready by then, the one its policy names:
 
 * ``fifo`` — the earliest released (ties: the lower vehicle index);
 * ``edf`` — the earliest deadline (ties: the earliest released, then the lower index);
@@ -113,6 +114,7 @@ class CloudServer:
         self._rng = rng
         self._free = [-math.inf] * self.config.cores  # a heap of when each core is free [s]
         self._pending: list[tuple[float, float, int, int, float]] = []
+        self._vehicle_free = [-math.inf] * self.n_vehicles  # its previous job's finish [s]
         self._last = self.n_vehicles - 1  # round-robin: so that vehicle 0 goes first
         self.late = 0
         self.busy_time = 0.0
@@ -139,6 +141,10 @@ class CloudServer:
             compute = float(self.config.compute.delays(self._rng, 1, self._dt)[0])
         self._pending.append((release, deadline, vehicle, tag, compute))
 
+    def withdraw(self, vehicle: int) -> None:
+        """Drop the jobs of ``vehicle`` not started yet (it left the run)."""
+        self._pending = [p for p in self._pending if p[2] != vehicle]
+
     def _pick(self, ready: list[int]) -> int:
         """Which of the ready pending jobs (indices into ``_pending``) the policy takes."""
         pending, policy = self._pending, self.config.policy
@@ -150,18 +156,21 @@ class CloudServer:
         return min(ready, key=lambda i: ((pending[i][2] - self._last - 1) % n, pending[i][0], i))
 
     def run_until(self, end: float) -> list[Job]:
-        """Start every job a core can take before ``end`` [s]; the started jobs, in start order."""
+        """Start every job a core can take before ``end`` [s]; the started jobs, in start order.
+
+        A job is ready once released and its vehicle's previous job has finished.
+        """
         started: list[Job] = []
-        free = self._free
+        free, vehicle_free = self._free, self._vehicle_free
         while self._pending:
-            t = free[0]  # the earliest free core
-            first_release = min(p[0] for p in self._pending)
-            t = max(t, first_release)
+            ready_at = [max(p[0], vehicle_free[p[2]]) for p in self._pending]
+            t = max(free[0], min(ready_at))  # the earliest free core, the first ready job
             if t >= end:
                 break
-            ready = [i for i, p in enumerate(self._pending) if p[0] <= t]
+            ready = [i for i, r in enumerate(ready_at) if r <= t]
             release, deadline, vehicle, tag, compute = self._pending.pop(self._pick(ready))
             heapq.heapreplace(free, t + compute)
+            vehicle_free[vehicle] = t + compute
             self._last = vehicle
             job = Job(vehicle, tag, release, deadline, t, t + compute)
             self.busy_time += compute
