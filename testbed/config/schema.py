@@ -152,7 +152,7 @@ from testbed.config.fields import (
     read_schedule,
     read_vehicle,
 )
-from testbed.config.fleet import FleetConfig, fleet_to_dict, read_fleet
+from testbed.config.fleet import FleetConfig, check_channels, fleet_to_dict
 from testbed.config.platoon import PlatoonConfig
 from testbed.config.schedule import GainSchedule
 from testbed.errors import BadInput
@@ -608,8 +608,6 @@ class Scenario:
     fleet: FleetConfig | None = key(
         None,
         doc="N vehicles on one cloud: cells, server, overrides (docs/fleet.md)",
-        form="table (testbed.config.fleet)",
-        parse=read_fleet,
         dump=fleet_to_dict,
     )
     platoon: PlatoonConfig | None = key(
@@ -660,6 +658,9 @@ class Scenario:
                 f"must cover at least two control periods ({2 * dt} s), got {self.duration}",
                 key=("duration",),
             )
+        if self.fleet is not None:  # each phase within the period, channels a cell can carry
+            self.fleet.check(dt)
+            check_channels(self.fleet, self.network)
         ratio = dt / self.plant.physics_step
         if self.plant.kind == "mujoco" and abs(ratio - round(ratio)) > 1e-6:
             raise BadInput(
