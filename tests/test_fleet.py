@@ -25,7 +25,7 @@ from testbed.network.cell import Background, CellConfig
 from testbed.network.delays import Constant, Gamma
 from testbed.sim.experiment import simulate
 from testbed.sim.fleet import run_fleet, vehicle_seed
-from testbed.sim.server import POLICIES
+from testbed.sim.server import POLICIES, CloudServer, ServerConfig
 
 INF = CellSide(CellConfig(rate=math.inf))
 
@@ -184,6 +184,27 @@ def test_on_a_server_bottleneck_the_three_policies_give_different_late_commands(
     alone = run_fleet(dataclasses.replace(s, fleet=dataclasses.replace(s.fleet, size=1)))
     assert alone.metrics["server"]["late_commands"] == 0
     assert alone.vehicle_metrics[0]["mean_d_I"] == 0.0
+
+
+@pytest.mark.parametrize("policy", SERVER_POLICIES)
+def test_the_servers_order_window_by_window_is_its_order_with_every_job_known(policy):
+    """Jobs submitted a window (or a step) ahead schedule as if all were known from the start."""
+    s = load_scenario(BOTTLENECK, parse_assignments(["duration=5"], "--set"))
+    server = dataclasses.replace(s.fleet.server, policy=policy)
+    r = run_fleet(dataclasses.replace(s, fleet=dataclasses.replace(s.fleet, server=server)))
+    jobs = r.fleet.server.jobs
+    assert len(jobs) == 9 * s.n_steps
+    dt = s.network.control_period
+    # Some jobs are released between ticks, some before their step's window began.
+    assert sum(j.release < j.tag * dt for j in jobs) > 0
+    assert sum((j.release - r.fleet.phases[j.vehicle]) % dt > 1e-9 for j in jobs) > len(jobs) // 2
+    offline = CloudServer(ServerConfig(1, Constant(0.0), policy), 9)
+    for j in sorted(jobs, key=lambda j: (j.vehicle, j.tag)):
+        offline.submit(j.vehicle, j.release, j.deadline, j.tag, compute=j.finish - j.start)
+    again = offline.run_until(math.inf)
+    assert [(j.vehicle, j.tag) for j in again] == [(j.vehicle, j.tag) for j in jobs]
+    assert [j.start for j in again] == pytest.approx([j.start for j in jobs], abs=1e-12)
+    assert offline.late == r.metrics["server"]["late_commands"]
 
 
 def test_a_late_command_is_still_sent_and_its_lateness_is_in_d_i():
@@ -491,3 +512,15 @@ def test_a_vehicle_may_have_its_own_vehicle_set_and_road(tmp_path):
     # Written inline, read back the same.
     (tmp_path / "again.toml").write_text(s.to_toml())
     assert load_scenario(tmp_path / "again.toml").fleet == s.fleet
+
+
+def test_measured_compute_times_release_the_jobs_at_the_ticks():
+    """The measured time is known once the controller ran: the cloud then steps on its timer."""
+    measured = 'network.downlink.compute="measured"'
+    s = load_scenario(BOTTLENECK, parse_assignments(["duration=2", measured], "--set"))
+    r = run_fleet(s)
+    jobs, dt = r.fleet.server.jobs, s.network.control_period
+    assert len(jobs) == 9 * s.n_steps
+    ticks = [j.tag * dt + r.fleet.phases[j.vehicle] for j in jobs]
+    assert [j.release for j in jobs] == pytest.approx(ticks, abs=1e-12)
+    assert all(j.finish > j.start for j in jobs)  # the controller's own wall time

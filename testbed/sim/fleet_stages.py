@@ -44,7 +44,7 @@ import pandas as pd
 from testbed.errors import BadInput
 from testbed.network.cell import SharedCell
 from testbed.network.channel import Channel, ChannelConfig
-from testbed.sim.server import CloudServer
+from testbed.sim.server import CloudServer, Job
 from testbed.sim.stages import Cloud, Downlink, Signals, Stage, Uplink
 
 __all__ = [
@@ -345,8 +345,8 @@ class ServerCloud(_Shared):
     step m or before, arrived before the window's end): it is found from the uplink's arrivals
     and submitted a step ahead, so that the server's order up to the window's end is final when
     the downlink delivers. Its command's content is the controller's at step m+1. With measured
-    compute times (known when the controller has run) a job is released no earlier than its
-    step's window: the server hears of it then.
+    compute times (known only once the controller has run) a job is released at its tick, due at
+    the next, as a cloud stepping on its own timer.
 
     Args:
         server: the server (cores, compute-time model, policy).
@@ -361,6 +361,7 @@ class ServerCloud(_Shared):
             before it), not yet taken by the downlink.
         late: late commands per vehicle.
         lateness: how late each late command was [s].
+        jobs: every job started, in start order.
     """
 
     def __init__(
@@ -375,6 +376,7 @@ class ServerCloud(_Shared):
         self.done: list[tuple[int, int, float]] = []
         self.late = [0] * len(self.members)
         self.lateness: list[float] = []
+        self.jobs: list[Job] = []
         self._submitted = [-1] * len(self.members)  # the last step whose job is submitted
         self._arrival: list[float | None] = [None] * len(self.members)  # next step's release
 
@@ -406,8 +408,6 @@ class ServerCloud(_Shared):
             release, deadline = self.tick(i, m), self.tick(i, m + 1)
         else:
             release, deadline = arrival, self.tick(i, m)
-            if self.measured:
-                release = max(release, m * self.dt)
         self.server.submit(i, release, deadline, tag=m, compute=compute)
         self._submitted[i] = m
 
@@ -424,11 +424,12 @@ class ServerCloud(_Shared):
             m.signals.extra = 0.0  # the server's time is the command's compute time
             if self._submitted[i] < k:
                 self._submit(i, k, self._arrival[i], compute)
-        for i in self.live:
+        for i in self.live if not self.measured else ():
             self._arrival[i] = a = self.arrival(i, k + 1)
-            if a is not None and a < end and not self.measured:
+            if a is not None and a < end:
                 self._submit(i, k + 1, a, None)  # released within this window
         for job in server.run_until(end):
+            self.jobs.append(job)
             self.done.append((job.vehicle, job.tag, job.finish - self.tick(job.vehicle, job.tag)))
             if job.late:
                 self.late[job.vehicle] += 1
