@@ -13,12 +13,13 @@ vehicles share takes the place of their per-vehicle stages, one object in every 
   ``tick + waiting + transmission + propagation``; each vehicle's cloud takes the freshest
   packet arrived by its tick (rule ``freshest`` only) and its :class:`~testbed.sim.stages.Uplink`
   fills the vehicle's signals and record as it does alone.
-* :class:`ServerCloud` — each vehicle's controller computes its command at its tick, as alone;
-  the command is a *job* of one :class:`~testbed.sim.server.CloudServer` released at that tick
-  (the cloud takes a packet at its first tick at or after the arrival, so the tick is when the
-  packet reaches the controller), due at the vehicle's next tick, its compute time drawn from
-  the server's model (or the measured wall time, ``compute = "measured"``). The command leaves
-  when its job finishes: a late one is still sent, its lateness in d^I, and counted.
+* :class:`ServerCloud` — each vehicle's controller computes its command of step m as alone;
+  that step is a *job* of one :class:`~testbed.sim.server.CloudServer`, released when the
+  packet the controller takes reached the cloud (between two ticks; at the tick when it arrived
+  at the tick itself or no fresher one came), due at the vehicle's next tick, its compute time
+  drawn from the server's model (or the measured wall time, ``compute = "measured"``: then
+  released at the tick). The command leaves when its job finishes: a late one is still sent,
+  its lateness in d^I, and counted.
 * :class:`CellDownlink` — each command leaves the cloud (at its tick plus the compute time, or
   when the server finished it), passes the downlink's cell (if any) and its channel's
   propagation delay; each vehicle's actuator applies the freshest command arrived, and its
