@@ -119,6 +119,18 @@ def test_fleet_of_one_on_an_idle_server_is_bit_for_bit():
     assert fleet.metrics["server"]["late_commands"] == 0
 
 
+def test_an_idle_server_on_delays_in_seconds_sends_each_command_when_its_packet_arrives():
+    """Not at the tick, as the vehicle alone does: the same d^O, a d^I never larger."""
+    s = _scenario("cellular-trace", *TRACE)
+    alone = simulate(s, "proposed", 2)[0].frame
+    fleet = run_fleet(_fleet(s, size=1, uplink=INF, server=ServerTable()), "proposed", 2)
+    frame = fleet.logs[0].frame
+    np.testing.assert_array_equal(frame["d_O"], alone["d_O"])
+    assert (frame["d_I"] <= alone["d_I"]).all()
+    assert frame["d_I"].mean() < alone["d_I"].mean()
+    assert fleet.metrics["server"]["late_commands"] == 0
+
+
 # -- seeds ----------------------------------------------------------------------------------------
 
 
