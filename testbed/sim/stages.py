@@ -252,6 +252,11 @@ class Cloud(Stage):
         measured: bool = False,
     ) -> None:
         self.controller, self.s, self.seen, self.measured = controller, signals, seen, measured
+        # The states seen as a slice when they are consecutive (the last n_states, the usual
+        # case): a store through a slice costs less than one through an index array.
+        first, last = int(seen[0]), int(seen[-1])
+        consecutive = list(seen) == list(range(first, last + 1))
+        self.seen_at: slice | np.ndarray = slice(first, last + 1) if consecutive else seen
         self.u_cmd, self.pred, self.controller_us = rec.u_cmd, rec.pred, rec.controller_us
         self.tel, self.tel_names = rec.tel, rec.telemetry_names
         self.wall = time.perf_counter
@@ -270,7 +275,7 @@ class Cloud(Stage):
         self.controller_us[k] = us
         self.u_cmd[k] = u
         controller = self.controller
-        self.pred[k, self.seen] = controller.prediction
+        self.pred[k, self.seen_at] = controller.prediction
         if self.tel_names:
             published, row = controller.telemetry, self.tel[k]
             for j, name in enumerate(self.tel_names):
@@ -518,7 +523,11 @@ class VehicleLoop:
     def stopped(self, k: int, u: float) -> Outcome | None:
         """The outcome if the vehicle must stop after step ``k``, else None."""
         x, plant = self.signals.x, self.plant
-        if not (np.all(np.isfinite(x)) and np.isfinite(u)):
+        # The sum of the four states is finite exactly when each is, unless it overflows: then
+        # the full check decides (a quarter of numpy's isfinite-and-all, per step).
+        if not (math.isfinite(x[0] + x[1] + x[2] + x[3]) and math.isfinite(u)) and not (
+            np.all(np.isfinite(x)) and np.isfinite(u)
+        ):
             return Outcome(k + 1, True, f"non-finite value at step {k}")
         if abs(x[3]) > self.divergence_limit:
             return Outcome(k + 1, True, f"|y_L| > {self.divergence_limit} m at step {k}")
