@@ -745,6 +745,9 @@ def _proof_record(prob: Problem, K: np.ndarray, args: argparse.Namespace, loop, 
         ),
         state="xi(k) = [x(k), eps(k-1) .. eps(k-h2^O), observer state, u(k-1) .. u(k-h2^I)]",
         modes=[list(mm) for mm in loop.modes],
+        # The certified float64 mode matrices, for inspection beside the data: --check does not
+        # read them, it rebuilds each M_i exactly from A, B, K, L, the bounds, law, formulation.
+        mode_matrices=[[[repr(float(v)) for v in row] for row in Mf] for Mf in loop.matrices],
         lyapunov=cert.lyapunov,
         problem=problem_dict(prob, args.multipliers),
         check="testbed certify --check DIR (docs/certificate.md, 'Checking a certificate')",
