@@ -236,7 +236,9 @@ def test_car_is_the_mujoco_suv_posed_every_step(run4: RunLog, rrd4: Path) -> Non
     visual = [
         g
         for g in range(model.ngeom)
-        if model.geom_bodyid[g] == chassis and model.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX
+        if model.geom_bodyid[g] == chassis
+        and model.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX
+        and model.geom_group[g] == 2  # the visual geoms (group 3 is the collision hull)
     ]
     # The chassis's boxes are the model's own visual geoms, at their poses in the body.
     batch = _static(rrd4, "/world/car/chassis/boxes")
