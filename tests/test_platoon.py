@@ -245,7 +245,9 @@ def test_options_a_platoon_does_not_take_are_exit_2(tmp_path, flag):
     assert main(["run", str(STEP), *flag, "--out", str(tmp_path / "r")]) == 2
 
 
-def test_a_sweep_of_a_platoon_is_exit_2_before_any_run(tmp_path, capsys):
+def test_a_sweep_of_a_platoon_takes_no_controllers_option(tmp_path, capsys):
     out = tmp_path / "sw"
-    assert main(["sweep", str(STEP), "--seeds", "1", "--out", str(out)]) == 2
-    assert "platoon:" in capsys.readouterr().err and not out.exists()
+    assert (
+        main(["sweep", str(STEP), "--controllers", "lqr", "--seeds", "1", "--out", str(out)]) == 2
+    )
+    assert "platoon.controller" in capsys.readouterr().err and not out.exists()

@@ -29,6 +29,11 @@ from testbed.errors import BadInput, Terminated
 COMMANDS: tuple[tuple[str, str, str], ...] = (
     ("run", "testbed.cli.run", "one closed-loop run, headless"),
     ("sweep", "testbed.cli.sweep", "many runs in parallel (local processes or Dask)"),
+    (
+        "platoon-boundary",
+        "testbed.cli.platoon_boundary",
+        "a platoon's string stability: h vs delay",
+    ),
     ("capacity", "testbed.cli.capacity", "how many vehicles a fleet's cell and server carry"),
     ("reproduce", "testbed.cli.reproduce", "re-run the paper's experiments"),
     ("list", "testbed.cli.listing", "list shipped scenarios, controllers, parameter sets"),

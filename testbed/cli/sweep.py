@@ -85,13 +85,7 @@ def run(args: argparse.Namespace) -> int:
     if args.duration is not None:
         scenarios = [s.with_overrides(duration=args.duration) for s in scenarios]
     label = points[0].scenario.name.rsplit(".g", 1)[0] + "-grid" if points else None
-    for s in scenarios:
-        if s.platoon is not None:  # docs/platoon.md: sweeps of a platoon are not built yet
-            raise BadInput(
-                "sweeps of a [platoon] scenario are not built yet; run it with `testbed run`",
-                key=("platoon",),
-                source=s.source or s.name,
-            )
+    platoon = any(s.platoon is not None for s in scenarios)
     out = args.out or default_dir("sweep", label or "+".join(s.name for s in scenarios))
     with removed_if_left_empty(out):
         summary = run_sweep(
@@ -104,6 +98,8 @@ def run(args: argparse.Namespace) -> int:
             rerun=options.recording(args),
             progress=not args.no_progress,
         )
+    if platoon:
+        return _platoon_reports(summary, points, out, args.format)
     written = write_reports(summary, out, {s.name: s for s in scenarios}, fmt=args.format)
     print(report.table_text(report.summary_table(summary)))
     if points:
@@ -122,4 +118,63 @@ def run(args: argparse.Namespace) -> int:
             print(f"{kind}: {written[kind]} (open it with: xdg-open {written[kind]})")
     if "summary_rrd" in written:
         print(f"compare the controllers (median, band, diverged runs) with: testbed view {out}")
+    return 1 if len(failed) else 0
+
+
+def _platoon_reports(summary, points, out, fmt) -> int:
+    """A platoon sweep's reports (docs/platoon.md): summary.md, the grid's, the boundary's.
+
+    With ``platoon.time_gap`` among the grid's keys, the boundary is read off the grid (the
+    smallest swept h whose runs are all string stable, per value of the other keys) and drawn
+    with the analytic one where the points' delays are constant.
+    """
+    import pandas as pd
+
+    from testbed.review.grid_report import grid_frame, write_grid_report
+    from testbed.review.platoon_report import (
+        PLATOON_GRID_METRICS,
+        platoon_summary_table,
+        write_platoon_summary,
+    )
+    from testbed.tabular import text_table
+
+    md = write_platoon_summary(summary, out)
+    table = platoon_summary_table(summary)
+    print(text_table(
+        [[f"{v:.4g}" if isinstance(v, float) else str(v) for v in r]
+         for r in table.itertuples(index=False)],
+        header=tuple(table.columns),
+    ))  # fmt: skip
+    print(f"sweep directory: {out}")
+    print(f"summary: {out / 'summary.csv'}, {md}")
+    if points:
+        values = {p.scenario.name: p.values for p in points}
+        paths = write_grid_report(summary, values, out, fmt=fmt, metrics=PLATOON_GRID_METRICS)
+        print(f"grid: {paths['csv']}, {paths['md']}, {paths['figure']}")
+        keys = list(points[0].values)
+        if "platoon.time_gap" in keys:
+            from testbed.analysis.platoon_boundary import (
+                analytic_boundary,
+                boundary_from_grid,
+                constant_loop_delay,
+            )
+            from testbed.review.platoon_report import write_boundary
+
+            first = points[0].scenario
+            dt = first.network.control_period
+            delays = {p.scenario.name: constant_loop_delay(p.scenario) for p in points}
+            measured = boundary_from_grid(grid_frame(summary, values), keys, delays, dt)
+            known = sorted({int(d) for d in measured["delay_steps"].dropna()})
+            analytic = analytic_boundary(first, known) if known else None
+            title = f"{first.name.rsplit('.g', 1)[0]}: boundary read off the grid of h"
+            b = write_boundary(measured, analytic, out, fmt, title)
+            print(text_table(
+                [[f"{v:.4g}" if isinstance(v, float) else str(v) for v in r]
+                 for r in pd.read_csv(b["csv"]).itertuples(index=False)],
+                header=tuple(pd.read_csv(b["csv"]).columns),
+            ))  # fmt: skip
+            print(f"boundary: {b['csv']}, {b['md']}, {b['figure']}")
+    failed = summary[summary["status"] == "error"]
+    for r in failed.itertuples(index=False):
+        print(f"failed: {r.scenario} {r.controller} seed {r.seed}: {r.error}", file=sys.stderr)
     return 1 if len(failed) else 0

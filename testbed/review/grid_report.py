@@ -41,10 +41,12 @@ def _diverged(df: pd.DataFrame) -> pd.Series:
     return df["diverged"].astype(bool) | (df["status"] != "ok")
 
 
-def grid_table(frame: pd.DataFrame, keys: Sequence[str]) -> pd.DataFrame:
+def grid_table(
+    frame: pd.DataFrame, keys: Sequence[str], metrics: Sequence[str] = GRID_METRICS
+) -> pd.DataFrame:
     """Per point × controller: runs, diverged, median and IQR of each metric (ok runs)."""
     rows = []
-    metrics = [m for m in GRID_METRICS if m in frame]
+    metrics = [m for m in metrics if m in frame]
     for (scenario, ctl), g in frame.groupby(["scenario", "controller"], sort=False):
         row: dict[str, Any] = {k: g[k].iloc[0] for k in keys}
         row.update(controller=ctl, runs=len(g), diverged=int(_diverged(g).sum()))
@@ -74,14 +76,16 @@ def _positions(values: list[Any]) -> tuple[np.ndarray, list[str] | None]:
     return np.array([order.index(v) for v in labels], dtype=float), order
 
 
-def grid_figure(frame: pd.DataFrame, keys: Sequence[str]) -> Any:
+def grid_figure(
+    frame: pd.DataFrame, keys: Sequence[str], metrics: Sequence[str] = GRID_METRICS
+) -> Any:
     """The figure of :mod:`this module <testbed.review.grid_report>`."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    metrics = [m for m in GRID_METRICS if m in frame]
+    metrics = [m for m in metrics if m in frame]
     fig, axes = plt.subplots(1, len(metrics), figsize=(4.6 * len(metrics), 4.0), squeeze=False)
     x_key, others = keys[0], list(keys[1:])
     controllers = list(dict.fromkeys(frame["controller"]))
@@ -141,17 +145,22 @@ def grid_figure(frame: pd.DataFrame, keys: Sequence[str]) -> Any:
 
 
 def write_grid_report(
-    summary: pd.DataFrame, values: dict[str, dict[str, Any]], out: Path, fmt: FigureFormat = "png"
+    summary: pd.DataFrame,
+    values: dict[str, dict[str, Any]],
+    out: Path,
+    fmt: FigureFormat = "png",
+    metrics: Sequence[str] = GRID_METRICS,
 ) -> dict[str, Path]:
     """Write grid.csv, grid.md and grid.``fmt`` into ``out``; returns their paths.
 
-    The paths are by kind: ``csv``, ``md`` and ``figure``.
+    The paths are by kind: ``csv``, ``md`` and ``figure``. ``metrics``: the columns tabulated and
+    drawn (a platoon's are ``testbed.review.platoon_report.PLATOON_GRID_METRICS``).
     """
     keys = list(next(iter(values.values())))
     frame = grid_frame(summary, values)
     paths = {"csv": out / "grid.csv", "md": out / "grid.md", "figure": out / f"grid.{fmt}"}
     write_text(paths["csv"], frame.to_csv(index=False))
-    table = grid_table(frame, keys)
+    table = grid_table(frame, keys, metrics)
     write_text(paths["md"], "# Grid sweep\n\n" + _markdown(table.drop(columns="scenario")))
-    save_figure(grid_figure(frame, keys), paths["figure"])  # closes the figure
+    save_figure(grid_figure(frame, keys, metrics), paths["figure"])  # closes the figure
     return paths

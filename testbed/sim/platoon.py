@@ -61,7 +61,7 @@ from testbed.network.channel import Channel
 from testbed.outputs import atomic_dir
 from testbed.plant.longitudinal import LONGITUDINAL_STATES, PointMassPlatoon, point_mass_matrices
 from testbed.sim import build
-from testbed.sim.experiment import check_run_target, default_run_dir
+from testbed.sim.experiment import check_run_target, controller_source, default_run_dir
 from testbed.sim.failure import check_command, failure_message
 from testbed.sim.stages import (
     Actuator,
@@ -84,6 +84,8 @@ __all__ = [
     "follower_setup",
     "leader_plan",
     "measured_boundary",
+    "platoon_controller_label",
+    "platoon_controller_source",
     "platoon_metrics",
     "run_platoon",
     "run_platoon_scenario",
@@ -315,6 +317,22 @@ def _controller(scenario: Scenario, index: int) -> Controller:
     return cls(setup, kp=pc.kp, kd=pc.kd)
 
 
+def platoon_controller_label(scenario: Scenario) -> str:
+    """The followers' controller's name (``cacc``, ``cacc-predictive`` or a plug-in's label).
+
+    It builds follower 1's controller, so a reference that does not load or build fails here.
+
+    Raises:
+        BadInput: no ``[platoon]``; a ``platoon.controller`` that cannot be built.
+    """
+    return _controller(scenario, 1).name
+
+
+def platoon_controller_source(ref: str) -> str:
+    """The digest of the file defining a ``platoon.controller`` reference's class."""
+    return controller_source(parse_reference(ref).ref)
+
+
 @dataclass
 class PlatoonResult:
     """A platoon run: every vehicle's record and outcome, and the metrics.
@@ -518,6 +536,11 @@ def run_platoon_scenario(
     t0 = time.perf_counter()
     result = run_platoon(scenario, seed)
     result.metrics["wall_time_s"] = time.perf_counter() - t0
+    if scenario.platoon is not None and scenario.platoon.controller:
+        # What a sweep resumes against: the plug-in's file unchanged (testbed.sim.sweep).
+        result.metrics["controller_source_sha256"] = platoon_controller_source(
+            scenario.platoon.controller
+        )
     with atomic_dir(target) as tmp:
         (tmp / "scenario.toml").write_text(scenario.to_toml())
         _table(result, scenario.network.control_period).to_csv(tmp / "platoon.csv", index=False)

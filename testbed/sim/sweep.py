@@ -15,6 +15,14 @@ worst over the vehicles under the metric's own name, its median as ``<metric>_me
 cells' and the server's figures as ``cell_<side>_<name>`` and ``server_<name>``), so that
 ``--grid fleet.size=1,5,10`` sweeps the fleet's size like any key.
 
+A scenario with a ``[platoon]`` table is a platoon per job (docs/platoon.md): its run directory
+is the platoon's (``scenario.toml``, ``metrics.json``, ``platoon.csv``), its controller label the
+followers' CACC (``platoon.controller`` / ``platoon.compensation``, not ``--controllers``), and
+its summary row the string-stability metrics (:func:`platoon_row_metrics`:
+``worst_amplification``, ``string_stable``, ``min_gap``, ``min_ttc``, ``collisions``, and per
+follower ``amplification_<i>``), so that ``--grid platoon.time_gap=0.6,0.8,1.0`` sweeps h like
+any key. A sweep holds platoon scenarios only or none.
+
 Each run is one job, executed by :func:`run_job` in a worker process; the worker writes its own
 run directory, and only the run's small metrics dict travels back, so the parent's memory stays
 flat however long the sweep. A run that raises is recorded with its error and the sweep goes on;
@@ -71,6 +79,15 @@ HEADLINE_METRICS = (
     "rms_y_L",
     "diverged",
     "controller_step_us_median",
+)
+# The same for a sweep of platoons (docs/platoon.md).
+PLATOON_HEADLINE = (
+    "worst_amplification",
+    "string_stable",
+    "min_gap",
+    "min_ttc",
+    "collisions",
+    "diverged",
 )
 
 
@@ -191,6 +208,22 @@ def fleet_row_metrics(metrics: Mapping[str, Any]) -> dict[str, Any]:
     return row
 
 
+def platoon_row_metrics(metrics: Mapping[str, Any]) -> dict[str, Any]:
+    """A platoon run's ``metrics.json`` as one summary row's metrics (see the module docstring).
+
+    The per-follower lists become columns: ``amplification_<i>`` (followers 2 … N),
+    ``gap_error_norm_<i>``, ``mean_d_O_<i>`` and ``mean_d_I_<i>`` (followers 1 … N);
+    ``diverged`` is a non-finite state (a collision is counted in ``collisions``).
+    """
+    row = _scalar_metrics(metrics)
+    for key in ("amplification", "gap_error_norm", "mean_d_O", "mean_d_I"):
+        for i, value in enumerate(metrics.get(key) or [], start=1):
+            if value is not None:
+                row[f"{key}_{i}"] = value
+    row["diverged"] = metrics.get("status") == "diverged"
+    return row
+
+
 def _row(
     job: Job, metrics: Mapping[str, Any], error: str = "", wall: float = 0.0, resumed: bool = False
 ) -> dict[str, Any]:
@@ -224,6 +257,11 @@ def run_job(job: Job) -> dict[str, Any]:
     """
     t0 = time.perf_counter()
     try:
+        if job.scenario.platoon is not None:
+            from testbed.sim.platoon import run_platoon_scenario
+
+            result, _ = run_platoon_scenario(job.scenario, job.seed, job.run_dir)
+            return _row(job, platoon_row_metrics(result.metrics), wall=time.perf_counter() - t0)
         if job.scenario.fleet is not None:
             from testbed.sim.fleet import run_fleet_scenario
 
@@ -268,6 +306,8 @@ def completed_row(job: Job) -> dict[str, Any] | None:
     metrics_path = run_dir / "metrics.json"
     if not metrics_path.is_file() or not _same_scenario(run_dir, job.scenario):
         return None
+    if job.scenario.platoon is not None:
+        return _completed_platoon(job, run_dir)
     fleet = job.scenario.fleet is not None
     # A fleet's controller reference and source digest are in each vehicle's metrics.json.
     first = run_dir / "vehicles" / "0" if fleet else run_dir
@@ -285,6 +325,27 @@ def completed_row(job: Job) -> dict[str, Any] | None:
     if not _same_controller(own, job.controller):
         return None
     return _row(job, fleet_row_metrics(metrics) if fleet else metrics, resumed=True)
+
+
+def _completed_platoon(job: Job, run_dir: Path) -> dict[str, Any] | None:
+    """:func:`completed_row` of a platoon: ``platoon.csv`` there, a plug-in's file unchanged."""
+    if not (run_dir / "platoon.csv").is_file():
+        return None
+    try:
+        metrics = json.loads((run_dir / "metrics.json").read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    ref = job.scenario.platoon.controller if job.scenario.platoon else ""
+    if ref:
+        from testbed.sim.platoon import platoon_controller_source
+
+        try:
+            digest = platoon_controller_source(ref)
+        except Exception:  # the reference no longer loads: nothing to resume against
+            return None
+        if metrics.get("controller_source_sha256") != digest:
+            return None
+    return _row(job, platoon_row_metrics(metrics), resumed=True)
 
 
 def _same_controller(metrics: Mapping[str, Any], ref: str) -> bool:
@@ -526,6 +587,21 @@ def plan_jobs(
     if rerun not in (True, False, "first"):
         raise BadInput(f"rerun: got {rerun!r}; allowed: True, False, 'first'")
     loaded = [build.check(s if isinstance(s, Scenario) else load_scenario(s)) for s in scenarios]
+    platoons = [sc for sc in loaded if sc.platoon is not None]
+    if platoons and len(platoons) < len(loaded):
+        raise BadInput(
+            f"scenarios: {platoons[0].name!r} is a [platoon] and "
+            f"{next(sc.name for sc in loaded if sc.platoon is None)!r} is not; a sweep holds "
+            "platoon scenarios only or none (their summaries have different metrics)"
+        )
+    if platoons and controllers is not None:
+        raise BadInput(
+            "controllers: a [platoon] scenario's followers run platoon.controller (or the CACC "
+            "platoon.compensation chooses); allowed with a platoon: no --controllers (sweep "
+            "platoon.controller or platoon.compensation with --grid)",
+            key=("platoon", "controller"),
+            source=platoons[0].source or platoons[0].name,
+        )
     for sc in loaded:
         if sc.fleet is not None:
             from testbed.sim.fleet import check_fleet
@@ -551,8 +627,16 @@ def plan_jobs(
             names_c = list(controllers)
         if not names_c:
             raise BadInput(f"controllers: none given for scenario {sc.name!r}")
-        refs = _controller_refs(sc, names_c)
-        labels = unique_labels(refs)
+        if sc.platoon is not None:
+            from testbed.sim.platoon import platoon_controller_label
+
+            # The followers' controller: built once here, so that bad input fails before any
+            # directory; its label names the run's directory, its reference (or the CACC's
+            # name) the run's controller.
+            cacc = platoon_controller_label(sc)
+            labels = {sc.platoon.controller or cacc: cacc}
+        else:
+            labels = unique_labels(_controller_refs(sc, names_c))
         if seeds is None:
             seed_list = list(range(sc.seeds))
         elif isinstance(seeds, int) and not isinstance(seeds, bool):
@@ -567,10 +651,14 @@ def plan_jobs(
                 or len(set(seed_list)) < len(seed_list)
             ):
                 raise BadInput(f"seeds: must be distinct integers >= 0, got {seed_list}")
-        for c in dict.fromkeys(r.ref for r in refs):
+        for c in labels:
             for k, seed in enumerate(seed_list):
-                # A fleet writes no recording yet (docs/fleet.md).
-                record = sc.fleet is None and (rerun is True or (rerun == "first" and k == 0))
+                # A fleet and a platoon write no recording (docs/fleet.md, docs/platoon.md).
+                record = (
+                    sc.fleet is None
+                    and sc.platoon is None
+                    and (rerun is True or (rerun == "first" and k == 0))
+                )
                 run_dir = run_dir_for(out_dir, sc.name, labels[c], seed)
                 label = "" if labels[c] == c else labels[c]
                 jobs.append(Job(sc, c, seed, str(run_dir), record, label))
@@ -596,7 +684,9 @@ def _controller_refs(scenario: Scenario, names: Sequence[str]) -> list[Controlle
     return refs
 
 
-def _summary_frame(rows: Sequence[dict[str, Any]]) -> pd.DataFrame:
+def _summary_frame(
+    rows: Sequence[dict[str, Any]], headline: Sequence[str] = HEADLINE_METRICS
+) -> pd.DataFrame:
     df = pd.DataFrame(list(rows))
     for key in SUMMARY_KEYS:
         if key not in df.columns:
@@ -604,10 +694,10 @@ def _summary_frame(rows: Sequence[dict[str, Any]]) -> pd.DataFrame:
     df["error"] = df["error"].fillna("").astype(str)
     # A run that failed before it produced metrics has none: its metric columns are empty, and
     # it counts as diverged, like a run that raised inside the experiment.
-    for key in HEADLINE_METRICS:
+    for key in headline:
         if key not in df.columns:
             df[key] = float("nan")
-    metric_cols = list(HEADLINE_METRICS)
+    metric_cols = list(headline)
     rest = [c for c in df.columns if c not in SUMMARY_KEYS and c not in metric_cols]
     failed = df["status"].eq("error")
     df["diverged"] = df["diverged"].astype("boolean").fillna(failed).astype(bool)
@@ -687,18 +777,23 @@ def run_sweep(
                 _execute_local(pending, min(workers, len(pending)), on_pending)
         finally:
             bar.close()
-        summary = _summary_frame([r for r in rows if r is not None])
+        platoon = any(j.scenario.platoon is not None for j in jobs)
+        summary = _summary_frame(
+            [r for r in rows if r is not None], PLATOON_HEADLINE if platoon else HEADLINE_METRICS
+        )
         write_text(out / "summary.csv", summary.to_csv(index=False))
     return summary
 
 
 __all__ = [
+    "PLATOON_HEADLINE",
     "Job",
     "Progress",
     "accept_sweep_dir",
     "completed_row",
     "fleet_row_metrics",
     "plan_jobs",
+    "platoon_row_metrics",
     "read_timeseries",
     "remove_leftovers",
     "run_dir_for",

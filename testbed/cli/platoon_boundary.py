@@ -1,0 +1,143 @@
+"""``testbed platoon-boundary``: a platoon's string-stability boundary, h against delay."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+from testbed.cli import options
+from testbed.errors import BadInput
+from testbed.outputs import check_out_dir, default_dir, removed_if_left_empty
+
+__all__ = ["register", "run"]
+
+
+def _delays(text: str) -> list[int]:
+    """``--delays 0,1,2``: distinct whole steps >= 0."""
+    try:
+        values = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"got {text!r}; allowed: comma-separated whole numbers of steps >= 0, e.g. 0,1,2,3,4"
+        ) from None
+    if not values or any(v < 0 for v in values) or len(set(values)) < len(values):
+        raise argparse.ArgumentTypeError(
+            f"got {text!r}; allowed: distinct whole numbers of steps >= 0, e.g. 0,1,2,3,4"
+        )
+    return values
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"got {text!r}; allowed: a number of seconds > 0")
+    return value
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``platoon-boundary`` sub-command."""
+    p = sub.add_parser(
+        "platoon-boundary",
+        help="a platoon's string-stability boundary, h against delay",
+        description="For each constant delay of n steps on the uplink and on the downlink, find "
+        "the smallest time gap h whose run keeps every follower's gap-error amplification "
+        "||e_i||_2/||e_(i-1)||_2 <= 1 without a collision (bisection on runs of SCENARIO), and "
+        "the analytic boundary of plain CACC (||Gamma||_inf <= 1, testbed.analysis."
+        "string_stability). Writes boundary.csv, boundary.md and the figure of both against "
+        "the loop delay (docs/platoon.md).",
+    )
+    p.add_argument("scenario", metavar="SCENARIO", help="a [platoon] scenario (name or TOML)")
+    p.add_argument(
+        "--delays",
+        type=_delays,
+        default=[0, 1, 2, 3, 4],
+        metavar="N,N,...",
+        help="constant delays, steps each way (loop delay 2N steps; default 0,1,2,3,4)",
+    )
+    p.add_argument(
+        "--tol",
+        type=_positive,
+        default=0.01,
+        metavar="S",
+        help="the bisection's final bracket width [s] (default 0.01)",
+    )
+    p.add_argument("--seed", type=options.int_in(0, 2**63 - 1), default=None,
+                   help="the runs' seed (default: the scenario's)")  # fmt: skip
+    options.add_out(p, "default: runs/<time>-platoon-boundary-<scenario>")
+    options.add_set(p)
+    options.add_format(p, "the boundary figure (png at 300 dpi)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Measure and draw the boundary; exit 0."""
+    import pandas as pd
+
+    from testbed.analysis.platoon_boundary import (
+        analytic_boundary,
+        measure_boundary,
+        with_delay,
+    )
+    from testbed.config import load_scenario
+    from testbed.review.platoon_report import write_boundary
+    from testbed.tabular import text_table
+
+    if args.out is not None:
+        check_out_dir(args.out, accept=lambda p: (p / "boundary.csv").is_file(), kind="boundary")
+    scenario = load_scenario(args.scenario, args.settings)
+    if scenario.platoon is None:
+        raise BadInput(
+            "platoon-boundary: the scenario has no [platoon] table; allowed: a platoon scenario "
+            "(docs/platoon.md, e.g. examples/platoon/sine.toml)",
+            key=("platoon",),
+            source=scenario.source or scenario.name,
+        )
+    pc = scenario.platoon
+    if pc.compensation or pc.controller:
+        what = "platoon.compensation" if pc.compensation else "platoon.controller"
+        note = f"the analytic line is plain CACC's; the runs use {what}"
+    else:
+        note = ""
+    analytic = analytic_boundary(scenario, [2 * n for n in args.delays])
+    t0 = time.perf_counter()
+    rows = []
+    for n, guess in zip(args.delays, analytic["h"], strict=True):
+        probe = with_delay(args.scenario, args.settings, n)
+        h, h_low, runs = measure_boundary(probe, guess, args.tol, args.seed)
+        rows.append({"delay_each_way": n, "delay_steps": 2 * n,
+                     "delay_s": 2 * n * scenario.network.control_period, "h": h,
+                     "h_low": h_low, "runs": runs})  # fmt: skip
+    measured = pd.DataFrame(rows)
+    wall = time.perf_counter() - t0
+    out = args.out or default_dir("platoon-boundary", scenario.name)
+    title = (
+        f"{scenario.name}: {pc.followers} followers, gap = {pc.gap}, "
+        f"T_c = {scenario.network.control_period:g} s"
+    )
+    with removed_if_left_empty(out):
+        out.mkdir(parents=True, exist_ok=True)
+        paths = write_boundary(measured, analytic, out, args.format, title)
+    table = pd.read_csv(paths["csv"])
+    body = [
+        (
+            f"{r.delay_each_way} + {r.delay_each_way}",
+            f"{r.delay_s:.3g}",
+            f"{r.h:.3f}" if math.isfinite(r.h) else "-",
+            f"{r.h_low:.3f}" if math.isfinite(r.h_low) else "-",
+            f"{r.h_analytic:.3f}",
+            f"{100 * r.error:+.1f} %" if math.isfinite(r.error) else "-",
+        )
+        for r in table.itertuples(index=False)
+    ]
+    header = ("delay [steps]", "d [s]", "h measured [s]", "unstable at [s]", "h analytic [s]",
+              "difference")  # fmt: skip
+    print(text_table(body, header=header))
+    print(f"{int(measured['runs'].sum())} runs in {wall:.1f} s, bracket {args.tol:g} s")
+    if note:
+        print(f"note: {note}")
+    print(f"results: {paths['csv']}, {paths['md']}, {paths['figure']}")
+    return 0

@@ -1,0 +1,162 @@
+"""The tables and the figure of a platoon's string stability (docs/platoon.md).
+
+* :func:`platoon_summary_table` — a platoon sweep's ``summary.md``: per scenario (grid point) ×
+  controller the runs, the failed and the colliding ones, the median worst amplification, the
+  smallest gap and how many runs were string stable;
+* :func:`boundary_figure` — the string-stability boundary, the time gap h against the loop's
+  delay: the measured boundary (a point per delay, its bar the bracket the runs left: string
+  unstable below, stable at the point) and the analytic one (a line), on the same axes. The
+  measured points take the first identity colour, the analytic line the ``reference`` meaning
+  colour (:mod:`testbed.review.palette`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from testbed.outputs import FigureFormat, write_text
+from testbed.review.identities import identity_hex
+from testbed.review.palette import meaning_hex
+from testbed.review.report import save_figure
+from testbed.tabular import markdown_table
+
+__all__ = [
+    "PLATOON_GRID_METRICS",
+    "boundary_figure",
+    "platoon_summary_table",
+    "write_boundary",
+    "write_platoon_summary",
+]
+
+# The metrics a platoon's grid report tabulates and draws against the swept key.
+PLATOON_GRID_METRICS = ("worst_amplification", "min_gap", "min_ttc", "collisions")
+
+
+def platoon_summary_table(summary: pd.DataFrame) -> pd.DataFrame:
+    """Per scenario × controller: runs, failed, collided, stable, median worst amplification.
+
+    Args:
+        summary: a platoon sweep's summary (``testbed.sim.sweep.PLATOON_HEADLINE`` columns).
+
+    Returns:
+        One row per (scenario, controller) in order of first appearance: ``runs``, ``failed``,
+        ``collided``, ``string_stable`` (runs with every amplification ≤ 1 and no collision),
+        ``worst_amplification_median``, ``min_gap`` (the smallest over the runs) [m].
+    """
+    rows = []
+    for (scenario, ctl), g in summary.groupby(["scenario", "controller"], sort=False):
+        ok = g[g["status"] != "error"]
+        amp = pd.to_numeric(ok["worst_amplification"], errors="coerce").dropna()
+        gap = pd.to_numeric(ok["min_gap"], errors="coerce").dropna()
+        coll = pd.to_numeric(ok["collisions"], errors="coerce").fillna(0)
+        stable = ok["string_stable"].astype("boolean").fillna(False).astype(bool) & (coll == 0)
+        rows.append(
+            {
+                "scenario": scenario,
+                "controller": ctl,
+                "runs": len(g),
+                "failed": len(g) - len(ok),
+                "collided": int((coll > 0).sum()),
+                "string_stable": int(stable.sum()),
+                "worst_amplification_median": float(amp.median()) if len(amp) else np.nan,
+                "min_gap": float(gap.min()) if len(gap) else np.nan,
+            }
+        )
+    return pd.DataFrame(rows)
+
+
+def _markdown(table: pd.DataFrame) -> str:
+    rows = [
+        [f"{v:.4g}" if isinstance(v, float) else str(v) for v in r]
+        for r in table.itertuples(index=False)
+    ]
+    return markdown_table(rows, list(table.columns))
+
+
+def write_platoon_summary(summary: pd.DataFrame, out: Path) -> Path:
+    """Write a platoon sweep's ``summary.md`` (:func:`platoon_summary_table`); its path."""
+    path = Path(out) / "summary.md"
+    write_text(path, "# Platoon sweep\n\n" + _markdown(platoon_summary_table(summary)) + "\n")
+    return path
+
+
+def boundary_figure(
+    measured: pd.DataFrame, analytic: pd.DataFrame | None = None, title: str = ""
+) -> Any:
+    """The boundary figure (the module docstring).
+
+    Args:
+        measured: ``delay_s`` (the loop's delay d^O + d^I [s]), ``h`` (the smallest stable time
+            gap measured [s], NaN where none was), ``h_low`` (the largest unstable one below
+            it [s], NaN where none was).
+        analytic: ``delay_s`` and ``h`` (the analytic h* [s]), or None.
+        title: the figure's title.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.2, 4.0))
+    if analytic is not None and len(analytic):
+        a = analytic.sort_values("delay_s")
+        ax.plot(a["delay_s"], a["h"], "-", color=meaning_hex("reference"), lw=1.6,
+                label=r"analytic: $\|\Gamma\|_\infty = 1$ (plain CACC)")  # fmt: skip
+    m = measured.sort_values("delay_s")
+    have = m[np.isfinite(m["h"].to_numpy(float))]
+    low = have["h_low"].to_numpy(float)
+    below = np.where(np.isfinite(low), have["h"].to_numpy(float) - low, 0.0)
+    label = r"measured: smallest $h$ with every $\|e_i\|_2/\|e_{i-1}\|_2 \leq 1$"
+    ax.errorbar(have["delay_s"], have["h"], yerr=[below, np.zeros(len(have))], fmt="o",
+                ms=5, capsize=3, color=identity_hex(0), label=label)  # fmt: skip
+    ax.set_xlabel(r"loop delay $d^O + d^I$ [s]")
+    ax.set_ylabel(r"time gap $h$ [s]")
+    ax.set_ylim(bottom=0.0)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="upper left")
+    ax.text(0.98, 0.03, "string stable above, unstable below", transform=ax.transAxes,
+            ha="right", va="bottom", fontsize=7, color="0.35")  # fmt: skip
+    if title:
+        ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+def write_boundary(
+    measured: pd.DataFrame,
+    analytic: pd.DataFrame | None,
+    out: Path,
+    fmt: FigureFormat = "png",
+    title: str = "",
+    columns: Sequence[str] = (),
+) -> dict[str, Path]:
+    """Write ``boundary.csv``, ``boundary.md`` and ``boundary.<fmt>`` into ``out``.
+
+    The table is ``measured`` with the analytic h* of each delay (``h_analytic``) and the
+    relative difference (``error``) where both are known; ``columns`` restricts the markdown
+    table's columns (default all).
+
+    Returns:
+        The paths by kind: ``csv``, ``md``, ``figure``.
+    """
+    table = measured.copy()
+    if analytic is not None and len(analytic):
+        h_a = dict(zip(analytic["delay_s"].round(9), analytic["h"], strict=True))
+        table["h_analytic"] = [h_a.get(round(d, 9), np.nan) for d in table["delay_s"]]
+        table["error"] = table["h"] / table["h_analytic"] - 1.0
+    out = Path(out)
+    paths = {
+        "csv": out / "boundary.csv",
+        "md": out / "boundary.md",
+        "figure": out / f"boundary.{fmt}",
+    }
+    write_text(paths["csv"], table.to_csv(index=False))
+    shown = table[list(columns)] if columns else table
+    write_text(paths["md"], "# String-stability boundary\n\n" + _markdown(shown) + "\n")
+    save_figure(boundary_figure(measured, analytic, title), paths["figure"])
+    return paths

@@ -1,0 +1,100 @@
+"""Sweeps of a platoon and its string-stability boundary, h against delay (docs/platoon.md)."""
+
+import math
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from testbed.analysis.platoon_boundary import analytic_boundary, measure_boundary, with_delay
+from testbed.cli import main
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "platoon"
+SINE = EXAMPLES / "sine.toml"
+STEP = EXAMPLES / "step.toml"
+TWO = ["--set", "platoon.followers=2"]
+
+
+def test_a_grid_over_h_writes_one_platoon_run_and_row_per_point_and_resumes(tmp_path, capsys):
+    out = tmp_path / "sw"
+    args = ["sweep", str(SINE), *TWO, "--grid", "platoon.time_gap=0.8,0.9,1.1", "--seeds", "1",
+            "--workers", "1", "--no-progress", "--out", str(out)]  # fmt: skip
+    assert main(args) == 0
+    summary = pd.read_csv(out / "summary.csv")
+    assert len(summary) == 3 and set(summary["status"]) == {"ok"}
+    assert list(summary["time_gap"]) == [0.8, 0.9, 1.1]
+    for col in ("worst_amplification", "min_gap", "collisions", "amplification_2"):
+        assert summary[col].notna().all(), col
+    assert "mean_abs_y_L" not in summary  # a platoon's summary holds a platoon's metrics
+    # The amplification falls as h grows; below the analytic 1.003 s it is above 1.
+    amp = summary["worst_amplification"].to_list()
+    assert amp[0] > amp[1] > 1.0 > amp[2]
+    for row in summary.itertuples():
+        run = Path(row.run_dir)
+        assert run.parent.name == "cacc" and (run / "platoon.csv").is_file()
+    # Read off the grid: unstable at 0.9 s, stable at 1.1 s, at a loop delay of 4 steps.
+    boundary = pd.read_csv(out / "boundary.csv")
+    assert boundary[["delay_steps", "h", "h_low"]].values.tolist() == [[4, 1.1, 0.9]]
+    assert abs(boundary["h_analytic"].iloc[0] - 1.003) < 1e-3
+    for name in ("grid.csv", "grid.md", "grid.png", "summary.md", "boundary.png"):
+        assert (out / name).is_file(), name
+    capsys.readouterr()
+    assert main(args) == 0  # the same sweep again: every run resumed
+    again = pd.read_csv(out / "summary.csv")
+    assert again["resumed"].all()
+    assert again["worst_amplification"].to_list() == summary["worst_amplification"].to_list()
+
+
+def test_the_measured_boundary_at_one_delay_is_within_10_percent_of_the_analytic(tmp_path, capsys):
+    out = tmp_path / "b"
+    args = ["platoon-boundary", str(SINE), *TWO, "--delays", "2", "--tol", "0.02",
+            "--format", "svg", "--out", str(out)]  # fmt: skip
+    assert main(args) == 0
+    text = capsys.readouterr().out
+    assert f"results: {out / 'boundary.csv'}" in text
+    table = pd.read_csv(out / "boundary.csv")
+    assert table["delay_steps"].tolist() == [4]
+    h, h_low, analytic = table[["h", "h_low", "h_analytic"]].iloc[0]
+    assert abs(h / analytic - 1.0) <= 0.10
+    assert h - h_low <= 0.02 + 1e-12 and h_low < h
+    assert (out / "boundary.svg").is_file() and (out / "boundary.md").is_file()
+
+
+def test_the_boundary_search_widens_its_bracket_when_the_guess_is_far():
+    sc = with_delay(str(SINE), ["platoon.followers=2", "duration=60"], 1)
+    h, h_low, runs = measure_boundary(sc, 0.3, 0.05)  # analytic 0.796 s, far above 1.3 × 0.3
+    assert h_low < h <= h_low + 0.05 and 0.5 < h < 1.2 and runs > 4
+    assert analytic_boundary(sc, [2])["h"].iloc[0] == pytest.approx(0.796, abs=1e-3)
+
+
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["platoon-boundary", "linear-sim"], ["platoon"]),
+        (["platoon-boundary", str(SINE), "--delays", "-1"], ["--delays", ">= 0"]),
+        (["platoon-boundary", str(SINE), "--delays", "1,x"], ["--delays"]),
+        (["platoon-boundary", str(SINE), "--tol", "0"], ["--tol", "> 0"]),
+        (["platoon-boundary", str(SINE), "--set", "network.uplink.delay.low=3"],
+         ["network.uplink.delay.low", "--delays"]),
+        (["platoon-boundary", str(SINE), "--set", "platoon.time_gap=-1"], ["platoon.time_gap"]),
+        (["sweep", str(SINE), "linear-sim", "--seeds", "1"], ["platoon", "only"]),
+        (["sweep", str(SINE), "--grid", "platoon.time_gap=0.8,0", "--seeds", "1"],
+         ["platoon.time_gap"]),
+    ],
+)  # fmt: skip
+def test_bad_input_is_exit_2_with_one_message_and_nothing_written(tmp_path, capsys, args, words):
+    out = tmp_path / "o"
+    assert main([*args, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    for w in words:
+        assert w in err, (w, err)
+    assert not out.exists()
+
+
+def test_the_analytic_boundary_grows_with_the_delay():
+    from testbed.config import load_scenario
+
+    h = analytic_boundary(load_scenario(str(SINE)), [0, 4, 8])["h"].tolist()
+    assert [round(x, 3) for x in h] == [0.551, 1.003, 1.395]
+    assert all(math.isfinite(x) for x in h)
