@@ -1,10 +1,11 @@
 """``--format``: every command that draws a figure takes it, with the same values, and writes it.
 
 The commands: ``sweep`` (box plot, trajectories, grid), ``reproduce`` (its figures and the
-sweep's), ``certify --map`` (the delay map) and ``identify`` (fit, prediction). Each test
-runs the command with a vector format and reads the file back: an SVG is parsed as XML and
-carries the figure's labels (matplotlib writes each text as a comment beside its glyphs); a PDF
-has its header, its pages and its end-of-file marker.
+sweep's), ``certify --map`` (the delay map), ``identify`` (fit, prediction) and
+``platoon-boundary`` (the boundary figure). Each test runs the command with a vector format
+and reads the file back: an SVG is parsed as XML and carries the figure's labels (matplotlib
+writes each text as a comment beside its glyphs); a PDF has its header, its pages and its
+end-of-file marker.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import pytest
 from testbed.cli import build_parser, main
 from testbed.outputs import FIGURE_FORMATS
 
-DRAWING_COMMANDS = ("sweep", "reproduce", "certify", "identify")
+DRAWING_COMMANDS = ("sweep", "reproduce", "certify", "identify", "platoon-boundary")
 
 
 def _format_action(command: str) -> argparse.Action:
@@ -37,7 +38,11 @@ def test_every_command_that_draws_takes_the_same_format_option(command: str) -> 
 
 @pytest.mark.parametrize("command", DRAWING_COMMANDS)
 def test_an_unknown_format_exits_2_naming_the_allowed_ones(command: str, capsys) -> None:
-    argv = {"sweep": ["linear-sim"], "certify": ["paper-sim", "--map", "1", "1"]}.get(command, [])
+    argv = {
+        "sweep": ["linear-sim"],
+        "certify": ["paper-sim", "--map", "1", "1"],
+        "platoon-boundary": ["linear-sim"],
+    }.get(command, [])
     assert main([command, *argv, "--format", "jpg"]) == 2
     err = capsys.readouterr().err
     assert "--format" in err and "'png', 'pdf', 'svg'" in err and "Traceback" not in err

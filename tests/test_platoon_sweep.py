@@ -98,3 +98,12 @@ def test_the_analytic_boundary_grows_with_the_delay():
     h = analytic_boundary(load_scenario(str(SINE)), [0, 4, 8])["h"].tolist()
     assert [round(x, 3) for x in h] == [0.551, 1.003, 1.395]
     assert all(math.isfinite(x) for x in h)
+
+
+def test_the_bench_row_measures_the_five_vehicle_platoon():
+    from testbed.bench.platoon import rows
+
+    wall, rtf = rows(quick=True)
+    assert wall.unit == "ms" and wall.value > 0 and wall.ok is None
+    assert "MuJoCo" in wall.how and "5 point-mass vehicles" in wall.how
+    assert rtf.value == pytest.approx(30.0 / (wall.value / 1e3))

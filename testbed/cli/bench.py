@@ -30,6 +30,7 @@ TOPICS = (
     ("realtime", "testbed.bench.realtime"),
     ("speed", "testbed.bench.speed"),
     ("startup", "testbed.bench.startup"),
+    ("platoon", "testbed.bench.platoon"),
 )
 
 

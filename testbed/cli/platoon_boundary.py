@@ -133,7 +133,7 @@ def run(args: argparse.Namespace) -> int:
         )
         for r in table.itertuples(index=False)
     ]
-    header = ("delay [steps]", "d [s]", "h measured [s]", "unstable at [s]", "h analytic [s]",
+    header = ("delay [steps]", "d [s]", "h measured [s]", "unstable at [s]", "h* plain CACC [s]",
               "difference")  # fmt: skip
     print(text_table(body, header=header))
     print(f"{int(measured['runs'].sum())} runs in {wall:.1f} s, bracket {args.tol:g} s")
