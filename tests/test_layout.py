@@ -45,9 +45,12 @@ ALLOWED: dict[str, set[str]] = {
 # The controller contract's checks run the closed loop on the linear plant.
 ALLOWED["contracts"] = {"config", "sim", *BELOW_CONFIG}
 ALLOWED["cli"] = ALLOWED["bench"] | {"bench", "contracts"}
-# The one import against the flow: a run directory holds the run's recording, so the experiment
-# writes it (imported only when a recording is asked for).
-EXCEPTIONS = {("testbed/sim/experiment.py", "testbed.review.recording")}
+# The imports against the flow: a run directory holds the run's recording, so the experiment
+# (and a fleet's run) writes it (imported only when a recording is asked for).
+EXCEPTIONS = {
+    ("testbed/sim/experiment.py", "testbed.review.recording"),
+    ("testbed/sim/fleet.py", "testbed.review.fleet_recording"),
+}
 
 
 def stage(module: str) -> str | None:

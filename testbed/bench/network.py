@@ -6,6 +6,9 @@
 * loading a 10^6-row trace, and the command ``testbed network stats`` on it, run as the user
   runs it (a fresh process: its imports, the table, stats.csv and the PNG);
 * a closed loop over a trace against the same loop over a uniform model in seconds (ratio).
+
+The shared cell's cost per packet (:func:`cell_row`) is a row of the ``fleet`` topic
+(:mod:`testbed.bench.fleet`), with the fleet's other figures.
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ import numpy as np
 
 from testbed.bench.core import BenchRow
 
-__all__ = ["PER_PACKET_TARGET_US", "rows"]
+__all__ = ["PER_PACKET_TARGET_US", "cell_row", "rows"]
 
 PER_PACKET_TARGET_US = 2.0
 
@@ -89,15 +92,17 @@ def rows(quick: bool = False) -> list[BenchRow]:
                 f"Channel(...) + send/deliver x {n}, best of 3",
             )
         )
-    out.append(_cell_row(quick))
     with tempfile.TemporaryDirectory(prefix="bench-network-") as tmp:
         out.extend(_trace_rows(Path(tmp), quick))
     out.append(_loop_ratio(quick))
     return out
 
 
-def _cell_row(quick: bool) -> BenchRow:
-    """A shared cell at N = 50 vehicles (20 packets/s each) and Poisson background."""
+def cell_row(quick: bool) -> BenchRow:
+    """A shared cell at N = 50 vehicles (20 packets/s each) and Poisson background.
+
+    The time per packet counts every packet the cell offered, the background's included.
+    """
     from testbed.network.cell import Background, CellConfig, SharedCell
 
     n_vehicles, period, size = 50, 0.05, 120

@@ -27,6 +27,7 @@ TOPICS = (
     ("video", "testbed.bench.video"),
     ("sweep", "testbed.bench.sweep"),
     ("network", "testbed.bench.network"),
+    ("fleet", "testbed.bench.fleet"),
     ("realtime", "testbed.bench.realtime"),
     ("speed", "testbed.bench.speed"),
     ("startup", "testbed.bench.startup"),

@@ -239,14 +239,12 @@ def _run_fleet(args: argparse.Namespace, scenario: Any, controller: str | None, 
     from testbed.sim.fleet import check_fleet, run_fleet_scenario
 
     check_fleet(scenario, args.transport)
-    for flag, given in (
-        ("--viewer", args.viewer),
-        ("--video", args.video),
-        ("--spawn", args.spawn),
-    ):
+    for flag, given in (("--viewer", args.viewer), ("--video", args.video)):
         if given:
-            raise BadInput(f"{flag}: not available with a [fleet] yet (it writes no recording)")
-    result = run_fleet_scenario(scenario, controller, seed, args.out)
+            raise BadInput(f"{flag}: not available with a [fleet] (one car's view; the fleet's "
+                           "recording.rrd has every car)")  # fmt: skip
+    rerun = args.rerun != "none"
+    result = run_fleet_scenario(scenario, controller, seed, args.out, rerun=rerun)
     m = result.metrics
     print(f"{scenario.name} / {m['controller']} / seed {seed}: fleet of {m['fleet_size']}")
     rows = [
@@ -266,7 +264,19 @@ def _run_fleet(args: argparse.Namespace, scenario: Any, controller: str | None, 
     print(text_table(rows, align="lrl"))
     if m.get("error"):
         print(f"error: {m['error']}", file=sys.stderr)
+    if m.get("recording", "").startswith(("failed", "skipped: testbed")):
+        print(f"recording: {m['recording']}", file=sys.stderr)
     print(f"wrote {result.out_dir}")
+    rrd = result.out_dir / "recording.rrd"
+    if rrd.is_file():
+        print(f"open the recording with: testbed view {result.out_dir}")
+    if args.spawn:
+        from testbed.review.recording import spawn_viewer
+
+        if not rrd.is_file():
+            print("--spawn: no recording to open (--no-rerun, or it was not written)")
+        elif spawn_viewer(rrd):
+            print(f"--spawn: opened the Rerun viewer on {rrd}")
     return 1 if m["status"] == "error" else 0
 
 

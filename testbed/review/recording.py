@@ -751,15 +751,17 @@ def _ragged(counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return row, np.arange(len(row)) - np.repeat(np.cumsum(counts) - counts, counts)
 
 
-def _car_roots(labels: list[str]) -> list[tuple[str, str, tuple[int, int, int] | None]]:
+def _car_roots(
+    labels: list[str], named: bool = False
+) -> list[tuple[str, str, tuple[int, int, int] | None]]:
     """Per car: its World entity root, its map root and its identity colour (None: one car).
 
     One car is ``world/…`` and ``map/…`` in the meanings' colours, as a single run's recording
     has always been; each of several is under ``world/cars/<label>`` and ``map/cars/<label>``
     in its identity colour (:mod:`testbed.review.identities`, cycling past their number; the
-    labels tell the repeats apart).
+    labels tell the repeats apart). ``named``: a single car too, as a fleet of one.
     """
-    if len(labels) == 1:
+    if len(labels) == 1 and not named:
         return [("world", "map", None)]
     if len(set(labels)) != len(labels):
         raise ValueError(f"car labels must differ, got {labels}")
@@ -775,6 +777,9 @@ def _log_world(
     path: ReferencePath,
     times: np.ndarray,
     scene: RoadScene,
+    ghosts: bool = True,
+    named: bool = False,
+    path_labels: bool = True,
 ) -> None:
     """The World view and the top-down map of one car or several on one road.
 
@@ -785,6 +790,10 @@ def _log_world(
         path: the reference path.
         times: the time [s] of every step.
         scene: the road over the range all the cars drove (:func:`road_scene`).
+        ghosts: also the cars at their delayed and predicted states (a fleet's recording
+            leaves them out).
+        named: each car under its label even when there is one (a fleet of one).
+        path_labels: name each car's path on the map (a fleet names only the footprints).
     """
     xy_all = np.vstack([run.xy for run, _, _ in cars])
     # The road, over the driven range only (``scene``).
@@ -830,11 +839,13 @@ def _log_world(
             rr.LineStrips3D([_xyz(ref_xy, 0.02)], colors=MEANINGS["reference"], radii=0.07),
             static=True,
         )
-    roots = _car_roots([label for _, _, label in cars])
+    roots = _car_roots([label for _, _, label in cars], named)
     map_cars = [
-        _log_car(rec, run, path, vehicle, times, roots_i, label if roots_i[2] else "")
+        _log_car(rec, run, path, vehicle, times, roots_i, label if roots_i[2] else "", ghosts)
         for (run, vehicle, label), roots_i in zip(cars, roots, strict=True)
     ]
+    for car in map_cars:
+        car.path_label = path_labels
     log_map(rec, scene=scene, reference=ref_xy, cars=map_cars)
 
 
@@ -846,10 +857,12 @@ def _log_car(
     times: np.ndarray,
     roots: tuple[str, str, tuple[int, int, int] | None],
     label: str,
+    ghosts: bool = True,
 ) -> MapCar:
     """One car's World entities; returns what the map draws of it.
 
-    ``roots`` is the car's World root, map root and identity colour (:func:`_car_roots`).
+    ``roots`` is the car's World root, map root and identity colour (:func:`_car_roots`);
+    ``ghosts`` False leaves the delayed and predicted cars out.
     """
     root, map_root, colour = roots
     xy, yaw = run.xy, run.yaw
@@ -877,9 +890,9 @@ def _log_car(
         )
         _log_shapes(rec, entity, shapes[body])
     # Ghosts: the whole car at rest, see-through, at the delayed and predicted states.
-    ghosts = _ghost_poses(run, stations(path, xy), path, vehicle.lateral.l_s)
+    poses_of = _ghost_poses(run, stations(path, xy), path, vehicle.lateral.l_s) if ghosts else {}
     map_ghosts = {}
-    for kind, (steps, pos, gyaw) in ghosts.items():
+    for kind, (steps, pos, gyaw) in poses_of.items():
         if len(steps) == 0:
             continue
         entity = f"{root}/ghost/{kind}"

@@ -166,6 +166,8 @@ class MapCar:
         ghosts: kind → (time columns, positions (m, 2), yaw (m,)), from the first step each
             ghost's state exists at.
         preview: (time columns, preview points (k, 2), their feet on the path (k, 2)).
+        path_label: whether the path carries its name (a fleet's many names would cover the
+            road; its footprint's label names the car).
     """
 
     xy: np.ndarray
@@ -177,6 +179,7 @@ class MapCar:
     root: str = "map"
     ghosts: dict[str, tuple[list[Any], np.ndarray, np.ndarray]] = field(default_factory=dict)
     preview: tuple[list[Any], np.ndarray, np.ndarray] | None = None
+    path_label: bool = True
 
 
 def log_map(
@@ -226,11 +229,10 @@ def _log_car(rec: rr.RecordingStream, car: MapCar) -> None:
     root, xy, yaw, ok_index = car.root, car.xy, car.yaw, car.ok_index
     colour = car.colour or MEANINGS["actual"]
     named = f", {car.label}" if car.label else ""
+    labels = {"labels": [f"driven path{named}"]} if car.path_label else {}
     rec.log(
         f"{root}/path",
-        rr.LineStrips2D(
-            [_flip(xy)], colors=colour, radii=-1.5, labels=[f"driven path{named}"], draw_order=5
-        ),
+        rr.LineStrips2D([_flip(xy)], colors=colour, radii=-1.5, draw_order=5, **labels),
         static=True,
     )
     length, width, ahead = car.body

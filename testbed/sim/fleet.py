@@ -13,7 +13,9 @@ directory (docs/fleet.md):
   the told-bound exceedance of each vehicle, the cells' utilisation and queue length
   p50 / p99, the server's utilisation and late commands, the run's events (a collision);
 * ``fleet.csv`` — one row per vehicle (its placement and its metrics);
-* ``vehicles/<i>/`` — vehicle i's run directory in the single-run layout, without a recording.
+* ``vehicles/<i>/`` — vehicle i's run directory in the single-run layout, without a recording;
+* ``recording.rrd`` — every car in one Rerun recording (:mod:`testbed.review.fleet_recording`),
+  unless ``rerun=False``.
 
 Seeds: vehicle 0 draws from the run's own seed's streams, as the run alone does; vehicle i > 0
 from a seed derived from the run's seed and i alone (:func:`vehicle_seed`), so adding vehicles
@@ -497,12 +499,30 @@ def _fleet_table(result: FleetResult) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def _write_recording(result: FleetResult, out: Path, rerun: bool) -> str:
+    """Write the fleet's ``recording.rrd``; returns what happened, for metrics.json."""
+    if not rerun:
+        return "skipped: --no-rerun"
+    if not result.logs or any(len(log.frame) == 0 for log in result.logs):
+        return "skipped: a vehicle produced no steps"
+    try:
+        from testbed.review.fleet_recording import write_fleet_recording
+    except ImportError as exc:
+        return f"skipped: testbed.review.fleet_recording unavailable ({exc})"
+    try:
+        write_fleet_recording(result, out / "recording.rrd")
+    except Exception as exc:  # a recording failure is reported, the run's numbers are kept
+        return f"failed: {type(exc).__name__}: {exc}"
+    return "written"
+
+
 def run_fleet_scenario(
     scenario: Scenario | str | Path,
     controller: str | None = None,
     seed: int | None = None,
     out_dir: Path | str | None = None,
     write: bool = True,
+    rerun: bool = True,
 ) -> FleetResult:
     """Run a scenario's fleet and write its run directory (see the module docstring).
 
@@ -512,6 +532,7 @@ def run_fleet_scenario(
         seed: the run's seed (None: the scenario's).
         out_dir: the fleet's run directory (default: under ``runs/``).
         write: False to write nothing.
+        rerun: also write ``recording.rrd`` (every car; ``--no-rerun`` turns it off).
 
     Raises:
         BadInput: bad input, before anything is written.
@@ -539,7 +560,7 @@ def run_fleet_scenario(
         for (i, log), vm in zip(_indexed(result), result.vehicle_metrics, strict=True):
             vs = result.fleet.scenarios[i].with_overrides(seed=vm["seed"])
             write_run_directory(vs, log, vm, tmp / "vehicles" / str(i), False, t0)
-        result.metrics["recording"] = "skipped: a fleet writes no recording yet"
+        result.metrics["recording"] = _write_recording(result, tmp, rerun)
         result.metrics["wall_time_s"] = time.perf_counter() - t0
         with (tmp / "metrics.json").open("w") as fh:
             json.dump(result.metrics, fh, indent=2)

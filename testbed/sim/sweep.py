@@ -265,7 +265,9 @@ def run_job(job: Job) -> dict[str, Any]:
         if job.scenario.fleet is not None:
             from testbed.sim.fleet import run_fleet_scenario
 
-            fleet = run_fleet_scenario(job.scenario, job.controller, job.seed, job.run_dir)
+            fleet = run_fleet_scenario(
+                job.scenario, job.controller, job.seed, job.run_dir, rerun=job.record
+            )
             return _row(job, fleet_row_metrics(fleet.metrics), wall=time.perf_counter() - t0)
         from testbed.sim.experiment import run_scenario
 
@@ -653,7 +655,8 @@ def plan_jobs(
                 raise BadInput(f"seeds: must be distinct integers >= 0, got {seed_list}")
         for c in labels:
             for k, seed in enumerate(seed_list):
-                # A fleet and a platoon write no recording (docs/fleet.md, docs/platoon.md).
+                # A sweep's fleets and platoons write no recording (a fleet's would hold
+                # every car; docs/fleet.md, docs/platoon.md).
                 record = (
                     sc.fleet is None
                     and sc.platoon is None
