@@ -31,14 +31,16 @@ def _scenario(name: str, duration: float, size: int, *sets: str):
     return load_scenario(name, parse_assignments(given, "--set"))
 
 
-def _loop_time(scenario, seed: int) -> tuple[float, float]:
-    """(build, closed loop) wall time [s] of one fleet run."""
+def _loop_time(scenario, seed: int, mujoco: bool = False) -> tuple[float, float]:
+    """(build, closed loop) wall time [s] of one fleet run (``mujoco``: it must be one model)."""
     from testbed.sim.fleet import build_fleet
     from testbed.sim.loop import run_vehicles
 
     t0 = time.perf_counter()
     built = build_fleet(scenario, "proposed", seed)
     t1 = time.perf_counter()
+    if mujoco and built.physics is None:
+        raise RuntimeError(f"{scenario.name}: not a MuJoCo fleet")
     logs = run_vehicles(built.vehicles, scenario.n_steps)
     t2 = time.perf_counter()
     events = built.physics.events if built.physics is not None else []
@@ -53,9 +55,10 @@ def mujoco_loop_ratio(size: int = 50, duration: float = 20.0, repeats: int = 3) 
 
     one = _scenario("iso-dlc", duration, 1)
     many = dataclasses.replace(one, fleet=FleetConfig(size=size, spacing=20.0))
-    _loop_time(dataclasses.replace(one, fleet=FleetConfig(size=2, spacing=20.0)), 0)  # warm
-    t_one = min(_loop_time(one, seed)[1] for seed in range(repeats))
-    runs = [_loop_time(many, seed) for seed in range(repeats)]
+    warm = dataclasses.replace(one, fleet=FleetConfig(size=2, spacing=20.0))
+    _loop_time(warm, 0, mujoco=True)  # compiled kernels and caches
+    t_one = min(_loop_time(one, seed, mujoco=True)[1] for seed in range(repeats))
+    runs = [_loop_time(many, seed, mujoco=True) for seed in range(repeats)]
     build, loop = min(b for b, _ in runs), min(lp for _, lp in runs)
     ratio = loop / (size * t_one)
     return BenchRow(

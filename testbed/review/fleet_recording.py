@@ -428,11 +428,10 @@ def write_fleet_recording(
         d = np.concatenate([run.f(name) for _, run in runs])
         d = d[np.isfinite(d) & (d >= 0)]
         if d.size:
-            # The data and the told bounds in view, room above for the legend's four lines.
+            # The data and the told bounds in view, a little room under and above.
             lo = min(float(d.min()), *(b for b in (told.low,) if np.isfinite(b)))
             hi = max(float(d.max()), *(b for b in (told.high,) if np.isfinite(b)))
-            span = max(hi - lo, 1.0)
-            delays[name] = (lo - 0.1 * span, hi + 0.5 * span)
+            delays[name] = (lo - 0.4, hi + 1.2)
     y = np.concatenate([run.f("y_L") for _, run in runs])
     y = y[np.isfinite(y)]
     y_range = None
