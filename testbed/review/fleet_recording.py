@@ -10,10 +10,12 @@ single run's recording (:mod:`testbed.review.recording`), on the same two timeli
   path, footprint and preview on the top-down map; its trail, path and footprint in its
   identity colour (:mod:`testbed.review.identities`, cycling past four) and named ``v<i>``;
   no ghosts unless asked for (``ghosts=True``): fifty see-through cars hide the fleet;
-* ``fleet/y_L/v<i>``, ``fleet/d_O/v<i>``, ``fleet/d_I/v<i>`` — each vehicle's offset [m] and
-  delays [steps] in its identity colour, the fleet-worst vehicle (largest mean |y_L|) drawn
-  wide, the others thin; ``fleet/d_O/bounds``, ``fleet/d_I/bounds`` — the told h1, h2 (the
-  fleet's; a vehicle with bounds of its own is named in the panel);
+* ``fleet/y_L/v<i>`` — each vehicle's offset [m] in its identity colour, the fleet-worst
+  vehicle (largest mean |y_L|) drawn wide, the others thin;
+* ``fleet/d_O/{max,median}``, ``fleet/d_I/{max,median}`` — at each step the largest and the
+  median delay [steps] over the fleet, and ``fleet/d_O/v<w>``, ``fleet/d_I/v<w>`` the
+  fleet-worst vehicle's own; ``fleet/d_O/bounds``, ``fleet/d_I/bounds`` — the told h1, h2
+  (the fleet's; a vehicle with bounds of its own is named in the panel);
 * ``fleet/info`` — the fleet panel (Markdown): size, controller, seed, status, the fleet-worst
   metrics and which vehicle, the told-bound exceedance, each cell's utilisation, queue and
   drops, the server's utilisation and late commands, the events;
