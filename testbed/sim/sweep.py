@@ -266,7 +266,7 @@ def run_job(job: Job) -> dict[str, Any]:
             from testbed.sim.fleet import run_fleet_scenario
 
             fleet = run_fleet_scenario(
-                job.scenario, job.controller, job.seed, job.run_dir, rerun=job.record
+                job.scenario, job.controller, job.seed, job.run_dir, rerun=False
             )
             return _row(job, fleet_row_metrics(fleet.metrics), wall=time.perf_counter() - t0)
         from testbed.sim.experiment import run_scenario
