@@ -72,8 +72,22 @@ def zoh(a_c: np.ndarray, b_c: np.ndarray, dt: float) -> tuple[np.ndarray, np.nda
     aug = np.zeros((n + m, n + m))
     aug[:n, :n] = a_c
     aug[:n, n:] = b_c
-    e = expm(aug * dt)
+    aug = aug * dt
+    # expm is deterministic: the same matrix gives the same result, so a fleet of one vehicle
+    # set builds its models from one exponential (each caller gets its own copy).
+    key = (aug.shape, aug.tobytes())
+    e = _ZOH_CACHE.get(key)
+    if e is None:
+        e = expm(aug)
+        if len(_ZOH_CACHE) >= _ZOH_CACHE_SIZE:
+            _ZOH_CACHE.clear()
+        _ZOH_CACHE[key] = e
+    e = e.copy()  # views of the caller's own copy, laid out as expm's result
     return e[:n, :n], e[:n, n:]
+
+
+_ZOH_CACHE: dict[tuple[tuple[int, ...], bytes], np.ndarray] = {}
+_ZOH_CACHE_SIZE = 256
 
 
 @dataclass(frozen=True)

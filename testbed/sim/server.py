@@ -161,18 +161,34 @@ class CloudServer:
         A job is ready once released and its vehicle's previous job has finished.
         """
         started: list[Job] = []
-        free, vehicle_free = self._free, self._vehicle_free
-        while self._pending:
-            ready_at = [max(p[0], vehicle_free[p[2]]) for p in self._pending]
-            t = max(free[0], min(ready_at))  # the earliest free core, the first ready job
+        free, vehicle_free, pending = self._free, self._vehicle_free, self._pending
+        # Each pending job's ready time, kept beside it: only the jobs of the vehicle just
+        # served change (its previous job's finish moved), so one pass per window suffices.
+        ready_at = [max(p[0], vehicle_free[p[2]]) for p in pending]
+        waiting = [0] * self.n_vehicles  # pending jobs per vehicle
+        for p in pending:
+            waiting[p[2]] += 1
+        while pending:
+            first = min(ready_at)
+            t = max(free[0], first)  # the earliest free core, the first ready job
             if t >= end:
                 break
-            ready = [i for i, r in enumerate(ready_at) if r <= t]
-            release, deadline, vehicle, tag, compute = self._pending.pop(self._pick(ready))
-            heapq.heapreplace(free, t + compute)
-            vehicle_free[vehicle] = t + compute
+            if t == first and ready_at.count(first) == 1:
+                j = ready_at.index(first)  # the only job ready: every policy takes it
+            else:
+                j = self._pick([i for i, r in enumerate(ready_at) if r <= t])
+            release, deadline, vehicle, tag, compute = pending.pop(j)
+            del ready_at[j]
+            finish = t + compute
+            heapq.heapreplace(free, finish)
+            vehicle_free[vehicle] = finish
+            waiting[vehicle] -= 1
+            if waiting[vehicle]:
+                for i, p in enumerate(pending):
+                    if p[2] == vehicle:
+                        ready_at[i] = max(p[0], finish)
             self._last = vehicle
-            job = Job(vehicle, tag, release, deadline, t, t + compute)
+            job = Job(vehicle, tag, release, deadline, t, finish)
             self.busy_time += compute
             self.done += 1
             self.late += job.late
