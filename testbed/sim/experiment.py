@@ -34,6 +34,7 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 
 from controllers.registry import (
@@ -61,6 +62,7 @@ __all__ = [
     "run_scenario",
     "safe_name",
     "simulate",
+    "write_csv",
     "write_run_directory",
 ]
 
@@ -311,6 +313,41 @@ def run_scenario(
     return RunResult(log, metrics, target)
 
 
+_QUOTED = frozenset('",\n\r')
+
+
+def write_csv(frame: pd.DataFrame, path: Path) -> None:
+    """``frame.to_csv(path, index=False)`` byte for byte, faster for a frame of plain numbers.
+
+    A frame of float, integer and bool columns whose names need no quoting is written here
+    (a float as Python's shortest repr and NaN as the empty field, as pandas writes them, at
+    about half pandas' cost: a fleet writes one per vehicle); any other frame by pandas.
+    """
+    names = [str(c) for c in frame.columns]
+    kinds = [dt.kind for dt in frame.dtypes] if frame.columns.is_unique else []
+    if (
+        not kinds
+        or any(k not in "fiub" for k in kinds)
+        or any(dt.kind == "f" and dt != np.float64 for dt in frame.dtypes)
+        or any(not n or _QUOTED & set(n) or n != n.strip() for n in names)
+    ):
+        frame.to_csv(path, index=False)
+        return
+    columns = []
+    for j, kind in enumerate(kinds):
+        values = frame.iloc[:, j].to_numpy()
+        if kind == "f":
+            text = list(map(repr, values.tolist()))
+            for r in np.flatnonzero(np.isnan(values)).tolist():
+                text[r] = ""
+        else:
+            text = list(map(str, values.tolist()))
+        columns.append(text)
+    lines = [",".join(names), *(",".join(row) for row in zip(*columns, strict=True)), ""]
+    with open(path, "w", newline="") as fh:
+        fh.write("\n".join(lines))
+
+
 def write_run_directory(
     scenario: Scenario,
     log: RunLog,
@@ -336,7 +373,7 @@ def write_run_directory(
     with atomic_dir(target) as tmp:
         ref = str(metrics.get("controller_ref") or "")
         (tmp / "scenario.toml").write_text(_run_scenario(scenario, ref).to_toml())
-        log.frame.to_csv(tmp / "timeseries.csv", index=False)
+        write_csv(log.frame, tmp / "timeseries.csv")
         for name, table in (extra or {}).items():
             table.to_csv(tmp / f"{name}.csv", index=False)
         if error_log:  # the run's own account of its failure (e.g. the cloud's log over UDP)

@@ -124,7 +124,11 @@ class CellChannel:
         self.arrival_time = np.full((copies, n_steps), np.nan)
         self.depart_time = np.full(n_steps, np.nan)
         self.dropped = np.zeros(n_steps, dtype=bool)
-        self._newest = np.full(self._grid_len, -1, dtype=np.int64)
+        self._newest = [-1] * self._grid_len  # the freshest stamp arrived at each instant
+        # Each packet's earliest copy's arrival [s] (NaN: none yet, lost or dropped), read
+        # by the fleet's server every step: a list, as it is read and written one at a time.
+        self.first_arrival = [math.nan] * n_steps
+        self._copies = list(enumerate(zip(self._delay_at, self._lost_at, strict=True)))
         self._used_at = np.full(n_steps, -1, dtype=np.int64)
         self.used = np.zeros(n_steps, dtype=bool)
         self.held = -1
@@ -147,25 +151,31 @@ class CellChannel:
         """
         if k >= self.n_steps:
             return
-        end = self._grid_len
         if offset != offset:  # NaN: dropped by the cell's limit
             self.dropped[k] = True
             return
         self.depart_time[k] = depart = k * self._dt + offset
-        for c, (delays, lost) in enumerate(zip(self._delay_at, self._lost_at, strict=True)):
+        end, h, newest = self._grid_len, self._h, self._newest
+        # Never in the past of the receiver (an arrival within rounding of a delivered tick),
+        # nor before the step it is stamped with (a command computed ahead of its tick).
+        earliest = max(self._delivered, k * self._sub)
+        first = math.nan
+        for c, (delays, lost) in self._copies:
             if lost[k]:
                 continue
             a = depart + delays[k]
             self.arrival_time[c, k] = a
+            if a < first or first != first:  # as numpy's fmin: NaN only when both are
+                first = a
             if not math.isfinite(a):
                 continue
-            g = math.ceil(a / self._h - _GRID_TOL)
-            # Never in the past of the receiver (an arrival within rounding of a delivered tick),
-            # nor before the step it is stamped with (a command computed ahead of its tick).
-            g = max(g, self._delivered, k * self._sub)
+            g = math.ceil(a / h - _GRID_TOL)
+            if g < earliest:
+                g = earliest
             self._grid[c, k] = g
-            if g < end and k > self._newest[g]:
-                self._newest[g] = k
+            if g < end and k > newest[g]:
+                newest[g] = k
+        self.first_arrival[k] = first
 
     def send(self, k: int, payload: np.ndarray | float, extra_delay: float = 0.0) -> None:
         """Hand over packet ``k``'s content (its departure is :meth:`place`'s)."""
@@ -179,7 +189,7 @@ class CellChannel:
         self._sent = k + 1
 
     def _take(self, g: int) -> int:
-        newest = int(self._newest[g])
+        newest = self._newest[g]
         if newest > self.held:
             self.held = newest
             self.used[newest] = True
@@ -394,6 +404,16 @@ class ServerCloud(_Shared):
             return None
         lo = up.held + 1
         if lo >= m:
+            return None
+        arrivals = getattr(up, "first_arrival", None)
+        if arrivals is not None:  # a cell's channel: the same test, one packet at a time
+            dt = self.dt
+            for j in range(m - 1, lo - 1, -1):
+                a = arrivals[j]
+                if a / dt - _GRID_TOL <= m:
+                    if a / dt > m - _GRID_TOL:  # at the tick
+                        return None
+                    return a + self.members[i].phase
             return None
         first = times[0, lo:m] if times.shape[0] == 1 else np.fmin(times[0, lo:m], times[1, lo:m])
         by_tick = np.flatnonzero(first / self.dt - _GRID_TOL <= m)
