@@ -240,13 +240,15 @@ class SharedCell:
         """
         cfg = self.config
         bg = cfg.background
-        out = np.full(len(arrivals), np.nan)
+        out = [math.nan] * len(arrivals)
         background = self._background_until(end)
         bg_size = bg.packet_bytes if bg is not None else 0
         # Merge the window's background packets in: by time; a background packet at exactly
         # a fleet packet's time goes after it (measure zero for Poisson arrivals).
+        times = np.asarray(arrivals, dtype=float).tolist()
         events: list[tuple[float, int, int]] = [
-            (float(t), int(s), i) for i, (t, s) in enumerate(zip(arrivals, sizes, strict=True))
+            (t, int(s), i)
+            for i, (t, s) in enumerate(zip(times, np.asarray(sizes).tolist(), strict=True))
         ]
         if background:
             events.extend((t, bg_size, -1) for t in background)
@@ -279,4 +281,4 @@ class SharedCell:
             else:
                 stats.background_wait += start - t
         self._finish, self._held_bytes = finish, held_bytes
-        return out
+        return np.array(out, dtype=float)

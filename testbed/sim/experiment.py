@@ -334,8 +334,8 @@ def write_csv(frame: pd.DataFrame, path: Path) -> None:
         frame.to_csv(path, index=False)
         return
     columns = []
-    for j, kind in enumerate(kinds):
-        values = frame.iloc[:, j].to_numpy()
+    for (_, column), kind in zip(frame.items(), kinds, strict=True):
+        values = column.to_numpy()
         if kind == "f":
             text = list(map(repr, values.tolist()))
             for r in np.flatnonzero(np.isnan(values)).tolist():

@@ -297,7 +297,8 @@ class _Shared(Stage):
 
 def _order(times: list[float], vehicles: list[int], rank: np.ndarray) -> list[int]:
     """Positions of the packets in the order the cell takes them: by time, ties by ``rank``."""
-    return sorted(range(len(times)), key=lambda j: (times[j], rank[vehicles[j]]))
+    ranks = rank.tolist()
+    return sorted(range(len(times)), key=lambda j: (times[j], ranks[vehicles[j]]))
 
 
 class CellUplink(_Shared):
@@ -331,8 +332,9 @@ class CellUplink(_Shared):
         order = _order(times, live, rank)
         arrivals = np.array([times[j] for j in order])
         left = self.cell.transmit(arrivals, np.full(len(order), self.size), (k + 1) * self.dt)
+        left = left.tolist()
         for pos, j in enumerate(order):
-            wait = float(left[pos]) - times[j]
+            wait = left[pos] - times[j]
             if wait == wait:
                 self.waits.append(wait)
             members[live[j]].uplink.place(k, wait)  # type: ignore[union-attr]
@@ -509,7 +511,8 @@ class CellDownlink(_Shared):
                 self.pending.append((self.tick(i, stamp) + offset, i, stamp, offset))
             now = [p for p in self.pending if p[0] < end]
             self.pending = [p for p in self.pending if p[0] >= end]
-            now.sort(key=lambda p: (p[0], rank[p[1]]))
+            ranks = rank.tolist()
+            now.sort(key=lambda p: (p[0], ranks[p[1]]))
             left = self.cell.transmit(
                 np.array([p[0] for p in now]), np.full(len(now), self.size), end
             )
