@@ -3,7 +3,6 @@
 import dataclasses
 import json
 import math
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -170,7 +169,7 @@ def test_same_seed_same_numbers():
     assert ma == mb
 
 
-BOTTLENECK = Path(__file__).parent / "fleet-server-bottleneck.toml"
+BOTTLENECK = "fleet-server-bottleneck"
 
 
 def test_on_a_server_bottleneck_the_three_policies_give_different_late_commands():
@@ -536,3 +535,10 @@ def test_measured_compute_times_release_the_jobs_at_the_ticks():
     ticks = [j.tag * dt + r.fleet.phases[j.vehicle] for j in jobs]
     assert [j.release for j in jobs] == pytest.approx(ticks, abs=1e-12)
     assert all(j.finish > j.start for j in jobs)  # the controller's own wall time
+    # Wall times make the run not reproducible, and its metrics.json says so, and why.
+    assert r.metrics["deterministic"] is False
+    assert "network.downlink.compute = 'measured'" in r.metrics["nondeterministic_reason"]
+    assert "9 of 9 vehicles, and the server's schedule" in r.metrics["nondeterministic_reason"]
+    modelled = run_fleet(load_scenario(BOTTLENECK, parse_assignments(["duration=2"], "--set")))
+    assert modelled.metrics["deterministic"] is True
+    assert modelled.metrics["nondeterministic_reason"] is None

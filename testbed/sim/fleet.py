@@ -442,6 +442,16 @@ def fleet_metrics(result: FleetResult, seed: int) -> dict[str, Any]:
         "error": result.error,
         "vehicles_diverged": statuses.count("diverged"),
     }
+    measured = [v for v in fleet.scenarios if v.network.downlink.compute == "measured"]
+    m["deterministic"] = not measured
+    m["nondeterministic_reason"] = (
+        None
+        if not measured
+        else "network.downlink.compute = 'measured': the compute times are the controllers' "
+        f"wall times on this machine ({len(measured)} of {len(fleet.scenarios)} vehicles"
+        + (", and the server's schedule" if fleet.server is not None else "")
+        + "), so a rerun gives other numbers"
+    )
     keys = [
         k
         for k, v in (per[0].items() if per else [])
