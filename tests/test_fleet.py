@@ -542,3 +542,19 @@ def test_measured_compute_times_release_the_jobs_at_the_ticks():
     modelled = run_fleet(load_scenario(BOTTLENECK, parse_assignments(["duration=2"], "--set")))
     assert modelled.metrics["deterministic"] is True
     assert modelled.metrics["nondeterministic_reason"] is None
+
+
+def test_a_fleet_run_with_measured_compute_times_says_it_is_not_deterministic(tmp_path, capsys):
+    """`testbed run` writes ``deterministic: false`` and the reason, and prints the reason."""
+    measured = 'network.downlink.compute="measured"'
+    out = tmp_path / "m"
+    args = ["run", BOTTLENECK, "--set", "duration=1", "--no-rerun", "--out", str(out)]
+    assert main([*args, "--set", measured]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["deterministic"] is False
+    assert m["nondeterministic_reason"].startswith("network.downlink.compute = 'measured'")
+    assert f"not deterministic: {m['nondeterministic_reason']}" in capsys.readouterr().out
+    assert main([*args[:-1], str(tmp_path / "d")]) == 0
+    d = json.loads((tmp_path / "d" / "metrics.json").read_text())
+    assert (d["deterministic"], d["nondeterministic_reason"]) == (True, None)
+    assert "not deterministic" not in capsys.readouterr().out

@@ -262,6 +262,8 @@ def _run_fleet(args: argparse.Namespace, scenario: Any, controller: str | None, 
     rows.append(("vehicles diverged", f"{m['vehicles_diverged']}", ""))
     rows.append(("status", m["status"], ""))
     print(text_table(rows, align="lrl"))
+    if not m.get("deterministic", True):
+        print(f"not deterministic: {m['nondeterministic_reason']}")
     if m.get("error"):
         print(f"error: {m['error']}", file=sys.stderr)
     if m.get("recording", "").startswith(("failed", "skipped: testbed")):
