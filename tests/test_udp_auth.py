@@ -24,6 +24,7 @@ import pandas as pd
 import pytest
 
 from testbed.network.udp import protocol as P
+from testbed.network.udp.endpoint import REJECT_REASONS
 
 KEY = secrets.token_hex(32).encode()
 
@@ -177,9 +178,16 @@ def test_a_stranger_without_the_key_speaking_first_does_not_steer(tmp_path, key_
     m = json.loads((out / "metrics.json").read_text())
     assert m["controller"] == "proposed" and m["status"] == "ok" and m["n_steps"] == 100
     assert m["protocol_version"] == 2 and m["authenticated"] and not m["insecure"]
-    for reason in ("unauthenticated", "wrong_version", "truncated"):
+    strangers = ("unauthenticated", "wrong_version", "truncated")
+    for reason in strangers:
         assert m[f"rejected_{reason}"] == sent[reason], reason
-    assert m["rejected_total"] == sum(sent.values()) and m["rejected_unknown_peer"] == 0
+    # Besides the stranger's, only the real cloud's own repeats may be refused (a datagram of
+    # its handshake sent again on a slow machine: replayed, or of the session before binding).
+    own = {r: m[f"rejected_{r}"] for r in REJECT_REASONS if r not in strangers}
+    assert m["rejected_unknown_peer"] == 0
+    assert {r for r, n in own.items() if n} <= {"replayed", "wrong_session"}, own
+    assert sum(own.values()) <= 3, own
+    assert m["rejected_total"] == sum(sent.values()) + sum(own.values())
     _applied_are_the_clouds(out, log)
 
 
