@@ -558,3 +558,47 @@ def test_a_fleet_run_with_measured_compute_times_says_it_is_not_deterministic(tm
     d = json.loads((tmp_path / "d" / "metrics.json").read_text())
     assert (d["deterministic"], d["nondeterministic_reason"]) == (True, None)
     assert "not deterministic" not in capsys.readouterr().out
+
+
+# -- lanes: each its own path parallel to the road ----------------------------------------------
+
+
+def test_a_two_lane_fleets_row_starts_side_by_side_and_each_car_keeps_its_own_lane():
+    s = _scenario("iso-dlc", "duration=5")
+    result = run_fleet(_fleet(s, size=4, lanes=2, lane_width=3.5, spacing=15.0), "proposed", 0)
+    assert result.metrics["status"] == "ok" and result.error == ""
+    frames = [log.frame for log in result.logs]
+    assert [len(f) for f in frames] == [s.n_steps] * 4
+    # Row 0: vehicles 0 (lane 0) and 1 (lane 1) start at the same station, 3.5 m apart.
+    for a, b in ((0, 1), (2, 3)):
+        start_a, start_b = frames[a].iloc[0], frames[b].iloc[0]
+        assert start_b["pos_x"] == pytest.approx(start_a["pos_x"], abs=1e-9)
+        assert start_b["pos_y"] - start_a["pos_y"] == pytest.approx(3.5, abs=1e-9)
+    assert frames[2].iloc[0]["pos_x"] - frames[0].iloc[0]["pos_x"] == pytest.approx(15.0)
+    # Each tracks its own lane as well as the row's car on the road does (row 1, 15 m ahead,
+    # is further into the double lane change in the same 5 s).
+    err = [float(np.mean(np.abs(f["y_L"]))) for f in frames]
+    assert max(err[:2]) < 0.05 and max(err[2:]) < 0.2
+    assert abs(err[1] - err[0]) < 0.01 and abs(err[3] - err[2]) < 0.05
+    # Along the straight entry (the first 15 m) the lanes stay 3.5 m apart.
+    straight = frames[0]["pos_x"] < 12.0
+    gap = frames[1]["pos_y"][straight] - frames[0]["pos_y"][straight]
+    np.testing.assert_allclose(gap, 3.5, atol=0.05)
+    # Lane 0 is the road itself: vehicle 0 runs as it does alone.
+    alone, _ = simulate(s, "proposed", 0)
+    pd.testing.assert_frame_equal(_numbers(frames[0]), _numbers(alone.frame))
+
+
+@pytest.mark.parametrize(
+    ("width", "key", "match"),
+    [
+        (40.0, "lanes", "reaches past the centre of the bend"),
+        (30.0, "lane_width", "beyond what the vehicle can drive"),
+    ],
+)
+def test_a_lane_the_vehicle_cannot_drive_is_bad_input(width, key, match):
+    s = _fleet(_scenario("iso-dlc", "duration=5"), size=2, lanes=2, lane_width=width)
+    with pytest.raises(BadInput, match=match) as err:
+        run_fleet(s, "proposed", 0)
+    assert err.value.key == ("fleet", key)
+    assert "lane 1 (fleet.lanes = 2, fleet.lane_width =" in str(err.value)

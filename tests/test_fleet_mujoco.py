@@ -109,3 +109,15 @@ def test_a_three_car_fleet_steps_without_mujoco_warnings():
     # Every car moved along the road at the scenario's speed.
     for v in result.fleet.vehicles:
         assert v.loop.plant.forward_speed() == pytest.approx(s.plant.speed, rel=0.02)
+
+
+def test_two_cars_side_by_side_in_two_lanes_do_not_collide():
+    s = _fleet(1, size=2, lanes=2, lane_width=3.5)
+    result = run_fleet(s, "proposed", 4)
+    assert result.metrics["events"] == [] and result.metrics["status"] == "ok"
+    a, b = (log.frame for log in result.logs)
+    assert len(a) == len(b) == s.n_steps
+    assert b["pos_y"].iloc[0] - a["pos_y"].iloc[0] == pytest.approx(3.5, abs=1e-6)
+    assert b["pos_x"].iloc[0] == pytest.approx(a["pos_x"].iloc[0], abs=1e-6)
+    for f in (a, b):  # each keeps its own lane
+        assert np.max(np.abs(f["y_L"])) < 0.2

@@ -48,6 +48,7 @@ __all__ = [
     "lane_change",
     "lap_metrics",
     "make_path",
+    "parallel_path",
     "road_of",
     "straight",
 ]
@@ -274,6 +275,40 @@ class ReferencePath:
             kind = "edge" if j in (0, LANES_PER_CARRIAGEWAY) else "lane"
             lines[f"right/{kind}_{j}"] = np.column_stack([x, y]) + offset * normal
         return lines
+
+
+def parallel_path(path: ReferencePath, offset: float) -> ReferencePath:
+    """The path ``offset`` metres to the left of ``path`` (to its right when negative).
+
+    Each sample moves along the path's normal, (x − o·sin h, y + o·cos h); the new path's
+    arc length, heading and curvature (κ / (1 − o·κ)) are its own. A circuit stays a circuit
+    (one lap is offset, then repeated).
+
+    Raises:
+        ValueError: where ``1 − o·κ ≤ 0`` (the offset reaches past the centre of a bend): the
+            parallel path would turn back on itself.
+    """
+    if offset == 0.0:
+        return path
+    last = len(path.x) if path.lap_samples is None else path.lap_samples
+    h, k = path.heading[:last], path.curvature[:last]
+    shrink = 1.0 - offset * k
+    if not np.all(shrink > 0):  # NaN (a standstill) included
+        i = int(np.argmin(np.where(np.isnan(shrink), -np.inf, shrink)))
+        raise ValueError(
+            f"an offset of {offset:g} m reaches past the centre of the bend at s = "
+            f"{path.s[i]:.1f} m (curvature {k[i]:.3g} 1/m, radius {1 / abs(k[i]):.3g} m)"
+        )
+    x = path.x[:last] - offset * np.sin(h)
+    y = path.y[:last] + offset * np.cos(h)
+    if path.lap_samples is not None:
+        laps = (len(path.x) - 1) // path.lap_samples
+        x = np.concatenate([np.tile(x, laps), x[:1]])
+        y = np.concatenate([np.tile(y, laps), y[:1]])
+    return ReferencePath(
+        x, y, name=f"{path.name}+{offset:g}m", markings=path.markings,
+        lap_samples=path.lap_samples,
+    )  # fmt: skip
 
 
 def _periodic_gradient(v: np.ndarray) -> np.ndarray:

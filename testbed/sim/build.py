@@ -55,6 +55,7 @@ __all__ = [
     "controller",
     "controller_model",
     "controller_setup",
+    "curvature_limit",
     "initial",
     "plant",
     "plant_setup",
@@ -344,6 +345,23 @@ def _origin_of(scenario: Scenario, message: str) -> str:
     return ", ".join(named) if named else (scenario.source or scenario.name)
 
 
+def _curvature_limits(scenario: Scenario) -> tuple[float, float, float]:
+    """The steering limit tan δ_max / wheelbase, the grip μ g / v² [1/m] and that v [m/s]."""
+    lat, body = scenario.plant.vehicle.lateral, scenario.plant.vehicle.body
+    steer = math.tan(body.steer_max) / lat.wheelbase
+    speed = scenario.plant.speed
+    plan = speed_plan(scenario)
+    if plan is not None:
+        speed = max(speed, float(np.max(plan.v)))
+    return steer, body.mu * 9.81 / speed**2, speed
+
+
+def curvature_limit(scenario: Scenario) -> float:
+    """The sharpest curvature the scenario's vehicle can drive at its speed [1/m]."""
+    steer, grip, _ = _curvature_limits(scenario)
+    return min(steer, grip)
+
+
 def _check_road(scenario: Scenario) -> None:
     """BadInput unless the vehicle can drive the road's curvature.
 
@@ -351,12 +369,7 @@ def _check_road(scenario: Scenario) -> None:
     speed (μ g / v²) is refused, naming where along the path.
     """
     lat, body = scenario.plant.vehicle.lateral, scenario.plant.vehicle.body
-    steer = math.tan(body.steer_max) / lat.wheelbase
-    speed = scenario.plant.speed
-    plan = speed_plan(scenario)
-    if plan is not None:
-        speed = max(speed, float(np.max(plan.v)))
-    grip = body.mu * 9.81 / speed**2
+    steer, grip, speed = _curvature_limits(scenario)
     limit = min(steer, grip)
     path = road(scenario)
     i, kappa = path.sharpest()

@@ -42,6 +42,7 @@ from testbed.errors import BadInput
 from testbed.network.cell import SharedCell
 from testbed.network.channel import Channel
 from testbed.outputs import atomic_dir
+from testbed.plant.road import parallel_path
 from testbed.sim import build
 from testbed.sim.experiment import (
     check_run_target,
@@ -136,7 +137,7 @@ def vehicle_scenario(scenario: Scenario, index: int, controller: str | None = No
         if ref is not None:
             ref = controller_reference(ref)[0]
             changes["controllers"] = (ref, *(c for c in scenario.controllers if c != ref))
-        return dataclasses.replace(scenario, **changes)
+        own_scenario = dataclasses.replace(scenario, **changes)
     except ValueError as exc:  # BadInput included: named as the override's key
         detail = exc.detail if isinstance(exc, BadInput) else str(exc)
         inner = exc.key if isinstance(exc, BadInput) else ()
@@ -146,6 +147,53 @@ def vehicle_scenario(scenario: Scenario, index: int, controller: str | None = No
         raise BadInput(
             f"vehicle {index}: {detail}", key=(*where, *named), source=scenario.source or None
         ) from None
+    return _in_lane(own_scenario, fleet.lane_of(index) * fleet.lane_width, index, scenario)
+
+
+def _in_lane(vs: Scenario, offset: float, index: int, fleet_scenario: Scenario) -> Scenario:
+    """``vs`` on its lane: its road the path ``offset`` metres left of its own road.
+
+    The parallel path is built here, once per vehicle, and kept as the scenario's road
+    (:func:`testbed.sim.build.road`); its start is the station of the same point of the road
+    measured along the lane. Lane 0 (offset 0) is the scenario itself.
+
+    Raises:
+        BadInput: at ``fleet.lanes`` / ``fleet.lane_width``: the lane's path turns back on
+            itself (1 − o·κ ≤ 0) or bends sharper than the vehicle can drive.
+    """
+    if offset == 0.0:
+        return vs
+    base = build.road(vs)
+    fleet = fleet_scenario.fleet
+    assert fleet is not None
+    where = (
+        f"lane {fleet.lane_of(index)} (fleet.lanes = {fleet.lanes}, fleet.lane_width = "
+        f"{fleet.lane_width:g} m: {offset:g} m left of the road) of vehicle {index}"
+    )
+    src = fleet_scenario.source or fleet_scenario.name
+    try:
+        lane = parallel_path(base, offset)
+    except ValueError as exc:
+        raise BadInput(
+            f"{where}: {exc}; allowed: fewer or narrower lanes, offsets short of every bend's "
+            "radius",
+            key=("fleet", "lanes"),
+            source=src,
+        ) from None
+    i, kappa = lane.sharpest()
+    limit = build.curvature_limit(vs)
+    if not abs(kappa) <= limit:
+        raise BadInput(
+            f"{where}: the lane bends with curvature {kappa:.3g} 1/m at s = {lane.s[i]:.1f} m, "
+            f"beyond what the vehicle can drive (at most {limit:.3g} 1/m); allowed: fewer or "
+            "narrower lanes",
+            key=("fleet", "lane_width"),
+            source=src,
+        )
+    start = float(np.interp(vs.road.initial_s, base.s, lane.s))
+    out = dataclasses.replace(vs, road=dataclasses.replace(vs.road, initial_s=start))
+    out.__dict__["_road"] = lane  # build.road's own slot: the run's road is the lane
+    return out
 
 
 @dataclass
