@@ -144,3 +144,65 @@ def test_ghosts_on_request_and_a_fleet_of_one(tmp_path):
     assert read_series_colors(tmp_path / "one.rrd")["fleet/y_L/v0"] == identity_color(0)
     y = result.logs[0].frame["y_L"].to_numpy()
     assert np.all(np.isfinite(y))
+
+
+def _scalars(file, entity):
+    """Entity → (steps, values) of its Scalars rows, read back from the file."""
+    steps, values = [], []
+    for chunk in RrdReader(file).stream().to_chunks():
+        if chunk.entity_path != entity or chunk.is_static:
+            continue
+        batch = chunk.to_record_batch()
+        steps += batch.column("step").to_pylist()
+        values += [v[0] for v in batch.column("Scalars:scalars").to_pylist()]
+    order = np.argsort(steps, kind="stable")
+    return np.asarray(steps)[order], np.asarray(values, dtype=float)[order]
+
+
+@pytest.mark.parametrize("chosen", [1, 3])
+def test_a_chosen_cars_own_series_are_its_timeseries(fleet_run, chosen):
+    _, _, out = fleet_run
+    rrd = out / "recording.rrd"
+    ts = pd.read_csv(out / "vehicles" / str(chosen) / "timeseries.csv")
+    v = car_label(chosen)
+    for s in ("y_L", "psi_L"):
+        steps, values = _scalars(rrd, f"/vehicles/{v}/states/{s}/actual")
+        assert list(steps) == list(range(STEPS))
+        np.testing.assert_array_equal(values, ts[s].to_numpy())
+        # The delayed measurement: the one behind the command applied at each step.
+        steps, values = _scalars(rrd, f"/vehicles/{v}/states/{s}/delayed")
+        stamp = ts["cmd_stamp"].to_numpy()
+        used = np.flatnonzero(stamp >= 0)
+        meas = ts[f"meas_{s}"].to_numpy()[stamp[used]]
+        used, meas = used[np.isfinite(meas)], meas[np.isfinite(meas)]  # none before the first
+        assert len(used) > STEPS - 10
+        np.testing.assert_array_equal(steps, used)
+        np.testing.assert_array_equal(values, meas)
+        # The prediction, at the step its command was applied.
+        steps, values = _scalars(rrd, f"/vehicles/{v}/states/{s}/predicted")
+        at = ts["cmd_applied_step"].to_numpy()
+        reached = np.flatnonzero((at >= 0) & (at < STEPS))
+        pred = ts[f"pred_{s}"].to_numpy()[reached]
+        reached, pred = reached[np.isfinite(pred)], pred[np.isfinite(pred)]
+        order = np.argsort(at[reached], kind="stable")
+        assert len(reached) > STEPS // 2  # freshest: a newer command overtakes some
+        np.testing.assert_array_equal(steps, at[reached][order])
+        np.testing.assert_array_equal(values, pred[order])
+    for d in ("d_O", "d_I"):
+        steps, values = _scalars(rrd, f"/vehicles/{v}/delays/{d}/{d}")
+        col = ts[d].to_numpy()
+        np.testing.assert_array_equal(steps, np.flatnonzero(col >= 0))
+        np.testing.assert_array_equal(values, col[col >= 0])
+    # Every car has its own series; the one-vehicle tab shows the fleet-worst car's.
+    rows = read_recording_summary(rrd)
+    for i in range(N):
+        assert rows[f"/vehicles/{car_label(i)}/states/y_L/actual"] == STEPS
+    views = read_blueprint_views(rrd)
+    one = {k: w for k, w in views.items() if k.startswith("v3: ")}
+    assert len(one) == 4
+    assert sorted(c for w in one.values() for c in w["contents"]) == [
+        "vehicles/v3/delays/d_I/**",
+        "vehicles/v3/delays/d_O/**",
+        "vehicles/v3/states/psi_L/**",
+        "vehicles/v3/states/y_L/**",
+    ]

@@ -19,11 +19,18 @@ single run's recording (:mod:`testbed.review.recording`), on the same two timeli
 * ``fleet/info`` — the fleet panel (Markdown): size, controller, seed, status, the fleet-worst
   metrics and which vehicle, the told-bound exceedance, each cell's utilisation, queue and
   drops, the server's utilisation and late commands, the events;
+* ``vehicles/v<i>/states/{y_L,psi_L}/{actual,delayed,predicted,reference}`` — vehicle i's own
+  offset and heading error as a single run's ``states/…`` (the true state, the delayed
+  measurement behind the command applied at each step, the prediction that command was made
+  for), and ``vehicles/v<i>/delays/{d_O,d_I}/{d_O,d_I}`` and ``…/bounds`` its delays and told
+  bounds [steps];
 * ``events`` — a text log: a collision, a vehicle's divergence, at their steps.
 
 The default blueprint: left the World view (its eye on the fleet-worst car), the top-down map,
-the fleet panel and the events; right the y_L plot (large) above the two delay plots, every
-time axis linked and in seconds.
+the fleet panel and the events; right two tabs: *Fleet* (open), the y_L plot (large) above the
+two delay plots, and *One vehicle: v<w>*, the fleet-worst car's own y_L, ψ_L, d^O and d^I
+(``vehicles/v<w>/…``); every time axis linked and in seconds. Another car's plots: change
+``v<w>`` in those views' entity path filter (docs/review.md).
 """
 
 from __future__ import annotations
@@ -44,6 +51,8 @@ from testbed.review.recording import (
     _index,
     _log_world,
     _Run,
+    _scalar_series,
+    _series_style,
     _with_id,
     deterministic_batcher,
     recording_id,
@@ -58,6 +67,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "FLEET_PANEL",
+    "ONE_VEHICLE_SERIES",
     "car_label",
     "fleet_panel_markdown",
     "worst_vehicle",
@@ -74,6 +84,21 @@ DELAY_TITLES = {
     "d_I": "d^I over the fleet, downlink [steps]",
 }
 _LEGEND = rrb.PlotLegend(corner=rrb.Corner2D.RightTop, visible=True)
+FLEET_TAB = "Fleet"
+ONE_TAB = "One vehicle"
+# The series a single run's recording has that each vehicle gets under vehicles/v<i>/.
+ONE_VEHICLE_SERIES = tuple(
+    f"states/{s}/{kind}"
+    for s in ("y_L", "psi_L")
+    for kind in ("reference", "actual", "delayed", "predicted")
+) + tuple(f"delays/{d}/{leaf}" for d in ("d_O", "d_I") for leaf in (d, "bounds"))
+# The one-vehicle tab's plots: title (after "v<i>: ") → the series under vehicles/v<i>/.
+ONE_VIEWS = {
+    "y_L [m], actual / delayed / predicted": "states/y_L/**",
+    "ψ_L [rad], actual / delayed / predicted": "states/psi_L/**",
+    "d^O, uplink [steps]": "delays/d_O/**",
+    "d^I, downlink [steps]": "delays/d_I/**",
+}
 
 
 def car_label(index: int) -> str:
@@ -264,6 +289,30 @@ def _series_rows(
     return logged
 
 
+def _vehicle_rows(rec: rr.RecordingStream, runs: list[tuple[int, _Run]], times: np.ndarray) -> None:
+    """Each vehicle's own y_L, ψ_L (actual, delayed, predicted), d^O, d^I under vehicles/v<i>/.
+
+    The same series, styles and names as a single run's recording (one send_columns each).
+    """
+    every = np.arange(len(times), dtype=np.int64)
+    every_index = _index(every, times)
+    wanted = set(ONE_VEHICLE_SERIES)
+    for i, run in runs:
+        for sub, (steps, values) in _scalar_series(run, []).items():
+            if sub not in wanted:
+                continue
+            entity = f"vehicles/{car_label(i)}/{sub}"
+            rec.log(entity, _series_style(sub), static=True)
+            index = every_index if np.array_equal(steps, every) else _index(steps, times)
+            if values.ndim == 2:  # the told bounds: h1, h2 per row
+                column = rr.Scalars.columns(scalars=values.ravel()).partition(
+                    [values.shape[1]] * len(values)
+                )
+            else:
+                column = rr.Scalars.columns(scalars=values)
+            rec.send_columns(entity, indexes=index, columns=column)
+
+
 def _tags(
     rec: rr.RecordingStream, runs: list[tuple[int, _Run]], times: np.ndarray, cars: list
 ) -> None:
@@ -313,6 +362,7 @@ def _blueprint(
     delays: dict[str, tuple[float, float]],
     events: bool,
     y_range: tuple[float, float] | None,
+    worst: int = 0,
 ) -> rrb.Blueprint:
     x, y, yaw = start
     eye = rrb.EyeControls3D(
@@ -365,9 +415,26 @@ def _blueprint(
                                plot_legend=_LEGEND)
         )  # fmt: skip
     right = [_with_id(p, "fleet:" + p.name) for p in plots]
+    v = car_label(worst)
+    one = [
+        _with_id(
+            rrb.TimeSeriesView(name=f"{v}: {title}", origin="/",
+                               contents=[f"vehicles/{v}/{series}"], axis_x=axis,
+                               plot_legend=_LEGEND),
+            "fleet:one:" + title,
+        )
+        for title, series in ONE_VIEWS.items()
+    ]  # fmt: skip
+    tabs = rrb.Tabs(
+        _with_id(rrb.Vertical(*right, row_shares=[2] + [1] * len(delays), name=FLEET_TAB),
+                 "fleet:right"),
+        _with_id(rrb.Vertical(*one, row_shares=[2, 2, 1, 1], name=f"{ONE_TAB}: {v}"),
+                 "fleet:one"),
+        active_tab=0,
+    )  # fmt: skip
     root = rrb.Horizontal(
         _with_id(rrb.Vertical(*left, row_shares=shares), "fleet:left"),
-        _with_id(rrb.Vertical(*right, row_shares=[2] + [1] * len(delays)), "fleet:right"),
+        _with_id(tabs, "fleet:tabs"),
         column_shares=[2, 3],
     )
     return rrb.Blueprint(
@@ -444,7 +511,7 @@ def write_fleet_recording(
     tracked = f"/world/cars/{car_label(worst)}/car/chassis/boxes"
     blueprint = _blueprint(
         duration, tracked, start, map_bounds(xy_all, label_row(scene, xy_all)), delays,
-        bool(events), y_range,
+        bool(events), y_range, worst,
     )  # fmt: skip
     m = result.metrics
     name = f"{m['scenario']} · fleet of {m['fleet_size']} · {m['controller']} · seed {m['seed']}"
@@ -461,6 +528,7 @@ def write_fleet_recording(
         rec.send_recording_name(name)
         _log_world(rec, cars, path, times, scene, ghosts=ghosts, named=True, path_labels=False)
         _series_rows(rec, runs, times, worst)
+        _vehicle_rows(rec, runs, times)
         _tags(rec, runs, times, cars)
         _bounds_rows(rec, fleet.scenario, times)
         text = fleet_panel_markdown(result)
