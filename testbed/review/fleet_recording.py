@@ -354,6 +354,12 @@ def _bounds_rows(rec: rr.RecordingStream, scenario: Any, times: np.ndarray) -> N
         )
 
 
+def _one_axis(series: str, delays: dict[str, tuple[float, float]]) -> rrb.ScalarAxis | None:
+    # A delay plot spans the fleet's delays and the told bounds (every step labelled).
+    name = series.split("/")[1]
+    return rrb.ScalarAxis(range=delays[name]) if name in delays else None
+
+
 def _blueprint(
     duration: float,
     tracked: str,
@@ -420,16 +426,17 @@ def _blueprint(
         _with_id(
             rrb.TimeSeriesView(name=f"{v}: {title}", origin="/",
                                contents=[f"vehicles/{v}/{series}"], axis_x=axis,
-                               plot_legend=_LEGEND),
+                               axis_y=_one_axis(series, delays), plot_legend=_LEGEND),
             "fleet:one:" + title,
         )
         for title, series in ONE_VIEWS.items()
+        if not series.startswith("delays/") or series.split("/")[1] in delays
     ]  # fmt: skip
     tabs = rrb.Tabs(
         _with_id(rrb.Vertical(*right, row_shares=[2] + [1] * len(delays), name=FLEET_TAB),
                  "fleet:right"),
-        _with_id(rrb.Vertical(*one, row_shares=[2, 2, 1, 1], name=f"{ONE_TAB}: {v}"),
-                 "fleet:one"),
+        _with_id(rrb.Vertical(*one, row_shares=[2, 2] + [1] * (len(one) - 2),
+                              name=f"{ONE_TAB}: {v}"), "fleet:one"),
         active_tab=0,
     )  # fmt: skip
     root = rrb.Horizontal(
