@@ -76,6 +76,29 @@ def test_fleet_of_one_on_mujoco_is_the_vehicle_alone_bit_for_bit(name, controlle
     pd.testing.assert_frame_equal(_numbers(fleet.logs[0].frame), _numbers(alone.frame))
 
 
+def _mujoco_shipped() -> list[str]:
+    """The shipped single-vehicle scenarios whose plant is the MuJoCo SUV."""
+    from testbed.config.io import shipped_scenarios
+
+    out = []
+    for name in shipped_scenarios():
+        sc = load_scenario(name)
+        if sc.fleet is None and sc.platoon is None and sc.plant.kind == "mujoco":
+            out.append(name)
+    return out
+
+
+@pytest.mark.parametrize("name", _mujoco_shipped())
+def test_every_shipped_mujoco_scenario_as_a_fleet_of_one_is_bit_for_bit(name):
+    # On its own plant, each of its controllers, 1 s (tests/test_fleet.py runs them all on the
+    # linear plant for 5 s).
+    s = _fleet(1.0, name)
+    for controller in s.controllers:
+        alone, _ = simulate(s, controller, 2)
+        fleet = run_fleet(dataclasses.replace(s, fleet=FleetConfig(size=1)), controller, 2)
+        pd.testing.assert_frame_equal(_numbers(fleet.logs[0].frame), _numbers(alone.frame))
+
+
 def test_two_cars_driven_into_each_other_end_the_run_with_a_collision():
     # Vehicle 1 starts 3 m ahead, 3 m to the left (clear of vehicle 0), and steers onto the path.
     over = (VehicleOverride(index=1, offset=3.0),)
