@@ -30,7 +30,7 @@ from testbed.params import (
     load_vehicle,
     vehicle_from_dict,
 )
-from testbed.tables import FieldContext
+from testbed.tables import FieldContext, key
 
 __all__ = [
     "absolute_reference",
@@ -44,6 +44,7 @@ __all__ = [
     "read_road_path",
     "read_schedule",
     "read_vehicle",
+    "told_bounds_key",
 ]
 
 
@@ -133,6 +134,13 @@ def read_bounds(value: Any, where: str, context: FieldContext) -> DelayBounds:
 def bounds_list(b: DelayBounds | None) -> list[int] | None:
     """``[h1, h2]``."""
     return None if b is None else [int(b.low), int(b.high)]
+
+
+def told_bounds_key(doc: str) -> Any:
+    """The field of delay bounds a controller is told, ``[h1, h2]`` in steps (None: derived)."""
+    return key(
+        None, unit="steps", doc=doc, form="[h1, h2] integers", parse=read_bounds, dump=bounds_list
+    )
 
 
 def read_channel(value: Any, where: str, context: FieldContext) -> ChannelConfig:

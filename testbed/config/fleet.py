@@ -61,7 +61,7 @@ from typing import Any, Literal, get_args
 
 from controllers.base import DelayBounds
 from controllers.registry import ControllerReferenceError, parse_reference
-from testbed.config.fields import bounds_list, read_bounds, read_road_path, read_vehicle
+from testbed.config.fields import read_road_path, read_vehicle, told_bounds_key
 from testbed.errors import BadInput
 from testbed.network import delays as dm
 from testbed.network.cell import CellConfig
@@ -226,22 +226,8 @@ class VehicleOverride:
         form="a shipped path's name, or a waypoint CSV",
         parse=read_road_path,
     )
-    output_bounds: DelayBounds | None = key(
-        None,
-        unit="steps",
-        doc="[h1^O, h2^O] its controller is told",
-        form="[h1, h2] integers",
-        parse=read_bounds,
-        dump=bounds_list,
-    )
-    input_bounds: DelayBounds | None = key(
-        None,
-        unit="steps",
-        doc="[h1^I, h2^I] its controller is told",
-        form="[h1, h2] integers",
-        parse=read_bounds,
-        dump=bounds_list,
-    )
+    output_bounds: DelayBounds | None = told_bounds_key("[h1^O, h2^O] its controller is told")
+    input_bounds: DelayBounds | None = told_bounds_key("[h1^I, h2^I] its controller is told")
 
     def __post_init__(self) -> None:
         check_fields(self)

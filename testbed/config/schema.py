@@ -141,9 +141,7 @@ from controllers.registry import (
     unique_labels,
 )
 from testbed.config.fields import (
-    bounds_list,
     gains_table,
-    read_bounds,
     read_channel,
     read_controllers,
     read_gains,
@@ -151,6 +149,7 @@ from testbed.config.fields import (
     read_road_path,
     read_schedule,
     read_vehicle,
+    told_bounds_key,
 )
 from testbed.config.fleet import FleetConfig, check_channels, fleet_to_dict
 from testbed.config.platoon import PlatoonConfig
@@ -476,21 +475,11 @@ class ControllerConfig:
         parse=read_gains,
         dump=gains_table,
     )
-    output_bounds: DelayBounds | None = key(
-        None,
-        unit="steps",
-        doc="[h1^O, h2^O] the controllers are told (default: the uplink's)",
-        form="[h1, h2] integers",
-        parse=read_bounds,
-        dump=bounds_list,
+    output_bounds: DelayBounds | None = told_bounds_key(
+        "[h1^O, h2^O] the controllers are told (default: the uplink's)"
     )
-    input_bounds: DelayBounds | None = key(
-        None,
-        unit="steps",
-        doc="[h1^I, h2^I] the controllers are told (default: the downlink's)",
-        form="[h1, h2] integers",
-        parse=read_bounds,
-        dump=bounds_list,
+    input_bounds: DelayBounds | None = told_bounds_key(
+        "[h1^I, h2^I] the controllers are told (default: the downlink's)"
     )
     law: ControlLaw = key("s-inverse", doc="the predictor-observers' control law")
     formulation: Formulation = key(
