@@ -215,7 +215,6 @@ def test_the_analytic_peak_is_above_one_below_the_boundary():
         ("platoon.followers=0", "platoon.followers"),
         ("platoon.gap=lidar", "platoon.gap"),
         ("plant.kind=linear", "plant.kind"),
-        ("plant.kind=mujoco", "plant.kind"),
         ("speed.control=pi", "speed.control"),
         ("platoon.controller=missing.py:X", "platoon.controller"),
         ("platoon.kp=-1", "platoon.kp"),

@@ -3,7 +3,8 @@
 ::
 
     [plant]
-    kind = "point-mass"         # the longitudinal point mass with actuator lag
+    kind = "point-mass"         # the longitudinal point masses with actuator lag, or "mujoco":
+                                # the SUVs on the fleet's one model (testbed.sim.platoon_mujoco)
 
     [speed]                     # the leader's speed profile (docs/speed.md); optional
     profile = [[0, 20], [10, 20], [12, 22]]
@@ -12,10 +13,11 @@
     followers = 4               # N followers behind the leader
     time_gap = 1.0              # [s] h of d_ref = r + h·v
     standstill = 2.0            # [m] r
-    length = 4.0                # [m] every vehicle's length L (gap = x_{i-1} - x_i - L)
+    length = 4.0                # [m] the point masses' length L (gap = x_{i-1} - x_i - L);
+                                # the SUVs have their own (plant.vehicle's body length)
     gap = "cloud"               # cloud (the two delayed positions) | radar (measured on board)
     compensation = false        # predict both vehicles over the known delays (cacc-predictive)
-    actuator_lag = 0.1          # [s] τ of ȧ = (u - a)/τ
+    actuator_lag = 0.1          # [s] τ of ȧ = (u - a)/τ (the SUVs' drive/brake force lag)
     kp = 0.2                    # [1/s^2] Ploeg's CACC gains
     kd = 0.7                    # [1/s]
     leader_gain = 1.0           # [1/s] the leader's on-board speed loop
@@ -66,13 +68,15 @@ class PlatoonConfig:
     followers: int = key(4, range=f"[1, {PLATOON_MAX}]", doc="N followers behind the leader")
     time_gap: float = key(1.0, unit="s", range="(0, 10]", doc="h of the spacing d_ref = r + h·v")
     standstill: float = key(2.0, unit="m", range="[0, 100]", doc="r, the gap at standstill")
-    length: float = key(4.0, unit="m", range="[0, 30]", doc="each vehicle's length L")
+    length: float = key(
+        4.0, unit="m", range="[0, 30]", doc="each point mass's length L (the SUVs: their own)"
+    )
     gap: GapSource = key(
         "cloud", doc="the gap: from the two delayed positions, or measured on board by radar"
     )
     compensation: bool = key(False, doc="the followers predict both vehicles over the known delays")
     actuator_lag: float = key(
-        0.1, unit="s", range="(0, 5]", doc="τ of the actuator lag ȧ = (u − a)/τ"
+        0.1, unit="s", range="(0, 5]", doc="τ of the actuator lag ȧ = (u − a)/τ (the SUVs' drive)"
     )
     kp: float = key(0.2, unit="1/s^2", range="[0, 100]", doc="k_p of Ploeg's CACC")
     kd: float = key(0.7, unit="1/s", range="[0, 100]", doc="k_d of Ploeg's CACC")

@@ -97,8 +97,9 @@ channels, the controllers and the gains they run with. Shipped scenarios live in
     [fleet]                     # optional: N vehicles on one cloud, sharing cells and a server
     size = 1                    # (testbed.config.fleet, docs/fleet.md)
 
-    # [platoon]                 # instead of [fleet], with plant.kind = "point-mass": a leader
-    #                           # and N CACC followers (testbed.config.platoon, docs/platoon.md)
+    # [platoon]                 # instead of [fleet], with plant.kind = "point-mass" or "mujoco":
+    #                           # a leader and N CACC followers (testbed.config.platoon,
+    #                           # docs/platoon.md)
 
 With a profile, ``plant.speed`` is the speed the controllers' fixed model is made for; the
 vehicle starts at the profile's first speed and follows the plan.
@@ -600,7 +601,7 @@ class Scenario:
         dump=fleet_to_dict,
     )
     platoon: PlatoonConfig | None = key(
-        None, doc="a leader and N CACC followers on the point-mass plant (docs/platoon.md)"
+        None, doc="a leader and N CACC followers, point masses or SUVs (docs/platoon.md)"
     )
     source: str = field(default="", compare=False, metadata=toml_field(skip=True))
     settings: tuple[tuple[str, str], ...] = field(
@@ -780,11 +781,11 @@ class Scenario:
                     key=("plant", "kind"),
                 )
             return
-        if kind != "point-mass":
-            what = "lateral only" if kind == "linear" else "not a platoon plant yet"
+        if kind not in ("point-mass", "mujoco"):
+            what = "lateral only" if kind == "linear" else "not a platoon plant"
             raise BadInput(
-                f"a [platoon] runs on the longitudinal point masses; {kind!r} is {what}; "
-                "allowed: 'point-mass'",
+                f"a [platoon] runs on the longitudinal point masses or the MuJoCo SUVs; {kind!r} "
+                f"is {what}; allowed: point-mass, mujoco",
                 key=("plant", "kind"),
             )
         if self.fleet is not None:

@@ -125,6 +125,18 @@ class PointMassPlatoon:
         self._k += 1
         self._check(self._k)
 
+    def fault(self, index: int) -> str | None:
+        """Why vehicle ``index`` cannot go on: never (a point mass keeps to its road)."""
+        return None
+
+    def warnings(self) -> list[str]:
+        """Numerical trouble of the plant itself: none (a finite state is checked by the loop)."""
+        return []
+
+    def columns(self, n: int) -> dict[str, np.ndarray]:
+        """Per-step columns beyond [x, v, a] (none for a point mass)."""
+        return {}
+
     def _check(self, k: int) -> None:
         if self.collision is None and self.size > 1:
             hit = np.flatnonzero(self.gaps() <= 0.0)

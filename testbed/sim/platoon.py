@@ -32,7 +32,7 @@ import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import pandas as pd
@@ -233,7 +233,7 @@ class _PlatoonVehicle(VehicleLoop):
     """A platoon vehicle's stages; it stops at the platoon's collision or a non-finite state."""
 
     index: int = 0
-    platoon: PointMassPlatoon | None = None
+    platoon: PlatoonPlant | None = None
 
     def stopped(self, k: int, u: float) -> Outcome | None:
         """The outcome if the run must stop after step ``k``, else None."""
@@ -246,7 +246,57 @@ class _PlatoonVehicle(VehicleLoop):
             )
         if not (np.all(np.isfinite(p.z[self.index])) and math.isfinite(u)):
             return Outcome(k + 1, True, f"non-finite value at step {k}")
+        fault = p.fault(self.index)
+        if fault is not None:
+            return Outcome(k + 1, True, fault)
         return None
+
+
+class PlatoonPlant(Protocol):
+    """What the platoon's loop needs of its vehicles' physics (point masses or MuJoCo SUVs).
+
+    Attributes:
+        z: (N, 3) the true [x, v, a] of every vehicle now, x its front bumper along the road.
+        u: (N,) the commands applied over the last period [m/s^2].
+        collision: (step, follower) of the first collision, None while there is none.
+        length: L, the vehicles' length [m].
+    """
+
+    z: np.ndarray
+    u: np.ndarray
+    collision: tuple[int, int] | None
+    length: float
+
+    def gaps(self) -> np.ndarray:
+        """(N − 1,) the followers' gaps x_{i−1} − x_i − L [m]."""
+        ...
+
+    def gap_rates(self) -> np.ndarray:
+        """(N − 1,) the followers' closing rates v_{i−1} − v_i [m/s]."""
+        ...
+
+    def step(self, u: np.ndarray) -> None:
+        """Advance one control period with every vehicle's applied command (N,) [m/s^2]."""
+        ...
+
+    def fault(self, index: int) -> str | None:
+        """Why vehicle ``index`` cannot go on, else None."""
+        ...
+
+    def warnings(self) -> list[str]:
+        """The plant's numerical trouble since the start, one line each."""
+        ...
+
+    def columns(self, n: int) -> dict[str, np.ndarray]:
+        """Per-step columns of its own over the first ``n`` steps: name → (n, N) array."""
+        ...
+
+
+def platoon_length(scenario: Scenario) -> float:
+    """L [m]: ``platoon.length`` for the point masses, the SUV's own on the MuJoCo plant."""
+    if scenario.plant.kind == "mujoco":
+        return float(scenario.plant.vehicle.body.length)
+    return _platoon(scenario).length
 
 
 def leader_plan(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
@@ -295,7 +345,7 @@ def follower_setup(scenario: Scenario, index: int) -> ControllerSetup:
             predecessor=index - 1,
             time_gap=pc.time_gap,
             standstill=pc.standstill,
-            length=pc.length,
+            length=platoon_length(scenario),
             gap=pc.gap,
             actuator_lag=pc.actuator_lag,
         ),
@@ -333,6 +383,27 @@ def platoon_controller_source(ref: str) -> str:
     return controller_source(parse_reference(ref).ref)
 
 
+def _plant(scenario: Scenario, speed: float, spacing: float, seed: int) -> PlatoonPlant:
+    """The platoon's vehicles at their reference gaps, all at ``speed`` [m/s]."""
+    pc, size, dt = (
+        _platoon(scenario),
+        _platoon(scenario).followers + 1,
+        scenario.network.control_period,
+    )
+    if scenario.plant.kind != "mujoco":
+        return PointMassPlatoon(
+            -spacing * np.arange(size), np.full(size, speed), pc.actuator_lag, dt, pc.length
+        )
+    # MuJoCo is imported only for a platoon of SUVs (the point masses' runs start faster).
+    from testbed.sim.platoon_mujoco import MujocoPlatoon
+
+    # Each car's sensor noise: the third stream of its vehicle's (the first two its channels').
+    seeds = [
+        int(ss.spawn(3)[2].generate_state(1)[0]) for ss in np.random.SeedSequence(seed).spawn(size)
+    ]
+    return MujocoPlatoon(scenario, speed, spacing, seeds, scenario.n_steps)
+
+
 @dataclass
 class PlatoonResult:
     """A platoon run: every vehicle's record and outcome, and the metrics.
@@ -342,12 +413,14 @@ class PlatoonResult:
         outcomes: one per vehicle.
         metrics: :func:`platoon_metrics`.
         n_steps: the steps run.
+        columns: the plant's own per-step columns (:meth:`PlatoonPlant.columns`).
     """
 
     records: list[PlatoonRecord]
     outcomes: list[Outcome]
     metrics: dict[str, Any]
     n_steps: int
+    columns: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
 
 
 @np.errstate(all="ignore")
@@ -365,10 +438,8 @@ def run_platoon(scenario: Scenario, seed: int | None = None) -> PlatoonResult:
     size = pc.followers + 1
     v_ref, a_ref = leader_plan(scenario)
     v0 = float(v_ref[0])
-    spacing = pc.length + pc.standstill + pc.time_gap * v0
-    platoon = PointMassPlatoon(
-        -spacing * np.arange(size), np.full(size, v0), pc.actuator_lag, dt, pc.length
-    )
+    spacing = platoon_length(scenario) + pc.standstill + pc.time_gap * v0
+    platoon = _plant(scenario, v0, spacing, seed)
     signals = [Signals(_N_PACKET) for _ in range(size)]
     controllers = [None] + [_controller(scenario, i) for i in range(1, size)]
     records = [PlatoonRecord(n, () if c is None else tuple(c.telemetry_names)) for c in controllers]
@@ -417,6 +488,8 @@ def run_platoon(scenario: Scenario, seed: int | None = None) -> PlatoonResult:
         gap=pc.gap,
         time_gap=pc.time_gap,
         followers=pc.followers,
+        plant=scenario.plant.kind,
+        warnings=platoon.warnings(),
         n_steps_planned=int(n),
         n_steps=int(last),
         stop_reason=next((o.stop_reason for o in outcomes if o.stop_reason), ""),
@@ -424,7 +497,7 @@ def run_platoon(scenario: Scenario, seed: int | None = None) -> PlatoonResult:
     )
     if error:
         metrics["error"] = error
-    return PlatoonResult(records, outcomes, metrics, last)
+    return PlatoonResult(records, outcomes, metrics, last, platoon.columns(last))
 
 
 def _norm(e: np.ndarray, dt: float) -> float:
@@ -436,7 +509,7 @@ def platoon_metrics(
     pc: PlatoonConfig,
     dt: float,
     n: int,
-    platoon: PointMassPlatoon | None = None,
+    platoon: PlatoonPlant | None = None,
 ) -> dict[str, Any]:
     """String stability of a run's first ``n`` steps (the module docstring).
 
@@ -470,8 +543,10 @@ def platoon_metrics(
         (norms[j] / norms[j - 1]) if norms[j - 1] > 0 else math.inf for j in range(1, len(norms))
     ]
     worst = max((a for a in amp if a is not None), default=None)
+    hit = False
     if platoon is not None:
         mins = [min(m, float(g)) for m, g in zip(mins, platoon.gaps(), strict=True)]
+        hit = platoon.collision is not None  # the SUVs' hulls may touch at a gap along the road > 0
     j_min = int(np.argmin(mins))
     min_ttc = min(ttc)
     return {
@@ -482,7 +557,7 @@ def platoon_metrics(
         "min_gap": mins[j_min],
         "min_gap_follower": j_min + 1,
         "min_ttc": None if math.isinf(min_ttc) else min_ttc,
-        "collisions": int(min(mins) <= 0.0),
+        "collisions": int(hit or min(mins) <= 0.0),
         "mean_d_O": d_o,
         "mean_d_I": d_i,
     }
@@ -506,6 +581,7 @@ def _table(result: PlatoonResult, dt: float) -> pd.DataFrame:
                     "u_applied": rec.u_applied[:n],
                     "d_O": rec.d_O[:n],
                     "d_I": rec.d_I[:n],
+                    **{name: column[:n, i] for name, column in result.columns.items()},
                 }
             )
         )
