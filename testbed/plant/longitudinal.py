@@ -133,6 +133,18 @@ class PointMassPlatoon:
         """Numerical trouble of the plant itself: none (a finite state is checked by the loop)."""
         return []
 
+    def events(self) -> list[dict[str, object]]:
+        """The collision event, as a fleet's: ``{"kind", "vehicles": [i − 1, i], "step", "t"}``.
+
+        ``step`` is the control step in which the gap closed, ``t`` [s] the end of its period.
+        """
+        if self.collision is None:
+            return []
+        at, who = self.collision
+        return [
+            {"kind": "collision", "vehicles": [who - 1, who], "step": at - 1, "t": at * self.dt}
+        ]
+
     def columns(self, n: int) -> dict[str, np.ndarray]:
         """Per-step columns beyond [x, v, a] (none for a point mass)."""
         return {}

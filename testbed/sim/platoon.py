@@ -240,10 +240,12 @@ class _PlatoonVehicle(VehicleLoop):
         p = self.platoon
         assert p is not None
         if p.collision is not None:
-            at, who = p.collision
-            return Outcome(
-                k + 1, False, f"collision: follower {who} hit vehicle {who - 1} at step {at}"
+            hits = ", ".join(
+                f"follower {j} hit vehicle {i} at step {e['step']}"
+                for e in p.events()
+                for i, j in [e["vehicles"]]
             )
+            return Outcome(k + 1, False, f"collision: {hits}")
         if not (np.all(np.isfinite(p.z[self.index])) and math.isfinite(u)):
             return Outcome(k + 1, True, f"non-finite value at step {k}")
         fault = p.fault(self.index)
@@ -285,6 +287,10 @@ class PlatoonPlant(Protocol):
 
     def warnings(self) -> list[str]:
         """The plant's numerical trouble since the start, one line each."""
+        ...
+
+    def events(self) -> list[dict[str, Any]]:
+        """The run's events so far: the collision (``kind``, ``vehicles``, ``step``, ``t``)."""
         ...
 
     def columns(self, n: int) -> dict[str, np.ndarray]:
@@ -490,6 +496,7 @@ def run_platoon(scenario: Scenario, seed: int | None = None) -> PlatoonResult:
         followers=pc.followers,
         plant=scenario.plant.kind,
         warnings=platoon.warnings(),
+        events=platoon.events(),
         n_steps_planned=int(n),
         n_steps=int(last),
         stop_reason=next((o.stop_reason for o in outcomes if o.stop_reason), ""),

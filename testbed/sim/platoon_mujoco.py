@@ -105,6 +105,7 @@ class MujocoPlatoon:
         self.lateral = np.full((n_steps + 1, size, 5), np.nan)
         self.u = np.zeros(size)
         self.collision: tuple[int, int] | None = None
+        self._pairs: list[tuple[int, int]] = []
         self._k = 0
         self._sample()
 
@@ -148,6 +149,21 @@ class MujocoPlatoon:
             pairs = self.fleet.collisions()
             if pairs:
                 self.collision = (self._k, max(pairs[0]))
+                self._pairs = pairs
+
+    def events(self) -> list[dict[str, object]]:
+        """The collision event, as a fleet's: one per pair of cars whose hulls touched.
+
+        ``step`` is the control step after which they touched, ``t`` [s] the end of its period.
+        """
+        if self.collision is None:
+            return []
+        at = self.collision[0]
+        t = at * self.fleet.timing.control_period
+        return [
+            {"kind": "collision", "vehicles": [i, j], "step": at - 1, "t": t}
+            for i, j in self._pairs
+        ]
 
     def fault(self, index: int) -> str | None:
         """Why vehicle ``index`` cannot go on (off the road, its physics failed), else None."""
