@@ -110,3 +110,15 @@ def test_testbed_run_of_the_example_exits_0_and_says_where(tmp_path):
     done = subprocess.run([*cli, "--out", str(out)], capture_output=True, text=True, cwd=ROOT)
     assert done.returncode == 0, done.stderr
     assert str(out) in done.stdout and (out / "platoon.csv").is_file()
+
+
+def test_the_bench_scenario_is_the_example():
+    from testbed.bench.platoon import SUV_SCENARIO
+    from testbed.config import scenario_from_dict
+
+    def resolved(scenario) -> list[str]:
+        lines = scenario.to_toml().splitlines()
+        return [line for line in lines if not line.startswith(("name ", "description "))]
+
+    bench = scenario_from_dict(dict(SUV_SCENARIO), "testbed.bench.platoon")
+    assert resolved(bench) == resolved(_scenario("duration=30"))

@@ -103,7 +103,10 @@ def test_the_analytic_boundary_grows_with_the_delay():
 def test_the_bench_row_measures_the_five_vehicle_platoon():
     from testbed.bench.platoon import rows
 
-    wall, rtf = rows(quick=True)
+    wall, rtf, suv = rows(quick=True)
     assert wall.unit == "ms" and wall.value > 0 and wall.ok is None
     assert "MuJoCo" in wall.how and "5 point-mass vehicles" in wall.how
     assert rtf.value == pytest.approx(30.0 / (wall.value / 1e3))
+    # The MuJoCo platoon's goal: its loop against five times one SUV's (the figure, not timed).
+    assert suv.unit == "x" and suv.target == "<= 1.3 x" and suv.value > 0
+    assert suv.ok == (suv.value <= 1.3) and "5 SUVs" in suv.name

@@ -132,16 +132,17 @@ class PlatoonSensor(Stage):
     """
 
     def __init__(
-        self, platoon: PointMassPlatoon, signals: list[Signals], records: list[PlatoonRecord]
+        self, platoon: PlatoonPlant, signals: list[Signals], records: list[PlatoonRecord]
     ) -> None:
         self.platoon, self.signals, self.records = platoon, signals, records
+        self._gaps, self._rates = np.full(len(signals), np.nan), np.full(len(signals), np.nan)
 
     def step(self, k: int) -> None:
         """Sample at t_k: true states into the records, the packets into the signals."""
         p = self.platoon
         z, u = p.z, p.u
-        gaps = np.r_[np.nan, p.gaps()]
-        rates = np.r_[np.nan, p.gap_rates()]
+        gaps, rates = self._gaps, self._rates  # NaN for the leader, which has no gap
+        gaps[1:], rates[1:] = p.gaps(), p.gap_rates()
         for i, (s, rec) in enumerate(zip(self.signals, self.records, strict=True)):
             rec.true[k] = z[i]
             rec.gap[k] = gaps[i]
@@ -195,7 +196,7 @@ class LeaderDrive(Stage):
 
     def __init__(
         self,
-        platoon: PointMassPlatoon,
+        platoon: PlatoonPlant,
         signals: Signals,
         rec: PlatoonRecord,
         v_ref: np.ndarray,
@@ -220,7 +221,7 @@ class PlatoonStep(Stage):
         signals: each vehicle's signals, leader first.
     """
 
-    def __init__(self, platoon: PointMassPlatoon, signals: list[Signals]) -> None:
+    def __init__(self, platoon: PlatoonPlant, signals: list[Signals]) -> None:
         self.platoon, self.signals = platoon, signals
 
     def step(self, k: int) -> None:
@@ -246,7 +247,8 @@ class _PlatoonVehicle(VehicleLoop):
                 for i, j in [e["vehicles"]]
             )
             return Outcome(k + 1, False, f"collision: {hits}")
-        if not (np.all(np.isfinite(p.z[self.index])) and math.isfinite(u)):
+        x, v, a = p.z[self.index]
+        if not (math.isfinite(x) and math.isfinite(v) and math.isfinite(a) and math.isfinite(u)):
             return Outcome(k + 1, True, f"non-finite value at step {k}")
         fault = p.fault(self.index)
         if fault is not None:
@@ -420,6 +422,8 @@ class PlatoonResult:
         metrics: :func:`platoon_metrics`.
         n_steps: the steps run.
         columns: the plant's own per-step columns (:meth:`PlatoonPlant.columns`).
+        loop_seconds: the closed loop's wall time [s] (the build excluded; not a metric, so
+            that the same seed gives the same ``metrics``).
     """
 
     records: list[PlatoonRecord]
@@ -427,6 +431,7 @@ class PlatoonResult:
     metrics: dict[str, Any]
     n_steps: int
     columns: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
+    loop_seconds: float = math.nan
 
 
 @np.errstate(all="ignore")
@@ -478,7 +483,9 @@ def run_platoon(scenario: Scenario, seed: int | None = None) -> PlatoonResult:
         vehicles.append(
             _PlatoonVehicle(stages, s, None, math.inf, (c,), index=i, platoon=platoon)  # type: ignore[arg-type]
         )
+    t0 = time.perf_counter()
     outcomes = run_stages(vehicles, n)
+    loop_seconds = time.perf_counter() - t0
     last = min(o.last for o in outcomes)
     error = ""
     for o, c in zip(outcomes, controllers, strict=True):
@@ -504,7 +511,7 @@ def run_platoon(scenario: Scenario, seed: int | None = None) -> PlatoonResult:
     )
     if error:
         metrics["error"] = error
-    return PlatoonResult(records, outcomes, metrics, last, platoon.columns(last))
+    return PlatoonResult(records, outcomes, metrics, last, platoon.columns(last), loop_seconds)
 
 
 def _norm(e: np.ndarray, dt: float) -> float:
