@@ -60,6 +60,34 @@ def test_the_measured_boundary_at_one_delay_is_within_10_percent_of_the_analytic
     assert (out / "boundary.svg").is_file() and (out / "boundary.md").is_file()
 
 
+def test_compare_draws_a_boundary_per_variant_in_one_figure(tmp_path, capsys):
+    out = tmp_path / "cmp"
+    args = ["platoon-boundary", str(SINE), *TWO, "--set", "duration=60", "--delays", "0,2",
+            "--tol", "0.02", "--compare", "platoon.compensation=false,true",
+            "--out", str(out)]  # fmt: skip
+    assert main(args) == 0
+    text = capsys.readouterr().out
+    assert "compensation=true" in text and f"results: {out / 'boundary.csv'}" in text
+    table = pd.read_csv(out / "boundary.csv")
+    assert table["variant"].tolist() == ["compensation=false"] * 2 + ["compensation=true"] * 2
+    plain = table[table["variant"] == "compensation=false"].set_index("delay_steps")["h"]
+    predictive = table[table["variant"] == "compensation=true"].set_index("delay_steps")["h"]
+    # With no delay the two are one controller; at 2 + 2 steps the prediction lowers h.
+    assert abs(plain[0] - predictive[0]) <= 0.02 and predictive[4] < 0.9 * plain[4]
+    assert (out / "boundary.png").is_file()
+
+
+def test_with_jittered_delays_the_cloud_gap_needs_a_longer_time_gap_than_the_radar():
+    # Each link uniform on 1 … 3 steps: the cloud pairs two packets of different ages.
+    sets = ["platoon.followers=2", "duration=60"]
+    h = {}
+    for gap in ("cloud", "radar"):
+        sc = with_delay(str(SINE), [*sets, f"platoon.gap={gap}"], 1, jitter=2)
+        assert sc.network.uplink.delay.low == 1 and sc.network.uplink.delay.high == 3
+        h[gap] = measure_boundary(sc, 1.0, 0.05)[0]
+    assert h["radar"] < 0.8 * h["cloud"]
+
+
 def test_the_boundary_search_widens_its_bracket_when_the_guess_is_far():
     sc = with_delay(str(SINE), ["platoon.followers=2", "duration=60"], 1)
     h, h_low, runs = measure_boundary(sc, 0.3, 0.05)  # analytic 0.796 s, far above 1.3 × 0.3
@@ -77,6 +105,14 @@ def test_the_boundary_search_widens_its_bracket_when_the_guess_is_far():
         (["platoon-boundary", str(SINE), "--set", "network.uplink.delay.low=3"],
          ["network.uplink.delay.low", "--delays"]),
         (["platoon-boundary", str(SINE), "--set", "platoon.time_gap=-1"], ["platoon.time_gap"]),
+        (["platoon-boundary", str(SINE), "--compare", "network.downlink.delay.low=1,2"],
+         ["--compare network.downlink.delay.low", "--delays"]),
+        (["platoon-boundary", str(SINE), "--compare", "platoon.gap=cloud,lidar"],
+         ["--compare", "platoon.gap", "lidar", "radar"]),
+        (["platoon-boundary", str(SINE), "--set", "platoon.gap=radar", "--compare",
+          "platoon.gap=cloud,radar"], ["--set", "--compare", "platoon.gap"]),
+        (["platoon-boundary", str(SINE), "--compare", "platoon.gap"], ["--compare", "KEY=V1"]),
+        (["platoon-boundary", str(SINE), "--jitter", "-1"], ["--jitter"]),
         (["sweep", str(SINE), "linear-sim", "--seeds", "1"], ["platoon", "only"]),
         (["sweep", str(SINE), "--grid", "platoon.time_gap=0.8,0", "--seeds", "1"],
          ["platoon.time_gap"]),

@@ -22,6 +22,7 @@ import pandas as pd
 
 from testbed.analysis.string_stability import CaccLoop, min_time_gap
 from testbed.config import load_scenario
+from testbed.config.overrides import Assignment
 from testbed.config.schema import Scenario
 from testbed.errors import BadInput
 from testbed.network.delays import Constant
@@ -65,23 +66,40 @@ def constant_loop_delay(scenario: Scenario) -> int | None:
     return total
 
 
-def with_delay(scenario: str | os.PathLike[str], settings: Sequence[str], steps: int) -> Scenario:
-    """The scenario file with a constant delay of ``steps`` on the uplink and the downlink.
+def with_delay(
+    scenario: str | os.PathLike[str],
+    settings: Sequence[str | Assignment],
+    steps: int,
+    jitter: int = 0,
+) -> Scenario:
+    """The scenario file with a delay of ``steps`` (to ``steps + jitter``) on both links.
 
-    Read again from the file with ``settings`` (``--set``) and the two delays set, so that what
-    follows the delays in the file (the told bounds left to their defaults) follows them here.
+    Read again from the file with ``settings`` (``--set`` texts or assignments) and the two
+    delays set, so that what follows the delays in the file (the told bounds left to their
+    defaults) follows them here.
+
+    Args:
+        scenario: the scenario's name or file.
+        settings: the keys to set.
+        steps: n, each link's delay [steps].
+        jitter: J >= 0: each link's delay uniform on the whole steps n … n + J instead
+            (0: the constant n).
 
     Raises:
         BadInput: ``settings`` set a link's delay (this command sets it).
     """
-    for text in settings:
-        key = text.partition("=")[0].strip()
+    for item in settings:
+        key = item.key if isinstance(item, Assignment) else item.partition("=")[0].strip()
+        option = item.option if isinstance(item, Assignment) else "--set"
         if key.startswith(("network.uplink.delay", "network.downlink.delay")):
             raise BadInput(
-                f"--set {key}: the boundary sets both links' delays itself (--delays); "
-                "allowed: --set of any other key"
+                f"{option} {key}: the boundary sets both links' delays itself (--delays, "
+                f"--jitter); allowed: {option} of any other key"
             )
-    delay = f"{{kind='constant',value={int(steps)},unit='steps'}}"
+    if jitter:
+        delay = f"{{kind='uniform',low={int(steps)},high={int(steps + jitter)},unit='steps'}}"
+    else:
+        delay = f"{{kind='constant',value={int(steps)},unit='steps'}}"
     return load_scenario(
         scenario,
         [*settings, f"network.uplink.delay={delay}", f"network.downlink.delay={delay}"],

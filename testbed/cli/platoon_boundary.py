@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import math
 import time
+from typing import Any
 
 from testbed.cli import options
 from testbed.errors import BadInput
@@ -65,6 +66,24 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="S",
         help="the bisection's final bracket width [s] (default 0.01)",
     )
+    p.add_argument(
+        "--jitter",
+        type=options.int_in(0, 1000),
+        default=0,
+        metavar="J",
+        help="each link's delay uniform on n … n + J whole steps instead of n (default 0: "
+        "constant); the x axis is then the mean loop delay 2n + J, where the analytic line is "
+        "drawn for a constant delay",
+    )
+    p.add_argument(
+        "--compare",
+        action="append",
+        default=[],
+        metavar="KEY=V1,V2,...",
+        help="a boundary per value, all in one figure (repeatable: every combination), e.g. "
+        "platoon.gap=cloud,radar or platoon.compensation=false,true; any key --set takes but "
+        "the delays, not the same key as a --set",
+    )
     p.add_argument("--seed", type=options.int_in(0, 2**63 - 1), default=None,
                    help="the runs' seed (default: the scenario's)")  # fmt: skip
     options.add_out(p, "default: runs/<time>-platoon-boundary-<scenario>")
@@ -73,8 +92,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def _variant_label(combo: list[Any]) -> str:
+    """``gap=radar, compensation=true``: the compared keys' last parts and their values."""
+    return ", ".join(f"{a.key.rsplit('.', 1)[-1]}={a.text.partition('=')[2]}" for a in combo)
+
+
 def run(args: argparse.Namespace) -> int:
-    """Measure and draw the boundary; exit 0."""
+    """Measure and draw the boundary (one per compared combination); exit 0."""
     import pandas as pd
 
     from testbed.analysis.platoon_boundary import (
@@ -83,12 +107,20 @@ def run(args: argparse.Namespace) -> int:
         with_delay,
     )
     from testbed.config import load_scenario
+    from testbed.config.overrides import check_disjoint, parse_assignments
     from testbed.review.platoon_report import write_boundary
+    from testbed.sim.grid import grid_combinations
     from testbed.tabular import text_table
 
     if args.out is not None:
         check_out_dir(args.out, accept=lambda p: (p / "boundary.csv").is_file(), kind="boundary")
-    scenario = load_scenario(args.scenario, args.settings)
+    sets = parse_assignments(args.settings, "--set")
+    combos = grid_combinations(args.compare, "--compare") if args.compare else [[]]
+    if args.compare:
+        check_disjoint(sets, combos[0])
+    # Every variant is read (and checked) before the first run.
+    variants = [(combo, load_scenario(args.scenario, [*sets, *combo])) for combo in combos]
+    scenario = variants[0][1]
     if scenario.platoon is None:
         raise BadInput(
             "platoon-boundary: the scenario has no [platoon] table; allowed: a platoon scenario "
@@ -96,35 +128,46 @@ def run(args: argparse.Namespace) -> int:
             key=("platoon",),
             source=scenario.source or scenario.name,
         )
-    pc = scenario.platoon
-    if pc.compensation or pc.controller:
-        what = "platoon.compensation" if pc.compensation else "platoon.controller"
-        note = f"the analytic line is plain CACC's; the runs use {what}"
-    else:
-        note = ""
-    analytic = analytic_boundary(scenario, [2 * n for n in args.delays])
+    for combo, _ in variants:
+        with_delay(args.scenario, [*sets, *combo], 0, args.jitter)  # a delay key: exit 2 now
+    notes = []
+    for combo, sc in variants:
+        pc = sc.platoon
+        assert pc is not None
+        if pc.compensation or pc.controller:
+            what = "platoon.compensation" if pc.compensation else "platoon.controller"
+            label = f" ({_variant_label(combo)})" if combo else ""
+            notes.append(f"the analytic line is plain CACC's; the runs{label} use {what}")
+    dt, jitter = scenario.network.control_period, args.jitter
+    analytic = analytic_boundary(scenario, [2 * n + jitter for n in args.delays])
     t0 = time.perf_counter()
     rows = []
-    for n, guess in zip(args.delays, analytic["h"], strict=True):
-        probe = with_delay(args.scenario, args.settings, n)
-        h, h_low, runs = measure_boundary(probe, guess, args.tol, args.seed)
-        rows.append({"delay_each_way": n, "delay_steps": 2 * n,
-                     "delay_s": 2 * n * scenario.network.control_period, "h": h,
-                     "h_low": h_low, "runs": runs})  # fmt: skip
+    for combo, _ in variants:
+        for n, guess in zip(args.delays, analytic["h"], strict=True):
+            probe = with_delay(args.scenario, [*sets, *combo], n, jitter)
+            h, h_low, runs = measure_boundary(probe, guess, args.tol, args.seed)
+            row = {"variant": _variant_label(combo)} if combo else {}
+            rows.append({**row, "delay_each_way": n, "jitter": jitter,
+                         "delay_steps": 2 * n + jitter, "delay_s": (2 * n + jitter) * dt,
+                         "h": h, "h_low": h_low, "runs": runs})  # fmt: skip
     measured = pd.DataFrame(rows)
     wall = time.perf_counter() - t0
     out = args.out or default_dir("platoon-boundary", scenario.name)
-    title = (
-        f"{scenario.name}: {pc.followers} followers, gap = {pc.gap}, "
-        f"T_c = {scenario.network.control_period:g} s"
-    )
+    pc = scenario.platoon
+    compared = {a.key for a in combos[0]}
+    title = f"{scenario.name}: {pc.followers} followers"
+    if "platoon.gap" not in compared:
+        title += f", gap = {pc.gap}"
+    title += f", T_c = {dt:g} s" + (f", delays n … n + {jitter} steps" if jitter else "")
     with removed_if_left_empty(out):
         out.mkdir(parents=True, exist_ok=True)
         paths = write_boundary(measured, analytic, out, args.format, title)
-    table = pd.read_csv(paths["csv"])
+    table = pd.read_csv(paths["csv"], keep_default_na=False, na_values=[""])
+    each = (lambda n: f"{n}..{n + jitter}") if jitter else str
     body = [
         (
-            f"{r.delay_each_way} + {r.delay_each_way}",
+            *((r.variant,) if args.compare else ()),
+            f"{each(r.delay_each_way)} + {each(r.delay_each_way)}",
             f"{r.delay_s:.3g}",
             f"{r.h:.3f}" if math.isfinite(r.h) else "-",
             f"{r.h_low:.3f}" if math.isfinite(r.h_low) else "-",
@@ -133,11 +176,13 @@ def run(args: argparse.Namespace) -> int:
         )
         for r in table.itertuples(index=False)
     ]
-    header = ("delay [steps]", "d [s]", "h measured [s]", "unstable at [s]", "h* plain CACC [s]",
-              "difference")  # fmt: skip
+    header = ("delay [steps]", "d [s]" if not jitter else "mean d [s]", "h measured [s]",
+              "unstable at [s]", "h* plain CACC [s]", "difference")  # fmt: skip
+    if args.compare:
+        header = ("variant", *header)
     print(text_table(body, header=header))
     print(f"{int(measured['runs'].sum())} runs in {wall:.1f} s, bracket {args.tol:g} s")
-    if note:
+    for note in notes:
         print(f"note: {note}")
     print(f"results: {paths['csv']}, {paths['md']}, {paths['figure']}")
     return 0

@@ -102,23 +102,40 @@ def boundary_figure(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(5.2, 4.0))
+    many = "variant" in measured
+    jitter = "jitter" in measured and bool((measured["jitter"] > 0).any())
+    fig, ax = plt.subplots(figsize=(5.2, 5.2 if many else 4.0))
     if analytic is not None and len(analytic):
         a = analytic.sort_values("delay_s")
+        what = "plain CACC, constant delay" if jitter else "plain CACC"
         ax.plot(a["delay_s"], a["h"], "-", color=meaning_hex("reference"), lw=1.6,
-                label=r"analytic: $\|\Gamma\|_\infty = 1$ (plain CACC)")  # fmt: skip
-    m = measured.sort_values("delay_s")
-    have = m[np.isfinite(m["h"].to_numpy(float))]
-    low = have["h_low"].to_numpy(float)
-    below = np.where(np.isfinite(low), have["h"].to_numpy(float) - low, 0.0)
+                label=r"analytic: $\|\Gamma\|_\infty = 1$" + f" ({what})")  # fmt: skip
     label = r"measured: smallest $h$ with every $\|e_i\|_2/\|e_{i-1}\|_2 \leq 1$"
-    ax.errorbar(have["delay_s"], have["h"], yerr=[below, np.zeros(len(have))], fmt="o",
-                ms=5, capsize=3, color=identity_hex(0), label=label)  # fmt: skip
-    ax.set_xlabel(r"loop delay $d^O + d^I$ [s]")
+    groups: Any = (
+        measured.groupby("variant", sort=False) if "variant" in measured else [("", measured)]
+    )
+    markers = "osD^vP"
+    for i, (variant, g) in enumerate(groups):
+        m = g.sort_values("delay_s")
+        have = m[np.isfinite(m["h"].to_numpy(float))]
+        low = have["h_low"].to_numpy(float)
+        below = np.where(np.isfinite(low), have["h"].to_numpy(float) - low, 0.0)
+        ax.errorbar(have["delay_s"], have["h"], yerr=[below, np.zeros(len(have))],
+                    fmt=markers[i % len(markers)] + ("--" if many else ""), lw=0.8, ms=5,
+                    capsize=3, color=identity_hex(i),
+                    label=str(variant) if many else label)  # fmt: skip
+    if many:
+        ax.text(0.98, 0.09, r"measured: smallest $h$ with every $\|e_i\|_2/\|e_{i-1}\|_2 \leq 1$",
+                transform=ax.transAxes, ha="right", va="bottom", fontsize=7,
+                color="0.35")  # fmt: skip
+    ax.set_xlabel(("mean " if jitter else "") + r"loop delay $d^O + d^I$ [s]")
     ax.set_ylabel(r"time gap $h$ [s]")
     ax.set_ylim(bottom=0.0)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="upper left")
+    if many:  # below the axes: the variants' points may be anywhere in them
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2)
+    else:
+        ax.legend(fontsize=7, loc="upper left")
     ax.text(0.98, 0.03, "string stable above, unstable below", transform=ax.transAxes,
             ha="right", va="bottom", fontsize=7, color="0.35")  # fmt: skip
     if title:

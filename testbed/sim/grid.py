@@ -32,7 +32,7 @@ from testbed.config.overrides import (
 )
 from testbed.errors import BadInput
 
-__all__ = ["GRID_MAX", "GridPoint", "expand_grid", "parse_grid"]
+__all__ = ["GRID_MAX", "GridPoint", "expand_grid", "grid_combinations", "parse_grid"]
 
 GRID_MAX = 10_000  # combinations of one grid sweep
 
@@ -59,22 +59,41 @@ def parse_grid(specs: list[str]) -> list[tuple[str, list[Any]]]:
     return [(key, [a.value for a in items]) for key, items in _grid_assignments(specs)]
 
 
-def _grid_assignments(specs: list[str]) -> list[tuple[str, list[Assignment]]]:
+def _grid_assignments(
+    specs: Sequence[str], option: str = "--grid"
+) -> list[tuple[str, list[Assignment]]]:
     """``["KEY=V1,V2", ...]`` → [(key, [one assignment per value])]."""
     out: list[tuple[str, list[Assignment]]] = []
     for spec in specs:
         key, sep, values = spec.partition("=")
         key = key.strip()
         if not sep or not key:
-            raise BadInput(f"--grid {spec!r}: must be KEY=V1,V2,... (e.g. plant.speed=5,10)")
-        parse_assignments([f"{key}=0"], "--grid")  # the key's shape
+            raise BadInput(f"{option} {spec!r}: must be KEY=V1,V2,... (e.g. plant.speed=5,10)")
+        parse_assignments([f"{key}=0"], option)  # the key's shape
         items = [v.strip() for v in split_top_level(values)]
         if not items or any(not v for v in items):
-            raise BadInput(f"--grid {key}: needs a comma-separated list of values, got {values!r}")
+            raise BadInput(
+                f"{option} {key}: needs a comma-separated list of values, got {values!r}"
+            )
         if any(key == k for k, _ in out):
-            raise BadInput(f"--grid {key}: given twice; give each key once")
-        out.append((key, [assignment(key, v, "--grid") for v in items]))
+            raise BadInput(f"{option} {key}: given twice; give each key once")
+        out.append((key, [assignment(key, v, option) for v in items]))
     return out
+
+
+def grid_combinations(specs: Sequence[str], option: str = "--grid") -> list[list[Assignment]]:
+    """Every combination of ``KEY=V1,V2`` specs: one assignment per key in each.
+
+    Checked for shape only; the scenario that takes them (:func:`testbed.config.load_scenario`)
+    checks the keys and values, naming ``option``.
+
+    Raises:
+        BadInput: a malformed spec, an empty value list, a key given twice (naming ``option``).
+    """
+    grids = _grid_assignments(specs, option)
+    if math.prod(len(v) for _, v in grids) > GRID_MAX:
+        raise BadInput(f"{option}: more than {GRID_MAX} combinations; give fewer values")
+    return [list(combo) for combo in itertools.product(*(v for _, v in grids))]
 
 
 def expand_grid(
