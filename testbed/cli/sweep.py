@@ -132,7 +132,7 @@ def _platoon_reports(summary, points, out, fmt) -> int:
 
     from testbed.review.grid_report import grid_frame, write_grid_report
     from testbed.review.platoon_report import (
-        PLATOON_GRID_METRICS,
+        platoon_grid,
         platoon_summary_table,
         write_platoon_summary,
     )
@@ -149,7 +149,8 @@ def _platoon_reports(summary, points, out, fmt) -> int:
     print(f"summary: {out / 'summary.csv'}, {md}")
     if points:
         values = {p.scenario.name: p.values for p in points}
-        paths = write_grid_report(summary, values, out, fmt=fmt, metrics=PLATOON_GRID_METRICS)
+        shown, metrics = platoon_grid(summary)
+        paths = write_grid_report(shown, values, out, fmt=fmt, metrics=metrics)
         print(f"grid: {paths['csv']}, {paths['md']}, {paths['figure']}")
         keys = list(points[0].values)
         if "platoon.time_gap" in keys:

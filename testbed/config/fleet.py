@@ -80,6 +80,7 @@ __all__ = [
     "Policy",
     "ServerTable",
     "VehicleOverride",
+    "check_cell_channels",
     "check_channels",
     "fleet_from_dict",
     "fleet_to_dict",
@@ -122,7 +123,7 @@ class CellSide:
 
 @dataclass(frozen=True)
 class FleetCells:
-    """The ``[fleet.cell]`` table: a shared cell per direction.
+    """The ``[fleet.cell]`` table (and ``[platoon.cell]``): a shared cell per direction.
 
     Attributes:
         uplink: the sensor packets' cell (sensor → cloud), or None.
@@ -384,6 +385,28 @@ def fleet_to_dict(f: FleetConfig | None) -> dict[str, Any] | None:
     return d
 
 
+def check_cell_channels(cells: Any, network: Any, where: str) -> None:
+    """Refuse a channel a cell cannot carry (a ``[fleet]``'s or a ``[platoon]``'s cells).
+
+    Args:
+        cells: what has the sides, ``uplink`` and ``downlink`` (a :class:`CellSide` or None
+            each: a :class:`FleetConfig`, a :class:`FleetCells`).
+        network: the scenario's ``[network]``.
+        where: the table the cells are under (``fleet``, ``platoon``), for the message.
+
+    Raises:
+        BadInput: a ``delay-line`` channel on a cell (``network.<side>.rule``).
+    """
+    for side in ("uplink", "downlink"):
+        rule = getattr(network, side).rule
+        if getattr(cells, side) is not None and rule != "freshest":
+            raise BadInput(
+                f"{rule!r} reads one sample per tick, and {where}.cell.{side} carries packets; "
+                "allowed on a cell: 'freshest'",
+                key=("network", side, "rule"),
+            )
+
+
 def check_channels(fleet: FleetConfig, network: Any, where: str = "fleet") -> None:
     """Refuse what a cell or the server cannot carry.
 
@@ -392,14 +415,7 @@ def check_channels(fleet: FleetConfig, network: Any, where: str = "fleet") -> No
             (``network.<side>.rule``), or a downlink compute-time model beside the server's
             (``network.downlink.compute``).
     """
-    for side in ("uplink", "downlink"):
-        rule = getattr(network, side).rule
-        if getattr(fleet, side) is not None and rule != "freshest":
-            raise BadInput(
-                f"{rule!r} reads one sample per tick, and {where}.cell.{side} carries packets; "
-                "allowed on a cell: 'freshest'",
-                key=("network", side, "rule"),
-            )
+    check_cell_channels(fleet, network, where)
     if fleet.server is not None:
         for side in ("uplink", "downlink"):
             rule = getattr(network, side).rule

@@ -26,9 +26,19 @@
     sine_start = 0.0            # [s]
     controller = ""             # a CACC of one's own (file.py:Class, module:Class); "": built in
 
+    [platoon.cell.uplink]       # optional: every vehicle's packets share one cell (sensor → cloud)
+    rate = 2e6                  # [bit/s]; the keys of [fleet.cell.uplink] (testbed.config.fleet)
+    background = { kind = "poisson", rate = 1e6, packet_bytes = 1200 }
+
+    [platoon.cell.downlink]     # optional: the followers' commands share one (cloud → actuator)
+    rate = 2e6
+
 The vehicles start at the leader's first planned speed, every follower at its reference gap.
 Each vehicle has its own ``[network.uplink]`` and ``[network.downlink]`` channel (the leader's
-downlink is not used: it drives on board).
+downlink is not used: it drives on board). A ``[platoon.cell]`` side puts every vehicle's
+channel of that side through one shared cell, as a fleet's (docs/fleet.md): its table is a
+:class:`~testbed.config.fleet.FleetCells`, read and checked as ``[fleet.cell]``; each vehicle's
+channel's delay model is then the propagation part.
 """
 
 from __future__ import annotations
@@ -37,6 +47,7 @@ from dataclasses import dataclass
 
 from controllers.base import GapSource
 from controllers.registry import ControllerReferenceError, parse_reference
+from testbed.config.fleet import FleetCells
 from testbed.tables import check_fields, key, keyed
 
 __all__ = ["PLATOON_MAX", "PlatoonConfig"]
@@ -63,6 +74,7 @@ class PlatoonConfig:
         sine_period: its period [s].
         sine_start: when it starts [s].
         controller: a reference to a CACC of one's own ("" for the built-in one).
+        cell: the cells the vehicles share, per direction (None: each vehicle's channels alone).
     """
 
     followers: int = key(4, range=f"[1, {PLATOON_MAX}]", doc="N followers behind the leader")
@@ -90,6 +102,9 @@ class PlatoonConfig:
     sine_start: float = key(0.0, unit="s", range="[0, inf)", doc="when the sine starts")
     controller: str = key(
         "", doc="a CACC of one's own (file.py:Class, module:Class); empty: the built-in one"
+    )
+    cell: FleetCells | None = key(
+        None, doc="cells the platoon's vehicles share, per direction (docs/platoon.md)"
     )
 
     def __post_init__(self) -> None:

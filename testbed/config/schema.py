@@ -152,7 +152,12 @@ from testbed.config.fields import (
     read_vehicle,
     told_bounds_key,
 )
-from testbed.config.fleet import FleetConfig, check_channels, fleet_to_dict
+from testbed.config.fleet import (
+    FleetConfig,
+    check_cell_channels,
+    check_channels,
+    fleet_to_dict,
+)
 from testbed.config.platoon import PlatoonConfig
 from testbed.config.schedule import GainSchedule
 from testbed.errors import BadInput
@@ -798,6 +803,8 @@ class Scenario:
                 "the platoon's leader follows the [speed] plan on board; allowed: 'vehicle'",
                 key=("speed", "control"),
             )
+        if self.platoon.cell is not None:
+            check_cell_channels(self.platoon.cell, self.network, "platoon")
 
     def with_overrides(
         self,

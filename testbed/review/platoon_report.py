@@ -3,6 +3,8 @@
 * :func:`platoon_summary_table` — a platoon sweep's ``summary.md``: per scenario (grid point) ×
   controller the runs, the failed and the colliding ones, the median worst amplification, the
   smallest gap and how many runs were string stable;
+* :func:`platoon_grid` — what a platoon sweep's grid report shows (on a shared cell also the
+  followers' mean delays and the cells' utilisation, against the swept load);
 * :func:`boundary_figure` — the string-stability boundary, the time gap h against the loop's
   delay: the measured boundary (a point per delay, its bar the bracket the runs left: string
   unstable below, stable at the point) and the analytic one (a line), on the same axes. The
@@ -26,8 +28,10 @@ from testbed.review.report import save_figure
 from testbed.tabular import markdown_table
 
 __all__ = [
+    "PLATOON_CELL_GRID_METRICS",
     "PLATOON_GRID_METRICS",
     "boundary_figure",
+    "platoon_grid",
     "platoon_summary_table",
     "write_boundary",
     "write_platoon_summary",
@@ -35,6 +39,34 @@ __all__ = [
 
 # The metrics a platoon's grid report tabulates and draws against the swept key.
 PLATOON_GRID_METRICS = ("worst_amplification", "min_gap", "min_ttc", "collisions")
+# The same for a platoon on a [platoon.cell]: the followers' mean d^O and d^I [steps] (the mean
+# of mean_d_O_<i> over the followers i) and each cell's utilisation in place of the gaps' two.
+PLATOON_CELL_GRID_METRICS = (
+    "worst_amplification",
+    "mean_d_O",
+    "mean_d_I",
+    "cell_uplink_utilisation",
+    "cell_downlink_utilisation",
+    "collisions",
+)
+
+
+def platoon_grid(summary: pd.DataFrame) -> tuple[pd.DataFrame, tuple[str, ...]]:
+    """A platoon sweep's summary and the metrics its grid report tabulates and draws.
+
+    Without a shared cell: the summary as it is and :data:`PLATOON_GRID_METRICS`. On a cell
+    (``cell_<side>_utilisation`` columns): the summary with ``mean_d_O`` and ``mean_d_I``
+    added (each run's mean over its followers), and :data:`PLATOON_CELL_GRID_METRICS` (a side
+    without a cell has no column, and no panel).
+    """
+    if not any(c.startswith("cell_") and c.endswith("_utilisation") for c in summary):
+        return summary, PLATOON_GRID_METRICS
+    out = summary.copy()
+    for tag in ("O", "I"):
+        cols = [c for c in summary if c.startswith(f"mean_d_{tag}_")]
+        if cols:
+            out[f"mean_d_{tag}"] = summary[cols].apply(pd.to_numeric, errors="coerce").mean(axis=1)
+    return out, PLATOON_CELL_GRID_METRICS
 
 
 def platoon_summary_table(summary: pd.DataFrame) -> pd.DataFrame:

@@ -74,6 +74,7 @@ __all__ = [
     "Fleet",
     "FleetResult",
     "build_fleet",
+    "cell_stats",
     "fleet_metrics",
     "run_fleet",
     "run_fleet_scenario",
@@ -446,7 +447,14 @@ def _summary(values: list[float], worst: str) -> dict[str, float]:
     }
 
 
-def _cell_stats(cell: SharedCell, waits: list[float], seconds: float) -> dict[str, Any]:
+def cell_stats(cell: SharedCell, waits: list[float], seconds: float) -> dict[str, Any]:
+    """A cell's figures over a run of ``seconds``: utilisation, queue p50 / p99, waits.
+
+    Args:
+        cell: the cell after the run.
+        waits: the waiting and transmission time of each of the run's own packets [s].
+        seconds: the run's length [s].
+    """
     s = cell.stats
     q = np.asarray(s.queue_samples or [0])
     w = np.asarray(waits) if waits else np.zeros(1)
@@ -516,7 +524,7 @@ def fleet_metrics(result: FleetResult, seed: int) -> dict[str, Any]:
     for name, stage in (("uplink", fleet.uplink), ("downlink", fleet.downlink)):
         cell = getattr(stage, "cell", None)
         if cell is not None:
-            cells[name] = _cell_stats(cell, stage.waits, seconds)  # type: ignore[union-attr]
+            cells[name] = cell_stats(cell, stage.waits, seconds)  # type: ignore[union-attr]
     m["cell"] = cells
     m["events"] = list(fleet.physics.events) if fleet.physics is not None else []
     if fleet.server is not None:

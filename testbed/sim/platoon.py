@@ -57,12 +57,15 @@ from testbed.config.io import load_scenario
 from testbed.config.platoon import PlatoonConfig
 from testbed.config.schema import Scenario
 from testbed.errors import BadInput
+from testbed.network.cell import SharedCell
 from testbed.network.channel import Channel
 from testbed.outputs import atomic_dir
 from testbed.plant.longitudinal import LONGITUDINAL_STATES, PointMassPlatoon, point_mass_matrices
 from testbed.sim import build
 from testbed.sim.experiment import check_run_target, controller_source, default_run_dir
 from testbed.sim.failure import check_command, failure_message
+from testbed.sim.fleet import cell_stats
+from testbed.sim.fleet_stages import CellChannel, CellDownlink, CellUplink, FleetMember
 from testbed.sim.stages import (
     Actuator,
     Downlink,
@@ -438,7 +441,9 @@ class PlatoonResult:
 def run_platoon(scenario: Scenario, seed: int | None = None) -> PlatoonResult:
     """Build and run a scenario's platoon (nothing written).
 
-    Vehicle i's channels draw from ``SeedSequence(seed).spawn(N + 1)[i]`` (uplink, downlink).
+    Vehicle i's channels draw from ``SeedSequence(seed).spawn(N + 1)[i]`` (uplink, downlink);
+    on a ``[platoon.cell]`` they pass its shared cells (:func:`_platoon_channels`), and
+    ``metrics["cell"]`` holds each cell's figures as a fleet's (utilisation, queue p50 / p99).
 
     Raises:
         BadInput: no ``[platoon]``; a controller reference that cannot be built.
@@ -456,18 +461,11 @@ def run_platoon(scenario: Scenario, seed: int | None = None) -> PlatoonResult:
     records = [PlatoonRecord(n, () if c is None else tuple(c.telemetry_names)) for c in controllers]
     sensor = PlatoonSensor(platoon, signals, records)
     plant_step = PlatoonStep(platoon, signals)
-    seen = np.arange(_N_PACKET)
-    streams = np.random.SeedSequence(seed).spawn(size)
-    vehicles, channels = [], []
+    links = _platoon_channels(scenario, seed, signals, records)
+    vehicles = []
     for i in range(size):
-        up_ss, down_ss = streams[i].spawn(2)
         s, rec = signals[i], records[i]
-        up = Channel(
-            scenario.network.uplink, n, np.random.default_rng(up_ss), payload_size=_N_PACKET, dt=dt
-        )
-        down = Channel(scenario.network.downlink, n, np.random.default_rng(down_ss), dt=dt)
-        channels.append((up, down))
-        uplink = Uplink(up, s, rec, seen, dt, scenario.network.clock)  # type: ignore[arg-type]
+        uplink = links.uplinks[i]
         c = controllers[i]
         if c is None:
             stages = (
@@ -477,8 +475,8 @@ def run_platoon(scenario: Scenario, seed: int | None = None) -> PlatoonResult:
         else:
             c.reset(n)
             stages = (
-                sensor, uplink, FollowerCloud(c, s, signals[i - 1], rec), Downlink(down, s),
-                Actuator(down, s, rec, np.zeros(n)), plant_step,  # type: ignore[arg-type]
+                sensor, uplink, FollowerCloud(c, s, signals[i - 1], rec), links.downlinks[i],
+                links.actuators[i], plant_step,
             )  # fmt: skip
         vehicles.append(
             _PlatoonVehicle(stages, s, None, math.inf, (c,), index=i, platoon=platoon)  # type: ignore[arg-type]
@@ -511,7 +509,99 @@ def run_platoon(scenario: Scenario, seed: int | None = None) -> PlatoonResult:
     )
     if error:
         metrics["error"] = error
+    if links.cells:
+        metrics["cell"] = {
+            side: cell_stats(stage.cell, stage.waits, max(last, 1) * dt)  # type: ignore[arg-type]
+            for side, stage in links.cells.items()
+        }
     return PlatoonResult(records, outcomes, metrics, last, platoon.columns(last), loop_seconds)
+
+
+@dataclass
+class _PlatoonLinks:
+    """Every vehicle's channels and the stages that carry them (:func:`_platoon_channels`).
+
+    Attributes:
+        channels: each vehicle's (uplink, downlink), leader first.
+        uplinks: each vehicle's uplink stage (its own, or the shared cell's).
+        downlinks: each vehicle's downlink stage (the leader's unused).
+        actuators: each vehicle's actuator (the leader's unused).
+        cells: the shared cells' stages by side (``uplink``, ``downlink``); empty without one.
+    """
+
+    channels: list[tuple[Channel | CellChannel, Channel | CellChannel]]
+    uplinks: list[Stage]
+    downlinks: list[Stage]
+    actuators: list[Stage]
+    cells: dict[str, CellUplink | CellDownlink]
+
+
+_CELL_KEY = 0x706C6174  # the spawn key of the platoon's own streams ("plat")
+_CELL_STREAMS = ("uplink_background", "downlink_background", "uplink_order", "downlink_order")
+
+
+def _cell_rng(seed: int, name: str) -> np.random.Generator:
+    """One of the cells' own streams of the run's seed (no vehicle draws from it)."""
+    key = (_CELL_KEY, _CELL_STREAMS.index(name))
+    return np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=key))
+
+
+def _platoon_channels(
+    scenario: Scenario, seed: int, signals: list[Signals], records: list[PlatoonRecord]
+) -> _PlatoonLinks:
+    """Every vehicle's uplink and downlink, through the ``[platoon.cell]`` sides it has.
+
+    Vehicle i's channels draw from ``SeedSequence(seed).spawn(N + 1)[i]`` (uplink, downlink),
+    a cell or none. On a cell side every vehicle's channel is a
+    :class:`~testbed.sim.fleet_stages.CellChannel` (the same draws, its delay model the
+    propagation part) and one shared stage (:class:`~testbed.sim.fleet_stages.CellUplink`,
+    :class:`~testbed.sim.fleet_stages.CellDownlink`) takes the place of every vehicle's own
+    on that side: all the vehicles tick at once, each step in an order drawn afresh. The
+    uplink cell carries every vehicle's packet, the downlink cell the followers' commands (the
+    leader drives on board). The cells' background and orders draw from streams of the seed
+    no vehicle uses (:func:`_cell_rng`).
+    """
+    net, dt, n = scenario.network, scenario.network.control_period, scenario.n_steps
+    cells = _platoon(scenario).cell
+    up_side = cells.uplink if cells is not None else None
+    down_side = cells.downlink if cells is not None else None
+    make_up = CellChannel if up_side is not None else Channel
+    make_down = CellChannel if down_side is not None else Channel
+    seen = np.arange(_N_PACKET)
+    out = _PlatoonLinks([], [], [], [], {})
+    for i, ss in enumerate(np.random.SeedSequence(seed).spawn(len(signals))):
+        up_ss, down_ss = ss.spawn(2)
+        s, rec = signals[i], records[i]
+        up = make_up(net.uplink, n, np.random.default_rng(up_ss), payload_size=_N_PACKET, dt=dt)
+        down = make_down(net.downlink, n, np.random.default_rng(down_ss), dt=dt)
+        out.channels.append((up, down))
+        out.uplinks.append(Uplink(up, s, rec, seen, dt, net.clock))  # type: ignore[arg-type]
+        out.downlinks.append(Downlink(down, s))  # type: ignore[arg-type]
+        out.actuators.append(Actuator(down, s, rec, np.zeros(n)))  # type: ignore[arg-type]
+    if up_side is None and down_side is None:
+        return out
+    members = [
+        FleetMember(0.0, s, up, down, own_up, Stage(), own_down)  # type: ignore[arg-type]
+        for s, (up, down), own_up, own_down in zip(
+            signals, out.channels, out.uplinks, out.downlinks, strict=True
+        )
+    ]
+    if up_side is not None:
+        cell = SharedCell(up_side.cell, _cell_rng(seed, "uplink_background"), True)
+        shared_up = CellUplink(
+            cell, members, dt, up_side.packet_bytes, _cell_rng(seed, "uplink_order")
+        )
+        out.uplinks = [shared_up] * len(members)
+        out.cells["uplink"] = shared_up
+    if down_side is not None:
+        cell = SharedCell(down_side.cell, _cell_rng(seed, "downlink_background"), True)
+        shared_down = CellDownlink(
+            cell, members, dt, down_side.packet_bytes, _cell_rng(seed, "downlink_order")
+        )
+        shared_down.live.remove(0)  # the leader sends itself no command
+        out.downlinks = [shared_down] * len(members)
+        out.cells["downlink"] = shared_down
+    return out
 
 
 def _norm(e: np.ndarray, dt: float) -> float:

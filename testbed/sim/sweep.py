@@ -21,7 +21,9 @@ followers' CACC (``platoon.controller`` / ``platoon.compensation``, not ``--cont
 its summary row the string-stability metrics (:func:`platoon_row_metrics`:
 ``worst_amplification``, ``string_stable``, ``min_gap``, ``min_ttc``, ``collisions``, and per
 follower ``amplification_<i>``), so that ``--grid platoon.time_gap=0.6,0.8,1.0`` sweeps h like
-any key. A sweep holds platoon scenarios only or none.
+any key; a platoon on a ``[platoon.cell]`` adds the cells' figures (``cell_<side>_utilisation``
+…), so that ``--grid platoon.cell.uplink.background.rate=…`` sweeps the cell's load. A sweep
+holds platoon scenarios only or none.
 
 Each run is one job, executed by :func:`run_job` in a worker process; the worker writes its own
 run directory, and only the run's small metrics dict travels back, so the parent's memory stays
@@ -191,6 +193,14 @@ def _scalar_metrics(metrics: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
+def _cell_columns(metrics: Mapping[str, Any]) -> dict[str, Any]:
+    """A run's shared cells' figures as ``cell_<side>_<name>`` columns (none without a cell)."""
+    row: dict[str, Any] = {}
+    for side, cell in (metrics.get("cell") or {}).items():
+        row.update({f"cell_{side}_{k}": v for k, v in _scalar_metrics(cell).items()})
+    return row
+
+
 def fleet_row_metrics(metrics: Mapping[str, Any]) -> dict[str, Any]:
     """A fleet run's ``metrics.json`` as one summary row's metrics (see the module docstring).
 
@@ -201,8 +211,7 @@ def fleet_row_metrics(metrics: Mapping[str, Any]) -> dict[str, Any]:
     for key, summary in (metrics.get("vehicles") or {}).items():
         row[key] = summary.get("worst")
         row[f"{key}_median"] = summary.get("median")
-    for side, cell in (metrics.get("cell") or {}).items():
-        row.update({f"cell_{side}_{k}": v for k, v in _scalar_metrics(cell).items()})
+    row.update(_cell_columns(metrics))
     row.update({f"server_{k}": v for k, v in _scalar_metrics(metrics.get("server") or {}).items()})
     row["diverged"] = bool(metrics.get("vehicles_diverged", 0)) or metrics.get("status") == "error"
     return row
@@ -213,13 +222,15 @@ def platoon_row_metrics(metrics: Mapping[str, Any]) -> dict[str, Any]:
 
     The per-follower lists become columns: ``amplification_<i>`` (followers 2 … N),
     ``gap_error_norm_<i>``, ``mean_d_O_<i>`` and ``mean_d_I_<i>`` (followers 1 … N);
-    ``diverged`` is a non-finite state (a collision is counted in ``collisions``).
+    ``diverged`` is a non-finite state (a collision is counted in ``collisions``); a platoon on
+    a ``[platoon.cell]`` adds its cells' figures as a fleet's, ``cell_<side>_<name>``.
     """
     row = _scalar_metrics(metrics)
     for key in ("amplification", "gap_error_norm", "mean_d_O", "mean_d_I"):
         for i, value in enumerate(metrics.get(key) or [], start=1):
             if value is not None:
                 row[f"{key}_{i}"] = value
+    row.update(_cell_columns(metrics))
     row["diverged"] = metrics.get("status") == "diverged"
     return row
 
