@@ -84,6 +84,16 @@ def test_the_cell_raises_the_delays_as_its_load_grows(tmp_path):
     assert amp[0] < 1.0 < amp[2]
 
 
+def test_at_the_lightest_load_the_cell_is_one_step_more_each_way():
+    # Every packet waits (behind the others, or for its own transmission) and so reaches its
+    # receiver a tick after its 1-step propagation; at this load none waits a whole period: the
+    # platoon of sine.toml at h = 1.2 s with 2 + 2 constant steps, bit for bit.
+    light = run_platoon(_scenario(CELL, "duration=60", "platoon.cell.uplink.background.rate=1e5"))
+    plain = run_platoon(_scenario(SINE, "duration=60", "platoon.time_gap=1.2"))
+    assert 0 < light.metrics["cell"]["uplink"]["wait_mean_s"] < DT
+    _same_records(plain, light)
+
+
 def test_the_cells_draw_from_streams_of_their_own():
     base = run_platoon(_scenario(CELL, "duration=20"))
     again = run_platoon(_scenario(CELL, "duration=20"))
@@ -151,3 +161,15 @@ def test_a_grid_over_the_cells_load_writes_one_row_per_point_and_resumes(tmp_pat
     again = pd.read_csv(out / "summary.csv")
     assert again["resumed"].all()
     assert again["cell_uplink_utilisation"].tolist() == summary["cell_uplink_utilisation"].tolist()
+
+
+def test_testbed_run_prints_the_cells_figures_and_writes_them(tmp_path, capsys):
+    out = tmp_path / "r"
+    assert main(["run", str(CELL), "--set", "duration=10", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    metrics = json.loads((out / "metrics.json").read_text())
+    up = metrics["cell"]["uplink"]
+    assert f"uplink cell utilisation {up['utilisation']:.3f}" in " ".join(text.split())
+    assert "downlink cell queue p50 / p99" in text and "mean d^O per follower" in text
+    assert main(["run", str(SINE), "--set", "duration=10", "--out", str(tmp_path / "s")]) == 0
+    assert "utilisation" not in capsys.readouterr().out

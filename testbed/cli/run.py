@@ -222,8 +222,15 @@ def _run_platoon(args: argparse.Namespace, scenario: Any, seed: int) -> int:
         ("min gap", f"{m['min_gap']:.3f}", f"m (follower {m['min_gap_follower']})"),
         ("min time-to-collision", "-" if ttc is None else f"{ttc:.3g}", "s"),
         ("collisions", f"{m['collisions']}", ""),
-        ("status", m["status"], ""),
     ]
+    if m.get("cell"):  # a [platoon.cell]: the delays it gave and its figures
+        d_o = ", ".join("-" if d is None else f"{d:.3f}" for d in m["mean_d_O"])
+        rows.append(("mean d^O per follower", d_o, "steps"))
+    for side, cell in (m.get("cell") or {}).items():
+        rows.append((f"{side} cell utilisation", f"{cell['utilisation']:.3f}", ""))
+        q = f"{cell['queue_p50']:g} / {cell['queue_p99']:g}"
+        rows.append((f"{side} cell queue p50 / p99", q, "packets"))
+    rows.append(("status", m["status"], ""))
     print(text_table(rows, align="lrl"))
     if m.get("stop_reason"):
         print(f"stopped: {m['stop_reason']}")
