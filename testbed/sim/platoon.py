@@ -17,6 +17,10 @@ classes where they fit and platoon stages where the lateral ones do not (docs/pl
    :class:`~testbed.sim.stages.Actuator` carry the command to its actuator (zero-order hold);
 5. :class:`PlatoonStep` (shared) advances every vehicle one control period.
 
+With a ``[platoon.cell]`` side, every vehicle's channel of that side passes one shared cell: the
+fleet's :class:`~testbed.sim.fleet_stages.CellUplink` / :class:`~testbed.sim.fleet_stages.
+CellDownlink` in place of the vehicles' own stages of that side (:func:`_platoon_channels`).
+
 A gap ≤ 0 is the collision event: the run ends after that step, every vehicle's outcome says
 so (stop reason ``collision: …``), nothing raises. :func:`platoon_metrics` measures string
 stability as the literature does: per follower the gap error e_i = d_i − r − h·v_i, its
