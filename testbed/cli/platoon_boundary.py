@@ -81,7 +81,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=[],
         metavar="KEY=V1,V2,...",
         help="a boundary per value, all in one figure (repeatable: every combination), e.g. "
-        "platoon.gap=cloud,radar or platoon.compensation=false,true; any key --set takes but "
+        "platoon.compensation=false,true or platoon.kd=0.5,0.7; any key --set takes but "
         "the delays, not the same key as a --set",
     )
     p.add_argument("--seed", type=options.int_in(0, 2**63 - 1), default=None,
