@@ -110,6 +110,7 @@ def test_testbed_run_of_the_example_exits_0_and_says_where(tmp_path):
     done = subprocess.run([*cli, "--out", str(out)], capture_output=True, text=True, cwd=ROOT)
     assert done.returncode == 0, done.stderr
     assert str(out) in done.stdout and (out / "platoon.csv").is_file()
+    assert f"the figure: {out / 'platoon.png'}" in done.stdout and (out / "platoon.png").is_file()
 
 
 def test_the_bench_scenario_is_the_example():

@@ -236,8 +236,27 @@ def _run_platoon(args: argparse.Namespace, scenario: Any, seed: int) -> int:
         print(f"stopped: {m['stop_reason']}")
     if m.get("error"):
         print(f"error: {m['error']}", file=sys.stderr)
-    print(f"wrote {out}")
+    figure = _platoon_figure(scenario, out, m)
+    print(f"wrote {out} (platoon.csv, metrics.json; the figure: {figure})")
     return 1 if m["status"] == "error" else 0
+
+
+def _platoon_figure(scenario: Any, out: Path, metrics: dict[str, Any]) -> Path:
+    """``platoon.png`` in the run directory, from its ``platoon.csv``; its path."""
+    import pandas as pd
+
+    from testbed.review.platoon_report import platoon_run_figure
+    from testbed.review.report import save_figure
+
+    pc, plant = scenario.platoon, scenario.plant
+    what = f"{plant.vehicle.name} SUVs (MuJoCo)" if plant.kind == "mujoco" else "point masses"
+    title = (
+        f"{scenario.name}: leader + {pc.followers} {metrics['controller']} followers, {what}, "
+        f"h = {pc.time_gap:g} s, gap = {pc.gap}"
+    )
+    frame = pd.read_csv(out / "platoon.csv")
+    return save_figure(platoon_run_figure(frame, {**metrics, "standstill": pc.standstill}, title),
+                       out / "platoon.png")  # fmt: skip
 
 
 def _run_fleet(args: argparse.Namespace, scenario: Any, controller: str | None, seed: int) -> int:

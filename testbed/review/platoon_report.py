@@ -9,7 +9,10 @@
   delay: the measured boundary (a point per delay, its bar the bracket the runs left: string
   unstable below, stable at the point) and the analytic one (a line), on the same axes. The
   measured points take the first identity colour, the analytic line the ``reference`` meaning
-  colour (:mod:`testbed.review.palette`).
+  colour (:mod:`testbed.review.palette`);
+* :func:`platoon_run_figure` — one platoon run (``platoon.png`` of ``testbed run``): every
+  vehicle's speed, every follower's gap error with its ℓ2 amplification, the commands, and on
+  the MuJoCo plant every car's lateral position (the lane change, car after car).
 """
 
 from __future__ import annotations
@@ -209,3 +212,57 @@ def write_boundary(
     write_text(paths["md"], "# String-stability boundary\n\n" + _markdown(shown) + "\n")
     save_figure(boundary_figure(measured, analytic, title), paths["figure"])
     return paths
+
+
+def platoon_run_figure(frame: pd.DataFrame, metrics: dict[str, Any], title: str = "") -> Any:
+    """One platoon run's figure (the module docstring).
+
+    Args:
+        frame: the run's ``platoon.csv`` (one row per step and vehicle).
+        metrics: its ``metrics.json`` (time gap, standstill gap, amplification per follower).
+        title: the figure's title.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    lateral = "world_y" in frame
+    fig, axes = plt.subplots(4 if lateral else 3, 1, figsize=(8.4, 9.0 if lateral else 7.0),
+                             sharex=True)  # fmt: skip
+    h, r = float(metrics["time_gap"]), float(metrics.get("standstill", 2.0))
+    amp = metrics.get("amplification") or []
+    for i, g in frame.groupby("vehicle", sort=True):
+        i = int(i)
+        t = g["time"].to_numpy(float)
+        who = "leader" if i == 0 else f"follower {i}"
+        # The leader in near-black: the identities' colours are the followers'.
+        style = {"color": "#202020", "lw": 1.8} if i == 0 else {"color": identity_hex(i - 1)}
+        axes[0].plot(t, g["v"], label=who, **style)
+        axes[2].plot(t, g["u_applied"], label=who, **style)
+        if i > 0:
+            e = g["gap"].to_numpy(float) - r - h * g["v"].to_numpy(float)
+            a = amp[i - 1] if i - 1 < len(amp) else None
+            note = "" if a is None else f": ‖e‖₂ ratio {a:.3f}"
+            axes[1].plot(t, e, label=f"{who}{note}", **style)
+        if lateral:
+            axes[3].plot(t, g["world_y"], label=who, **style)
+    axes[0].set_ylabel("speed v [m/s]")
+    axes[1].set_ylabel(r"gap error $d - r - h v$ [m]")
+    axes[1].axhline(0.0, color=meaning_hex("reference"), lw=0.8)
+    axes[2].set_ylabel("applied accel. [m/s²]")
+    if lateral:
+        axes[3].set_ylabel("world y [m]")
+    axes[-1].set_xlabel("time [s]")
+    for j, ax in enumerate(axes):
+        ax.grid(alpha=0.3)
+        if j in (0, 1):  # outside the axes: the curves fill them
+            ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    worst = metrics.get("worst_amplification")
+    verdict = "-" if worst is None else f"{worst:.3f}"
+    stable = "string stable" if metrics.get("string_stable") else "not string stable"
+    axes[1].set_title(f"worst ‖e_i‖₂/‖e_(i−1)‖₂ = {verdict}: {stable}", fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    return fig
