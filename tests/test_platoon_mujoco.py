@@ -123,3 +123,29 @@ def test_the_bench_scenario_is_the_example():
 
     bench = scenario_from_dict(dict(SUV_SCENARIO), "testbed.bench.platoon")
     assert resolved(bench) == resolved(_scenario("duration=30"))
+
+
+def test_a_cacc_of_ones_own_drives_the_suvs_as_the_built_in_one(tmp_path):
+    # A plug-in written from scratch against the contract: plain data in, a float out.
+    src = tmp_path / "own.py"
+    src.write_text(
+        "from controllers.base import Controller\n"
+        "class Own(Controller):\n"
+        "    name = 'own-cacc'\n"
+        "    def __init__(self, setup, **options):\n"
+        "        super().__init__(setup.n_states)\n"
+        "        p = setup.platoon\n"
+        "        self.h, self.r, self.length = p.time_gap, p.standstill, p.length\n"
+        "        self.pre = None\n"
+        "    def observe_predecessor(self, packet, stamp):\n"
+        "        self.pre = packet\n"
+        "    def step(self, k, y, stamp):\n"
+        "        if stamp < 0 or self.pre is None:\n"
+        "            return 0.0\n"
+        "        gap = float(self.pre[0] - y[0]) - self.length\n"
+        "        e = gap - self.r - self.h * float(y[1])\n"
+        "        return 0.2 * e + 0.7 * (float(self.pre[1] - y[1]) - self.h * float(y[2]))\n"
+    )
+    m = run_platoon(_scenario("duration=10", f"platoon.controller={src}:Own")).metrics
+    assert m["controller"] == "own-cacc" and m["status"] == "ok" and m["collisions"] == 0
+    assert m["min_gap"] > 9.0  # it keeps the SUVs apart through the sine
