@@ -250,3 +250,25 @@ def test_a_sweep_of_a_platoon_takes_no_controllers_option(tmp_path, capsys):
         main(["sweep", str(STEP), "--controllers", "lqr", "--seeds", "1", "--out", str(out)]) == 2
     )
     assert "platoon.controller" in capsys.readouterr().err and not out.exists()
+
+
+def test_the_followers_are_told_model_lag_while_the_vehicles_keep_actuator_lag():
+    told = _scenario(SINE, "platoon.actuator_lag=0.3", "platoon.model_lag=0.1")
+    setup = follower_setup(told, 1)
+    phi, gamma = point_mass_matrices(0.1, DT)
+    assert np.array_equal(setup.model.A, phi) and np.array_equal(setup.model.B, gamma)
+    assert setup.platoon is not None and setup.platoon.actuator_lag == 0.1
+    same = follower_setup(_scenario(SINE, "platoon.actuator_lag=0.3"), 1)
+    assert same.platoon is not None and same.platoon.actuator_lag == 0.3  # default: the plant's
+    # Plain CACC does not use τ: the model lag changes the predictive CACC's runs alone.
+    short = ("duration=20",)
+    plain = [run_platoon(_scenario(SINE, *short, "platoon.actuator_lag=0.3", *m)) for m in
+             [(), ("platoon.model_lag=0.1",)]]  # fmt: skip
+    assert np.array_equal(plain[0].records[2].u_cmd, plain[1].records[2].u_cmd)
+    predictive = [
+        run_platoon(
+            _scenario(SINE, *short, "platoon.actuator_lag=0.3", "platoon.compensation=true", *m)
+        )
+        for m in [(), ("platoon.model_lag=0.1",)]
+    ]
+    assert not np.array_equal(predictive[0].records[2].u_cmd, predictive[1].records[2].u_cmd)

@@ -146,3 +146,15 @@ def test_the_bench_row_measures_the_five_vehicle_platoon():
     # The MuJoCo platoon's goal: its loop against five times one SUV's (the figure, not timed).
     assert suv.unit == "x" and suv.target == "<= 1.3 x" and suv.value > 0
     assert suv.ok == (suv.value <= 1.3) and "5 SUVs" in suv.name
+
+
+def test_compare_over_the_loops_own_keys_gives_each_variant_its_analytic_boundary(tmp_path):
+    out = tmp_path / "lag"
+    args = ["platoon-boundary", str(SINE), *TWO, "--set", "duration=60", "--delays", "2",
+            "--tol", "0.05", "--compare", "platoon.actuator_lag=0.1,0.3",
+            "--out", str(out)]  # fmt: skip
+    assert main(args) == 0
+    table = pd.read_csv(out / "boundary.csv").set_index("variant")
+    assert table.loc["actuator_lag=0.1", "h_analytic"] == pytest.approx(1.003, abs=1e-3)
+    assert table.loc["actuator_lag=0.3", "h_analytic"] == pytest.approx(1.387, abs=1e-3)
+    assert (abs(table["error"]) <= 0.10).all()  # each measured against its own loop

@@ -97,6 +97,15 @@ def _variant_label(combo: list[Any]) -> str:
     return ", ".join(f"{a.key.rsplit('.', 1)[-1]}={a.text.partition('=')[2]}" for a in combo)
 
 
+def _loop_label(scenario: Any) -> str:
+    """What the analytic boundary depends on: τ, k_p, k_d and T_c."""
+    pc = scenario.platoon
+    return (
+        f"τ = {pc.actuator_lag:g} s, k_p = {pc.kp:g}, k_d = {pc.kd:g}, "
+        f"T_c = {scenario.network.control_period:g} s"
+    )
+
+
 def run(args: argparse.Namespace) -> int:
     """Measure and draw the boundary (one per compared combination); exit 0."""
     import pandas as pd
@@ -139,11 +148,24 @@ def run(args: argparse.Namespace) -> int:
             label = f" ({_variant_label(combo)})" if combo else ""
             notes.append(f"the analytic line is plain CACC's; the runs{label} use {what}")
     dt, jitter = scenario.network.control_period, args.jitter
-    analytic = analytic_boundary(scenario, [2 * n + jitter for n in args.delays])
+    loop_delays = [2 * n + jitter for n in args.delays]
+    # Each variant's own analytic boundary (a compared key may be one of its loop's: τ, k_p …).
+    analytic = pd.concat(
+        [
+            analytic_boundary(sc, loop_delays).assign(
+                variant=_variant_label(combo), loop=_loop_label(sc)
+            )
+            for combo, sc in variants
+        ],
+        ignore_index=True,
+    )
+    if not args.compare:
+        analytic = analytic.drop(columns=["variant", "loop"])
     t0 = time.perf_counter()
     rows = []
     for combo, _ in variants:
-        for n, guess in zip(args.delays, analytic["h"], strict=True):
+        own = analytic[analytic["variant"] == _variant_label(combo)] if args.compare else analytic
+        for n, guess in zip(args.delays, own["h"], strict=True):
             probe = with_delay(args.scenario, [*sets, *combo], n, jitter)
             h, h_low, runs = measure_boundary(probe, guess, args.tol, args.seed)
             row = {"variant": _variant_label(combo)} if combo else {}

@@ -18,6 +18,8 @@
     gap = "cloud"               # cloud (the two delayed positions) | radar (measured on board)
     compensation = false        # predict both vehicles over the known delays (cacc-predictive)
     actuator_lag = 0.1          # [s] τ of ȧ = (u - a)/τ (the SUVs' drive/brake force lag)
+    # model_lag = 0.1           # [s] the τ the followers' controllers are told (their model);
+                                # default: actuator_lag (set it apart for a model mismatch)
     kp = 0.2                    # [1/s^2] Ploeg's CACC gains
     kd = 0.7                    # [1/s]
     leader_gain = 1.0           # [1/s] the leader's on-board speed loop
@@ -66,7 +68,8 @@ class PlatoonConfig:
         length: L [m].
         gap: the gap source, ``cloud`` or ``radar``.
         compensation: the followers predict over the known delays (``cacc-predictive``).
-        actuator_lag: τ [s].
+        actuator_lag: τ [s], the vehicles' own.
+        model_lag: the τ the followers' controllers are told [s] (None: ``actuator_lag``).
         kp: k_p [1/s^2].
         kd: k_d [1/s].
         leader_gain: k_v of the leader's speed loop [1/s].
@@ -90,6 +93,12 @@ class PlatoonConfig:
     actuator_lag: float = key(
         0.1, unit="s", range="(0, 5]", doc="τ of the actuator lag ȧ = (u − a)/τ (the SUVs' drive)"
     )
+    model_lag: float | None = key(
+        None,
+        unit="s",
+        range="(0, 5]",
+        doc="the τ the followers' controllers are told (their model); default: actuator_lag",
+    )
     kp: float = key(0.2, unit="1/s^2", range="[0, 100]", doc="k_p of Ploeg's CACC")
     kd: float = key(0.7, unit="1/s", range="[0, 100]", doc="k_d of Ploeg's CACC")
     leader_gain: float = key(
@@ -106,6 +115,11 @@ class PlatoonConfig:
     cell: FleetCells | None = key(
         None, doc="cells the platoon's vehicles share, per direction (docs/platoon.md)"
     )
+
+    @property
+    def told_lag(self) -> float:
+        """The τ the followers' controllers are told [s] (``model_lag``, else ``actuator_lag``)."""
+        return self.actuator_lag if self.model_lag is None else self.model_lag
 
     def __post_init__(self) -> None:
         check_fields(self)

@@ -120,6 +120,20 @@ def write_platoon_summary(summary: pd.DataFrame, out: Path) -> Path:
     return path
 
 
+def _analytic_lines(analytic: pd.DataFrame) -> list[tuple[str, pd.DataFrame]]:
+    """The analytic curves to draw: one per distinct ``loop`` (its parameters), else one."""
+    if "loop" not in analytic:
+        return [("", analytic.sort_values("delay_s"))]
+    groups = list(analytic.groupby("loop", sort=False))
+    # Name each curve by the parameters in which the curves differ ("τ = 0.3 s").
+    parts = [str(loop).split(", ") for loop, _ in groups]
+    differ = [j for j in range(len(parts[0])) if len({p[j] for p in parts}) > 1]
+    return [
+        (", ".join(p[j] for j in differ), g.drop_duplicates("delay_s").sort_values("delay_s"))
+        for p, (_, g) in zip(parts, groups, strict=True)
+    ]
+
+
 def boundary_figure(
     measured: pd.DataFrame, analytic: pd.DataFrame | None = None, title: str = ""
 ) -> Any:
@@ -129,7 +143,8 @@ def boundary_figure(
         measured: ``delay_s`` (the loop's delay d^O + d^I [s]), ``h`` (the smallest stable time
             gap measured [s], NaN where none was), ``h_low`` (the largest unstable one below
             it [s], NaN where none was).
-        analytic: ``delay_s`` and ``h`` (the analytic h* [s]), or None.
+        analytic: ``delay_s`` and ``h`` (the analytic h* [s]), or None; with ``variant`` and
+            ``loop`` columns (the loop's parameters), one line per distinct ``loop``.
         title: the figure's title.
     """
     import matplotlib
@@ -139,12 +154,18 @@ def boundary_figure(
 
     many = "variant" in measured
     jitter = "jitter" in measured and bool((measured["jitter"] > 0).any())
-    fig, ax = plt.subplots(figsize=(5.2, 5.2 if many else 4.0))
+    entries = (measured["variant"].nunique() + 2) if many else 0
+    fig, ax = plt.subplots(figsize=(5.2, 4.4 + 0.17 * entries if many else 4.0))
     if analytic is not None and len(analytic):
-        a = analytic.sort_values("delay_s")
         what = "plain CACC, constant delay" if jitter else "plain CACC"
-        ax.plot(a["delay_s"], a["h"], "-", color=meaning_hex("reference"), lw=1.6,
-                label=r"analytic: $\|\Gamma\|_\infty = 1$" + f" ({what})")  # fmt: skip
+        lines = _analytic_lines(analytic)
+        for j, (loop, a) in enumerate(lines):
+            # One line for all when the variants share the loop, else one per loop, told apart
+            # by its dashes (the colours are the measured variants').
+            name = f" ({what})" if len(lines) == 1 else f" ({what}), {loop}"
+            ax.plot(a["delay_s"], a["h"], ("-", "-.", ":", (0, (5, 2)))[j % 4],
+                    color=meaning_hex("reference"), lw=1.6,
+                    label=r"analytic: $\|\Gamma\|_\infty = 1$" + name)  # fmt: skip
     label = r"measured: smallest $h$ with every $\|e_i\|_2/\|e_{i-1}\|_2 \leq 1$"
     groups: Any = (
         measured.groupby("variant", sort=False) if "variant" in measured else [("", measured)]
@@ -168,7 +189,7 @@ def boundary_figure(
     ax.set_ylim(bottom=0.0)
     ax.grid(alpha=0.3)
     if many:  # below the axes: the variants' points may be anywhere in them
-        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2)
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=1)
     else:
         ax.legend(fontsize=7, loc="upper left")
     ax.text(0.98, 0.03, "string stable above, unstable below", transform=ax.transAxes,
@@ -198,8 +219,15 @@ def write_boundary(
     """
     table = measured.copy()
     if analytic is not None and len(analytic):
-        h_a = dict(zip(analytic["delay_s"].round(9), analytic["h"], strict=True))
-        table["h_analytic"] = [h_a.get(round(d, 9), np.nan) for d in table["delay_s"]]
+        by_variant = "variant" in analytic and "variant" in table
+        keys = zip(analytic["variant"] if by_variant else [""] * len(analytic),
+                   analytic["delay_s"].round(9), strict=True)  # fmt: skip
+        h_a = dict(zip(keys, analytic["h"], strict=True))
+        variants = table["variant"] if by_variant else [""] * len(table)
+        table["h_analytic"] = [
+            h_a.get((v, round(d, 9)), np.nan)
+            for v, d in zip(variants, table["delay_s"], strict=True)
+        ]
         table["error"] = table["h"] / table["h_analytic"] - 1.0
     out = Path(out)
     paths = {

@@ -346,7 +346,7 @@ def _platoon(scenario: Scenario) -> PlatoonConfig:
 def follower_setup(scenario: Scenario, index: int) -> ControllerSetup:
     """What follower ``index`` (>= 1) is built with (the controllers.base contract)."""
     pc, dt = _platoon(scenario), scenario.network.control_period
-    phi, gam = point_mass_matrices(pc.actuator_lag, dt)
+    phi, gam = point_mass_matrices(pc.told_lag, dt)
     c = scenario.controller
     return ControllerSetup(
         model=LinearModelData(phi, gam, np.zeros(3)),
@@ -362,7 +362,7 @@ def follower_setup(scenario: Scenario, index: int) -> ControllerSetup:
             standstill=pc.standstill,
             length=platoon_length(scenario),
             gap=pc.gap,
-            actuator_lag=pc.actuator_lag,
+            actuator_lag=pc.told_lag,
         ),
     )
 
