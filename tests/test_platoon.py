@@ -219,6 +219,8 @@ def test_the_analytic_peak_is_above_one_below_the_boundary():
         ("platoon.controller=missing.py:X", "platoon.controller"),
         ("platoon.kp=-1", "platoon.kp"),
         ("platoon.actuator_lag=0", "platoon.actuator_lag"),
+        ("platoon.steering=proposed", "platoon.steering"),  # a point mass is not steered
+        ("platoon.model_lag=-0.1", "platoon.model_lag"),
     ],
 )
 def test_bad_platoon_input_is_exit_2_naming_the_key(tmp_path, capsys, setting, key):

@@ -149,3 +149,32 @@ def test_a_cacc_of_ones_own_drives_the_suvs_as_the_built_in_one(tmp_path):
     m = run_platoon(_scenario("duration=10", f"platoon.controller={src}:Own")).metrics
     assert m["controller"] == "own-cacc" and m["status"] == "ok" and m["collisions"] == 0
     assert m["min_gap"] > 9.0  # it keeps the SUVs apart through the sine
+
+
+def test_steered_from_the_cloud_the_proposed_controller_keeps_the_lane_where_lqr_does_not():
+    # 4 + 4 steps each way, h = 1.8 s (string stable): the lateral loop alone tells them apart.
+    sets = ("duration=30", "platoon.time_gap=1.8", *_delay(4))
+    runs = {
+        st: run_platoon(_scenario(*sets, f"platoon.steering={st}")) for st in ("lqr", "proposed")
+    }
+    proposed, lqr = runs["proposed"].metrics, runs["lqr"].metrics
+    assert proposed["steering"] == "proposed" and lqr["steering"] == "lqr"
+    assert max(proposed["max_abs_y_L"]) < 0.3 and proposed["status"] == "ok"
+    assert max(lqr["max_abs_y_L"]) > 0.9  # it swings across the lane after the lane change
+    cols = runs["proposed"].columns
+    assert cols["world_y"][-1] == pytest.approx(np.full(5, 3.75), abs=0.1)
+    # The steering travels in the downlink packet with the acceleration: applied 4 steps late.
+    steer = runs["proposed"].columns["steer_cmd"]
+    assert steer.shape == (600, 5) and np.all(np.isfinite(steer))
+    assert runs["proposed"].records[0].d_I[100] == 4  # the leader's steering comes down too
+
+
+def test_a_steering_controller_that_does_not_exist_is_exit_2_before_any_work(tmp_path, capsys):
+    from testbed.cli import main
+
+    out = tmp_path / "o"
+    args = ["run", str(SUV), "--set", "platoon.steering=nosuch", "--out", str(out)]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert "platoon.steering" in err and "nosuch" in err and "proposed" in err
+    assert "Traceback" not in err and not out.exists()

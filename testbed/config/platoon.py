@@ -27,6 +27,9 @@
     sine_period = 12.0          # [s]
     sine_start = 0.0            # [s]
     controller = ""             # a CACC of one's own (file.py:Class, module:Class); "": built in
+    steering = "vehicle"        # MuJoCo: each car keeps its lane on board, or a lateral
+                                # controller in the cloud steers it over its delayed links
+                                # ("proposed", "lqr", file.py:Class)
 
     [platoon.cell.uplink]       # optional: every vehicle's packets share one cell (sensor → cloud)
     rate = 2e6                  # [bit/s]; the keys of [fleet.cell.uplink] (testbed.config.fleet)
@@ -50,11 +53,13 @@ from dataclasses import dataclass
 from controllers.base import GapSource
 from controllers.registry import ControllerReferenceError, parse_reference
 from testbed.config.fleet import FleetCells
+from testbed.errors import BadInput
 from testbed.tables import check_fields, key, keyed
 
-__all__ = ["PLATOON_MAX", "PlatoonConfig"]
+__all__ = ["PLATOON_MAX", "STEERING_ON_BOARD", "PlatoonConfig"]
 
 PLATOON_MAX = 100  # followers
+STEERING_ON_BOARD = "vehicle"  # platoon.steering: each car keeps its lane on board
 
 
 @dataclass(frozen=True)
@@ -78,6 +83,7 @@ class PlatoonConfig:
         sine_start: when it starts [s].
         controller: a reference to a CACC of one's own ("" for the built-in one).
         cell: the cells the vehicles share, per direction (None: each vehicle's channels alone).
+        steering: ``vehicle`` (on board) or the lateral controller the cloud steers with.
     """
 
     followers: int = key(4, range=f"[1, {PLATOON_MAX}]", doc="N followers behind the leader")
@@ -115,6 +121,12 @@ class PlatoonConfig:
     cell: FleetCells | None = key(
         None, doc="cells the platoon's vehicles share, per direction (docs/platoon.md)"
     )
+    steering: str = key(
+        STEERING_ON_BOARD,
+        doc="who steers each SUV: vehicle (on board, the [controller]'s LQR gain, no network) "
+        "or a lateral controller in the cloud over the car's delayed links (a name: proposed, "
+        "lqr, …, or file.py:Class); MuJoCo only",
+    )
 
     @property
     def told_lag(self) -> float:
@@ -128,3 +140,16 @@ class PlatoonConfig:
                 parse_reference(self.controller)
             except ControllerReferenceError as exc:
                 raise keyed(exc) from None
+        if self.steering != STEERING_ON_BOARD:
+            try:
+                parse_reference(self.steering)
+            except ControllerReferenceError as exc:
+                message = str(exc).removeprefix("controller: ")
+                raise BadInput(
+                    f"{message}; or {STEERING_ON_BOARD!r} (on board)", key=("steering",)
+                ) from None
+
+    @property
+    def cloud_steering(self) -> bool:
+        """Whether a controller in the cloud steers the cars (``steering`` names one)."""
+        return self.steering != STEERING_ON_BOARD

@@ -803,6 +803,12 @@ class Scenario:
                 "the platoon's leader follows the [speed] plan on board; allowed: 'vehicle'",
                 key=("speed", "control"),
             )
+        if self.platoon.cloud_steering and kind != "mujoco":
+            raise BadInput(
+                f"{self.platoon.steering!r}: a point mass has no steering; allowed: 'vehicle' "
+                "(or a lateral controller on plant.kind = 'mujoco')",
+                key=("platoon", "steering"),
+            )
         if self.platoon.cell is not None:
             check_cell_channels(self.platoon.cell, self.network, "platoon")
 

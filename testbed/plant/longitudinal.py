@@ -117,13 +117,31 @@ class PointMassPlatoon:
         v = self.z[:, 1]
         return v[:-1] - v[1:]
 
-    def step(self, u: np.ndarray) -> None:
-        """Advance one control period with every vehicle's applied command ``u`` (N,) [m/s^2]."""
+    def step(self, u: np.ndarray, steering: np.ndarray | None = None) -> None:
+        """Advance one control period with every vehicle's applied command ``u`` (N,) [m/s^2].
+
+        Raises:
+            ValueError: ``steering`` given (a point mass has none).
+        """
+        if steering is not None:
+            raise ValueError("steering: a point mass is not steered")
         u = np.asarray(u, dtype=float)
         self.u = u.copy()
         self.z = self.z @ self._phi_t + np.outer(u, self.gamma)
         self._k += 1
         self._check(self._k)
+
+    def measure_lateral(self) -> np.ndarray:
+        """A point mass has no lateral state.
+
+        Raises:
+            ValueError: always.
+        """
+        raise ValueError("a point mass has no lateral state")
+
+    def curvature_ahead(self, distance: np.ndarray) -> np.ndarray:
+        """(N, len(distance)) zeros: a point mass's road is straight."""
+        return np.zeros((self.size, len(distance)))
 
     def fault(self, index: int) -> str | None:
         """Why vehicle ``index`` cannot go on: never (a point mass keeps to its road)."""

@@ -58,7 +58,7 @@ from controllers.registry import (
     parse_reference,
 )
 from testbed.config.io import load_scenario
-from testbed.config.platoon import PlatoonConfig
+from testbed.config.platoon import STEERING_ON_BOARD, PlatoonConfig
 from testbed.config.schema import Scenario
 from testbed.errors import BadInput
 from testbed.network.cell import SharedCell
@@ -133,16 +133,23 @@ class PlatoonSensor(Stage):
     """Samples every vehicle of the platoon at t_k (one stage shared by all of them).
 
     Args:
-        platoon: the point masses.
+        platoon: the vehicles.
         signals: each vehicle's signals, leader first.
         records: each vehicle's record.
+        lateral: append each car's measured [β, r, ψ_L, y_L] to its packet (the cars steered
+            from the cloud).
     """
 
     def __init__(
-        self, platoon: PlatoonPlant, signals: list[Signals], records: list[PlatoonRecord]
+        self,
+        platoon: PlatoonPlant,
+        signals: list[Signals],
+        records: list[PlatoonRecord],
+        lateral: bool = False,
     ) -> None:
         self.platoon, self.signals, self.records = platoon, signals, records
         self._gaps, self._rates = np.full(len(signals), np.nan), np.full(len(signals), np.nan)
+        self.lateral = lateral
 
     def step(self, k: int) -> None:
         """Sample at t_k: true states into the records, the packets into the signals."""
@@ -154,6 +161,10 @@ class PlatoonSensor(Stage):
             rec.true[k] = z[i]
             rec.gap[k] = gaps[i]
             s.packet = np.array([z[i, 0], z[i, 1], z[i, 2], u[i], gaps[i], rates[i]])
+        if self.lateral:  # the cars steered from the cloud send their measured lateral state
+            measured = p.measure_lateral()
+            for s, m in zip(self.signals, measured, strict=True):
+                s.packet = np.concatenate([s.packet, m])
 
 
 class FollowerCloud(Stage):
@@ -167,9 +178,15 @@ class FollowerCloud(Stage):
     """
 
     def __init__(
-        self, controller: Controller, signals: Signals, predecessor: Signals, rec: PlatoonRecord
+        self,
+        controller: Controller,
+        signals: Signals,
+        predecessor: Signals,
+        rec: PlatoonRecord,
+        steering: CloudSteering | None = None,
     ) -> None:
         self.controller, self.s, self.pre, self.rec = controller, signals, predecessor, rec
+        self.steering = steering
 
     def step(self, k: int) -> None:
         """Compute and record u(k)."""
@@ -183,10 +200,90 @@ class FollowerCloud(Stage):
         if not isinstance(u, float):
             u = check_command(u, c, k, what="the acceleration command [m/s^2]")
         s.u = self.rec.u_cmd[k] = u
+        if self.steering is not None:
+            self.steering.command(k, s.y, s.told)
         if self.rec.telemetry_names:
             row = self.rec.tel[k]
             for j, name in enumerate(self.rec.telemetry_names):
                 row[j] = c.telemetry.get(name, np.nan)
+
+
+class CloudSteering:
+    """A car's lateral controller in the cloud (``platoon.steering`` names it; MuJoCo only).
+
+    It reads the car's measured [β, r, ψ_L, y_L] after the platoon packet's fields in the
+    delivered packet and steers over the car's delayed links: its command travels with the
+    acceleration command in one downlink packet and is applied with it.
+
+    Args:
+        controller: the lateral controller (reset already).
+        n_steps: the run's steps.
+
+    Attributes:
+        cmd: (n_steps,) the steering command computed at each step [rad].
+        applied: (n_steps,) the one applied at each step [rad] (0 before the first).
+    """
+
+    def __init__(self, controller: Controller, n_steps: int) -> None:
+        self.controller = controller
+        self.seen = _N_PACKET + np.arange(4 - controller.n_states, 4)
+        self.cmd = np.full(n_steps, np.nan)
+        self.applied = np.zeros(n_steps)
+        if controller.needs_oracle:
+            controller.attach_oracle(self.applied)
+
+    def command(self, k: int, y: np.ndarray, told: int) -> None:
+        """Steering of step k from the freshest delivered packet (``told`` its stamp)."""
+        c = self.controller
+        u = c.step(k, y[self.seen], told)
+        if not isinstance(u, float):
+            u = check_command(u, c, k)
+        self.cmd[k] = u
+
+
+class SteeringDownlink(Downlink):
+    """The downlink of a car steered from the cloud: [acceleration, steering] in one packet."""
+
+    def __init__(self, channel: Channel, signals: Signals, steering: CloudSteering) -> None:
+        super().__init__(channel, signals)
+        self.steering = steering
+
+    def step(self, k: int) -> None:
+        """Send both commands stamped k, deliver the freshest packet that has arrived."""
+        self.channel.send(k, (self.s.u, self.steering.cmd[k]), self.s.extra)
+        self.s.cmd = self.channel.deliver(k)
+
+
+class SteeringActuator(Actuator):
+    """Applies the freshest packet's steering, and its acceleration but for the leader's.
+
+    Args:
+        channel: the downlink.
+        signals: the car's signals.
+        rec: its record.
+        steering: its cloud steering (``applied`` is written here).
+        accel: apply the packet's acceleration (False for the leader, which drives on board).
+    """
+
+    def __init__(
+        self,
+        channel: Channel,
+        signals: Signals,
+        rec: PlatoonRecord,
+        steering: CloudSteering,
+        accel: bool = True,
+    ) -> None:
+        super().__init__(channel, signals, rec, np.zeros(len(rec.u_cmd)))  # type: ignore[arg-type]
+        self.steering, self.accel = steering, accel
+
+    def step(self, k: int) -> None:
+        """Apply at k."""
+        cmd = self.s.cmd
+        if self.accel:
+            super().step(k)
+        elif cmd >= 0:
+            self.cmd_stamp[k], self.d_i[k] = cmd, k - cmd
+        self.steering.applied[k] = float(self.payload[cmd, 1]) if cmd >= 0 else 0.0
 
 
 class LeaderDrive(Stage):
@@ -199,6 +296,7 @@ class LeaderDrive(Stage):
         v_ref: (n,) its planned speed [m/s].
         a_ref: (n,) its planned acceleration [m/s^2].
         gain: k_v [1/s].
+        steering: its steering from the cloud (None: on board).
     """
 
     def __init__(
@@ -209,31 +307,45 @@ class LeaderDrive(Stage):
         v_ref: np.ndarray,
         a_ref: np.ndarray,
         gain: float,
+        steering: CloudSteering | None = None,
     ) -> None:
         self.platoon, self.s, self.rec = platoon, signals, rec
         self.v_ref, self.a_ref, self.gain = v_ref, a_ref, gain
+        self.steering = steering
 
     def step(self, k: int) -> None:
         """The leader's command of step k, applied over the period."""
         u = float(self.a_ref[k] + self.gain * (self.v_ref[k] - self.platoon.z[0, 1]))
         s = self.s
         s.u = s.u_applied = self.rec.u_cmd[k] = self.rec.u_applied[k] = u
+        if self.steering is not None:
+            self.steering.command(k, s.y, s.told)
 
 
 class PlatoonStep(Stage):
     """Advances every vehicle one control period with its applied command (shared).
 
     Args:
-        platoon: the point masses.
+        platoon: the vehicles.
         signals: each vehicle's signals, leader first.
+        steering: each car's cloud steering (None: the cars steer on board).
     """
 
-    def __init__(self, platoon: PlatoonPlant, signals: list[Signals]) -> None:
-        self.platoon, self.signals = platoon, signals
+    def __init__(
+        self,
+        platoon: PlatoonPlant,
+        signals: list[Signals],
+        steering: list[CloudSteering] | None = None,
+    ) -> None:
+        self.platoon, self.signals, self.steering = platoon, signals, steering
 
     def step(self, k: int) -> None:
         """Advance from t_k to t_{k+1}."""
-        self.platoon.step(np.array([s.u_applied for s in self.signals]))
+        u = np.array([s.u_applied for s in self.signals])
+        if self.steering is None:
+            self.platoon.step(u)
+        else:
+            self.platoon.step(u, np.array([c.applied[k] for c in self.steering]))
 
 
 @dataclass
@@ -286,8 +398,19 @@ class PlatoonPlant(Protocol):
         """(N − 1,) the followers' closing rates v_{i−1} − v_i [m/s]."""
         ...
 
-    def step(self, u: np.ndarray) -> None:
-        """Advance one control period with every vehicle's applied command (N,) [m/s^2]."""
+    def step(self, u: np.ndarray, steering: np.ndarray | None = None) -> None:
+        """Advance one control period with every vehicle's applied command (N,) [m/s^2].
+
+        ``steering`` (N,) [rad]: each car's applied steering from the cloud (None: on board).
+        """
+        ...
+
+    def measure_lateral(self) -> np.ndarray:
+        """(N, 4) every car's measured [β, r, ψ_L, y_L] now (the cloud-steered cars')."""
+        ...
+
+    def curvature_ahead(self, distance: np.ndarray) -> np.ndarray:
+        """(N, len(distance)) the road's curvature ``distance`` [m] ahead of each car's start."""
         ...
 
     def fault(self, index: int) -> str | None:
@@ -385,17 +508,61 @@ def _controller(scenario: Scenario, index: int) -> Controller:
 def platoon_controller_label(scenario: Scenario) -> str:
     """The followers' controller's name (``cacc``, ``cacc-predictive`` or a plug-in's label).
 
-    It builds follower 1's controller, so a reference that does not load or build fails here.
+    It builds follower 1's controller, and the cloud's steering controller if
+    ``platoon.steering`` names one, so a reference that does not load or build fails here.
 
     Raises:
-        BadInput: no ``[platoon]``; a ``platoon.controller`` that cannot be built.
+        BadInput: no ``[platoon]``; a ``platoon.controller`` or ``platoon.steering`` that
+            cannot be built.
     """
+    if _platoon(scenario).cloud_steering:
+        _steering_controller(scenario)
     return _controller(scenario, 1).name
+
+
+def _steering_controller(scenario: Scenario) -> Controller:
+    """A fresh ``platoon.steering`` controller (:func:`testbed.sim.build.controller`).
+
+    Raises:
+        BadInput: at ``platoon.steering``: a controller that cannot be built.
+    """
+    try:
+        return build.controller(scenario, _platoon(scenario).steering)
+    except BadInput as exc:  # its message names the file and "controller": say which key
+        message = str(exc).split("controller: ", 1)[-1]
+        raise BadInput(
+            f"{message}; or {STEERING_ON_BOARD!r} (on board)",
+            key=("platoon", "steering"),
+            source=scenario.source or scenario.name,
+        ) from None
 
 
 def platoon_controller_source(ref: str) -> str:
     """The digest of the file defining a ``platoon.controller`` reference's class."""
     return controller_source(parse_reference(ref).ref)
+
+
+def _cloud_steering(
+    scenario: Scenario, platoon: PlatoonPlant, v_ref: np.ndarray
+) -> list[CloudSteering]:
+    """Each car's lateral controller in the cloud, ``platoon.steering``, reset for the run.
+
+    Each is built as a single vehicle's (:func:`testbed.sim.build.controller`: the
+    ``[controller]`` model, gains and told bounds) and given the curvature ahead of its car
+    along the leader's planned distance.
+
+    Raises:
+        BadInput: at ``platoon.steering``: a controller that cannot be built.
+    """
+    pc, n, dt = _platoon(scenario), scenario.n_steps, scenario.network.control_period
+    distance = np.concatenate([[0.0], np.cumsum(v_ref[: n - 1]) * dt])
+    curvature = platoon.curvature_ahead(distance)
+    out = []
+    for i in range(pc.followers + 1):
+        c = _steering_controller(scenario)
+        c.reset(n, np.asarray(curvature[i], dtype=float))
+        out.append(CloudSteering(c, n))
+    return out
 
 
 def _plant(scenario: Scenario, speed: float, spacing: float, seed: int) -> PlatoonPlant:
@@ -460,39 +627,47 @@ def run_platoon(scenario: Scenario, seed: int | None = None) -> PlatoonResult:
     v0 = float(v_ref[0])
     spacing = platoon_length(scenario) + pc.standstill + pc.time_gap * v0
     platoon = _plant(scenario, v0, spacing, seed)
+    steering = _cloud_steering(scenario, platoon, v_ref) if pc.cloud_steering else None
     signals = [Signals(_N_PACKET) for _ in range(size)]
     controllers = [None] + [_controller(scenario, i) for i in range(1, size)]
     records = [PlatoonRecord(n, () if c is None else tuple(c.telemetry_names)) for c in controllers]
-    sensor = PlatoonSensor(platoon, signals, records)
-    plant_step = PlatoonStep(platoon, signals)
-    links = _platoon_channels(scenario, seed, signals, records)
+    sensor = PlatoonSensor(platoon, signals, records, lateral=steering is not None)
+    plant_step = PlatoonStep(platoon, signals, steering)
+    links = _platoon_channels(scenario, seed, signals, records, steering)
     vehicles = []
     for i in range(size):
         s, rec = signals[i], records[i]
         uplink = links.uplinks[i]
         c = controllers[i]
-        if c is None:
+        steer = None if steering is None else steering[i]
+        owners = (c,) if steer is None else (c, steer.controller)
+        if c is None and steer is None:
             stages = (
                 sensor, uplink, LeaderDrive(platoon, s, rec, v_ref, a_ref, pc.leader_gain),
                 Stage(), Stage(), plant_step,
             )  # fmt: skip
+        elif c is None:
+            stages = (
+                sensor, uplink, LeaderDrive(platoon, s, rec, v_ref, a_ref, pc.leader_gain, steer),
+                links.downlinks[i], links.actuators[i], plant_step,
+            )  # fmt: skip
         else:
             c.reset(n)
             stages = (
-                sensor, uplink, FollowerCloud(c, s, signals[i - 1], rec), links.downlinks[i],
-                links.actuators[i], plant_step,
+                sensor, uplink, FollowerCloud(c, s, signals[i - 1], rec, steer),
+                links.downlinks[i], links.actuators[i], plant_step,
             )  # fmt: skip
         vehicles.append(
-            _PlatoonVehicle(stages, s, None, math.inf, (c,), index=i, platoon=platoon)  # type: ignore[arg-type]
+            _PlatoonVehicle(stages, s, None, math.inf, owners, index=i, platoon=platoon)  # type: ignore[arg-type]
         )
     t0 = time.perf_counter()
     outcomes = run_stages(vehicles, n)
     loop_seconds = time.perf_counter() - t0
     last = min(o.last for o in outcomes)
     error = ""
-    for o, c in zip(outcomes, controllers, strict=True):
+    for o, v in zip(outcomes, vehicles, strict=True):
         if o.error is not None:  # a controller raised: the steps before it are kept
-            error = failure_message(o.error, o.last - 1, (c,))[0]
+            error = failure_message(o.error, o.last - 1, v.owners)[0]
             last = o.last - 1
     metrics = platoon_metrics(records, pc, dt, max(last, 1), platoon)
     metrics.update(
@@ -518,7 +693,15 @@ def run_platoon(scenario: Scenario, seed: int | None = None) -> PlatoonResult:
             side: cell_stats(stage.cell, stage.waits, max(last, 1) * dt)  # type: ignore[arg-type]
             for side, stage in links.cells.items()
         }
-    return PlatoonResult(records, outcomes, metrics, last, platoon.columns(last), loop_seconds)
+    columns = platoon.columns(last)
+    if steering is not None:
+        columns["steer_cmd"] = np.stack([c.cmd[:last] for c in steering], axis=1)
+        metrics["steering"] = steering[0].controller.name
+    if "y_L" in columns:  # each car's lane keeping: its preview offset from the road
+        y_l = np.abs(columns["y_L"][:last])
+        metrics["mean_abs_y_L"] = [float(v) for v in np.mean(y_l, axis=0)]
+        metrics["max_abs_y_L"] = [float(v) for v in np.max(y_l, axis=0)]
+    return PlatoonResult(records, outcomes, metrics, last, columns, loop_seconds)
 
 
 @dataclass
@@ -551,7 +734,11 @@ def _cell_rng(seed: int, name: str) -> np.random.Generator:
 
 
 def _platoon_channels(
-    scenario: Scenario, seed: int, signals: list[Signals], records: list[PlatoonRecord]
+    scenario: Scenario,
+    seed: int,
+    signals: list[Signals],
+    records: list[PlatoonRecord],
+    steering: list[CloudSteering] | None = None,
 ) -> _PlatoonLinks:
     """Every vehicle's uplink and downlink, through the ``[platoon.cell]`` sides it has.
 
@@ -564,6 +751,9 @@ def _platoon_channels(
     uplink cell carries every vehicle's packet, the downlink cell the followers' commands (the
     leader drives on board). The cells' background and orders draw from streams of the seed
     no vehicle uses (:func:`_cell_rng`).
+
+    With ``steering`` (each car's, leader first) the packets also carry each car's measured
+    lateral state up and its steering down, the leader's downlink too (its steering).
     """
     net, dt, n = scenario.network, scenario.network.control_period, scenario.n_steps
     cells = _platoon(scenario).cell
@@ -571,17 +761,27 @@ def _platoon_channels(
     down_side = cells.downlink if cells is not None else None
     make_up = CellChannel if up_side is not None else Channel
     make_down = CellChannel if down_side is not None else Channel
-    seen = np.arange(_N_PACKET)
+    size_up = _N_PACKET + (4 if steering is not None else 0)
+    seen = np.arange(size_up)
     out = _PlatoonLinks([], [], [], [], {})
     for i, ss in enumerate(np.random.SeedSequence(seed).spawn(len(signals))):
         up_ss, down_ss = ss.spawn(2)
         s, rec = signals[i], records[i]
-        up = make_up(net.uplink, n, np.random.default_rng(up_ss), payload_size=_N_PACKET, dt=dt)
-        down = make_down(net.downlink, n, np.random.default_rng(down_ss), dt=dt)
+        up = make_up(net.uplink, n, np.random.default_rng(up_ss), payload_size=size_up, dt=dt)
+        down = make_down(
+            net.downlink, n, np.random.default_rng(down_ss), dt=dt,
+            payload_size=1 if steering is None else 2,
+        )  # fmt: skip
         out.channels.append((up, down))
         out.uplinks.append(Uplink(up, s, rec, seen, dt, net.clock))  # type: ignore[arg-type]
-        out.downlinks.append(Downlink(down, s))  # type: ignore[arg-type]
-        out.actuators.append(Actuator(down, s, rec, np.zeros(n)))  # type: ignore[arg-type]
+        if steering is None:
+            out.downlinks.append(Downlink(down, s))  # type: ignore[arg-type]
+            out.actuators.append(Actuator(down, s, rec, np.zeros(n)))  # type: ignore[arg-type]
+        else:
+            out.downlinks.append(SteeringDownlink(down, s, steering[i]))  # type: ignore[arg-type]
+            out.actuators.append(
+                SteeringActuator(down, s, rec, steering[i], accel=i > 0)  # type: ignore[arg-type]
+            )
     if up_side is None and down_side is None:
         return out
     members = [
@@ -602,7 +802,8 @@ def _platoon_channels(
         shared_down = CellDownlink(
             cell, members, dt, down_side.packet_bytes, _cell_rng(seed, "downlink_order")
         )
-        shared_down.live.remove(0)  # the leader sends itself no command
+        if steering is None:
+            shared_down.live.remove(0)  # the leader sends itself no command
         out.downlinks = [shared_down] * len(members)
         out.cells["downlink"] = shared_down
     return out
@@ -713,7 +914,7 @@ def run_platoon_scenario(
     seed = scenario.seed if seed is None else seed
     if scenario.seed != seed:
         scenario = scenario.with_overrides(seed=seed)
-    _platoon(scenario)
+    platoon_controller_label(scenario)  # a controller that does not build: before any work
     label = "platoon"
     target = Path(out_dir) if out_dir is not None else default_run_dir(scenario, label, seed)
     check_run_target(target)

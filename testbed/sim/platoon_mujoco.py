@@ -98,6 +98,8 @@ class MujocoPlatoon:
         for car, seed in zip(self.fleet.cars, seeds, strict=True):
             car.reset(seed)
         self.length = vehicle_length(scenario)
+        self._path = path
+        self._start = [car.station() for car in self.fleet.cars]
         lat = p.vehicle.lateral
         self._front = (lat.l_f - lat.l_r) / 2 + self.length / 2  # CG to front bumper [m]
         self._seen = np.arange(4 - c.n_states, 4)
@@ -135,13 +137,23 @@ class MujocoPlatoon:
         v = self.z[:, 1]
         return v[:-1] - v[1:]
 
-    def step(self, u: np.ndarray) -> None:
-        """Advance one control period: each car's on-board steering and its demand ``u`` (N,)."""
+    def step(self, u: np.ndarray, steering: np.ndarray | None = None) -> None:
+        """Advance one control period with each car's demand ``u`` (N,) [m/s^2].
+
+        Args:
+            u: each car's applied acceleration demand [m/s^2].
+            steering: each car's applied steering from the cloud [rad]; None: each car steers
+                on board (its LQR on its measurement now).
+        """
         u = np.asarray(u, dtype=float)
         self.u = u.copy()
-        k, seen = self._k, self._seen
-        for car, keep, accel in zip(self.fleet.cars, self._keep, u, strict=True):
-            car.step(keep.step(k, car.measure()[seen], k), float(accel))
+        k, seen, cars = self._k, self._seen, self.fleet.cars
+        if steering is None:
+            for car, keep, accel in zip(cars, self._keep, u, strict=True):
+                car.step(keep.step(k, car.measure()[seen], k), float(accel))
+        else:
+            for car, delta, accel in zip(cars, steering, u, strict=True):
+                car.step(float(delta), float(accel))
         self.fleet.advance()
         self._k += 1
         self._sample()
@@ -164,6 +176,19 @@ class MujocoPlatoon:
             {"kind": "collision", "vehicles": [i, j], "step": at - 1, "t": t}
             for i, j in self._pairs
         ]
+
+    def measure_lateral(self) -> np.ndarray:
+        """(N, 4) every car's measured [β, r, ψ_L, y_L] now (its sensor noise drawn)."""
+        return np.array([car.measure() for car in self.fleet.cars])
+
+    def curvature_ahead(self, distance: np.ndarray) -> np.ndarray:
+        """(N, len(distance)) the road's curvature where each car will be, ``distance`` ahead.
+
+        Args:
+            distance: how far each car has gone from its start [m] (the planned distance).
+        """
+        d = np.asarray(distance, dtype=float)
+        return np.array([self._path.curvature_at(s0 + d) for s0 in self._start])
 
     def fault(self, index: int) -> str | None:
         """Why vehicle ``index`` cannot go on (off the road, its physics failed), else None."""
