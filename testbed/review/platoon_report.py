@@ -170,16 +170,16 @@ def boundary_figure(
     groups: Any = (
         measured.groupby("variant", sort=False) if "variant" in measured else [("", measured)]
     )
-    markers = "osD^vP"
+    markers = "osD^vP"  # with the identities' four colours, and past four another dash
     for i, (variant, g) in enumerate(groups):
         m = g.sort_values("delay_s")
         have = m[np.isfinite(m["h"].to_numpy(float))]
         low = have["h_low"].to_numpy(float)
         below = np.where(np.isfinite(low), have["h"].to_numpy(float) - low, 0.0)
+        dash = ("--", ":", "-.")[i // 4 % 3] if many else ""
         ax.errorbar(have["delay_s"], have["h"], yerr=[below, np.zeros(len(have))],
-                    fmt=markers[i % len(markers)] + ("--" if many else ""), lw=0.8, ms=5,
-                    capsize=3, color=identity_hex(i),
-                    label=str(variant) if many else label)  # fmt: skip
+                    fmt=markers[i % len(markers)] + dash, lw=0.8, ms=5, capsize=3,
+                    color=identity_hex(i), label=str(variant) if many else label)  # fmt: skip
     if many:
         ax.text(0.98, 0.09, r"measured: smallest $h$ with every $\|e_i\|_2/\|e_{i-1}\|_2 \leq 1$",
                 transform=ax.transAxes, ha="right", va="bottom", fontsize=7,
