@@ -86,7 +86,8 @@ def mujoco_ratio(duration: float = 30.0, repeats: int = 3) -> BenchRow:
     )
     run_platoon(platoon.with_overrides(duration=1.0))  # compiled kernels, first calls
     _one_vehicle_loop(alone.with_overrides(duration=1.0), 0)
-    t_one = min(_one_vehicle_loop(alone, seed) for seed in range(repeats))
+    # The one SUV's loop is short (≈ 0.1 s): more repeats, so that its best is not a spike's.
+    t_one = min(_one_vehicle_loop(alone, seed) for seed in range(3 * repeats))
     results = [run_platoon(platoon, seed) for seed in range(repeats)]
     if any(r.n_steps != platoon.n_steps for r in results):
         raise RuntimeError("the timed platoon did not run to its end")
@@ -100,8 +101,8 @@ def mujoco_ratio(duration: float = 30.0, repeats: int = 3) -> BenchRow:
         "<= 1.3 x",
         ratio <= 1.3,
         f"examples/platoon/suv.toml, run_platoon's closed loop against the same SUV, road and "
-        f"network alone (lqr from the cloud, run_vehicles), build excluded, best of {repeats}: "
-        f"platoon {loop:.2f} s, one SUV {t_one:.3f} s",
+        f"network alone (lqr from the cloud, run_vehicles), build excluded, best of {repeats} "
+        f"(one SUV: of {3 * repeats}): platoon {loop:.2f} s, one SUV {t_one:.3f} s",
     )
 
 
