@@ -187,6 +187,22 @@ def test_a_controller_that_raises_ends_the_run_with_exit_1_and_its_message(tmp_p
     assert "RuntimeError: no gap at step 30" in err and "Traceback" not in err
     m = json.loads((out / "metrics.json").read_text())
     assert m["status"] == "error" and m["n_steps"] == 30
+    log = (out / "error.log").read_text()  # the message, then the traceback into the user's file
+    assert "RuntimeError: no gap" in log and "broken.py" in log and "vehicle 1" in log
+
+
+def test_metrics_json_is_strict_json_even_where_an_amplification_is_infinite(tmp_path):
+    # 0.2 s before the leader's step: no gap error yet, every norm 0 and each ratio 0 / 0.
+    out = tmp_path / "r"
+    assert main(["run", str(STEP), "--set", "duration=0.2", "--out", str(out)]) == 0
+    text = (out / "metrics.json").read_text()
+    json.loads(text, parse_constant=lambda name: pytest.fail(f"{name} in metrics.json"))
+
+
+@pytest.mark.parametrize("name", ["cacc", "cacc-predictive"])
+def test_a_built_in_cacc_may_be_named(name):
+    m = run_platoon(_scenario(STEP, f"platoon.controller={name}", "duration=2")).metrics
+    assert m["controller"] == name and m["status"] == "ok"
 
 
 def test_the_follower_setup_is_plain_data():
@@ -220,6 +236,8 @@ def test_the_analytic_peak_is_above_one_below_the_boundary():
         ("platoon.kp=-1", "platoon.kp"),
         ("platoon.actuator_lag=0", "platoon.actuator_lag"),
         ("platoon.steering=proposed", "platoon.steering"),  # a point mass is not steered
+        ("platoon.controller=lqr", "platoon.controller"),  # a lateral controller keeps no gap
+        ("platoon.controller=nosuch", "platoon.controller"),
         ("platoon.model_lag=-0.1", "platoon.model_lag"),
     ],
 )

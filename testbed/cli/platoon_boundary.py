@@ -143,7 +143,7 @@ def run(args: argparse.Namespace) -> int:
     for combo, sc in variants:
         pc = sc.platoon
         assert pc is not None
-        if pc.compensation or pc.controller:
+        if pc.compensation or (pc.controller and pc.controller != "cacc"):
             what = "platoon.compensation" if pc.compensation else "platoon.controller"
             label = f" ({_variant_label(combo)})" if combo else ""
             notes.append(f"the analytic line is plain CACC's; the runs{label} use {what}")

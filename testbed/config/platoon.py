@@ -51,6 +51,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from controllers.base import GapSource
+from controllers.cacc import CACC_NAMES
 from controllers.registry import ControllerReferenceError, parse_reference
 from testbed.config.fleet import FleetCells
 from testbed.errors import BadInput
@@ -60,6 +61,10 @@ __all__ = ["PLATOON_MAX", "STEERING_ON_BOARD", "PlatoonConfig"]
 
 PLATOON_MAX = 100  # followers
 STEERING_ON_BOARD = "vehicle"  # platoon.steering: each car keeps its lane on board
+CACC_ALLOWED = (
+    f"{', '.join(CACC_NAMES)} (or empty: as platoon.compensation says), a CACC of one's own "
+    "(file.py:Class, package.module:Class, a name registered under testbed.controllers)"
+)
 
 
 @dataclass(frozen=True)
@@ -135,11 +140,24 @@ class PlatoonConfig:
 
     def __post_init__(self) -> None:
         check_fields(self)
-        if self.controller:
+        if self.controller and self.controller not in CACC_NAMES:
             try:
-                parse_reference(self.controller)
+                ref = parse_reference(self.controller)
             except ControllerReferenceError as exc:
                 raise keyed(exc) from None
+            if ref.kind == "builtin":  # a lateral controller: it steers, it keeps no gap
+                raise BadInput(
+                    f"{self.controller!r} is a lateral controller; allowed: {CACC_ALLOWED}",
+                    key=("controller",),
+                )
+        if self.controller in CACC_NAMES:
+            named = self.controller == "cacc-predictive"
+            if self.compensation and not named:
+                raise BadInput(
+                    f"{self.controller!r} does not predict, and compensation = true asks for "
+                    "it; allowed: 'cacc-predictive', or compensation = false",
+                    key=("controller",),
+                )
         if self.steering != STEERING_ON_BOARD:
             try:
                 parse_reference(self.steering)
@@ -148,6 +166,11 @@ class PlatoonConfig:
                 raise BadInput(
                     f"{message}; or {STEERING_ON_BOARD!r} (on board)", key=("steering",)
                 ) from None
+
+    @property
+    def plugin(self) -> str:
+        """``controller`` when it is a CACC of one's own (not a built-in CACC's name), else ""."""
+        return "" if self.controller in CACC_NAMES else self.controller
 
     @property
     def cloud_steering(self) -> bool:

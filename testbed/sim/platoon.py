@@ -58,7 +58,7 @@ from controllers.registry import (
     parse_reference,
 )
 from testbed.config.io import load_scenario
-from testbed.config.platoon import STEERING_ON_BOARD, PlatoonConfig
+from testbed.config.platoon import CACC_ALLOWED, STEERING_ON_BOARD, PlatoonConfig
 from testbed.config.schema import Scenario
 from testbed.errors import BadInput
 from testbed.network.cell import SharedCell
@@ -67,7 +67,7 @@ from testbed.outputs import atomic_dir
 from testbed.plant.longitudinal import LONGITUDINAL_STATES, PointMassPlatoon, point_mass_matrices
 from testbed.sim import build
 from testbed.sim.experiment import check_run_target, controller_source, default_run_dir
-from testbed.sim.failure import check_command, failure_message
+from testbed.sim.failure import check_command, failure_message, failure_report
 from testbed.sim.fleet import cell_stats
 from testbed.sim.fleet_stages import CellChannel, CellDownlink, CellUplink, FleetMember
 from testbed.sim.stages import (
@@ -493,16 +493,17 @@ def follower_setup(scenario: Scenario, index: int) -> ControllerSetup:
 def _controller(scenario: Scenario, index: int) -> Controller:
     pc = _platoon(scenario)
     setup = follower_setup(scenario, index)
-    if pc.controller:
+    if pc.controller and pc.controller not in CACC_NAMES:
         try:
             ref = parse_reference(pc.controller)
             return construct(load_class(ref), setup, dict(scenario.controller.options), ref.label)
         except ControllerReferenceError as exc:
-            raise BadInput(
-                str(exc).removeprefix("controller: "), key=("platoon", "controller")
-            ) from None
-    cls = CACC_NAMES["cacc-predictive" if pc.compensation else "cacc"]
-    return cls(setup, kp=pc.kp, kd=pc.kd)
+            message = str(exc).removeprefix("controller: ")
+            if "unknown controller" in message:  # its list is the lateral controllers'
+                message = f"unknown CACC {pc.controller!r}; allowed: {CACC_ALLOWED}"
+            raise BadInput(message, key=("platoon", "controller")) from None
+    name = pc.controller or ("cacc-predictive" if pc.compensation else "cacc")
+    return CACC_NAMES[name](setup, kp=pc.kp, kd=pc.kd)
 
 
 def platoon_controller_label(scenario: Scenario) -> str:
@@ -598,6 +599,8 @@ class PlatoonResult:
         columns: the plant's own per-step columns (:meth:`PlatoonPlant.columns`).
         loop_seconds: the closed loop's wall time [s] (the build excluded; not a metric, so
             that the same seed gives the same ``metrics``).
+        error_report: the text of ``error.log`` when a stage raised (the message, then the
+            traceback), else empty.
     """
 
     records: list[PlatoonRecord]
@@ -606,6 +609,7 @@ class PlatoonResult:
     n_steps: int
     columns: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
     loop_seconds: float = math.nan
+    error_report: str = ""
 
 
 @np.errstate(all="ignore")
@@ -664,11 +668,13 @@ def run_platoon(scenario: Scenario, seed: int | None = None) -> PlatoonResult:
     outcomes = run_stages(vehicles, n)
     loop_seconds = time.perf_counter() - t0
     last = min(o.last for o in outcomes)
-    error = ""
-    for o, v in zip(outcomes, vehicles, strict=True):
+    error = report = ""
+    for i, (o, v) in enumerate(zip(outcomes, vehicles, strict=True)):
         if o.error is not None:  # a controller raised: the steps before it are kept
             error = failure_message(o.error, o.last - 1, v.owners)[0]
             last = o.last - 1
+            context = f"{scenario.name}, vehicle {i}, seed {seed}: failed at step {last} of {n}"
+            report = failure_report(error, o.error, context)
     metrics = platoon_metrics(records, pc, dt, max(last, 1), platoon)
     metrics.update(
         scenario=scenario.name,
@@ -701,7 +707,7 @@ def run_platoon(scenario: Scenario, seed: int | None = None) -> PlatoonResult:
         y_l = np.abs(columns["y_L"][:last])
         metrics["mean_abs_y_L"] = [float(v) for v in np.mean(y_l, axis=0)]
         metrics["max_abs_y_L"] = [float(v) for v in np.max(y_l, axis=0)]
-    return PlatoonResult(records, outcomes, metrics, last, columns, loop_seconds)
+    return PlatoonResult(records, outcomes, metrics, last, columns, loop_seconds, report)
 
 
 @dataclass
@@ -921,17 +927,30 @@ def run_platoon_scenario(
     t0 = time.perf_counter()
     result = run_platoon(scenario, seed)
     result.metrics["wall_time_s"] = time.perf_counter() - t0
-    if scenario.platoon is not None and scenario.platoon.controller:
+    if scenario.platoon is not None and scenario.platoon.plugin:
         # What a sweep resumes against: the plug-in's file unchanged (testbed.sim.sweep).
         result.metrics["controller_source_sha256"] = platoon_controller_source(
-            scenario.platoon.controller
+            scenario.platoon.plugin
         )
     with atomic_dir(target) as tmp:
         (tmp / "scenario.toml").write_text(scenario.to_toml())
         _table(result, scenario.network.control_period).to_csv(tmp / "platoon.csv", index=False)
         with (tmp / "metrics.json").open("w") as fh:
-            json.dump(result.metrics, fh, indent=2)
+            json.dump(_strict_json(result.metrics), fh, indent=2, allow_nan=False)
+        if result.error_report:
+            (tmp / "error.log").write_text(result.error_report)
     return result, target
+
+
+def _strict_json(value: Any) -> Any:
+    """``value`` with every non-finite float as None (JSON has no NaN or infinity)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _strict_json(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_strict_json(v) for v in value]
+    return value
 
 
 def measured_boundary(

@@ -348,7 +348,7 @@ def _completed_platoon(job: Job, run_dir: Path) -> dict[str, Any] | None:
         metrics = json.loads((run_dir / "metrics.json").read_text())
     except (OSError, json.JSONDecodeError):
         return None
-    ref = job.scenario.platoon.controller if job.scenario.platoon else ""
+    ref = job.scenario.platoon.plugin if job.scenario.platoon else ""
     if ref:
         from testbed.sim.platoon import platoon_controller_source
 
