@@ -46,10 +46,11 @@ ALLOWED: dict[str, set[str]] = {
 ALLOWED["contracts"] = {"config", "sim", *BELOW_CONFIG}
 ALLOWED["cli"] = ALLOWED["bench"] | {"bench", "contracts"}
 # The imports against the flow: a run directory holds the run's recording, so the experiment
-# (and a fleet's run) writes it (imported only when a recording is asked for).
+# (and a fleet's or a platoon's run) writes it (imported only when a recording is asked for).
 EXCEPTIONS = {
     ("testbed/sim/experiment.py", "testbed.review.recording"),
     ("testbed/sim/fleet.py", "testbed.review.fleet_recording"),
+    ("testbed/sim/platoon.py", "testbed.review.platoon_recording"),
 }
 
 

@@ -259,7 +259,7 @@ def test_the_point_masses_without_a_platoon_are_bad_input(tmp_path, capsys):
         build.plant(_scenario(STEP))
 
 
-@pytest.mark.parametrize("flag", [["--controller", "lqr"], ["--transport", "udp"], ["--spawn"]])
+@pytest.mark.parametrize("flag", [["--controller", "lqr"], ["--transport", "udp"], ["--viewer"]])
 def test_options_a_platoon_does_not_take_are_exit_2(tmp_path, flag):
     assert main(["run", str(STEP), *flag, "--out", str(tmp_path / "r")]) == 2
 

@@ -196,19 +196,17 @@ def _run_platoon(args: argparse.Namespace, scenario: Any, seed: int) -> int:
     from testbed.errors import BadInput
     from testbed.sim.platoon import run_platoon_scenario
 
-    for flag, given in (
-        ("--controller", args.controller),
-        ("--transport udp", args.transport == "udp"),
-        ("--viewer", args.viewer),
-        ("--video", args.video),
-        ("--spawn", args.spawn),
-    ):
+    for flag, given, why in (
+        ("--controller", args.controller, "its followers' controller is platoon.controller / "
+         "platoon.compensation"),
+        ("--transport udp", args.transport == "udp", "it runs in simulated time only"),
+        ("--viewer", args.viewer, "one car's view; the platoon's recording.rrd has every car"),
+        ("--video", args.video, "one car's view; the platoon's recording.rrd has every car"),
+    ):  # fmt: skip
         if given:
-            raise BadInput(
-                f"{flag}: not available with a [platoon] (its followers' controller is "
-                "platoon.controller / platoon.compensation; it writes no recording)"
-            )
-    result, out = run_platoon_scenario(scenario, seed, args.out)
+            raise BadInput(f"{flag}: not available with a [platoon] ({why})")
+    rerun = args.rerun != "none"
+    result, out = run_platoon_scenario(scenario, seed, args.out, rerun=rerun)
     m = result.metrics
     print(f"{scenario.name} / {m['controller']} / seed {seed}: platoon of 1 + {m['followers']}")
     amp = ", ".join("-" if a is None else f"{a:.4f}" for a in m["amplification"])
@@ -237,7 +235,19 @@ def _run_platoon(args: argparse.Namespace, scenario: Any, seed: int) -> int:
     if m.get("error"):
         print(f"error: {m['error']}", file=sys.stderr)
     figure = _platoon_figure(scenario, out, m)
+    if m.get("recording", "").startswith(("failed", "skipped: testbed")):
+        print(f"recording: {m['recording']}", file=sys.stderr)
     print(f"wrote {out} (platoon.csv, metrics.json; the figure: {figure})")
+    rrd = out / "recording.rrd"
+    if rrd.is_file():
+        print(f"recording: {rrd}\nopen the recording with: testbed view {out}")
+    if args.spawn:
+        from testbed.review.recording import spawn_viewer
+
+        if not rrd.is_file():
+            print("--spawn: no recording to open (--no-rerun, or it was not written)")
+        elif spawn_viewer(rrd):
+            print(f"--spawn: opened the Rerun viewer on {rrd}")
     return 1 if m["status"] == "error" else 0
 
 

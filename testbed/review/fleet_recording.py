@@ -70,6 +70,8 @@ __all__ = [
     "ONE_VEHICLE_SERIES",
     "car_label",
     "fleet_panel_markdown",
+    "log_tags",
+    "world_views",
     "worst_vehicle",
     "write_fleet_recording",
 ]
@@ -313,24 +315,90 @@ def _vehicle_rows(rec: rr.RecordingStream, runs: list[tuple[int, _Run]], times: 
             rec.send_columns(entity, indexes=index, columns=column)
 
 
-def _tags(
-    rec: rr.RecordingStream, runs: list[tuple[int, _Run]], times: np.ndarray, cars: list
+def log_tags(
+    rec: rr.RecordingStream,
+    runs: list[tuple[int, _Run]],
+    times: np.ndarray,
+    cars: list,
+    colours: list[tuple[int, int, int]] | None = None,
 ) -> None:
-    """Each car's label above its roof in the World view, in its identity colour."""
-    for (i, run), (_, vehicle, _) in zip(runs, cars, strict=True):
+    """Each car's label above its roof in the World view, in its identity colour.
+
+    Args:
+        rec: the recording.
+        runs: (vehicle index, run) per car.
+        times: the time [s] of every step.
+        cars: (run, vehicle, label) per car, as :func:`testbed.review.recording._log_world`
+            takes them; the label is the tag's text.
+        colours: each car's colour (None: the identity colour of its index).
+    """
+    for k, ((i, run), (_, vehicle, label)) in enumerate(zip(runs, cars, strict=True)):
         ok = np.flatnonzero(np.all(np.isfinite(run.xy), axis=1))
         if not len(ok):
             continue
         z = np.full(len(ok), vehicle.body.height + 0.8)
-        entity = f"world/cars/{car_label(i)}/tag"
+        entity = f"world/cars/{label}/tag"
+        colour = identity_color(i) if colours is None else colours[k]
         rec.send_columns(
             entity,
             indexes=_index(ok, times),
             columns=rr.Points3D.columns(positions=np.column_stack([run.xy[ok], z])),
         )
-        rec.log(entity, rr.Points3D.from_fields(colors=identity_color(i), radii=0.12,
-                                                labels=[car_label(i)], show_labels=True),
+        rec.log(entity, rr.Points3D.from_fields(colors=colour, radii=0.12, labels=[label],
+                                                show_labels=True),
                 static=True)  # fmt: skip
+
+
+def world_views(
+    tracked: str,
+    start: tuple[float, float, float],
+    bounds_2d: tuple[tuple[float, float], tuple[float, float]],
+    prefix: str = "fleet:",
+    eye: tuple[float, float, float] = (16.0, 12.0, 12.0),
+) -> tuple[Any, Any]:
+    """The World view (its eye on one car) and the top-down map of cars on one road.
+
+    Args:
+        tracked: the entity the World view's eye follows (a car's chassis boxes).
+        start: that car's first (x, y, yaw), where the eye starts.
+        bounds_2d: the map's x and y ranges (:func:`testbed.review.topdown.map_bounds`).
+        prefix: the views' id prefix (their ids derive from it and their names).
+        eye: where the eye starts: (behind, to the left of, above) the car [m] (a platoon's
+            60 m want a wider view than one car's).
+
+    Returns:
+        (World view, top-down view), ids set.
+    """
+    x, y, yaw = start
+    back, side, up = eye
+    controls = rrb.EyeControls3D(
+        kind=rrb.Eye3DKind.Orbital,
+        position=(
+            x - back * np.cos(yaw) - side * np.sin(yaw),
+            y - back * np.sin(yaw) + side * np.cos(yaw),
+            up,
+        ),
+        look_target=(x, y, 0.8),
+        eye_up=(0.0, 0.0, 1.0),
+        tracking_entity=tracked,
+    )
+    world = rrb.Spatial3DView(
+        name=WORLD_VIEW,
+        origin="world",
+        contents=["world/road/**", "world/reference", "world/cars/**"],
+        eye_controls=controls,
+        background=rrb.Background(kind="SolidColor", color=WORLD_BACKGROUND),
+        line_grid=rrb.LineGrid3D(visible=False),
+    )
+    x_range, yy = bounds_2d
+    top = rrb.Spatial2DView(
+        name=TOP_VIEW,
+        origin="/",
+        contents=["map/**"],
+        background=WORLD_BACKGROUND,
+        visual_bounds=rrb.VisualBounds2D(x_range=x_range, y_range=yy),
+    )
+    return _with_id(world, prefix + WORLD_VIEW), _with_id(top, prefix + TOP_VIEW)
 
 
 def _bounds_rows(rec: rr.RecordingStream, scenario: Any, times: np.ndarray) -> None:
@@ -370,37 +438,9 @@ def _blueprint(
     y_range: tuple[float, float] | None,
     worst: int = 0,
 ) -> rrb.Blueprint:
-    x, y, yaw = start
-    eye = rrb.EyeControls3D(
-        kind=rrb.Eye3DKind.Orbital,
-        position=(
-            x - 16.0 * np.cos(yaw) - 12.0 * np.sin(yaw),
-            y - 16.0 * np.sin(yaw) + 12.0 * np.cos(yaw),
-            12.0,
-        ),
-        look_target=(x, y, 0.8),
-        eye_up=(0.0, 0.0, 1.0),
-        tracking_entity=tracked,
-    )
-    world = rrb.Spatial3DView(
-        name=WORLD_VIEW,
-        origin="world",
-        contents=["world/road/**", "world/reference", "world/cars/**"],
-        eye_controls=eye,
-        background=rrb.Background(kind="SolidColor", color=WORLD_BACKGROUND),
-        line_grid=rrb.LineGrid3D(visible=False),
-    )
-    x_range, yy = bounds_2d
-    top = rrb.Spatial2DView(
-        name=TOP_VIEW,
-        origin="/",
-        contents=["map/**"],
-        background=WORLD_BACKGROUND,
-        visual_bounds=rrb.VisualBounds2D(x_range=x_range, y_range=yy),
-    )
+    world, top = world_views(tracked, start, bounds_2d)
     panel = rrb.TextDocumentView(name=FLEET_PANEL, origin="/", contents=["fleet/info"])
-    left = [_with_id(world, "fleet:" + WORLD_VIEW), _with_id(top, "fleet:" + TOP_VIEW),
-            _with_id(panel, "fleet:" + FLEET_PANEL)]  # fmt: skip
+    left = [world, top, _with_id(panel, "fleet:" + FLEET_PANEL)]
     shares = [4, 2, 6]
     if events:
         log = rrb.TextLogView(name=EVENTS_VIEW, origin="/", contents=["events"])
@@ -536,7 +576,7 @@ def write_fleet_recording(
         _log_world(rec, cars, path, times, scene, ghosts=ghosts, named=True, path_labels=False)
         _series_rows(rec, runs, times, worst)
         _vehicle_rows(rec, runs, times)
-        _tags(rec, runs, times, cars)
+        log_tags(rec, runs, times, cars)
         _bounds_rows(rec, fleet.scenario, times)
         text = fleet_panel_markdown(result)
         rec.log("fleet/info", rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN),

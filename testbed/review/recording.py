@@ -752,21 +752,30 @@ def _ragged(counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _car_roots(
-    labels: list[str], named: bool = False
+    labels: list[str],
+    named: bool = False,
+    colours: list[tuple[int, int, int]] | None = None,
 ) -> list[tuple[str, str, tuple[int, int, int] | None]]:
     """Per car: its World entity root, its map root and its identity colour (None: one car).
 
     One car is ``world/…`` and ``map/…`` in the meanings' colours, as a single run's recording
     has always been; each of several is under ``world/cars/<label>`` and ``map/cars/<label>``
     in its identity colour (:mod:`testbed.review.identities`, cycling past their number; the
-    labels tell the repeats apart). ``named``: a single car too, as a fleet of one.
+    labels tell the repeats apart), or in ``colours`` when given (one per car: a platoon's
+    leader has a colour of its own). ``named``: a single car too, as a fleet of one.
     """
     if len(labels) == 1 and not named:
         return [("world", "map", None)]
     if len(set(labels)) != len(labels):
         raise ValueError(f"car labels must differ, got {labels}")
+    if colours is not None and len(colours) != len(labels):
+        raise ValueError(f"{len(colours)} colours for {len(labels)} cars")
     return [
-        (f"world/cars/{label}", f"map/cars/{label}", identity_color(i))
+        (
+            f"world/cars/{label}",
+            f"map/cars/{label}",
+            identity_color(i) if colours is None else colours[i],
+        )
         for i, label in enumerate(labels)
     ]
 
@@ -780,6 +789,7 @@ def _log_world(
     ghosts: bool = True,
     named: bool = False,
     path_labels: bool = True,
+    colours: list[tuple[int, int, int]] | None = None,
 ) -> None:
     """The World view and the top-down map of one car or several on one road.
 
@@ -794,6 +804,7 @@ def _log_world(
             leaves them out).
         named: each car under its label even when there is one (a fleet of one).
         path_labels: name each car's path on the map (a fleet names only the footprints).
+        colours: each car's colour (None: the identity colours in order).
     """
     xy_all = np.vstack([run.xy for run, _, _ in cars])
     # The road, over the driven range only (``scene``).
@@ -839,7 +850,7 @@ def _log_world(
             rr.LineStrips3D([_xyz(ref_xy, 0.02)], colors=MEANINGS["reference"], radii=0.07),
             static=True,
         )
-    roots = _car_roots([label for _, _, label in cars], named)
+    roots = _car_roots([label for _, _, label in cars], named, colours)
     map_cars = [
         _log_car(rec, run, path, vehicle, times, roots_i, label if roots_i[2] else "", ghosts)
         for (run, vehicle, label), roots_i in zip(cars, roots, strict=True)

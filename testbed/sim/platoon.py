@@ -65,6 +65,7 @@ from testbed.network.cell import SharedCell
 from testbed.network.channel import Channel
 from testbed.outputs import atomic_dir
 from testbed.plant.longitudinal import LONGITUDINAL_STATES, PointMassPlatoon, point_mass_matrices
+from testbed.plant.road import ReferencePath
 from testbed.sim import build
 from testbed.sim.experiment import check_run_target, controller_source, default_run_dir
 from testbed.sim.failure import check_command, failure_message, failure_report
@@ -94,6 +95,9 @@ __all__ = [
     "platoon_controller_label",
     "platoon_controller_source",
     "platoon_metrics",
+    "platoon_road",
+    "platoon_spacing",
+    "platoon_table",
     "run_platoon",
     "run_platoon_scenario",
 ]
@@ -437,6 +441,28 @@ def platoon_length(scenario: Scenario) -> float:
     return _platoon(scenario).length
 
 
+def platoon_spacing(scenario: Scenario) -> float:
+    """The distance [m] between consecutive front bumpers at the start: L + r + h·v_0."""
+    pc, v0 = _platoon(scenario), float(leader_plan(scenario)[0][0])
+    return platoon_length(scenario) + pc.standstill + pc.time_gap * v0
+
+
+def platoon_road(scenario: Scenario, spacing: float | None = None) -> ReferencePath:
+    """The road of a MuJoCo platoon: long enough for the leader, who starts the platoon ahead.
+
+    The last follower starts at ``road.initial_s``, the leader ``followers × spacing`` further.
+
+    Args:
+        scenario: a ``[platoon]`` scenario.
+        spacing: the start's bumper-to-bumper spacing [m] (None: :func:`platoon_spacing`).
+    """
+    pc = _platoon(scenario)
+    spacing = platoon_spacing(scenario) if spacing is None else spacing
+    lead = build.initial(scenario).s + pc.followers * spacing
+    r = scenario.road
+    return build.road(dataclasses.replace(scenario, road=dataclasses.replace(r, initial_s=lead)))
+
+
 def leader_plan(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
     """The leader's planned (speed [m/s], acceleration [m/s^2]) per step (n_steps + 1 each).
 
@@ -629,7 +655,7 @@ def run_platoon(scenario: Scenario, seed: int | None = None) -> PlatoonResult:
     size = pc.followers + 1
     v_ref, a_ref = leader_plan(scenario)
     v0 = float(v_ref[0])
-    spacing = platoon_length(scenario) + pc.standstill + pc.time_gap * v0
+    spacing = platoon_spacing(scenario)
     platoon = _plant(scenario, v0, spacing, seed)
     steering = _cloud_steering(scenario, platoon, v_ref) if pc.cloud_steering else None
     signals = [Signals(_N_PACKET) for _ in range(size)]
@@ -878,7 +904,7 @@ def platoon_metrics(
     }
 
 
-def _table(result: PlatoonResult, dt: float) -> pd.DataFrame:
+def platoon_table(result: PlatoonResult, dt: float) -> pd.DataFrame:
     """One row per step and vehicle: the platoon's timeseries (``platoon.csv``)."""
     n = result.n_steps
     frames = []
@@ -907,10 +933,21 @@ def run_platoon_scenario(
     scenario: Scenario | str | Path,
     seed: int | None = None,
     out_dir: Path | str | None = None,
+    rerun: bool = False,
 ) -> tuple[PlatoonResult, Path]:
     """Run a scenario's platoon and write its run directory.
 
-    The directory holds ``scenario.toml`` (resolved), ``metrics.json`` and ``platoon.csv``.
+    The directory holds ``scenario.toml`` (resolved), ``metrics.json`` and ``platoon.csv``, and
+    with ``rerun`` ``recording.rrd`` (:mod:`testbed.review.platoon_recording`); the directory
+    appears complete or not at all. ``metrics["recording"]`` says whether the recording was
+    written (``written``, ``skipped: …``, ``failed: …``; a failure keeps the run's numbers).
+
+    Args:
+        scenario: a :class:`Scenario` with ``[platoon]``, or a shipped name / TOML path.
+        seed: the run's seed (None: the scenario's).
+        out_dir: the run directory (default: under ``runs/``).
+        rerun: also write the Rerun recording (``testbed run`` does unless ``--no-rerun``; a
+            sweep's runs do not).
 
     Raises:
         BadInput: bad input, before anything is written.
@@ -934,7 +971,9 @@ def run_platoon_scenario(
         )
     with atomic_dir(target) as tmp:
         (tmp / "scenario.toml").write_text(scenario.to_toml())
-        _table(result, scenario.network.control_period).to_csv(tmp / "platoon.csv", index=False)
+        table = platoon_table(result, scenario.network.control_period)
+        table.to_csv(tmp / "platoon.csv", index=False)
+        result.metrics["recording"] = _write_recording(result, scenario, tmp, rerun)
         with (tmp / "metrics.json").open("w") as fh:
             json.dump(_strict_json(result.metrics), fh, indent=2, allow_nan=False)
         if result.error_report:
@@ -951,6 +990,21 @@ def _strict_json(value: Any) -> Any:
     if isinstance(value, list | tuple):
         return [_strict_json(v) for v in value]
     return value
+
+
+def _write_recording(result: PlatoonResult, scenario: Scenario, out: Path, rerun: bool) -> str:
+    """Write the platoon's ``recording.rrd``; returns what happened, for metrics.json."""
+    if not rerun:
+        return "skipped: --no-rerun"
+    if result.n_steps == 0:
+        return "skipped: the run produced no steps"
+    from testbed.review.platoon_recording import write_platoon_recording
+
+    try:
+        write_platoon_recording(result, out / "recording.rrd", scenario)
+    except Exception as exc:  # a recording failure is reported, the run's numbers are kept
+        return f"failed: {type(exc).__name__}: {exc}"
+    return "written"
 
 
 def measured_boundary(

@@ -34,6 +34,7 @@ from testbed.plant.base import InitialCondition
 from testbed.plant.mujoco.fleet import CarSetup, MujocoFleet
 from testbed.sim import build
 from testbed.sim.loop import DIVERGENCE_LIMIT
+from testbed.sim.platoon import platoon_road
 
 __all__ = ["MujocoPlatoon", "vehicle_length"]
 
@@ -70,13 +71,11 @@ class MujocoPlatoon:
         pc = scenario.platoon
         assert pc is not None
         size = pc.followers + 1
-        p, c, r = scenario.plant, scenario.controller, scenario.road
+        p, c = scenario.plant, scenario.controller
         start = build.initial(scenario)
         lead = start.s + pc.followers * spacing
         # A road long enough for the leader, who starts the platoon's length ahead.
-        path = build.road(
-            dataclasses.replace(scenario, road=dataclasses.replace(r, initial_s=lead))
-        )
+        path = platoon_road(scenario, spacing)
         drive = dataclasses.replace(scenario.speed.drive, time_constant=pc.actuator_lag)
         cars = [
             CarSetup(
