@@ -409,7 +409,8 @@ def _formation(rec: Any, veh: _Vehicles, length: float, h: float, r: float) -> A
     style = rr.LineStrips2D.from_fields(colors=MEANINGS["reference"], radii=0.2)
     rec.log("formation/reference", style, static=True)
     lo = float(np.nanmin(rel)) - length - 4.0 if np.any(np.isfinite(rel)) else -50.0
-    return rrb.VisualBounds2D(x_range=(lo, 4.0), y_range=(-0.25 * (4.0 - lo), 0.25 * (4.0 - lo)))
+    # A strip: as wide as the platoon, its height a tenth of that (the view keeps the aspect).
+    return rrb.VisualBounds2D(x_range=(lo, 4.0), y_range=(-0.05 * (4.0 - lo), 0.05 * (4.0 - lo)))
 
 
 def _world(
