@@ -301,3 +301,14 @@ def test_the_recording_imports_no_mujoco(suv, tmp_path):
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "False False False"
     assert read_recording_summary(tmp_path / "r.rrd")["/world/cars/v0/car/chassis"] == 100
+
+
+def test_run_says_where_the_recording_is_and_spawn_needs_a_display(tmp_path, capsys, monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    out = tmp_path / "r"
+    assert main(["run", str(SINE), "--out", str(out), "--set", "duration=1", "--spawn"]) == 0
+    said = capsys.readouterr()
+    assert f"recording: {out / 'recording.rrd'}" in said.out
+    assert f"open the recording with: testbed view {out}" in said.out
+    assert "no display" in said.err
