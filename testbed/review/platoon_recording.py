@@ -118,8 +118,11 @@ def vehicle_color(index: int) -> tuple[int, int, int]:
 
 
 def _fmt(value: Any, fmt: str = "{:.3f}") -> str:
-    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+    """``value`` formatted; ``-`` for none, ``∞`` for an infinite one (a ratio to a zero norm)."""
+    if value is None or (isinstance(value, float) and math.isnan(value)):
         return "-"
+    if isinstance(value, float) and math.isinf(value):
+        return "∞" if value > 0 else "−∞"
     return fmt.format(value)
 
 
@@ -163,7 +166,8 @@ def platoon_panel_markdown(metrics: dict[str, Any], scenario: Scenario, n_steps:
         "",
         f"- plant: {what}",
         f"- followers' controller {controller} in the cloud, gap source **{m['gap']}**, "
-        f"spacing d_ref = r + h·v, h = **{m['time_gap']:g} s**, r = {pc.standstill:g} m",
+        f"spacing d_ref = r + h·v, h = **{m['time_gap']:g} s**, r = {pc.standstill:g} m"
+        + ("" if pc.model_lag is None else f", told τ = **{pc.told_lag:g} s**"),
         f"- status **{m['status']}** ({n_steps} of {m['n_steps_planned']} steps, "
         f"{n_steps * dt:.1f} s)"
         + (f", stopped: {m['stop_reason']}" if m.get("stop_reason") else ""),
@@ -171,7 +175,12 @@ def platoon_panel_markdown(metrics: dict[str, Any], scenario: Scenario, n_steps:
         + ("" if j_worst is None else f" ({car_label(j_worst + 1)})")
         + f": {verdict}",
         f"- min gap **{_fmt(m.get('min_gap'))} m** ({car_label(m['min_gap_follower'])}), "
-        f"min time-to-collision **{_fmt(m.get('min_ttc'), '{:.3g}')} s**, "
+        + (
+            "no follower closes in"
+            if m.get("min_ttc") is None
+            else f"min time-to-collision **{_fmt(m['min_ttc'], '{:.3g}')} s**"
+        )
+        + ", "
         f"collisions **{m['collisions']}**",
     ]
     for e in m.get("events", []):
@@ -193,7 +202,7 @@ def platoon_panel_markdown(metrics: dict[str, Any], scenario: Scenario, n_steps:
     for j, norm in enumerate(norms):
         a = amp[j] if j < len(amp) else None
         cells = (
-            _fmt(norm, "{:.4f}"),
+            _fmt(norm, "{:.4f}" if norm is None or norm >= 1e-3 else "{:.2g}"),  # 1e-12: no error
             "-" if a is None else _fmt(a, "{:.4f}") + (" > 1" if a > 1 else ""),
             _fmt(d_o[j] if j < len(d_o) else None, "{:.2f}"),
             _fmt(d_i[j] if j < len(d_i) else None, "{:.2f}"),
