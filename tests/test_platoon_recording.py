@@ -188,7 +188,7 @@ def test_the_suv_platoons_world_and_blueprint(suv):
     assert views[E_VIEW]["contents"] == ["platoon/gap_error/zero"] + [
         f"platoon/gap_error/v{i}" for i in range(1, N)
     ]
-    assert "Lane keeping" not in views and "y_L, lane keeping on board [m]" in views
+    assert "Lane keeping" not in views and "y_L, lane keeping [m]" in views
     plots = {k: w for k, w in views.items() if k != "panels" and w["kind"] == "TimeSeries"}
     # The overview (4), each follower's gaps (4), each vehicle's commands and delays (5 + 5),
     # the lane keeping (1).
@@ -206,7 +206,10 @@ def test_the_suv_platoons_world_and_blueprint(suv):
 
 
 def test_the_panel_says_whether_the_platoon_is_string_stable(suv, sine):
-    for out, plant in ((suv, "MuJoCo, cs55 SUVs"), (sine, "point masses (L = 4 m")):
+    for out, plant in (
+        (suv, "MuJoCo, cs55 SUVs (L = 4.5 m), lane keeping on board"),
+        (sine, "point masses (L = 4 m"),
+    ):
         m = json.loads((out / "metrics.json").read_text())
         text = _panel(out / "recording.rrd")
         assert plant in text
@@ -312,3 +315,16 @@ def test_run_says_where_the_recording_is_and_spawn_needs_a_display(tmp_path, cap
     assert f"recording: {out / 'recording.rrd'}" in said.out
     assert f"open the recording with: testbed view {out}" in said.out
     assert "no display" in said.err
+
+
+def test_a_platoon_steered_from_the_cloud(tmp_path):
+    out = tmp_path / "cloud"
+    sets = ["--set", "duration=2", "--set", "platoon.steering=lqr"]
+    assert main(["run", str(SUV), "--out", str(out), *sets]) == 0
+    rrd = out / "recording.rrd"
+    assert "steered from the cloud by **lqr**" in _panel(rrd)
+    # The leader's steering comes down its downlink too: its d^I is recorded.
+    g = _table(out).query("vehicle == 0")
+    steps, _, values = _scalars(rrd, "/platoon/d_I/v0")
+    np.testing.assert_array_equal(values, g["d_I"].to_numpy()[steps])
+    assert len(steps) > 30

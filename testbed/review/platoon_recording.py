@@ -14,9 +14,9 @@ Rerun's leading ``/``):
 * ``platoon/speed/v<i>`` — every vehicle's speed v [m/s];
 * ``platoon/accel/v<i>`` — every vehicle's applied acceleration command [m/s²];
 * ``platoon/d_O/v<i>``, ``platoon/d_I/v<i>`` — each vehicle's delays [steps] (points; the
-  leader drives on board and has no d^I);
+  leader, steered on board, gets no command and has no d^I);
 * on the MuJoCo plant ``platoon/y_L/v<i>`` — each car's preview offset from the road [m], kept
-  on board;
+  on board or steered from the cloud (``platoon.steering``);
 * ``vehicles/v<i>/gap/{gap,reference}`` — follower i's gap d_i and its reference r + h·v_i
   [m]; ``vehicles/v<i>/accel/{u_cmd,u_applied,a}`` — its commanded and applied acceleration
   and its true one [m/s²]; ``vehicles/v<i>/delays/{d_O,d_I}`` [steps]; in the meanings'
@@ -55,6 +55,7 @@ import pandas as pd
 import rerun as rr
 import rerun.blueprint as rrb
 
+from testbed.config.platoon import STEERING_ON_BOARD
 from testbed.outputs import write_file
 from testbed.review.fleet_recording import car_label, log_tags, world_views
 from testbed.review.identities import identity_color
@@ -96,7 +97,7 @@ A_VIEW = "Applied acceleration u [m/s²]"
 D_VIEWS = {"d_O": "d^O, uplink [steps]", "d_I": "d^I, downlink [steps]"}
 D_VIEW = "d^O uplink (circles), d^I downlink (crosses) [steps], in the vehicles' colours"
 _MARKERS = {"d_O": ("circle", 2.5), "d_I": ("cross", 3.5)}
-Y_VIEW = "y_L, lane keeping on board [m]"
+Y_VIEW = "y_L, lane keeping [m]"
 _LEGEND = rrb.PlotLegend(corner=rrb.Corner2D.RightTop, visible=True)
 # The overview's delay plots are too low for a legend of every vehicle: their colours are the
 # vehicles' of the plots above, and hovering names a point.
@@ -146,7 +147,10 @@ def platoon_panel_markdown(metrics: dict[str, Any], scenario: Scenario, n_steps:
     dt = scenario.network.control_period
     if plant.kind == "mujoco":
         what = f"MuJoCo, {plant.vehicle.name} SUVs (L = {plant.vehicle.body.length:g} m), "
-        what += "lane keeping on board (LQR)"
+        if pc.steering == STEERING_ON_BOARD:
+            what += "lane keeping on board (the [controller]'s LQR gain)"
+        else:
+            what += f"steered from the cloud by **{pc.steering}** over each car's delayed links"
     else:
         what = f"point masses (L = {pc.length:g} m, actuator lag τ = {pc.actuator_lag:g} s)"
     ref = m.get("controller_ref")
