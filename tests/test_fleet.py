@@ -87,7 +87,7 @@ def _linear_shipped():
     out = []
     for name in shipped_scenarios():
         sc = load_scenario(name)
-        if sc.speed.profile is None and sc.fleet is None:
+        if sc.speed.profile is None and sc.fleet is None and sc.platoon is None:
             out.append(name)
     return out
 

@@ -3,7 +3,6 @@
 import itertools
 import json
 import math
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -15,15 +14,15 @@ from controllers.cacc import CACC, PredictiveCACC
 from testbed.analysis.string_stability import CaccLoop, gamma, gamma_peak, min_time_gap
 from testbed.cli import main
 from testbed.config import load_scenario
+from testbed.config.io import SCENARIOS_DIR
 from testbed.config.overrides import parse_assignments
 from testbed.errors import BadInput
 from testbed.plant.longitudinal import PointMassPlatoon, point_mass_matrices
 from testbed.sim import build
 from testbed.sim.platoon import follower_setup, measured_boundary, run_platoon
 
-EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "platoon"
-SINE = EXAMPLES / "sine.toml"
-STEP = EXAMPLES / "step.toml"
+SINE = SCENARIOS_DIR / "platoon-sine.toml"
+STEP = SCENARIOS_DIR / "platoon-step.toml"
 DT, TAU = 0.05, 0.1
 
 

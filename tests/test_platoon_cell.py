@@ -1,7 +1,6 @@
 """A platoon on a shared cell: every vehicle's packets through one queue per direction."""
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -9,12 +8,12 @@ import pytest
 
 from testbed.cli import main
 from testbed.config import load_scenario
+from testbed.config.io import SCENARIOS_DIR
 from testbed.config.overrides import parse_assignments
 from testbed.sim.platoon import run_platoon, run_platoon_scenario
 
-EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "platoon"
-CELL = EXAMPLES / "cell.toml"
-SINE = EXAMPLES / "sine.toml"
+CELL = SCENARIOS_DIR / "platoon-cell.toml"
+SINE = SCENARIOS_DIR / "platoon-sine.toml"
 DT = 0.05
 PACKET_BITS = 8 * 432  # a datagram (docs/protocol.md), the cells' packet_bytes by default
 

@@ -1,6 +1,6 @@
 """The platoon on the MuJoCo plant: five SUVs on the fleet's one model (docs/platoon.md).
 
-The runs are 20–30 s of ``examples/platoon/suv.toml`` (each 1.5–2.5 s here).
+The runs are 20–30 s of ``platoon-suv`` (each 1.5–2.5 s here).
 """
 
 from __future__ import annotations
@@ -15,11 +15,12 @@ import pandas as pd
 import pytest
 
 from testbed.config import load_scenario
+from testbed.config.io import SCENARIOS_DIR
 from testbed.config.overrides import parse_assignments
 from testbed.sim.platoon import run_platoon, run_platoon_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
-SUV = ROOT / "examples" / "platoon" / "suv.toml"
+SUV = SCENARIOS_DIR / "platoon-suv.toml"
 
 
 def _scenario(*sets: str):
@@ -111,18 +112,6 @@ def test_testbed_run_of_the_example_exits_0_and_says_where(tmp_path):
     assert done.returncode == 0, done.stderr
     assert str(out) in done.stdout and (out / "platoon.csv").is_file()
     assert f"the figure: {out / 'platoon.png'}" in done.stdout and (out / "platoon.png").is_file()
-
-
-def test_the_bench_scenario_is_the_example():
-    from testbed.bench.platoon import SUV_SCENARIO
-    from testbed.config import scenario_from_dict
-
-    def resolved(scenario) -> list[str]:
-        lines = scenario.to_toml().splitlines()
-        return [line for line in lines if not line.startswith(("name ", "description "))]
-
-    bench = scenario_from_dict(dict(SUV_SCENARIO), "testbed.bench.platoon")
-    assert resolved(bench) == resolved(_scenario("duration=30"))
 
 
 def test_a_cacc_of_ones_own_drives_the_suvs_as_the_built_in_one(tmp_path):

@@ -1,7 +1,7 @@
 """A platoon run's recording.rrd, read back: entities, colours, values, the blueprint.
 
-A MuJoCo platoon (5 s of ``examples/platoon/suv.toml``) and a point-mass one (10 s of
-``examples/platoon/sine.toml``), both through ``testbed run``.
+A MuJoCo platoon (5 s of ``platoon-suv``) and a point-mass one (10 s of
+``platoon-sine``), both through ``testbed run``.
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ import pytest
 from rerun.chunk import RrdReader
 
 from testbed.cli import main
+from testbed.config.io import SCENARIOS_DIR
 from testbed.review.fleet_recording import car_label
 from testbed.review.identities import identity_color
 from testbed.review.platoon_recording import (
@@ -35,8 +36,8 @@ from testbed.review.recording import (
 )
 
 ROOT = Path(__file__).resolve().parents[1]
-SUV = ROOT / "examples" / "platoon" / "suv.toml"
-SINE = ROOT / "examples" / "platoon" / "sine.toml"
+SUV = SCENARIOS_DIR / "platoon-suv.toml"
+SINE = SCENARIOS_DIR / "platoon-sine.toml"
 N = 5  # the leader and four followers
 
 

@@ -8,10 +8,10 @@ import pytest
 
 from testbed.analysis.platoon_boundary import analytic_boundary, measure_boundary, with_delay
 from testbed.cli import main
+from testbed.config.io import SCENARIOS_DIR
 
-EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "platoon"
-SINE = EXAMPLES / "sine.toml"
-STEP = EXAMPLES / "step.toml"
+SINE = SCENARIOS_DIR / "platoon-sine.toml"
+STEP = SCENARIOS_DIR / "platoon-step.toml"
 TWO = ["--set", "platoon.followers=2"]
 
 

@@ -184,6 +184,7 @@ def test_both_formulations_give_the_same_commands_in_every_well_conditioned_ship
         # The linear plant has one speed, and no physics steps to apply a command on arrival.
         if (
             sc.profiled
+            or sc.platoon is not None  # a platoon's followers run a CACC
             or sc.network.downlink.apply == "arrival"
             or not _paper_is_well_conditioned(sc)
         ):

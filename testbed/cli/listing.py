@@ -82,6 +82,16 @@ def run(args: argparse.Namespace) -> int:
         f"names under the entry-point group {ENTRY_POINT_GROUP} (docs/extending.md)."
     )
     print()
+    from controllers.cacc import CACC_NAMES
+
+    print("Platoon followers' controllers (platoon.controller, docs/platoon.md):")
+    first = [(cls.__doc__ or "").strip().splitlines()[0] for cls in CACC_NAMES.values()]
+    prow = [
+        (name, "built-in", line.replace(" (the module docstring)", ""))
+        for name, line in zip(CACC_NAMES, first, strict=True)
+    ]
+    print(text_table(prow, header=("controller", "from", "what")))
+    print()
     _models()
     vrows: list[tuple[str, ...]] = []
     for p in sorted(VEHICLES_DIR.glob("*.toml")):

@@ -133,7 +133,7 @@ def run(args: argparse.Namespace) -> int:
     if scenario.platoon is None:
         raise BadInput(
             "platoon-boundary: the scenario has no [platoon] table; allowed: a platoon scenario "
-            "(docs/platoon.md, e.g. examples/platoon/sine.toml)",
+            "(docs/platoon.md, e.g. platoon-sine)",
             key=("platoon",),
             source=scenario.source or scenario.name,
         )

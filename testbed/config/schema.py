@@ -872,7 +872,7 @@ class Scenario:
         """One-line fields for listings: plant, vehicle, speed, delays, controllers."""
         p, n = self.plant, self.network
         up, down = n.bounds_steps("uplink"), n.bounds_steps("downlink")
-        return {
+        out = {
             "name": self.name,
             "plant": p.kind + (f"/{p.tyre}" if p.kind == "mujoco" else ""),
             "vehicle": p.vehicle.name,
@@ -882,6 +882,14 @@ class Scenario:
             "path": "segments" if self.road.segments else Path(self.road.path).name,
             "controllers": ",".join(self.controller_labels().values()),
         }
+        pc = self.platoon
+        if pc is not None:  # its followers' CACC, not the lateral controllers
+            cacc = pc.controller or ("cacc-predictive" if pc.compensation else "cacc")
+            steer = f", steered by {pc.steering}" if pc.cloud_steering else ""
+            out["controllers"] = f"1 + {pc.followers} {cacc}{steer}"
+            if p.kind == "point-mass":  # no car, no road
+                out["vehicle"], out["path"] = "-", "-"
+        return out
 
 
 # ---------------------------------------------------------------------------------------------

@@ -48,8 +48,8 @@ def cases() -> list[tuple[str, str, int]]:
     out = []
     for name in shipped_scenarios():
         scenario = load_scenario(name)
-        if scenario.fleet is not None:
-            continue
+        if scenario.fleet is not None or scenario.platoon is not None:
+            continue  # not one run (their numbers are checked by their own tests)
         for controller in scenario.controllers:
             out.extend((name, controller, seed) for seed in SEEDS)
     return out
