@@ -113,6 +113,14 @@ def test_the_boundary_search_widens_its_bracket_when_the_guess_is_far():
           "platoon.gap=cloud,radar"], ["--set", "--compare", "platoon.gap"]),
         (["platoon-boundary", str(SINE), "--compare", "platoon.gap"], ["--compare", "KEY=V1"]),
         (["platoon-boundary", str(SINE), "--jitter", "-1"], ["--jitter"]),
+        (["platoon-boundary", str(SINE), "--set", "platoon.followers=1"],
+         ["platoon.followers", "2 or more"]),
+        (["platoon-boundary", str(SINE), "--set", "platoon.time_gap=1"],
+         ["--set platoon.time_gap", "bisects"]),
+        (["platoon-boundary", str(SINE), "--compare", "platoon.time_gap=0.5,0.6"],
+         ["--compare platoon.time_gap", "bisects"]),
+        (["platoon-boundary", str(SINE), "--compare", "platoon.gap=cloud,cloud"],
+         ["--compare platoon.gap", "twice"]),
         (["sweep", str(SINE), "linear-sim", "--seeds", "1"], ["platoon", "only"]),
         (["sweep", str(SINE), "--grid", "platoon.time_gap=0.8,0", "--seeds", "1"],
          ["platoon.time_gap"]),
@@ -158,3 +166,13 @@ def test_compare_over_the_loops_own_keys_gives_each_variant_its_analytic_boundar
     assert table.loc["actuator_lag=0.1", "h_analytic"] == pytest.approx(1.003, abs=1e-3)
     assert table.loc["actuator_lag=0.3", "h_analytic"] == pytest.approx(1.387, abs=1e-3)
     assert (abs(table["error"]) <= 0.10).all()  # each measured against its own loop
+
+
+def test_a_delay_with_no_stable_time_gap_is_a_result_not_a_failure(tmp_path, capsys):
+    out = tmp_path / "far"
+    args = ["platoon-boundary", str(SINE), *TWO, "--set", "duration=60", "--delays", "40",
+            "--tol", "0.05", "--out", str(out)]  # fmt: skip
+    assert main(args) == 0
+    assert "no string-stable h up to 10 s" in capsys.readouterr().out
+    row = pd.read_csv(out / "boundary.csv").iloc[0]
+    assert math.isnan(row["h"]) and row["h_low"] == 10.0 and math.isnan(row["h_analytic"])

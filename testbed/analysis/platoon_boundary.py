@@ -13,6 +13,7 @@ per value of the other swept keys).
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -37,7 +38,7 @@ __all__ = [
     "with_delay",
 ]
 
-H_MAX = 20.0  # [s] the largest time gap a bisection looks at
+H_MAX = 10.0  # [s] the largest time gap a bisection looks at: platoon.time_gap's largest
 
 
 def _platoon(scenario: Scenario):
@@ -96,6 +97,11 @@ def with_delay(
                 f"{option} {key}: the boundary sets both links' delays itself (--delays, "
                 f"--jitter); allowed: {option} of any other key"
             )
+        if key == "platoon.time_gap":
+            raise BadInput(
+                f"{option} {key}: the boundary bisects the time gap itself; allowed: "
+                f"{option} of any other key (testbed sweep --grid {key}=... runs given ones)"
+            )
     if jitter:
         delay = f"{{kind='uniform',low={int(steps)},high={int(steps + jitter)},unit='steps'}}"
     else:
@@ -114,11 +120,16 @@ def _loop(scenario: Scenario, delay: int) -> CaccLoop:
 def analytic_boundary(scenario: Scenario, delays: Sequence[int]) -> pd.DataFrame:
     """The analytic h* of plain CACC per loop delay [steps]: ``delay_steps``, ``delay_s``, ``h``."""
     dt = scenario.network.control_period
-    rows = [
-        {"delay_steps": d, "delay_s": d * dt, "h": min_time_gap(_loop(scenario, d), H_MAX)}
-        for d in delays
-    ]
+    rows = [{"delay_steps": d, "delay_s": d * dt, "h": _analytic(scenario, d)} for d in delays]
     return pd.DataFrame(rows, columns=["delay_steps", "delay_s", "h"])
+
+
+def _analytic(scenario: Scenario, delay: int) -> float:
+    """h* of plain CACC at ``delay`` steps; NaN when no h up to :data:`H_MAX` is stable."""
+    try:
+        return min_time_gap(_loop(scenario, delay), H_MAX)
+    except ValueError:
+        return float("nan")
 
 
 def _stable(scenario: Scenario, h: float, seed: int | None) -> bool:
@@ -135,11 +146,9 @@ def measure_boundary(
 
     The bracket starts at [0.7, 1.3] × ``guess`` and widens (×0.5 down, ×2 up, h in
     [tol, :data:`H_MAX`]) until the lower end is string unstable and the upper stable; then
-    bisection to a width ≤ ``tol``. ``h`` is the smallest stable h found, ``h_low`` the largest
-    unstable one (NaN when even h = ``tol`` is stable). Assumes stability is monotone in h.
-
-    Raises:
-        BadInput: not even h = H_MAX is string stable.
+    bisection to a width ≤ ``tol``. ``h`` is the smallest stable h found (NaN when not even
+    :data:`H_MAX` is), ``h_low`` the largest unstable one (NaN when even h = ``tol`` is stable).
+    Assumes stability is monotone in h. A ``guess`` that is not a number > 0 starts at 1 s.
     """
     runs = 0
 
@@ -148,14 +157,13 @@ def measure_boundary(
         runs += 1
         return _stable(scenario, h, seed)
 
-    low, high = 0.7 * guess, 1.3 * guess
+    if not (math.isfinite(guess) and guess > 0):
+        guess = 1.0
+    low, high = 0.7 * guess, min(1.3 * guess, H_MAX)
     while not stable(high):
-        low, high = high, 2.0 * high
-        if high > H_MAX:
-            raise BadInput(
-                f"{scenario.name}: not string stable at any h up to {H_MAX} s",
-                key=("platoon", "time_gap"),
-            )
+        if high >= H_MAX:
+            return float("nan"), high, runs
+        low, high = high, min(2.0 * high, H_MAX)
     while stable(low):
         high, low = low, 0.5 * low
         if low < tol:

@@ -97,6 +97,16 @@ def _variant_label(combo: list[Any]) -> str:
     return ", ".join(f"{a.key.rsplit('.', 1)[-1]}={a.text.partition('=')[2]}" for a in combo)
 
 
+def _difference(h_low: float, h: float, h_star: float) -> str:
+    """The measured boundary against h*: the bracket's ends, ``-2.9 … -1.9 %``."""
+    if not (math.isfinite(h) and math.isfinite(h_star)):
+        return "-"
+    high = 100 * (h / h_star - 1.0)
+    if not math.isfinite(h_low):
+        return f"≤ {high:+.1f} %"
+    return f"{100 * (h_low / h_star - 1.0):+.1f} … {high:+.1f} %"
+
+
 def _loop_label(scenario: Any) -> str:
     """What the analytic boundary depends on: τ, k_p, k_d and T_c."""
     pc = scenario.platoon
@@ -108,9 +118,11 @@ def _loop_label(scenario: Any) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Measure and draw the boundary (one per compared combination); exit 0."""
+    import numpy as np
     import pandas as pd
 
     from testbed.analysis.platoon_boundary import (
+        H_MAX,
         analytic_boundary,
         measure_boundary,
         with_delay,
@@ -139,6 +151,14 @@ def run(args: argparse.Namespace) -> int:
         )
     for combo, _ in variants:
         with_delay(args.scenario, [*sets, *combo], 0, args.jitter)  # a delay key: exit 2 now
+    for _, sc in variants:
+        if sc.platoon is not None and sc.platoon.followers < 2:
+            raise BadInput(
+                f"{sc.platoon.followers}; the boundary compares each follower's gap error with "
+                "its predecessor's (from follower 2 on); allowed: 2 or more followers",
+                key=("platoon", "followers"),
+                source=sc.source or sc.name,
+            )
     notes = []
     for combo, sc in variants:
         pc = sc.platoon
@@ -193,17 +213,20 @@ def run(args: argparse.Namespace) -> int:
             f"{r.delay_s:.3g}",
             f"{r.h:.3f}" if math.isfinite(r.h) else "-",
             f"{r.h_low:.3f}" if math.isfinite(r.h_low) else "-",
-            f"{r.h_analytic:.3f}",
-            f"{100 * r.error:+.1f} %" if math.isfinite(r.error) else "-",
+            f"{r.h_analytic:.3f}" if math.isfinite(r.h_analytic) else f"> {H_MAX:g}",
+            _difference(r.h_low, r.h, r.h_analytic),
         )
         for r in table.itertuples(index=False)
     ]
     header = ("delay [steps]", "d [s]" if not jitter else "mean d [s]", "h measured [s]",
-              "unstable at [s]", "h* plain CACC [s]", "difference")  # fmt: skip
+              "unstable at [s]", "h* plain CACC [s]", "difference (bracket)")  # fmt: skip
     if args.compare:
         header = ("variant", *header)
     print(text_table(body, header=header))
     print(f"{int(measured['runs'].sum())} runs in {wall:.1f} s, bracket {args.tol:g} s")
+    missing = table[~np.isfinite(table["h"].to_numpy(float))]
+    if len(missing):
+        notes.append(f"no string-stable h up to {H_MAX:g} s at {len(missing)} of the delays ('-')")
     for note in notes:
         print(f"note: {note}")
     print(f"results: {paths['csv']}, {paths['md']}, {paths['figure']}")

@@ -77,6 +77,9 @@ def _grid_assignments(
             )
         if any(key == k for k, _ in out):
             raise BadInput(f"{option} {key}: given twice; give each key once")
+        twice = next((v for i, v in enumerate(items) if v in items[:i]), None)
+        if twice is not None:
+            raise BadInput(f"{option} {key}: the value {twice!r} given twice; give each once")
         out.append((key, [assignment(key, v, option) for v in items]))
     return out
 
