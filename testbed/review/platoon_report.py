@@ -171,14 +171,19 @@ def boundary_figure(
         measured.groupby("variant", sort=False) if "variant" in measured else [("", measured)]
     )
     markers = "osD^vP"  # with the identities' four colours, and past four another dash
+    n_variants = measured["variant"].nunique() if many else 1
     for i, (variant, g) in enumerate(groups):
         m = g.sort_values("delay_s")
         have = m[np.isfinite(m["h"].to_numpy(float))]
         low = have["h_low"].to_numpy(float)
         below = np.where(np.isfinite(low), have["h"].to_numpy(float) - low, 0.0)
         dash = ("--", ":", "-.")[i // 4 % 3] if many else ""
+        # Variants' points may coincide (two gap sources with equal delays): each a ring one
+        # size smaller than the one before, so that all of them show.
+        size = 4.0 + 2.0 * (n_variants - 1 - i) if many else 5.0
         ax.errorbar(have["delay_s"], have["h"], yerr=[below, np.zeros(len(have))],
-                    fmt=markers[i % len(markers)] + dash, lw=0.8, ms=5, capsize=3,
+                    fmt=markers[i % len(markers)] + dash, lw=0.8, ms=size, capsize=3,
+                    mfc="none" if many else identity_hex(i), mew=1.3,
                     color=identity_hex(i), label=str(variant) if many else label)  # fmt: skip
     if many:
         ax.text(0.98, 0.09, r"measured: smallest $h$ with every $\|e_i\|_2/\|e_{i-1}\|_2 \leq 1$",
@@ -282,6 +287,16 @@ def platoon_run_figure(frame: pd.DataFrame, metrics: dict[str, Any], title: str 
     if lateral:
         axes[3].set_ylabel("world y [m]")
     axes[-1].set_xlabel("time [s]")
+    for event in metrics.get("events") or []:  # a collision: where the run ended, on every axis
+        if event.get("kind") != "collision":
+            continue
+        i, j = event["vehicles"]
+        for ax in axes:
+            ax.axvline(event["t"], color=meaning_hex("event"), lw=1.2, ls="--")
+        axes[1].annotate(f"collision: follower {j} hit vehicle {i}", (event["t"], 0.5),
+                         xycoords=("data", "axes fraction"), xytext=(-4, 0),
+                         textcoords="offset points", ha="right", fontsize=7,
+                         color=meaning_hex("event"))  # fmt: skip
     for j, ax in enumerate(axes):
         ax.grid(alpha=0.3)
         if j in (0, 1):  # outside the axes: the curves fill them
