@@ -5,13 +5,16 @@
 * ``grid.csv`` — summary.csv with one column per swept key;
 * ``grid.md`` — per point and controller: the swept values, runs, diverged, median and IQR of
   each metric (over the runs that did not diverge);
-* ``grid.png`` — one panel per metric: the median (line) and IQR (band) per controller against
-  the first swept key (the other keys, if any, as separate lines); a point where runs diverged
-  is marked with a red × at the top of the panel and the count of diverged runs.
+* ``grid.png`` — one panel per metric, three to a row: the median (line) and IQR (band) per
+  controller against the first swept key (the other keys, if any, as separate lines: with one
+  controller each in its own identity colour), the legend below; a point where runs diverged
+  is marked with a red × at the top of the panel and the count of diverged runs; a platoon's
+  worst amplification with its line at 1, its collisions as a count of runs.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -20,6 +23,8 @@ import numpy as np
 import pandas as pd
 
 from testbed.outputs import FigureFormat, write_text
+from testbed.review.identities import identity_hex
+from testbed.review.palette import meaning_hex
 from testbed.review.report import colour, save_figure
 from testbed.tabular import markdown_table
 
@@ -76,23 +81,58 @@ def _positions(values: list[Any]) -> tuple[np.ndarray, list[str] | None]:
     return np.array([order.index(v) for v in labels], dtype=float), order
 
 
+# What each metric's panel is titled, and a reference line (None: none).
+_METRIC_LABELS: dict[str, tuple[str, float | None]] = {
+    "mean_abs_y_L": ("mean |y_L| [m]", None),
+    "max_abs_y_L": ("max |y_L| [m]", None),
+    "mean_abs_psi_L": ("mean |ψ_L| [rad]", None),
+    "mean_abs_u_cmd": ("mean |δ command| [rad]", None),
+    "worst_amplification": ("worst ‖e_i‖₂ / ‖e_(i−1)‖₂ (≤ 1: string stable)", 1.0),
+    "min_gap": ("min gap [m]", None),
+    "min_ttc": ("min time-to-collision [s]", None),
+    "collisions": ("runs that collided", None),
+    "mean_d_O": ("followers' mean d^O [steps]", None),
+    "mean_d_I": ("followers' mean d^I [steps]", None),
+    "cell_uplink_utilisation": ("uplink cell utilisation", None),
+    "cell_downlink_utilisation": ("downlink cell utilisation", None),
+}
+
+
+def _key_label(key: str) -> str:
+    """A swept key with its unit (``platoon.time_gap [s]``), from the schema's declarations."""
+    from testbed.config.keys import key_rows
+
+    units = {row.key: row.unit for row in key_rows()}
+    # A platoon's cells take the fleet's cell keys (declared once, under fleet.cell).
+    unit = units.get(key) or units.get(key.replace("platoon.cell.", "fleet.cell.", 1), "")
+    return f"{key} [{unit}]" if unit else key
+
+
 def grid_figure(
     frame: pd.DataFrame, keys: Sequence[str], metrics: Sequence[str] = GRID_METRICS
 ) -> Any:
-    """The figure of :mod:`this module <testbed.review.grid_report>`."""
+    """The figure of :mod:`this module <testbed.review.grid_report>`.
+
+    One panel per metric, three to a row, against the first swept key; one series per
+    controller and value of the other swept keys (with one controller, each series its own
+    identity colour), the legend below the panels.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     metrics = [m for m in metrics if m in frame]
-    fig, axes = plt.subplots(1, len(metrics), figsize=(4.6 * len(metrics), 4.0), squeeze=False)
+    ncols = min(3, len(metrics))
+    nrows = math.ceil(len(metrics) / ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(4.6 * ncols, 3.6 * nrows + 0.8),
+                             squeeze=False)  # fmt: skip
     x_key, others = keys[0], list(keys[1:])
     controllers = list(dict.fromkeys(frame["controller"]))
-    groups = frame.groupby(others, sort=False) if others else [((), frame)]
+    groups = list(frame.groupby(others, sort=False)) if others else [((), frame)]
     styles = ["-", "--", ":", "-."]
-    for ax, metric in zip(axes[0], metrics, strict=True):
-        top = 0.0
+    flat = list(axes.flat)
+    for ax, metric in zip(flat, metrics, strict=False):
         marks = []
         for gi, (other, sub) in enumerate(groups):
             other = other if isinstance(other, tuple) else (other,)
@@ -107,9 +147,13 @@ def grid_figure(
                 for p in pts:
                     runs = c[c[x_key] == p]
                     ok = pd.to_numeric(runs[~_diverged(runs)][metric], errors="coerce").dropna()
-                    med.append(ok.median() if len(ok) else np.nan)
-                    lo.append(ok.quantile(0.25) if len(ok) else np.nan)
-                    hi.append(ok.quantile(0.75) if len(ok) else np.nan)
+                    if metric == "collisions":  # a count of runs, not a median of 0s and 1s
+                        n = float((ok > 0).sum())
+                        med.append(n), lo.append(n), hi.append(n)
+                    else:
+                        med.append(ok.median() if len(ok) else np.nan)
+                        lo.append(ok.quantile(0.25) if len(ok) else np.nan)
+                        hi.append(ok.quantile(0.75) if len(ok) else np.nan)
                     div.append(int(_diverged(runs).sum()))
                 order = np.argsort(xs)
                 xs, med, lo, hi = (
@@ -119,11 +163,13 @@ def grid_figure(
                     np.array(hi)[order],
                 )
                 div = np.array(div)[order]
-                col = colour(ctl, ci)
+                if len(controllers) == 1:  # the series are the other keys' values
+                    col, style = identity_hex(gi), styles[gi // 4 % 4]
+                else:
+                    col, style = colour(ctl, ci), styles[gi % 4]
                 label = ctl + (f" ({suffix})" if suffix else "")
-                ax.plot(xs, med, styles[gi % 4], marker="o", ms=3, color=col, label=label)
+                ax.plot(xs, med, style, marker="o", ms=3, color=col, label=label)
                 ax.fill_between(xs, lo, hi, color=col, alpha=0.18, lw=0)
-                top = max(top, np.nanmax(hi) if np.any(np.isfinite(hi)) else 0.0)
                 marks.extend((x, n, col) for x, n in zip(xs, div, strict=True) if n > 0)
                 if labels is not None:
                     ax.set_xticks(range(len(labels)), [labels[i] for i in range(len(labels))])
@@ -133,14 +179,27 @@ def grid_figure(
             ax.annotate(f"{n} div.", (x, 1.0), xycoords=("data", "axes fraction"),
                         xytext=(0, 6), textcoords="offset points", ha="center", fontsize=7,
                         color=col)  # fmt: skip
-        ax.set_xlabel(x_key)
-        ax.set_title(metric, fontsize=10, pad=16)
+        title, line = _METRIC_LABELS.get(metric, (metric, None))
+        if line is not None:
+            ax.axhline(line, color=meaning_hex("bound"), lw=1.0, ls="--")
+        if metric == "collisions":
+            ax.set_ylim(bottom=0.0, top=max(1.0, ax.get_ylim()[1]))
+            ax.yaxis.get_major_locator().set_params(integer=True)
+        if labels is None:
+            ax.ticklabel_format(axis="x", style="sci", scilimits=(-3, 4), useMathText=True)
+        ax.set_xlabel(_key_label(x_key))
+        ax.set_title(title, fontsize=10, pad=16)
         ax.grid(alpha=0.3)
-    axes[0][0].legend(fontsize=7, loc="upper left")
+    for ax in flat[len(metrics) :]:
+        ax.set_visible(False)
+    handles, names = flat[0].get_legend_handles_labels()
+    fig.legend(handles, names, fontsize=7, loc="lower center", ncol=min(3, len(names)),
+               frameon=False)  # fmt: skip
     fig.suptitle(
         "median and IQR over seeds (non-diverged runs); × = runs that diverged", fontsize=9
     )
-    fig.tight_layout()
+    rows_of_legend = math.ceil(len(names) / min(3, max(1, len(names))))
+    fig.tight_layout(rect=(0, min(0.4, 0.035 * rows_of_legend + 0.02), 1, 1))
     return fig
 
 
