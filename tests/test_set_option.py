@@ -287,3 +287,17 @@ def test_a_set_and_an_option_of_the_same_key_is_exit_2(tmp_path, capsys, argv, e
 def test_name_and_description_are_text_not_paths():
     s = load_scenario("linear-sim", ["description=see notes.csv", "name=try.toml"])
     assert s.name == "try.toml" and s.description == "see notes.csv"
+
+
+def test_the_order_of_the_settings_does_not_change_which_error_is_told():
+    from testbed.errors import BadInput
+
+    control, profile = "speed.control=pi", "speed.profile=[[0, 20], [10, 22]]"
+    messages = []
+    for settings in ([control, profile], [profile, control]):
+        with pytest.raises(BadInput) as caught:
+            load_scenario("platoon-sine", settings)
+        messages.append(str(caught.value))
+    # The whole document's error (a platoon's leader drives on board), named by its key's --set.
+    assert messages[0] == messages[1]
+    assert messages[0].startswith(f"--set {control}: speed.control:"), messages[0]

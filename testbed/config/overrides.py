@@ -296,12 +296,19 @@ def apply_assignments(
     except BadInput as exc:
         error = exc
     read(doc)  # the file alone is bad: its own error, naming the file
-    # The first assignment that makes the document bad is the one to name.
+    # The error is the whole document's; it is an error of the assignment that sets its key …
+    key = ".".join(error.key)
+    for a in assignments:
+        if key and (a.key == key or key.startswith(f"{a.key}.") or a.key.startswith(f"{key}.")):
+            raise _blamed(error, a, source) from None
+    # … else of the first assignment after which the document fails so (a later one may
+    # complete a table an earlier one began: its error in between is not the one to name).
     for n in range(1, len(assignments)):
         try:
             read(with_first(n))
         except BadInput as exc:
-            raise _blamed(exc, assignments[n - 1], source) from None
+            if exc.detail == error.detail:
+                raise _blamed(error, assignments[n - 1], source) from None
     raise _blamed(error, assignments[-1], source) from None
 
 
