@@ -208,7 +208,16 @@ def _run_platoon(args: argparse.Namespace, scenario: Any, seed: int) -> int:
     rerun = args.rerun != "none"
     result, out = run_platoon_scenario(scenario, seed, args.out, rerun=rerun)
     m = result.metrics
-    print(f"{scenario.name} / {m['controller']} / seed {seed}: platoon of 1 + {m['followers']}")
+    plant = scenario.plant
+    what = (
+        "point masses"
+        if plant.kind == "point-mass"
+        else f"{plant.vehicle.name} SUVs on MuJoCo, steered "
+        + (f"from the cloud by {m['steering']}" if m.get("steering") else "on board")
+    )
+    print(
+        f"{scenario.name} / {m['controller']} / seed {seed}: platoon of 1 + {m['followers']} {what}"
+    )
     amp = ", ".join("-" if a is None else f"{a:.4f}" for a in m["amplification"])
     worst = m["worst_amplification"]
     ttc = m["min_ttc"]
