@@ -138,8 +138,9 @@ def _platoon_reports(summary, points, out, fmt) -> int:
     )
     from testbed.tabular import text_table
 
-    md = write_platoon_summary(summary, out)
-    table = platoon_summary_table(summary)
+    values = {p.scenario.name: p.values for p in points} if points else None
+    md = write_platoon_summary(summary, out, values)
+    table = platoon_summary_table(summary, values)
     print(text_table(
         [[f"{v:.4g}" if isinstance(v, float) else str(v) for v in r]
          for r in table.itertuples(index=False)],
@@ -148,7 +149,7 @@ def _platoon_reports(summary, points, out, fmt) -> int:
     print(f"sweep directory: {out}")
     print(f"summary: {out / 'summary.csv'}, {md}")
     if points:
-        values = {p.scenario.name: p.values for p in points}
+        assert values is not None
         shown, metrics = platoon_grid(summary)
         paths = write_grid_report(shown, values, out, fmt=fmt, metrics=metrics)
         print(f"grid: {paths['csv']}, {paths['md']}, {paths['figure']}")

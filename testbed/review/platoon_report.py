@@ -72,11 +72,15 @@ def platoon_grid(summary: pd.DataFrame) -> tuple[pd.DataFrame, tuple[str, ...]]:
     return out, PLATOON_CELL_GRID_METRICS
 
 
-def platoon_summary_table(summary: pd.DataFrame) -> pd.DataFrame:
+def platoon_summary_table(
+    summary: pd.DataFrame, values: dict[str, dict[str, Any]] | None = None
+) -> pd.DataFrame:
     """Per scenario × controller: runs, failed, collided, stable, median worst amplification.
 
     Args:
         summary: a platoon sweep's summary (``testbed.sim.sweep.PLATOON_HEADLINE`` columns).
+        values: a grid sweep's swept values per scenario (grid point): a column each, after
+            ``scenario``.
 
     Returns:
         One row per (scenario, controller) in order of first appearance: ``runs``, ``failed``,
@@ -90,9 +94,11 @@ def platoon_summary_table(summary: pd.DataFrame) -> pd.DataFrame:
         gap = pd.to_numeric(ok["min_gap"], errors="coerce").dropna()
         coll = pd.to_numeric(ok["collisions"], errors="coerce").fillna(0)
         stable = ok["string_stable"].astype("boolean").fillna(False).astype(bool) & (coll == 0)
+        swept = (values or {}).get(scenario, {})
         rows.append(
             {
                 "scenario": scenario,
+                **{k: str(v) for k, v in swept.items()},
                 "controller": ctl,
                 "runs": len(g),
                 "failed": len(g) - len(ok),
@@ -113,10 +119,13 @@ def _markdown(table: pd.DataFrame) -> str:
     return markdown_table(rows, list(table.columns))
 
 
-def write_platoon_summary(summary: pd.DataFrame, out: Path) -> Path:
+def write_platoon_summary(
+    summary: pd.DataFrame, out: Path, values: dict[str, dict[str, Any]] | None = None
+) -> Path:
     """Write a platoon sweep's ``summary.md`` (:func:`platoon_summary_table`); its path."""
     path = Path(out) / "summary.md"
-    write_text(path, "# Platoon sweep\n\n" + _markdown(platoon_summary_table(summary)) + "\n")
+    table = platoon_summary_table(summary, values)
+    write_text(path, "# Platoon sweep\n\n" + _markdown(table) + "\n")
     return path
 
 
