@@ -14,7 +14,10 @@ Longitudinally each car is driven by its drive/brake actuator
 lag τ = ``platoon.actuator_lag``, the lag the CACC is designed for), so the acceleration the
 CACC commands reaches the road through the tyres' slip. Laterally each car keeps to the road
 on board: the ``[controller]``'s LQR gain (``gains``, ``n_states``, ``u_max``) on the car's own
-measured [β, r, ψ_L, y_L] (the ``[noise]``) at t_k, with no network in that loop. A lane change
+measured [β, r, ψ_L, y_L] (the ``[noise]``) at t_k, with no network in that loop; or, with
+``platoon.steering`` naming a lateral controller, ``step`` is handed each car's steering from
+the cloud (:class:`testbed.sim.platoon.CloudSteering`) and the sensor reads
+:meth:`MujocoPlatoon.measure_lateral` for the packets. A lane change
 of the road is therefore driven by the whole platoon, each car where it reaches it, and the
 gap is measured along the road (arc length), not as a straight line.
 
@@ -34,14 +37,9 @@ from testbed.plant.base import InitialCondition
 from testbed.plant.mujoco.fleet import CarSetup, MujocoFleet
 from testbed.sim import build
 from testbed.sim.loop import DIVERGENCE_LIMIT
-from testbed.sim.platoon import platoon_road
+from testbed.sim.platoon import platoon_length, platoon_road
 
-__all__ = ["MujocoPlatoon", "vehicle_length"]
-
-
-def vehicle_length(scenario: Scenario) -> float:
-    """The length [m] of the scenario's SUV, bumper to bumper (its collision hull's)."""
-    return float(scenario.plant.vehicle.body.length)
+__all__ = ["MujocoPlatoon"]
 
 
 class MujocoPlatoon:
@@ -96,7 +94,7 @@ class MujocoPlatoon:
         )
         for car, seed in zip(self.fleet.cars, seeds, strict=True):
             car.reset(seed)
-        self.length = vehicle_length(scenario)
+        self.length = platoon_length(scenario)  # the SUV's, bumper to bumper
         self._path = path
         self._start = [car.station() for car in self.fleet.cars]
         lat = p.vehicle.lateral
