@@ -244,9 +244,15 @@ def test_a_replayed_session_neither_binds_blocks_nor_steers(tmp_path, key_file):
     # as not the peer once the real cloud is bound; replayed HELLOs are only answered.
     assert m["rejected_wrong_session"] >= kinds["READY"]
     assert m["rejected_unknown_peer"] > 0
-    assert m["rejected_total"] == m["rejected_wrong_session"] + m["rejected_unknown_peer"]
+    # Nothing of the replayer's gets past those two checks. What the real cloud sends twice (a
+    # second answer to a measurement already answered, seen once under load) is refused as
+    # replayed; no other reason may appear.
+    twice = m["rejected_replayed"]
+    assert twice <= 2
+    refused = m["rejected_wrong_session"] + m["rejected_unknown_peer"]
+    assert m["rejected_total"] == refused + twice
     # Every replayed datagram but the HELLOs answered before the real cloud was bound.
-    assert replayed["other"] <= m["rejected_total"] <= sum(replayed.values())
+    assert replayed["other"] <= refused <= sum(replayed.values())
     _applied_are_the_clouds(out, log)
 
 
