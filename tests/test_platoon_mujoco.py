@@ -167,3 +167,20 @@ def test_a_steering_controller_that_does_not_exist_is_exit_2_before_any_work(tmp
     err = capsys.readouterr().err
     assert "platoon.steering" in err and "nosuch" in err and "proposed" in err
     assert "Traceback" not in err and not out.exists()
+
+
+def test_on_a_cell_the_steering_controller_must_be_told_the_cells_delay(tmp_path, capsys):
+    from testbed.cli import main
+
+    # One step of propagation each way; the uplink cell puts each packet a step later.
+    sets = ["duration=5", "platoon.steering=proposed", "platoon.cell.uplink.rate=1e6",
+            "network.uplink.delay.low=1", "network.downlink.delay.low=1"]  # fmt: skip
+    untold = run_platoon(_scenario(*sets))
+    assert min(untold.metrics["steering_output_beyond_told"]) > 0.9
+    assert np.all(untold.columns["steer_cmd"] == 0.0)  # it used none of the packets: no steering
+    told = run_platoon(_scenario(*sets, "controller.output_bounds=[2,2]"))
+    assert max(told.metrics["steering_output_beyond_told"]) == 0.0
+    assert np.all(np.abs(told.columns["steer_cmd"]).max(axis=0) > 0.0)
+    args = ["run", str(SUV), *(x for s in sets for x in ("--set", s)), "--no-rerun"]
+    assert main([*args, "--out", str(tmp_path / "r")]) == 0
+    assert "controller.output_bounds" in capsys.readouterr().out  # the warning says what to set

@@ -729,6 +729,13 @@ def run_platoon(scenario: Scenario, seed: int | None = None) -> PlatoonResult:
     if steering is not None:
         columns["steer_cmd"] = np.stack([c.cmd[:last] for c in steering], axis=1)
         metrics["steering"] = steering[0].controller.name
+        # How often each car's packets were older than what its steering controller is told
+        # (a predictor-observer uses none of those: docs/platoon.md, "Steering from the cloud").
+        told = scenario.controller.output_bounds.high, scenario.controller.input_bounds.high
+        for name, side, bound in (("d_O", "output", told[0]), ("d_I", "input", told[1])):
+            metrics[f"steering_{side}_beyond_told"] = [
+                float(np.mean(getattr(rec, name)[:last] > bound)) for rec in records
+            ]
     if "y_L" in columns:  # each car's lane keeping: its preview offset from the road
         y_l = np.abs(columns["y_L"][:last])
         metrics["mean_abs_y_L"] = [float(v) for v in np.mean(y_l, axis=0)]
