@@ -199,7 +199,7 @@ def run(args: argparse.Namespace) -> int:
     compared = {a.key for a in combos[0]}
     title = f"{scenario.name}: {pc.followers} followers"
     if not compared & {"platoon.compensation", "platoon.controller"}:
-        title += ", " + (pc.controller or ("cacc-predictive" if pc.compensation else "cacc"))
+        title += f", {pc.cacc}"
     if "platoon.gap" not in compared:
         title += f", gap = {pc.gap}"
     title += f", T_c = {dt:g} s" + (f", delays n … n + {jitter} steps" if jitter else "")

@@ -260,20 +260,27 @@ def _run_platoon(args: argparse.Namespace, scenario: Any, seed: int) -> int:
     if m.get("error"):
         print(f"error: {m['error']}", file=sys.stderr)
     figure = _platoon_figure(scenario, out, m)
-    if m.get("recording", "").startswith(("failed", "skipped: testbed")):
-        print(f"recording: {m['recording']}", file=sys.stderr)
     print(f"wrote {out} (platoon.csv, metrics.json; the figure: {figure})")
+    if (out / "recording.rrd").is_file():
+        print(f"recording: {out / 'recording.rrd'}")
+    _open_recording(out, m, args.spawn)
+    return 1 if m["status"] == "error" else 0
+
+
+def _open_recording(out: Path, metrics: dict[str, Any], spawn: bool) -> None:
+    """Say how to open a run directory's ``recording.rrd`` (or why there is none); ``--spawn``."""
+    if metrics.get("recording", "").startswith(("failed", "skipped: testbed")):
+        print(f"recording: {metrics['recording']}", file=sys.stderr)
     rrd = out / "recording.rrd"
     if rrd.is_file():
-        print(f"recording: {rrd}\nopen the recording with: testbed view {out}")
-    if args.spawn:
+        print(f"open the recording with: testbed view {out}")
+    if spawn:
         from testbed.review.recording import spawn_viewer
 
         if not rrd.is_file():
             print("--spawn: no recording to open (--no-rerun, or it was not written)")
         elif spawn_viewer(rrd):
             print(f"--spawn: opened the Rerun viewer on {rrd}")
-    return 1 if m["status"] == "error" else 0
 
 
 def _platoon_figure(scenario: Any, out: Path, metrics: dict[str, Any]) -> Path:
@@ -327,19 +334,8 @@ def _run_fleet(args: argparse.Namespace, scenario: Any, controller: str | None, 
         print(f"not deterministic: {m['nondeterministic_reason']}")
     if m.get("error"):
         print(f"error: {m['error']}", file=sys.stderr)
-    if m.get("recording", "").startswith(("failed", "skipped: testbed")):
-        print(f"recording: {m['recording']}", file=sys.stderr)
     print(f"wrote {result.out_dir}")
-    rrd = result.out_dir / "recording.rrd"
-    if rrd.is_file():
-        print(f"open the recording with: testbed view {result.out_dir}")
-    if args.spawn:
-        from testbed.review.recording import spawn_viewer
-
-        if not rrd.is_file():
-            print("--spawn: no recording to open (--no-rerun, or it was not written)")
-        elif spawn_viewer(rrd):
-            print(f"--spawn: opened the Rerun viewer on {rrd}")
+    _open_recording(result.out_dir, m, args.spawn)
     return 1 if m["status"] == "error" else 0
 
 

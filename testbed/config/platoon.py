@@ -168,6 +168,11 @@ class PlatoonConfig:
                 ) from None
 
     @property
+    def cacc(self) -> str:
+        """The followers' controller: ``controller``, else the CACC ``compensation`` picks."""
+        return self.controller or ("cacc-predictive" if self.compensation else "cacc")
+
+    @property
     def plugin(self) -> str:
         """``controller`` when it is a CACC of one's own (not a built-in CACC's name), else ""."""
         return "" if self.controller in CACC_NAMES else self.controller

@@ -884,9 +884,8 @@ class Scenario:
         }
         pc = self.platoon
         if pc is not None:  # its followers' CACC, not the lateral controllers
-            cacc = pc.controller or ("cacc-predictive" if pc.compensation else "cacc")
             steer = f", steered by {pc.steering}" if pc.cloud_steering else ""
-            out["controllers"] = f"1 + {pc.followers} {cacc}{steer}"
+            out["controllers"] = f"1 + {pc.followers} {pc.cacc}{steer}"
             if p.kind == "point-mass":  # no car, no road
                 out["vehicle"], out["path"] = "-", "-"
         return out

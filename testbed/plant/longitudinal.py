@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import expm
 
-__all__ = ["LONGITUDINAL_STATES", "PointMassPlatoon", "point_mass_matrices"]
+__all__ = ["LONGITUDINAL_STATES", "PlatoonGaps", "PointMassPlatoon", "point_mass_matrices"]
 
 LONGITUDINAL_STATES = ("x", "v", "a")
 
@@ -55,8 +55,25 @@ def point_mass_matrices(time_constant: float, dt: float) -> tuple[np.ndarray, np
     return phi, gamma
 
 
+class PlatoonGaps:
+    """The gaps of vehicles one behind the other, from their ``z`` [x, v, a] and ``length``."""
+
+    z: np.ndarray
+    length: float
+
+    def gaps(self) -> np.ndarray:
+        """(N − 1,) the followers' gaps x_{i−1} − x_i − L [m]."""
+        x = self.z[:, 0]
+        return x[:-1] - x[1:] - self.length
+
+    def gap_rates(self) -> np.ndarray:
+        """(N − 1,) the followers' closing rates v_{i−1} − v_i [m/s]."""
+        v = self.z[:, 1]
+        return v[:-1] - v[1:]
+
+
 @dataclass
-class PointMassPlatoon:
+class PointMassPlatoon(PlatoonGaps):
     """N point masses with actuator lag on one road (the module docstring).
 
     Args:
@@ -106,16 +123,6 @@ class PointMassPlatoon:
         self.collision: tuple[int, int] | None = None
         self._k = 0
         self._check(0)
-
-    def gaps(self) -> np.ndarray:
-        """(N − 1,) the true gaps x_{i−1} − x_i − L of the followers [m]."""
-        x = self.z[:, 0]
-        return x[:-1] - x[1:] - self.length
-
-    def gap_rates(self) -> np.ndarray:
-        """(N − 1,) the true closing rates v_{i−1} − v_i of the followers [m/s]."""
-        v = self.z[:, 1]
-        return v[:-1] - v[1:]
 
     def step(self, u: np.ndarray, steering: np.ndarray | None = None) -> None:
         """Advance one control period with every vehicle's applied command ``u`` (N,) [m/s^2].

@@ -528,8 +528,7 @@ def _controller(scenario: Scenario, index: int) -> Controller:
             if "unknown controller" in message:  # its list is the lateral controllers'
                 message = f"unknown CACC {pc.controller!r}; allowed: {CACC_ALLOWED}"
             raise BadInput(message, key=("platoon", "controller")) from None
-    name = pc.controller or ("cacc-predictive" if pc.compensation else "cacc")
-    return CACC_NAMES[name](setup, kp=pc.kp, kd=pc.kd)
+    return CACC_NAMES[pc.cacc](setup, kp=pc.kp, kd=pc.kd)
 
 
 def platoon_controller_label(scenario: Scenario) -> str:

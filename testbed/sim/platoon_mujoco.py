@@ -34,6 +34,7 @@ import numpy as np
 from controllers.lqr import LQRController
 from testbed.config.schema import Scenario
 from testbed.plant.base import InitialCondition
+from testbed.plant.longitudinal import PlatoonGaps
 from testbed.plant.mujoco.fleet import CarSetup, MujocoFleet
 from testbed.sim import build
 from testbed.sim.loop import DIVERGENCE_LIMIT
@@ -42,7 +43,7 @@ from testbed.sim.platoon import platoon_length, platoon_road
 __all__ = ["MujocoPlatoon"]
 
 
-class MujocoPlatoon:
+class MujocoPlatoon(PlatoonGaps):
     """The platoon's SUVs in one MuJoCo model (the module docstring).
 
     Args:
@@ -123,16 +124,6 @@ class MujocoPlatoon:
             x, y, yaw = car.pose()
             row[i] = (x, y, yaw, car.state()[3], car.steering_applied)
         self.z = z
-
-    def gaps(self) -> np.ndarray:
-        """(N − 1,) the gaps x_{i−1} − x_i − L along the road [m]."""
-        x = self.z[:, 0]
-        return x[:-1] - x[1:] - self.length
-
-    def gap_rates(self) -> np.ndarray:
-        """(N − 1,) the closing rates v_{i−1} − v_i [m/s]."""
-        v = self.z[:, 1]
-        return v[:-1] - v[1:]
 
     def step(self, u: np.ndarray, steering: np.ndarray | None = None) -> None:
         """Advance one control period with each car's demand ``u`` (N,) [m/s^2].
