@@ -166,14 +166,6 @@ def run(args: argparse.Namespace) -> int:
     if m["controller_ref"] != m["controller"]:
         print(f"controller: {m['controller_ref']}")
     print(format_metrics(m))
-    for side, key in (("output", "output_bounds"), ("input", "input_bounds")):
-        beyond = m.get(f"steering_{side}_beyond_told") or []
-        if beyond and max(beyond) > 0.0:  # the steering controller was told too little
-            print(
-                f"warning: the cars' {'d^O' if side == 'output' else 'd^I'} exceeded the steering "
-                f"controller's told bound in up to {100 * max(beyond):.0f} % of the steps; tell "
-                f"it the delays the packets see (controller.{key})"
-            )
     if m.get("stop_reason"):
         print(f"stopped: {m['stop_reason']}")
     if m.get("error"):
